@@ -33,6 +33,12 @@ class TooLargeError(MessageError):
     code = "too_large"
 
 
+class NotReadyError(MessageError):
+    """A valid request that the service cannot take now (wrong mode, drives not enabled)."""
+
+    code = "not_ready"
+
+
 class ServiceUnavailable(ArmError):
     """Nothing answered on a key expression within the timeout."""
 

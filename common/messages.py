@@ -216,15 +216,62 @@ class ModeReply(Message):
     mode: str = _spec(text(MODES))
 
 
+def _unit_quaternion(name: str, q: tuple | None) -> None:
+    if q is not None:
+        norm = math.sqrt(sum(v * v for v in q))
+        if abs(norm - 1.0) > 1e-6:
+            raise MessageError(name, f"expected a unit quaternion [x, y, z, w], norm is {norm:.9g}")
+
+
+#: The fields each goal type needs (beyond type and speed_scale); others are ignored.
+GOAL_FIELDS = {"joint": ("joints",), "linear": ("position",), "reorient": ("orientation",),
+               "duck": ("under_height", "travel"), "hold_pose": (), "stop": ()}
+
+
+@dataclass(frozen=True)
+class MotionGoal(Message):
+    """A request on arm/motion/goal. Which fields are required depends on `type`."""
+
+    type: str = _spec(text(GOAL_TYPES))
+    joints: tuple | None = _spec(optional(vector(6)), None)
+    position: tuple | None = _spec(optional(vector(3)), None)
+    orientation: tuple | None = _spec(optional(vector(4)), None)
+    under_height: float | None = _spec(optional(number()), None)
+    travel: float | None = _spec(optional(number()), None)
+    speed_scale: float = _spec(number(0.0, 1.0, lo_open=True), 1.0)
+
+    def validate(self) -> None:
+        for name in GOAL_FIELDS[self.type]:
+            if getattr(self, name) is None:
+                raise MessageError(name, f"missing (required for a {self.type} goal)")
+        _unit_quaternion("orientation", self.orientation)
+
+
 @dataclass(frozen=True)
 class MotionGoalReply(Message):
+    """An accepted goal has a goal_id (duration null when open-ended, as hold_pose); a refused
+    one has an empty goal_id, `reason` (a code) and `message` (what, where)."""
+
     goal_id: str = _spec(text())
     duration: float | None = _spec(optional(number(0.0)), None, keep_none=True)
+    reason: str = _spec(text(), "")
+    message: str = _spec(text(), "")
+
+    @property
+    def accepted(self) -> bool:
+        return bool(self.goal_id)
 
 
 @dataclass(frozen=True)
 class MotionCancel(Message):
     goal_id: str | None = _spec(optional(text()), None)
+
+
+@dataclass(frozen=True)
+class MotionCancelReply(Message):
+    goal_id: str = _spec(text())
+    state: str = _spec(text(GOAL_STATES + ("idle",)))
+    stop_duration: float = _spec(number(0.0), 0.0)
 
 
 @dataclass(frozen=True)
@@ -235,6 +282,7 @@ class MotionStatus(Message):
     state: str = _spec(text(GOAL_STATES))
     progress: float = _spec(number(0.0, 1.0))
     reason: str = _spec(text(), "")
+    hold_time_left_s: float | None = _spec(optional(number(0.0)), None)   # hold_pose only
 
 
 @dataclass(frozen=True)

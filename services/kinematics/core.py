@@ -226,6 +226,20 @@ class ArmKinematics:
         part = self._family(p[rows], c3[rows], s3_rows, r0[rows], True, delta, step[rows], rows)
         return self._finish([part], n, seed, max_solutions)
 
+    def ik_branches(self, position, rotation) -> tuple[np.ndarray, np.ndarray]:
+        """The four regular branches of full poses in a fixed order, for following a path on
+        one branch: joints (N, 4, 6) and valid (N, 4) (geometry, joint limits, carriages).
+        Branch b is (joint-3 branch b // 2, elbow b % 2); poses with a vertical approach axis
+        (the redundant case) come out invalid."""
+        p = np.atleast_2d(np.asarray(position, dtype=float))
+        r = np.asarray(rotation, dtype=float).reshape(-1, 3, 3)
+        n = len(p)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            qt, _, geo, _ = self._wrist_branches(p, r, np.arange(n))
+        limits_ok, carriage_ok = self._masks(qt)
+        valid = geo & limits_ok & carriage_ok & ~np.isnan(qt).any(axis=0)
+        return qt.T.reshape(n, 4, 6), valid.reshape(n, 4)
+
     # The two solvers return candidates (joints, pose_index, geometric_ok, extra_limit_hits).
 
     def _wrist_branches(self, p, r, pose_idx):

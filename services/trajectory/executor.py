@@ -1,0 +1,324 @@
+"""The trajectory service's core: goals, cancels, jogs and inputs in; setpoints and statuses
+out. Pure: no network and no clock of its own (every call takes the time, integer ns of
+`time.time_ns()`), so tests drive it in simulated time.
+
+Setpoints are stamped `lead` ahead. While streaming, a new goal starts from the last
+commanded state (position, velocity, acceleration), so preemption is continuous; from idle
+it starts from the measured joints, or from the last commanded point when the arm is still
+there (the bridge holds a stream that ended at rest).
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.config import JOINT_NAMES, PRISMATIC
+from common.errors import MessageError, NotReadyError
+from common.messages import (BaseOdom, JointCommand, JointState, ModeState, MotionCancel, MotionCancelReply,
+                             MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
+from services.kinematics.core import ArmKinematics
+from services.trajectory.config import TrajectoryConfig
+from services.trajectory.motions import Motion, SequenceMotion
+from services.trajectory.online import HoldPoseMotion, JogMotion
+from services.trajectory.planner import Planner, Refused
+from services.trajectory.profiles import Limits, State
+
+log = logging.getLogger("trajectory")
+ENABLED = "OPERATION ENABLED"
+GOAL_MODES = ("READY", "MOVING", "HOLD_POSE")
+STATUS_PERIOD_NS = 100_000_000      # progress of the active goal, 10 Hz
+HISTORY = 100                       # finished goals remembered for cancel replies
+
+
+@dataclass
+class Goal:
+    goal_id: str
+    type: str
+    state: str = "active"
+    reason: str = ""
+    ended_ns: int | None = None          # when the commanded motion ended (settling from then)
+    last_status_ns: int = 0
+
+
+@dataclass
+class Commanded:
+    stamp_ns: int
+    state: State
+
+
+class Executor:
+    def __init__(self, kin: ArmKinematics, config: TrajectoryConfig):
+        self.kin, self.config = kin, config
+        self.planner = Planner(kin, config)
+        self.limits = Limits.of_model(kin.model)
+        self.lead_ns = int(round(config.lead_s * 1e9))
+        self.motion: Motion | None = None
+        self.motion_t0_ns = 0
+        self.goal: Goal | None = None
+        self.last: Commanded | None = None
+        self.tail_until_ns: int | None = None
+        self.history: OrderedDict[str, str] = OrderedDict()
+        self.statuses: list[MotionStatus] = []
+        self.joint_state: JointState | None = None
+        self.joint_state_ns = 0
+        self.mode: ModeState | None = None
+        self.mode_ns = 0
+        self.odom: BaseOdom | None = None
+        self.jog_cmd: TeleopJog | None = None
+        self.jog_ns = 0
+        self._seq = itertools.count(1)
+        self._tol = np.array([config.settle_tolerance_m if n in PRISMATIC else config.settle_tolerance_rad
+                              for n in JOINT_NAMES])
+
+    # ------------------------------------------------------------------ inputs
+    def on_joint_state(self, state: JointState, now_ns: int) -> None:
+        self.joint_state, self.joint_state_ns = state, now_ns
+
+    def on_mode(self, mode: ModeState, now_ns: int) -> None:
+        self.mode, self.mode_ns = mode, now_ns
+
+    def on_odom(self, odom: BaseOdom, now_ns: int) -> None:
+        self.odom = odom
+
+    def on_jog(self, jog: TeleopJog, now_ns: int) -> bool:
+        """Take a jog; False when it is ignored (wrong mode, a goal active, not ready, stale)."""
+        if now_ns - jog.stamp_ns > self.config.deadman_timeout_s * 1e9:
+            return False
+        if self.config.supervisor_required and self._mode(now_ns) != "TELEOP":
+            return False
+        if self.goal is not None and self.goal.state == "active":
+            return False
+        if not isinstance(self.motion, JogMotion):
+            try:
+                self._check_ready(now_ns)
+            except NotReadyError:
+                return False
+            start, t0 = self._start_state(now_ns)
+            self._begin(JogMotion(self.kin, start, self._jog_at, self.limits, self.config), t0)
+        self.jog_cmd, self.jog_ns = jog, now_ns
+        return True
+
+    def _jog_at(self, t_set_s: float) -> tuple[str, np.ndarray] | None:
+        if self.jog_cmd is None:
+            return None
+        if t_set_s - self.lead_ns / 1e9 - self.jog_ns / 1e9 > self.config.deadman_timeout_s:
+            return None
+        if self.config.supervisor_required and self._mode(int(t_set_s * 1e9) - self.lead_ns) != "TELEOP":
+            return None
+        return self.jog_cmd.frame, np.array(self.jog_cmd.velocity)
+
+    def _odom_at(self, t_set_s: float) -> tuple[float, float] | None:
+        odom = self.odom
+        if odom is None:
+            return None
+        age = t_set_s - odom.stamp_ns / 1e9
+        if age - self.config.lead_s > self.config.odom_timeout_s:
+            return None
+        return odom.x + odom.vx * age, odom.vx       # extrapolated over its age, to the setpoint's time
+
+    # ------------------------------------------------------------------ gates
+    def _mode(self, now_ns: int) -> str | None:
+        if self.mode is None or now_ns - self.mode_ns > self.config.mode_timeout_s * 1e9:
+            return None
+        return self.mode.mode
+
+    def _check_ready(self, now_ns: int) -> None:
+        if self.config.supervisor_required:
+            mode = self._mode(now_ns)
+            if mode is None:
+                raise NotReadyError("mode", "no arm/mode from the supervisor (supervisor.required is true)")
+            if mode not in GOAL_MODES and not (mode == "TELEOP" and isinstance(self.motion, JogMotion)):
+                raise NotReadyError("mode", f"the mode is {mode}; goals need {', '.join(GOAL_MODES)}")
+        js = self.joint_state
+        if js is None or now_ns - self.joint_state_ns > self.config.state_timeout_s * 1e9:
+            raise NotReadyError("arm/state/joints", "no recent joint state from the motor bridge")
+        off = [f"{n} {s}" for n, s in zip(JOINT_NAMES, js.drive_state) if s != ENABLED]
+        if off:
+            raise NotReadyError("drive_state", f"drives not enabled: {', '.join(off)}")
+
+    def _start_state(self, now_ns: int) -> tuple[State, int]:
+        """Where a new motion starts, and when (setpoint time, ns)."""
+        if self.motion is not None and self.last is not None:
+            return self.last.state, self.last.stamp_ns
+        measured = np.array(self.joint_state.position)
+        start = measured
+        if self.last is not None and np.all(np.abs(self.last.state.position - measured) <= self.config.resume_tolerance_m):
+            start = self.last.state.position
+        return State.at_rest(start), now_ns + self.lead_ns
+
+    # ------------------------------------------------------------------ goals
+    def submit(self, goal: MotionGoal, now_ns: int) -> MotionGoalReply:
+        """Accept (replacing the active goal) or refuse a goal; NotReadyError when it cannot be
+        taken now. A refused goal changes nothing that is already moving."""
+        if goal.type == "stop":
+            return self._stop_goal(now_ns)
+        self._check_ready(now_ns)
+        start, t0 = self._start_state(now_ns)
+        try:
+            motion = self._plan(goal, start)
+        except Refused as exc:
+            log.info("refused a %s goal: %s", goal.type, exc)
+            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
+        return self._accept(goal.type, motion, t0, now_ns)
+
+    def _plan(self, goal: MotionGoal, start: State) -> Motion:
+        p = self.planner
+        if goal.type == "joint":
+            return p.joint(start, goal.joints, goal.speed_scale)
+        moving = bool(np.any(start.velocity) or np.any(start.acceleration))
+        stop = p.stop(start) if moving else None
+        rest = start.position if stop is None else stop.end_position
+        if goal.type == "linear":
+            motion = p.linear(rest, goal.position, goal.orientation, goal.speed_scale)
+        elif goal.type == "reorient":
+            motion = p.reorient(rest, goal.orientation, goal.speed_scale)
+        elif goal.type == "duck":
+            motion = p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
+        else:   # hold_pose
+            if self._odom_at((self.joint_state_ns + self.lead_ns) / 1e9) is None:
+                raise Refused("no_odometry", f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s")
+            motion = HoldPoseMotion(State.at_rest(rest), self._odom_at, self.limits, self.kin.lower,
+                                    self.kin.upper, self.config)
+        return motion if stop is None else SequenceMotion([stop, motion])
+
+    def _stop_goal(self, now_ns: int) -> MotionGoalReply:
+        if self.motion is None or self.last is None:
+            goal_id = self._new_id()
+            self._finish(Goal(goal_id, "stop"), "succeeded", "", now_ns)
+            return MotionGoalReply(goal_id=goal_id, duration=0.0)
+        stop = self.planner.stop(self.last.state)
+        return self._accept("stop", stop, self.last.stamp_ns, now_ns)
+
+    def _accept(self, goal_type: str, motion: Motion, t0_ns: int, now_ns: int) -> MotionGoalReply:
+        goal = Goal(self._new_id(), goal_type)
+        if self.goal is not None and self.goal.state == "active":
+            self._finish(self.goal, "cancelled", f"preempted by {goal_type} goal {goal.goal_id}", now_ns)
+        self.goal = goal
+        self._begin(motion, t0_ns)
+        self._status(goal, now_ns, 0.0)
+        return MotionGoalReply(goal_id=goal.goal_id, duration=motion.duration)
+
+    def cancel(self, request: MotionCancel, now_ns: int) -> MotionCancelReply:
+        active = self.goal if self.goal is not None and self.goal.state == "active" else None
+        goal_id = request.goal_id
+        if goal_id is None and active is None:
+            return MotionCancelReply(goal_id="", state="idle")
+        if goal_id is not None and (active is None or goal_id != active.goal_id):
+            if goal_id in self.history:
+                return MotionCancelReply(goal_id=goal_id, state=self.history[goal_id])
+            raise MessageError("goal_id", f"no goal {goal_id!r} (neither active nor among the last {HISTORY})")
+        stop = self.planner.stop(self.last.state) if self.last is not None else None
+        self._finish(active, "cancelled", "cancelled", now_ns)
+        if stop is not None and self.motion is not None:
+            self._begin(stop, self.last.stamp_ns)
+        return MotionCancelReply(goal_id=active.goal_id, state="cancelled",
+                                 stop_duration=stop.duration if stop is not None else 0.0)
+
+    # ------------------------------------------------------------------ the stream
+    def tick(self, now_ns: int) -> JointCommand | None:
+        """The setpoint for now + lead, or None when idle (nothing to stream)."""
+        if self.motion is None:
+            return None
+        t_set = now_ns + self.lead_ns
+        if self.last is not None and t_set <= self.last.stamp_ns:
+            return None
+        if self._monitor(now_ns):
+            return None
+        t = (t_set - self.motion_t0_ns) / 1e9
+        state = self.motion.sample(t)
+        if self.motion.abort_reason:
+            reason = self.motion.abort_reason
+            if self.goal is not None and self.goal.state == "active":
+                self._finish(self.goal, "aborted", reason, now_ns)
+            self._begin(self.planner.stop(self.last.state), self.last.stamp_ns)
+            state = self.motion.sample((t_set - self.motion_t0_ns) / 1e9)
+        self.last = Commanded(t_set, state)
+        if self.motion.finished(t):
+            self._settle(now_ns)
+        elif self.goal is not None and self.goal.state == "active" and now_ns - self.goal.last_status_ns >= STATUS_PERIOD_NS:
+            self._status(self.goal, now_ns, self.motion.progress(t))
+        return JointCommand(stamp_ns=t_set, seq=next(self._seq), position=state.position.tolist(),
+                            velocity=state.velocity.tolist())
+
+    def _monitor(self, now_ns: int) -> bool:
+        """Stop streaming (True) when the arm can no longer follow: drives off, no state, a
+        mode that forbids motion. The bridge and the supervisor then stop the drives."""
+        js = self.joint_state
+        reason = ""
+        if js is None or now_ns - self.joint_state_ns > 2.5 * self.config.state_timeout_s * 1e9:
+            reason = "no_joint_state"
+        elif any(s != ENABLED for s in js.drive_state):
+            reason = "drives_not_enabled"
+        elif self.config.supervisor_required:
+            mode = self._mode(now_ns)
+            allowed = ("TELEOP",) if isinstance(self.motion, JogMotion) else GOAL_MODES
+            if mode not in allowed:
+                reason = f"mode_{mode or 'unknown'}"
+        if not reason:
+            return False
+        if self.goal is not None and self.goal.state == "active":
+            self._finish(self.goal, "aborted", reason, now_ns)
+        log.warning("stopped streaming: %s", reason)
+        self.motion, self.last, self.tail_until_ns = None, None, None
+        return True
+
+    def _settle(self, now_ns: int) -> None:
+        goal = self.goal
+        if goal is not None and goal.state == "active":
+            if goal.ended_ns is None:
+                goal.ended_ns = now_ns
+            end = self.motion.end_position
+            error = np.abs(np.array(self.joint_state.position) - end) if end is not None else np.zeros(6)
+            if np.all(error <= self._tol):
+                self._finish(goal, "succeeded", "", now_ns)
+            elif now_ns - goal.ended_ns > self.config.settle_timeout_s * 1e9:
+                j = int(np.argmax(error / self._tol))
+                self._finish(goal, "aborted", f"not_settled: {JOINT_NAMES[j]} is {error[j]:.4g} off its target", now_ns)
+            else:
+                return
+        if self.tail_until_ns is None:
+            self.tail_until_ns = now_ns + int(self.config.tail_s * 1e9)
+        elif now_ns >= self.tail_until_ns:
+            self.motion, self.tail_until_ns = None, None       # idle; the bridge holds the last point
+
+    # ------------------------------------------------------------------ helpers
+    def _begin(self, motion: Motion, t0_ns: int) -> None:
+        self.motion, self.motion_t0_ns, self.tail_until_ns = motion, t0_ns, None
+        anchor = getattr(motion, "anchor", None)
+        if anchor is not None:
+            anchor(t0_ns / 1e9)
+        elif isinstance(motion, SequenceMotion):
+            for start, part in zip(motion.starts, motion.parts):
+                if hasattr(part, "anchor"):
+                    part.anchor(t0_ns / 1e9 + start)
+
+    def _new_id(self) -> str:
+        return uuid.uuid4().hex[:12]
+
+    def _finish(self, goal: Goal, state: str, reason: str, now_ns: int) -> None:
+        goal.state, goal.reason = state, reason
+        self.history[goal.goal_id] = state
+        while len(self.history) > HISTORY:
+            self.history.popitem(last=False)
+        self._status(goal, now_ns, 1.0 if state == "succeeded" else None)
+
+    def _status(self, goal: Goal, now_ns: int, progress: float | None) -> None:
+        motion = self.motion
+        if progress is None:
+            progress = motion.progress((now_ns + self.lead_ns - self.motion_t0_ns) / 1e9) if motion else 0.0
+        time_left = None
+        hold = motion.parts[-1] if isinstance(motion, SequenceMotion) else motion
+        if isinstance(hold, HoldPoseMotion):
+            time_left = hold.time_left_s
+        goal.last_status_ns = now_ns
+        self.statuses.append(MotionStatus(stamp_ns=now_ns, goal_id=goal.goal_id, type=goal.type, state=goal.state,
+                                          progress=progress, reason=goal.reason, hold_time_left_s=time_left))
+
+    def drain_statuses(self) -> list[MotionStatus]:
+        out, self.statuses = self.statuses, []
+        return out

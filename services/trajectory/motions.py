@@ -1,0 +1,149 @@
+"""Motions: what the stream samples every cycle. Pure (no I/O, no clock of their own).
+
+A motion is sampled at t seconds since it started, t never decreasing between calls, and
+returns the joint State there. Offline motions (`JointMotion`, `CartesianMotion`,
+`SequenceMotion`) have a duration and were checked whole before they were accepted; online
+ones (`HoldPoseMotion`, `JogMotion` in their own modules) react to inputs every cycle and
+have no duration.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from services.kinematics.core import ArmKinematics
+from services.trajectory.profiles import Profile, State
+
+
+class Motion:
+    duration: float | None = None
+    #: set by an online motion that has to give up (the goal is then aborted with this reason)
+    abort_reason: str = ""
+
+    def sample(self, t: float) -> State:
+        raise NotImplementedError
+
+    def finished(self, t: float) -> bool:
+        return self.duration is not None and t >= self.duration
+
+    def progress(self, t: float) -> float:
+        if not self.duration:
+            return 1.0 if self.duration == 0 else 0.0
+        return min(max(t / self.duration, 0.0), 1.0)
+
+    @property
+    def end_position(self) -> np.ndarray | None:
+        return None
+
+
+class JointMotion(Motion):
+    """A synchronized S-curve in joint space (also a stop: the velocity interface to zero)."""
+
+    def __init__(self, profile: Profile):
+        self.profile = profile
+        self.duration = profile.duration
+        self._end = profile.at(profile.duration).position
+
+    def sample(self, t: float) -> State:
+        return self.profile.at(t)
+
+    @property
+    def end_position(self) -> np.ndarray:
+        return self._end
+
+
+class SequenceMotion(Motion):
+    """Motions one after another, each starting where (and as) the previous one ended."""
+
+    def __init__(self, parts: list[Motion]):
+        self.parts = [p for p in parts if p.duration is None or p.duration > 0] or parts[-1:]
+        self.starts = np.concatenate([[0.0], np.cumsum([p.duration for p in self.parts[:-1]])])
+        last = self.parts[-1].duration
+        self.duration = None if last is None else float(self.starts[-1] + last)
+
+    def _index(self, t: float) -> int:
+        return max(int(np.searchsorted(self.starts, t, side="right")) - 1, 0)
+
+    def sample(self, t: float) -> State:
+        i = self._index(t)
+        return self.parts[i].sample(t - self.starts[i])
+
+    @property
+    def abort_reason(self) -> str:          # an online last part may abort
+        return self.parts[-1].abort_reason
+
+    @property
+    def end_position(self):
+        return self.parts[-1].end_position
+
+
+class CartesianPath:
+    """The end point on a straight line with the orientation turning about one fixed axis:
+    P(u) = P0 + u (P1 - P0), R(u) = R0 Exp(u theta k) for u in [0, 1]."""
+
+    def __init__(self, p0, r0, p1, r1):
+        self.p0, self.p1 = np.asarray(p0, float), np.asarray(p1, float)
+        self.r0 = np.asarray(r0, float)
+        rel = self.r0.T @ np.asarray(r1, float)
+        axis = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+        sin_t, cos_t = np.linalg.norm(axis) / 2, (np.trace(rel) - 1) / 2
+        self.angle = float(np.arctan2(sin_t, cos_t))
+        if sin_t > 1e-9:
+            self.axis = axis / (2 * sin_t)
+        elif cos_t > 0:
+            self.axis = np.array([0.0, 0.0, 1.0])            # no rotation at all
+        else:                                                  # a half turn: axis from R + I
+            sym = (rel + np.eye(3)) / 2
+            col = int(np.argmax(np.diag(sym)))
+            self.axis = sym[:, col] / np.linalg.norm(sym[:, col])
+        self.length = float(np.linalg.norm(self.p1 - self.p0))
+        self.omega_axis = self.r0 @ self.axis                  # the world-frame rotation axis
+
+    def poses(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N, 3) and rotations (N, 3, 3) at path parameters u (N,)."""
+        u = np.atleast_1d(np.asarray(u, float))
+        pos = self.p0 + np.multiply.outer(u, self.p1 - self.p0)
+        a = u * self.angle
+        k = self.axis
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        exp = (np.eye(3) + np.multiply.outer(np.sin(a), kx) + np.multiply.outer(1 - np.cos(a), kx @ kx))
+        return pos, self.r0 @ exp
+
+    def twist(self, u_dot: float) -> np.ndarray:
+        """[v of P; omega] in frame A for a path speed du/dt."""
+        return np.concatenate([(self.p1 - self.p0) * u_dot, self.omega_axis * (self.angle * u_dot)])
+
+
+class CartesianMotion(Motion):
+    """The end point follows a CartesianPath with u(t) from a 1-D S-curve; IK every sample on
+    the branch chosen when the path was checked, velocity from the Jacobian."""
+
+    def __init__(self, kin: ArmKinematics, path: CartesianPath, u_profile: Profile, branch: int,
+                 end_joints: np.ndarray):
+        self.kin, self.path, self.u_profile, self.branch = kin, path, u_profile, branch
+        self.duration = u_profile.duration
+        self._end = np.asarray(end_joints, float)
+        self._last: tuple[float, np.ndarray] | None = None
+
+    def joints_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        u = self.u_profile.at(t)
+        pos, rot = self.path.poses(u.position)
+        q = self.kin.ik_branches(pos, rot)[0][0, self.branch]
+        if t >= self.duration:
+            return self._end, np.zeros(6)
+        jac = self.kin.jacobian(q)[0]
+        qd = np.linalg.solve(jac, self.path.twist(float(u.velocity[0])))
+        return q, qd
+
+    def sample(self, t: float) -> State:
+        q, qd = self.joints_at(t)
+        # The acceleration only seeds a preempting profile: a difference of velocities will do.
+        if self._last is not None and t > self._last[0]:
+            acc = (qd - self._last[1]) / (t - self._last[0])
+        else:
+            acc = np.zeros(6)
+        self._last = (t, qd)
+        return State(q, qd, acc)
+
+    @property
+    def end_position(self) -> np.ndarray:
+        return self._end

@@ -1,0 +1,158 @@
+"""Jerk-limited profiles with ruckig: offline S-curves, stops and one online step. Pure.
+
+Only the community features are used: current and target states with limits, never
+intermediate waypoints (those are computed by a cloud service).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from common.config import JOINT_NAMES, ArmModel
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Per-axis maxima (velocity, acceleration, jerk), in joint order or for one path axis."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+    @classmethod
+    def of_model(cls, model: ArmModel) -> "Limits":
+        j = [model.joints[n] for n in JOINT_NAMES]
+        return cls(np.array([x.max_velocity for x in j]), np.array([x.max_acceleration for x in j]),
+                   np.array([x.max_jerk for x in j]))
+
+    def scaled(self, speed_scale: float) -> "Limits":
+        """The same motion played back speed_scale times slower: v x s, a x s^2, j x s^3."""
+        s = float(speed_scale)
+        return Limits(self.velocity * s, self.acceleration * s * s, self.jerk * s ** 3)
+
+
+@dataclass(frozen=True)
+class State:
+    """Position, velocity, acceleration of every axis at one instant."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+    @classmethod
+    def at_rest(cls, position) -> "State":
+        p = np.array(position, dtype=float)
+        return cls(p, np.zeros_like(p), np.zeros_like(p))
+
+
+class ProfileError(Exception):
+    """ruckig refused the input (a limit that cannot be kept, a bad number)."""
+
+
+class Profile:
+    """An offline ruckig trajectory: sample it at any time in [0, duration] (clamped)."""
+
+    def __init__(self, trajectory: Trajectory, dofs: int, vectorizable: bool = True):
+        self._trajectory = trajectory
+        self._vectorizable = vectorizable
+        self.dofs = dofs
+        self.duration = float(trajectory.duration)
+
+    def at(self, t: float) -> State:
+        p, v, a = self._trajectory.at_time(min(max(t, 0.0), self.duration))
+        return State(np.array(p), np.array(v), np.array(a))
+
+    def positions(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), dofs) positions, for checking a path before it is accepted: the
+        profiles' jerk-constant pieces evaluated with numpy (at_time per sample is ~1 us)."""
+        t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
+        out = np.empty((len(t), self.dofs))
+        for d, prof in enumerate(self._trajectory.profiles[0]):
+            pieces = _pieces(prof) if self._vectorizable else None
+            if pieces is None:                    # an unusual profile shape: sample it one by one
+                at = self._trajectory.at_time
+                return np.array([at(x)[0] for x in t.tolist()])
+            starts, jerk, acc, vel, pos = pieces
+            k = np.searchsorted(starts, t, side="right") - 1
+            tau = t - starts[k]
+            out[:, d] = pos[k] + tau * (vel[k] + tau * (acc[k] / 2 + tau * jerk[k] / 6))
+        return out
+
+    def extrema(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (min, max) position of every axis over the whole profile."""
+        ext = self._trajectory.position_extrema
+        return np.array([e.min for e in ext]), np.array([e.max for e in ext])
+
+
+def _pieces(prof):
+    """(start times, jerk, acceleration, velocity, position) of a profile's pieces, the brake
+    pre-phase first and the final state held after the end; None for shapes not handled."""
+    if prof.accel.duration > 0:
+        return None
+    rows = []
+    brake = prof.brake
+    if brake.duration > 0:
+        rows += [(brake.t[k], brake.j[k], brake.a[k], brake.v[k], brake.p[k]) for k in range(2) if brake.t[k] > 0]
+    rows += [(prof.t[k], prof.j[k], prof.a[k], prof.v[k], prof.p[k]) for k in range(7)]
+    rows.append((np.inf, 0.0, prof.af, prof.vf, prof.pf))
+    arr = np.array(rows, dtype=float)
+    starts = np.concatenate([[0.0], np.cumsum(arr[:-1, 0])])
+    return starts, arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4]
+
+
+def _input(start: State, limits: Limits) -> InputParameter:
+    n = len(start.position)
+    inp = InputParameter(n)
+    inp.current_position = start.position.tolist()
+    inp.current_velocity = start.velocity.tolist()
+    inp.current_acceleration = start.acceleration.tolist()
+    inp.max_velocity = limits.velocity.tolist()
+    inp.max_acceleration = limits.acceleration.tolist()
+    inp.max_jerk = limits.jerk.tolist()
+    inp.synchronization = Synchronization.Phase   # straight in joint space whenever possible
+    return inp
+
+
+def _calculate(inp: InputParameter, dofs: int) -> Profile:
+    # Velocity-interface profiles do not carry their positions piecewise: sample those one by one.
+    trajectory = Trajectory(dofs)
+    result = Ruckig(dofs).calculate(inp, trajectory)
+    if result not in (Result.Working, Result.Finished):
+        raise ProfileError(f"ruckig: {result.name}")
+    return Profile(trajectory, dofs, vectorizable=inp.control_interface == ControlInterface.Position)
+
+
+def to_position(start: State, target: np.ndarray, limits: Limits) -> Profile:
+    """Time-optimal, synchronized S-curve from `start` to rest at `target`."""
+    inp = _input(start, limits)
+    inp.target_position = np.asarray(target, dtype=float).tolist()
+    inp.target_velocity = [0.0] * len(target)
+    inp.target_acceleration = [0.0] * len(target)
+    return _calculate(inp, len(target))
+
+
+def to_velocity(start: State, velocity: np.ndarray, limits: Limits) -> Profile:
+    """Jerk-limited change to a constant `velocity` (zero: a stop) with zero acceleration."""
+    inp = _input(start, limits)
+    inp.control_interface = ControlInterface.Velocity
+    inp.target_velocity = np.asarray(velocity, dtype=float).tolist()
+    inp.target_acceleration = [0.0] * len(velocity)
+    return _calculate(inp, len(velocity))
+
+
+def toward_state(start: State, target: State, limits: Limits, dt: float) -> State:
+    """One online step: where a time-optimal profile to the (moving) `target` is after dt.
+    Called every cycle with a fresh target, this is ruckig's online trajectory generation."""
+    inp = _input(start, limits)
+    inp.synchronization = Synchronization.No      # each axis as fast as it can on its own
+    inp.target_position = target.position.tolist()
+    inp.target_velocity = target.velocity.tolist()
+    inp.target_acceleration = target.acceleration.tolist()
+    return _calculate(inp, len(start.position)).at(dt)
+
+
+def velocity_step(start: State, velocity: np.ndarray, limits: Limits, dt: float) -> State:
+    """One online step of the velocity interface (teleop): toward `velocity`, after dt."""
+    return to_velocity(start, velocity, limits).at(dt)
