@@ -1,4 +1,4 @@
-# The stack on the robot PC: `docker compose up`. Minimal for now (router, bridge, kinematics);
+# The stack on the robot PC: `docker compose up`. Minimal for now (router, bridge, kinematics, trajectory);
 # the deployment issue adds the other services, health checks and the CAN rights.
 # The same services and commands as `armctl up` (armctl/stack.py); tests/test_compose.py checks it.
 name: hybrid-arm
@@ -23,4 +23,8 @@ services:
   kinematics:
     <<: *arm
     command: ["python", "-m", "services.kinematics", "--connect", "tcp/router:7447", "--root", "arm"]
+    depends_on: [router]
+  trajectory:
+    <<: *arm
+    command: ["python", "-m", "services.trajectory", "--connect", "tcp/router:7447", "--root", "arm"]
     depends_on: [router]

@@ -1,4 +1,4 @@
-"""armctl: start the stack, ask for IK/FK, analyse the workspace.
+"""armctl: start the stack, ask for IK/FK, send motion goals, analyse the workspace.
 
 Human-facing units: mm and degrees, labelled; `--json` prints the contract's SI replies.
 """
@@ -66,12 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     drives.add_argument("action", choices=("enable", "disable", "quick-stop", "reset", "home"))
     drives.add_argument("--timeout", type=float, default=60.0, metavar="S")
 
-    move = sub.add_parser("move", help="a minimum-jerk joint move streamed on arm/cmd/joints")
-    add_session_args(move)
-    move.add_argument("joints", type=float, nargs=6, metavar="Q",
-                      help="slider1 slider2 [mm] joint1 joint2 joint3 joint4 [deg]")
-    move.add_argument("--speed-scale", type=float, default=0.5, metavar="S", help="share of the joint limits (default 0.5)")
-    move.add_argument("--timeout", type=float, default=5.0, metavar="S")
+    from armctl.motion_cmd import add_move_parser
+    add_move_parser(sub, add_session_args)
 
     ws = sub.add_parser("workspace", help="Monte Carlo workspace, Table II and Fig. 9 views")
     ws.add_argument("--samples", type=int, default=5_000_000, metavar="N", help="samples per arm (default 5M, ~40 s)")
@@ -187,10 +183,11 @@ def main(args: argparse.Namespace) -> int:
             from armctl.drives import run_drives
             return run_drives(args)
         if args.command == "move":
-            if not 0 < args.speed_scale <= 1:
-                raise ArmError("--speed-scale: expected 0 < S <= 1")
-            from armctl.drives import run_move
+            from armctl.motion_cmd import run_move
             return run_move(args)
+        if args.command == "cancel":
+            from armctl.motion_cmd import run_cancel
+            return run_cancel(args)
         if args.command == "workspace":
             from armctl.workspace_cmd import run_workspace
             return run_workspace(args)

@@ -1,29 +1,22 @@
-"""armctl drives / move / state: the motor bridge's commands until the supervisor exists.
-
-`armctl move` streams a minimum-jerk joint move on arm/cmd/joints, time-stamped ahead of the
-bridge's clock; the trajectory service will replace it for anything beyond a test move.
-"""
+"""armctl drives: the motor bridge's commands (until the supervisor exists), and the latest
+joint state. `minimum_jerk` streams test moves straight to the bridge in tests."""
 from __future__ import annotations
 
-import math
 import sys
 import threading
-import time
 
 import numpy as np
 import zenoh
 
 from armctl.client import query
-from common.config import JOINT_NAMES, load_arm_model
+from common.config import JOINT_NAMES
 from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
-from common.messages import ENCODING, JointCommand, JointState
+from common.messages import JointState
 from common.session import session_config_from_args
 
 COMMANDS = {"enable": "enable", "disable": "disable", "quick-stop": "quick_stop", "reset": "fault_reset",
             "home": "home"}
-STREAM_HZ = 100.0
-LEAD_S = 0.05            # setpoints are stamped this far ahead of now
 
 
 def _open(args):
@@ -76,48 +69,3 @@ def minimum_jerk(start: np.ndarray, goal: np.ndarray, duration: float, t: float)
     shape = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
     rate = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / duration
     return start + (goal - start) * shape, (goal - start) * rate
-
-
-def move_duration(start: np.ndarray, goal: np.ndarray, speed_scale: float) -> float:
-    """Shortest minimum-jerk duration within every joint's velocity and acceleration limit."""
-    model = load_arm_model()
-    vmax = np.array([model.joints[n].max_velocity for n in JOINT_NAMES]) * speed_scale
-    amax = np.array([model.joints[n].max_acceleration for n in JOINT_NAMES]) * speed_scale
-    delta = np.abs(goal - start)
-    return float(max(0.2, np.max(1.875 * delta / vmax), np.max(np.sqrt(5.774 * delta / amax))))
-
-
-def run_move(args) -> int:
-    goal = np.array([args.joints[0] / 1000, args.joints[1] / 1000] + [math.radians(v) for v in args.joints[2:]])
-    session = _open(args)
-    if session is None:
-        return 2
-    keys = Keys(args.root)
-    with session:
-        state = latest_state(session, keys, args.timeout)
-        if state is None:
-            print(f"armctl: no {keys.state_joints} within {args.timeout:g} s; is the motor bridge running?", file=sys.stderr)
-            return 2
-        start = np.array(state.position)
-        duration = move_duration(start, goal, args.speed_scale)
-        pub = session.declare_publisher(keys.cmd_joints, encoding=ENCODING)
-        t0 = time.time()
-        seq, period = 0, 1.0 / STREAM_HZ
-        next_send = time.monotonic()
-        while True:
-            t = time.time() - t0 + LEAD_S
-            position, velocity = minimum_jerk(start, goal, duration, t)
-            seq += 1
-            pub.put(JointCommand(stamp_ns=int((t0 + t) * 1e9), seq=seq, position=position.tolist(),
-                                 velocity=velocity.tolist()).to_bytes(), encoding=ENCODING)
-            if t >= duration:
-                break
-            next_send += period
-            time.sleep(max(0.0, next_send - time.monotonic()))   # the stream's own clock
-        pub.undeclare()
-        time.sleep(LEAD_S)          # let the last setpoint's moment pass before reading back
-        final = latest_state(session, keys, args.timeout)
-    print(f"moved in {duration:.2f} s; now " + ", ".join(
-        f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
-        for i, (n, v) in enumerate(zip(JOINT_NAMES, final.position if final else start))))
-    return 0

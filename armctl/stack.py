@@ -18,8 +18,9 @@ class ServiceSpec:
         return cmd
 
 
-# Each later issue adds its service here: trajectory, supervisor, recorder.
+# Each later issue adds its service here: supervisor, recorder.
 STACK: tuple[ServiceSpec, ...] = (
     ServiceSpec("motor_bridge", "services.motor_bridge", sim_flag=True),
     ServiceSpec("kinematics", "services.kinematics"),
+    ServiceSpec("trajectory", "services.trajectory"),
 )

@@ -111,6 +111,9 @@ def start(ctx: ServiceContext) -> list:
     interface, channel = args.interface, args.channel
     if args.sim and not interface:
         interface, channel = SIM_INTERFACE, channel or SIM_CHANNEL
+    if args.sim:     # in-process simulated drives share the GIL: see sim.tpdo_missed_limit
+        limit = max(config.cycle.tpdo_missed_limit, config.sim.tpdo_missed_limit)
+        config = dataclasses.replace(config, cycle=dataclasses.replace(config.cycle, tpdo_missed_limit=limit))
     if interface or channel:
         bus = dataclasses.replace(config.bus, interface=interface or config.bus.interface,
                                   channel=channel or config.bus.channel)

@@ -1,0 +1,214 @@
+"""armctl move joint|linear|reorient|duck|hold|stop, and armctl cancel: goals through the
+trajectory service (arm/motion/goal), followed on arm/motion/status until they end.
+
+Human units: mm and degrees in, mm and degrees out; `--json` prints the SI reply and the
+final status.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from armctl.client import query
+from armctl.drives import latest_state
+from common.config import JOINT_NAMES
+from common.errors import ArmError, RemoteError, ServiceUnavailable
+from common.keys import Keys
+from common.messages import MotionStatus
+from common.session import session_config_from_args
+
+TERMINAL = ("succeeded", "aborted", "cancelled")
+
+
+def add_move_parser(sub, add_session_args) -> None:
+    move = sub.add_parser("move", help="send a goal to the trajectory service and follow it")
+    kinds = move.add_subparsers(dest="goal_type", required=True)
+
+    def goal_parser(name: str, help_text: str):
+        p = kinds.add_parser(name, help=help_text)
+        add_session_args(p)
+        p.add_argument("--speed-scale", type=float, default=1.0, metavar="S", help="0 < S <= 1 (default 1)")
+        p.add_argument("--no-wait", action="store_true", help="return once the goal is accepted")
+        p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="for replies (default 5 s)")
+        p.add_argument("--json", action="store_true")
+        return p
+
+    def orientation_args(p, required: bool):
+        how = p.add_mutually_exclusive_group(required=required)
+        how.add_argument("--quat", type=float, nargs=4, metavar=("X", "Y", "Z", "W"))
+        how.add_argument("--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="fixed-axis, deg")
+
+    p = goal_parser("joint", "synchronized S-curve in joint space")
+    p.add_argument("joints", type=float, nargs=6, metavar="Q", help="slider1 slider2 [mm] joint1..joint4 [deg]")
+    p = goal_parser("linear", "straight line of the end point in frame A")
+    for axis in "xyz":
+        p.add_argument(f"{axis}_mm", type=float)
+    orientation_args(p, required=False)
+    p = goal_parser("reorient", "turn the orientation about the fixed end point")
+    orientation_args(p, required=True)
+    p = goal_parser("duck", "split down under a height, travel along the rail, rise back")
+    p.add_argument("under_height_mm", type=float)
+    p.add_argument("travel_mm", type=float)
+    p = goal_parser("hold", "keep the end pose fixed in the world while the base moves (arm/base/odom)")
+    p.add_argument("--duration", type=float, metavar="S", help="cancel after S seconds (default: until Ctrl-C)")
+    goal_parser("stop", "jerk-limited stop")
+
+    cancel = sub.add_parser("cancel", help="cancel the active goal (or GOAL_ID): a jerk-limited stop")
+    add_session_args(cancel)
+    cancel.add_argument("goal_id", nargs="?")
+    cancel.add_argument("--timeout", type=float, default=5.0, metavar="S")
+
+
+def _orientation(args) -> list[float] | None:
+    if getattr(args, "quat", None) is not None:
+        q = np.array(args.quat, dtype=float)
+        if not np.linalg.norm(q) > 0:
+            raise ArmError("--quat: expected a non-zero quaternion")
+        return (q / np.linalg.norm(q)).tolist()
+    if getattr(args, "rpy", None) is not None:
+        from services.kinematics.rotations import matrix_to_quat, rpy_to_matrix
+        r, p, y = (math.radians(v) for v in args.rpy)
+        return matrix_to_quat(rpy_to_matrix(r, p, y)).tolist()
+    return None
+
+
+def goal_request(args) -> dict:
+    """The arm/motion/goal request (SI) for the parsed command line."""
+    if not 0 < args.speed_scale <= 1:
+        raise ArmError("--speed-scale: expected 0 < S <= 1")
+    kind = args.goal_type
+    goal: dict = {"type": "hold_pose" if kind == "hold" else kind, "speed_scale": args.speed_scale}
+    if kind == "joint":
+        goal["joints"] = [args.joints[0] / 1000, args.joints[1] / 1000] + [math.radians(v) for v in args.joints[2:]]
+    elif kind == "linear":
+        goal["position"] = [args.x_mm / 1000, args.y_mm / 1000, args.z_mm / 1000]
+        if _orientation(args) is not None:
+            goal["orientation"] = _orientation(args)
+    elif kind == "reorient":
+        goal["orientation"] = _orientation(args)
+    elif kind == "duck":
+        goal["under_height"], goal["travel"] = args.under_height_mm / 1000, args.travel_mm / 1000
+    return goal
+
+
+class StatusWatch:
+    """arm/motion/status of one goal; declared before the goal is sent so nothing is missed."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self.goal_id: str | None = None
+        self.latest: MotionStatus | None = None
+        self.seen: list[MotionStatus] = []
+        self.changed = threading.Condition()
+        self._sub = session.declare_subscriber(keys.motion_status, self._on_status)
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        status = MotionStatus.from_bytes(sample.payload.to_bytes())
+        with self.changed:
+            self.seen.append(status)
+            self.changed.notify_all()
+
+    def wait_end(self, until: float | None) -> MotionStatus | None:
+        """The goal's terminal status, or None at `until` (monotonic)."""
+        with self.changed:
+            while True:
+                for status in self.seen:
+                    if status.goal_id == self.goal_id:
+                        self.latest = status
+                        if status.state in TERMINAL:
+                            return status
+                self.seen.clear()
+                left = None if until is None else until - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                self.changed.wait(0.5 if left is None else min(left, 0.5))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _describe(state) -> str:
+    return ", ".join(f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
+                     for i, (n, v) in enumerate(zip(JOINT_NAMES, state.position)))
+
+
+def run_move(args) -> int:
+    goal = goal_request(args)
+    keys = Keys(args.root)
+    try:
+        session = zenoh.open(session_config_from_args(args))
+    except zenoh.ZError:
+        print(f"armctl: cannot reach a Zenoh router at {', '.join(args.connect or ['tcp/127.0.0.1:7447'])}", file=sys.stderr)
+        return 2
+    with session:
+        watch = StatusWatch(session, keys)
+        try:
+            try:
+                reply = query(session, keys.motion_goal, goal, args.timeout)
+            except ServiceUnavailable:
+                print(f"armctl: nothing answered on {keys.motion_goal}; is the trajectory service running?", file=sys.stderr)
+                return 2
+            except RemoteError as exc:
+                print(f"armctl: goal not taken: {exc.code}: {exc.message}", file=sys.stderr)
+                return 1
+            if not reply.get("goal_id"):
+                print(f"armctl: goal refused: {reply.get('reason')}: {reply.get('message')}", file=sys.stderr)
+                return 1
+            watch.goal_id = reply["goal_id"]
+            duration = reply.get("duration")
+            if not args.json:
+                print(f"goal {watch.goal_id} accepted ({goal['type']}"
+                      + (f", {duration:.2f} s" if duration is not None else ", open-ended") + ")")
+            if args.no_wait:
+                return 0
+            final = _follow(session, keys, watch, args, duration)
+        finally:
+            watch.close()
+        state = latest_state(session, keys, args.timeout)
+    if args.json:
+        print(json.dumps({"goal": reply, "status": final.to_dict() if final else None}))
+    else:
+        print(f"{final.state if final else 'no final status'}"
+              + (f": {final.reason}" if final and final.reason else "")
+              + (f"; now {_describe(state)}" if state else ""))
+    return 0 if final is not None and (final.state == "succeeded" or (goal["type"] == "hold_pose" and final.state == "cancelled")) else 1
+
+
+def _follow(session, keys: Keys, watch: StatusWatch, args, duration) -> MotionStatus | None:
+    """Wait for the goal's end; a hold is cancelled after --duration or on Ctrl-C."""
+    hold_for = getattr(args, "duration", None)
+    if duration is not None:
+        until = time.monotonic() + duration + 10.0
+    else:
+        until = None if hold_for is None else time.monotonic() + hold_for
+    try:
+        final = watch.wait_end(until)
+    except KeyboardInterrupt:
+        final = None
+    if final is None:
+        query(session, keys.motion_cancel, {"goal_id": watch.goal_id}, args.timeout)
+        final = watch.wait_end(time.monotonic() + args.timeout)
+    return final
+
+
+def run_cancel(args) -> int:
+    try:
+        session = zenoh.open(session_config_from_args(args))
+    except zenoh.ZError:
+        print("armctl: cannot reach the Zenoh router", file=sys.stderr)
+        return 2
+    with session:
+        request = {} if args.goal_id is None else {"goal_id": args.goal_id}
+        try:
+            reply = query(session, Keys(args.root).motion_cancel, request, args.timeout)
+        except (ServiceUnavailable, RemoteError) as exc:
+            print(f"armctl: cancel: {exc}", file=sys.stderr)
+            return 1
+    print(f"goal {reply['goal_id'] or '(none)'}: {reply['state']}"
+          + (f", stopping in {reply.get('stop_duration', 0):.2f} s" if reply["state"] == "cancelled" else ""))
+    return 0
