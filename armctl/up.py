@@ -5,6 +5,7 @@ dying) stops the services in reverse order, then the router.
 """
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import signal
@@ -54,6 +55,16 @@ class AliveSet:
         return True
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when `armctl up` dies, even by SIGKILL, so no service is orphaned
+    (Linux prctl PR_SET_PDEATHSIG; elsewhere the orderly stop is all there is)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)       # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _stop(procs: list[tuple[ServiceSpec, subprocess.Popen]]) -> None:
     for spec, proc in reversed(procs):
         if proc.poll() is None:
@@ -92,7 +103,8 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
             connect = local_endpoint(listen[0])
             env = dict(os.environ, PYTHONUNBUFFERED="1")
             for spec in services:
-                procs.append((spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env)))
+                procs.append((spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env,
+                                                     preexec_fn=_die_with_parent)))
             names = {s.name for s in services}
             died = lambda: stop.is_set() or any(p.poll() is not None for _, p in procs)
             if not alive.wait_for(names, start_timeout_s, abort=died):

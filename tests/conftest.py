@@ -1,7 +1,9 @@
 """Shared fixtures: a real Zenoh router on a free loopback port, services as real processes."""
 from __future__ import annotations
 
+import contextlib
 import os
+import queue
 import socket
 import subprocess
 import sys
@@ -60,6 +62,52 @@ def start_module(module: str, connect: str, *extra: str, log_path: Path | None =
     return subprocess.Popen([sys.executable, "-m", module, "--connect", connect, *extra],
                             cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
                             env=dict(os.environ, **(env or {})))
+
+
+ARMCTL = [sys.executable, "-m", "armctl"]
+UP_TIMEOUT_S = 60.0
+
+
+def run_armctl(*args, timeout=60):
+    return subprocess.run([*ARMCTL, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+class Lines:
+    """Lines of a child's stdout, readable with a timeout."""
+
+    def __init__(self, proc: subprocess.Popen):
+        self.q: queue.Queue = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._pump, args=(proc.stdout,), daemon=True).start()
+
+    def _pump(self, stream):
+        for line in stream:
+            self.q.put(line)
+        self.q.put(None)
+
+    def wait_for(self, text: str, timeout_s: float) -> str:
+        while True:
+            line = self.q.get(timeout=timeout_s)
+            if line is None:
+                raise AssertionError(f"stream ended before {text!r}; got {self.seen}")
+            self.seen.append(line)
+            if text in line:
+                return line
+
+
+@contextlib.contextmanager
+def armctl_stack(*extra: str, env: dict | None = None):
+    """`armctl up --sim` on a free port, as a user would run it: yields (endpoint, proc, lines)."""
+    ep = endpoint(free_port())
+    proc = subprocess.Popen([*ARMCTL, "up", "--sim", "--listen", ep, *extra], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})))
+    lines = Lines(proc)
+    try:
+        lines.wait_for("stack up", UP_TIMEOUT_S)
+        yield ep, proc, lines
+    finally:
+        stop_process(proc, 30.0)       # SIGTERM: the services stop in order
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:

@@ -1,61 +1,18 @@
 """armctl end to end: `armctl up` brings the stack up and down; ik/fk talk to it; clear failures."""
 import json
-import os
-import queue
 import signal
-import subprocess
-import sys
-import threading
 
 import pytest
 import zenoh
 
 from common.session import session_config
-from tests.conftest import REPO, endpoint, free_port
-
-ARMCTL = [sys.executable, "-m", "armctl"]
-UP_TIMEOUT_S = 60.0
-
-
-def run_armctl(*args, timeout=30):
-    return subprocess.run([*ARMCTL, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
-
-
-class Lines:
-    """Lines of a child's stdout, readable with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen):
-        self.q: queue.Queue = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._pump, args=(proc.stdout,), daemon=True).start()
-
-    def _pump(self, stream):
-        for line in stream:
-            self.q.put(line)
-        self.q.put(None)
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        while True:
-            line = self.q.get(timeout=timeout_s)
-            if line is None:
-                raise AssertionError(f"stream ended before {text!r}; got {self.seen}")
-            self.seen.append(line)
-            if text in line:
-                return line
-
+from tests.conftest import armctl_stack, endpoint, free_port, run_armctl
 
 @pytest.fixture(scope="module")
 def stack():
     """`armctl up --sim` on a free port, as a user would run it."""
-    ep = endpoint(free_port())
-    proc = subprocess.Popen([*ARMCTL, "up", "--sim", "--listen", ep], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    lines = Lines(proc)
-    lines.wait_for("stack up", UP_TIMEOUT_S)
-    yield ep, proc, lines
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
+    with armctl_stack() as running:
+        yield running
 
 
 def test_ik_through_the_stack_prints_solutions(stack):
@@ -102,7 +59,7 @@ def test_armctl_enables_the_simulated_drives_and_moves_a_joint(stack):
     out = run_armctl("drives", "enable", "-e", ep)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("OPERATION ENABLED") == 6
-    out = run_armctl("move", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.5", "-e", ep)
+    out = run_armctl("move", "joint", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.5", "-e", ep)
     assert out.returncode == 0, out.stderr
     import re
     now = dict((name, float(v)) for name, v in re.findall(r"(\w+) (-?[0-9.]+) (?:mm|deg)", out.stdout))

@@ -2,7 +2,7 @@
 import sys
 
 from common.service import run_service, service_parser
-from services.kinematics.service import NAME, start
+from services.kinematics.service import NAME, add_arguments, start
 
 
 def main(args) -> int:
@@ -10,4 +10,6 @@ def main(args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(service_parser(NAME, "FK/IK queryables arm/ik and arm/fk; publishes arm/state/tool").parse_args()))
+    parser = service_parser(NAME, "FK/IK queryables arm/ik and arm/fk; publishes arm/state/tool")
+    add_arguments(parser)
+    sys.exit(main(parser.parse_args()))

@@ -16,14 +16,29 @@ log = logging.getLogger("kinematics")
 NAME = "kinematics"
 
 
-class _ToolPublisher:
-    """Publishes arm/state/tool for each arm/state/joints; bad states are logged, at most 1/s."""
+TOOL_RATE_HZ = 100.0     # arm/state/tool at most this often: the bridge's 500 Hz FK cost a third of a core
 
-    def __init__(self, handlers: KinematicsHandlers, publisher: zenoh.Publisher):
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--tool-rate", type=float, default=TOOL_RATE_HZ, metavar="HZ",
+                        help=f"most arm/state/tool per second (default {TOOL_RATE_HZ:g}; 0: every joint state)")
+
+
+class _ToolPublisher:
+    """Publishes arm/state/tool from arm/state/joints, at most `rate_hz` (the newest state when
+    due, so it is never stale by more than one bridge cycle); bad states are logged, at most 1/s."""
+
+    def __init__(self, handlers: KinematicsHandlers, publisher: zenoh.Publisher, rate_hz: float):
         self.handlers, self.publisher = handlers, publisher
+        self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.0
+        self._next = 0.0
         self._last_warning = 0.0
 
     def __call__(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = max(self._next + self.period_s, now)
         try:
             self.publisher.put(self.handlers.tool_state(sample.payload.to_bytes()), encoding=ENCODING)
         except MessageError as exc:
@@ -44,5 +59,6 @@ def start(ctx: ServiceContext) -> list:
         session.declare_queryable(keys.ik, lambda q: answer(q, handlers.ik)),
         session.declare_queryable(keys.fk, lambda q: answer(q, handlers.fk)),
         tool_pub,
-        session.declare_subscriber(keys.state_joints, _ToolPublisher(handlers, tool_pub)),
+        session.declare_subscriber(keys.state_joints, _ToolPublisher(handlers, tool_pub,
+                                                                     getattr(ctx.args, "tool_rate", TOOL_RATE_HZ))),
     ]

@@ -21,7 +21,9 @@ from services.motor_bridge.pid import SegmentedPid
 from services.motor_bridge.setpoints import JerkLimitedHold, Sample
 
 REQUESTS = ("enable", "disable", "quick_stop", "fault_reset")
-MAX_STEP_SCALE = 3.0
+#: After a late cycle the step bound widens with the time that passed, up to this many
+#: periods (50 ms at 500 Hz; a longer stall has faulted on missing TPDOs or setpoints anyway).
+MAX_STEP_SCALE = 25.0
 
 
 @dataclass(frozen=True)

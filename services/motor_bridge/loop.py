@@ -9,11 +9,11 @@ next deadline (the only sleep, and it is the clock itself).
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from typing import Callable
 
+from common.realtime import request_fifo
 from services.motor_bridge import busload
 from services.motor_bridge.controller import BridgeController, CycleOutput, FaultEvent
 from services.motor_bridge.hardware import CanHardware
@@ -96,13 +96,7 @@ class ControlLoop:
             done.set()
 
     def _set_priority(self) -> None:
-        if not self.realtime_priority:
-            return
-        try:    # pid 0 is this thread on Linux
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-            log.info("cycle thread runs SCHED_FIFO priority %d", self.realtime_priority)
-        except (PermissionError, OSError, AttributeError) as exc:
-            log.info("cycle thread keeps normal scheduling (SCHED_FIFO refused: %s)", exc)
+        request_fifo(self.realtime_priority, "the cycle thread")
 
     def _run(self) -> None:
         self._set_priority()

@@ -112,8 +112,10 @@ def start(ctx: ServiceContext) -> list:
     if args.sim and not interface:
         interface, channel = SIM_INTERFACE, channel or SIM_CHANNEL
     if args.sim:     # in-process simulated drives share the GIL: see sim.tpdo_missed_limit
-        limit = max(config.cycle.tpdo_missed_limit, config.sim.tpdo_missed_limit)
-        config = dataclasses.replace(config, cycle=dataclasses.replace(config.cycle, tpdo_missed_limit=limit))
+        cycle = dataclasses.replace(
+            config.cycle, tpdo_missed_limit=max(config.cycle.tpdo_missed_limit, config.sim.tpdo_missed_limit),
+            heartbeat_timeout_ms=max(config.cycle.heartbeat_timeout_ms, config.sim.heartbeat_timeout_ms))
+        config = dataclasses.replace(config, cycle=cycle)
     if interface or channel:
         bus = dataclasses.replace(config.bus, interface=interface or config.bus.interface,
                                   channel=channel or config.bus.channel)

@@ -16,10 +16,11 @@ ENV_VAR = "TRAJECTORY_CONFIG"
 @dataclass(frozen=True)
 class TrajectoryConfig:
     rate_hz: float = 500.0
-    lead_s: float = 0.03
+    lead_s: float = 0.06
     tail_s: float = 0.1
     state_timeout_s: float = 0.2
     resume_tolerance_m: float = 0.002
+    realtime_priority: int = 10
     supervisor_required: bool = False
     mode_timeout_s: float = 3.0
     max_speed_m_s: float = 1.5
@@ -47,6 +48,7 @@ class TrajectoryConfig:
 _LAYOUT = [
     ("stream", "rate_hz", "rate_hz"), ("stream", "lead_s", "lead_s"), ("stream", "tail_s", "tail_s"),
     ("stream", "state_timeout_s", "state_timeout_s"), ("stream", "resume_tolerance_m", "resume_tolerance_m"),
+    ("stream", "realtime_priority", "realtime_priority"),
     ("supervisor", "required", "supervisor_required"), ("supervisor", "mode_timeout_s", "mode_timeout_s"),
     *[("cartesian", f.name, f.name) for f in fields(TrajectoryConfig) if f.name.startswith("max_")],
     ("checks", "min_sin_joint3", "min_sin_joint3"), ("checks", "min_cos_joint1", "min_cos_joint1"),
@@ -70,6 +72,9 @@ def trajectory_config_from_dict(data: dict) -> TrajectoryConfig:
         if name == "supervisor_required":
             if not isinstance(value, bool):
                 raise ConfigError(where, f"expected true or false, got {value!r}")
+        elif name == "realtime_priority":
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 99:
+                raise ConfigError(where, f"expected an integer in 0..99, got {value!r}")
         else:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError(where, f"expected a finite number, got {value!r}")

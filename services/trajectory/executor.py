@@ -64,8 +64,9 @@ class Executor:
         self.tail_until_ns: int | None = None
         self.history: OrderedDict[str, str] = OrderedDict()
         self.statuses: list[MotionStatus] = []
-        self.joint_state: JointState | None = None
-        self.joint_state_ns = 0
+        self._joint_state: JointState | None = None
+        self._joint_state_raw: tuple[bytes, int] | None = None
+        self._joint_state_ns = 0
         self.mode: ModeState | None = None
         self.mode_ns = 0
         self.odom: BaseOdom | None = None
@@ -77,7 +78,27 @@ class Executor:
 
     # ------------------------------------------------------------------ inputs
     def on_joint_state(self, state: JointState, now_ns: int) -> None:
-        self.joint_state, self.joint_state_ns = state, now_ns
+        self._joint_state, self._joint_state_raw, self._joint_state_ns = state, None, now_ns
+
+    def on_joint_state_payload(self, payload: bytes, now_ns: int) -> None:
+        """arm/state/joints as it arrives (500 Hz): decoded only when it is used."""
+        self._joint_state_raw = (payload, now_ns)
+
+    @property
+    def joint_state(self) -> JointState | None:
+        if self._joint_state_raw is not None:
+            payload, at_ns = self._joint_state_raw
+            self._joint_state_raw = None
+            try:
+                self._joint_state, self._joint_state_ns = JointState.from_bytes(payload), at_ns
+            except MessageError as exc:
+                log.warning("dropping a bad arm/state/joints: %s", exc)
+        return self._joint_state
+
+    @property
+    def joint_state_ns(self) -> int:
+        self.joint_state          # decode a pending one first
+        return self._joint_state_ns
 
     def on_mode(self, mode: ModeState, now_ns: int) -> None:
         self.mode, self.mode_ns = mode, now_ns
@@ -95,7 +116,7 @@ class Executor:
             return False
         if not isinstance(self.motion, JogMotion):
             try:
-                self._check_ready(now_ns)
+                self._check_drives(now_ns)        # the mode was checked above
             except NotReadyError:
                 return False
             start, t0 = self._start_state(now_ns)
@@ -132,8 +153,11 @@ class Executor:
             mode = self._mode(now_ns)
             if mode is None:
                 raise NotReadyError("mode", "no arm/mode from the supervisor (supervisor.required is true)")
-            if mode not in GOAL_MODES and not (mode == "TELEOP" and isinstance(self.motion, JogMotion)):
+            if mode not in GOAL_MODES:
                 raise NotReadyError("mode", f"the mode is {mode}; goals need {', '.join(GOAL_MODES)}")
+        self._check_drives(now_ns)
+
+    def _check_drives(self, now_ns: int) -> None:
         js = self.joint_state
         if js is None or now_ns - self.joint_state_ns > self.config.state_timeout_s * 1e9:
             raise NotReadyError("arm/state/joints", "no recent joint state from the motor bridge")
@@ -168,9 +192,16 @@ class Executor:
 
     def _plan(self, goal: MotionGoal, start: State) -> Motion:
         p = self.planner
-        if goal.type == "joint":
-            return p.joint(start, goal.joints, goal.speed_scale)
         moving = bool(np.any(start.velocity) or np.any(start.acceleration))
+        if goal.type == "joint":
+            scaled = self.limits.scaled(goal.speed_scale)
+            if not moving or (np.all(np.abs(start.velocity) <= scaled.velocity)
+                              and np.all(np.abs(start.acceleration) <= scaled.acceleration)):
+                return p.joint(start, goal.joints, goal.speed_scale)
+            # Moving faster than the new goal's limits allow: stop with the full ones first
+            # (ruckig would otherwise brake within the smaller limits, far past everything).
+            stop = p.stop(start)
+            return SequenceMotion([stop, p.joint(State.at_rest(stop.end_position), goal.joints, goal.speed_scale)])
         stop = p.stop(start) if moving else None
         rest = start.position if stop is None else stop.end_position
         if goal.type == "linear":
@@ -214,7 +245,9 @@ class Executor:
             raise MessageError("goal_id", f"no goal {goal_id!r} (neither active nor among the last {HISTORY})")
         stop = self.planner.stop(self.last.state) if self.last is not None else None
         self._finish(active, "cancelled", "cancelled", now_ns)
-        if stop is not None and self.motion is not None:
+        if stop is None:
+            self.motion = None            # cancelled before its first setpoint: nothing moved
+        elif self.motion is not None:
             self._begin(stop, self.last.stamp_ns)
         return MotionCancelReply(goal_id=active.goal_id, state="cancelled",
                                  stop_duration=stop.duration if stop is not None else 0.0)
@@ -235,10 +268,15 @@ class Executor:
             reason = self.motion.abort_reason
             if self.goal is not None and self.goal.state == "active":
                 self._finish(self.goal, "aborted", reason, now_ns)
-            self._begin(self.planner.stop(self.last.state), self.last.stamp_ns)
-            state = self.motion.sample((t_set - self.motion_t0_ns) / 1e9)
+            self._begin(self.planner.stop(self.last.state if self.last is not None else state),
+                        self.last.stamp_ns if self.last is not None else t_set)
+            t = (t_set - self.motion_t0_ns) / 1e9
+            state = self.motion.sample(t)
+        finished = self.motion.finished(t)
+        if finished and self.motion.end_position is not None:
+            state = State.at_rest(self.motion.end_position)      # held exactly, not ruckig's rounding
         self.last = Commanded(t_set, state)
-        if self.motion.finished(t):
+        if finished:
             self._settle(now_ns)
         elif self.goal is not None and self.goal.state == "active" and now_ns - self.goal.last_status_ns >= STATUS_PERIOD_NS:
             self._status(self.goal, now_ns, self.motion.progress(t))

@@ -21,10 +21,13 @@ OdomFn = Callable[[float], "tuple[float, float] | None"]
 JogFn = Callable[[float], "tuple[str, np.ndarray] | None"]
 
 
-def braking_distance(v: np.ndarray, a_max: np.ndarray, j_max: np.ndarray) -> np.ndarray:
-    """A bound on the jerk-limited stopping distance from speed |v| at zero acceleration."""
-    v = np.abs(v)
-    return v * v / (2 * a_max) + v * a_max / j_max
+def can_stop_within(state: State, limits: Limits, lower: np.ndarray, upper: np.ndarray) -> bool:
+    """Whether a jerk-limited stop begun at `state` stays inside [lower, upper] all the way
+    (ruckig's exact position extrema of that stop)."""
+    if not np.any(state.velocity) and not np.any(state.acceleration):
+        return bool(np.all(state.position >= lower) and np.all(state.position <= upper))
+    low, high = profiles.to_velocity(state, np.zeros_like(state.position), limits).extrema()
+    return bool(np.all(low >= lower) and np.all(high <= upper))
 
 
 class _Online(Motion):
@@ -63,9 +66,7 @@ class HoldPoseMotion(_Online):
         x, vx = odom
         if self.x0 is None:
             self.x0, self.s0 = x, self.last.position[:2].copy()
-        target = State(self.s0 - (x - self.x0), np.full(2, -vx), np.zeros(2))
-        now = State(self.last.position[:2], self.last.velocity[:2], self.last.acceleration[:2])
-        step = profiles.toward_state(now, target, self.limits, t - self.t_last) if t > self.t_last else now
+        step = self._track(self.s0 - (x - self.x0), -vx, t - self.t_last)
         if not self._room_to_stop(step, vx):
             self.abort_reason = "rail_limit"
             return self.last
@@ -75,15 +76,27 @@ class HoldPoseMotion(_Online):
         self.last, self.t_last = State(position, velocity, acceleration), t
         return self.last
 
+    def _track(self, target: np.ndarray, target_velocity: float, dt: float) -> State:
+        """The carriages' state after dt, closing on a target that moves at target_velocity.
+        Planned in the target's frame, where it stands still (a fixed goal for ruckig); a
+        plan toward where the target is now would lag it for as long as it moves."""
+        last = self.last
+        now = State(last.position[:2], last.velocity[:2], last.acceleration[:2])
+        if dt <= 0:
+            return now
+        target_then = target - target_velocity * dt              # where it was at the last sample
+        relative = State(now.position - target_then, now.velocity - target_velocity, now.acceleration)
+        room = np.maximum(self.limits.velocity - abs(target_velocity), 1e-3)
+        limits = Limits(room, self.limits.acceleration, self.limits.jerk)
+        step = profiles.to_position(relative, np.zeros(2), limits).at(dt)
+        return State(target + step.position, target_velocity + step.velocity, step.acceleration)
+
     def _room_to_stop(self, step: State, vx: float) -> bool:
         """Time left at the base's speed, and whether a stop begun next cycle still ends inside."""
-        v = step.velocity
-        room = np.where(v < 0, step.position - self.lower, self.upper - step.position)
         heading = step.position - self.lower if vx > 0 else self.upper - step.position   # carriages go -vx
         self.time_left_s = float(max(np.min(heading), 0.0) / abs(vx)) if abs(vx) > 1e-9 else None
-        reach = braking_distance(v, self.limits.acceleration, self.limits.jerk) + np.abs(v) * self.config.period_s
-        return bool(np.all((room > reach) | (np.abs(v) < 1e-9)) and np.all(step.position >= self.lower - 1e-9)
-                    and np.all(step.position <= self.upper + 1e-9))
+        ahead = State(step.position + step.velocity * self.config.period_s, step.velocity, step.acceleration)
+        return can_stop_within(ahead, self.limits, self.lower, self.upper)
 
 
 class JogMotion(_Online):
@@ -113,26 +126,25 @@ class JogMotion(_Online):
         over = np.max(np.abs(qd) / self.limits.velocity)
         return qd / over if over > 1 else qd
 
-    def _blocked(self, target: np.ndarray) -> bool:
-        """Whether going on toward `target` would pass a limit before a stop could end."""
-        q, v = self.last.position, self.last.velocity
-        reach = braking_distance(np.maximum(np.abs(v), np.abs(target)), self.limits.acceleration, self.limits.jerk)
-        reach = reach + np.abs(target) * self.config.period_s
+    def _blocked(self, target: np.ndarray, dt: float) -> bool:
+        """Whether one more step toward `target` would leave no room to stop before a joint
+        limit or a carriage constraint (a stop now is safe: the last step checked it)."""
+        nxt = profiles.velocity_step(self.last, target, self.limits, max(dt, self.config.period_s))
+        if not can_stop_within(nxt, self.limits, self.kin.lower, self.kin.upper):
+            return True
         m = self.kin.model
-        toward_upper = (target > 0) & (q + reach >= self.kin.upper)
-        toward_lower = (target < 0) & (q - reach <= self.kin.lower)
-        spacing, rate = q[1] - q[0], target[1] - target[0]
-        spacing_reach = reach[0] + reach[1]
-        squeeze = rate < 0 and spacing - spacing_reach <= m.min_carriage_spacing_m
-        stretch = rate > 0 and spacing + spacing_reach >= m.max_carriage_spacing_m
-        return bool(toward_upper.any() or toward_lower.any() or squeeze or stretch)
+        spacing = State(nxt.position[1:2] - nxt.position[0:1], nxt.velocity[1:2] - nxt.velocity[0:1],
+                        nxt.acceleration[1:2] - nxt.acceleration[0:1])
+        both = Limits(self.limits.velocity[:1] * 2, self.limits.acceleration[:1] * 2, self.limits.jerk[:1] * 2)
+        return not can_stop_within(spacing, both, np.array([m.min_carriage_spacing_m]),
+                                   np.array([m.max_carriage_spacing_m]))
 
     def sample(self, t: float) -> State:
         jog = self.jog(self.t0_abs + t)
         target = np.zeros(6) if jog is None else self._target_velocity(*jog)
-        if jog is not None and self._blocked(target):
-            target = np.zeros(6)
         dt = t - self.t_last
+        if jog is not None and self._blocked(target, dt):
+            target = np.zeros(6)
         if dt > 0:
             self.last = profiles.velocity_step(self.last, target, self.limits, dt)
             self.t_last = t

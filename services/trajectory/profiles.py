@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from common.config import JOINT_NAMES, ArmModel
 
@@ -61,7 +61,8 @@ class Profile:
         self.duration = float(trajectory.duration)
 
     def at(self, t: float) -> State:
-        p, v, a = self._trajectory.at_time(min(max(t, 0.0), self.duration))
+        """State at t; past the end ruckig goes on at the final velocity (a jog keeps moving)."""
+        p, v, a = self._trajectory.at_time(max(t, 0.0))
         return State(np.array(p), np.array(v), np.array(a))
 
     def positions(self, times: np.ndarray) -> np.ndarray:
@@ -81,7 +82,12 @@ class Profile:
         return out
 
     def extrema(self) -> tuple[np.ndarray, np.ndarray]:
-        """Exact (min, max) position of every axis over the whole profile."""
+        """(min, max) position of every axis over the whole profile: exact for the position
+        interface; for the velocity interface (whose extrema ruckig 0.19 gets wrong) sampled,
+        end included, which is exact for a stop (its velocity reaches zero at the end)."""
+        if not self._vectorizable:
+            p = self.positions(np.linspace(0.0, self.duration, 17))
+            return p.min(axis=0), p.max(axis=0)
         ext = self._trajectory.position_extrema
         return np.array([e.min for e in ext]), np.array([e.max for e in ext])
 
@@ -115,12 +121,27 @@ def _input(start: State, limits: Limits) -> InputParameter:
     return inp
 
 
+#: ruckig 0.19 fails ("error in step 1") on some inputs that sit exactly on the boundary
+#: between two profile shapes; a jerk limit lower by these factors moves them off it.
+_JERK_NUDGES = (1.0, 1.0 - 1e-7, 1.0 - 1e-4)
+
+
 def _calculate(inp: InputParameter, dofs: int) -> Profile:
-    # Velocity-interface profiles do not carry their positions piecewise: sample those one by one.
     trajectory = Trajectory(dofs)
-    result = Ruckig(dofs).calculate(inp, trajectory)
+    jerk = list(inp.max_jerk)
+    for nudge in _JERK_NUDGES:
+        inp.max_jerk = [j * nudge for j in jerk]
+        try:
+            result = Ruckig(dofs).calculate(inp, trajectory)
+        except RuckigError as exc:
+            result, error = None, str(exc).strip().splitlines()[0]
+            continue
+        break
+    if result is None:
+        raise ProfileError(f"ruckig: {error}")
     if result not in (Result.Working, Result.Finished):
         raise ProfileError(f"ruckig: {result.name}")
+    # Velocity-interface profiles do not carry their positions piecewise: sampled one by one.
     return Profile(trajectory, dofs, vectorizable=inp.control_interface == ControlInterface.Position)
 
 

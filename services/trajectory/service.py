@@ -10,8 +10,7 @@ import time
 import zenoh
 
 from common.errors import MessageError
-from common.messages import (ENCODING, BaseOdom, JointState, ModeState, MotionCancel, MotionGoal,
-                             TeleopJog)
+from common.messages import ENCODING, BaseOdom, ModeState, MotionCancel, MotionGoal, TeleopJog
 from common.service import ServiceContext, answer
 from services.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
@@ -60,6 +59,12 @@ class TrajectoryNode:
             self._flush(None)
         return reply.to_bytes()
 
+    def raw_subscriber(self, handle):
+        def on_sample(sample: zenoh.Sample) -> None:
+            with self.lock:
+                handle(sample.payload.to_bytes(), time.time_ns())
+        return on_sample
+
     def subscriber(self, message_type, handle):
         def on_sample(sample: zenoh.Sample) -> None:
             try:
@@ -87,11 +92,11 @@ def start(ctx: ServiceContext) -> list:
              "required" if config.supervisor_required else "not required (supervisor.required = false)")
     handles = [
         cmd_pub, status_pub,
-        session.declare_subscriber(keys.state_joints, node.subscriber(JointState, executor.on_joint_state)),
+        session.declare_subscriber(keys.state_joints, node.raw_subscriber(executor.on_joint_state_payload)),
         session.declare_subscriber(keys.mode, node.subscriber(ModeState, executor.on_mode)),
         session.declare_subscriber(keys.base_odom, node.subscriber(BaseOdom, executor.on_odom)),
         session.declare_subscriber(keys.teleop_jog, node.subscriber(TeleopJog, executor.on_jog)),
         session.declare_queryable(keys.motion_goal, lambda q: answer(q, node.goal)),
         session.declare_queryable(keys.motion_cancel, lambda q: answer(q, node.cancel)),
     ]
-    return handles + [StreamLoop(config.period_s, node.cycle).start()]
+    return handles + [StreamLoop(config.period_s, node.cycle, config.realtime_priority).start()]

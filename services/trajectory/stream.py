@@ -7,12 +7,14 @@ import threading
 import time
 from typing import Callable
 
+from common.realtime import request_fifo
+
 log = logging.getLogger("trajectory")
 
 
 class StreamLoop:
-    def __init__(self, period_s: float, cycle: Callable[[int], None]):
-        self.period_s, self.cycle = period_s, cycle
+    def __init__(self, period_s: float, cycle: Callable[[int], None], realtime_priority: int = 0):
+        self.period_s, self.cycle, self.realtime_priority = period_s, cycle, realtime_priority
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="trajectory-stream", daemon=True)
         self.late_cycles = 0
@@ -22,6 +24,7 @@ class StreamLoop:
         return self
 
     def _run(self) -> None:
+        request_fifo(self.realtime_priority, "the setpoint stream")
         next_at = time.monotonic()
         while not self._stop.is_set():
             try:
