@@ -27,7 +27,13 @@ BENCHMARKS = {
     "zenoh_latency": "3. `arm/ik` single-pose round trip over Zenoh",
     "zenoh_batch": "4. 10k-pose batches over Zenoh",
     "bridge_cycle": "5. Motor bridge cycle, 500 Hz against the simulated drives (issue 3)",
+    "tracking": "6. Linear tracking A -> B on the simulated arm, end to end (issue 4)",
+    "target_latency": "7. Goal request -> first setpoint (issue 4)",
+    "peak_speed": "8. Peak end-point speed along the rail (issue 4)",
+    "hold_pose": "9. hold_pose while the base moves at 0.2 m/s (issue 4)",
 }
+#: Benchmarks that are cases of a shared module: name -> (module, its arguments).
+CASES = {name: ("trajectory", ["--case", name]) for name in ("tracking", "target_latency", "peak_speed", "hold_pose")}
 PACKAGES = ("eclipse-zenoh", "numpy", "msgpack", "roboticstoolbox-python", "spatialmath-python", "scipy", "rich")
 ROOT = Path(__file__).resolve().parent.parent
 HEADER = ("metric", "median", "p99", "baseline / ratio / notes", "target", "status")
@@ -58,7 +64,7 @@ def markdown(env: list[str], results: dict[str, dict], seconds: dict[str, float]
     out = ["## Environment", "", *env, f"- wall time of the run: {sum(seconds.values()):.0f} s", ""]
     targets = []
     for name, result in results.items():
-        module = importlib.import_module(f"bench.{name}")
+        module = importlib.import_module(f"bench.{CASES.get(name, (name,))[0]}")
         rows = module.rows(result)
         out += [f"## {BENCHMARKS[name]}", "", f"Took {seconds[name]:.0f} s.", "", *table(rows), ""]
         if profile_rows(result):
@@ -83,7 +89,8 @@ def main() -> int:
             log.info("running %s", BENCHMARKS[name])
             out = Path(tmp) / f"{name}.json"
             t0 = time.monotonic()
-            subprocess.run([sys.executable, "-m", f"bench.{name}", "--json", str(out)], cwd=ROOT, check=True)
+            module, extra = CASES.get(name, (name, []))
+            subprocess.run([sys.executable, "-m", f"bench.{module}", *extra, "--json", str(out)], cwd=ROOT, check=True)
             seconds[name] = time.monotonic() - t0
             results[name] = json.loads(out.read_text())
     if args.json:

@@ -7,8 +7,7 @@ setpoints: finite-difference velocity, acceleration and jerk within the (scaled)
 Cartesian paths on their segment, continuity under preemption, duck heights, world-fixed
 hold_pose, gating and teleop.
 
-Tests whose name contains BUG show a defect in the code under test and are expected to fail
-until it is fixed; each docstring says what happens and what was expected.
+Tests named "Regression:" pin defects these properties found (and that were fixed).
 """
 from __future__ import annotations
 
@@ -19,7 +18,6 @@ import numpy as np
 import pytest
 from hypothesis import Phase, assume, event, given, settings
 from hypothesis import strategies as st
-from ruckig import RuckigError
 
 from common.config import JOINT_NAMES, load_arm_model
 from common.errors import MessageError, NotReadyError
@@ -154,14 +152,8 @@ def assert_velocity_field_within(velocities: np.ndarray, limits: Limits, what: s
 
 
 def submit_or_reject(sim, **goal):
-    """sim.submit for the properties. A RuckigError escaping submit is a known bug (see
-    test_BUG_joint_goal_on_a_profile_boundary_raises_ruckig_error): such examples are
-    rejected here, counted as an event, so the property goes on testing everything else."""
-    try:
-        return sim.submit(**goal)
-    except RuckigError:
-        event("RuckigError from submit (known bug)")
-        assume(False)
+    """sim.submit for the properties (a RuckigError escaping submit fails the property)."""
+    return sim.submit(**goal)
 
 
 def constraints_ok(q) -> bool:
@@ -274,15 +266,10 @@ def test_joint_goal_speed_scale_stretches_time():
     assert durations[1] == pytest.approx(2 * durations[0], rel=1e-6)
 
 
-def test_BUG_joint_goal_on_a_profile_boundary_raises_ruckig_error():
-    """BUG (profiles.py, _calculate(), line 121; planner.py checked_joint_motion(), lines
-    70-72, catches only ProfileError): for some valid goals ruckig 0.19 raises RuckigError ("error in
-    step 1") from calculate() instead of returning an error Result, and nothing catches it,
-    so Executor.submit raises an unexpected exception (neither a reply nor NotReadyError).
-    Here: joint2 from -0.5 to -0.3 rad at speed_scale 0.8 (at scale 1 that move is exactly the
-    jerk-limited triangle touching a_max; scaled, rounding tips ruckig over). About one in
-    ten moves by round amounts (0.1 rad steps) at random speed scales hits it. Expected: the
-    goal is accepted, taking 0.4 s / 0.8 = 0.5 s."""
+def test_a_joint_goal_on_a_profile_boundary_is_planned():
+    """Regression: ruckig 0.19 raises RuckigError ("error in step 1") for some valid inputs that sit
+    exactly on a boundary between profile shapes (here joint2 -0.5 -> -0.3 rad at speed_scale 0.8);
+    profiles._calculate retries with a jerk limit lower by 1e-7. Expected: accepted, 0.5 s."""
     target = Q_MID.copy()
     target[3] = -0.3
     reply = Sim(Q_MID).submit(type="joint", joints=list(target), speed_scale=0.8)
@@ -516,11 +503,9 @@ def test_preempting_with_a_linear_goal_is_accepted_and_continuous():
     assert np.linalg.norm(fk(sim.positions()[-1])[0][0] - goal_point) <= PATH_TOL
 
 
-def test_BUG_cancel_before_the_first_tick_still_runs_the_cancelled_goal():
-    """BUG (executor.py, cancel(), lines 215-218): a goal cancelled before the stream's first
-    tick for it (self.last is None) is marked cancelled, but no stop replaces its motion, so
-    the next ticks stream the whole cancelled trajectory to its target. Expected: the arm
-    stays where it is (nothing, or only the start point, streamed)."""
+def test_a_goal_cancelled_before_its_first_setpoint_never_moves():
+    """Regression: a goal cancelled before the stream's first tick for it is dropped, not played:
+    the arm stays where it is."""
     target = Q_MID + np.array([0.2, 0.2, -0.5, 0.5, -0.2, 0.4])
     sim = Sim(Q_MID)
     reply = sim.submit(type="joint", joints=list(target))
@@ -619,13 +604,9 @@ def world_x(sim) -> np.ndarray:
 
 
 @pytest.mark.parametrize("every", [1, 10], ids=["odom_every_tick", "odom_every_10_ticks"])
-def test_BUG_hold_pose_keeps_the_end_point_world_fixed(every):
-    """BUG (online.py, HoldPoseMotion.sample(), lines 66-68): each
-    cycle ruckig is asked to reach the *current* target position with the target velocity,
-    as if the target stood still there; tracking a target that moves at -vx this way lags.
-    From rest with the base at 0.2 m/s the end point swings ~35 mm with the base and is still
-    ~8 mm off after 0.5 s (~1 mm after 2.7 s). Expected: world-fixed within a few mm after a
-    short transient (the unavoidable lag while the carriages reach 0.2 m/s is ~13 mm)."""
+def test_hold_pose_keeps_the_end_point_world_fixed(every):
+    """hold_pose tracks a target moving at -vx; planned in the target's frame, it does not lag:
+    world-fixed within a few mm after the short transient while the carriages reach 0.2 m/s."""
     sim, reply, feed = start_hold(np.array([0.6, 0.9, 0.3, -0.5, 1.2, 0.1]), every)
     sim.run(int(1.5 / DT), feed)
     x = world_x(sim)
@@ -634,10 +615,8 @@ def test_BUG_hold_pose_keeps_the_end_point_world_fixed(every):
     assert off <= HOLD_TOL_M, f"the end point drifts {off * 1000:.1f} mm after {HOLD_TRANSIENT_S} s"
 
 
-def test_BUG_hold_pose_carriages_never_move_with_the_base():
-    """BUG (same cause as above): at the start of hold_pose the carriages first move +x, with
-    the base (~65 mm/s for ~0.12 s), before turning to follow it; expected: they only ever
-    move against the base (velocity <= 0 while the base moves +x)."""
+def test_hold_pose_carriages_never_move_with_the_base():
+    """At the start of hold_pose the carriages only ever move against the base (never with it)."""
     sim, reply, feed = start_hold(np.array([0.6, 0.9, 0.3, -0.5, 1.2, 0.1]))
     sim.run(int(0.5 / DT), feed)
     v = sim.velocities()[:, :2]
@@ -670,13 +649,9 @@ def test_hold_pose_aborts_at_the_rail_before_the_margin(every):
     assert all(b < a for a, b in zip(left, left[1:])), "hold_time_left_s does not count down"
 
 
-def test_BUG_after_an_aborted_hold_the_rest_point_is_streamed_for_the_tail():
-    """BUG (executor.py, tick(), lines 236-242): on an abort the stop is begun, but
-    `self.motion.finished(t)` is then asked with `t` measured from the *hold's* start, so the
-    new stop counts as finished at once and _settle starts the tail timer at the abort; the
-    stop then ends the stream the moment it reaches rest, with no tail (normally tail_s of the
-    final point). Expected: after the stop, the final point is streamed for tail_s like after
-    any other motion."""
+def test_after_an_aborted_hold_the_rest_point_is_streamed_for_the_tail():
+    """Regression: after a hold aborts (rail_limit) and its stop ends, the final point is streamed
+    for tail_s like after any other motion (the stop's time is counted from the stop's start)."""
     sim, reply, feed = start_hold(np.array([0.25, 0.55, 0.3, -0.5, 1.2, 0.1]))
     sim.run(int(5.0 / DT), feed)
     assert sim.final(reply.goal_id).reason == "rail_limit"
@@ -847,15 +822,10 @@ def test_jog_follows_the_velocity_then_the_deadman_stops_it():
         assert (d / lim).max() <= 1 + REL_TOL + 1e-9, f"the jog velocity's {ORDER_NAMES[n + 1]} exceeds its limit"
 
 
-def test_BUG_jog_position_stops_advancing_at_constant_velocity():
-    """BUG (profiles.py, Profile.at(), line 64: `min(max(t, 0.0), self.duration)`; used by
-    velocity_step() for JogMotion): once the jog velocity is reached, each cycle's
-    velocity-interface profile has duration 0 (or shorter than dt), and Profile.at clamps
-    the step dt to it, so the position is not advanced: the setpoints keep reporting the jog
-    velocity while their position stands still (ruckig's own at_time would extrapolate).
-    When the jog ends the position then starts moving again (the stop), a step of a whole
-    jog velocity in one cycle (finite-difference acceleration ~10x the limit). Expected: the
-    position advances by velocity x dt every cycle; the stream stays within the limits."""
+def test_jog_position_advances_at_constant_velocity():
+    """Regression: at a constant jog velocity the position advances by velocity x dt every cycle
+    (Profile.at no longer clamps past the end of a velocity-interface profile), and the
+    stream stays within the limits when the jog ends."""
     sim = jog_sim(Q_MID)
     sim.run(int(1.0 / DT), jogging(JOG, every=10, until_tick=int(0.6 / DT)))
     q, v = sim.positions(), sim.velocities()
@@ -874,9 +844,7 @@ def test_BUG_jog_position_stops_advancing_at_constant_velocity():
 def test_jog_toward_a_limit_stops_before_it(joint, sign, fraction, distance):
     """Jogging one joint (a slider: both carriages together) at a fraction of its maximum
     speed toward its limit from up to 0.15 m / 0.5 rad away, jogs kept coming: it stops
-    inside every limit and carriage constraint, within the joint limits, and stays at rest.
-    (Fails while test_BUG_jog_position_stops_advancing_at_constant_velocity does: the
-    position freezes at the jog velocity and never gets to the limit, nor to rest.)"""
+    inside every limit and carriage constraint, within the joint limits, and stays at rest."""
     q0 = Q_MID.copy()
     velocity = np.zeros(6)
     if joint < 2:
@@ -921,12 +889,9 @@ def test_jog_is_ignored_when_supervised_outside_teleop():
     assert sim.ex.motion is None and not sim.setpoints
 
 
-def test_BUG_jog_in_teleop_is_taken_when_supervised():
-    """BUG (executor.py, _check_ready(), line 135, called from on_jog(), line 98): with
-    supervisor.required, _check_ready lets TELEOP pass only when the motion is already a
-    JogMotion, but on_jog calls it exactly when no JogMotion exists yet, so every jog is
-    refused (on_jog returns False) and teleop can never start. Expected: in TELEOP the jog
-    is taken and the arm moves at the jog velocity."""
+def test_a_jog_in_teleop_is_taken_when_supervised():
+    """Regression: with supervisor.required, a jog in TELEOP is taken and the arm moves at the jog
+    velocity (the mode is checked by on_jog itself, not by the goals' gate)."""
     command = [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
     sim = jog_sim(Q_MID, SUPERVISED)
     sim.ex.on_mode(mode("TELEOP", sim.now), sim.now)

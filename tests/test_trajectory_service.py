@@ -159,6 +159,8 @@ def test_a_duck_passes_under_the_height(stack):
     from services.trajectory.config import load_trajectory_config
     from services.trajectory.planner import Planner
     planner = Planner(KIN, load_trajectory_config())
+    qb = pose_joints(B)
+    assert watch.final(goal(session, {"type": "joint", "joints": qb.tolist(), "speed_scale": 0.3})["goal_id"]).state == "succeeded"
     top = planner.highest_point(np.array(watch.state.position))
     under = top - 0.08
     reply = goal(session, {"type": "duck", "under_height": under, "travel": 0.1, "speed_scale": 0.3})
@@ -260,13 +262,29 @@ def test_goals_wait_for_the_supervisor_when_it_is_required(stack, tmp_path):
     mode_pub = session.declare_publisher(keys.mode, encoding=ENCODING)
     stop = threading.Event()
     q = pose_joints(A)
+    mode = {"now": None}
 
-    def bridge():
+    def bridge_and_supervisor():          # scripted: joint states, and the mode once there is one
         while not stop.wait(0.02):
-            state_pub.put(JointState(stamp_ns=time.time_ns(), cycle=0, position=q.tolist(), velocity=[0.0] * 6,
+            now = time.time_ns()
+            state_pub.put(JointState(stamp_ns=now, cycle=0, position=q.tolist(), velocity=[0.0] * 6,
                                      effort=[0.0] * 6, drive_state=[ENABLED] * 6).to_bytes())
+            if mode["now"]:
+                mode_pub.put(ModeState(stamp_ns=now, mode=mode["now"], since_ns=now).to_bytes())
 
-    thread = threading.Thread(target=bridge, daemon=True)
+    def answer_once(request, seen):
+        """The service's answer once `seen(answer)`: the mode reaches it on another path than
+        the query, so query until it shows (each query waits for its reply), at most 5 s."""
+        deadline = time.monotonic() + 5.0
+        while True:
+            try:
+                answer = query(session, keys.motion_goal, request, 5.0)
+            except RemoteError as exc:
+                answer = exc
+            if seen(answer) or time.monotonic() > deadline:
+                return answer
+
+    thread = threading.Thread(target=bridge_and_supervisor, daemon=True)
     thread.start()
     watch = Watch(session, keys)
     try:
@@ -276,15 +294,13 @@ def test_goals_wait_for_the_supervisor_when_it_is_required(stack, tmp_path):
         with pytest.raises(RemoteError) as err:
             query(session, keys.motion_goal, request, 5.0)
         assert err.value.code == "not_ready" and "mode" in err.value.message
-        # A put and a query from one session reach the service over one link, in order.
-        mode_pub.put(ModeState(stamp_ns=time.time_ns(), mode="TELEOP", since_ns=time.time_ns()).to_bytes())
-        with pytest.raises(RemoteError) as err:
-            query(session, keys.motion_goal, request, 5.0)
-        assert err.value.code == "not_ready" and "TELEOP" in err.value.message
-        mode_pub.put(ModeState(stamp_ns=time.time_ns(), mode="READY", since_ns=time.time_ns()).to_bytes())
-        reply = query(session, keys.motion_goal, request, 5.0)
-        assert reply["goal_id"]
-        mode_pub.put(ModeState(stamp_ns=time.time_ns(), mode="FAULT", since_ns=time.time_ns()).to_bytes())
+        mode["now"] = "TELEOP"
+        refused = answer_once(request, lambda a: isinstance(a, RemoteError) and "TELEOP" in a.message)
+        assert isinstance(refused, RemoteError) and refused.code == "not_ready" and "TELEOP" in refused.message
+        mode["now"] = "READY"
+        reply = answer_once(request, lambda a: isinstance(a, dict))
+        assert isinstance(reply, dict) and reply["goal_id"], reply
+        mode["now"] = "FAULT"
         final = watch.final(reply["goal_id"], 5.0)
         assert final.state == "aborted" and final.reason == "mode_FAULT"
     finally:
