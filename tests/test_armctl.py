@@ -59,7 +59,7 @@ def test_armctl_enables_the_simulated_drives_and_moves_a_joint(stack):
     out = run_armctl("drives", "enable", "-e", ep)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("OPERATION ENABLED") == 6
-    out = run_armctl("move", "joint", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.5", "-e", ep)
+    out = run_armctl("move", "joint", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.3", "-e", ep)
     assert out.returncode == 0, out.stderr
     import re
     now = dict((name, float(v)) for name, v in re.findall(r"(\w+) (-?[0-9.]+) (?:mm|deg)", out.stdout))
