@@ -8,7 +8,7 @@ import pytest
 from common.config import JOINT_NAMES, arm_model_from_dict, load_arm_model
 from common.errors import ConfigError, MessageError
 from common.keys import Keys
-from common.messages import IKRequest, JointState, ModeRequest, MotionGoalReply, ToolState
+from common.messages import IKRequest, JointState, ModeRequest, MotionGoal, MotionGoalReply, ToolState
 from tests.conftest import REPO
 
 DEFAULTS = tomllib.loads((REPO / "common" / "arm_model.toml").read_text())
@@ -67,7 +67,32 @@ def test_messages_round_trip_through_msgpack():
                        drive_state=["OPERATION_ENABLED"] * 6)
     again = JointState.from_bytes(state.to_bytes())
     assert again == state and isinstance(again.position, tuple) and again.position[0] == 0.1
-    assert msgpack.unpackb(MotionGoalReply(goal_id="g", duration=None).to_bytes()) == {"goal_id": "g", "duration": None}
+    assert msgpack.unpackb(MotionGoalReply(goal_id="g", duration=None).to_bytes()) == {
+        "goal_id": "g", "duration": None, "reason": "", "message": ""}
+
+
+@pytest.mark.parametrize("data, field", [
+    ({}, "type"),
+    ({"type": "fly"}, "type"),
+    ({"type": "joint"}, "joints"),
+    ({"type": "joint", "joints": [0] * 5}, "joints"),
+    ({"type": "linear"}, "position"),
+    ({"type": "linear", "position": [0, 0, 0], "orientation": [0, 0, 0, 2]}, "orientation"),
+    ({"type": "reorient"}, "orientation"),
+    ({"type": "duck", "under_height": 0.3}, "travel"),
+    ({"type": "duck", "under_height": math.nan, "travel": 0.1}, "under_height"),
+    ({"type": "stop", "speed_scale": 0}, "speed_scale"),
+    ({"type": "stop", "speed_scale": 1.5}, "speed_scale"),
+])
+def test_motion_goal_errors_name_the_field(data, field):
+    with pytest.raises(MessageError) as err:
+        MotionGoal.from_dict(data)
+    assert err.value.field == field
+
+
+def test_a_motion_goal_takes_only_what_its_type_needs():
+    goal = MotionGoal.from_dict({"type": "hold_pose", "extra": 1})
+    assert goal.type == "hold_pose" and goal.speed_scale == 1.0 and goal.joints is None
     assert ToolState.from_dict({"stamp_ns": 5, "position": [0, 0, 0], "orientation": [0, 0, 0, 1], "extra": 1}).stamp_ns == 5
 
 
@@ -121,3 +146,20 @@ def test_a_file_need_only_hold_what_it_changes(tmp_path):
     path.write_text("[geometry\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_arm_model(path)
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[stream]\nrate_hz = 0\n", "stream.rate_hz"),
+    ("[stream]\nlead_s = 0.001\n", "stream.lead_s"),
+    ("[supervisor]\nrequired = 1\n", "supervisor.required"),
+    ("[cartesian]\nmax_speed_m_s = -1\n", "cartesian.max_speed_m_s"),
+    ("[checks]\nmin_sin_joint3 = 1.5\n", "checks.min_sin_joint3"),
+    ("[stream]\nrealtime_priority = 120\n", "stream.realtime_priority"),
+])
+def test_trajectory_config_errors_name_the_field(tmp_path, text, field):
+    from services.trajectory.config import load_trajectory_config
+    path = tmp_path / "trajectory.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_trajectory_config(path)
+    assert err.value.field == field
