@@ -53,13 +53,17 @@ ENABLED = "OPERATION ENABLED"
 TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
 A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 RAIL_START, RAIL_END, RAIL_SHRINK_M = np.array([0.25, 0.20, 0.40]), np.array([1.0, 0.20, 0.40]), 0.01
-APPROACH_SPEED = 0.5              # joint goals to a case's start pose
-TRACKING_SPEEDS, RETRY_SPEED = (1.0, 0.3), 0.5
-N_LATENCY, ECHO_PER_GOAL, LATENCY_STEP_RAD = 50, 4, 0.05
+APPROACH_SPEEDS = (0.5, 0.3, 0.3)  # joint goals to a case's start pose: first try, then after a fault
+TRACKING_SPEEDS, RETRY_SPEED, MEASURED_RETRIES = (1.0, 0.3), 0.5, 1
+N_LATENCY, ECHO_PER_GOAL, LATENCY_STEP_RAD, LATENCY_SPEED = 50, 4, 0.05, 0.5
 ECHO_KEY = "bench/trajectory/echo"
 ODOM_HZ, BASE_SPEED_M_S, TRANSIENT_S = 50.0, 0.2, 0.3
 SMOOTH = 5                        # samples in the moving average of measured speeds
+MAX_PLOTTED = 3                   # runs in a figure
+MAX_NOTES = 8                     # notes shown in a table (all are in the JSON)
+FIGURE_NOTE = ""                  # a line above every figure (what stack it came from), when set
 UP_TIMEOUT_S, REPLY_TIMEOUT_S, END_MARGIN_S, TAIL_S, IDLE_S = 90.0, 10.0, 10.0, 0.3, 0.2
+ENABLE_RETRY_S, ENABLE_PATIENCE_S = 5.0, 60.0
 PAPER_RMSE_MM, PAPER_LATENCY_MS, TARGET_LATENCY_MS, PAPER_SPEED_M_S = 0.38, 10.0, 1.0, 1.5
 CASES = ("tracking", "target_latency", "peak_speed", "hold_pose")
 
@@ -162,37 +166,44 @@ def wait_until(predicate, timeout_s: float, what: str) -> None:
         time.sleep(0.02)
 
 
-def wait_enabled(rec: Recorder) -> None:
-    wait_until(lambda: (s := rec.state()) is not None and list(s.drive_state) == [ENABLED] * 6, 10.0,
-               "six drives OPERATION ENABLED on arm/state/joints")
+def enabled(rec: Recorder) -> bool:
+    return (s := rec.state()) is not None and list(s.drive_state) == [ENABLED] * 6
 
 
-def recover(session: zenoh.Session, rec: Recorder) -> None:
+def _command(session: zenoh.Session, command: str, notes: list[str]) -> None:
+    try:
+        query(session, KEYS.cmd(command), {}, REPLY_TIMEOUT_S)
+    except (RemoteError, ServiceUnavailable) as exc:
+        notes.append(f"arm/cmd/{command}: {exc}")
+        log.warning(notes[-1])
+
+
+def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], reset: bool = False) -> float:
+    """fault_reset (after a fault) and enable, then wait for six OPERATION ENABLED on
+    arm/state/joints, sending enable again every ENABLE_RETRY_S: in the full stack on this VM the
+    CiA 402 transitions can take seconds and the command's own 3 s wait then fails (noted).
+    Returns how long it took."""
+    t0 = time.monotonic()
+    if reset:
+        _command(session, "fault_reset", notes)
+    while not enabled(rec):
+        _command(session, "enable", notes)
+        next_try = time.monotonic() + ENABLE_RETRY_S
+        while not enabled(rec) and time.monotonic() < next_try:
+            time.sleep(0.02)
+        if time.monotonic() - t0 > ENABLE_PATIENCE_S:
+            raise TimeoutError(f"drives not OPERATION ENABLED within {ENABLE_PATIENCE_S:g} s: "
+                               f"{rec.state().drive_state if rec.state() else 'no arm/state/joints'}")
+    took = time.monotonic() - t0
+    if took > 1.0:
+        notes.append(f"{'fault_reset + ' if reset else ''}enable took {took:.1f} s until all six drives were OPERATION ENABLED")
+    log.info("drives enabled in %.2f s", took)
+    return took
+
+
+def recover(session: zenoh.Session, rec: Recorder, notes: list[str]) -> None:
     """After a fault: fault_reset, then enable (the drives come back where they stand)."""
-    for command in ("fault_reset", "enable"):
-        try:
-            query(session, KEYS.cmd(command), {}, REPLY_TIMEOUT_S)
-        except (RemoteError, ServiceUnavailable) as exc:
-            log.warning("arm/cmd/%s: %s", command, exc)
-    wait_enabled(rec)
-    log.info("recovered: drives enabled again")
-
-
-def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], attempts: int = 3) -> None:
-    """arm/cmd/enable until all six are enabled; a failure (a start-up fault on a loaded machine)
-    is noted, then fault_reset and enable again."""
-    for attempt in range(1, attempts + 1):
-        try:
-            query(session, KEYS.cmd("fault_reset" if attempt > 1 else "enable"), {}, REPLY_TIMEOUT_S)
-            if attempt > 1:
-                query(session, KEYS.cmd("enable"), {}, REPLY_TIMEOUT_S)
-            wait_enabled(rec)
-            return
-        except (RemoteError, ServiceUnavailable, TimeoutError) as exc:
-            faults = "; ".join(sorted({f"{f.code}: {f.message}" for f in rec.faults})) or "none"
-            notes.append(f"enable at start-up, attempt {attempt}: {exc} (faults so far: {faults})")
-            log.warning(notes[-1])
-    raise RuntimeError("; ".join(notes))
+    enable_drives(session, rec, notes, reset=True)
 
 
 def all_faults(rec: Recorder) -> list[str]:
@@ -201,14 +212,35 @@ def all_faults(rec: Recorder) -> list[str]:
 
 @contextmanager
 def arm_session(notes: list[str]):
-    """A stack, a client session on it with a Recorder, the drives enabled: (session, rec, lines)."""
+    """A stack, a client session on it with a Recorder, the drives enabled: (session, rec, the
+    stack's output lines, its endpoint)."""
     with sim_stack() as (ep, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
         rec = Recorder(session)
         try:
             enable_drives(session, rec, notes)
-            yield session, rec, lines
+            yield session, rec, lines, ep
         finally:
             rec.close()
+
+
+#: What ends a case early: the stack stopped answering or could not be enabled again.
+GIVE_UP = (TimeoutError, RuntimeError, RemoteError, ServiceUnavailable)
+
+
+@contextmanager
+def giving_up(out: dict):
+    """Keep what a case measured so far when the stack gives up: noted as `gave_up`."""
+    try:
+        yield
+    except GIVE_UP as exc:
+        out["gave_up"] = f"{type(exc).__name__}: {exc}"
+        out["notes"].append(f"the case ended early: {out['gave_up']}")
+        log.error("the case ended early: %s", out["gave_up"])
+
+
+def stack_summary(rec: Recorder, lines: list[str]) -> dict:
+    return {**bridge_numbers(rec), "stack_log": stack_warnings(lines), "loadavg": os.getloadavg()[0],
+            "all_faults": all_faults(rec)}
 
 
 # ---------------------------------------------------------------------------- goals
@@ -259,21 +291,71 @@ def run_goal(session: zenoh.Session, rec: Recorder, request: dict, margin_s: flo
     return run
 
 
-def go_to(session: zenoh.Session, rec: Recorder, q: np.ndarray, notes: list[str]) -> None:
-    """A joint goal to q; after a failure (a fault), reset, enable and try once more."""
-    for attempt in range(2):
-        run = run_goal(session, rec, {"type": "joint", "joints": [float(v) for v in q], "speed_scale": APPROACH_SPEED})
+def go_to(session: zenoh.Session, rec: Recorder, q: np.ndarray, notes: list[str]) -> bool:
+    """A joint goal to q (APPROACH_SPEEDS: after a failure, a fault, reset, enable and try slower).
+    False when the arm did not get there (noted)."""
+    for speed_scale in APPROACH_SPEEDS:
+        run = run_goal(session, rec, {"type": "joint", "joints": [float(v) for v in q], "speed_scale": speed_scale})
         if run.ok:
-            return
-        notes.append(f"joint goal to the start pose (speed_scale {APPROACH_SPEED:g}): {run.outcome()}")
+            return True
+        notes.append(f"joint goal to the start pose (speed_scale {speed_scale:g}): {run.outcome()}")
         if not run.accepted:
             break
-        recover(session, rec)
-    raise RuntimeError("; ".join(notes))
+        recover(session, rec, notes)
+    return False
+
+
+def short_outcome(run: Run) -> str:
+    """"succeeded", or the state and the first fault's code, for a figure's legend."""
+    if run.ok:
+        return "succeeded"
+    state = run.status.state if run.status else "no status"
+    return f"{state}, {run.faults[0].code}" if run.faults else f"{state} ({run.status.reason if run.status else ''})"
+
+
+def to_plot(series: dict[str, dict]) -> dict[str, dict]:
+    """The runs that succeeded; if none did, the first attempt at each speed (their legends say how
+    they ended); at most MAX_PLOTTED."""
+    ok = {k: v for k, v in series.items() if v["ok"]}
+    first = {k: v for k, v in series.items() if "retry" not in k}
+    return dict(list((ok or first or series).items())[:MAX_PLOTTED])
 
 
 def faulted(run: Run) -> bool:
     return run.accepted and not run.ok
+
+
+def measured_runs(session: zenoh.Session, rec: Recorder, q_start: np.ndarray, request_at, speeds, analyse,
+                  notes: list[str], runs: dict, series: dict) -> None:
+    """Each speed_scale in turn, from q_start: the goal request_at(s), then analyse(run) ->
+    (numbers, series). A run that faults is kept and noted, the drives reset and enabled, and it
+    is tried once more at the same speed; a faulted 1.0 also adds RETRY_SPEED. Fills runs
+    ({label: numbers}) and series ({label: series}) as it goes; `to_plot` picks the figures'."""
+    queue = [(s, 1) for s in speeds]
+    while queue:
+        s, attempt = queue.pop(0)
+        label = f"{s:g}" if attempt == 1 else f"{s:g} (retry {attempt - 1})"
+        if not go_to(session, rec, q_start, notes):
+            runs[label] = {"speed_scale": s, "outcome": "not run: the start pose was not reached", "faulted": True}
+            break
+        run = run_goal(session, rec, request_at(s))
+        numbers = {"speed_scale": s, "attempt": attempt, "outcome": run.outcome(), "faulted": faulted(run)}
+        if run.accepted and run.setpoints.stop - run.setpoints.start > 10 and run.states.stop - run.states.start > 10:
+            try:
+                extra, ser = analyse(run)
+            except (ValueError, IndexError, ZeroDivisionError) as exc:      # a run cut short by a fault
+                extra, ser = {"analysis_error": repr(exc)}, None
+            numbers.update(extra)
+            if ser is not None:
+                series[label] = {**ser, "ok": run.ok, "short": short_outcome(run)}
+        runs[label] = numbers
+        if faulted(run):
+            notes.append(f"{run.request['type']} goal at speed_scale {s:g} (attempt {attempt}): {run.outcome()}")
+            recover(session, rec, notes)
+            if attempt < 1 + MEASURED_RETRIES:
+                queue.insert(0, (s, attempt + 1))
+            if s == 1.0 and attempt == 1 and RETRY_SPEED not in speeds:
+                queue.insert(1, (RETRY_SPEED, 1))
 
 
 # ---------------------------------------------------------------------------- series and geometry
@@ -315,6 +397,17 @@ def speed(t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     keep = np.concatenate([[True], np.diff(t) > 0])
     t, p = t[keep], p[keep]
     return (t[1:] + t[:-1]) / 2, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
+
+
+def joint_speed(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dq/dt (N, k) by finite differences over the stamps, SMOOTH-sample moving average."""
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, q = t[keep], q[keep]
+    v, tm = np.diff(q, axis=0) / np.diff(t)[:, None], (t[1:] + t[:-1]) / 2
+    if len(v) < SMOOTH:
+        return tm, v
+    smooth = np.stack([moving_average(v[:, j]) for j in range(v.shape[1])], axis=1)
+    return tm[SMOOTH // 2: SMOOTH // 2 + len(smooth)], smooth
 
 
 def moving_average(x: np.ndarray, n: int = SMOOTH) -> np.ndarray:
@@ -367,27 +460,37 @@ def tracking() -> dict:
     kin = kinematics()
     qa = kin.ik_pose(A, TOOL).joints[0]
     quat = [float(v) for v in matrix_to_quat(TOOL)]
-    out: dict = {"case": "tracking", "runs": {}, "notes": [], "qa": qa.tolist()}
-    series: dict[str, dict] = {}
-    with arm_session(out["notes"]) as (session, rec, lines):
-        speeds = list(TRACKING_SPEEDS)
-        while speeds:
-            s = speeds.pop(0)
-            go_to(session, rec, qa, out["notes"])
-            run = run_goal(session, rec, {"type": "linear", "position": B.tolist(), "orientation": quat, "speed_scale": s})
-            numbers = {"outcome": run.outcome(), "faulted": faulted(run)}
-            if run.accepted and run.setpoints.stop > run.setpoints.start:
-                extra, series[f"{s:g}"] = analyse_linear(kin, rec, run)
-                numbers.update(extra)
-            out["runs"][f"{s:g}"] = numbers
-            if faulted(run):
-                out["notes"].append(f"linear A -> B at speed_scale {s:g}: {run.outcome()}")
-                if s == 1.0 and RETRY_SPEED not in TRACKING_SPEEDS:
-                    speeds.insert(0, RETRY_SPEED)
-                recover(session, rec)
-        out.update(bridge_numbers(rec), stack_log=stack_warnings(lines), loadavg=os.getloadavg()[0], all_faults=all_faults(rec))
-    out["figures"] = plot_tracking(series)
+    out: dict = {"case": "tracking", "notes": [], "qa": qa.tolist(), "runs": {}}
+    request_at = lambda s: {"type": "linear", "position": B.tolist(), "orientation": quat, "speed_scale": s}
+    series: dict = {}
+    with giving_up(out), arm_session(out["notes"]) as (session, rec, lines, ep):
+        try:
+            with giving_up(out):
+                measured_runs(session, rec, qa, request_at, TRACKING_SPEEDS, lambda run: analyse_linear(kin, rec, run),
+                              out["notes"], out["runs"], series)
+        finally:
+            out.update(stack_summary(rec, lines))
+    out["figures"] = plot_tracking(to_plot(series))
     return out
+
+
+def _span(commanded: np.ndarray, measured: np.ndarray, lo: float = 0.0, hi: float = 0.0) -> tuple[float, float]:
+    """y limits that show the commanded curve and the bulk (1-99 %) of the measured one, not the
+    drives' velocity spikes (those run off the top: the legend says so)."""
+    both = np.concatenate([commanded.ravel(), np.percentile(measured, [1, 99]) if measured.size else []])
+    lo, hi = min(lo, float(both.min())), max(hi, float(both.max()))
+    margin = 0.15 * (hi - lo) or 1.0
+    return lo - margin, hi + margin
+
+
+def _note(fig) -> None:
+    if FIGURE_NOTE:
+        fig.suptitle(FIGURE_NOTE, fontsize=9, color="0.3")
+    fig.tight_layout()
+
+
+def _shown(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def _joint1_note(ax, s: dict) -> None:
@@ -407,53 +510,62 @@ def plot_tracking(series: dict[str, dict]) -> list[str]:
     import matplotlib.pyplot as plt
     FIGURES.mkdir(parents=True, exist_ok=True)
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7), gridspec_kw={"height_ratios": [1, 1.3]})
-    a, b = next(iter(series.values()))["a"] * 1e3, B * 1e3
+    a, b = A * 1e3, B * 1e3
     top.plot([a[0], b[0]], [a[2], b[2]], "k-", lw=3, alpha=0.3, label="planned line A -> B")
-    for key, s in series.items():
-        pm = s["p_meas"] * 1e3
-        top.plot(pm[:, 0], pm[:, 2], lw=1, label=f"measured, speed_scale {key}")
-        x = s["p_meas"][:, 0] * 1e3
-        bottom.plot(x, s["dev_meas"] * 1e3, lw=1, label=f"measured, speed_scale {key}")
-        bottom.plot(s["p_cmd"][:, 0] * 1e3, s["dev_cmd"] * 1e3, lw=1, ls="--", label=f"commanded, speed_scale {key}")
+    for i, (key, s) in enumerate(series.items()):
+        pm, pc, color = s["p_meas"] * 1e3, s["p_cmd"] * 1e3, f"C{i}"
+        top.plot(pm[:, 0], pm[:, 2], lw=1, color=color, label=f"measured, speed_scale {key} ({s['short']})")
+        bottom.plot(pm[:, 0], s["dev_meas"] * 1e3, lw=1, color=color, label=f"measured, speed_scale {key}")
+        bottom.plot(pc[:, 0], s["dev_cmd"] * 1e3, lw=1, ls="--", color=color, alpha=0.6,
+                    label=f"commanded, speed_scale {key}")
     top.plot([a[0], b[0]], [a[2], b[2]], "ko")
     top.annotate("A", (a[0], a[2]), textcoords="offset points", xytext=(-12, 6))
     top.annotate("B", (b[0], b[2]), textcoords="offset points", xytext=(6, 6))
     top.set(xlabel="x [mm]", ylabel="z [mm]", title="End point in the x-z plane (frame A), y = 200 mm")
     top.legend(fontsize=8)
-    bottom.set(xlabel="x [mm]", ylabel="distance to the line AB [mm]",
-               title=f"Deviation from the planned line (zoomed); paper: RMSE {PAPER_RMSE_MM} mm")
+    bottom.set(xlabel="x [mm]", ylabel="distance to the segment [mm]",
+               title=f"Deviation from each run's planned segment (zoomed); paper: RMSE {PAPER_RMSE_MM} mm")
     bottom.axhline(PAPER_RMSE_MM, color="0.5", ls=":", lw=1, label=f"paper's RMSE {PAPER_RMSE_MM} mm")
     bottom.legend(fontsize=8)
-    fig.tight_layout()
+    _note(fig)
     paths = [FIGURES / "tracking_path.png"]
     fig.savefig(paths[0], dpi=120)
     plt.close(fig)
     paths.append(_plot_tracking_speeds(plt, series))
-    return [str(p.relative_to(ROOT)) for p in paths]
+    return [_shown(p) for p in paths]
 
 
 def _plot_tracking_speeds(plt, series: dict[str, dict]) -> Path:
     """Like the paper's Fig. 18, one column per run: (a) slider speeds, (b) joint1 speed against
-    its displacement, (c) the deviation from the line over time."""
-    fig, axes = plt.subplots(3, len(series), figsize=(6 * len(series), 10), squeeze=False)
+    its displacement, (c) the deviation from the line over time. Measured speeds are finite
+    differences of the measured positions over the state stamps (SMOOTH-sample average); the
+    drives' own velocity reports are drawn faint (the simulated drives advance one fixed step
+    per SYNC, so below 500 Hz their velocities are in simulated, not wall-clock, time)."""
+    fig, axes = plt.subplots(3, len(series), figsize=(6.5 * len(series), 10.5), squeeze=False)
     for col, (key, s) in enumerate(series.items()):
         (a, b, c), cmd, meas, t0 = axes[:, col], s["cmd"], s["meas"], s["t0"]
-        for j, name in ((0, "slider1"), (1, "slider2")):
-            a.plot(cmd["t"] - t0, cmd["qd"][:, j] * 1e3, ls="--", lw=1.2, label=f"{name} commanded")
-            a.plot(meas["t"] - t0, meas["qd"][:, j] * 1e3, lw=0.8, label=f"{name} measured")
-        a.set(xlabel="t [s]", ylabel="speed [mm/s]", title=f"(a) sliders' speeds, speed_scale {key}")
+        tm, v = joint_speed(meas["t"], meas["q"])
+        for j, name, color in ((0, "slider1", "C0"), (1, "slider2", "C1")):
+            a.plot(cmd["t"] - t0, cmd["qd"][:, j] * 1e3, ls="--", lw=1.5, color=color, label=f"{name} commanded")
+            a.plot(tm - t0, v[:, j] * 1e3, lw=1, color=color, alpha=0.8, label=f"{name} measured")
+            a.plot(meas["t"] - t0, meas["qd"][:, j] * 1e3, lw=0.6, ls=":", color=color, alpha=0.5,
+                   label=f"{name} drive-reported (clipped)")
+        a.set(xlabel="t [s]", ylabel="speed [mm/s]", title=f"(a) sliders' speeds, speed_scale {key}: {s['short']}",
+              ylim=_span(cmd["qd"][:, :2] * 1e3, v[:, :2] * 1e3))
         q10 = cmd["q"][0, 2]
         b.plot(np.degrees(cmd["q"][:, 2] - q10), np.degrees(cmd["qd"][:, 2]), ls="--", label="commanded")
-        b.plot(np.degrees(meas["q"][:, 2] - q10), np.degrees(meas["qd"][:, 2]), lw=0.8, label="measured")
+        b.plot(np.degrees(np.interp(tm, meas["t"], meas["q"][:, 2]) - q10), np.degrees(v[:, 2]), lw=0.8,
+               label="measured")
         b.set(xlabel="joint1 displacement [deg]", ylabel="joint1 speed [deg/s]", title="(b) joint1: speed vs displacement")
         _joint1_note(b, s)
         c.plot(meas["t"] - t0, s["dev_meas"] * 1e3, lw=0.8, label="measured")
         c.plot(cmd["t"] - t0, s["dev_cmd"] * 1e3, ls="--", label="commanded")
-        c.set(xlabel="t [s]", ylabel="distance to the line AB [mm]", title="(c) deviation over time")
+        c.set(xlabel="t [s] (from the first setpoint)", ylabel="distance to the segment AB [mm]",
+              title="(c) deviation over time")
         for ax in (a, b, c):
             ax.legend(fontsize=7)
             ax.grid(alpha=0.3)
-    fig.tight_layout()
+    _note(fig)
     path = FIGURES / "tracking_speeds.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -501,46 +613,54 @@ def _echo_responder(ep: str):
     return session, queryable
 
 
+def _latency_loop(session: zenoh.Session, rec: Recorder, poses: list[np.ndarray], n: int, notes: list[str],
+                  samples: dict[str, list[int]]) -> None:
+    """n joint goals from rest, alternating between the poses, each after ECHO_PER_GOAL echoes;
+    appends to samples["latency"], ["reply"], ["echo"] (ns)."""
+    with progress() as bar:
+        task = bar.add_task(f"goal -> first setpoint, {n} goals", total=n)
+        for k in range(n):
+            request = {"type": "joint", "joints": poses[(k + 1) % 2].tolist(), "speed_scale": LATENCY_SPEED}
+            wait_idle(rec)
+            samples["echo"] += echo_round_trips(session, request, ECHO_PER_GOAL)
+            first, reply_ns, run = one_latency(session, rec, request)
+            samples["latency"].append(first)
+            samples["reply"].append(reply_ns)
+            if not run.ok:
+                notes.append(f"goal {k}: {run.outcome()}")
+                if faulted(run):
+                    recover(session, rec, notes)
+            bar.advance(task)
+
+
 def target_latency(n: int = N_LATENCY) -> dict:
     kin = kinematics()
     qa = kin.ik_pose(A, TOOL).joints[0]
     poses = [qa, qa + np.array([0, 0, LATENCY_STEP_RAD, 0, 0, 0])]
     out: dict = {"case": "target_latency", "notes": [], "n": float(n)}
-    latency, replies, echo, outcomes = [], [], [], []
-    with sim_stack() as (ep, lines):
+    samples: dict[str, list[int]] = {"latency": [], "reply": [], "echo": []}
+    with giving_up(out), arm_session(out["notes"]) as (session, rec, lines, ep):
         echo_session, queryable = _echo_responder(ep)
         try:
-            with zenoh.open(session_config(connect=[ep], mode="client")) as session:
-                rec = Recorder(session)
-                enable_drives(session, rec, out["notes"])
-                go_to(session, rec, qa, out["notes"])
-                with progress() as bar:
-                    task = bar.add_task(f"goal -> first setpoint, {n} goals", total=n)
-                    for k in range(n):
-                        request = {"type": "joint", "joints": poses[(k + 1) % 2].tolist(), "speed_scale": 0.5}
-                        wait_idle(rec)
-                        echo += echo_round_trips(session, request, ECHO_PER_GOAL)
-                        first, reply_ns, run = one_latency(session, rec, request)
-                        latency.append(first)
-                        replies.append(reply_ns)
-                        if not run.ok:
-                            outcomes.append(f"goal {k}: {run.outcome()}")
-                            if faulted(run):
-                                recover(session, rec)
-                        bar.advance(task)
-                out.update(bridge_numbers(rec), stack_log=stack_warnings(lines), loadavg=os.getloadavg()[0], all_faults=all_faults(rec))
-                rec.close()
+            with giving_up(out):
+                if not go_to(session, rec, qa, out["notes"]):
+                    out["notes"].append("latency goals sent from wherever the arm stood")
+                _latency_loop(session, rec, poses, n, out["notes"], samples)
         finally:
             queryable.undeclare()
             echo_session.close()
-    out["notes"] += outcomes
-    return _latency_numbers(out, latency, replies, echo)
+            out.update(stack_summary(rec, lines))
+    return _latency_numbers(out, samples)
 
 
-def _latency_numbers(out: dict, latency: list[int], replies: list[int], echo: list[int]) -> dict:
+def _latency_numbers(out: dict, samples: dict[str, list[int]]) -> dict:
+    latency = samples["latency"]
     seen = np.array([x for x in latency if x >= 0], float) / 1e6
-    e, r = np.array(echo, float) / 1e6, np.array(replies, float) / 1e6
+    e, r = np.array(samples["echo"], float) / 1e6, np.array(samples["reply"], float) / 1e6
     for name, x in (("latency", seen), ("echo", e), ("reply", r)):
+        if not len(x):
+            out.update({f"{name}_ms_{k}": float("nan") for k in ("p50", "p99", "max", "min")}, **{f"{name}_n": 0.0})
+            continue
         out.update({f"{name}_ms_p50": float(np.median(x)), f"{name}_ms_p99": float(np.percentile(x, 99)),
                     f"{name}_ms_max": float(x.max()), f"{name}_ms_min": float(x.min()), f"{name}_n": float(len(x))})
     out["missed"] = float(sum(x < 0 for x in latency))
@@ -591,24 +711,16 @@ def peak_speed() -> dict:
     q0 = kin.ik_pose(RAIL_START, TOOL).joints[0]
     quat = [float(v) for v in matrix_to_quat(TOOL)]
     end, refusals = rail_end(kin, q0, 1.0)
-    out: dict = {"case": "peak_speed", "runs": {}, "notes": [], "end_x_m": float(end[0]),
+    out: dict = {"case": "peak_speed", "notes": [], "end_x_m": float(end[0]), "runs": {},
                  "length_m": float(end[0] - RAIL_START[0]), "shrunk_because": refusals}
-    with arm_session(out["notes"]) as (session, rec, lines):
-        speeds = [1.0]
-        while speeds:
-            s = speeds.pop(0)
-            go_to(session, rec, q0, out["notes"])
-            run = run_goal(session, rec, {"type": "linear", "position": end.tolist(), "orientation": quat, "speed_scale": s})
-            numbers = {"outcome": run.outcome(), "faulted": faulted(run)}
-            if run.accepted and run.setpoints.stop > run.setpoints.start:
-                numbers.update(analyse_speed(kin, rec, run)[0])
-            out["runs"][f"{s:g}"] = numbers
-            if faulted(run):
-                out["notes"].append(f"linear along the rail at speed_scale {s:g}: {run.outcome()}")
-                if s == 1.0:
-                    speeds.append(RETRY_SPEED)
-                recover(session, rec)
-        out.update(bridge_numbers(rec), stack_log=stack_warnings(lines), loadavg=os.getloadavg()[0], all_faults=all_faults(rec))
+    request_at = lambda s: {"type": "linear", "position": end.tolist(), "orientation": quat, "speed_scale": s}
+    with giving_up(out), arm_session(out["notes"]) as (session, rec, lines, ep):
+        try:
+            with giving_up(out):
+                measured_runs(session, rec, q0, request_at, (1.0,), lambda run: analyse_speed(kin, rec, run),
+                              out["notes"], out["runs"], {})
+        finally:
+            out.update(stack_summary(rec, lines))
     return out
 
 
@@ -668,21 +780,44 @@ def analyse_hold(kin, rec: Recorder, run: Run, base: Base) -> tuple[dict, dict]:
     return out, {"t0": t_first, "cmd": hold, "meas": meas, "err": err}
 
 
+def _hold_once(session: zenoh.Session, rec: Recorder, kin, qb: np.ndarray, notes: list[str]) -> tuple[dict, dict | None]:
+    """To the B pose, the base moving, hold_pose until it ends: (numbers, series or None)."""
+    if not go_to(session, rec, qb, notes):
+        return {"outcome": "not run: the B pose was not reached", "state": "", "reason": "", "faults": []}, None
+    with Base(session) as base:
+        time.sleep(0.2)                  # odometry flowing before the goal
+        run = run_goal(session, rec, {"type": "hold_pose"}, margin_s=30.0)
+    out = {"outcome": run.outcome(), "state": run.status.state if run.status else "",
+           "reason": run.status.reason if run.status else "", "faults": [f"{f.code}: {f.message}" for f in run.faults]}
+    series = None
+    if run.accepted and run.status is not None and run.setpoints.stop - run.setpoints.start > 10:
+        numbers, series = analyse_hold(kin, rec, run, base)
+        out.update(numbers)
+    if run.faults:
+        notes.append(f"hold_pose: {run.outcome()}")
+        recover(session, rec, notes)
+    return out, series
+
+
 def hold_pose() -> dict:
     kin = kinematics()
     qb = hold_start(kin)
-    out: dict = {"case": "hold_pose", "notes": [], "qb": qb.tolist()}
-    with arm_session(out["notes"]) as (session, rec, lines):
-        go_to(session, rec, qb, out["notes"])
-        with Base(session) as base:
-            time.sleep(0.2)                  # odometry flowing before the goal
-            run = run_goal(session, rec, {"type": "hold_pose"}, margin_s=30.0)
-        out.update(outcome=run.outcome(), state=run.status.state if run.status else "",
-                   reason=run.status.reason if run.status else "", faults=[f"{f.code}: {f.message}" for f in run.faults])
-        if run.accepted and run.status is not None:
-            numbers, series = analyse_hold(kin, rec, run, base)
-            out.update(numbers, figures=plot_hold(series))
-        out.update(bridge_numbers(rec), stack_log=stack_warnings(lines), loadavg=os.getloadavg()[0], all_faults=all_faults(rec))
+    out: dict = {"case": "hold_pose", "notes": [], "qb": qb.tolist(), "attempts": []}
+    series = None
+    with giving_up(out), arm_session(out["notes"]) as (session, rec, lines, ep):
+        try:
+            with giving_up(out):
+                for _ in range(1 + MEASURED_RETRIES):
+                    numbers, series = _hold_once(session, rec, kin, qb, out["notes"])
+                    out["attempts"].append(numbers)
+                    if not numbers["faults"]:
+                        break
+        finally:
+            out.update(stack_summary(rec, lines))
+    if out["attempts"]:
+        out.update(out["attempts"][-1])
+    if series is not None:
+        out["figures"] = plot_hold(series)
     return out
 
 
@@ -697,25 +832,39 @@ def plot_hold(s: dict) -> list[str]:
     top.axvspan(0, TRANSIENT_S, color="0.9", label=f"transient (first {TRANSIENT_S:g} s)")
     top.set(ylabel="world error [mm]", title=f"hold_pose while the base moves at {BASE_SPEED_M_S:g} m/s along x")
     top.legend(fontsize=8)
-    for j, name in ((0, "slider1"), (1, "slider2")):
-        bottom.plot(cmd["t"] - t0, cmd["qd"][:, j], ls="--", lw=1.2, label=f"{name} commanded")
-        bottom.plot(meas["t"] - t0, meas["qd"][:, j], lw=0.8, label=f"{name} measured")
+    tm, v = joint_speed(meas["t"], meas["q"])
+    for j, name, color in ((0, "slider1", "C0"), (1, "slider2", "C1")):
+        bottom.plot(cmd["t"] - t0, cmd["qd"][:, j], ls="--", lw=1.5, color=color, label=f"{name} commanded")
+        bottom.plot(tm - t0, v[:, j], lw=1, color=color, alpha=0.8, label=f"{name} measured (positions over stamps)")
+        bottom.plot(meas["t"] - t0, meas["qd"][:, j], lw=0.6, ls=":", color=color, alpha=0.5,
+                    label=f"{name} drive-reported")
     bottom.axhline(-BASE_SPEED_M_S, color="0.5", ls=":", label=f"-(base speed) = {-BASE_SPEED_M_S:g} m/s")
-    bottom.set(xlabel="t since the hold's first setpoint [s]", ylabel="carriage speed [m/s]")
+    bottom.set(xlabel="t since the hold's first setpoint [s]", ylabel="carriage speed [m/s]",
+               ylim=_span(cmd["qd"][:, :2], v[:, :2], -1.5 * BASE_SPEED_M_S, 0.5 * BASE_SPEED_M_S))
     bottom.legend(fontsize=8)
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    _note(fig)
     path = FIGURES / "hold_pose_error.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)
-    return [str(path.relative_to(ROOT))]
+    return [_shown(path)]
 
 
 # ---------------------------------------------------------------------------- tables
+def cpu_probe() -> float:
+    """Seconds for 10^6 Python additions: how fast this VM is right now (it varies by 3x)."""
+    t0, x = time.perf_counter(), 0
+    for i in range(1_000_000):
+        x += i
+    return time.perf_counter() - t0
+
+
 def run(case: str) -> dict:
-    return {"tracking": tracking, "target_latency": target_latency, "peak_speed": peak_speed,
-            "hold_pose": hold_pose}[case]()
+    probe = cpu_probe()
+    out = {"tracking": tracking, "target_latency": target_latency, "peak_speed": peak_speed,
+           "hold_pose": hold_pose}[case]()
+    return {**out, "cpu_probe_s": probe, "cpu_probe_after_s": cpu_probe()}
 
 
 def _mm(x: float) -> str:
@@ -726,22 +875,35 @@ def _info(metric: str, median: str, notes: str, p99: str = "") -> tuple[str, ...
     return metric, median, p99, notes, "(info)", ""
 
 
+def _bridge_row(r: dict) -> tuple[str, ...]:
+    nan = float("nan")
+    g = lambda k: r.get(k, nan)
+    return _info("bridge cycle rate during the case (its 1 s reports)", f"{g('bridge_rate_hz_p50'):.1f} Hz",
+                 f"min {g('bridge_rate_hz_min'):.1f}, max {g('bridge_rate_hz_max'):.1f} Hz over "
+                 f"{g('bridge_reports'):.0f} reports; {g('bridge_overruns'):.0f} overruns; longest period "
+                 f"{fmt(g('bridge_period_max_ms'))} ms; the simulated drives step 2 ms per SYNC, so their time ran at "
+                 f"~{g('bridge_rate_hz_p50') / 500:.0%} of wall-clock time; load average after {g('loadavg'):.2f}; "
+                 f"10^6 Python additions took {g('cpu_probe_s') * 1e3:.0f} ms before, {g('cpu_probe_after_s') * 1e3:.0f} ms after")
+
+
 def _common_rows(r: dict) -> list[tuple[str, ...]]:
-    notes = "; ".join(r.get("notes", [])) or "none"
+    shown = r.get("notes", [])[:MAX_NOTES]
+    notes = "; ".join(shown) + (f"; ... ({len(r['notes']) - MAX_NOTES} more in the JSON)" if len(r.get("notes", [])) > MAX_NOTES else "")
+    notes = notes or "none"
     log_lines = r.get("stack_log", [])
-    return [_info("bridge cycle rate during the case (its 1 s reports)", f"{r['bridge_rate_hz_p50']:.1f} Hz",
-                  f"min {r['bridge_rate_hz_min']:.1f}, max {r['bridge_rate_hz_max']:.1f} Hz over "
-                  f"{r['bridge_reports']:.0f} reports; {r['bridge_overruns']:.0f} overruns; longest period "
-                  f"{fmt(r['bridge_period_max_ms'])} ms; load average after {r['loadavg']:.2f}"),
+    rows = [_bridge_row(r),
             _info("arm/fault messages during the case", str(len(r.get("all_faults", []))),
                   "; ".join(sorted(set(r.get("all_faults", [])))) or "none"),
             _info("faults, retries, refusals", str(len(r.get("notes", []))), notes.replace("|", "\\|")),
             _info("stack WARNING/ERROR lines", str(len(log_lines)), "<br>".join(log_lines[:6]).replace("|", "\\|") or "none")]
+    if r.get("gave_up"):
+        rows.insert(0, ("the case ended early", "", "", r["gave_up"].replace("|", "\\|"), "", ""))
+    return rows
 
 
 def _tracking_rows(r: dict) -> list[tuple[str, ...]]:
     rows = []
-    for key, x in r["runs"].items():
+    for key, x in r.get("runs", {}).items():
         if "dev_rms_mm" not in x:
             rows.append((f"linear A -> B, speed_scale {key}", "n/a", "", x["outcome"], "", ""))
             continue
@@ -780,7 +942,7 @@ def _speed_rows(r: dict) -> list[tuple[str, ...]]:
     rows = [_info("path along the rail", f"{r['length_m'] * 1e3:.0f} mm",
                   f"({RAIL_START[0] * 1e3:.0f}, 200, 400) -> ({r['end_x_m'] * 1e3:.0f}, 200, 400) mm; shrunk from "
                   f"x = {RAIL_END[0] * 1e3:.0f} mm: {'; '.join(r['shrunk_because']) or 'not needed'}")]
-    for key, x in r["runs"].items():
+    for key, x in r.get("runs", {}).items():
         if "cmd_peak_m_s" not in x:
             rows.append((f"speed_scale {key}", "n/a", "", x["outcome"], "", ""))
             continue
@@ -799,7 +961,7 @@ def _speed_rows(r: dict) -> list[tuple[str, ...]]:
 
 def _hold_rows(r: dict) -> list[tuple[str, ...]]:
     if "err_rms_mm" not in r:
-        return [("hold_pose", "n/a", "", r["outcome"], "", "")]
+        return [("hold_pose", "n/a", "", r.get("outcome", "not run"), "", "")]
     return [_info(f"world error of the end point after the first {TRANSIENT_S:g} s, RMS", _mm(r["err_rms_mm"]),
                   f"median {_mm(r['err_p50_mm'])}, max {_mm(r['err_max_mm'])}; {r['states']:.0f} states",
                   _mm(r["err_p99_mm"])),

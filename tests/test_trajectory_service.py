@@ -218,6 +218,8 @@ def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
     thread.start()
     try:
         watch.wait(lambda w: w.odoms >= 3, 5, "odometry flowing")
+        out = run_armctl("move", "hold", "--duration", "0.5", "-e", stack[0])   # from a second terminal
+        assert out.returncode == 0 and "cancelled" in out.stdout, out.stdout + out.stderr + str(watch.faults)
         reply = goal(session, {"type": "hold_pose"})
         assert reply["goal_id"] and reply["duration"] is None
         errors, lefts = [], []

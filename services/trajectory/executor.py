@@ -33,6 +33,7 @@ ENABLED = "OPERATION ENABLED"
 GOAL_MODES = ("READY", "MOVING", "HOLD_POSE")
 STATUS_PERIOD_NS = 100_000_000      # progress of the active goal, 10 Hz
 HISTORY = 100                       # finished goals remembered for cancel replies
+SETTLE_TIME_S = 0.1                 # settled: within tolerance, and moving less than that per 0.1 s
 
 
 @dataclass
@@ -311,8 +312,11 @@ class Executor:
             if goal.ended_ns is None:
                 goal.ended_ns = now_ns
             end = self.motion.end_position
-            error = np.abs(np.array(self.joint_state.position) - end) if end is not None else np.zeros(6)
-            if np.all(error <= self._tol):
+            js = self.joint_state
+            error = np.abs(np.array(js.position) - end) if end is not None else np.zeros(6)
+            # at rest too: an axis passing through its target while it overshoots is not settled
+            still = np.all(np.abs(np.array(js.velocity)) <= self._tol / SETTLE_TIME_S)
+            if np.all(error <= self._tol) and still:
                 self._finish(goal, "succeeded", "", now_ns)
             elif now_ns - goal.ended_ns > self.config.settle_timeout_s * 1e9:
                 j = int(np.argmax(error / self._tol))
