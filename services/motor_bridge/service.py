@@ -123,7 +123,7 @@ def start(ctx: ServiceContext) -> list:
     handles: list = []
     if args.sim:
         from services.motor_bridge.sim.drives import SimDrives
-        sims = SimDrives(config)
+        sims = SimDrives(config, realtime=True)
         sims.start()
         handles.append(sims)
     hardware = CanHardware(config, can_log=args.can_log)

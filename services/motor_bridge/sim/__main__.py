@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> None:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with SimDrives(config, interface=args.interface, channel=args.channel, bitrate=args.bitrate) as drives:
+    with SimDrives(config, interface=args.interface, channel=args.channel, bitrate=args.bitrate, realtime=True) as drives:
         log.info("drives %s up; waiting for SYNC", ", ".join(f"{d.name}={d.node_id}" for d in drives))
         stop.wait()
     log.info("simulated drives stopped")

@@ -171,7 +171,7 @@ class SimDrive(CanopenSlave):
             self._following_error_pending = False
             self._fault(EMCY_FOLLOWING_ERROR)
         p = self.physics
-        p.step(*self._command())
+        p.step(*self._command(), cycles=self.sync_cycles)
         if self.state == QUICK_STOP_ACTIVE and p.braking_done and self.values[(cia402.QUICK_STOP_OPTION, 0)] < 5:
             self.state = SWITCH_ON_DISABLED        # options 1-4: stop, then disable
         elif self.state == FAULT_REACTION_ACTIVE and p.braking_done:

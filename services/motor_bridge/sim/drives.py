@@ -58,7 +58,8 @@ class SimDrives:
 
     def __init__(self, config: BridgeConfig | None = None, *, interface: str | None = None,
                  channel: str | None = None, bitrate: int | None = None, cycle_s: float | None = None,
-                 positions: dict[str, float] | None = None, names: tuple[str, ...] | None = None):
+                 positions: dict[str, float] | None = None, names: tuple[str, ...] | None = None,
+                 realtime: bool = False):
         self.config = config or load_bridge_config()
         bus = self.config.bus
         self.interface, self.channel = interface or bus.interface, channel or bus.channel
@@ -67,6 +68,8 @@ class SimDrives:
         self.drives: dict[str, SimDrive] = {
             name: sim_drive(self.config, name, cycle_s=cycle_s, position=positions.get(name))
             for name in (names or tuple(self.config.axes))}
+        for drive in self.drives.values():
+            drive.realtime = realtime      # the physics follows the wall clock, not the SYNC count
         self.network = canopen.Network()
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
 

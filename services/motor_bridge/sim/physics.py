@@ -102,19 +102,21 @@ class AxisPhysics:
         return (self.load - p.home_switch) * p.switch_direction >= 0
 
     # ------------------------------------------------------------ stepping
-    def step(self, mode: Drive, target: float = 0.0, velocity_offset: float = 0.0) -> None:
-        """Queue this cycle's command and integrate one cycle with the one due now."""
+    def step(self, mode: Drive, target: float = 0.0, velocity_offset: float = 0.0, cycles: int = 1) -> None:
+        """Queue this cycle's command and integrate with the one due now, over `cycles`
+        periods (more than one when the SYNC came late: the load moved on meanwhile)."""
         self._queue.append((mode, target, velocity_offset))
         mode, target, v_off = self._queue.popleft()
-        p, n = self.params, self.params.substeps
+        p, n = self.params, self.params.substeps * cycles
+        period = self.cycle_s * cycles
         if mode != self._last_mode:
             self.integral = 0.0
             self.ramp = self.velocity
             self._last_target = {Drive.POSITION: target, Drive.VELOCITY: self.velocity}.get(mode, self.motor)
         start = self._last_target
-        v_ff = (target - start) / self.cycle_s + v_off if mode == Drive.POSITION else 0.0
+        v_ff = (target - start) / period + v_off if mode == Drive.POSITION else 0.0
         # Acceleration feed-forward where the velocity demand is known to ramp (CSV, braking).
-        a_ff = (target - start) / self.cycle_s if mode == Drive.VELOCITY else 0.0
+        a_ff = (target - start) / period if mode == Drive.VELOCITY else 0.0
         for i in range(1, n + 1):
             if mode == Drive.OFF:
                 force = 0.0

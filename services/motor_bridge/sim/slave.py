@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import canopen
 
@@ -19,6 +20,9 @@ log = logging.getLogger("motor_bridge.sim.slave")
 
 SYNC_COB_ID = 0x080
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
+
+#: A SYNC later than this many periods integrates only this many (a paused process).
+MAX_CATCH_UP_CYCLES = 10
 
 
 class HeartbeatProducer:
@@ -70,6 +74,9 @@ class CanopenSlave:
         self._lock = threading.RLock()
         self._rpdo_cobs: set[int] = set()
         self.sync_count = 0
+        self.realtime = False          # True: a late SYNC integrates the time that really passed
+        self.sync_cycles = 1           # periods the current SYNC stands for
+        self._last_sync: float | None = None
         self.error_register = 0
         self._bus_off = self._heartbeat_lost = False
         self._emcy_backlog: list[int] = []
@@ -208,6 +215,12 @@ class CanopenSlave:
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
             self.sync_count += 1
+            now = time.monotonic()
+            if self.realtime and self._last_sync is not None:
+                # A physical load moves on in real time, however late the master's SYNC is.
+                late = round((now - self._last_sync) / getattr(self, "cycle_s", 1.0))
+                self.sync_cycles = max(1, min(MAX_CATCH_UP_CYCLES, late))
+            self._last_sync = now
             if self._bus_off or self.node.nmt.state != "OPERATIONAL":
                 self._cycle(None)                   # time passes; nothing is sent or applied
                 return
