@@ -24,7 +24,7 @@ run: $(STAMP)
 	$(BIN)/armctl up --sim
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -rs
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench

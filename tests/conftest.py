@@ -158,3 +158,33 @@ def kinematics_service(router, client, small_batch_config, tmp_path_factory):
     wait_alive(client, Keys().alive("kinematics"), proc=proc)
     yield proc
     assert stop_process(proc) == 0, log.read_text()
+
+
+#: The simulated drives run in the bridge's Python process and advance with its SYNCs; motion
+#: tests need the bridge near its 500 Hz. Below this the machine cannot run them (2026-12-16:
+#: the VM ran ~3x slower than on 2026-12-14 and the bridge made 250-450 Hz).
+MIN_SIM_RATE_HZ = 450.0
+
+
+def require_realtime_sim(session: zenoh.Session, keys: Keys, timeout_s: float = 10.0) -> float:
+    """Skip (loudly, with the measured rate) when the simulated bridge cannot keep its rate on
+    this machine right now; returns the rate otherwise. Waits for two arm/bridge/stats (1 Hz)."""
+    from common.messages import unpack
+    rates: list[float] = []
+    got = threading.Event()
+
+    def on_stats(sample):
+        rates.append(float(unpack(sample.payload.to_bytes())["rate_hz"]))
+        if len(rates) >= 2:
+            got.set()
+
+    sub = session.declare_subscriber(keys.bridge_stats, on_stats)
+    try:
+        if not got.wait(timeout_s):
+            raise TimeoutError(f"fewer than two {keys.bridge_stats} within {timeout_s} s")
+    finally:
+        sub.undeclare()
+    if rates[-1] < MIN_SIM_RATE_HZ:
+        pytest.skip(f"MACHINE TOO SLOW: the simulated bridge runs at {rates[-1]:.0f} Hz "
+                    f"(< {MIN_SIM_RATE_HZ:.0f} Hz of 500); its drives cannot keep real time")
+    return rates[-1]

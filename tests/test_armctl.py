@@ -5,8 +5,9 @@ import signal
 import pytest
 import zenoh
 
+from common.keys import Keys
 from common.session import session_config
-from tests.conftest import armctl_stack, endpoint, free_port, run_armctl
+from tests.conftest import armctl_stack, endpoint, free_port, require_realtime_sim, run_armctl
 
 @pytest.fixture(scope="module")
 def stack():
@@ -56,6 +57,8 @@ def test_router_without_kinematics_gives_a_clear_message():
 
 def test_armctl_enables_the_simulated_drives_and_moves_a_joint(stack):
     ep = stack[0]
+    with zenoh.open(session_config(connect=[ep], mode="client")) as session:
+        require_realtime_sim(session, Keys("arm"))
     out = run_armctl("drives", "enable", "-e", ep)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("OPERATION ENABLED") == 6

@@ -18,7 +18,7 @@ from armctl.drives import minimum_jerk
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, JointCommand
-from tests.conftest import REPO, start_module, stop_process, wait_alive
+from tests.conftest import REPO, require_realtime_sim, start_module, stop_process, wait_alive
 
 KEYS = Keys()
 OE = "OPERATION ENABLED"
@@ -74,6 +74,12 @@ def bridge(router, client, tmp_path_factory):
     wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
     watch = Watch(client)
     watch.wait(lambda w: w.states > 5, what="joint states")
+    try:
+        require_realtime_sim(client, KEYS)
+    except pytest.skip.Exception:
+        watch.close()
+        stop_process(proc)
+        raise
     yield watch
     watch.close()
     assert stop_process(proc) == 0, log.read_text()[-3000:]

@@ -18,7 +18,7 @@ from common.messages import ENCODING, BaseOdom, Fault, JointCommand, JointState,
 from common.session import session_config
 from services.kinematics.core import ArmKinematics
 from services.kinematics.rotations import matrix_to_quat, quat_to_matrix, rot_z
-from tests.conftest import armctl_stack, run_armctl
+from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
 
 KEYS = Keys("arm")
 # Slow moves on the simulated arm: its drives share the bridge's Python process, and on a
@@ -99,6 +99,7 @@ class Watch:
 def stack():
     with armctl_stack() as (ep, proc, lines):
         session = zenoh.open(session_config(connect=[ep], mode="client"))
+        require_realtime_sim(session, KEYS)
         watch = Watch(session)
         query(session, KEYS.cmd("enable"), {}, 10.0)
         watch.wait(lambda w: w.state is not None and list(w.state.drive_state) == [ENABLED] * 6, 10, "enabled drives")
