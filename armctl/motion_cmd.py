@@ -16,12 +16,11 @@ import numpy as np
 import zenoh
 
 from armctl.client import query
-from armctl.drives import latest_state
+from armctl.drives import _open as open_session, latest_state
 from common.config import JOINT_NAMES
 from common.errors import ArmError, RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import MotionStatus
-from common.session import session_config_from_args
 
 TERMINAL = ("succeeded", "aborted", "cancelled")
 
@@ -140,10 +139,8 @@ def _describe(state) -> str:
 def run_move(args) -> int:
     goal = goal_request(args)
     keys = Keys(args.root)
-    try:
-        session = zenoh.open(session_config_from_args(args))
-    except zenoh.ZError:
-        print(f"armctl: cannot reach a Zenoh router at {', '.join(args.connect or ['tcp/127.0.0.1:7447'])}", file=sys.stderr)
+    session = open_session(args)
+    if session is None:
         return 2
     with session:
         watch = StatusWatch(session, keys)
@@ -197,10 +194,8 @@ def _follow(session, keys: Keys, watch: StatusWatch, args, duration) -> MotionSt
 
 
 def run_cancel(args) -> int:
-    try:
-        session = zenoh.open(session_config_from_args(args))
-    except zenoh.ZError:
-        print("armctl: cannot reach the Zenoh router", file=sys.stderr)
+    session = open_session(args)
+    if session is None:
         return 2
     with session:
         request = {} if args.goal_id is None else {"goal_id": args.goal_id}

@@ -929,9 +929,9 @@ def _latency_rows(r: dict) -> list[tuple[str, ...]]:
            f"max {ms(r['latency_ms_max'])}, min {ms(r['latency_ms_min'])}; {r['latency_n']:.0f} joint goals from "
            f"rest; {r['missed']:.0f} without a setpoint")
     return [(*row, f"p99 <= {PAPER_LATENCY_MS:g} ms (paper's budget)", met(r["latency_ms_p99"] <= PAPER_LATENCY_MS)),
-            (f"  the same against our target", ms(r["latency_ms_p50"]), ms(r["latency_ms_p99"]), "",
+            ("  the same against our target", ms(r["latency_ms_p50"]), ms(r["latency_ms_p99"]), "",
              f"p99 <= {TARGET_LATENCY_MS:g} ms (ours)", met(r["latency_ms_p99"] <= TARGET_LATENCY_MS)),
-            (f"echo queryable round trip on the same router [baseline]", ms(r["echo_ms_p50"]), ms(r["echo_ms_p99"]),
+            ("echo queryable round trip on the same router [baseline]", ms(r["echo_ms_p50"]), ms(r["echo_ms_p99"]),
              f"max {ms(r['echo_ms_max'])}; {r['echo_n']:.0f} round trips, {ECHO_PER_GOAL} before each goal", "", ""),
             _info("ratio latency / echo", f"{r['ratio_p50']:.2f}x", "p50 / p50 and p99 / p99", f"{r['ratio_p99']:.2f}x"),
             _info("goal request -> reply (the goal's round trip)", ms(r["reply_ms_p50"]),

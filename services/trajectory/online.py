@@ -4,7 +4,6 @@ executor feeds from arm/base/odom and arm/teleop/jog.
 """
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np

@@ -101,7 +101,6 @@ class Planner:
         return self._cartesian(start_q, path, speed_scale, "reorientation")
 
     def _cartesian(self, start_q: np.ndarray, path: CartesianPath, speed_scale: float, what: str) -> CartesianMotion:
-        c = self.config
         if path.length < 1e-9 and path.angle < 1e-9:
             return CartesianMotion(self.kin, path, profiles.to_position(State.at_rest([0.0]), np.zeros(1),
                                                                          Limits(*(np.ones(1),) * 3)), 0, start_q)
