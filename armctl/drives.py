@@ -19,7 +19,7 @@ COMMANDS = {"enable": "enable", "disable": "disable", "quick-stop": "quick_stop"
             "home": "home"}
 
 
-def _open(args):
+def open_session(args):
     try:
         return zenoh.open(session_config_from_args(args))
     except zenoh.ZError:
@@ -28,7 +28,7 @@ def _open(args):
 
 
 def run_drives(args) -> int:
-    session = _open(args)
+    session = open_session(args)
     if session is None:
         return 2
     with session:

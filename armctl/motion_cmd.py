@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from armctl.client import query
-from armctl.drives import _open as open_session, latest_state
+from armctl.drives import latest_state, open_session
 from common.config import JOINT_NAMES
 from common.errors import ArmError, RemoteError, ServiceUnavailable
 from common.keys import Keys
