@@ -1,4 +1,5 @@
-# The stack on the robot PC: `docker compose up`. Minimal for now (router, bridge, kinematics, trajectory);
+# The stack on the robot PC: `docker compose up`. Minimal for now (router, bridge, kinematics, trajectory,
+# supervisor);
 # the deployment issue adds the other services, health checks and the CAN rights.
 # The same services and commands as `armctl up` (armctl/stack.py); tests/test_compose.py checks it.
 name: hybrid-arm
@@ -27,4 +28,8 @@ services:
   trajectory:
     <<: *arm
     command: ["python", "-m", "services.trajectory", "--connect", "tcp/router:7447", "--root", "arm"]
+    depends_on: [router]
+  supervisor:
+    <<: *arm
+    command: ["python", "-m", "services.supervisor", "--connect", "tcp/router:7447", "--root", "arm"]
     depends_on: [router]

@@ -61,13 +61,16 @@ def build_parser() -> argparse.ArgumentParser:
     fk.add_argument("--json", action="store_true")
     fk.add_argument("--timeout", type=float, default=5.0, metavar="S")
 
-    drives = sub.add_parser("drives", help="enable, disable, quick-stop, reset or home the drives (arm/cmd/**)")
+    drives = sub.add_parser("drives", help="the bridge's drive commands directly (arm/cmd/**), bypassing the "
+                                           "supervisor: for bring-up and tests; use `armctl mode` otherwise")
     add_session_args(drives)
     drives.add_argument("action", choices=("enable", "disable", "quick-stop", "reset", "home"))
     drives.add_argument("--timeout", type=float, default=60.0, metavar="S")
 
     from armctl.motion_cmd import add_move_parser
     add_move_parser(sub, add_session_args)
+    from armctl.mode_cmd import add_mode_parser
+    add_mode_parser(sub, add_session_args)
 
     ws = sub.add_parser("workspace", help="Monte Carlo workspace, Table II and Fig. 9 views")
     ws.add_argument("--samples", type=int, default=5_000_000, metavar="N", help="samples per arm (default 5M, ~40 s)")
@@ -188,6 +191,9 @@ def main(args: argparse.Namespace) -> int:
         if args.command == "cancel":
             from armctl.motion_cmd import run_cancel
             return run_cancel(args)
+        if args.command == "mode":
+            from armctl.mode_cmd import run_mode
+            return run_mode(args)
         if args.command == "workspace":
             from armctl.workspace_cmd import run_workspace
             return run_workspace(args)

@@ -1,4 +1,4 @@
-"""armctl drives: the motor bridge's commands (until the supervisor exists), and the latest
+"""armctl drives: the motor bridge's commands, bypassing the supervisor (bring-up, tests), and the latest
 joint state. `minimum_jerk` streams test moves straight to the bridge in tests."""
 from __future__ import annotations
 

@@ -18,9 +18,11 @@ class ServiceSpec:
         return cmd
 
 
-# Each later issue adds its service here: supervisor, recorder.
+# Each later issue adds its service here (the recorder next). The supervisor comes last: it
+# quick-stops on a required service it sees go away, so the others are up before it watches.
 STACK: tuple[ServiceSpec, ...] = (
     ServiceSpec("motor_bridge", "services.motor_bridge", sim_flag=True),
     ServiceSpec("kinematics", "services.kinematics"),
     ServiceSpec("trajectory", "services.trajectory"),
+    ServiceSpec("supervisor", "services.supervisor"),
 )

@@ -39,6 +39,12 @@ class NotReadyError(MessageError):
     code = "not_ready"
 
 
+class InvalidTransitionError(MessageError):
+    """A mode request that the current mode does not allow; the message names those it does."""
+
+    code = "invalid_transition"
+
+
 class ServiceUnavailable(ArmError):
     """Nothing answered on a key expression within the timeout."""
 

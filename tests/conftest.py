@@ -163,7 +163,7 @@ def kinematics_service(router, client, small_batch_config, tmp_path_factory):
 #: The simulated drives run in the bridge's Python process and advance with its SYNCs; motion
 #: tests need the bridge near its 500 Hz. Below this the machine cannot run them (2026-12-16:
 #: the VM ran ~3x slower than on 2026-12-14 and the bridge made 250-450 Hz).
-MIN_SIM_RATE_HZ = 450.0
+MIN_SIM_RATE_HZ = float(os.environ.get("ARM_TEST_MIN_SIM_RATE_HZ", "450"))
 
 
 def require_realtime_sim(session: zenoh.Session, keys: Keys, timeout_s: float = 10.0) -> float:

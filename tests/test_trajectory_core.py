@@ -30,7 +30,7 @@ from services.trajectory.profiles import Limits
 
 MODEL = load_arm_model()
 KIN = ArmKinematics(MODEL)
-CONFIG = load_trajectory_config()
+CONFIG = dataclasses.replace(load_trajectory_config(), supervisor_required=False)   # most cases: no supervisor
 LIMITS = Limits.of_model(MODEL)
 LOWER, UPPER = KIN.lower, KIN.upper
 

@@ -86,12 +86,17 @@ def _homing_handler(loop: ControlLoop, hardware: CanHardware, model):
                                        f"spacing {spacing:.3f} m (allowed {model.min_carriage_spacing_m:g}.."
                                        f"{model.max_carriage_spacing_m:.3f} m); move the other carriage first")
             startup = hardware.startups[i]
+            if not loop.ctl.all_enabled or loop.ctl.fault is not None:
+                raise MessageError("request", "homing needs every drive OPERATION ENABLED and no latched fault")
+            # The mode first: the drive starts homing on the rising edge of controlword bit 4,
+            # which the controller sends one cycle after the request, long before an SDO is done.
+            startup.set_mode(cia402.Mode.HOMING)
             try:
                 loop.request(f"home:{i}")
             except RuntimeError as exc:
+                startup.set_mode(startup.run_mode)
                 raise MessageError("request", str(exc)) from None
             try:
-                startup.set_mode(cia402.Mode.HOMING)
                 if not loop.wait_until(lambda c: c.homed(i) is not None or c.fault is not None, HOMING_TIMEOUT_S):
                     raise MessageError("axes", f"{name}: homing did not finish within {HOMING_TIMEOUT_S:g} s")
                 if loop.ctl.homed(i) is not True:
@@ -103,6 +108,21 @@ def _homing_handler(loop: ControlLoop, hardware: CanHardware, model):
             homed.append(name)
         return pack({"homed": homed, "position": list(map(float, loop.ctl.measured))})
     return handle
+
+
+def _supervisor_watch(loop: ControlLoop, on_fault):
+    """Defence in depth: once a supervisor has been seen, its token going away quick-stops the
+    drives here, without waiting for anyone. A bridge that never saw one runs unsupervised
+    (bench and bridge tests); a supervisor that comes back finds the drives stopped."""
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            log.info("supervisor alive")
+            return
+        was_enabled = any(s == cia402.OPERATION_ENABLED for s in loop.ctl.states)
+        loop.request("quick_stop")
+        on_fault(FaultEvent("supervisor_lost", None, "the supervisor's liveliness token went away; quick stop"
+                            if was_enabled else "the supervisor's liveliness token went away (drives were not enabled)"))
+    return on_token
 
 
 def start(ctx: ServiceContext) -> list:
@@ -166,6 +186,8 @@ def start(ctx: ServiceContext) -> list:
         handles.append(session.declare_queryable(keys.cmd(what), lambda q, h=_command_handler(loop, what): answer(q, h)))
     homing = _homing_handler(loop, hardware, ctx.model)
     handles.append(session.declare_queryable(keys.cmd("home"), lambda q: answer(q, homing)))
+    handles.append(session.liveliness().declare_subscriber(keys.alive("supervisor"), _supervisor_watch(loop, on_fault),
+                                                           history=True))
     if args.sim:
         from services.motor_bridge.sim_control import declare_sim_queryables
         handles += declare_sim_queryables(session, keys, sims)

@@ -1,0 +1,201 @@
+"""The supervisor's mode state machine: pure (no I/O, no clock of its own).
+
+Everything the machine may do is in TRANSITIONS, read as "in MODE, REQUEST does ACTIONS and
+leads to MODE". Events that are not requests (a fault, a lost service, the trajectory
+starting or ending a goal, the drives dropping out) are handled by the `on_*` methods below
+it. The service carries out the actions (drive commands over `arm/cmd/**`) and reports back
+with `finish`; the machine never talks to anything.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from common.messages import MODES, REQUESTS
+
+# Actions the service carries out, in the order given.
+ENABLE, DISABLE, HOME, QUICK_STOP, FAULT_RESET, CANCEL_GOAL = (
+    "enable", "disable", "home", "quick_stop", "fault_reset", "cancel_goal")
+ACTIONS = (ENABLE, DISABLE, HOME, QUICK_STOP, FAULT_RESET, CANCEL_GOAL)
+
+
+@dataclass(frozen=True)
+class Transition:
+    actions: tuple[str, ...]
+    target: str                  # the mode once every action succeeded
+    during: str | None = None    # the mode while the actions run (HOMING), else unchanged
+
+
+def _t(target: str, *actions: str, during: str | None = None) -> Transition:
+    return Transition(tuple(actions), target, during)
+
+
+_ESTOP = _t("ESTOP", QUICK_STOP, CANCEL_GOAL)     # stop first: every millisecond is travel
+_STOP_AND_DISABLE = _t("OFF", QUICK_STOP, CANCEL_GOAL, DISABLE)
+
+#: mode -> request -> transition. A request missing here is refused (invalid_transition).
+TRANSITIONS: dict[str, dict[str, Transition]] = {
+    "OFF": {"enable": _t("READY", ENABLE), "disable": _t("OFF", DISABLE), "estop": _ESTOP},
+    "HOMING": {"disable": _STOP_AND_DISABLE, "estop": _ESTOP},
+    "READY": {"disable": _t("OFF", DISABLE), "home": _t("READY", HOME, during="HOMING"),
+              "teleop": _t("TELEOP"), "ready": _t("READY"), "estop": _ESTOP},
+    "MOVING": {"ready": _t("READY", CANCEL_GOAL), "disable": _STOP_AND_DISABLE, "estop": _ESTOP},
+    "TELEOP": {"ready": _t("READY"), "disable": _STOP_AND_DISABLE, "estop": _ESTOP},
+    "HOLD_POSE": {"ready": _t("READY", CANCEL_GOAL), "disable": _STOP_AND_DISABLE, "estop": _ESTOP},
+    # FAULT and ESTOP latch: reset is the only way out of FAULT, release (then reset) of ESTOP.
+    "FAULT": {"reset": _t("OFF", FAULT_RESET), "disable": _t("FAULT", DISABLE), "estop": _ESTOP},
+    "ESTOP": {"release": _t("FAULT"), "estop": _t("ESTOP")},
+}
+assert set(TRANSITIONS) == set(MODES) and all(set(t) <= set(REQUESTS) for t in TRANSITIONS.values())
+
+#: Modes in which the drives are meant to be OPERATION ENABLED.
+ENABLED_MODES = ("READY", "MOVING", "TELEOP", "HOLD_POSE", "HOMING")
+#: Modes that a goal of the trajectory service shows as.
+GOAL_MODE = {"hold_pose": "HOLD_POSE"}      # any other goal type: MOVING
+
+
+class InvalidTransition(Exception):
+    """A request the current mode does not allow; `allowed` lists those it does."""
+
+    def __init__(self, mode: str, request: str, allowed: tuple[str, ...], why: str = ""):
+        detail = why or f"{request!r} is not allowed in {mode}"
+        super().__init__(f"request: {detail}; allowed in {mode}: {', '.join(allowed) or 'none'}")
+        self.mode, self.request, self.allowed = mode, request, allowed
+
+
+@dataclass(frozen=True)
+class Change:
+    """What happened to the mode; `actions` are for the service to carry out now."""
+    mode: str
+    reason: str
+    actions: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A request whose actions the service is running; hand it back to `finish`."""
+    request: str
+    origin: str                  # the mode it was asked in
+    transition: Transition
+
+    @property
+    def actions(self) -> tuple[str, ...]:
+        return self.transition.actions
+
+
+@dataclass
+class ModeMachine:
+    mode: str = "OFF"
+    since_ns: int = 0
+    reason: str = "start-up"
+    missing: set[str] = field(default_factory=set)     # required services not alive now
+    goal_id: str = ""                                   # the goal that MOVING or HOLD_POSE shows
+    cancelled_goal: str = ""                            # its late "active" statuses are ignored
+    busy: Pending | None = None                         # the request whose actions are running
+
+    # ---------------------------------------------------------------- requests
+    def allowed(self) -> tuple[str, ...]:
+        return tuple(TRANSITIONS[self.mode])
+
+    def request(self, request: str, now_ns: int) -> Pending:
+        """Check `request` against the table; raise InvalidTransition, or return what the
+        service now runs (and then hands back to `finish`)."""
+        if request not in REQUESTS:
+            raise ValueError(f"request: expected one of {', '.join(REQUESTS)}, got {request!r}")
+        transition = TRANSITIONS[self.mode].get(request)
+        if transition is None:
+            raise InvalidTransition(self.mode, request, self.allowed())
+        interrupts = request == "estop" or (request == "disable" and self.mode == "HOMING")
+        if self.busy is not None and not interrupts:
+            raise InvalidTransition(self.mode, request, ("estop",) + (("disable",) if self.mode == "HOMING" else ()),
+                                    f"{self.mode} is still carrying out {self.busy.request!r}")
+        if request in ("enable", "reset") and self.missing:
+            raise InvalidTransition(self.mode, request, self.allowed(), f"{request} needs every required "
+                                    f"service alive; missing: {', '.join(sorted(self.missing))}")
+        pending = Pending(request, self.mode, transition)
+        self.busy = pending
+        if CANCEL_GOAL in transition.actions and self.goal_id:
+            self.cancelled_goal, self.goal_id = self.goal_id, ""
+        if transition.during:
+            self._set(transition.during, f"request {request}", now_ns)
+        return pending
+
+    def finish(self, pending: Pending, error: str, now_ns: int) -> Change | None:
+        """The actions of `pending` ended; `error` is empty when all of them succeeded."""
+        if self.busy is not pending:
+            return None                          # overtaken by a later request (estop, disable)
+        self.busy = None
+        latched = self.mode in ("FAULT", "ESTOP")
+        if latched and pending.origin != self.mode:
+            return None                          # a fault overtook the request: FAULT stays
+        target = pending.transition.target
+        if error:
+            if target == "ESTOP":                # the stop command failed: still ESTOP, say why
+                return self._set("ESTOP", f"emergency stop; {error}", now_ns)
+            if pending.request == "reset":
+                return self._set("FAULT", f"{self.reason}; reset failed: {error}", now_ns)
+            if pending.request in ("enable", "home"):
+                return self._fault(f"{pending.request} failed: {error}", now_ns)
+            return self._set(self.mode, f"{pending.request} failed: {error}", now_ns)
+        if target == self.mode and target == "FAULT":
+            return None                          # disable in FAULT: the cause stays the reason
+        reason = {"READY": "homed" if pending.request == "home" else "drives enabled", "OFF": "drives disabled",
+                  "TELEOP": "jogs accepted", "ESTOP": "emergency stop",
+                  "FAULT": "estop released; reset to clear"}[target]
+        if target == "ESTOP" and pending.origin == "ESTOP":
+            reason = self.reason
+        return self._set(target, reason, now_ns)
+
+    # ---------------------------------------------------------------- events
+    def on_service(self, name: str, alive: bool, now_ns: int) -> Change | None:
+        """A required service's liveliness token appeared (alive) or went away."""
+        if alive:
+            self.missing.discard(name)
+            return None
+        self.missing.add(name)
+        return self._fault(f"service_lost: {name}", now_ns)
+
+    def on_fault(self, source: str, code: str, message: str, severity: str, now_ns: int) -> Change | None:
+        """An arm/fault; warnings are only logged by the service."""
+        if severity not in ("error", "fatal"):
+            return None
+        return self._fault(f"{source}: {code}: {message}", now_ns)
+
+    def on_drives(self, all_enabled: bool, summary: str, now_ns: int) -> Change | None:
+        """Called whenever the drives' "all OPERATION ENABLED" changes (from arm/state/joints)."""
+        if not all_enabled and self.mode in ENABLED_MODES and self.busy is None:
+            return self._fault(f"drives_disabled: {summary}", now_ns)
+        return None
+
+    def on_goal(self, goal_id: str, goal_type: str, state: str, now_ns: int) -> Change | None:
+        """A status of the trajectory service: an active goal shows as MOVING or HOLD_POSE."""
+        if state == "active":
+            if self.mode not in ("READY", "MOVING", "HOLD_POSE") or self.busy is not None:
+                return None
+            if goal_id == self.cancelled_goal:
+                return None                      # still stopping after ready: READY stays
+            mode = GOAL_MODE.get(goal_type, "MOVING")
+            if goal_id == self.goal_id and mode == self.mode:
+                return None
+            self.goal_id = goal_id
+            return self._set(mode, f"goal {goal_id} ({goal_type})", now_ns)
+        if goal_id == self.goal_id and self.goal_id:
+            self.goal_id = ""
+            if self.mode in ("MOVING", "HOLD_POSE"):
+                return self._set("READY", f"goal {goal_id} {state}", now_ns)
+        return None
+
+    # ---------------------------------------------------------------- internals
+    def _fault(self, reason: str, now_ns: int) -> Change | None:
+        """Latch FAULT and stop the drives; in FAULT or ESTOP the first cause stays the reason."""
+        if self.mode in ("FAULT", "ESTOP"):
+            return None
+        if self.goal_id:
+            self.cancelled_goal, self.goal_id = self.goal_id, ""
+        change = self._set("FAULT", reason, now_ns)
+        return Change(change.mode, change.reason, (QUICK_STOP, CANCEL_GOAL))
+
+    def _set(self, mode: str, reason: str, now_ns: int) -> Change:
+        if mode != self.mode:
+            self.since_ns = now_ns
+        self.mode, self.reason = mode, reason
+        return Change(mode, reason)
