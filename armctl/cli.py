@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_move_parser(sub, add_session_args)
     from armctl.mode_cmd import add_mode_parser
     add_mode_parser(sub, add_session_args)
+    from armctl.status_cmd import add_status_parser
+    add_status_parser(sub, add_session_args)
 
     ws = sub.add_parser("workspace", help="Monte Carlo workspace, Table II and Fig. 9 views")
     ws.add_argument("--samples", type=int, default=5_000_000, metavar="N", help="samples per arm (default 5M, ~40 s)")
@@ -194,6 +196,9 @@ def main(args: argparse.Namespace) -> int:
         if args.command == "mode":
             from armctl.mode_cmd import run_mode
             return run_mode(args)
+        if args.command == "status":
+            from armctl.status_cmd import run_status
+            return run_status(args)
         if args.command == "workspace":
             from armctl.workspace_cmd import run_workspace
             return run_workspace(args)

@@ -1,7 +1,8 @@
 """`armctl up`: a router-mode session in this process, then every service as a child process.
 
-Prints when every service's liveliness token has been seen; SIGINT/SIGTERM (or a service
-dying) stops the services in reverse order, then the router.
+Prints when every service's liveliness token has been seen; SIGINT/SIGTERM stops the services
+in reverse order, then the router. A service that fails is restarted, as compose's
+`restart: on-failure` does, unless it fails RESTART_LIMIT times within RESTART_WINDOW_S.
 """
 from __future__ import annotations
 
@@ -53,6 +54,24 @@ class AliveSet:
                     return False
                 self.changed.wait(min(left, 0.2))   # short waits so a dead child is noticed
         return True
+
+
+RESTART_LIMIT, RESTART_WINDOW_S = 5, 60.0
+
+
+class RestartPolicy:
+    """A failed service is restarted, unless it failed RESTART_LIMIT times within the window."""
+
+    def __init__(self):
+        self.failures: dict[str, list[float]] = {}
+        self.gave_up = False
+
+    def allow(self, name: str) -> bool:
+        now = time.monotonic()
+        recent = [t for t in self.failures.get(name, []) if now - t < RESTART_WINDOW_S] + [now]
+        self.failures[name] = recent
+        self.gave_up = len(recent) >= RESTART_LIMIT
+        return not self.gave_up
 
 
 def _die_with_parent() -> None:
@@ -116,16 +135,25 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
                   f"{' (simulated drives)' if sim else ''}. Ctrl-C stops it.", flush=True)
             if ready is not None:
                 ready.set()
+            restarts = RestartPolicy()
             while not stop.wait(0.5):
-                dead = [(s, p) for s, p in procs if p.poll() is not None]
-                if dead:
-                    log.error("%s exited (code %s); stopping the stack", dead[0][0].name, dead[0][1].returncode)
-                    break
+                for i, (spec, proc) in enumerate(procs):
+                    if proc.poll() is None or proc.returncode == 0:
+                        continue           # running, or exited cleanly: compose's on-failure leaves it
+                    if not restarts.allow(spec.name):
+                        log.error("%s failed %d times within %.0f s; stopping the stack", spec.name,
+                                  RESTART_LIMIT, RESTART_WINDOW_S)
+                        stop.set()
+                        break
+                    log.warning("%s exited (code %s); restarting it, as compose's restart: on-failure would",
+                                spec.name, proc.returncode)
+                    procs[i] = (spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env,
+                                                       preexec_fn=_die_with_parent))
             alive.stopping = True
             _stop(procs)
             watcher.undeclare()
         print("stack stopped", flush=True)
-        return 0 if stop.is_set() else 1
+        return 1 if restarts.gave_up else 0
     finally:
         for spec, proc in procs:
             if proc.poll() is None:

@@ -75,10 +75,11 @@ def vector(length: int) -> Validator:
     return check
 
 
-def text_list(length: int) -> Validator:
+def text_list(length: int | None = None) -> Validator:
+    """A list of strings, of `length` when given."""
     def check(name: str, value: Any) -> tuple[str, ...]:
-        if not isinstance(value, (list, tuple)) or len(value) != length:
-            raise MessageError(name, f"expected a list of {length} strings")
+        if not isinstance(value, (list, tuple)) or (length is not None and len(value) != length):
+            raise MessageError(name, f"expected a list of {length or 'any number of'} strings")
         for i, item in enumerate(value):
             if not isinstance(item, str):
                 raise MessageError(f"{name}[{i}]", f"expected a string, got {_type_name(item)}")

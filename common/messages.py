@@ -204,6 +204,7 @@ class ModeState(Message):
     mode: str = _spec(text(MODES))
     since_ns: int = _spec(integer(0))
     reason: str = _spec(text(), "")
+    missing: tuple = _spec(text_list(), ())     # ours: required services without a liveliness token
 
 
 @dataclass(frozen=True)

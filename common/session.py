@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 import zenoh
 
@@ -14,6 +15,11 @@ from common.keys import DEFAULT_ROOT
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
+#: A silently lost link (cable, a frozen host) is noticed after this long without hearing from
+#: the other side; Zenoh's default is 10 s. Each side sends keep-alives every lease/KEEP_ALIVE.
+LEASE_MS = int(os.environ.get("ARM_ZENOH_LEASE_MS", "400"))
+KEEP_ALIVE = 4
+ZENOH_DEFAULT_LEASE_MS = 10000
 
 
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
@@ -37,6 +43,9 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if json.loads(conf.get_json("transport/link/tx/lease")) == ZENOH_DEFAULT_LEASE_MS:   # a file's own value wins
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     return conf
 
 

@@ -59,16 +59,15 @@ def test_armctl_enables_the_simulated_drives_and_moves_a_joint(stack):
     ep = stack[0]
     with zenoh.open(session_config(connect=[ep], mode="client")) as session:
         require_realtime_sim(session, Keys("arm"))
-    out = run_armctl("drives", "enable", "-e", ep)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.count("OPERATION ENABLED") == 6
+    out = run_armctl("mode", "enable", "-e", ep)
+    assert out.returncode == 0 and "mode READY" in out.stdout, out.stdout + out.stderr
     out = run_armctl("move", "joint", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.3", "-e", ep)
     assert out.returncode == 0, out.stderr
     import re
     now = dict((name, float(v)) for name, v in re.findall(r"(\w+) (-?[0-9.]+) (?:mm|deg)", out.stdout))
     assert abs(now["slider1"] - 420) < 1.0 and abs(now["joint1"] - 10) < 0.1 and abs(now["joint3"] - 20) < 0.1, out.stdout
-    out = run_armctl("drives", "disable", "-e", ep)
-    assert out.returncode == 0 and out.stdout.count("SWITCH ON DISABLED") == 6
+    out = run_armctl("mode", "disable", "-e", ep)
+    assert out.returncode == 0 and "mode OFF" in out.stdout, out.stdout + out.stderr
 
 
 def test_sigterm_stops_everything_in_order(stack):

@@ -66,7 +66,9 @@ class Rig:
 
     def stream(self, path, velocities=None, lead_cycles=2):
         """Publish one setpoint per cycle, `lead_cycles` ahead, as the trajectory service does."""
-        velocities = np.zeros_like(path) if velocities is None else velocities
+        path = np.asarray(path, dtype=float)
+        if velocities is None:           # the path's own velocity, as a trajectory would send it
+            velocities = np.gradient(path, DT, axis=0) if len(path) > 1 else np.zeros_like(path)
         for k, (p, v) in enumerate(zip(path, velocities)):
             self.seq = getattr(self, "seq", 0) + 1
             self.buffer.push(self.now_ns + lead_cycles * int(DT * 1e9), self.seq, p, v)
@@ -194,3 +196,26 @@ def test_a_bus_error_is_a_fault_with_its_reason_and_reset_recovers():
     rig.ctl.request("enable")
     rig.cycle(6)
     assert rig.drives.states == [cia402.OPERATION_ENABLED] * 6
+
+
+def test_a_carriage_that_does_not_follow_its_command_trips_following_error():
+    """The bridge closes the CSV loop, so it must notice when the carriage does not follow
+    (a slipping belt, a runaway loop): a fault within FOLLOWING_ERROR_TIME_S of the window."""
+    from services.motor_bridge.controller import FOLLOWING_ERROR_TIME_S
+    rig = Rig()
+    rig.enable()
+    apply = rig.drives.apply
+
+    def stuck_slider1(controlwords, targets):
+        held = rig.drives.position[0]
+        apply(controlwords, targets)
+        rig.drives.position[0] = held             # the belt slips: slider1 never moves
+    rig.drives.apply = stuck_slider1
+    goal = START + [0.1, 0.1, 0, 0, 0, 0]
+    rig.stream(np.linspace(START, goal, 200))
+    codes = [f.code for f in rig.faults]
+    assert codes[:1] == ["following_error"] and rig.faults[0].axis == "slider1", rig.faults
+    assert "window 25 mm" in rig.faults[0].message
+    assert cia402.OPERATION_ENABLED not in rig.drives.states
+    # It tripped as the error passed the window, not later: slider2 had moved about as far.
+    assert rig.drives.position[1] - START[1] < 0.025 + 0.5 * FOLLOWING_ERROR_TIME_S + 0.005

@@ -101,7 +101,7 @@ def stack():
         session = zenoh.open(session_config(connect=[ep], mode="client"))
         require_realtime_sim(session, KEYS)
         watch = Watch(session)
-        query(session, KEYS.cmd("enable"), {}, 10.0)
+        assert query(session, KEYS.mode_request, {"request": "enable"}, 15.0)["mode"] == "READY"
         watch.wait(lambda w: w.state is not None and list(w.state.drive_state) == [ENABLED] * 6, 10, "enabled drives")
         yield ep, session, watch
         watch.close()

@@ -60,6 +60,7 @@ class AxisConfig:
     pid_kp: tuple[float, ...] = ()
     pid_ki: tuple[float, ...] = ()
     pid_kd: tuple[float, ...] = ()
+    following_error: float = 0.0     # m: CSV axes, |command - measured| beyond this is a fault
 
 
 @dataclass(frozen=True)
@@ -135,7 +136,8 @@ def _axis(name: str, t: dict) -> AxisConfig:
         ranges = _get(t, "pid_ranges_m", where, list) and _floats(t, "pid_ranges_m", where, len(t["pid_ranges_m"]))
         if list(ranges) != sorted(ranges) or ranges[0] <= 0:
             raise ConfigError(f"{where}.pid_ranges_m", "expected increasing positive upper bounds")
-        pid = dict(pid_ranges=ranges, **{k: _floats(t, k, where, len(ranges)) for k in ("pid_kp", "pid_ki", "pid_kd")})
+        pid = dict(pid_ranges=ranges, **{k: _floats(t, k, where, len(ranges)) for k in ("pid_kp", "pid_ki", "pid_kd")},
+                   following_error=_get(t, "following_error_m", where, positive=True))
     return AxisConfig(name=name, node_id=node_id, mode=mode, counts_per_unit=counts,
                       rated_torque_nm=_get(t, "rated_torque_nm", where, positive=True),
                       max_step=_get(t, "max_step_m" if prismatic else "max_step_rad", where, positive=True),

@@ -24,6 +24,9 @@ REQUESTS = ("enable", "disable", "quick_stop", "fault_reset")
 #: After a late cycle the step bound widens with the time that passed, up to this many
 #: periods (50 ms at 500 Hz; a longer stall has faulted on missing TPDOs or setpoints anyway).
 MAX_STEP_SCALE = 25.0
+#: A CSV axis (the bridge closes its loop) further than its following_error_m from the command
+#: for this long trips following_error, as a CSP drive does itself (0x6065/0x6066).
+FOLLOWING_ERROR_TIME_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,7 @@ class BridgeController:
         self.guard = CommandGuard.from_config(model, config)
         self.pids = {i: SegmentedPid.from_axis(a, max_velocity=limits[i].max_velocity)
                      for i, a in enumerate(self.axes) if a.mode == "csv"}
+        self.following_since: dict[int, float] = {}     # CSV axis -> seconds beyond its window
 
     # ---------------------------------------------------------------- requests
     def request(self, what: str) -> None:
@@ -179,7 +183,8 @@ class BridgeController:
             if fb.velocity[i] is not None:
                 self.measured_velocity[i] = codecs.counts_to_velocity(axis, fb.velocity[i])
             else:
-                self.measured_velocity[i] = (position - self.measured[i]) / self.dt
+                # Over the time that really passed: after a late cycle the drive moved on meanwhile.
+                self.measured_velocity[i] = (position - self.measured[i]) / (self.dt * self.step_scale)
             self.measured[i] = position
             self.statuswords[i] = fb.statusword[i]
             state = cia402.state_from_statusword(fb.statusword[i])
@@ -214,6 +219,7 @@ class BridgeController:
         self.command_velocity[:] = 0.0
         self.command_acceleration[:] = 0.0
         self.stream_active, self.stale_cycles, self.hold = False, 0, None
+        self.following_since.clear()
         for pid in self.pids.values():
             pid.reset()
 
@@ -250,6 +256,23 @@ class BridgeController:
             return
         self.command_acceleration = (velocity - self.command_velocity) / self.dt
         self.command, self.command_velocity = np.array(position, dtype=float), np.array(velocity, dtype=float)
+        self._watch_following(faults)
+
+    def _watch_following(self, faults: list[FaultEvent]) -> None:
+        for i in self.pids:
+            axis = self.axes[i]
+            error = float(self.command[i] - self.measured[i])
+            if abs(error) <= axis.following_error:
+                self.following_since.pop(i, None)
+                continue
+            beyond = self.following_since.get(i, 0.0) + self.dt * self.step_scale
+            self.following_since[i] = beyond
+            if beyond >= FOLLOWING_ERROR_TIME_S:
+                self.following_since.clear()
+                self._trip(FaultEvent("following_error", axis.name, f"{axis.name}: {error * 1000:+.1f} mm from "
+                                      f"its command (window {axis.following_error * 1000:g} mm) for "
+                                      f"{beyond * 1000:.0f} ms"), faults)
+                return
 
     def _targets(self, fb: Feedback) -> list[int]:
         out = []
@@ -259,7 +282,8 @@ class BridgeController:
                 v = 0.0
                 if enabled:
                     v = self.pids[i].update(self.command[i], self.command_velocity[i], self.measured[i],
-                                            None if fb.velocity[i] is None else self.measured_velocity[i], self.dt)
+                                            None if fb.velocity[i] is None else self.measured_velocity[i],
+                                            self.dt * self.step_scale)
                 out.append(codecs.velocity_to_counts(axis, v))
             else:
                 out.append(codecs.position_to_counts(axis, self.command[i]))

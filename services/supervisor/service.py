@@ -51,8 +51,8 @@ class Supervisor:
     # ------------------------------------------------------------ publishing
     def publish_mode(self) -> None:
         m = self.machine
-        self.mode_pub.put(ModeState(stamp_ns=now_ns(), mode=m.mode, since_ns=m.since_ns, reason=m.reason).to_bytes(),
-                          encoding=ENCODING)
+        self.mode_pub.put(ModeState(stamp_ns=now_ns(), mode=m.mode, since_ns=m.since_ns, reason=m.reason,
+                                    missing=tuple(sorted(m.missing))).to_bytes(), encoding=ENCODING)
         self._published.set()
 
     def _tick(self) -> None:
@@ -152,7 +152,10 @@ class Supervisor:
         alive = sample.kind == zenoh.SampleKind.PUT
         log.info("service %s %s", name, "alive" if alive else "LOST")
         with self.lock:
-            self._apply(self.machine.on_service(name, alive, now_ns()), event="service_lost")
+            change = self.machine.on_service(name, alive, now_ns())
+            self._apply(change, event="service_lost")
+            if change is None:
+                self.publish_mode()          # `missing` changed: say so at once
 
     def on_fault(self, sample: zenoh.Sample) -> None:
         try:

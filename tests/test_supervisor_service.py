@@ -1,0 +1,269 @@
+"""The supervisor end to end on `armctl up --sim`: modes from a second terminal, ESTOP, lost
+services (SIGKILL, and SIGSTOP for a silently lost link), the bridge's own watchdog, the
+teleop deadman. `armctl up` restarts a killed service (as compose's on-failure does)."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from armctl.client import query
+from common.config import load_arm_model
+from common.errors import RemoteError
+from common.keys import Keys
+from common.messages import ENCODING, Fault, JointState, ModeState, TeleopJog
+from common.session import session_config
+from services.kinematics.core import ArmKinematics
+from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
+
+KEYS = Keys("arm")
+ENABLED = "OPERATION ENABLED"
+KIN = ArmKinematics(load_arm_model())
+#: End-point travel allowed from a service's death to standstill at speed_scale 0.3 (measured
+#: 2-15 mm; the quick stop brakes each axis at its drive's quick-stop deceleration).
+STOP_DISTANCE_BOUND_M = 0.05
+
+
+class Arm:
+    """The newest mode, joint state and faults, from a client session."""
+
+    def __init__(self, session: zenoh.Session):
+        self.cond = threading.Condition()
+        self.mode: ModeState | None = None
+        self.modes: list[ModeState] = []
+        self.state: JointState | None = None
+        self.states: list[tuple[float, JointState]] = []
+        self.faults: list[Fault] = []
+        self.record = False
+        self.subs = [session.declare_subscriber(KEYS.mode, self._on_mode),
+                     session.declare_subscriber(KEYS.state_joints, self._on_state),
+                     session.declare_subscriber(KEYS.fault, self._on_fault)]
+
+    def _on_mode(self, s):
+        with self.cond:
+            self.mode = ModeState.from_bytes(s.payload.to_bytes())
+            self.modes.append(self.mode)
+            self.cond.notify_all()
+
+    def _on_state(self, s):
+        with self.cond:
+            self.state = JointState.from_bytes(s.payload.to_bytes())
+            if self.record:
+                self.states.append((time.monotonic(), self.state))
+            self.cond.notify_all()
+
+    def _on_fault(self, s):
+        with self.cond:
+            self.faults.append(Fault.from_bytes(s.payload.to_bytes()))
+            self.cond.notify_all()
+
+    def wait(self, predicate, timeout_s: float, what: str):
+        with self.cond:
+            if not self.cond.wait_for(lambda: predicate(self), timeout_s):
+                raise AssertionError(f"timed out waiting for {what}; mode {self.mode}, "
+                                     f"drives {self.state and self.state.drive_state}")
+
+    def wait_mode(self, mode: str, timeout_s: float = 10.0) -> ModeState:
+        self.wait(lambda a: a.mode is not None and a.mode.mode == mode, timeout_s, f"mode {mode}")
+        return self.mode
+
+    def close(self):
+        for s in self.subs:
+            s.undeclare()
+
+
+def request(session, what: str, timeout_s: float = 15.0) -> str:
+    return query(session, KEYS.mode_request, {"request": what}, timeout_s)["mode"]
+
+
+def child_pid(up: "subprocess.Popen", module: str) -> int:
+    """The pid of `armctl up`'s child that runs `module`."""
+    children = Path(f"/proc/{up.pid}/task/{up.pid}/children").read_text().split()
+    for pid in children:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        if module.encode() in cmdline:
+            return int(pid)
+    raise AssertionError(f"no child of armctl up runs {module}")
+
+
+def alive_waiter(session, name: str):
+    """An event set when `name`'s token is (re)declared after this call."""
+    seen = threading.Event()
+    sub = session.liveliness().declare_subscriber(
+        KEYS.alive(name), lambda s: seen.set() if s.kind == zenoh.SampleKind.PUT else None)
+    return seen, sub
+
+
+def recover(session, arm: Arm) -> None:
+    """After a fault: wait until every required service is alive again (armctl up restarts a
+    killed one), then reset and enable back to READY."""
+    arm.wait(lambda a: a.mode is not None and not a.mode.missing, 60, "every required service alive")
+    assert request(session, "reset") == "OFF"
+    assert request(session, "enable") == "READY"
+
+
+@pytest.fixture(scope="module")
+def stack():
+    with armctl_stack() as (ep, proc, lines):
+        session = zenoh.open(session_config(connect=[ep], mode="client"))
+        arm = Arm(session)
+        arm.wait(lambda a: a.mode is not None and a.state is not None, 10, "mode and joint states")
+        yield ep, proc, session, arm
+        arm.close()
+        session.close()
+
+
+@pytest.fixture()
+def ready(stack):
+    """The arm in READY, whatever the previous test left."""
+    ep, proc, session, arm = stack
+    mode = arm.mode.mode
+    if mode == "ESTOP":
+        request(session, "release")
+        mode = "FAULT"
+    if mode == "FAULT":
+        recover(session, arm)
+    elif mode == "OFF":
+        assert request(session, "enable") == "READY"
+    elif mode != "READY":
+        request(session, "ready")
+    arm.wait_mode("READY")
+    arm.faults.clear()
+    return stack
+
+
+def test_enable_and_home_from_a_second_terminal_bring_the_arm_to_ready(stack):
+    ep, proc, session, arm = stack
+    out = run_armctl("mode", "-e", ep)
+    assert out.returncode == 0 and out.stdout.startswith("mode "), out.stderr
+    if arm.mode.mode != "OFF":
+        request(session, "disable")
+    refused = run_armctl("mode", "home", "-e", ep)
+    assert refused.returncode == 1 and "invalid_transition" in refused.stderr
+    assert "allowed in OFF: enable, disable, estop" in refused.stderr
+    out = run_armctl("mode", "enable", "-e", ep)
+    assert out.returncode == 0 and "mode READY" in out.stdout, out.stdout + out.stderr
+    assert arm.state.drive_state == (ENABLED,) * 6 or arm.wait(
+        lambda a: a.state.drive_state == (ENABLED,) * 6, 5, "enabled drives") is None
+    out = run_armctl("mode", "home", "-e", ep, timeout=240)
+    assert out.returncode == 0 and "mode READY" in out.stdout and "homed" in out.stdout, out.stdout + out.stderr
+    assert any(m.mode == "HOMING" for m in arm.modes)
+    # The switch edges define the carriages' positions (bridge.toml home_position_m).
+    np.testing.assert_allclose(arm.state.position[:2], [0.045, 0.55], atol=2e-3)
+
+
+def test_estop_from_a_second_client_during_motion_latches_until_release_and_reset(ready):
+    ep, proc, session, arm = ready
+    q = np.array(arm.state.position)
+    reply = query(session, KEYS.motion_goal, {"type": "joint", "joints": (q + [0.1, 0.1, 0.3, 0, 0, 0]).tolist(),
+                                              "speed_scale": 0.3})
+    assert reply["goal_id"]
+    arm.wait_mode("MOVING")
+    out = run_armctl("mode", "estop", "-e", ep)
+    assert out.returncode == 0 and "mode ESTOP" in out.stdout, out.stdout + out.stderr
+    arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives stopped")
+    for what in ("reset", "enable"):
+        with pytest.raises(RemoteError) as err:
+            request(session, what)
+        assert err.value.code == "invalid_transition" and "release" in err.value.message
+    assert request(session, "release") == "FAULT"
+    assert request(session, "reset") == "OFF"
+    assert request(session, "enable") == "READY"
+
+
+def test_killing_the_supervisor_stops_the_drives_through_the_bridge(ready):
+    ep, proc, session, arm = ready
+    arm.wait(lambda a: a.state.drive_state == (ENABLED,) * 6, 5, "enabled drives")
+    os.kill(child_pid(proc, "services.supervisor"), signal.SIGKILL)
+    arm.wait(lambda a: any(f.code == "supervisor_lost" and f.source == "motor_bridge" for f in a.faults), 10,
+             "the bridge's supervisor_lost fault")
+    arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives stopped by the bridge")
+    # armctl up restarts it; the new supervisor starts in OFF and enables again.
+    arm.wait(lambda a: a.mode.mode == "OFF" and a.mode.reason == "start-up" and not a.mode.missing, 60,
+             "the restarted supervisor")
+    assert request(session, "enable") == "READY"
+
+
+def test_a_silently_lost_link_is_noticed_within_the_lease(ready):
+    """SIGSTOP keeps kinematics' TCP connection open but silent: only the lease (400 ms here,
+    Zenoh's default 10 s) can tell. bench/ measures the time; here it must be well under 10 s."""
+    ep, proc, session, arm = ready
+    pid = child_pid(proc, "services.kinematics")
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        mode = arm.wait_mode("FAULT", timeout_s=3.0)
+        assert "service_lost: kinematics" in mode.reason
+        arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives quick-stopped")
+    finally:
+        os.kill(pid, signal.SIGKILL)
+        os.kill(pid, signal.SIGCONT)
+    recover(session, arm)
+
+
+def end_point(q) -> np.ndarray:
+    return KIN.fk(np.asarray(q))[0]
+
+
+@pytest.mark.parametrize("service", ["trajectory", "kinematics"])
+def test_killing_a_service_mid_move_faults_quick_stops_and_reset_recovers(ready, service):
+    ep, proc, session, arm = ready
+    require_realtime_sim(session, KEYS)
+    start = np.array(arm.state.position)
+    target = start + [0.25, 0.25, 0.4, -0.2, 0.3, 0.0]
+    reply = query(session, KEYS.motion_goal, {"type": "joint", "joints": target.tolist(), "speed_scale": 0.3})
+    assert reply["goal_id"]
+    arm.wait(lambda a: abs(a.state.position[0] - start[0]) > 0.05, 15, "the arm moving")
+    with arm.cond:
+        arm.record, arm.states = True, []
+    os.kill(child_pid(proc, f"services.{service}"), signal.SIGKILL)
+    mode = arm.wait_mode("FAULT", 5)
+    assert f"service_lost: {service}" in mode.reason
+    arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives quick-stopped")
+    arm.wait(lambda a: len(a.states) > 50 and max(map(abs, a.states[-1][1].velocity)) < 1e-3, 10, "standstill")
+    with arm.cond:
+        arm.record = False
+        states = [s for _, s in arm.states]
+    at_kill, at_rest = end_point(states[0].position), end_point(states[-1].position)
+    travel = float(np.linalg.norm(at_rest - at_kill))
+    assert travel < STOP_DISTANCE_BOUND_M, f"the end point travelled {travel * 1000:.1f} mm after the kill"
+    assert any(f.source == "supervisor" and f.code == "service_lost" for f in arm.faults)
+    recover(session, arm)
+
+
+def test_teleop_deadman_silence_stops_the_jog(ready):
+    ep, proc, session, arm = ready
+    require_realtime_sim(session, KEYS)
+    assert request(session, "teleop") == "TELEOP"
+    jog = session.declare_publisher(KEYS.teleop_jog, encoding=ENCODING)
+    start = arm.state.position[2]
+    try:
+        sent = [0.0]
+
+        def moved(a):                                  # jog at 50 Hz, paced by the joint states
+            if time.monotonic() - sent[0] >= 0.02:
+                sent[0] = time.monotonic()
+                jog.put(TeleopJog(stamp_ns=time.time_ns(), frame="joint",
+                                  velocity=[0, 0, 0.3, 0, 0, 0]).to_bytes(), encoding=ENCODING)
+            return a.state.position[2] - start > 0.05
+        arm.wait(moved, 10, "joint1 jogging")        # a jog on every joint state until it moves
+        last_jog = sent[0]
+        with arm.cond:
+            arm.record, arm.states = True, []
+        arm.wait(lambda a: len(a.states) > 20 and abs(a.states[-1][1].velocity[2]) < 1e-3, 5, "the jog stopped")
+        with arm.cond:
+            arm.record = False
+            states = list(arm.states)
+        # Decelerating from 0.3 rad/s begins within the deadman (0.25 s) plus the 60 ms lead.
+        peak_at = max(states, key=lambda s: abs(s[1].velocity[2]))[0]
+        assert peak_at - last_jog < 0.25 + 0.06 + 0.1
+        assert arm.mode.mode == "TELEOP"              # silence stops motion; the mode stays
+    finally:
+        jog.undeclare()
+    assert request(session, "ready") == "READY"
