@@ -76,6 +76,11 @@ class CanHardware:
         if self._can_log:
             self._logger = can.Logger(self._can_log)
             self.network.notifier.add_listener(self._logger)
+        if getattr(self.network.bus, "deliver", False) is None:
+            # The simulated drives' in-process bus: take frames in the sender's thread (the
+            # cycle thread, for the TPDOs that answer its SYNC) rather than wake the notifier.
+            listeners = self.network.notifier.listeners
+            self.network.bus.deliver = lambda msg: [listener(msg) for listener in listeners]
         positions = []
         self.startups = []
         for i, axis in enumerate(self.axes):

@@ -25,7 +25,7 @@ from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
 log = logging.getLogger("motor_bridge")
 NAME = "motor_bridge"
 COMMAND_TIMEOUT_S = 3.0
-SIM_INTERFACE, SIM_CHANNEL = "virtual", "arm-sim"     # in this process only
+SIM_INTERFACE, SIM_CHANNEL = "sim-inline", "arm-sim"     # in this process only (sim/inline_bus.py)
 # What each command waits for before it replies.
 _DONE = {
     "enable": lambda c: c.all_enabled,
@@ -142,7 +142,9 @@ def start(ctx: ServiceContext) -> list:
         config = dataclasses.replace(config, bus=bus)
     handles: list = []
     if args.sim:
+        from services.motor_bridge.sim import inline_bus
         from services.motor_bridge.sim.drives import SimDrives
+        inline_bus.register()
         sims = SimDrives(config, realtime=True)
         sims.start()
         handles.append(sims)

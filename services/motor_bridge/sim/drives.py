@@ -9,6 +9,7 @@ import can
 import canopen
 
 from services.motor_bridge.config import AxisConfig, BridgeConfig, load_bridge_config
+from services.motor_bridge.sim import inline_bus
 from services.motor_bridge.sim.drive import SimDrive
 from services.motor_bridge.sim.physics import AxisParams, AxisPhysics
 
@@ -81,8 +82,13 @@ class SimDrives:
 
     def start(self) -> None:
         """Open the bus, attach every drive and send their boot-up messages."""
-        self.network.bus = can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
-        self.network.connect()
+        if self.interface == inline_bus.INTERFACE:     # frames handled in the sender's thread
+            network = self.network
+            network.bus = inline_bus.InlineBus(
+                self.channel, deliver=lambda m: network.notify(m.arbitration_id, m.data, m.timestamp))
+        else:
+            self.network.bus = can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
+            self.network.connect()
         for drive in self:
             drive.attach(self.network)
         for drive in self:
@@ -92,7 +98,10 @@ class SimDrives:
     def stop(self) -> None:
         for drive in self:
             drive.stop()
-        if self.network.bus is not None:
+        if self.network.bus is not None and self.network.notifier is None:
+            self.network.bus.shutdown()
+            self.network.bus = None
+        elif self.network.bus is not None:
             self.network.disconnect()
 
     def __enter__(self) -> SimDrives:
