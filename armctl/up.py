@@ -74,6 +74,19 @@ class RestartPolicy:
         return not self.gave_up
 
 
+#: The services' scheduling priority where permitted (a robot PC's control stack comes before the
+#: tools people start next to it: a CLI's start-up alone takes a core for a second).
+SERVICE_NICE = -10
+
+
+def _service_preexec() -> None:
+    _die_with_parent()
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, SERVICE_NICE)
+    except OSError:
+        pass                 # not permitted: normal priority
+
+
 def _die_with_parent() -> None:
     """In the child: SIGTERM when `armctl up` dies, even by SIGKILL, so no service is orphaned
     (Linux prctl PR_SET_PDEATHSIG; elsewhere the orderly stop is all there is)."""
@@ -123,7 +136,7 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
             env = dict(os.environ, PYTHONUNBUFFERED="1")
             for spec in services:
                 procs.append((spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env,
-                                                     preexec_fn=_die_with_parent)))
+                                                     preexec_fn=_service_preexec)))
             names = {s.name for s in services}
             died = lambda: stop.is_set() or any(p.poll() is not None for _, p in procs)
             if not alive.wait_for(names, start_timeout_s, abort=died):
@@ -148,7 +161,7 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
                     log.warning("%s exited (code %s); restarting it, as compose's restart: on-failure would",
                                 spec.name, proc.returncode)
                     procs[i] = (spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env,
-                                                       preexec_fn=_die_with_parent))
+                                                       preexec_fn=_service_preexec))
             alive.stopping = True
             _stop(procs)
             watcher.undeclare()

@@ -78,10 +78,12 @@ class Lines:
     def __init__(self, proc: subprocess.Popen):
         self.q: queue.Queue = queue.Queue()
         self.seen: list[str] = []
+        self.all: list[str] = []          # every line so far, read or not (for failure messages)
         threading.Thread(target=self._pump, args=(proc.stdout,), daemon=True).start()
 
     def _pump(self, stream):
         for line in stream:
+            self.all.append(line)
             self.q.put(line)
         self.q.put(None)
 

@@ -3,7 +3,6 @@ services (SIGKILL, and SIGSTOP for a silently lost link), the bridge's own watch
 teleop deadman. `armctl up` restarts a killed service (as compose's on-failure does)."""
 from __future__ import annotations
 
-import math
 import os
 import signal
 import threading
@@ -16,7 +15,7 @@ import zenoh
 
 from armctl.client import query
 from common.config import load_arm_model
-from common.errors import RemoteError
+from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import ENCODING, Fault, JointState, ModeState, TeleopJog
 from common.session import session_config
@@ -34,7 +33,8 @@ STOP_DISTANCE_BOUND_M = 0.05
 class Arm:
     """The newest mode, joint state and faults, from a client session."""
 
-    def __init__(self, session: zenoh.Session):
+    def __init__(self, session: zenoh.Session, log_lines: list[str] | None = None):
+        self.log_lines = log_lines if log_lines is not None else []    # the stack's output, for failures
         self.cond = threading.Condition()
         self.mode: ModeState | None = None
         self.modes: list[ModeState] = []
@@ -67,8 +67,9 @@ class Arm:
     def wait(self, predicate, timeout_s: float, what: str):
         with self.cond:
             if not self.cond.wait_for(lambda: predicate(self), timeout_s):
+                warnings = [line for line in self.log_lines if " INFO " not in line][-10:]
                 raise AssertionError(f"timed out waiting for {what}; mode {self.mode}, "
-                                     f"drives {self.state and self.state.drive_state}")
+                                     f"drives {self.state and self.state.drive_state}; stack: {''.join(warnings)}")
 
     def wait_mode(self, mode: str, timeout_s: float = 10.0) -> ModeState:
         self.wait(lambda a: a.mode is not None and a.mode.mode == mode, timeout_s, f"mode {mode}")
@@ -79,11 +80,24 @@ class Arm:
             s.undeclare()
 
 
+WATCHERS: dict[int, "Arm"] = {}     # session id -> its Arm, so a reply's mode is also seen there
+
+
 def request(session, what: str, timeout_s: float = 15.0) -> str:
-    return query(session, KEYS.mode_request, {"request": what}, timeout_s)["mode"]
+    """A mode request; returns the mode it answered with, once arm/mode has shown it too (the
+    reply and the publication travel separately)."""
+    arm = WATCHERS.get(id(session))
+    try:
+        mode = query(session, KEYS.mode_request, {"request": what}, timeout_s)["mode"]
+    except ServiceUnavailable as exc:
+        lines = arm.log_lines[-15:] if arm is not None else []
+        raise AssertionError(f"{exc}; the stack said: {''.join(lines)}") from None
+    if arm is not None and mode != "HOMING":
+        arm.wait(lambda a: a.mode is not None and a.mode.mode == mode, 5, f"arm/mode showing {mode}")
+    return mode
 
 
-def child_pid(up: "subprocess.Popen", module: str) -> int:
+def child_pid(up, module: str) -> int:
     """The pid of `armctl up`'s child that runs `module`."""
     children = Path(f"/proc/{up.pid}/task/{up.pid}/children").read_text().split()
     for pid in children:
@@ -113,7 +127,8 @@ def recover(session, arm: Arm) -> None:
 def stack():
     with armctl_stack() as (ep, proc, lines):
         session = zenoh.open(session_config(connect=[ep], mode="client"))
-        arm = Arm(session)
+        arm = Arm(session, lines.all)
+        WATCHERS[id(session)] = arm
         arm.wait(lambda a: a.mode is not None and a.state is not None, 10, "mode and joint states")
         yield ep, proc, session, arm
         arm.close()
@@ -260,9 +275,12 @@ def test_teleop_deadman_silence_stops_the_jog(ready):
         with arm.cond:
             arm.record = False
             states = list(arm.states)
-        # Decelerating from 0.3 rad/s begins within the deadman (0.25 s) plus the 60 ms lead.
+        # Decelerating from 0.3 rad/s begins within the deadman plus the stream's lead (and
+        # 0.1 s for delivery and this process's own scheduling).
+        from services.trajectory.config import load_trajectory_config
+        config = load_trajectory_config()
         peak_at = max(states, key=lambda s: abs(s[1].velocity[2]))[0]
-        assert peak_at - last_jog < 0.25 + 0.06 + 0.1
+        assert peak_at - last_jog < config.deadman_timeout_s + config.lead_s + 0.1
         assert arm.mode.mode == "TELEOP"              # silence stops motion; the mode stays
     finally:
         jog.undeclare()

@@ -30,6 +30,7 @@ KIN = ArmKinematics(load_arm_model())
 TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
 A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 ENABLED = "OPERATION ENABLED"
+HOLD_CATCH_UP_S = 0.6      # hold_pose from rest: the carriages reach the base's speed and the pose
 
 
 def pose_joints(position, rotation=TOOL) -> np.ndarray:
@@ -49,6 +50,7 @@ class Watch:
         self.statuses: list[MotionStatus] = []
         self.setpoints: list[JointCommand] = []
         self.odoms = 0
+        self.history: list[JointState] | None = None     # every joint state while not None
         self.faults: list[str] = []
         self.subs = [session.declare_subscriber(keys.fault, self._on_fault),
                      session.declare_subscriber(keys.base_odom, self._on_odom),
@@ -59,6 +61,8 @@ class Watch:
     def _on_state(self, s):
         with self.cond:
             self.state = JointState.from_bytes(s.payload.to_bytes())
+            if self.history is not None:
+                self.history.append(self.state)
             self.cond.notify_all()
 
     def _on_status(self, s):
@@ -203,7 +207,9 @@ def test_cancel_is_a_jerk_limited_stop_and_preemption_is_continuous(stack):
 
 def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
     _, session, watch = stack
-    qb = pose_joints(B)
+    # The base moves +x, so the carriages run towards the rail's home end: the B pose with the
+    # most rail behind it (IK's first solution may leave under half a second).
+    qb = max(KIN.ik_pose(B, TOOL).joints, key=lambda q: q[0])
     assert goal(session, {"type": "joint", "joints": qb.tolist(), "speed_scale": 0.3})["goal_id"]
     watch.wait(lambda w: np.allclose(w.state.position, qb, atol=2e-3), 10, "the B pose")
     odom_pub = session.declare_publisher(KEYS.base_odom, encoding=ENCODING)
@@ -223,17 +229,11 @@ def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
         assert out.returncode == 0 and "cancelled" in out.stdout, out.stdout + out.stderr + str(watch.faults)
         reply = goal(session, {"type": "hold_pose"})
         assert reply["goal_id"] and reply["duration"] is None
-        errors, lefts = [], []
-        p0 = None
+        lefts = []
+        with watch.cond:
+            watch.history = []
 
         def track(w):
-            nonlocal p0
-            if w.state is None:
-                return False
-            p = KIN.fk(np.array(w.state.position))[0][0]
-            world = p + [0.2 * (w.state.stamp_ns / 1e9 - t0), 0, 0]
-            p0 = world if p0 is None else p0
-            errors.append(np.linalg.norm(world - p0))
             lefts.extend(s.hold_time_left_s for s in w.statuses if s.goal_id == reply["goal_id"] and s.hold_time_left_s)
             return any(s.goal_id == reply["goal_id"] and s.state != "active" for s in w.statuses)
 
@@ -243,8 +243,16 @@ def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
         assert lefts and max(lefts) > 0.5
         lower = KIN.lower[0]
         assert min(s.position[0] for s in watch.setpoints[-2000:]) >= lower
-        steady = np.array(errors[len(errors) // 4: -len(errors) // 4])
-        assert np.sqrt(np.mean(steady ** 2)) < 5e-3      # the end point held to a few mm in the world
+        # After the carriages have caught up with the base (they start a lead late, at rest) and
+        # before the stop at the rail: the end point held to a few mm in the world.
+        with watch.cond:
+            states, watch.history = watch.history, None
+        stamps = np.array([js.stamp_ns / 1e9 for js in states])
+        p = KIN.fk(np.array([js.position for js in states]))[0]
+        world = p + np.outer(0.2 * (stamps - t0), [1, 0, 0])
+        err = np.linalg.norm(world - world[0], axis=1)
+        steady = err[(stamps > stamps[0] + HOLD_CATCH_UP_S) & (stamps < stamps[-1] - 0.3)]
+        assert len(steady) > 20 and np.sqrt(np.mean(steady ** 2)) < 5e-3, steady
     finally:
         stop.set()
         thread.join()

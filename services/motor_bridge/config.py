@@ -82,6 +82,7 @@ class SimConfig:
     transport_delay_cycles: int
     tpdo_missed_limit: int
     heartbeat_timeout_ms: int
+    stale_hold_cycles: int
     axes: dict[str, SimAxisConfig]
 
 
@@ -186,7 +187,8 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
                                        for k in SimAxisConfig.__dataclass_fields__})
     sim = SimConfig(seed=_get(s, "seed", "sim", int), transport_delay_cycles=_get(s, "transport_delay_cycles", "sim", int),
                     tpdo_missed_limit=_get(s, "tpdo_missed_limit", "sim", int, positive=True),
-                    heartbeat_timeout_ms=_get(s, "heartbeat_timeout_ms", "sim", int, positive=True), axes=sim_axes)
+                    heartbeat_timeout_ms=_get(s, "heartbeat_timeout_ms", "sim", int, positive=True),
+                    stale_hold_cycles=_get(s, "stale_hold_cycles", "sim", int, positive=True), axes=sim_axes)
     config = BridgeConfig(bus=bus, cycle=cycle, axes=axes, sim=sim)
     from services.motor_bridge.busload import check_bus_load   # the arithmetic lives there
     check_bus_load(config)

@@ -30,7 +30,7 @@ class ControlLoop:
     def __init__(self, hardware: CanHardware, controller: BridgeController,
                  on_state: Callable[[int, int, CycleOutput], None],
                  on_fault: Callable[[FaultEvent], None],
-                 on_stats: Callable[[StatsReport], None]):
+                 on_stats: Callable[..., None]):     # (report, setpoint_lead_min_ms or None)
         self.hw, self.ctl = hardware, controller
         self.on_state, self.on_fault, self.on_stats = on_state, on_fault, on_stats
         cfg = controller.config
@@ -39,6 +39,7 @@ class ControlLoop:
         self.stats = CycleStats.from_config(cfg)
         self.setpoints = SetpointBuffer(SETPOINT_CAPACITY)
         self.setpoint_lock = threading.Lock()
+        self.min_lead_ns = 2**62          # the smallest (stamp - arrival) since the last stats
         self._requests: list[tuple[str, threading.Event, list]] = []
         self._request_lock = threading.Lock()
         self._stop = threading.Event()
@@ -51,7 +52,9 @@ class ControlLoop:
     def push_setpoint(self, stamp_ns: int, seq: int, position, velocity) -> bool:
         """Keep the newest setpoints. A setpoint far after the newest one starts a new stream:
         interpolating across the gap from an old plan would be a jump."""
+        lead_ns = stamp_ns - time.time_ns()
         with self.setpoint_lock:
+            self.min_lead_ns = min(self.min_lead_ns, lead_ns)     # how close to late they come
             newest = self.setpoints.newest_stamp_ns
             if newest is not None and stamp_ns - newest > NEW_STREAM_GAP_NS:
                 self.setpoints.clear()
@@ -134,7 +137,9 @@ class ControlLoop:
                 self.changed.notify_all()
             if start - last_stats >= self.ctl.config.cycle.stats_period_s:
                 last_stats = start
-                self.on_stats(self.stats.report())
+                with self.setpoint_lock:
+                    lead_ns, self.min_lead_ns = self.min_lead_ns, 2**62
+                self.on_stats(self.stats.report(), lead_ns / 1e6 if lead_ns < 2**62 else None)
             next_start += self.period
             if next_start < time.monotonic():            # late: skip ahead rather than burst
                 next_start = time.monotonic()

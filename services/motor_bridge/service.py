@@ -134,7 +134,8 @@ def start(ctx: ServiceContext) -> list:
     if args.sim:     # in-process simulated drives share the GIL: see sim.tpdo_missed_limit
         cycle = dataclasses.replace(
             config.cycle, tpdo_missed_limit=max(config.cycle.tpdo_missed_limit, config.sim.tpdo_missed_limit),
-            heartbeat_timeout_ms=max(config.cycle.heartbeat_timeout_ms, config.sim.heartbeat_timeout_ms))
+            heartbeat_timeout_ms=max(config.cycle.heartbeat_timeout_ms, config.sim.heartbeat_timeout_ms),
+            stale_hold_cycles=max(config.cycle.stale_hold_cycles, config.sim.stale_hold_cycles))
         config = dataclasses.replace(config, cycle=cycle)
     if interface or channel:
         bus = dataclasses.replace(config.bus, interface=interface or config.bus.interface,
@@ -165,11 +166,12 @@ def start(ctx: ServiceContext) -> list:
         fault_pub.put(Fault(stamp_ns=now_ns(), source=NAME, code=f.code, message=f.message,
                             severity=f.severity).to_bytes(), encoding=ENCODING)
 
-    def on_stats(r) -> None:
+    def on_stats(r, setpoint_lead_min_ms: float | None = None) -> None:
         msg = BridgeStats(stamp_ns=now_ns(), rate_hz=r.rate_hz, period_p50_us=r.period_p50_us,
                           period_p99_us=r.period_p99_us, period_max_us=r.period_max_us,
                           overruns=r.overruns_total, bus_load=r.bus_load).to_dict()
-        msg.update(jitter_p99_us=r.jitter_p99_us, overruns_window=r.overruns, cycles=r.cycles)
+        msg.update(jitter_p99_us=r.jitter_p99_us, overruns_window=r.overruns, cycles=r.cycles,
+                   setpoint_lead_min_ms=setpoint_lead_min_ms)      # ours: < 0 means a setpoint came late
         stats_pub.put(pack(msg), encoding=ENCODING)
 
     loop = ControlLoop(hardware, controller, on_state, on_fault, on_stats)

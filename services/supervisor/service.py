@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import queue
 import threading
+import time
 
 import zenoh
 
@@ -26,6 +28,7 @@ NAME = "supervisor"
 ENABLED = "OPERATION ENABLED"
 #: Best-effort actions: their failure does not fail the request (no goal, no trajectory).
 BEST_EFFORT = (CANCEL_GOAL,)
+CLOSE = ("close",)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,38 +37,76 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class Supervisor:
-    """Glue between the pure machine and the network; every machine call holds `lock`."""
+    """Glue between the pure machine and the network. Zenoh callbacks only queue events; one
+    thread owns the machine and does all publishing, so no callback ever calls into Zenoh
+    (which can deadlock against a declaration in progress) and the machine needs no lock."""
 
     def __init__(self, session: zenoh.Session, keys, config: SupervisorConfig):
         self.session, self.keys, self.config = session, keys, config
         self.machine = ModeMachine(since_ns=now_ns())
-        self.lock = threading.Lock()
+        self.machine.missing = set(config.required_services)   # until their tokens are seen
         self.all_enabled: bool | None = None
         self.mode_pub = session.declare_publisher(keys.mode, encoding=ENCODING)
         self.fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
-        self._published = threading.Event()
-        self._closed = threading.Event()
-        self.machine.missing = set(config.required_services)   # until their tokens are seen
-        self._ticker = threading.Thread(target=self._tick, name="supervisor-mode", daemon=True)
+        self.events: queue.Queue = queue.Queue()
+        self._worker = threading.Thread(target=self._run, name="supervisor", daemon=True)
 
-    # ------------------------------------------------------------ publishing
+    # ------------------------------------------------------------ the one thread
+    def _run(self) -> None:
+        self.publish_mode()
+        next_publish = time.monotonic() + self.config.mode_period_s
+        while True:
+            try:
+                event = self.events.get(timeout=max(0.0, next_publish - time.monotonic()))
+            except queue.Empty:
+                event = None
+            if event is CLOSE:
+                return
+            published = False
+            if event is not None:
+                try:
+                    published = self._handle(*event)
+                except Exception:      # a bug must not stop the supervisor
+                    log.exception("handling %s", event[0])
+            if published or time.monotonic() >= next_publish:
+                if not published:
+                    self.publish_mode()
+                next_publish = time.monotonic() + self.config.mode_period_s
+
+    def _handle(self, kind: str, *args) -> bool:
+        """One event; True when the mode was published."""
+        m, now = self.machine, now_ns()
+        if kind == "request":
+            return self._request(*args)
+        if kind == "finish":
+            pending, error, query = args
+            published = self._apply(m.finish(pending, error, now), event=f"{pending.request}_failed")
+            if query is not None:
+                self._reply(query, pending, error)
+            return published
+        if kind == "alive":
+            name, alive = args
+            published = self._apply(m.on_service(name, alive, now), event="service_lost")
+            if not published:
+                self.publish_mode()          # `missing` changed: say so at once
+            return True
+        if kind == "fault":
+            return self._apply(m.on_fault(*args, now))
+        if kind == "drives":
+            return self._apply(m.on_drives(*args, now), event="drives_disabled")
+        if kind == "goal":
+            return self._apply(m.on_goal(*args, now))
+        raise ValueError(kind)
+
     def publish_mode(self) -> None:
         m = self.machine
         self.mode_pub.put(ModeState(stamp_ns=now_ns(), mode=m.mode, since_ns=m.since_ns, reason=m.reason,
                                     missing=tuple(sorted(m.missing))).to_bytes(), encoding=ENCODING)
-        self._published.set()
 
-    def _tick(self) -> None:
-        while not self._closed.is_set():
-            self._published.clear()
-            if not self._published.wait(self.config.mode_period_s) and not self._closed.is_set():
-                with self.lock:
-                    self.publish_mode()
-
-    def _apply(self, change: Change | None, event: str = "") -> None:
-        """Publish a change (lock held); run its actions in the background."""
+    def _apply(self, change: Change | None, event: str = "") -> bool:
+        """Publish a change; start its actions in the background. True when published."""
         if change is None:
-            return
+            return False
         log.info("mode %s: %s", change.mode, change.reason)
         self.publish_mode()
         if event and change.mode == "FAULT" and change.actions:    # a new fault, not a failed reset
@@ -73,19 +114,20 @@ class Supervisor:
                                      severity="error").to_bytes(), encoding=ENCODING)
         if change.actions:
             threading.Thread(target=self._run_actions, args=(change.actions,), daemon=True).start()
+        return True
 
     # ------------------------------------------------------------ actions on the hardware side
     def _call(self, action: str) -> None:
         """One action; raises RemoteError or ServiceUnavailable when it fails."""
-        key, request, timeout = {
-            ENABLE: (self.keys.cmd("enable"), {}, self.config.command_timeout_s),
-            DISABLE: (self.keys.cmd("disable"), {}, self.config.command_timeout_s),
-            QUICK_STOP: (self.keys.cmd("quick_stop"), {}, self.config.command_timeout_s),
-            FAULT_RESET: (self.keys.cmd("fault_reset"), {}, self.config.command_timeout_s),
-            HOME: (self.keys.cmd("home"), {}, self.config.homing_timeout_s),
-            CANCEL_GOAL: (self.keys.motion_cancel, {}, self.config.command_timeout_s),
+        key, timeout = {
+            ENABLE: (self.keys.cmd("enable"), self.config.command_timeout_s),
+            DISABLE: (self.keys.cmd("disable"), self.config.command_timeout_s),
+            QUICK_STOP: (self.keys.cmd("quick_stop"), self.config.command_timeout_s),
+            FAULT_RESET: (self.keys.cmd("fault_reset"), self.config.command_timeout_s),
+            HOME: (self.keys.cmd("home"), self.config.homing_timeout_s),
+            CANCEL_GOAL: (self.keys.motion_cancel, self.config.command_timeout_s),
         }[action]
-        for reply in self.session.get(key, payload=pack(request), encoding=ENCODING, timeout=timeout):
+        for reply in self.session.get(key, payload=pack({}), encoding=ENCODING, timeout=timeout):
             if reply.ok is not None:
                 return
             err = unpack(reply.err.payload.to_bytes())
@@ -94,7 +136,8 @@ class Supervisor:
         raise ServiceUnavailable(f"nothing answered on {key} within {timeout:g} s")
 
     def _run_actions(self, actions: tuple[str, ...]) -> str:
-        """Carry out `actions` in order; the first failure (of a required one) ends them."""
+        """Carry out `actions` in order (in a thread of their own); the first failure of a
+        required one ends them."""
         for action in actions:
             try:
                 self._call(action)
@@ -107,55 +150,51 @@ class Supervisor:
         return ""
 
     # ------------------------------------------------------------ mode requests
-    def on_request(self, query: zenoh.Query) -> None:
-        """arm/mode/request. Requests with a mode of their own while they run (home) answer at
-        once; the others answer when their actions are done."""
+    def _request(self, request: str, query: zenoh.Query) -> bool:
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            if not payload:
-                raise MessageError("payload", "empty; expected a msgpack map")
-            request = ModeRequest.from_bytes(payload).request
-            with self.lock:
-                try:
-                    pending = self.machine.request(request, now_ns())
-                except InvalidTransition as exc:
-                    raise InvalidTransitionError("request", str(exc).removeprefix("request: ")) from None
-                if pending.transition.during:
-                    self.publish_mode()
-        except MessageError as exc:
-            query.reply_err(pack({"error": exc.code, "message": str(exc)}), encoding=ENCODING)
-            return
+            pending = self.machine.request(request, now_ns())
+        except InvalidTransition as exc:
+            error = InvalidTransitionError("request", str(exc).removeprefix("request: "))
+            query.reply_err(pack({"error": error.code, "message": str(error)}), encoding=ENCODING)
+            return False
         log.info("request %s in %s: %s", request, pending.origin, ", ".join(pending.actions) or "no action")
-        if pending.transition.during:
-            query.reply(query.key_expr, ModeReply(mode=pending.transition.during).to_bytes(), encoding=ENCODING)
+        during = pending.transition.during
+        if during:          # home: answer HOMING now; the caller follows arm/mode
+            self.publish_mode()
+            query.reply(query.key_expr, ModeReply(mode=during).to_bytes(), encoding=ENCODING)
             query = None
-        threading.Thread(target=self._carry_out, args=(pending, query), daemon=True).start()
 
-    def _carry_out(self, pending: Pending, query: zenoh.Query | None) -> None:
-        error = self._run_actions(pending.actions)
-        with self.lock:
-            self._apply(self.machine.finish(pending, error, now_ns()), event=f"{pending.request}_failed")
-            mode = self.machine.mode
-        if query is None:
-            return
+        def carry_out():
+            self.events.put(("finish", pending, self._run_actions(pending.actions), query))
+        threading.Thread(target=carry_out, daemon=True).start()
+        return bool(during)
+
+    def _reply(self, query: zenoh.Query, pending: Pending, error: str) -> None:
+        mode = self.machine.mode
         if error and mode != pending.transition.target:
             query.reply_err(pack({"error": "internal", "message": f"request {pending.request}: {error}; "
                                   f"mode {mode}"}), encoding=ENCODING)
         else:
             query.reply(query.key_expr, ModeReply(mode=mode).to_bytes(), encoding=ENCODING)
 
-    # ------------------------------------------------------------ events
+    # ------------------------------------------------------------ Zenoh callbacks: queue only
+    def on_request(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            if not payload:
+                raise MessageError("payload", "empty; expected a msgpack map")
+            request = ModeRequest.from_bytes(payload).request
+        except MessageError as exc:
+            query.reply_err(pack({"error": exc.code, "message": str(exc)}), encoding=ENCODING)
+            return
+        self.events.put(("request", request, query))
+
     def on_alive(self, sample: zenoh.Sample) -> None:
         name = self.keys.service_of(str(sample.key_expr))
-        if name not in self.config.required_services:
-            return
-        alive = sample.kind == zenoh.SampleKind.PUT
-        log.info("service %s %s", name, "alive" if alive else "LOST")
-        with self.lock:
-            change = self.machine.on_service(name, alive, now_ns())
-            self._apply(change, event="service_lost")
-            if change is None:
-                self.publish_mode()          # `missing` changed: say so at once
+        if name in self.config.required_services:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            log.info("service %s %s", name, "alive" if alive else "LOST")
+            self.events.put(("alive", name, alive))
 
     def on_fault(self, sample: zenoh.Sample) -> None:
         try:
@@ -163,10 +202,8 @@ class Supervisor:
         except MessageError as exc:
             log.warning("dropping a bad fault: %s", exc)
             return
-        if fault.source == NAME:
-            return
-        with self.lock:
-            self._apply(self.machine.on_fault(fault.source, fault.code, fault.message, fault.severity, now_ns()))
+        if fault.source != NAME:
+            self.events.put(("fault", fault.source, fault.code, fault.message, fault.severity))
 
     def on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -174,24 +211,21 @@ class Supervisor:
             all_enabled = all(s == ENABLED for s in states)
         except (MessageError, KeyError, TypeError):
             return
-        if all_enabled == self.all_enabled:
-            return                               # the common case at 500 Hz: nothing changed
-        self.all_enabled = all_enabled
-        summary = ", ".join(sorted(set(states)))
-        with self.lock:
-            self._apply(self.machine.on_drives(all_enabled, summary, now_ns()), event="drives_disabled")
+        if all_enabled != self.all_enabled:       # the common case at 500 Hz: nothing changed
+            self.all_enabled = all_enabled
+            self.events.put(("drives", all_enabled, ", ".join(sorted(set(states)))))
 
     def on_status(self, sample: zenoh.Sample) -> None:
         try:
             status = MotionStatus.from_bytes(sample.payload.to_bytes())
         except MessageError:
             return
-        with self.lock:
-            self._apply(self.machine.on_goal(status.goal_id, status.type, status.state, now_ns()))
+        self.events.put(("goal", status.goal_id, status.type, status.state))
 
     def start(self) -> list:
         keys, session = self.keys, self.session
-        handles = [
+        self._worker.start()
+        return [
             self.mode_pub, self.fault_pub,
             session.liveliness().declare_subscriber(keys.alive("*"), self.on_alive, history=True),
             session.declare_subscriber(keys.fault, self.on_fault),
@@ -199,18 +233,14 @@ class Supervisor:
             session.declare_subscriber(keys.motion_status, self.on_status),
             session.declare_queryable(keys.mode_request, self.on_request),
         ]
-        with self.lock:
-            self.publish_mode()
-        self._ticker.start()
-        return handles
 
     def close(self) -> None:
-        self._closed.set()
-        self._published.set()
+        self.events.put(CLOSE)
+        self._worker.join(2.0)
 
 
 def start(ctx: ServiceContext) -> list:
     config = load_supervisor_config(ctx.args.supervisor_config)
     log.info("watching %s", ", ".join(config.required_services) or "no services")
     supervisor = Supervisor(ctx.session, ctx.keys, config)
-    return [supervisor, *supervisor.start()]
+    return [*supervisor.start(), supervisor]     # closed first: its thread stops before the publishers

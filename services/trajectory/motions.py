@@ -114,25 +114,42 @@ class CartesianPath:
 
 
 class CartesianMotion(Motion):
-    """The end point follows a CartesianPath with u(t) from a 1-D S-curve; IK every sample on
-    the branch chosen when the path was checked, velocity from the Jacobian."""
+    """The end point follows a CartesianPath with u(t) from a 1-D S-curve; IK on the branch
+    chosen when the path was checked, velocity from the Jacobian.
+
+    The planner hands over the IK of every cycle it checked (`table`: period, joints, joint
+    velocities); a sample between two cycles is their cubic Hermite interpolation, so the
+    stream costs microseconds a cycle instead of an IK (~2 ms on a slow machine, more than the
+    2 ms period). Without a table each sample runs the IK itself."""
 
     def __init__(self, kin: ArmKinematics, path: CartesianPath, u_profile: Profile, branch: int,
-                 end_joints: np.ndarray):
+                 end_joints: np.ndarray, table: tuple[float, np.ndarray, np.ndarray] | None = None):
         self.kin, self.path, self.u_profile, self.branch = kin, path, u_profile, branch
         self.duration = u_profile.duration
         self._end = np.asarray(end_joints, float)
         self._last: tuple[float, np.ndarray] | None = None
+        self._table = table
 
     def joints_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        if t >= self.duration:
+            return self._end, np.zeros(6)
+        if self._table is not None:
+            return self._interpolated(max(t, 0.0))
         u = self.u_profile.at(t)
         pos, rot = self.path.poses(u.position)
         q = self.kin.ik_branches(pos, rot)[0][0, self.branch]
-        if t >= self.duration:
-            return self._end, np.zeros(6)
         jac = self.kin.jacobian(q)[0]
         qd = np.linalg.solve(jac, self.path.twist(float(u.velocity[0])))
         return q, qd
+
+    def _interpolated(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        dt, q, qd = self._table
+        i = min(int(t / dt), len(q) - 2)
+        s = t / dt - i
+        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+        g00, g10, g01, g11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
+        p0, p1, v0, v1 = q[i], q[i + 1], qd[i] * dt, qd[i + 1] * dt
+        return h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1, (g00 * p0 + g10 * v0 + g01 * p1 + g11 * v1) / dt
 
     def sample(self, t: float) -> State:
         q, qd = self.joints_at(t)

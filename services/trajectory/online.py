@@ -64,7 +64,7 @@ class HoldPoseMotion(_Online):
             return self.last
         x, vx = odom
         if self.x0 is None:
-            self.x0, self.s0 = x, self.last.position[:2].copy()
+            self.x0, self.s0 = self._reference(x, t), self.last.position[:2].copy()
         step = self._track(self.s0 - (x - self.x0), -vx, t - self.t_last)
         if not self._room_to_stop(step, vx):
             self.abort_reason = "rail_limit"
@@ -74,6 +74,15 @@ class HoldPoseMotion(_Online):
         velocity[2:] = acceleration[2:] = 0.0
         self.last, self.t_last = State(position, velocity, acceleration), t
         return self.last
+
+    def _reference(self, x: float, t: float) -> float:
+        """The base position whose world pose is held. From rest, the pose when the goal was
+        taken, a lead before its first setpoint (the base moves on meanwhile, and the carriages
+        catch up); from a motion, the pose the arm has at its start."""
+        if np.any(self.last.velocity[:2]) or np.any(self.last.acceleration[:2]):
+            return x
+        then = self.odom(self.t0_abs + t - self.config.lead_s)
+        return x if then is None else then[0]
 
     def _track(self, target: np.ndarray, target_velocity: float, dt: float) -> State:
         """The carriages' state after dt, closing on a target that moves at target_velocity.

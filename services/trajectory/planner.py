@@ -116,7 +116,8 @@ class Planner:
             q, branch = self._follow(path, u_profile, start_q, what)
             ratio = self._derivative_ratio(q, joint_limits)
             if ratio <= 1.0:
-                return CartesianMotion(self.kin, path, u_profile, branch, q[-1])
+                return CartesianMotion(self.kin, path, u_profile, branch, q[-1],
+                                       table=(self.dt, q, self._joint_velocities(path, u_profile, q)))
             r = ratio * RETIME_MARGIN           # slow down in time: v / r, a / r^2, j / r^3
             u_limits = Limits(u_limits.velocity / r, u_limits.acceleration / r ** 2, u_limits.jerk / r ** 3)
         raise Refused("singularity", f"{what}: the joints cannot follow it within their limits "
@@ -161,6 +162,15 @@ class Planner:
             raise Refused("joint_limits", f"{what}: {JOINT_NAMES[j]} would have to jump "
                           f"{_fmt(j, step[j])} in one cycle (its range ends there)")
         return q, branch
+
+    def _joint_velocities(self, path: CartesianPath, u_profile, q: np.ndarray) -> np.ndarray:
+        """J(q)^-1 twist at every cycle of `q` (the times _follow sampled)."""
+        times = np.arange(len(q)) * self.dt
+        u_dot = u_profile.velocities(times)[:, 0]
+        twists = path.twist(1.0)[None, :] * u_dot[:, None]
+        qd = np.linalg.solve(self.kin.jacobian(q), twists[:, :, None])[:, :, 0]
+        qd[times >= u_profile.duration] = 0.0
+        return qd
 
     def _derivative_ratio(self, q: np.ndarray, limits: Limits) -> float:
         """max over joints of (v / vmax, sqrt(a / amax), cbrt(j / jmax)) by finite differences."""

@@ -81,6 +81,21 @@ class Profile:
             out[:, d] = pos[k] + tau * (vel[k] + tau * (acc[k] / 2 + tau * jerk[k] / 6))
         return out
 
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), dofs) velocities, like positions()."""
+        t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
+        out = np.empty((len(t), self.dofs))
+        for d, prof in enumerate(self._trajectory.profiles[0]):
+            pieces = _pieces(prof) if self._vectorizable else None
+            if pieces is None:
+                at = self._trajectory.at_time
+                return np.array([at(x)[1] for x in t.tolist()])
+            starts, jerk, acc, vel, _ = pieces
+            k = np.searchsorted(starts, t, side="right") - 1
+            tau = t - starts[k]
+            out[:, d] = vel[k] + tau * (acc[k] + tau * jerk[k] / 2)
+        return out
+
     def extrema(self) -> tuple[np.ndarray, np.ndarray]:
         """(min, max) position of every axis over the whole profile: exact for the position
         interface; for the velocity interface (whose extrema ruckig 0.19 gets wrong) sampled,
