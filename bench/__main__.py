@@ -31,6 +31,7 @@ BENCHMARKS = {
     "target_latency": "7. Goal request -> first setpoint (issue 4)",
     "peak_speed": "8. Peak end-point speed along the rail (issue 4)",
     "hold_pose": "9. hold_pose while the base moves at 0.2 m/s (issue 4)",
+    "supervisor": "10. A service's death to the drives' quick stop; a frozen link (issue 5)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {name: ("trajectory", ["--case", name]) for name in ("tracking", "target_latency", "peak_speed", "hold_pose")}

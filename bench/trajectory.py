@@ -170,24 +170,26 @@ def enabled(rec: Recorder) -> bool:
     return (s := rec.state()) is not None and list(s.drive_state) == [ENABLED] * 6
 
 
-def _command(session: zenoh.Session, command: str, notes: list[str]) -> None:
+def _mode(session: zenoh.Session, request: str, notes: list[str]) -> str | None:
+    """A request to the supervisor; the mode it answered, or None (noted)."""
     try:
-        query(session, KEYS.cmd(command), {}, REPLY_TIMEOUT_S)
+        return query(session, KEYS.mode_request, {"request": request}, REPLY_TIMEOUT_S)["mode"]
     except (RemoteError, ServiceUnavailable) as exc:
-        notes.append(f"arm/cmd/{command}: {exc}")
+        notes.append(f"mode {request}: {exc}")
         log.warning(notes[-1])
+        return None
 
 
 def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], reset: bool = False) -> float:
-    """fault_reset (after a fault) and enable, then wait for six OPERATION ENABLED on
-    arm/state/joints, sending enable again every ENABLE_RETRY_S: in the full stack on this VM the
-    CiA 402 transitions can take seconds and the command's own 3 s wait then fails (noted).
-    Returns how long it took."""
+    """Through the supervisor (the trajectory service takes goals only in READY): reset after a
+    fault, then enable until six OPERATION ENABLED show on
+    arm/state/joints, asking again every ENABLE_RETRY_S. Returns how long it took."""
     t0 = time.monotonic()
     if reset:
-        _command(session, "fault_reset", notes)
+        _mode(session, "reset", notes)
     while not enabled(rec):
-        _command(session, "enable", notes)
+        if _mode(session, "enable", notes) is None and "FAULT" in notes[-1]:
+            _mode(session, "reset", notes)
         next_try = time.monotonic() + ENABLE_RETRY_S
         while not enabled(rec) and time.monotonic() < next_try:
             time.sleep(0.02)
@@ -196,13 +198,13 @@ def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], reset
                                f"{rec.state().drive_state if rec.state() else 'no arm/state/joints'}")
     took = time.monotonic() - t0
     if took > 1.0:
-        notes.append(f"{'fault_reset + ' if reset else ''}enable took {took:.1f} s until all six drives were OPERATION ENABLED")
+        notes.append(f"{'reset + ' if reset else ''}enable took {took:.1f} s until all six drives were OPERATION ENABLED")
     log.info("drives enabled in %.2f s", took)
     return took
 
 
 def recover(session: zenoh.Session, rec: Recorder, notes: list[str]) -> None:
-    """After a fault: fault_reset, then enable (the drives come back where they stand)."""
+    """After a fault: reset, then enable (the drives come back where they stand)."""
     enable_drives(session, rec, notes, reset=True)
 
 

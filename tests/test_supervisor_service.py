@@ -223,18 +223,25 @@ def test_a_silently_lost_link_is_noticed_within_the_lease(ready):
 
 
 def end_point(q) -> np.ndarray:
-    return KIN.fk(np.asarray(q))[0]
+    return KIN.fk(np.asarray(q))[0][0]
+
+
+# The paper's tracking line, with the tool pointing out along +y (its x axis up).
+TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
+A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 
 
 @pytest.mark.parametrize("service", ["trajectory", "kinematics"])
-def test_killing_a_service_mid_move_faults_quick_stops_and_reset_recovers(ready, service):
+def test_killing_a_service_mid_linear_move_faults_quick_stops_and_reset_recovers(ready, service):
     ep, proc, session, arm = ready
     require_realtime_sim(session, KEYS)
-    start = np.array(arm.state.position)
-    target = start + [0.25, 0.25, 0.4, -0.2, 0.3, 0.0]
-    reply = query(session, KEYS.motion_goal, {"type": "joint", "joints": target.tolist(), "speed_scale": 0.3})
-    assert reply["goal_id"]
-    arm.wait(lambda a: abs(a.state.position[0] - start[0]) > 0.05, 15, "the arm moving")
+    qa = min(KIN.ik_pose(A, TOOL).joints, key=lambda q: np.linalg.norm(q - np.array(arm.state.position)))
+    to_a = query(session, KEYS.motion_goal, {"type": "joint", "joints": qa.tolist(), "speed_scale": 0.5})
+    assert to_a["goal_id"], to_a
+    arm.wait(lambda a: a.mode.mode == "READY" and np.allclose(a.state.position, qa, atol=2e-3), 20, "the arm at A")
+    reply = query(session, KEYS.motion_goal, {"type": "linear", "position": B.tolist(), "speed_scale": 0.3})
+    assert reply["goal_id"], reply
+    arm.wait(lambda a: end_point(a.state.position)[0] > A[0] + 0.08, 15, "the end point a third of the way to B")
     with arm.cond:
         arm.record, arm.states = True, []
     os.kill(child_pid(proc, f"services.{service}"), signal.SIGKILL)
