@@ -56,7 +56,8 @@ class AliveSet:
         return True
 
 
-RESTART_LIMIT, RESTART_WINDOW_S = 5, 60.0
+RESTART_LIMIT = int(os.environ.get("ARM_UP_RESTART_LIMIT", "5"))     # the fault benchmark kills more often
+RESTART_WINDOW_S = 60.0
 
 
 class RestartPolicy:

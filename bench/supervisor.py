@@ -59,6 +59,18 @@ class Modes:
             return first()
 
 
+def armctl_up_pid(ep: str) -> int:
+    """The `armctl up` listening on `ep` (sim_stack does not hand out its process)."""
+    for p in Path("/proc").iterdir():
+        try:
+            cmdline = (p / "cmdline").read_bytes().split(b"\0") if p.name.isdigit() else []
+        except OSError:
+            continue
+        if b"up" in cmdline and ep.encode() in cmdline and any(b"armctl" in c for c in cmdline):
+            return int(p.name)
+    raise RuntimeError(f"no armctl up on {ep}")
+
+
 def child_pid(up_pid: int, module: str) -> int:
     for pid in Path(f"/proc/{up_pid}/task/{up_pid}/children").read_text().split():
         if module.encode() in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"):
@@ -110,11 +122,11 @@ def echo_round_trips(session, ep: str) -> list[int]:
 
 
 def run() -> dict:
+    os.environ["ARM_UP_RESTART_LIMIT"] = str(10 * (KILLS + MOVING_KILLS + FREEZES))   # armctl up gives up at 5
     kin = kinematics()
     out: dict = {"notes": [], "stop_ms": [], "fault_ms": [], "moving_stop_ms": [], "travel_mm": [], "freeze_ms": []}
     with sim_stack() as (ep, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
-        up_pid = next(int(p) for p in Path("/proc").iterdir() if p.name.isdigit()
-                      and b"armctl" in (p / "cmdline").read_bytes() and ep.encode() in (p / "cmdline").read_bytes())
+        up_pid = armctl_up_pid(ep)
         rec, modes = Recorder(session), Modes(session)
         try:
             out["echo_ns"] = echo_round_trips(session, ep)

@@ -25,8 +25,9 @@ from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
 KEYS = Keys("arm")
 ENABLED = "OPERATION ENABLED"
 KIN = ArmKinematics(load_arm_model())
-#: End-point travel allowed from a service's death to standstill at speed_scale 0.3 (measured
-#: 2-15 mm; the quick stop brakes each axis at its drive's quick-stop deceleration).
+#: End-point travel allowed from a service's death to standstill at speed_scale 0.3: the
+#: supervisor notices (~25 ms), quick-stops (~10 ms more), the drives brake at their quick-stop
+#: deceleration. bench/RESULTS.md ("Supervisor"): median 10 mm, max 27 mm over 5 kills.
 STOP_DISTANCE_BOUND_M = 0.05
 
 
