@@ -57,7 +57,7 @@ APPROACH_SPEEDS = (0.5, 0.3, 0.3)  # joint goals to a case's start pose: first t
 TRACKING_SPEEDS, RETRY_SPEED, MEASURED_RETRIES = (1.0, 0.3), 0.5, 1
 N_LATENCY, ECHO_PER_GOAL, LATENCY_STEP_RAD, LATENCY_SPEED = 50, 4, 0.05, 0.5
 ECHO_KEY = "bench/trajectory/echo"
-ODOM_HZ, BASE_SPEED_M_S, TRANSIENT_S = 50.0, 0.2, 0.6   # hold_pose: the carriages start a lead late and catch up
+ODOM_HZ, BASE_SPEED_M_S, TRANSIENT_S = 50.0, 0.2, 0.3
 SMOOTH = 5                        # samples in the moving average of measured speeds
 MAX_PLOTTED = 3                   # runs in a figure
 MAX_NOTES = 8                     # notes shown in a table (all are in the JSON)
@@ -761,16 +761,15 @@ def hold_start(kin) -> np.ndarray:
 
 
 def analyse_hold(kin, rec: Recorder, run: Run, base: Base) -> tuple[dict, dict]:
-    """World end point = FK(joints).x + base x at the stamp; error against the point held: the
-    start pose with the base where it was when the goal was taken, a lead before the first
-    setpoint (services/trajectory/online.py, HoldPoseMotion._reference)."""
+    """World end point = FK(joints).x + base x at the stamp; error against the point held from
+    the first setpoint (the hold's reference: its start pose and the base there)."""
     lead = load_trajectory_config().lead_s
     cmd = setpoint_series(rec, run.setpoints)
     t_first, t_end = cmd["t"][0], run.status.stamp_ns / 1e9 + lead       # hold setpoints up to the abort
     hold = between(cmd, t_first, t_end)
     meas = between(state_series(rec, run.states), t_first, t_end)
     world = lambda t, q: kin.fk(q)[0] + np.outer(base.x_at(t), [1.0, 0.0, 0.0])
-    ref = world(cmd["t"][:1] - lead, cmd["q"][:1])[0]
+    ref = world(cmd["t"][:1], cmd["q"][:1])[0]
     err = np.linalg.norm(world(meas["t"], meas["q"]) - ref, axis=1)
     err_cmd = np.linalg.norm(world(hold["t"], hold["q"]) - ref, axis=1)
     late, late_cmd = meas["t"] - t_first > TRANSIENT_S, hold["t"] - t_first > TRANSIENT_S

@@ -137,7 +137,7 @@ def test_a_fault_during_a_request_wins_over_its_completion():
     m = machine_in("OFF")
     pending = m.request("enable", 1)
     m.on_fault("motor_bridge", "heartbeat_lost", "joint2", "error", 2)
-    assert m.finish(pending, "", 3) is None and m.mode == "FAULT"
+    assert m.finish(pending, "", 3).actions == (QUICK_STOP,) and m.mode == "FAULT"
     m = machine_in("READY")
     homing = m.request("home", 4)
     stop = m.request("estop", 5)                          # estop interrupts homing
@@ -213,3 +213,34 @@ def test_random_sequences_keep_the_latches(sequence, finish_at_once):
     for pending in running:
         m.finish(pending, "", t + 1)
     assert m.mode in MODES
+
+
+def test_estop_is_estop_at_once_and_a_fault_while_it_stops_does_not_replace_it():
+    m = machine_in("MOVING")
+    stop = m.request("estop", 1)
+    assert m.mode == "ESTOP"                        # before the quick stop's reply
+    assert m.on_service("motor_bridge", False, 2) is None and m.mode == "ESTOP"
+    m.finish(stop, "quick_stop: nothing answered", 3)
+    assert m.mode == "ESTOP" and "quick_stop" in m.reason
+    with pytest.raises(InvalidTransition):
+        m.request("reset", 4)                        # release first, even after a fault
+
+
+def test_an_enable_overtaken_by_a_fault_is_followed_by_another_quick_stop():
+    m = machine_in("OFF")
+    enabling = m.request("enable", 1)
+    m.on_fault("motor_bridge", "emcy", "joint2", "error", 2)
+    change = m.finish(enabling, "", 3)              # the enable reached the bridge after the stop
+    assert m.mode == "FAULT" and change.actions == (QUICK_STOP,)
+    m = machine_in("OFF")
+    enabling = m.request("enable", 4)
+    m.on_fault("motor_bridge", "emcy", "joint2", "error", 5)
+    assert m.finish(enabling, "enable: refused", 6) is None     # it failed: nothing to stop
+
+
+def test_a_failed_disable_in_fault_keeps_the_first_cause():
+    m = machine_in("READY")
+    m.on_service("trajectory", False, 1)
+    reason = m.reason
+    m.finish(m.request("disable", 2), "disable: nothing answered", 3)
+    assert m.mode == "FAULT" and m.reason == reason

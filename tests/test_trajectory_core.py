@@ -611,10 +611,7 @@ def test_hold_pose_keeps_the_end_point_world_fixed(every):
     sim.run(int(1.5 / DT), feed)
     x = world_x(sim)
     settled = x[int(HOLD_TRANSIENT_S / DT):]
-    # The pose held is the one when the goal was taken, a lead before the first setpoint (the
-    # base moved on meanwhile; the carriages catch up).
-    held = x[0] - BASE_SPEED * CONFIG.lead_s
-    off = np.abs(settled - held).max()
+    off = np.abs(settled - x[0]).max()          # the pose held: where the first setpoint applies
     assert off <= HOLD_TOL_M, f"the end point drifts {off * 1000:.1f} mm after {HOLD_TRANSIENT_S} s"
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
@@ -17,6 +18,7 @@ from common.keys import Keys
 from common.messages import ENCODING, BaseOdom, Fault, JointCommand, JointState, ModeState, MotionStatus
 from common.session import session_config
 from services.kinematics.core import ArmKinematics
+from services.trajectory.config import load_trajectory_config
 from services.kinematics.rotations import matrix_to_quat, quat_to_matrix, rot_z
 from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
 
@@ -30,7 +32,7 @@ KIN = ArmKinematics(load_arm_model())
 TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
 A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 ENABLED = "OPERATION ENABLED"
-HOLD_CATCH_UP_S = 0.6      # hold_pose from rest: the carriages reach the base's speed and the pose
+HOLD_CATCH_UP_S = 0.4      # hold_pose from rest: the carriages reach the base's speed
 
 
 def pose_joints(position, rotation=TOOL) -> np.ndarray:
@@ -44,7 +46,8 @@ def human(q) -> list[str]:
 class Watch:
     """The newest joint state and every status and setpoint, from a client session."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys = KEYS):
+    def __init__(self, session: zenoh.Session, keys: Keys = KEYS, log_lines: list[str] | None = None):
+        self.log_lines = log_lines if log_lines is not None else []     # the stack's output
         self.cond = threading.Condition()
         self.state: JointState | None = None
         self.statuses: list[MotionStatus] = []
@@ -92,7 +95,12 @@ class Watch:
         ends = ("succeeded", "aborted", "cancelled")
         self.wait(lambda w: any(s.goal_id == goal_id and s.state in ends for s in w.statuses), timeout_s,
                   f"the end of goal {goal_id}")
-        return next(s for s in self.statuses if s.goal_id == goal_id and s.state in ends)
+        final = next(s for s in self.statuses if s.goal_id == goal_id and s.state in ends)
+        if final.state == "aborted":      # shown with a failure: why, and what the stack said
+            warnings = [line for line in self.log_lines if " INFO " not in line][-8:]
+            print(f"goal {goal_id} aborted: {final.reason}; faults {self.faults[-5:]}; stack: {''.join(warnings)}",
+                  file=sys.stderr)
+        return final
 
     def close(self):
         for sub in self.subs:
@@ -104,12 +112,29 @@ def stack():
     with armctl_stack() as (ep, proc, lines):
         session = zenoh.open(session_config(connect=[ep], mode="client"))
         require_realtime_sim(session, KEYS)
-        watch = Watch(session)
+        watch = Watch(session, log_lines=lines.all)
         assert query(session, KEYS.mode_request, {"request": "enable"}, 15.0)["mode"] == "READY"
         watch.wait(lambda w: w.state is not None and list(w.state.drive_state) == [ENABLED] * 6, 10, "enabled drives")
         yield ep, session, watch
         watch.close()
         session.close()
+
+
+@pytest.fixture(autouse=True)
+def ready_again(request):
+    """A test that left the arm in FAULT (a fault is a test's failure, reported there) does not
+    take the next ones with it: reset and enable before each test that uses the stack."""
+    if "stack" not in request.fixturenames:
+        return
+    _, session, watch = request.getfixturevalue("stack")
+    if watch.state is not None and list(watch.state.drive_state) == [ENABLED] * 6:
+        return
+    for what in ("release", "reset", "enable"):
+        try:
+            query(session, KEYS.mode_request, {"request": what}, 15.0)
+        except RemoteError:
+            pass                                   # not allowed in this mode: the next one is
+    watch.wait(lambda w: list(w.state.drive_state) == [ENABLED] * 6, 10, "enabled drives again")
 
 
 def goal(session, request: dict) -> dict:
@@ -250,7 +275,11 @@ def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
         stamps = np.array([js.stamp_ns / 1e9 for js in states])
         p = KIN.fk(np.array([js.position for js in states]))[0]
         world = p + np.outer(0.2 * (stamps - t0), [1, 0, 0])
-        err = np.linalg.norm(world - world[0], axis=1)
+        # The pose held: the arm at rest where it was taken, with the base where it is when the
+        # hold's first setpoint applies (a lead later; this client saw the reply a little late).
+        lead = load_trajectory_config().lead_s
+        held = p[0] + [0.2 * (stamps[0] + lead - t0), 0, 0]
+        err = np.linalg.norm(world - held, axis=1)
         steady = err[(stamps > stamps[0] + HOLD_CATCH_UP_S) & (stamps < stamps[-1] - 0.3)]
         assert len(steady) > 20 and np.sqrt(np.mean(steady ** 2)) < 5e-3, steady
     finally:

@@ -96,6 +96,8 @@ class BridgeController:
         if what == "home_done":
             self.homing_axis = None
             return
+        if what in ("disable", "quick_stop", "fault_reset"):
+            self.homing_axis = None         # a stop ends a homing run; it never resumes by itself
         if what == "enable":
             if self.fault is not None:
                 raise RuntimeError(f"latched fault {self.fault.code}: {self.fault.message}; send fault_reset first")

@@ -141,7 +141,7 @@ class CanHardware:
             events, self._events = self._events, []
         return events
 
-    # ---------------------------------------------------------------- callbacks (notifier thread)
+    # ---- callbacks: the notifier thread, or with the sim-inline bus the sending thread (cycle, heartbeats, SDO)
     def _event(self, event: BusEvent) -> None:
         with self._lock:
             self._events.append(event)

@@ -97,8 +97,11 @@ def _homing_handler(loop: ControlLoop, hardware: CanHardware, model):
                 startup.set_mode(startup.run_mode)
                 raise MessageError("request", str(exc)) from None
             try:
-                if not loop.wait_until(lambda c: c.homed(i) is not None or c.fault is not None, HOMING_TIMEOUT_S):
+                if not loop.wait_until(lambda c: c.homed(i) is not None or c.fault is not None or c.homing_axis != i,
+                                       HOMING_TIMEOUT_S):
                     raise MessageError("axes", f"{name}: homing did not finish within {HOMING_TIMEOUT_S:g} s")
+                if loop.ctl.homing_axis != i:
+                    raise MessageError("axes", f"{name}: homing interrupted (a stop, disable or reset)")
                 if loop.ctl.homed(i) is not True:
                     raise MessageError("axes", f"{name}: homing failed (statusword 0x{loop.ctl.statuswords[i]:04X}, "
                                        f"fault {loop.ctl.fault.code if loop.ctl.fault else 'none'})")
@@ -119,7 +122,10 @@ def _supervisor_watch(loop: ControlLoop, on_fault):
             log.info("supervisor alive")
             return
         was_enabled = any(s == cia402.OPERATION_ENABLED for s in loop.ctl.states)
-        loop.request("quick_stop")
+        try:
+            loop.request("quick_stop")
+        except (TimeoutError, RuntimeError) as exc:     # still say why; the loop's own watchdogs remain
+            log.error("quick stop after the supervisor's loss not taken: %s", exc)
         on_fault(FaultEvent("supervisor_lost", None, "the supervisor's liveliness token went away; quick stop"
                             if was_enabled else "the supervisor's liveliness token went away (drives were not enabled)"))
     return on_token

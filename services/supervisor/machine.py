@@ -29,7 +29,8 @@ def _t(target: str, *actions: str, during: str | None = None) -> Transition:
     return Transition(tuple(actions), target, during)
 
 
-_ESTOP = _t("ESTOP", QUICK_STOP, CANCEL_GOAL)     # stop first: every millisecond is travel
+# ESTOP at once (a fault while the stop runs must not take its place); the stop first.
+_ESTOP = _t("ESTOP", QUICK_STOP, CANCEL_GOAL, during="ESTOP")
 _STOP_AND_DISABLE = _t("OFF", QUICK_STOP, CANCEL_GOAL, DISABLE)
 
 #: mode -> request -> transition. A request missing here is refused (invalid_transition).
@@ -125,9 +126,12 @@ class ModeMachine:
             return None                          # overtaken by a later request (estop, disable)
         self.busy = None
         latched = self.mode in ("FAULT", "ESTOP")
-        if latched and pending.origin != self.mode:
-            return None                          # a fault overtook the request: FAULT stays
         target = pending.transition.target
+        if latched and pending.origin != self.mode and target != self.mode:
+            # A fault overtook the request and stays. If the request enabled the drives after
+            # the fault's quick stop went out, stop them again.
+            enabled = not error and (ENABLE in pending.actions or HOME in pending.actions)
+            return Change(self.mode, self.reason, (QUICK_STOP,)) if enabled else None
         if error:
             if target == "ESTOP":                # the stop command failed: still ESTOP, say why
                 return self._set("ESTOP", f"emergency stop; {error}", now_ns)
@@ -135,6 +139,8 @@ class ModeMachine:
                 return self._set("FAULT", f"{self.reason}; reset failed: {error}", now_ns)
             if pending.request in ("enable", "home"):
                 return self._fault(f"{pending.request} failed: {error}", now_ns)
+            if latched:
+                return None                      # the first cause stays the reason
             return self._set(self.mode, f"{pending.request} failed: {error}", now_ns)
         if target == self.mode and target == "FAULT":
             return None                          # disable in FAULT: the cause stays the reason

@@ -46,6 +46,7 @@ class Supervisor:
         self.machine = ModeMachine(since_ns=now_ns())
         self.machine.missing = set(config.required_services)   # until their tokens are seen
         self.all_enabled: bool | None = None
+        self.drive_summary = ""
         self.mode_pub = session.declare_publisher(keys.mode, encoding=ENCODING)
         self.fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
         self.events: queue.Queue = queue.Queue()
@@ -83,6 +84,9 @@ class Supervisor:
             published = self._apply(m.finish(pending, error, now), event=f"{pending.request}_failed")
             if query is not None:
                 self._reply(query, pending, error)
+            if self.all_enabled is False and pending.request != "enable":
+                # The drives dropped out while the request ran (on_drives ignores that then).
+                published |= self._apply(m.on_drives(False, self.drive_summary, now), event="drives_disabled")
             return published
         if kind == "alive":
             name, alive = args
@@ -171,7 +175,7 @@ class Supervisor:
 
     def _reply(self, query: zenoh.Query, pending: Pending, error: str) -> None:
         mode = self.machine.mode
-        if error and mode != pending.transition.target:
+        if error:
             query.reply_err(pack({"error": "internal", "message": f"request {pending.request}: {error}; "
                                   f"mode {mode}"}), encoding=ENCODING)
         else:
@@ -213,7 +217,8 @@ class Supervisor:
             return
         if all_enabled != self.all_enabled:       # the common case at 500 Hz: nothing changed
             self.all_enabled = all_enabled
-            self.events.put(("drives", all_enabled, ", ".join(sorted(set(states)))))
+            self.drive_summary = ", ".join(sorted(set(states)))
+            self.events.put(("drives", all_enabled, self.drive_summary))
 
     def on_status(self, sample: zenoh.Sample) -> None:
         try:

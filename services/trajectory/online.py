@@ -43,7 +43,9 @@ class _Online(Motion):
 
 class HoldPoseMotion(_Online):
     """Both carriages move opposite to the base, so the whole arm above them, and with it the
-    end pose, stays put in the world. Aborts with `rail_limit` while it can still stop before a
+    end pose, stays put in the world: the pose the arm has when the hold's first setpoint
+    applies (a lead after the request; from rest the base moves on meanwhile, and a catch-up
+    to the request's pose would be a burst at full carriage speed). Aborts with `rail_limit` while it can still stop before a
     carriage reaches its limit, and with `odometry_lost` when odometry goes stale."""
 
     def __init__(self, start: State, odom: OdomFn, limits: Limits, lower: np.ndarray, upper: np.ndarray,
@@ -64,7 +66,7 @@ class HoldPoseMotion(_Online):
             return self.last
         x, vx = odom
         if self.x0 is None:
-            self.x0, self.s0 = self._reference(x, t), self.last.position[:2].copy()
+            self.x0, self.s0 = x, self.last.position[:2].copy()
         step = self._track(self.s0 - (x - self.x0), -vx, t - self.t_last)
         if not self._room_to_stop(step, vx):
             self.abort_reason = "rail_limit"
@@ -74,15 +76,6 @@ class HoldPoseMotion(_Online):
         velocity[2:] = acceleration[2:] = 0.0
         self.last, self.t_last = State(position, velocity, acceleration), t
         return self.last
-
-    def _reference(self, x: float, t: float) -> float:
-        """The base position whose world pose is held. From rest, the pose when the goal was
-        taken, a lead before its first setpoint (the base moves on meanwhile, and the carriages
-        catch up); from a motion, the pose the arm has at its start."""
-        if np.any(self.last.velocity[:2]) or np.any(self.last.acceleration[:2]):
-            return x
-        then = self.odom(self.t0_abs + t - self.config.lead_s)
-        return x if then is None else then[0]
 
     def _track(self, target: np.ndarray, target_velocity: float, dt: float) -> State:
         """The carriages' state after dt, closing on a target that moves at target_velocity.
