@@ -167,6 +167,7 @@ def test_warnings_do_not_fault_and_a_failed_enable_does():
 
 events = st.one_of(
     st.tuples(st.just("request"), st.sampled_from(REQUESTS)),
+    st.tuples(st.just("finish"), st.integers(0, 3), st.sampled_from(["", "failed"])),
     st.tuples(st.just("service"), st.sampled_from(["motor_bridge", "trajectory"]), st.booleans()),
     st.tuples(st.just("fault"), st.sampled_from(["error", "warning"])),
     st.tuples(st.just("goal"), st.sampled_from(["a", "b"]), st.sampled_from(["joint", "hold_pose"]),
@@ -175,11 +176,12 @@ events = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(events, max_size=40), st.booleans())
-def test_random_sequences_keep_the_latches(sequence, finish_at_once):
-    """FAULT is left only by reset and ESTOP only by release; every entry into FAULT from an
-    event quick-stops the drives first; the mode is always one of the contract's."""
+@settings(max_examples=500, deadline=None)
+@given(st.lists(events, max_size=50))
+def test_random_sequences_keep_the_latches(sequence):
+    """Requests finish later, in any order, some with errors, interleaved with events: FAULT is
+    left only by a reset and ESTOP only by a release; every new FAULT from an event
+    quick-stops first; an estop is ESTOP at once; the mode is always one of the contract's."""
     m, t, running = ModeMachine(), 0, []
     for event in sequence:
         t += 1
@@ -192,9 +194,15 @@ def test_random_sequences_keep_the_latches(sequence, finish_at_once):
                 assert m.mode == before
                 continue
             running.append(pending)
-            if finish_at_once:
-                m.finish(running.pop(), "", t)
             left_by = event[1]
+            if event[1] == "estop":
+                assert m.mode == "ESTOP"
+        elif event[0] == "finish":
+            if not running:
+                continue
+            pending = running.pop(event[1] % len(running))
+            change = m.finish(pending, event[2], t)
+            left_by = pending.request if m.busy is None or m.busy is pending else None
         elif event[0] == "service":
             change = m.on_service(event[1], event[2], t)
         elif event[0] == "fault":
@@ -207,12 +215,12 @@ def test_random_sequences_keep_the_latches(sequence, finish_at_once):
         if before == "ESTOP" and m.mode != "ESTOP":
             assert left_by == "release" and m.mode == "FAULT"
         if before == "FAULT" and m.mode not in ("FAULT", "ESTOP"):
-            assert left_by == "reset"
+            assert left_by == "reset" and m.mode == "OFF"
         if change is not None and change.mode == "FAULT" and before not in ("FAULT", "ESTOP"):
             assert change.actions[0] == QUICK_STOP
     for pending in running:
         m.finish(pending, "", t + 1)
-    assert m.mode in MODES
+    assert m.mode in MODES and m.busy is None
 
 
 def test_estop_is_estop_at_once_and_a_fault_while_it_stops_does_not_replace_it():
