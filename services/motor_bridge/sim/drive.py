@@ -21,6 +21,7 @@ log = logging.getLogger("motor_bridge.sim.drive")
 
 EMCY_FOLLOWING_ERROR = 0x8611
 EMCY_BUS_OFF_RECOVERED = 0x8140
+EMCY_COMMUNICATION = 0x8100       # CiA 301: communication error (here: the SYNC stopped)
 TARGET_POSITION_WINDOW = 100      # counts: statusword bit 10 in CSP
 TARGET_VELOCITY_WINDOW = 1000     # counts/s: bit 10 in CSV
 
@@ -71,6 +72,12 @@ class SimDrive(CanopenSlave):
         self._following_error = self._following_error_pending = False
         self.physics.quick_stop_decel = self.physics.params.quick_stop_decel
         self._update_actuals()
+
+    def _sync_lost(self) -> None:
+        if self.state == OPERATION_ENABLED:
+            log.info("%s: no SYNC for %.0f ms: communication lost, quick stop", self.name, self.sync_watchdog_s * 1e3)
+            self.state = QUICK_STOP_ACTIVE          # 0x6007 abort connection option 3: quick stop
+            self.send_emcy(EMCY_COMMUNICATION)
 
     def _left_operational(self) -> None:
         if self.state == OPERATION_ENABLED:

@@ -60,7 +60,7 @@ class SimDrives:
     def __init__(self, config: BridgeConfig | None = None, *, interface: str | None = None,
                  channel: str | None = None, bitrate: int | None = None, cycle_s: float | None = None,
                  positions: dict[str, float] | None = None, names: tuple[str, ...] | None = None,
-                 realtime: bool = False):
+                 realtime: bool = False, sync_watchdog_s: float | None = None):
         self.config = config or load_bridge_config()
         bus = self.config.bus
         self.interface, self.channel = interface or bus.interface, channel or bus.channel
@@ -71,6 +71,7 @@ class SimDrives:
             for name in (names or tuple(self.config.axes))}
         for drive in self.drives.values():
             drive.realtime = realtime      # the physics follows the wall clock, not the SYNC count
+            drive.sync_watchdog_s = sync_watchdog_s
         self.network = canopen.Network()
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
 

@@ -62,6 +62,8 @@ class HeartbeatProducer:
             slave = self.slave
             if period and self.period_s and not self._closed and not slave._silent and slave.network is not None:
                 slave.network.send_message(0x700 + slave.node_id, bytes([slave.node.nmt._state]))
+            if not self._closed:
+                slave.watch_sync()          # the drive's own clock: see CanopenSlave.sync_watchdog_s
 
 
 class CanopenSlave:
@@ -75,6 +77,10 @@ class CanopenSlave:
         self._rpdo_cobs: set[int] = set()
         self.sync_count = 0
         self.realtime = False          # True: a late SYNC integrates the time that really passed
+        # Seconds without SYNC while OPERATIONAL after which the drive takes the communication
+        # as lost (0x6007's reaction: quick stop) and runs on its own clock. None: never (in the
+        # master's own process the drives stall with it, so silence there is no loss).
+        self.sync_watchdog_s: float | None = None
         self.sync_cycles = 1           # periods the current SYNC stands for
         self._last_sync: float | None = None
         self.error_register = 0
@@ -227,6 +233,26 @@ class CanopenSlave:
             latched, self._pending = self._pending, {}
             self._cycle(latched)
             self._transmit_tpdos()
+
+    def watch_sync(self) -> None:
+        """From the heartbeat thread: without SYNC for sync_watchdog_s, time passes anyway."""
+        with self._lock:
+            if self.sync_watchdog_s is None or self._last_sync is None or self.node.nmt.state != "OPERATIONAL":
+                return
+            now = time.monotonic()
+            if now - self._last_sync < self.sync_watchdog_s:
+                return
+            last = getattr(self, "_own_clock", None)
+            if last is None or last < self._last_sync:
+                last = self._last_sync
+                self._sync_lost()
+            self._own_clock = now
+            cycle = getattr(self, "cycle_s", 0.002)
+            self.sync_cycles = max(1, min(MAX_CATCH_UP_CYCLES * 10, round((now - last) / cycle)))
+            self._cycle(None)                       # braking goes on without the master
+
+    def _sync_lost(self) -> None:
+        """The master's SYNC stopped (CiA 402 communication loss)."""
 
     def _transmit_tpdos(self) -> None:
         v, n, send = self.values, self.sync_count, self.network.send_message
