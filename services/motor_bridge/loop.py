@@ -8,6 +8,8 @@ next deadline (the only sleep, and it is the clock itself).
 """
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 import threading
 import time
@@ -30,7 +32,7 @@ class ControlLoop:
     def __init__(self, hardware: CanHardware, controller: BridgeController,
                  on_state: Callable[[int, int, CycleOutput], None],
                  on_fault: Callable[[FaultEvent], None],
-                 on_stats: Callable[..., None]):     # (report, setpoint_lead_min_ms or None)
+                 on_stats: Callable[[StatsReport], None]):
         self.hw, self.ctl = hardware, controller
         self.on_state, self.on_fault, self.on_stats = on_state, on_fault, on_stats
         cfg = controller.config
@@ -139,7 +141,8 @@ class ControlLoop:
                 last_stats = start
                 with self.setpoint_lock:
                     lead_ns, self.min_lead_ns = self.min_lead_ns, 2**62
-                self.on_stats(self.stats.report(), lead_ns / 1e6 if lead_ns < 2**62 else None)
+                self.on_stats(dataclasses.replace(self.stats.report(),
+                                                  setpoint_lead_min_ms=lead_ns / 1e6 if lead_ns < 2**62 else None))
             next_start += self.period
             if next_start < time.monotonic():            # late: skip ahead rather than burst
                 next_start = time.monotonic()

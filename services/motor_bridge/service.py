@@ -172,12 +172,12 @@ def start(ctx: ServiceContext) -> list:
         fault_pub.put(Fault(stamp_ns=now_ns(), source=NAME, code=f.code, message=f.message,
                             severity=f.severity).to_bytes(), encoding=ENCODING)
 
-    def on_stats(r, setpoint_lead_min_ms: float | None = None) -> None:
+    def on_stats(r) -> None:
         msg = BridgeStats(stamp_ns=now_ns(), rate_hz=r.rate_hz, period_p50_us=r.period_p50_us,
                           period_p99_us=r.period_p99_us, period_max_us=r.period_max_us,
                           overruns=r.overruns_total, bus_load=r.bus_load).to_dict()
         msg.update(jitter_p99_us=r.jitter_p99_us, overruns_window=r.overruns, cycles=r.cycles,
-                   setpoint_lead_min_ms=setpoint_lead_min_ms)      # ours: < 0 means a setpoint came late
+                   setpoint_lead_min_ms=r.setpoint_lead_min_ms)      # ours: < 0 means a setpoint came late
         stats_pub.put(pack(msg), encoding=ENCODING)
 
     loop = ControlLoop(hardware, controller, on_state, on_fault, on_stats)

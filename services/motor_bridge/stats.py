@@ -28,6 +28,7 @@ class StatsReport:
     overruns_total: int        # since start
     bits_per_s: float
     bus_load: float            # share of the bitrate
+    setpoint_lead_min_ms: float | None = None   # smallest (stamp - arrival) of the setpoints; < 0: late
 
 
 class CycleStats:
