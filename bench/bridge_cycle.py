@@ -1,6 +1,8 @@
 """Benchmark 5 (issue 3): the motor bridge's 500 Hz cycle, six axes, against the simulated drives.
 
-In process, no Zenoh, on a virtual bus: enable, stream a slow sinusoid on every joint into
+In process, no Zenoh, on the bus `--sim` uses (`sim-inline`: the drives run in the cycle thread
+when it sends SYNC, so `write` includes their cycle; `BRIDGE_BENCH_BUS=virtual` for python-can's
+queued bus, as measured before 2026-12-16): enable, stream a slow sinusoid on every joint into
 `loop.push_setpoint` at 100 Hz (stamped 20 ms ahead), record `--seconds` (default 60) of cycles
 as the loop itself times them. Baseline, first: a bare thread sleeping to each 2 ms deadline as
 `ControlLoop._sleep_until` does (the machine's own scheduling jitter)."""
@@ -24,6 +26,7 @@ from services.motor_bridge.controller import BridgeController
 from services.motor_bridge.hardware import CanHardware
 from services.motor_bridge.loop import SPIN_S, ControlLoop
 from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
+from services.motor_bridge.sim import inline_bus
 from services.motor_bridge.sim.drives import SimDrives
 
 log = logging.getLogger(__name__)
@@ -172,9 +175,11 @@ def _bus(config, head_us: float) -> dict:
 def run(seconds: float = 60.0) -> dict:
     logging.getLogger("canopen").setLevel(logging.WARNING)      # its SDO and NMT chatter
     config = load_bridge_config()
-    bus = dataclasses.replace(config.bus, interface="virtual", channel=f"bench-bridge-{os.getpid()}")
+    interface = os.environ.get("BRIDGE_BENCH_BUS", inline_bus.INTERFACE)
+    inline_bus.register()
+    bus = dataclasses.replace(config.bus, interface=interface, channel=f"bench-bridge-{os.getpid()}")
     config, period = dataclasses.replace(config, bus=bus), config.cycle.period_s
-    out = {"loadavg_before": os.getloadavg()[0], "bare_seconds": min(BASELINE_S, seconds)}
+    out = {"loadavg_before": os.getloadavg()[0], "bare_seconds": min(BASELINE_S, seconds), "bus": interface}
     out.update({f"bare_{k}": v for k, v in bare_loop(out["bare_seconds"], period).items()})
     probe, cpu, wall = measure(config, seconds)
     a = np.array(probe.rows, dtype=float)
@@ -212,7 +217,7 @@ def rows(r: dict) -> list[tuple[str, ...]]:
         (f"bare 2 ms timing loop, {r['bare_seconds']:.0f} s: period [baseline]", ms(r["bare_period_us_p50"]),
          ms(r["bare_period_us_p99"]), f"jitter p99 {ms(r['bare_jitter_us_p99'])}, max period "
          f"{ms(r['bare_period_us_max'])}, {r['bare_overruns']:.0f} overruns, {r['bare_rate_hz']:.2f} Hz", "", ""),
-        ("achieved rate", f"{r['rate_hz']:.2f} Hz", "", f"{r['cycles']:,.0f} cycles in {r['seconds']:.0f} s; "
+        ("achieved rate", f"{r['rate_hz']:.2f} Hz", "", f"bus {r.get('bus', 'virtual')}; {r['cycles']:,.0f} cycles in {r['seconds']:.0f} s; "
          f"{r['following_share']:.1%} of them following the stream", f"{nominal:g} Hz ± 0.5%", met(rate_ok)),
         ("cycle period", ms(r["period_us_p50"]), ms(r["period_us_p99"]), f"max {ms(r['period_us_max'])}", "", ""),
         ("jitter \\|period - 2 ms\\|", ms(r["jitter_us_p50"]), ms(r["jitter_us_p99"]),

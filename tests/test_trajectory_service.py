@@ -276,9 +276,10 @@ def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
         p = KIN.fk(np.array([js.position for js in states]))[0]
         world = p + np.outer(0.2 * (stamps - t0), [1, 0, 0])
         # The pose held: the arm at rest where it was taken, with the base where it is when the
-        # hold's first setpoint applies (a lead later; this client saw the reply a little late).
+        # hold's first setpoint applies, a lead after the goal was taken (its first status).
         lead = load_trajectory_config().lead_s
-        held = p[0] + [0.2 * (stamps[0] + lead - t0), 0, 0]
+        taken = min(s.stamp_ns for s in watch.statuses if s.goal_id == reply["goal_id"]) / 1e9
+        held = p[0] + [0.2 * (taken + lead - t0), 0, 0]
         err = np.linalg.norm(world - held, axis=1)
         steady = err[(stamps > stamps[0] + HOLD_CATCH_UP_S) & (stamps < stamps[-1] - 0.3)]
         assert len(steady) > 20 and np.sqrt(np.mean(steady ** 2)) < 5e-3, steady

@@ -107,10 +107,9 @@ class ControlLoop:
         self._set_priority()
         next_start = time.monotonic()
         last_stats = next_start
-        previous_start = None
+        previous_sample_ns = None
         while not self._stop.is_set():
             start = time.monotonic()
-            elapsed, previous_start = (None if previous_start is None else start - previous_start), start
             overrun = start - next_start > self.period
             self.stats.record(start, overrun)
             # The answers to the previous SYNC: they had a whole period to arrive (a real bus
@@ -122,6 +121,10 @@ class ControlLoop:
             now_ns = time.time_ns()
             with self.setpoint_lock:
                 sample = self.setpoints.sample(now_ns)
+            # The step bound widens with the time between the setpoint samples, not between cycle
+            # starts: a stall inside a cycle (before this point) moves the sample on as far.
+            elapsed = None if previous_sample_ns is None else max(now_ns - previous_sample_ns, 0) / 1e9
+            previous_sample_ns = now_ns
             ages = [start - seen for seen in self.hw.heartbeat_seen]
             out = self.ctl.step(feedback, sample, self.hw.drain_events(), ages, elapsed)
             if not self.ctl.following:      # a plan from before a stop or a fault is void
