@@ -1,7 +1,9 @@
 """The service runner: one session, a liveliness token, an orderly close on SIGINT/SIGTERM.
 
 A service provides `start(ctx) -> list of things to undeclare`; the runner declares
-`<root>/alive/<service>` only after `start` returns, so a seen token means ready.
+`<root>/alive/<service>` only after `start` returns, so a seen token means ready, and then
+calls `on_ready()` on the handles that have it (a put racing a declaration in another thread
+can hang a zenoh session at start-up, so publishing threads start only then).
 """
 from __future__ import annotations
 
@@ -102,6 +104,9 @@ def run_service(name: str, args: argparse.Namespace, start: StartFn) -> int:
             return 3
         gc.freeze()   # start-up objects live for good; keep them out of every later collection
         token = session.liveliness().declare_token(keys.alive(name))
+        for handle in handles:       # declarations done: threads that publish may start now
+            if hasattr(handle, "on_ready"):
+                handle.on_ready()
         log.info("%s ready (root %s)", name, keys.root)
         wait_for_stop_signal()
         log.info("%s stopping", name)

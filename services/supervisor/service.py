@@ -228,8 +228,9 @@ class Supervisor:
         self.events.put(("goal", status.goal_id, status.type, status.state))
 
     def start(self) -> list:
+        """Declare everything; the worker (which publishes) starts in on_ready, after the
+        service's own liveliness token: events queue up until then."""
         keys, session = self.keys, self.session
-        self._worker.start()
         return [
             self.mode_pub, self.fault_pub,
             session.liveliness().declare_subscriber(keys.alive("*"), self.on_alive, history=True),
@@ -239,9 +240,13 @@ class Supervisor:
             session.declare_queryable(keys.mode_request, self.on_request),
         ]
 
+    def on_ready(self) -> None:
+        self._worker.start()
+
     def close(self) -> None:
         self.events.put(CLOSE)
-        self._worker.join(2.0)
+        if self._worker.is_alive():
+            self._worker.join(2.0)
 
 
 def start(ctx: ServiceContext) -> list:
