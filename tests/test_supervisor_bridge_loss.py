@@ -12,14 +12,13 @@ import numpy as np
 import pytest
 
 from armctl.client import query
-from common.config import load_arm_model
 from common.keys import Keys
 from common.messages import JointState, ModeState
 from services.motor_bridge import cia402, codecs
 from services.motor_bridge.config import load_bridge_config
-from services.kinematics.core import ArmKinematics
 from services.motor_bridge.od import drive_object_dictionary
 from tests.conftest import REPO, free_port, start_module, stop_process, wait_alive
+from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
 from tests.test_bridge_remote import wait_for_port
 
 KEYS = Keys("bridgeloss/arm")
@@ -31,10 +30,6 @@ SYNC_WATCHDOG_MS = 200          # 20 bridge periods
 #: 35-38 mm over three runs (the watchdog's 200 ms at ~0.2 m/s, the ramp, this client's lag).
 MAX_TRAVEL_M = 0.15
 CONFIG = load_bridge_config()
-KIN = ArmKinematics(load_arm_model())
-# The paper's tracking line, with the tool pointing out along +y (its x axis up).
-TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
-A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 
 
 class Seen:

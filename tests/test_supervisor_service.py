@@ -14,17 +14,15 @@ import pytest
 import zenoh
 
 from armctl.client import query
-from common.config import load_arm_model
 from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import ENCODING, Fault, JointState, ModeState, TeleopJog
 from common.session import session_config
-from services.kinematics.core import ArmKinematics
 from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
+from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
 
 KEYS = Keys("arm")
 ENABLED = "OPERATION ENABLED"
-KIN = ArmKinematics(load_arm_model())
 #: End-point travel allowed from a service's death to standstill at speed_scale 0.3: the
 #: supervisor notices (~25 ms), quick-stops (~10 ms more), the drives brake at their quick-stop
 #: deceleration. bench/RESULTS.md ("Supervisor"): median 10 mm, max 27 mm over 5 kills.
@@ -227,9 +225,6 @@ def end_point(q) -> np.ndarray:
     return KIN.fk(np.asarray(q))[0][0]
 
 
-# The paper's tracking line, with the tool pointing out along +y (its x axis up).
-TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
-A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 
 
 @pytest.mark.parametrize("service", ["trajectory", "kinematics"])
