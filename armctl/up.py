@@ -80,12 +80,17 @@ class RestartPolicy:
 SERVICE_NICE = -10
 
 
-def _service_preexec() -> None:
-    _die_with_parent()
+def _raise_priority() -> None:
+    """SERVICE_NICE for the calling thread and the threads it starts (Linux nice is per thread)."""
     try:
         os.setpriority(os.PRIO_PROCESS, 0, SERVICE_NICE)
     except OSError:
         pass                 # not permitted: normal priority
+
+
+def _service_preexec() -> None:
+    _die_with_parent()
+    _raise_priority()
 
 
 def _die_with_parent() -> None:
@@ -115,6 +120,7 @@ def run_router(listen: list[str] | None, config_file: str | None = None) -> int:
     """A router-mode session and nothing else, until SIGINT/SIGTERM."""
     from common.service import wait_for_stop_signal
     listen = listen or [DEFAULT_LISTEN]
+    _raise_priority()        # every setpoint passes through the router: it is in the control path
     with zenoh.open(session_config(listen=listen, mode="router", config_file=config_file)):
         print(f"router on {', '.join(listen)}", flush=True)
         wait_for_stop_signal()
@@ -129,6 +135,7 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
+    _raise_priority()        # before the router's threads start: they inherit it
     try:
         with zenoh.open(session_config(listen=listen, mode="router", config_file=config_file)) as router:
             alive = AliveSet(keys)

@@ -33,6 +33,12 @@ TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
 A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
 ENABLED = "OPERATION ENABLED"
 HOLD_CATCH_UP_S = 0.4      # hold_pose from rest: the carriages reach the base's speed
+# hold_pose's world error, RMS. Commanded: the service's extrapolation of 50 Hz odometry.
+# Measured: adds the simulated drives' tracking, which lags when this shared 2-core machine
+# stalls the bridge (a CI run saw 6.6 mm; bench/ measures 1.2 mm on a quiet machine). Without
+# compensation the error would grow by 0.2 m/s, i.e. hundreds of mm over the hold.
+HOLD_COMMANDED_RMS_M = 1e-3
+HOLD_MEASURED_RMS_M = 10e-3
 
 
 def pose_joints(position, rotation=TOOL) -> np.ndarray:
@@ -282,7 +288,17 @@ def test_hold_pose_keeps_the_end_point_while_the_base_moves(stack):
         held = p[0] + [0.2 * (taken + lead - t0), 0, 0]
         err = np.linalg.norm(world - held, axis=1)
         steady = err[(stamps > stamps[0] + HOLD_CATCH_UP_S) & (stamps < stamps[-1] - 0.3)]
-        assert len(steady) > 20 and np.sqrt(np.mean(steady ** 2)) < 5e-3, steady
+        assert len(steady) > 20 and np.sqrt(np.mean(steady ** 2)) < HOLD_MEASURED_RMS_M, steady
+        # The service's own share, exact up to odometry extrapolation: each setpoint's end point
+        # plus the base where it is at the setpoint's stamp (the time the arm should be there)
+        # stays where the hold began (up to a tick later than its status, hence its own median).
+        with watch.cond:
+            commanded = [c for c in watch.setpoints
+                         if taken + lead + HOLD_CATCH_UP_S < c.stamp_ns / 1e9 < stamps[-1] - 0.3]
+        c_stamps = np.array([c.stamp_ns / 1e9 for c in commanded])
+        c_world = KIN.fk(np.array([c.position for c in commanded]))[0] + np.outer(0.2 * (c_stamps - t0), [1, 0, 0])
+        c_err = np.linalg.norm(c_world - np.median(c_world, axis=0), axis=1)
+        assert len(c_err) > 5 and np.sqrt(np.mean(c_err ** 2)) < HOLD_COMMANDED_RMS_M, c_err
     finally:
         stop.set()
         thread.join()

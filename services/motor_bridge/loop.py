@@ -9,8 +9,8 @@ next deadline (the only sleep, and it is the clock itself).
 from __future__ import annotations
 
 import dataclasses
-
 import logging
+import sys
 import threading
 import time
 from typing import Callable
@@ -25,6 +25,7 @@ from services.motor_bridge.stats import CycleStats, StatsReport
 log = logging.getLogger("motor_bridge.loop")
 NEW_STREAM_GAP_NS = 200_000_000     # 0.2 s without setpoints ends a stream
 SETPOINT_CAPACITY = 512             # a plan published up to ~1 s ahead at the bridge's rate
+GIL_SWITCH_INTERVAL_S = 0.0005     # see ControlLoop._set_priority
 SPIN_S = 0.0003     # the last stretch before a deadline is spun, not slept, to cut wake-up jitter
 
 
@@ -102,6 +103,11 @@ class ControlLoop:
 
     def _set_priority(self) -> None:
         request_fifo(self.realtime_priority, "the cycle thread")
+        # The network's callbacks (setpoints at 500 Hz) need the GIL from this thread. When a
+        # cycle runs late it never sleeps, and a waiting thread only gets the GIL when the switch
+        # interval forces it (5 ms by default: at most ~200 setpoints/s, a backlog, then stale
+        # setpoints and a hold mid-motion on a loaded machine).
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
     def _run(self) -> None:
         self._set_priority()

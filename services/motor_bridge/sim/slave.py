@@ -21,8 +21,11 @@ log = logging.getLogger("motor_bridge.sim.slave")
 SYNC_COB_ID = 0x080
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 
-#: A SYNC later than this many periods integrates only this many (a paused process).
-MAX_CATCH_UP_CYCLES = 10
+#: A SYNC later than this many periods integrates only this many (a paused process). A real
+#: load keeps moving through a stall of the master's process; with a short cap, the sim lost
+#: the stall's time and trailed its command by velocity x stall (a following-error fault on a
+#: loaded machine that real drives would not see). 250 ms of physics costs a few ms to catch up.
+MAX_CATCH_UP_CYCLES = 125
 
 
 class HeartbeatProducer:
@@ -248,7 +251,7 @@ class CanopenSlave:
                 self._sync_lost()
             self._own_clock = now
             cycle = getattr(self, "cycle_s", 0.002)
-            self.sync_cycles = max(1, min(MAX_CATCH_UP_CYCLES * 10, round((now - last) / cycle)))
+            self.sync_cycles = max(1, min(MAX_CATCH_UP_CYCLES, round((now - last) / cycle)))
             self._cycle(None)                       # braking goes on without the master
 
     def _sync_lost(self) -> None:
