@@ -1,6 +1,5 @@
-# The stack on the robot PC: `docker compose up`. Minimal for now (router, bridge, kinematics, trajectory,
-# supervisor);
-# the deployment issue adds the other services, health checks and the CAN rights.
+# The stack on the robot PC: `docker compose up`. Router, bridge, kinematics, trajectory, supervisor
+# and the recorder (logs on the `logs` volume); the deployment issue adds health checks and the CAN rights.
 # The same services and commands as `armctl up` (armctl/stack.py); tests/test_compose.py checks it.
 name: hybrid-arm
 x-arm: &arm
@@ -33,3 +32,11 @@ services:
     <<: *arm
     command: ["python", "-m", "services.supervisor", "--connect", "tcp/router:7447", "--root", "arm"]
     depends_on: [router]
+  recorder:
+    <<: *arm
+    command: ["python", "-m", "services.recorder", "--connect", "tcp/router:7447", "--root", "arm", "--out", "/logs"]
+    depends_on: [router]
+    volumes: ["logs:/logs"]
+
+volumes:
+  logs:

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
     up.add_argument("-c", "--config", metavar="FILE.json5", help="Zenoh configuration of the router")
     up.add_argument("--root", default="arm")
-    up.add_argument("--record", metavar="DIR", help="record to MCAP (arrives with the recorder)")
+    up.add_argument("--record", metavar="DIR", help="also run the recorder, writing MCAP files into DIR")
 
     router = sub.add_parser("router", help="only the Zenoh router (router-mode session), as in compose")
     router.add_argument("-l", "--listen", action="append", metavar="ENDPOINT",
@@ -73,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_mode_parser(sub, add_session_args)
     from armctl.status_cmd import add_status_parser
     add_status_parser(sub, add_session_args)
+    from armctl.log_cmd import add_log_parser
+    add_log_parser(sub)
+    from armctl.replay_cmd import add_replay_parser
+    add_replay_parser(sub, add_session_args)
+    from armctl.foxglove_cmd import add_foxglove_parser
+    add_foxglove_parser(sub, add_session_args)
 
     ws = sub.add_parser("workspace", help="Monte Carlo workspace, Table II and Fig. 9 views")
     ws.add_argument("--samples", type=int, default=5_000_000, metavar="N", help="samples per arm (default 5M, ~40 s)")
@@ -172,11 +178,8 @@ def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         if args.command == "up":
-            if args.record:
-                print("armctl: --record needs the recorder service, which is not in this version yet", file=sys.stderr)
-                return 2
             from armctl.up import run_up
-            return run_up(args.listen, args.root, args.sim, args.config)
+            return run_up(args.listen, args.root, args.sim, args.config, record_dir=args.record)
         if args.command == "router":
             from armctl.up import run_router
             return run_router(args.listen, args.config)
@@ -199,6 +202,15 @@ def main(args: argparse.Namespace) -> int:
         if args.command == "status":
             from armctl.status_cmd import run_status
             return run_status(args)
+        if args.command == "log":
+            from armctl.log_cmd import run_log
+            return run_log(args)
+        if args.command == "replay":
+            from armctl.replay_cmd import run_replay
+            return run_replay(args)
+        if args.command == "foxglove":
+            from armctl.foxglove_cmd import run_foxglove
+            return run_foxglove(args)
         if args.command == "workspace":
             from armctl.workspace_cmd import run_workspace
             return run_workspace(args)

@@ -10,15 +10,19 @@ class ServiceSpec:
     name: str
     module: str
     sim_flag: bool = False   # takes --sim (simulated drives)
+    out_flag: bool = False   # takes --out DIR (where it writes)
 
-    def command(self, connect: str, root: str, sim: bool, python: str = sys.executable) -> list[str]:
+    def command(self, connect: str, root: str, sim: bool, python: str = sys.executable,
+                out_dir: str | None = None) -> list[str]:
         cmd = [python, "-m", self.module, "--connect", connect, "--root", root]
         if sim and self.sim_flag:
             cmd.append("--sim")
+        if out_dir is not None and self.out_flag:
+            cmd += ["--out", out_dir]
         return cmd
 
 
-# Each later issue adds its service here (the recorder next). The supervisor comes last: it
+# The supervisor comes last: it
 # quick-stops on a required service it sees go away, so the others are up before it watches.
 STACK: tuple[ServiceSpec, ...] = (
     ServiceSpec("motor_bridge", "services.motor_bridge", sim_flag=True),
@@ -26,3 +30,10 @@ STACK: tuple[ServiceSpec, ...] = (
     ServiceSpec("trajectory", "services.trajectory"),
     ServiceSpec("supervisor", "services.supervisor"),
 )
+
+# `armctl up --record DIR` (and compose) add the recorder, first, so it sees the others start.
+RECORDER = ServiceSpec("recorder", "services.recorder", out_flag=True)
+
+
+def stack_services(record: bool) -> tuple[ServiceSpec, ...]:
+    return ((RECORDER,) if record else ()) + STACK

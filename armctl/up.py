@@ -16,7 +16,7 @@ import time
 
 import zenoh
 
-from armctl.stack import STACK, ServiceSpec
+from armctl.stack import ServiceSpec, stack_services
 from common.keys import Keys
 from common.session import local_endpoint, session_config
 
@@ -128,9 +128,10 @@ def run_router(listen: list[str] | None, config_file: str | None = None) -> int:
 
 
 def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | None = None,
-           start_timeout_s: float = 60.0, services: tuple[ServiceSpec, ...] = STACK,
-           ready: threading.Event | None = None) -> int:
+           start_timeout_s: float = 60.0, services: tuple[ServiceSpec, ...] | None = None,
+           ready: threading.Event | None = None, record_dir: str | None = None) -> int:
     listen = listen or [DEFAULT_LISTEN]
+    services = services if services is not None else stack_services(record_dir is not None)
     keys = Keys(root)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -143,7 +144,7 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
             connect = local_endpoint(listen[0])
             env = dict(os.environ, PYTHONUNBUFFERED="1")
             for spec in services:
-                procs.append((spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env,
+                procs.append((spec, subprocess.Popen(spec.command(connect, keys.root, sim, out_dir=record_dir), env=env,
                                                      preexec_fn=_service_preexec)))
             names = {s.name for s in services}
             died = lambda: stop.is_set() or any(p.poll() is not None for _, p in procs)
@@ -168,7 +169,7 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
                         break
                     log.warning("%s exited (code %s); restarting it, as compose's restart: on-failure would",
                                 spec.name, proc.returncode)
-                    procs[i] = (spec, subprocess.Popen(spec.command(connect, keys.root, sim), env=env,
+                    procs[i] = (spec, subprocess.Popen(spec.command(connect, keys.root, sim, out_dir=record_dir), env=env,
                                                        preexec_fn=_service_preexec))
             alive.stopping = True
             _stop(procs)

@@ -1,5 +1,6 @@
 """Field validators for message dicts: each returns the clean value or raises MessageError
-naming the field (with its path inside a batch, e.g. `poses[3].position`)."""
+naming the field (with its path inside a batch, e.g. `poses[3].position`). Each carries the
+JSON Schema of what it accepts as `.schema` (the recorder's MCAP schemas come from these)."""
 from __future__ import annotations
 
 import math
@@ -28,6 +29,8 @@ def number(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
         if hi is not None and value > hi:
             raise MessageError(name, f"expected <= {hi:g}, got {value:g}")
         return value
+    check.schema = {"type": "number", **({} if lo is None else {"exclusiveMinimum" if lo_open else "minimum": lo}),
+                    **({} if hi is None else {"maximum": hi})}
     return check
 
 
@@ -38,6 +41,7 @@ def integer(lo: int | None = None) -> Validator:
         if lo is not None and value < lo:
             raise MessageError(name, f"expected an integer >= {lo}, got {value}")
         return value
+    check.schema = {"type": "integer", **({} if lo is None else {"minimum": lo})}
     return check
 
 
@@ -47,6 +51,9 @@ def boolean(name: str, value: Any) -> bool:
     return value
 
 
+boolean.schema = {"type": "boolean"}
+
+
 def text(choices: tuple[str, ...] | None = None) -> Validator:
     def check(name: str, value: Any) -> str:
         if not isinstance(value, str):
@@ -54,6 +61,7 @@ def text(choices: tuple[str, ...] | None = None) -> Validator:
         if choices is not None and value not in choices:
             raise MessageError(name, f"expected one of {', '.join(choices)}, got {value!r}")
         return value
+    check.schema = {"type": "string", **({} if choices is None else {"enum": list(choices)})}
     return check
 
 
@@ -72,6 +80,7 @@ def vector(length: int) -> Validator:
                 raise MessageError(f"{name}[{i}]", f"expected a finite number, got {item}")
             out.append(float(item))
         return tuple(out)
+    check.schema = {"type": "array", "items": {"type": "number"}, "minItems": length, "maxItems": length}
     return check
 
 
@@ -84,6 +93,8 @@ def text_list(length: int | None = None) -> Validator:
             if not isinstance(item, str):
                 raise MessageError(f"{name}[{i}]", f"expected a string, got {_type_name(item)}")
         return tuple(value)
+    check.schema = {"type": "array", "items": {"type": "string"},
+                    **({} if length is None else {"minItems": length, "maxItems": length})}
     return check
 
 
@@ -91,6 +102,7 @@ def optional(validator: Validator) -> Validator:
     """None is accepted and kept as None."""
     def check(name: str, value: Any) -> Any:
         return None if value is None else validator(name, value)
+    check.schema = {"anyOf": [getattr(validator, "schema", {}), {"type": "null"}]}
     return check
 
 

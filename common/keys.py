@@ -60,6 +60,8 @@ class Keys:
     @property
     def bridge_stats(self) -> str: return self._k("bridge/stats")
     @property
+    def recorder_stats(self) -> str: return self._k("recorder/stats")
+    @property
     def sim_all(self) -> str: return self._k("sim/**")
     @property
     def everything(self) -> str: return self._k("**")

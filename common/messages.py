@@ -299,3 +299,24 @@ def batch_items(data: Any, key: str, max_len: int) -> list | None:
     if isinstance(data, dict) and key in data:
         return items(key, data[key], max_len)
     return None
+
+
+# ---------------------------------------------------------------------------- recording (ours)
+@dataclass(frozen=True)
+class AliveEvent(Message):
+    """A liveliness token appearing or going, as the recorder writes it (on the token's key)."""
+
+    stamp_ns: int = _spec(integer(0))
+    key: str = _spec(text())
+    alive: bool = _spec(boolean)
+
+
+@dataclass(frozen=True)
+class RecorderStats(Message):
+    """arm/recorder/stats, 1 Hz: what the recorder has written to its current file."""
+
+    stamp_ns: int = _spec(integer(0))
+    path: str = _spec(text())
+    messages: int = _spec(integer(0))
+    bytes: int = _spec(integer(0))
+    dropped: int = _spec(integer(0))       # gaps in seq / cycle, since the start

@@ -22,6 +22,11 @@ REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
 settings.register_profile("ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+# The tests' clients measure the stack, which `armctl up` runs at nice -10: at the same
+# priority, or a loaded machine starves the measuring client (its samples dropped) rather than
+# the stack. Set before any session starts its threads, which inherit it.
+with contextlib.suppress(OSError):
+    os.setpriority(os.PRIO_PROCESS, 0, -10)
 
 
 def free_port() -> int:

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import sys
 import threading
 import time
-from typing import Callable
+from typing import Callable, Iterable
 
 from common.realtime import request_fifo
 from services.motor_bridge import busload
@@ -25,7 +24,6 @@ from services.motor_bridge.stats import CycleStats, StatsReport
 log = logging.getLogger("motor_bridge.loop")
 NEW_STREAM_GAP_NS = 200_000_000     # 0.2 s without setpoints ends a stream
 SETPOINT_CAPACITY = 512             # a plan published up to ~1 s ahead at the bridge's rate
-GIL_SWITCH_INTERVAL_S = 0.0005     # see ControlLoop._set_priority
 SPIN_S = 0.0003     # the last stretch before a deadline is spun, not slept, to cut wake-up jitter
 
 
@@ -33,8 +31,13 @@ class ControlLoop:
     def __init__(self, hardware: CanHardware, controller: BridgeController,
                  on_state: Callable[[int, int, CycleOutput], None],
                  on_fault: Callable[[FaultEvent], None],
-                 on_stats: Callable[[StatsReport], None]):
+                 on_stats: Callable[[StatsReport], None],
+                 setpoint_inbox: Callable[[], Iterable[tuple]] | None = None):
         self.hw, self.ctl = hardware, controller
+        # Drained by the cycle thread itself: (stamp_ns, seq, position, velocity) queued by the
+        # network without the GIL. A callback per setpoint had to win the GIL from this thread,
+        # which a late cycle holds for a whole switch interval: setpoints fell behind.
+        self.setpoint_inbox = setpoint_inbox
         self.on_state, self.on_fault, self.on_stats = on_state, on_fault, on_stats
         cfg = controller.config
         self.period = cfg.cycle.period_s
@@ -103,11 +106,6 @@ class ControlLoop:
 
     def _set_priority(self) -> None:
         request_fifo(self.realtime_priority, "the cycle thread")
-        # The network's callbacks (setpoints at 500 Hz) need the GIL from this thread. When a
-        # cycle runs late it never sleeps, and a waiting thread only gets the GIL when the switch
-        # interval forces it (5 ms by default: at most ~200 setpoints/s, a backlog, then stale
-        # setpoints and a hold mid-motion on a loaded machine).
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
     def _run(self) -> None:
         self._set_priority()
@@ -124,6 +122,9 @@ class ControlLoop:
             feedback = self.hw.read(start)
             self.stats.count_frame(busload.TPDO1_BYTES, sum(feedback.received))
             self._take_requests()
+            if self.setpoint_inbox is not None:
+                for setpoint in self.setpoint_inbox():
+                    self.push_setpoint(*setpoint)
             now_ns = time.time_ns()
             with self.setpoint_lock:
                 sample = self.setpoints.sample(now_ns)

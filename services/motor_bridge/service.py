@@ -19,7 +19,7 @@ from services.motor_bridge import cia402
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.controller import BridgeController, CycleOutput, FaultEvent
 from services.motor_bridge.hardware import CanHardware
-from services.motor_bridge.loop import ControlLoop
+from services.motor_bridge.loop import SETPOINT_CAPACITY, ControlLoop
 from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
 
 log = logging.getLogger("motor_bridge")
@@ -180,18 +180,21 @@ def start(ctx: ServiceContext) -> list:
                    setpoint_lead_min_ms=r.setpoint_lead_min_ms)      # ours: < 0 means a setpoint came late
         stats_pub.put(pack(msg), encoding=ENCODING)
 
-    loop = ControlLoop(hardware, controller, on_state, on_fault, on_stats)
+    setpoint_sub = session.declare_subscriber(keys.cmd_joints, zenoh.handlers.RingChannel(SETPOINT_CAPACITY))
 
-    def on_setpoint(sample: zenoh.Sample) -> None:
-        try:
-            cmd = JointCommand.from_bytes(sample.payload.to_bytes())
-            loop.push_setpoint(cmd.stamp_ns, cmd.seq, cmd.position, cmd.velocity)
-        except MessageError as exc:
-            log.warning("dropping a bad setpoint: %s", exc)
+    def setpoint_inbox():
+        while (sample := setpoint_sub.try_recv()) is not None:
+            try:
+                cmd = JointCommand.from_bytes(sample.payload.to_bytes())
+            except MessageError as exc:
+                log.warning("dropping a bad setpoint: %s", exc)
+                continue
+            yield cmd.stamp_ns, cmd.seq, cmd.position, cmd.velocity
 
+    loop = ControlLoop(hardware, controller, on_state, on_fault, on_stats, setpoint_inbox)
     loop.start()
     # Closed in reverse: the loop stops before the publishers it uses are undeclared.
-    handles += [state_pub, fault_pub, stats_pub, loop, session.declare_subscriber(keys.cmd_joints, on_setpoint)]
+    handles += [state_pub, fault_pub, stats_pub, setpoint_sub, loop]
     for what in _DONE:
         handles.append(session.declare_queryable(keys.cmd(what), lambda q, h=_command_handler(loop, what): answer(q, h)))
     homing = _homing_handler(loop, hardware, ctx.model)

@@ -1,0 +1,1 @@
+"""The recorder service: everything under the root into MCAP (see service.py)."""

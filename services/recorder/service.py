@@ -1,0 +1,163 @@
+"""The recorder: everything published under the root, and the liveliness tokens coming and
+going, into MCAP (one channel per key expression, msgpack, a JSON Schema per message type).
+
+Zenoh callbacks only stamp and queue; one writer thread owns the file. It flushes every
+`flush_period_s` (a SIGKILL loses at most that), rotates by size and duration, counts every
+channel (gaps in `seq` and `cycle` are drops, reported on `arm/fault` as warnings: a recording
+problem, not a reason to stop the arm) and publishes `arm/recorder/stats`. SIGTERM drains the
+queue and finishes the file with its indexes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import socket
+import subprocess
+import threading
+import time
+from collections import deque
+from importlib import metadata as package_metadata
+from pathlib import Path
+
+import zenoh
+
+from common.config import ENV_VAR as ARM_MODEL_ENV, load_overlaid_toml
+from common.errors import ConfigError
+from common.messages import ENCODING, AliveEvent, Fault, RecorderStats, unpack
+from common.service import ServiceContext
+from services.recorder.config import RecorderConfig, load_recorder_config
+from services.recorder.counter import SEQUENCE_FIELD, MessageCounter
+from services.recorder.files import RotatingLog
+
+NAME = "recorder"
+log = logging.getLogger(NAME)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", metavar="DIR", help="directory for the MCAP files (default: recorder.toml output.dir)")
+    parser.add_argument("--recorder-config", metavar="FILE.toml", help="overrides of recorder.toml (or $RECORDER_CONFIG)")
+
+
+def software_version() -> dict[str, str]:
+    out = {"package": "hybrid-arm"}
+    try:
+        out["version"] = package_metadata.version("hybrid-arm")
+    except package_metadata.PackageNotFoundError:
+        out["version"] = "unknown"
+    try:         # a source checkout also says which commit (a container image may not have git)
+        out["commit"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                       text=True, timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
+def file_metadata(root: str, arm_config: str | None, started_ns: int):
+    """Metadata records of every file: the recorder's (root, host, software) and the arm model."""
+    model = load_overlaid_toml("common", "arm_model.toml", arm_config or os.environ.get(ARM_MODEL_ENV))
+    base = {"root": root, "host": socket.gethostname(), "started_ns": str(started_ns), **software_version()}
+
+    def for_part(part: int) -> dict[str, dict[str, str]]:
+        return {"recorder": {**base, "part": str(part)}, "arm_model": {"config_json": json.dumps(model)}}
+    return for_part
+
+
+class Recorder:
+    def __init__(self, ctx: ServiceContext, config: RecorderConfig, out_dir: str):
+        self.keys, self.config = ctx.keys, config
+        self.files = RotatingLog(out_dir, ctx.keys.root, file_metadata(ctx.keys.root, ctx.args.arm_config, time.time_ns()),
+                                 config.rotate_max_size_mb * 1e6, config.rotate_max_duration_s)
+        self.counter = MessageCounter()
+        self.inbox: deque[tuple[str, bytes, int]] = deque()     # (key, payload, receive time)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._suffix_at = len(ctx.keys.root) + 1
+        session = ctx.session
+        self.stats_pub = session.declare_publisher(ctx.keys.recorder_stats, encoding=ENCODING)
+        self.fault_pub = session.declare_publisher(ctx.keys.fault, encoding=ENCODING)
+        self.sub = session.declare_subscriber(ctx.keys.everything, self._on_sample)
+        self.alive_sub = session.liveliness().declare_subscriber(ctx.keys.alive("*"), self._on_alive, history=True)
+        self._reported_drops = 0
+
+    # ------------------------------------------------------------ zenoh callbacks: stamp and queue
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self.inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        now, key = time.time_ns(), str(sample.key_expr)
+        event = AliveEvent(stamp_ns=now, key=key, alive=sample.kind == zenoh.SampleKind.PUT)
+        self.inbox.append((key, event.to_bytes(), now))
+
+    # ------------------------------------------------------------ the writer thread
+    def on_ready(self) -> None:
+        self._thread.start()
+
+    def _write(self, key: str, payload: bytes, received_ns: int) -> None:
+        stamp, sequence = None, None
+        try:
+            data = unpack(payload)
+        except Exception:       # not msgpack: recorded as it came
+            data = None
+        if isinstance(data, dict):
+            stamp = data.get("stamp_ns") if isinstance(data.get("stamp_ns"), int) else None
+            seq_field = SEQUENCE_FIELD.get(key[self._suffix_at:])
+            if seq_field is not None and isinstance(data.get(seq_field), int):
+                sequence = data[seq_field]
+        self.counter.observe(key, sequence)
+        self.files.write(key, payload, received_ns, stamp, sequence if sequence is not None and sequence >= 0 else 0)
+
+    def _drain(self) -> None:
+        inbox = self.inbox
+        while inbox:
+            self._write(*inbox.popleft())
+
+    def _run(self) -> None:
+        next_flush = next_report = time.monotonic()
+        while not self._stop.is_set():
+            self._drain()
+            now = time.monotonic()
+            if now >= next_flush:
+                next_flush = now + self.config.flush_period_s
+                self.files.flush()
+            if now >= next_report:
+                next_report = now + self.config.report_period_s
+                self._report()
+            self._stop.wait(min(0.01, self.config.flush_period_s / 4))   # pacing: batches of ~10 ms
+
+    def _report(self) -> None:
+        c = self.counter
+        self.stats_pub.put(RecorderStats(stamp_ns=time.time_ns(), path=self.files.current_path, messages=c.received,
+                                         bytes=self.files.bytes_written, dropped=c.dropped).to_bytes())
+        if c.dropped > self._reported_drops:
+            worst = ", ".join(f"{t} {ch.dropped}" for t, ch in c.channels.items() if ch.dropped)
+            message = f"{c.dropped - self._reported_drops} messages missing since the last report (totals: {worst})"
+            log.warning("drops: %s", message)
+            self.fault_pub.put(Fault(stamp_ns=time.time_ns(), source=NAME, code="recorder_drops", message=message,
+                                     severity="warning").to_bytes())
+            self._reported_drops = c.dropped
+
+    def close(self) -> None:
+        """SIGTERM: stop taking samples, write what was queued, finish the file (indexes, summary)."""
+        self.sub.undeclare()
+        self.alive_sub.undeclare()
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(10.0)
+        self._drain()
+        self.files.close()
+        self.stats_pub.undeclare()
+        self.fault_pub.undeclare()
+        log.info("recorded %d messages (%d missing) into %s", self.counter.received, self.counter.dropped,
+                 ", ".join(str(p) for p in self.files.paths) or "no file")
+
+
+def start(ctx: ServiceContext) -> list:
+    config = load_recorder_config(ctx.args.recorder_config)
+    out_dir = ctx.args.out or config.output_dir
+    try:
+        return [Recorder(ctx, config, out_dir)]
+    except OSError as exc:
+        raise ConfigError("--out", f"cannot write MCAP files into {out_dir!r}: {exc.strerror or exc}") from None
