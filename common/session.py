@@ -20,6 +20,10 @@ MODES = ("client", "peer", "router")
 LEASE_MS = int(os.environ.get("ARM_ZENOH_LEASE_MS", "400"))
 KEEP_ALIVE = 4
 ZENOH_DEFAULT_LEASE_MS = 10000
+#: Batches queued per link for the REAL_TIME priority (Zenoh's default is 2). Setpoints are
+#: express (a batch each), so two queued and a tx task 1 ms late dropped the next one: ~2 % of
+#: setpoints were lost on a loaded 2-core machine, at the trajectory and again at the router.
+REAL_TIME_QUEUE_BATCHES = 16
 
 
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
@@ -43,6 +47,8 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if json.loads(conf.get_json("transport/link/tx/queue/size/real_time")) == 2:   # Zenoh's default
+        conf.insert_json5("transport/link/tx/queue/size/real_time", str(REAL_TIME_QUEUE_BATCHES))
     if json.loads(conf.get_json("transport/link/tx/lease")) == ZENOH_DEFAULT_LEASE_MS:   # a file's own value wins
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))

@@ -1,7 +1,10 @@
 """The recorder: everything published under the root, and the liveliness tokens coming and
 going, into MCAP (one channel per key expression, msgpack, a JSON Schema per message type).
 
-Zenoh callbacks only stamp and queue; one writer thread owns the file. It flushes every
+Samples wait in a zenoh FIFO channel (queued without the GIL: a Python callback per message
+had to win the GIL from the writer, and messages were lost in transit) and one writer thread
+drains it and owns the file. A message's log time is the router's timestamp (its arrival at the
+router), else the time the writer took it. It flushes every
 `flush_period_s` (a SIGKILL loses at most that), rotates by size and duration, counts every
 channel (gaps in `seq` and `cycle` are drops, reported on `arm/fault` as warnings: a recording
 problem, not a reason to stop the arm) and publishes `arm/recorder/stats`. SIGTERM drains the
@@ -32,6 +35,7 @@ from services.recorder.counter import SEQUENCE_FIELD, MessageCounter
 from services.recorder.files import RotatingLog
 
 NAME = "recorder"
+INBOX_CAPACITY = 200_000          # samples; over a minute of the full stack, were the writer to stall
 log = logging.getLogger(NAME)
 REPO = Path(__file__).resolve().parents[2]
 
@@ -39,6 +43,13 @@ REPO = Path(__file__).resolve().parents[2]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="directory for the MCAP files (default: recorder.toml output.dir)")
     parser.add_argument("--recorder-config", metavar="FILE.toml", help="overrides of recorder.toml (or $RECORDER_CONFIG)")
+
+
+def arrival_ns(sample: zenoh.Sample) -> int:
+    """The router's timestamp of the sample (NTP64 since the UNIX epoch) in ns, else now."""
+    if sample.timestamp is None:
+        return time.time_ns()
+    return sample.timestamp.get_time_as_ntp64().as_nanos()
 
 
 def software_version() -> dict[str, str]:
@@ -71,25 +82,21 @@ class Recorder:
         self.files = RotatingLog(out_dir, ctx.keys.root, file_metadata(ctx.keys.root, ctx.args.arm_config, time.time_ns()),
                                  config.rotate_max_size_mb * 1e6, config.rotate_max_duration_s)
         self.counter = MessageCounter()
-        self.inbox: deque[tuple[str, bytes, int]] = deque()     # (key, payload, receive time)
+        self.alive_events: deque[tuple[str, bytes, int]] = deque()     # (key, payload, receive time)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._suffix_at = len(ctx.keys.root) + 1
         session = ctx.session
         self.stats_pub = session.declare_publisher(ctx.keys.recorder_stats, encoding=ENCODING)
         self.fault_pub = session.declare_publisher(ctx.keys.fault, encoding=ENCODING)
-        self.sub = session.declare_subscriber(ctx.keys.everything, self._on_sample)
+        self.sub = session.declare_subscriber(ctx.keys.everything, zenoh.handlers.FifoChannel(INBOX_CAPACITY))
         self.alive_sub = session.liveliness().declare_subscriber(ctx.keys.alive("*"), self._on_alive, history=True)
         self._reported_drops = 0
 
-    # ------------------------------------------------------------ zenoh callbacks: stamp and queue
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
+    def _on_alive(self, sample: zenoh.Sample) -> None:       # rare: a callback that only queues
         now, key = time.time_ns(), str(sample.key_expr)
         event = AliveEvent(stamp_ns=now, key=key, alive=sample.kind == zenoh.SampleKind.PUT)
-        self.inbox.append((key, event.to_bytes(), now))
+        self.alive_events.append((key, event.to_bytes(), now))
 
     # ------------------------------------------------------------ the writer thread
     def on_ready(self) -> None:
@@ -110,9 +117,11 @@ class Recorder:
         self.files.write(key, payload, received_ns, stamp, sequence if sequence is not None and sequence >= 0 else 0)
 
     def _drain(self) -> None:
-        inbox = self.inbox
-        while inbox:
-            self._write(*inbox.popleft())
+        while (sample := self.sub.try_recv()) is not None:
+            self._write(str(sample.key_expr), sample.payload.to_bytes(), arrival_ns(sample))
+        events = self.alive_events
+        while events:
+            self._write(*events.popleft())
 
     def _run(self) -> None:
         next_flush = next_report = time.monotonic()
@@ -140,13 +149,13 @@ class Recorder:
             self._reported_drops = c.dropped
 
     def close(self) -> None:
-        """SIGTERM: stop taking samples, write what was queued, finish the file (indexes, summary)."""
-        self.sub.undeclare()
+        """SIGTERM: stop, write what was queued, finish the file (indexes, summary)."""
         self.alive_sub.undeclare()
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(10.0)
         self._drain()
+        self.sub.undeclare()
         self.files.close()
         self.stats_pub.undeclare()
         self.fault_pub.undeclare()
