@@ -116,3 +116,13 @@ def items(name: str, value: Any, max_len: int | None = None) -> list:
     if max_len is not None and len(value) > max_len:
         raise TooLargeError(name, f"{len(value)} items exceed the maximum of {max_len}")
     return list(value)
+
+
+def mapping(name: str, value: Any) -> dict:
+    """A map with string keys, kept as it is (a request recorded whole)."""
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        raise MessageError(name, f"expected a map with string keys, got {_type_name(value)}")
+    return value
+
+
+mapping.schema = {"type": "object"}

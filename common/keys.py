@@ -62,6 +62,10 @@ class Keys:
     @property
     def recorder_stats(self) -> str: return self._k("recorder/stats")
     @property
+    def log_trajectory(self) -> str: return self._k("log/trajectory")
+    @property
+    def log_supervisor(self) -> str: return self._k("log/supervisor")
+    @property
     def sim_all(self) -> str: return self._k("sim/**")
     @property
     def everything(self) -> str: return self._k("**")

@@ -14,7 +14,7 @@ from typing import Any
 import msgpack
 
 from common.errors import MessageError
-from common.fields import boolean, integer, items, number, optional, text, text_list, vector
+from common.fields import boolean, integer, items, mapping, number, optional, text, text_list, vector
 
 ENCODING = "application/msgpack"
 MODES = ("OFF", "HOMING", "READY", "MOVING", "TELEOP", "HOLD_POSE", "FAULT", "ESTOP")
@@ -320,3 +320,25 @@ class RecorderStats(Message):
     messages: int = _spec(integer(0))
     bytes: int = _spec(integer(0))
     dropped: int = _spec(integer(0))       # gaps in seq / cycle, since the start
+
+
+@dataclass(frozen=True)
+class TrajectoryLog(Message):
+    """arm/log/trajectory: every goal and cancel as the trajectory service took it (queries are
+    not seen by subscribers), with the time it used: a log replays the service from its inputs."""
+
+    stamp_ns: int = _spec(integer(0))
+    event: str = _spec(text(("goal", "cancel")))
+    request: dict = _spec(mapping)
+    reply: dict = _spec(mapping)
+
+
+@dataclass(frozen=True)
+class SupervisorLog(Message):
+    """arm/log/supervisor: the supervisor's inputs that are not publications: a mode request
+    taken, and the end of its actions (error empty on success)."""
+
+    stamp_ns: int = _spec(integer(0))
+    event: str = _spec(text(("request", "finish")))
+    request: str = _spec(text(REQUESTS))
+    error: str = _spec(text(), "")

@@ -24,6 +24,8 @@ MESSAGE_BY_KEY: dict[str, type[m.Message]] = {
     "fault": m.Fault,
     "bridge/stats": m.BridgeStats,
     "recorder/stats": m.RecorderStats,
+    "log/trajectory": m.TrajectoryLog,
+    "log/supervisor": m.SupervisorLog,
 }
 MESSAGE_TYPES: dict[str, type[m.Message]] = {cls.__name__: cls for cls in
                                              (*MESSAGE_BY_KEY.values(), m.AliveEvent)}

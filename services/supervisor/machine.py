@@ -205,3 +205,25 @@ class ModeMachine:
             self.since_ns = now_ns
         self.mode, self.reason = mode, reason
         return Change(mode, reason)
+
+
+def apply_event(m: ModeMachine, kind: str, args: tuple, now_ns: int, all_enabled: bool | None,
+                drive_summary: str) -> list[tuple[Change | None, str]]:
+    """The machine's side of one supervisor event (not a request): the changes, each with the
+    fault code it publishes when it is a new FAULT. The service and the log replay share it."""
+    if kind == "finish":
+        pending, error = args
+        out = [(m.finish(pending, error, now_ns), f"{pending.request}_failed")]
+        if all_enabled is False and pending.request != "enable":
+            # The drives dropped out while the request ran (on_drives ignores that then).
+            out.append((m.on_drives(False, drive_summary, now_ns), "drives_disabled"))
+        return out
+    if kind == "alive":
+        return [(m.on_service(*args, now_ns), "service_lost")]
+    if kind == "fault":
+        return [(m.on_fault(*args, now_ns), "")]
+    if kind == "drives":
+        return [(m.on_drives(*args, now_ns), "drives_disabled")]
+    if kind == "goal":
+        return [(m.on_goal(*args, now_ns), "")]
+    raise ValueError(f"kind: unknown supervisor event {kind!r}")

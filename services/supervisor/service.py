@@ -17,11 +17,12 @@ import time
 import zenoh
 
 from common.errors import InvalidTransitionError, MessageError, RemoteError, ServiceUnavailable
-from common.messages import ENCODING, Fault, ModeRequest, ModeState, MotionStatus, ModeReply, now_ns, pack, unpack
+from common.messages import (ENCODING, Fault, ModeReply, ModeRequest, ModeState, MotionStatus, SupervisorLog, now_ns,
+                             pack, unpack)
 from common.service import ServiceContext
 from services.supervisor.config import SupervisorConfig, load_supervisor_config
 from services.supervisor.machine import (CANCEL_GOAL, DISABLE, ENABLE, FAULT_RESET, HOME, QUICK_STOP, Change,
-                                         InvalidTransition, ModeMachine, Pending)
+                                         InvalidTransition, ModeMachine, Pending, apply_event)
 
 log = logging.getLogger("supervisor")
 NAME = "supervisor"
@@ -49,6 +50,8 @@ class Supervisor:
         self.drive_summary = ""
         self.mode_pub = session.declare_publisher(keys.mode, encoding=ENCODING)
         self.fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
+        # The machine's inputs that are not publications, with the time it used: a log replays it.
+        self.log_pub = session.declare_publisher(keys.log_supervisor, encoding=ENCODING)
         self.events: queue.Queue = queue.Queue()
         self._worker = threading.Thread(target=self._run, name="supervisor", daemon=True)
 
@@ -79,28 +82,20 @@ class Supervisor:
         m, now = self.machine, now_ns()
         if kind == "request":
             return self._request(*args)
+        query = None
         if kind == "finish":
             pending, error, query = args
-            published = self._apply(m.finish(pending, error, now), event=f"{pending.request}_failed")
-            if query is not None:
-                self._reply(query, pending, error)
-            if self.all_enabled is False and pending.request != "enable":
-                # The drives dropped out while the request ran (on_drives ignores that then).
-                published |= self._apply(m.on_drives(False, self.drive_summary, now), event="drives_disabled")
-            return published
-        if kind == "alive":
-            name, alive = args
-            published = self._apply(m.on_service(name, alive, now), event="service_lost")
-            if not published:
-                self.publish_mode()          # `missing` changed: say so at once
-            return True
-        if kind == "fault":
-            return self._apply(m.on_fault(*args, now))
-        if kind == "drives":
-            return self._apply(m.on_drives(*args, now), event="drives_disabled")
-        if kind == "goal":
-            return self._apply(m.on_goal(*args, now))
-        raise ValueError(kind)
+            args = (pending, error)
+            self.log_pub.put(SupervisorLog(stamp_ns=now, event="finish", request=pending.request, error=error).to_bytes())
+        published = False
+        for i, (change, fault_code) in enumerate(apply_event(m, kind, args, now, self.all_enabled, self.drive_summary)):
+            published |= self._apply(change, event=fault_code)
+            if i == 0 and query is not None:      # answered with the request's own outcome
+                self._reply(query, args[0], args[1])
+        if kind == "alive" and not published:
+            self.publish_mode()          # `missing` changed: say so at once
+            published = True
+        return published
 
     def publish_mode(self) -> None:
         m = self.machine
@@ -155,13 +150,15 @@ class Supervisor:
 
     # ------------------------------------------------------------ mode requests
     def _request(self, request: str, query: zenoh.Query) -> bool:
+        now = now_ns()
         try:
-            pending = self.machine.request(request, now_ns())
+            pending = self.machine.request(request, now)
         except InvalidTransition as exc:
             error = InvalidTransitionError("request", str(exc).removeprefix("request: "))
             query.reply_err(pack({"error": error.code, "message": str(error)}), encoding=ENCODING)
             return False
         log.info("request %s in %s: %s", request, pending.origin, ", ".join(pending.actions) or "no action")
+        self.log_pub.put(SupervisorLog(stamp_ns=now, event="request", request=request).to_bytes())
         during = pending.transition.during
         if during:          # home: answer HOMING now; the caller follows arm/mode
             self.publish_mode()
@@ -232,7 +229,7 @@ class Supervisor:
         service's own liveliness token: events queue up until then."""
         keys, session = self.keys, self.session
         return [
-            self.mode_pub, self.fault_pub,
+            self.mode_pub, self.fault_pub, self.log_pub,
             session.liveliness().declare_subscriber(keys.alive("*"), self.on_alive, history=True),
             session.declare_subscriber(keys.fault, self.on_fault),
             session.declare_subscriber(keys.state_joints, self.on_state),

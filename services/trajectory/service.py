@@ -10,7 +10,7 @@ import time
 import zenoh
 
 from common.errors import MessageError
-from common.messages import ENCODING, BaseOdom, ModeState, MotionCancel, MotionGoal, TeleopJog
+from common.messages import ENCODING, BaseOdom, ModeState, MotionCancel, MotionGoal, TeleopJog, TrajectoryLog
 from common.service import ServiceContext, answer
 from services.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
@@ -29,8 +29,9 @@ def add_arguments(parser) -> None:
 class TrajectoryNode:
     """The executor behind one lock, and its publishers."""
 
-    def __init__(self, executor: Executor, cmd_pub, status_pub):
+    def __init__(self, executor: Executor, cmd_pub, status_pub, log_pub=None):
         self.executor, self.cmd_pub, self.status_pub = executor, cmd_pub, status_pub
+        self.log_pub = log_pub        # arm/log/trajectory: what a replay of this service needs
         self.lock = threading.Lock()
         self._warned = 0.0
 
@@ -49,15 +50,22 @@ class TrajectoryNode:
         with self.lock:
             now = time.time_ns()
             reply = self.executor.submit(goal, now)
+            self._log("goal", goal.to_dict(), reply.to_dict(), now)
             self._flush(self.executor.tick(now) if reply.accepted else None)   # the first setpoint, now
         return reply.to_bytes()
 
     def cancel(self, payload: bytes) -> bytes:
         request = MotionCancel.from_bytes(payload)
         with self.lock:
-            reply = self.executor.cancel(request, time.time_ns())
+            now = time.time_ns()
+            reply = self.executor.cancel(request, now)
+            self._log("cancel", request.to_dict(), reply.to_dict(), now)
             self._flush(None)
         return reply.to_bytes()
+
+    def _log(self, event: str, request: dict, reply: dict, now_ns: int) -> None:
+        if self.log_pub is not None:
+            self.log_pub.put(TrajectoryLog(stamp_ns=now_ns, event=event, request=request, reply=reply).to_bytes())
 
     def raw_subscriber(self, handle):
         def on_sample(sample: zenoh.Sample) -> None:
@@ -87,11 +95,12 @@ def start(ctx: ServiceContext) -> list:
     cmd_pub = session.declare_publisher(keys.cmd_joints, encoding=ENCODING, express=True,
                                         priority=zenoh.Priority.REAL_TIME)
     status_pub = session.declare_publisher(keys.motion_status, encoding=ENCODING)
-    node = TrajectoryNode(executor, cmd_pub, status_pub)
+    log_pub = session.declare_publisher(keys.log_trajectory, encoding=ENCODING)
+    node = TrajectoryNode(executor, cmd_pub, status_pub, log_pub)
     log.info("streaming at %g Hz, %g ms ahead; supervisor %s", config.rate_hz, config.lead_s * 1e3,
              "required" if config.supervisor_required else "not required (supervisor.required = false)")
     handles = [
-        cmd_pub, status_pub,
+        cmd_pub, status_pub, log_pub,
         session.declare_subscriber(keys.state_joints, node.raw_subscriber(executor.on_joint_state_payload)),
         session.declare_subscriber(keys.mode, node.subscriber(ModeState, executor.on_mode)),
         session.declare_subscriber(keys.base_odom, node.subscriber(BaseOdom, executor.on_odom)),
