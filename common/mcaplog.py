@@ -98,11 +98,11 @@ class ReadResult:
     stopped_at: str = ""
 
 
-def _indexed(path: Path, topics: Iterable[str] | None) -> Iterator[LogMessage]:
+def _indexed(path: Path, topics: Iterable[str] | None, ordered: bool = True) -> Iterator[LogMessage]:
     with open(path, "rb") as f:
         reader = make_reader(f)
         reader.get_summary()          # raises on a file without a summary (a killed writer)
-        for schema, channel, msg in reader.iter_messages(topics=topics, log_time_order=True):
+        for schema, channel, msg in reader.iter_messages(topics=topics, log_time_order=ordered):
             yield LogMessage(channel.topic, schema.name if schema else "", msg.log_time, msg.publish_time,
                              msg.data, msg.sequence)
 
@@ -144,13 +144,13 @@ def is_complete(path: str | os.PathLike) -> bool:
 
 
 def read_log(path: str | os.PathLike, topics: Iterable[str] | None = None,
-             result: ReadResult | None = None) -> Iterator[LogMessage]:
-    """Every message (of `topics`), in log-time order for a complete file, in file order (the
-    recorder writes in arrival order) for a killed writer's file."""
+             result: ReadResult | None = None, ordered: bool = True) -> Iterator[LogMessage]:
+    """Every message (of `topics`), in log-time order for a complete file (`ordered`; file order
+    is 4-5x faster), in file order (the recorder writes in arrival order) for a killed writer's file."""
     path = Path(path)
     result = result if result is not None else ReadResult()
     if is_complete(path):
-        yield from _indexed(path, topics)
+        yield from _indexed(path, topics, ordered)
     else:
         log.info("%s has no summary (its writer stopped early): scanning its complete chunks", path)
         yield from _linear(path, topics, result)
@@ -206,6 +206,7 @@ class LogSummary:
     channels: dict[str, ChannelSummary] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     complete: bool = True
+    stopped_at: str = ""          # where a cut-off file's scan stopped
     start_ns: int = 0
     end_ns: int = 0
 
@@ -217,13 +218,13 @@ class LogSummary:
 def summarize(path: str | os.PathLike) -> LogSummary:
     result = ReadResult()
     out = LogSummary(metadata=read_metadata(path))
-    for msg in read_log(path, result=result):
+    for msg in read_log(path, result=result, ordered=False):
         ch = out.channels.get(msg.topic)
         if ch is None:
             ch = out.channels[msg.topic] = ChannelSummary(msg.schema_name, first_ns=msg.log_time_ns)
         ch.count += 1
         ch.first_ns, ch.last_ns = min(ch.first_ns, msg.log_time_ns), max(ch.last_ns, msg.log_time_ns)
-    out.complete = result.complete
+    out.complete, out.stopped_at = result.complete, result.stopped_at
     if out.channels:
         out.start_ns = min(c.first_ns for c in out.channels.values())
         out.end_ns = max(c.last_ns for c in out.channels.values())
