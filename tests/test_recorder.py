@@ -25,10 +25,7 @@ from tests.conftest import armctl_stack, start_module, stop_process, wait_alive
 from tests.test_trajectory_service import A, pose_joints      # the paper's point A, tool along +y
 
 KEYS = Keys("arm")
-FLUSH_PERIOD_S = 0.1
-# A SIGKILL loses at most one flush period; the writer's thread wakes every 10 ms and this
-# shared 2-core machine may hold it back a little more.
-KILL_LOSS_TOLERANCE_S = 0.04
+MAX_KILL_LOSS_S = 0.1         # the bound; the recorder flushes every 50 ms by default
 MAX_DROP_FRACTION = 0.01      # messages lost in transit on a loaded machine, all of them reported
 
 
@@ -117,7 +114,7 @@ def test_every_message_is_accounted_for_and_sigterm_finishes_the_file(stack, tmp
 def test_a_killed_recorder_loses_at_most_one_flush_period_and_recover_completes_the_file(stack, tmp_path):
     ep, session = stack
     stats = Stats(session)
-    proc, _ = start_recorder(ep, session, tmp_path / "logs", tmp_path, f"[flush]\nperiod_s = {FLUSH_PERIOD_S}\n")
+    proc, _ = start_recorder(ep, session, tmp_path / "logs", tmp_path)      # the default flush period
     stats.wait(lambda s: any(x.messages > 1000 for x in s), 15, "a second or more recorded")
     killed_ns = time.time_ns()
     proc.send_signal(signal.SIGKILL)
@@ -128,7 +125,7 @@ def test_a_killed_recorder_loses_at_most_one_flush_period_and_recover_completes_
     received = [m.log_time_ns for m in read_log(path, ["arm/state/joints"], result=result)]
     assert not result.complete
     lost_s = (killed_ns - max(received)) / 1e9
-    assert lost_s <= FLUSH_PERIOD_S + KILL_LOSS_TOLERANCE_S, f"{lost_s * 1000:.0f} ms lost"
+    assert lost_s <= MAX_KILL_LOSS_S, f"{lost_s * 1000:.0f} ms lost"
     states = cycles(path)
     assert len(states) > 500 and gaps(states) <= MAX_DROP_FRACTION * len(states)   # no chunk missing before the cut
     fixed = tmp_path / "fixed.mcap"

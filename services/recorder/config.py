@@ -15,7 +15,7 @@ ENV_VAR = "RECORDER_CONFIG"
 @dataclass(frozen=True)
 class RecorderConfig:
     output_dir: str = "logs"
-    flush_period_s: float = 0.1
+    flush_period_s: float = 0.05
     rotate_max_size_mb: float = 512.0
     rotate_max_duration_s: float = 3600.0
     report_period_s: float = 1.0
