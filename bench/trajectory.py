@@ -70,11 +70,12 @@ CASES = ("tracking", "target_latency", "peak_speed", "hold_pose")
 
 # ---------------------------------------------------------------------------- the stack
 @contextmanager
-def sim_stack():
+def sim_stack(*extra: str):
     """`armctl up --sim` on a free loopback port (tests/conftest.py's armctl_stack, copied so the
-    benchmarks do not import the tests): yields (endpoint, the stack's output lines so far)."""
+    benchmarks do not import the tests): yields (endpoint, the stack's output lines so far).
+    `extra`: more arguments of `armctl up` (e.g. "--record", DIR)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-m", "armctl", "up", "--sim", "--listen", ep], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "armctl", "up", "--sim", "--listen", ep, *extra], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
     lines, up = [], threading.Event()
