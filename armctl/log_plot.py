@@ -18,6 +18,7 @@ from common.messages import unpack
 log = logging.getLogger("armctl.log_plot")
 
 MAX_POINTS_PER_LINE = 20_000     # more than the pixels of a panel: decimate before drawing
+STREAM_GAP_S = 0.1               # setpoints further apart than this: the stream paused between them
 SPEED_WINDOW_S = 0.02            # finite differences over 20 ms: 10 samples at 500 Hz, not the encoder noise
 PRISMATIC = (True, True, False, False, False, False)
 
@@ -122,6 +123,16 @@ def speed_from_positions(t_s: np.ndarray, q: np.ndarray, window_s: float = SPEED
         return np.where(dt[:, None] > 0, (q[hi] - q[lo]) / dt[:, None], np.nan)
 
 
+def broken_at_gaps(t_s: np.ndarray, *series: np.ndarray, gap_s: float = STREAM_GAP_S):
+    """The series with a NaN row wherever the stamps jump by more than gap_s, so a line is not
+    drawn across a pause in the stream (e.g. from an emergency stop to the next goal)."""
+    cut = np.flatnonzero(np.diff(t_s) > gap_s) + 1
+    out = [np.insert(t_s.astype(float), cut, np.nan)]
+    for y in series:
+        out.append(np.insert(np.asarray(y, dtype=float), cut, np.nan, axis=0))
+    return out
+
+
 def _every(n: int) -> slice:
     return slice(None, None, max(1, math.ceil(n / MAX_POINTS_PER_LINE)))
 
@@ -158,15 +169,20 @@ def plot_log(path: Path, out: Path, root: str) -> PlotResult:
         ax = fig.add_subplot(grid[j // 3, j % 3])
         scale, unit = (1e3, "mm") if PRISMATIC[j] else (180 / math.pi, "deg")
         if len(cmd):
-            ax.plot(tc[sc], cmd.position[sc, j] * scale, "--", lw=1.5, color="C1", label="commanded")
+            ax.plot(*broken_at_gaps(tc[sc], cmd.position[sc, j] * scale), "--", lw=1.5, color="C1", label="commanded")
         ax.plot(tm[sm], meas.position[sm, j] * scale, lw=1, color="C0", label="measured")
         ax.set(title=name, xlabel="t [s]", ylabel=f"{name} [{unit}]")
+        low, high = ax.get_ylim()
+        if high - low < 1.0:            # a joint that did not move: no axis of 1e-15 noise
+            middle = round((low + high) / 2, 3)
+            ax.set_ylim(middle - 1.0, middle + 1.0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     for col, (h, v, view) in enumerate(((0, 2, "x-z"), (0, 1, "x-y"))):
         ax = fig.add_subplot(grid[2, col])
         if len(pc):
-            ax.plot(pc[:, h], pc[:, v], "--", lw=2, color="C1", alpha=0.8, label="plan (FK of setpoints)")
+            _, ph, pv = broken_at_gaps(tc[sc], pc[:, h], pc[:, v])
+            ax.plot(ph, pv, "--", lw=2, color="C1", alpha=0.8, label="plan (FK of setpoints)")
         ax.plot(pm[:, h], pm[:, v], lw=1, color="C0", label="measured (FK of joints)")
         ax.plot(pm[:1, h], pm[:1, v], "o", color="C0", label="start")
         ax.set(title=f"end point, {view} view (frame A)", xlabel=f"{'xyz'[h]} [mm]", ylabel=f"{'xyz'[v]} [mm]")
@@ -177,7 +193,8 @@ def plot_log(path: Path, out: Path, root: str) -> PlotResult:
     v_meas = speed_from_positions(tm, meas.position[:, :2]) * 1e3
     for j, color in ((0, "C0"), (1, "C3")):
         if len(cmd):
-            ax.plot(tc[sc], cmd.velocity[sc, j] * 1e3, "--", lw=1.5, color=color, label=f"{JOINT_NAMES[j]} commanded")
+            ax.plot(*broken_at_gaps(tc[sc], cmd.velocity[sc, j] * 1e3), "--", lw=1.5, color=color,
+                    label=f"{JOINT_NAMES[j]} commanded")
         ax.plot(tm[sm], v_meas[sm, j], lw=1, color=color, alpha=0.8, label=f"{JOINT_NAMES[j]} measured")
     ax.set(title="carriage speeds", xlabel="t [s]", ylabel="speed [mm/s]")
     ax.grid(alpha=0.3)
