@@ -79,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay_parser(sub, add_session_args)
     from armctl.foxglove_cmd import add_foxglove_parser
     add_foxglove_parser(sub, add_session_args)
+    from armctl.health_cmd import add_health_parser
+    add_health_parser(sub, add_session_args)
+    from armctl.certs_cmd import add_certs_parser
+    add_certs_parser(sub)
 
     ws = sub.add_parser("workspace", help="Monte Carlo workspace, Table II and Fig. 9 views")
     ws.add_argument("--samples", type=int, default=5_000_000, metavar="N", help="samples per arm (default 5M, ~40 s)")
@@ -211,6 +215,12 @@ def main(args: argparse.Namespace) -> int:
         if args.command == "foxglove":
             from armctl.foxglove_cmd import run_foxglove
             return run_foxglove(args)
+        if args.command == "health":
+            from armctl.health_cmd import run_health
+            return run_health(args)
+        if args.command == "certs":
+            from armctl.certs_cmd import run_certs
+            return run_certs(args)
         if args.command == "workspace":
             from armctl.workspace_cmd import run_workspace
             return run_workspace(args)
