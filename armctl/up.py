@@ -121,7 +121,12 @@ def run_router(listen: list[str] | None, config_file: str | None = None) -> int:
     from common.service import wait_for_stop_signal
     listen = listen or [DEFAULT_LISTEN]
     _raise_priority()        # every setpoint passes through the router: it is in the control path
-    with zenoh.open(session_config(listen=listen, mode="router", config_file=config_file)):
+    try:
+        router = zenoh.open(session_config(listen=listen, mode="router", config_file=config_file))
+    except zenoh.ZError as exc:     # a port in use, a missing certificate, a bad config
+        log.error("cannot start the router on %s: %s", ", ".join(listen), exc)
+        return 2
+    with router:
         print(f"router on {', '.join(listen)}", flush=True)
         wait_for_stop_signal()
     return 0

@@ -55,9 +55,17 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     return conf
 
 
+def _config_connects(config_file: str | None) -> bool:
+    """Whether a Zenoh configuration file names endpoints to connect to itself (e.g. tls/...)."""
+    if not config_file:
+        return False
+    endpoints = json.loads(zenoh.Config.from_file(config_file).get_json("connect/endpoints"))
+    return bool(endpoints if isinstance(endpoints, list) else any(endpoints.values()))   # list, or per mode
+
+
 def session_config_from_args(args: argparse.Namespace) -> zenoh.Config:
     connect = args.connect
-    if not connect and not args.listen and args.mode != "router":
+    if not connect and not args.listen and args.mode != "router" and not _config_connects(args.config):
         connect = [DEFAULT_CONNECT]
     return session_config(connect, args.listen, args.mode, args.config)
 
