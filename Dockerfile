@@ -5,6 +5,8 @@ COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
 COPY armctl ./armctl
+# The shipped Zenoh configurations (authentication, access rules, TLS): mounted copies override them.
+COPY deploy ./deploy
 RUN pip install --no-cache-dir . && useradd --create-home --uid 1000 arm
 USER arm
 EXPOSE 7447

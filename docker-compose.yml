@@ -20,6 +20,9 @@ x-arm: &arm
     TRAJECTORY_CONFIG: ${TRAJECTORY_CONFIG:-}
     SUPERVISOR_CONFIG: ${SUPERVISOR_CONFIG:-}
     RECORDER_CONFIG: ${RECORDER_CONFIG:-}
+    # A client configuration for the services (credentials, TLS) when the router has access
+    # rules, e.g. /etc/hybrid-arm/client-service.json5: docs/deployment.md.
+    ARM_ZENOH_CONFIG: ${ARM_ZENOH_CONFIG:-}
   healthcheck: &health
     interval: 10s
     timeout: 5s

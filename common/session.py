@@ -14,6 +14,9 @@ import zenoh
 from common.keys import DEFAULT_ROOT
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+#: The default of every tool's and service's --config: how `armctl up` and compose hand their
+#: services a client configuration (credentials, TLS) for a router with access rules.
+CONFIG_ENV_VAR = "ARM_ZENOH_CONFIG"
 MODES = ("client", "peer", "router")
 #: A silently lost link (cable, a frozen host) is noticed after this long without hearing from
 #: the other side; Zenoh's default is 10 s. Each side sends keep-alives every lease/KEEP_ALIVE.
@@ -33,7 +36,9 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "clien
                    help=f"endpoint to connect to, repeatable (default {DEFAULT_CONNECT} unless --listen is given)")
     g.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
     g.add_argument("-m", "--mode", choices=MODES, default=default_mode, help=f"session mode (default {default_mode})")
-    g.add_argument("-c", "--config", metavar="FILE.json5", help="a Zenoh configuration file (flags override it)")
+    g.add_argument("-c", "--config", metavar="FILE.json5", default=os.environ.get(CONFIG_ENV_VAR) or None,
+                   help=f"a Zenoh configuration file (flags override it; default ${CONFIG_ENV_VAR}), e.g. a "
+                        "client's credentials or TLS files")
     g.add_argument("--root", default=DEFAULT_ROOT, help="root of every key expression (default %(default)s)")
 
 

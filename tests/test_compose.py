@@ -58,7 +58,7 @@ def test_the_hardware_bridge_gets_can0_and_the_configs_come_from_env_and_a_mount
     for service in compose["services"].values():
         assert any(v.endswith(":/etc/hybrid-arm:ro") for v in service["volumes"])
         assert {"ARM_MODEL_CONFIG", "BRIDGE_CONFIG", "TRAJECTORY_CONFIG", "SUPERVISOR_CONFIG",
-                "RECORDER_CONFIG"} <= set(service["environment"])
+                "RECORDER_CONFIG", "ARM_ZENOH_CONFIG"} <= set(service["environment"])
     assert "logs:/logs" in compose["services"]["recorder"]["volumes"] and "logs" in compose["volumes"]
     assert (REPO / ".env").read_text().strip() == "COMPOSE_PROFILES=hardware"
 
