@@ -21,7 +21,7 @@ x-arm: &arm
     SUPERVISOR_CONFIG: ${SUPERVISOR_CONFIG:-}
     RECORDER_CONFIG: ${RECORDER_CONFIG:-}
     # A client configuration for the services (credentials, TLS) when the router has access
-    # rules, e.g. /etc/hybrid-arm/client-service.json5: docs/deployment.md.
+    # rules, e.g. /etc/hybrid-arm/zenoh/client-service.json5: docs/deployment.md.
     ARM_ZENOH_CONFIG: ${ARM_ZENOH_CONFIG:-}
   healthcheck: &health
     interval: 10s
