@@ -55,6 +55,7 @@ START_TIMEOUT_S = 30.0
 REPLY_TIMEOUT_S = 10.0
 REFUSED_WITHIN_S = REPLY_TIMEOUT_S / 2   # a denied query ends at once; a lost one would time out
 REPORT_TIMEOUT_S = 10.0             # arm/bridge/stats comes at 1 Hz
+REPORTS_UNTIL = 5                   # a setpoint is in the next report or the one after
 
 
 def _replace_once(text: str, old: str, new: str, what: str) -> str:
@@ -173,17 +174,18 @@ class BridgeReports:
                 break
         self.leads.get(timeout=REPORT_TIMEOUT_S)
 
-    def until(self, arrived) -> list:
+    def until(self, arrived, reports: int = REPORTS_UNTIL) -> list:
         """Reports up to the first whose lead satisfies `arrived`, that one included."""
         seen = []
-        while True:
+        while len(seen) < reports:
             try:
                 lead = self.leads.get(timeout=REPORT_TIMEOUT_S)
             except queue.Empty:
-                raise AssertionError(f"no arm/bridge/stats showing the setpoint; leads since: {seen}") from None
+                break
             seen.append(lead)
             if lead is not None and arrived(lead):
                 return seen
+        raise AssertionError(f"no arm/bridge/stats showed the setpoint; leads (ms) since: {seen}")
 
 
 @pytest.fixture(scope="module")
@@ -364,8 +366,8 @@ def test_operator_queries_get_through(service, operator, bridge, stand_ins):
         replies, _ = ask(operator, key, request)
         assert replies == [("ok", {"answered": key})], key
         assert stand_ins.got[key][-1] == request
-    replies, _ = ask(operator, KEYS.cmd("quick_stop"), {})      # the real bridge answers
-    assert len(replies) == 1, replies
+    replies, _ = ask(operator, KEYS.cmd("quick_stop"), {})      # the real bridge answers (drives stay disabled)
+    assert len(replies) == 1 and replies[0][0] == "ok" and len(replies[0][1]["drive_state"]) == 6, replies
 
 
 def test_operator_reads_everything(service, operator, bridge):

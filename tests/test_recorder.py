@@ -26,7 +26,8 @@ from tests.test_trajectory_service import A, pose_joints      # the paper's poin
 
 KEYS = Keys("arm")
 MAX_KILL_LOSS_S = 0.1         # the bound; the recorder flushes every 50 ms by default
-MAX_DROP_FRACTION = 0.01      # messages lost in transit on a loaded machine, all of them reported
+# A chunk is 50 ms of messages: a lost chunk would be 25 missing joint states in a row.
+MAX_GAP_CYCLES = 10
 
 
 class Stats:
@@ -54,12 +55,23 @@ def stack():
         session.close()
 
 
+STARTED: list = []          # every recorder a test started; the autouse fixture stops what is left
+
+
+@pytest.fixture(autouse=True)
+def stop_recorders():
+    yield
+    while STARTED:
+        stop_process(STARTED.pop())
+
+
 def start_recorder(ep: str, session, out: Path, tmp_path: Path, config: str = "", root: str = "arm"):
     cfg = tmp_path / "recorder.toml"
     cfg.write_text(config)
     log = tmp_path / "recorder.log"
     proc = start_module("services.recorder", ep, "--root", root, "--out", str(out), "--recorder-config", str(cfg),
                         log_path=log)
+    STARTED.append(proc)
     wait_alive(session, Keys(root).alive("recorder"), proc=proc)
     return proc, log
 
@@ -71,6 +83,10 @@ def cycles(path: Path, topic="arm/state/joints", field="cycle") -> np.ndarray:
 def gaps(seq: np.ndarray) -> int:
     d = np.diff(seq)
     return int(np.sum(d[d > 1] - 1))
+
+
+def longest_gap(seq: np.ndarray) -> int:
+    return int(max(np.max(np.diff(seq)) - 1, 0)) if len(seq) > 1 else 0
 
 
 def test_every_message_is_accounted_for_and_sigterm_finishes_the_file(stack, tmp_path):
@@ -98,7 +114,8 @@ def test_every_message_is_accounted_for_and_sigterm_finishes_the_file(stack, tmp
     recorded, missing = map(int, re.search(r"recorded (\d+) messages \((\d+) missing\)", log.read_text()).groups())
     # Everything received is in the file, and every gap in cycle and seq was counted.
     assert recorded == total and missing == gaps(states) + gaps(setpoints)
-    assert missing <= MAX_DROP_FRACTION * (len(states) + len(setpoints))
+    # (How many were lost upstream, between the publishers and the router, depends on the load:
+    # none in quiet runs; bench/recorder.py measures it against an independent subscriber.)
     # One channel per key, msgpack, the message type's JSON Schema; metadata for the log's reader.
     schemas = read_schemas(path)
     assert schemas["arm/state/joints"]["schema_name"] == "JointState"
@@ -127,7 +144,7 @@ def test_a_killed_recorder_loses_at_most_one_flush_period_and_recover_completes_
     lost_s = (killed_ns - max(received)) / 1e9
     assert lost_s <= MAX_KILL_LOSS_S, f"{lost_s * 1000:.0f} ms lost"
     states = cycles(path)
-    assert len(states) > 500 and gaps(states) <= MAX_DROP_FRACTION * len(states)   # no chunk missing before the cut
+    assert len(states) > 500 and longest_gap(states) <= MAX_GAP_CYCLES     # no chunk missing before the cut
     fixed = tmp_path / "fixed.mcap"
     summary = recover(path, fixed)
     assert is_complete(fixed) and summary.channels["arm/state/joints"].count == len(states)
@@ -147,7 +164,7 @@ def test_rotation_makes_complete_files_with_nothing_lost_between_them(stack, tmp
     parts = [cycles(f) for f in files]
     assert all(len(p) for p in parts)
     joined = np.concatenate(parts)
-    assert np.all(np.diff(joined) > 0) and gaps(joined) <= MAX_DROP_FRACTION * len(joined)
+    assert np.all(np.diff(joined) > 0) and longest_gap(joined) <= MAX_GAP_CYCLES     # none lost between files
     if "size" in config:        # each full file stopped soon after reaching the size (one flush's worth)
         assert all(f.stat().st_size < 0.03e6 * 2 for f in files[:-1])
 
