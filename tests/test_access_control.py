@@ -23,9 +23,12 @@ any of ..." at once). A denied put is dropped at the router without a word to th
 denied query completes at once with no reply (neither ok nor err), well before its timeout.
 
 Ordering without sleeps: a router handles one link's messages in order, and one link carries
-messages of one priority in order. So after a session's put (or declaration), its query that
-gets an answer proves the router has already handled the put; whatever the router forwarded
-from it is queued ahead of anything sent to the same destination afterwards.
+messages of one priority in order (declarations go at least as fast as data). So after a
+session's put (or declaration), its query that gets an answer proves the router has already
+handled the put; whatever the router forwarded from it is queued ahead of anything sent to the
+same destination afterwards. On the receiving side only a channel, or one callback, keeps that
+order: zenoh-python runs each subscriber's callback on a thread of its own, so two subscribers'
+callbacks see samples in any order.
 """
 from __future__ import annotations
 
