@@ -43,7 +43,7 @@ from bench.supervisor import armctl_up_pid, child_pid
 from bench.trajectory import A, B, KEYS, ROOT, TOOL, enable_drives, sim_stack, stack_warnings
 from common.errors import RemoteError, ServiceUnavailable
 from common.mcaplog import LogWriter, read_log
-from common.messages import ENCODING, JointState, RecorderStats, unpack
+from common.messages import JointState, RecorderStats, unpack
 from common.schemas import schema_for
 from common.session import session_config
 from services.recorder.config import load_recorder_config
@@ -418,33 +418,6 @@ def replay_cli() -> list[str] | None:
     return (["--rate", "max"] if "max" in p.stdout else ["--rate", str(REPLAY_RATE)]) + (["-q"] if "--quiet" in p.stdout else [])
 
 
-class ZenohSink:
-    """The replay core's sink onto a session: a publisher per key, liveliness tokens."""
-
-    def __init__(self, session: zenoh.Session):
-        self.session, self.pubs, self.tokens = session, {}, {}
-
-    def put(self, key: str, payload: bytes) -> None:
-        pub = self.pubs.get(key)
-        if pub is None:
-            pub = self.pubs[key] = self.session.declare_publisher(key, encoding=ENCODING)
-        pub.put(payload)
-
-    def alive(self, key: str) -> None:
-        self.tokens[key] = self.session.liveliness().declare_token(key)
-
-    def gone(self, key: str) -> None:
-        token = self.tokens.pop(key, None)
-        if token is not None:
-            token.undeclare()
-
-    def close(self) -> None:
-        for token in self.tokens.values():
-            token.undeclare()
-        for pub in self.pubs.values():
-            pub.undeclare()
-
-
 def core_plan(path: Path):
     from armctl.replay import ReplayOptions, ReplayPlan
     start = end = None
@@ -509,6 +482,7 @@ def replay(out: dict, path: Path) -> None:
                     res.update(published=int(said[1]), loop_wall_s=float(said[2]), replayed_s=float(said[3]))
             else:
                 from armctl.replay import run as replay_run
+                from armctl.replay_cmd import ZenohSink
                 with zenoh.open(session_config(connect=[ep], mode="client")) as pub_session:
                     sink = ZenohSink(pub_session)
                     stats = replay_run(core_plan(path), lambda: read_log(path), sink)

@@ -21,7 +21,7 @@ def endpoints(conf) -> list[str]:
 
 def test_a_config_file_brings_its_own_endpoints_and_flags_override_them(tmp_path):
     cfg = tmp_path / "client.json5"
-    cfg.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:7999"] }, scouting: { multicast: { enabled: true } } }')
+    cfg.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:7999"] } }')
     assert endpoints(session_config_from_args(parse([]))) == ["tcp/127.0.0.1:7447"]
     conf = session_config_from_args(parse(["--config", str(cfg)]))
     assert endpoints(conf) == ["tcp/127.0.0.1:7999"]
