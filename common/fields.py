@@ -16,6 +16,12 @@ def _type_name(value: Any) -> str:
     return type(value).__name__
 
 
+def _short(value: Any, limit: int = 80) -> str:
+    """repr(value) cut to `limit` characters: an error never echoes a 1 MB string whole."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def number(lo: float | None = None, hi: float | None = None, lo_open: bool = False) -> Validator:
     """A finite real number (int or float, not bool) within [lo, hi] (or (lo, hi] if lo_open)."""
     def check(name: str, value: Any) -> float:
@@ -34,14 +40,22 @@ def number(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
     return check
 
 
-def integer(lo: int | None = None) -> Validator:
+INT64_MAX = 2**63 - 1     # stamps, sequence numbers and counters are signed 64-bit on the wire
+
+
+def integer(lo: int | None = None, hi: int | None = INT64_MAX) -> Validator:
+    """An int (not bool) within [lo, hi]; by default at most INT64_MAX, so every stamp, seq and
+    count fits the 64-bit fields of an MCAP record or a numpy array."""
     def check(name: str, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise MessageError(name, f"expected an integer, got {_type_name(value)}")
         if lo is not None and value < lo:
-            raise MessageError(name, f"expected an integer >= {lo}, got {value}")
+            raise MessageError(name, f"expected an integer >= {lo}, got {_short(value)}")
+        if hi is not None and value > hi:
+            raise MessageError(name, f"expected an integer <= {hi}, got {_short(value)}")
         return value
-    check.schema = {"type": "integer", **({} if lo is None else {"minimum": lo})}
+    check.schema = {"type": "integer", **({} if lo is None else {"minimum": lo}),
+                    **({} if hi is None else {"maximum": hi})}
     return check
 
 
@@ -59,7 +73,7 @@ def text(choices: tuple[str, ...] | None = None) -> Validator:
         if not isinstance(value, str):
             raise MessageError(name, f"expected a string, got {_type_name(value)}")
         if choices is not None and value not in choices:
-            raise MessageError(name, f"expected one of {', '.join(choices)}, got {value!r}")
+            raise MessageError(name, f"expected one of {', '.join(choices)}, got {_short(value)}")
         return value
     check.schema = {"type": "string", **({} if choices is None else {"enum": list(choices)})}
     return check

@@ -146,6 +146,9 @@ class JointState(Message):
     velocity: tuple = _spec(vector(6))
     effort: tuple = _spec(vector(6))
     drive_state: tuple = _spec(text_list(6))
+    # ours: the bridge's latched fault code while one is latched (omitted when none), so a
+    # supervisor that restarts finds the arm still faulted instead of starting in OFF
+    fault: str | None = _spec(optional(text()), None)
 
 
 @dataclass(frozen=True)
@@ -195,6 +198,19 @@ class BridgeStats(Message):
     period_max_us: float = _spec(number(0.0))
     overruns: int = _spec(integer(0))
     bus_load: float = _spec(number(0.0))
+
+
+@dataclass(frozen=True)
+class DriveCommand(Message):
+    """arm/cmd/{enable, disable, quick_stop, fault_reset}: a map (possibly empty); anything else
+    (random bytes, an int, a list, JSON text) is refused before the drives are touched."""
+
+
+@dataclass(frozen=True)
+class HomeCommand(Message):
+    """arm/cmd/home: `axes` to home in order (default: all, the bridge's order)."""
+
+    axes: tuple | None = _spec(optional(text_list()), None)
 
 
 # ---------------------------------------------------------------------------- modes and motion

@@ -24,6 +24,7 @@ from common.keys import Keys
 from common.session import add_session_args, session_config_from_args
 
 log = logging.getLogger(__name__)
+MAX_ERROR_MESSAGE = 1000     # characters of an error reply's message
 
 
 @dataclass
@@ -51,6 +52,8 @@ def answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
     except Exception as exc:   # a bug must not kill the service; the client still gets an answer
         log.exception("internal error on %s", query.key_expr)
         err = ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}")
+    if len(err.message) > MAX_ERROR_MESSAGE:    # whatever a handler quoted, the reply stays small
+        err = ErrorReply(error=err.error, message=err.message[:MAX_ERROR_MESSAGE] + "... (cut)")
     query.reply_err(err.to_bytes(), encoding=ENCODING)
 
 
