@@ -68,14 +68,17 @@ def boolean(name: str, value: Any) -> bool:
 boolean.schema = {"type": "boolean"}
 
 
-def text(choices: tuple[str, ...] | None = None) -> Validator:
+def text(choices: tuple[str, ...] | None = None, max_len: int | None = None) -> Validator:
     def check(name: str, value: Any) -> str:
         if not isinstance(value, str):
             raise MessageError(name, f"expected a string, got {_type_name(value)}")
+        if max_len is not None and len(value) > max_len:
+            raise MessageError(name, f"expected at most {max_len} characters, got {len(value)}")
         if choices is not None and value not in choices:
             raise MessageError(name, f"expected one of {', '.join(choices)}, got {_short(value)}")
         return value
-    check.schema = {"type": "string", **({} if choices is None else {"enum": list(choices)})}
+    check.schema = {"type": "string", **({} if choices is None else {"enum": list(choices)}),
+                    **({} if max_len is None else {"maxLength": max_len})}
     return check
 
 

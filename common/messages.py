@@ -21,6 +21,7 @@ MODES = ("OFF", "HOMING", "READY", "MOVING", "TELEOP", "HOLD_POSE", "FAULT", "ES
 REQUESTS = ("enable", "disable", "home", "teleop", "ready", "reset", "estop", "release")
 GOAL_TYPES = ("joint", "linear", "reorient", "duck", "hold_pose", "stop")
 GOAL_STATES = ("active", "succeeded", "aborted", "cancelled")
+GOAL_ID_MAX_LEN = 128      # goal ids are ours (short); a longer one cannot name a goal
 ERROR_CODES = ("bad_request", "too_large", "not_ready", "invalid_transition", "busy", "internal")
 
 
@@ -281,7 +282,7 @@ class MotionGoalReply(Message):
 
 @dataclass(frozen=True)
 class MotionCancel(Message):
-    goal_id: str | None = _spec(optional(text()), None)
+    goal_id: str | None = _spec(optional(text(max_len=GOAL_ID_MAX_LEN)), None)
 
 
 @dataclass(frozen=True)
