@@ -26,6 +26,19 @@ MESSAGE_ENCODING = "msgpack"          # MCAP's well-known message encoding
 SCHEMA_ENCODING = "jsonschema"
 PROFILE = ""                          # no ROS profile: plain MCAP
 CHUNK_SIZE = 1 << 20                  # a chunk closes at this size, or at every flush
+UINT64_END = 1 << 64                  # MCAP's times are uint64 ns ...
+UINT32_END = 1 << 32                  # ... and its message sequence a uint32
+
+
+def record_fields(log_time_ns: int, publish_time_ns: int | None, sequence: int) -> tuple[int, int, int]:
+    """Times and sequence as MCAP's record can hold them: a publish time outside uint64 (a
+    negative or absurd `stamp_ns`) is the log time, a sequence wraps modulo 2^32 (a negative
+    one is 0). The payload keeps the sender's values; a writer never dies on them."""
+    if not 0 <= log_time_ns < UINT64_END:
+        raise ValueError(f"log_time_ns: {log_time_ns} is outside uint64")
+    if publish_time_ns is None or not 0 <= publish_time_ns < UINT64_END:
+        publish_time_ns = log_time_ns
+    return log_time_ns, publish_time_ns, sequence % UINT32_END if sequence > 0 else 0
 
 
 @dataclass(frozen=True)
@@ -71,8 +84,8 @@ class LogWriter:
     def write(self, topic: str, schema_name: str, schema: dict, data: bytes, log_time_ns: int,
               publish_time_ns: int | None = None, sequence: int = 0) -> None:
         cid = self.channel(topic, schema_name, schema)
-        self._writer.add_message(cid, log_time=log_time_ns, data=data,
-                                 publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+        log_time_ns, publish_time_ns, sequence = record_fields(log_time_ns, publish_time_ns, sequence)
+        self._writer.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
                                  sequence=sequence)
         self.messages += 1
 

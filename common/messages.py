@@ -337,6 +337,7 @@ class RecorderStats(Message):
     messages: int = _spec(integer(0))
     bytes: int = _spec(integer(0))
     dropped: int = _spec(integer(0))       # gaps in seq / cycle, since the start
+    jumps: int = _spec(integer(0), 0)      # seq / cycle restarts and jumps (not counted as dropped)
 
 
 @dataclass(frozen=True)

@@ -2,11 +2,14 @@
 import sys
 
 from common.service import run_service, service_parser
-from services.recorder.service import NAME, add_arguments, start
+from services.recorder.service import NAME, WRITER_FAILED, add_arguments, start
+
+EXIT_WRITER_FAILED = 1
 
 
 def main(args) -> int:
-    return run_service(NAME, args, start)
+    code = run_service(NAME, args, start)
+    return code or (EXIT_WRITER_FAILED if WRITER_FAILED.is_set() else 0)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -19,6 +20,10 @@ class RotatingLog:
                  max_size_bytes: float, max_duration_s: float):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
+        # An existing directory may still refuse files (a volume owned by root, a read-only
+        # mount): find out now, not in the writer thread at the first message.
+        with tempfile.NamedTemporaryFile(dir=self.directory, prefix=".recorder-probe-"):
+            pass
         self.root, self.metadata = root, metadata
         self.max_size_bytes, self.max_duration_s = max_size_bytes, max_duration_s
         self.part = 0

@@ -9,6 +9,12 @@ router), else the time the writer took it. It flushes every
 channel (gaps in `seq` and `cycle` are drops, reported on `arm/fault` as warnings: a recording
 problem, not a reason to stop the arm) and publishes `arm/recorder/stats`. SIGTERM drains the
 queue and finishes the file with its indexes.
+
+Every sample is recorded as it came; only the stamp and counter the index takes from it are
+checked (ints in int64; `common.mcaplog.record_fields` fits them to MCAP's fields). A writer
+that fails for any reason is fatal: a `recorder_failed` fault on `arm/fault`, the liveliness
+token dropped (the process stops itself with SIGTERM), and a non-zero exit (`WRITER_FAILED`),
+so `armctl up` or compose restart it and `armctl health recorder` says so.
 """
 from __future__ import annotations
 
@@ -16,6 +22,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import socket
 import subprocess
 import threading
@@ -36,6 +43,9 @@ from services.recorder.files import RotatingLog
 
 NAME = "recorder"
 INBOX_CAPACITY = 200_000          # samples; over a minute of the full stack, were the writer to stall
+INT64_MAX = 2**63 - 1
+#: Set when the writer failed: the process then exits non-zero (services/recorder/__main__.py).
+WRITER_FAILED = threading.Event()
 log = logging.getLogger(NAME)
 REPO = Path(__file__).resolve().parents[2]
 
@@ -109,12 +119,12 @@ class Recorder:
         except Exception:       # not msgpack: recorded as it came
             data = None
         if isinstance(data, dict):
-            stamp = data.get("stamp_ns") if isinstance(data.get("stamp_ns"), int) else None
+            stamp = _count(data.get("stamp_ns"))
             seq_field = SEQUENCE_FIELD.get(key[self._suffix_at:])
-            if seq_field is not None and isinstance(data.get(seq_field), int):
-                sequence = data[seq_field]
-        self.counter.observe(key, sequence)
-        self.files.write(key, payload, received_ns, stamp, sequence if sequence is not None and sequence >= 0 else 0)
+            if seq_field is not None:
+                sequence = _count(data.get(seq_field))
+        self.counter.observe(key, sequence, received_ns)
+        self.files.write(key, payload, received_ns, stamp, sequence or 0)
 
     def _drain(self) -> None:
         while (sample := self.sub.try_recv()) is not None:
@@ -124,6 +134,24 @@ class Recorder:
             self._write(*events.popleft())
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:       # whatever it is, the recorder is no longer recording
+            self._fail(exc)
+
+    def _fail(self, exc: BaseException, stop: bool = True) -> None:
+        WRITER_FAILED.set()
+        message = f"the writer stopped: {type(exc).__name__}: {exc}"
+        log.error("%s", message, exc_info=exc)
+        try:
+            self.fault_pub.put(Fault(stamp_ns=time.time_ns(), source=NAME, code="recorder_failed",
+                                     message=message[:1000], severity="warning").to_bytes())
+        except Exception:
+            log.exception("could not publish the recorder_failed fault")
+        if stop:
+            os.kill(os.getpid(), signal.SIGTERM)    # the runner drops the token and closes in order
+
+    def _loop(self) -> None:
         next_flush = next_report = time.monotonic()
         while not self._stop.is_set():
             self._drain()
@@ -139,7 +167,8 @@ class Recorder:
     def _report(self) -> None:
         c = self.counter
         self.stats_pub.put(RecorderStats(stamp_ns=time.time_ns(), path=self.files.current_path, messages=c.received,
-                                         bytes=self.files.bytes_written, dropped=c.dropped).to_bytes())
+                                         bytes=self.files.bytes_written, dropped=c.dropped,
+                                         jumps=c.jumps).to_bytes())
         if c.dropped > self._reported_drops:
             worst = ", ".join(f"{t} {ch.dropped}" for t, ch in c.channels.items() if ch.dropped)
             message = f"{c.dropped - self._reported_drops} messages missing since the last report (totals: {worst})"
@@ -154,13 +183,24 @@ class Recorder:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(10.0)
-        self._drain()
+        try:
+            if not WRITER_FAILED.is_set():
+                self._drain()
+            self.files.close()
+        except Exception as exc:        # a failed writer's file stays as its complete chunks left it
+            if not WRITER_FAILED.is_set():
+                self._fail(exc, stop=False)     # stopping already
+            log.error("could not finish %s: %s: %s", self.files.current_path, type(exc).__name__, exc)
         self.sub.undeclare()
-        self.files.close()
         self.stats_pub.undeclare()
         self.fault_pub.undeclare()
         log.info("recorded %d messages (%d missing) into %s", self.counter.received, self.counter.dropped,
                  ", ".join(str(p) for p in self.files.paths) or "no file")
+
+
+def _count(value) -> int | None:
+    """A stamp or counter for the index: an int (not bool) in [0, INT64_MAX], else none."""
+    return value if type(value) is int and 0 <= value <= INT64_MAX else None
 
 
 def start(ctx: ServiceContext) -> list:
