@@ -58,6 +58,8 @@ class Keys:
     @property
     def fault(self) -> str: return self._k("fault")
     @property
+    def info(self) -> str: return self._k("info")
+    @property
     def bridge_stats(self) -> str: return self._k("bridge/stats")
     @property
     def recorder_stats(self) -> str: return self._k("recorder/stats")

@@ -17,6 +17,9 @@ from common.errors import MessageError
 from common.fields import boolean, integer, items, mapping, number, optional, text, text_list, vector
 
 ENCODING = "application/msgpack"
+#: The contract's version: bumped on any change a client of an older version would misread.
+#: Clients refuse a stack whose `arm/info` reports another version (docs/protocol.md).
+CONTRACT_VERSION = 1
 MODES = ("OFF", "HOMING", "READY", "MOVING", "TELEOP", "HOLD_POSE", "FAULT", "ESTOP")
 REQUESTS = ("enable", "disable", "home", "teleop", "ready", "reset", "estop", "release")
 GOAL_TYPES = ("joint", "linear", "reorient", "duck", "hold_pose", "stop")
@@ -248,7 +251,9 @@ GOAL_FIELDS = {"joint": ("joints",), "linear": ("position",), "reorient": ("orie
 
 @dataclass(frozen=True)
 class MotionGoal(Message):
-    """A request on arm/motion/goal. Which fields are required depends on `type`."""
+    """A request on arm/motion/goal. Which fields are required depends on `type`. speed_scale
+    has a floor of 0.001 (ours; the contract says 0 < s): below it ruckig's numbers fail (at
+    1e-5 its jerk s^3 underflows its tolerances) and any real motion is too long to check."""
 
     type: str = _spec(text(GOAL_TYPES))
     joints: tuple | None = _spec(optional(vector(6)), None)
@@ -256,7 +261,7 @@ class MotionGoal(Message):
     orientation: tuple | None = _spec(optional(vector(4)), None)
     under_height: float | None = _spec(optional(number()), None)
     travel: float | None = _spec(optional(number()), None)
-    speed_scale: float = _spec(number(0.0, 1.0, lo_open=True), 1.0)
+    speed_scale: float = _spec(number(1e-3, 1.0), 1.0)
 
     def validate(self) -> None:
         for name in GOAL_FIELDS[self.type]:
@@ -316,6 +321,16 @@ def batch_items(data: Any, key: str, max_len: int) -> list | None:
     if isinstance(data, dict) and key in data:
         return items(key, data[key], max_len)
     return None
+
+
+@dataclass(frozen=True)
+class ServiceInfo(Message):
+    """arm/info: one reply per running service (a get with target ALL collects them)."""
+
+    service: str = _spec(text())
+    version: str = _spec(text())
+    contract: int = _spec(integer(0))
+    arm_model: str = _spec(text())
 
 
 # ---------------------------------------------------------------------------- recording (ours)

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import argparse
 import gc
+import hashlib
+import importlib.metadata
+import json
 import logging
 import signal
 import threading
@@ -19,7 +22,7 @@ import zenoh
 
 from common.config import ArmModel, load_arm_model
 from common.errors import ArmError, ConfigError, MessageError
-from common.messages import ENCODING, ErrorReply
+from common.messages import CONTRACT_VERSION, ENCODING, ErrorReply, ServiceInfo
 from common.keys import Keys
 from common.session import add_session_args, session_config_from_args
 
@@ -55,6 +58,30 @@ def answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
     if len(err.message) > MAX_ERROR_MESSAGE:    # whatever a handler quoted, the reply stays small
         err = ErrorReply(error=err.error, message=err.message[:MAX_ERROR_MESSAGE] + "... (cut)")
     query.reply_err(err.to_bytes(), encoding=ENCODING)
+
+
+def stack_version() -> str:
+    """The installed distribution's version (a source tree that is not installed says so)."""
+    try:
+        return importlib.metadata.version("hybrid-arm")
+    except importlib.metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def model_fingerprint(model: ArmModel) -> str:
+    """A short hash of the arm model's values: two hosts with the same model agree on it."""
+    text = json.dumps(model.as_dict(), sort_keys=True, default=str)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def declare_info(ctx: ServiceContext):
+    """arm/info: this service's name, the stack's version, the contract's version, the model."""
+    reply = ServiceInfo(service=ctx.name, version=stack_version(), contract=CONTRACT_VERSION,
+                        arm_model=model_fingerprint(ctx.model)).to_bytes()
+
+    def on_query(query: zenoh.Query) -> None:
+        query.reply(query.key_expr, reply, encoding=ENCODING)
+    return ctx.session.declare_queryable(ctx.keys.info, on_query)
 
 
 def service_parser(name: str, description: str) -> argparse.ArgumentParser:
@@ -105,6 +132,7 @@ def run_service(name: str, args: argparse.Namespace, start: StartFn) -> int:
         except ArmError as exc:
             log.error("%s: cannot start: %s", name, exc)
             return 3
+        handles.append(declare_info(ctx))
         gc.freeze()   # start-up objects live for good; keep them out of every later collection
         token = session.liveliness().declare_token(keys.alive(name))
         for handle in handles:       # declarations done: threads that publish may start now

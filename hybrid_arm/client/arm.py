@@ -1,0 +1,457 @@
+"""`Arm`: the stack as one object for a program on another host.
+
+    with Arm.connect("tcp/192.168.1.10:7447") as arm:
+        arm.enable(); arm.home()
+        goal = arm.move_linear([0.58, 0.2, 0.4])        # blocks until it ends (asynchronous=False)
+        print(goal.status.state, arm.joints().position)
+
+Every argument is checked here, with the services' own message classes and field names, before
+anything is sent. Refusals raise the contract's error as an exception (errors.py); nothing ever
+waits past its timeout.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import zenoh
+
+from common.errors import MessageError
+from common.keys import Keys
+from common.messages import (CONTRACT_VERSION, ENCODING, BaseOdom, FKReply, Fault, IKRequest, JointState,
+                             ModeReply, ModeRequest, ModeState, MotionCancel, MotionCancelReply, MotionGoal,
+                             MotionGoalReply, MotionStatus, ServiceInfo, TeleopJog, ToolState, pack, unpack)
+from common.session import DEFAULT_CONNECT, session_config
+from hybrid_arm.client import errors
+from hybrid_arm.client.goal import Goal
+from hybrid_arm.client.streams import Stream
+
+DEFAULT_TIMEOUT_S = 5.0
+HOMING_TIMEOUT_S = 180.0
+JOG_REFRESH_S = 0.05      # well inside the trajectory's 0.25 s deadman
+
+
+@dataclass(frozen=True)
+class IKResult:
+    solutions: np.ndarray       # (n, 6), best first; empty when unreachable
+    reason: str                 # empty when solutions exist, else why not
+
+
+@dataclass(frozen=True)
+class Pose:
+    position: np.ndarray        # (3,) m in frame A
+    orientation: np.ndarray     # (4,) unit quaternion [x, y, z, w]
+    within_limits: bool = True
+
+
+@dataclass(frozen=True)
+class Joints:
+    position: np.ndarray        # (6,) m, m, rad x4
+    velocity: np.ndarray
+    effort: np.ndarray
+    drive_state: tuple[str, ...]
+    stamp_ns: int
+    age_s: float                # on this host's clock when it was read
+    fault: str | None = None
+
+
+def _argument(build: Callable[[], Any]) -> Any:
+    try:
+        return build()
+    except MessageError as exc:
+        raise errors.ArgumentError(exc.field or "payload", exc.message) from None
+
+
+def _floats(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise errors.ArgumentError(name, f"expected numbers of shape {shape}") from None
+    if array.shape[-len(shape):] != shape:
+        raise errors.ArgumentError(name, f"expected shape {shape} (or a batch of it), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise errors.ArgumentError(name, "expected finite numbers")
+    return array
+
+
+class Arm:
+    """A connection to one arm's stack (keys under `root`). Thread-safe; close it (or use `with`)."""
+
+    def __init__(self, session: zenoh.Session, root: str = "arm", timeout_s: float = DEFAULT_TIMEOUT_S,
+                 owns_session: bool = False):
+        self.session, self.keys, self.timeout_s = session, Keys(root), timeout_s
+        self._owns_session = owns_session
+        self._closed = False
+        self._lock = threading.Lock()
+        self._latest: dict[str, tuple[bytes, float]] = {}        # key -> (payload, monotonic received)
+        self._changed = threading.Condition()
+        self._goals: dict[str, Goal] = {}
+        self._early: deque[MotionStatus] = deque(maxlen=256)     # statuses that came before their reply
+        self.alive: set[str] = set()
+        self._subs = [session.declare_subscriber(key, self._keep(key)) for key in
+                      (self.keys.state_joints, self.keys.state_tool, self.keys.mode)]
+        self._subs.append(session.declare_subscriber(self.keys.motion_status, self._on_status))
+        self._subs.append(session.liveliness().declare_subscriber(self.keys.alive("*"), self._on_alive, history=True))
+
+    # ---------------------------------------------------------------- life
+    @classmethod
+    def connect(cls, endpoint: str | None = None, *, config: str | os.PathLike | None = None, root: str = "arm",
+                timeout_s: float = DEFAULT_TIMEOUT_S, check_version: bool = True) -> "Arm":
+        """Open a client session to the router at `endpoint` (default tcp/127.0.0.1:7447) or as a
+        Zenoh config file says, and check that the stack speaks this client's contract."""
+        connect = [endpoint] if endpoint else (None if config else [DEFAULT_CONNECT])
+        try:
+            session = zenoh.open(session_config(connect, mode="client", config_file=str(config) if config else None))
+        except zenoh.ZError as exc:
+            raise errors.Disconnected(f"cannot reach a router at {endpoint or config}: {exc}") from None
+        arm = cls(session, root, timeout_s, owns_session=True)
+        if check_version:
+            try:
+                arm.check_version()
+            except BaseException:
+                arm.close()
+                raise
+        return arm
+
+    def check_version(self) -> list[ServiceInfo]:
+        infos = self.info()
+        if not infos:
+            raise errors.Unavailable(f"no service answered {self.keys.info} within {self.timeout_s:g} s")
+        wrong = [i for i in infos if i.contract != CONTRACT_VERSION]
+        if wrong:
+            raise errors.IncompatibleStack(
+                f"this client speaks contract {CONTRACT_VERSION}; " + ", ".join(
+                    f"{i.service} {i.version} speaks {i.contract}" for i in wrong))
+        return infos
+
+    def info(self) -> list[ServiceInfo]:
+        """One ServiceInfo per running service."""
+        self._check_open()
+        replies = self.session.get(self.keys.info, target=zenoh.QueryTarget.ALL, timeout=self.timeout_s,
+                                   consolidation=zenoh.ConsolidationMode.NONE)   # one reply per service, same key
+        out = []
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    out.append(ServiceInfo.from_bytes(reply.ok.payload.to_bytes()))
+                except MessageError:
+                    continue
+        return sorted(out, key=lambda i: i.service)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        for sub in self._subs:
+            sub.undeclare()
+        for goal in list(self._goals.values()):
+            goal._lose("the client was closed")
+        if self._owns_session:
+            self.session.close()
+
+    def __enter__(self) -> "Arm":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise errors.ClientClosed("this Arm was closed")
+
+    @property
+    def connected(self) -> bool:
+        """Whether the session has a router now (it reconnects by itself)."""
+        return not self._closed and bool(list(self.session.info.routers_zid()))
+
+    # ---------------------------------------------------------------- queries
+    def _query(self, key: str, request: Any, timeout_s: float | None = None) -> Any:
+        self._check_open()
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        if not self.connected:
+            raise errors.Disconnected(f"no router: {key} cannot be reached (the session keeps trying)")
+        payload = request if isinstance(request, bytes) else pack(request)
+        for reply in self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
+            if reply.ok is not None:
+                return unpack(reply.ok.payload.to_bytes())
+            err = unpack(reply.err.payload.to_bytes())
+            if isinstance(err, dict):
+                raise errors.from_reply(str(err.get("error", "internal")), str(err.get("message", "")))
+            raise errors.Internal(repr(err))
+        if not self.connected:
+            raise errors.Disconnected(f"the router went away during {key}")
+        raise errors.Unavailable(f"nothing answered on {key} within {timeout_s:g} s")
+
+    def ik(self, position: Sequence[float], orientation: Sequence[float] | None = None, *, pitch: float | None = None,
+           roll: float | None = None, seed: Sequence[float] | None = None, max_solutions: int | None = None,
+           step: float | None = None) -> IKResult:
+        """Every IK solution of one pose (full `orientation`, or the paper's `pitch` [+ `roll`])."""
+        request = _argument(lambda: IKRequest(
+            position=_floats(position, "position", (3,)).tolist(),
+            orientation=None if orientation is None else _floats(orientation, "orientation", (4,)).tolist(),
+            pitch=pitch, roll=roll, step=step, max_solutions=max_solutions,
+            seed=None if seed is None else _floats(seed, "seed", (6,)).tolist()))
+        reply = self._query(self.keys.ik, request.to_dict())
+        return IKResult(np.asarray(reply["solutions"], dtype=float).reshape(-1, 6), str(reply.get("reason", "")))
+
+    def ik_batch(self, positions, orientations=None, *, pitch=None, roll=None, max_solutions: int | None = None,
+                 step: float | None = None) -> list[IKResult]:
+        """IK of many poses in one request: `positions` (n, 3) with `orientations` (n, 4), or with
+        `pitch` (a number or n numbers; `roll` likewise)."""
+        positions = _floats(positions, "positions", (3,)).reshape(-1, 3)
+        n = len(positions)
+        if (orientations is None) == (pitch is None):
+            raise errors.ArgumentError("orientations", "give exactly one of orientations and pitch")
+        poses: list[dict] = [{"position": p} for p in positions.tolist()]
+        if orientations is not None:
+            quats = _floats(orientations, "orientations", (4,)).reshape(-1, 4)
+            if len(quats) != n:
+                raise errors.ArgumentError("orientations", f"expected {n} quaternions, got {len(quats)}")
+            if np.abs(np.linalg.norm(quats, axis=1) - 1.0).max(initial=0.0) > 1e-6:
+                raise errors.ArgumentError("orientations", "expected unit quaternions [x, y, z, w]")
+            for pose, q in zip(poses, quats.tolist()):
+                pose["orientation"] = q
+        for name, value in (("pitch", pitch), ("roll", roll)):
+            if value is not None:
+                column = np.broadcast_to(_floats(np.atleast_1d(value)[:, None], name, (1,))[:, 0], (n,))
+                for pose, v in zip(poses, column.tolist()):
+                    pose[name] = v
+        for pose in poses:
+            if max_solutions is not None:
+                pose["max_solutions"] = max_solutions
+            if step is not None:
+                pose["step"] = step
+        reply = self._query(self.keys.ik, {"poses": poses})
+        return [IKResult(np.asarray(r["solutions"], dtype=float).reshape(-1, 6), str(r.get("reason", "")))
+                for r in reply["results"]]
+
+    def fk(self, joints) -> Pose | list[Pose]:
+        """The tool pose of `joints` (6,), or of each row of (n, 6)."""
+        q = _floats(joints, "joints", (6,))
+        reply = self._query(self.keys.fk, {"joints": q.tolist()})
+        if q.ndim == 1:
+            r = FKReply.from_dict(reply)
+            return Pose(np.array(r.position), np.array(r.orientation), r.within_limits)
+        return [Pose(np.array(p), np.array(o), bool(w)) for p, o, w in
+                zip(reply["position"], reply["orientation"], reply["within_limits"])]
+
+    # ---------------------------------------------------------------- modes
+    def _mode_request(self, request: str, timeout_s: float | None) -> str:
+        reply = self._query(self.keys.mode_request, ModeRequest(request=request).to_dict(),
+                            timeout_s if timeout_s is not None else max(self.timeout_s, 10.0))
+        return ModeReply.from_dict(reply).mode
+
+    def enable(self, timeout_s: float | None = None) -> str: return self._mode_request("enable", timeout_s)
+    def disable(self, timeout_s: float | None = None) -> str: return self._mode_request("disable", timeout_s)
+    def home(self, timeout_s: float = HOMING_TIMEOUT_S) -> str:
+        """Home every axis; blocks until the supervisor leaves HOMING. Raises NotReady naming the
+        reason when homing ends in another mode than READY (a fault)."""
+        deadline = time.monotonic() + timeout_s
+        mode = self._mode_request("home", timeout_s)
+        while mode == "HOMING":
+            state = self._next_mode(deadline)
+            mode = state.mode
+        if mode != "READY":
+            raise errors.NotReady(f"homing ended in {mode}: {self.mode.reason}")
+        return mode
+    def teleop(self, timeout_s: float | None = None) -> str: return self._mode_request("teleop", timeout_s)
+    def ready(self, timeout_s: float | None = None) -> str: return self._mode_request("ready", timeout_s)
+    def reset(self, timeout_s: float | None = None) -> str: return self._mode_request("reset", timeout_s)
+    def estop(self, timeout_s: float | None = None) -> str: return self._mode_request("estop", timeout_s)
+    def release(self, timeout_s: float | None = None) -> str: return self._mode_request("release", timeout_s)
+
+    def _next_mode(self, deadline: float) -> ModeState:
+        """The next arm/mode published after this call (each is published on change)."""
+        with self._changed:
+            before = self._latest.get(self.keys.mode)
+            while self._latest.get(self.keys.mode) is before:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError("no change of arm/mode in time")
+                self._changed.wait(left)
+            return ModeState.from_bytes(self._latest[self.keys.mode][0])
+
+    @property
+    def mode(self) -> ModeState:
+        """The supervisor's latest arm/mode (published on change and at 1 Hz)."""
+        return ModeState.from_bytes(self._wait_latest(self.keys.mode, self.timeout_s)[0])
+
+    # ---------------------------------------------------------------- motion
+    def _goal(self, fields: dict, asynchronous: bool, timeout_s: float | None) -> Goal:
+        request = _argument(lambda: MotionGoal(**fields))
+        if not self.alive & {"trajectory"} and self.alive:
+            raise errors.Unavailable("the trajectory service is not alive")
+        reply = MotionGoalReply.from_dict(self._query(self.keys.motion_goal, request.to_dict()))
+        if not reply.accepted:
+            raise errors.GoalRefused(reply.reason, reply.message)
+        goal = Goal(reply.goal_id, request.type, reply.duration, self.cancel)
+        with self._changed:
+            self._goals[goal.goal_id] = goal
+            early = [s for s in self._early if s.goal_id == goal.goal_id]
+        for status in early:
+            goal._feed(status)
+        if not asynchronous:
+            goal.wait(timeout_s)
+        return goal
+
+    def move_joint(self, joints, *, speed_scale: float = 1.0, asynchronous: bool = False,
+                   timeout_s: float | None = None) -> Goal:
+        return self._goal({"type": "joint", "joints": _floats(joints, "joints", (6,)).tolist(),
+                           "speed_scale": speed_scale}, asynchronous, timeout_s)
+
+    def move_linear(self, position, orientation=None, *, speed_scale: float = 1.0, asynchronous: bool = False,
+                    timeout_s: float | None = None) -> Goal:
+        fields = {"type": "linear", "position": _floats(position, "position", (3,)).tolist(), "speed_scale": speed_scale}
+        if orientation is not None:
+            fields["orientation"] = _floats(orientation, "orientation", (4,)).tolist()
+        return self._goal(fields, asynchronous, timeout_s)
+
+    def reorient(self, orientation, *, speed_scale: float = 1.0, asynchronous: bool = False,
+                 timeout_s: float | None = None) -> Goal:
+        return self._goal({"type": "reorient", "orientation": _floats(orientation, "orientation", (4,)).tolist(),
+                           "speed_scale": speed_scale}, asynchronous, timeout_s)
+
+    def duck(self, under_height: float, travel: float, *, speed_scale: float = 1.0, asynchronous: bool = False,
+             timeout_s: float | None = None) -> Goal:
+        return self._goal({"type": "duck", "under_height": under_height, "travel": travel,
+                           "speed_scale": speed_scale}, asynchronous, timeout_s)
+
+    def hold_pose(self, *, speed_scale: float = 1.0) -> Goal:
+        """Open-ended: returns at once; cancel the goal (or `stop()`) to end it."""
+        return self._goal({"type": "hold_pose", "speed_scale": speed_scale}, True, None)
+
+    def stop(self, *, asynchronous: bool = False, timeout_s: float | None = None) -> Goal:
+        return self._goal({"type": "stop"}, asynchronous, timeout_s)
+
+    def cancel(self, goal_id: str | None = None) -> MotionCancelReply:
+        request = _argument(lambda: MotionCancel(goal_id=goal_id))
+        return MotionCancelReply.from_dict(self._query(self.keys.motion_cancel, request.to_dict()))
+
+    # ---------------------------------------------------------------- state
+    def joints(self, timeout_s: float | None = None) -> Joints:
+        """The latest arm/state/joints (waits for the first up to the timeout)."""
+        payload, received = self._wait_latest(self.keys.state_joints, timeout_s)
+        s = JointState.from_bytes(payload)
+        return Joints(np.array(s.position), np.array(s.velocity), np.array(s.effort), s.drive_state, s.stamp_ns,
+                      time.monotonic() - received, s.fault)
+
+    def tool(self, timeout_s: float | None = None) -> Pose:
+        payload, _ = self._wait_latest(self.keys.state_tool, timeout_s)
+        s = ToolState.from_bytes(payload)
+        return Pose(np.array(s.position), np.array(s.orientation))
+
+    def stream_joints(self, maxsize: int = 1000) -> Stream[JointState]:
+        return self._stream(self.keys.state_joints, JointState.from_bytes, maxsize)
+
+    def stream_tool(self, maxsize: int = 1000) -> Stream[ToolState]:
+        return self._stream(self.keys.state_tool, ToolState.from_bytes, maxsize)
+
+    def faults(self, maxsize: int = 1000) -> Stream[Fault]:
+        return self._stream(self.keys.fault, Fault.from_bytes, maxsize)
+
+    def _stream(self, key: str, decode, maxsize: int) -> Stream:
+        self._check_open()
+        stream = Stream(decode, maxsize)
+        sub = self.session.declare_subscriber(key, lambda sample: stream._push(sample.payload.to_bytes()))
+        stream._undeclare = sub.undeclare
+        return stream
+
+    # ---------------------------------------------------------------- publications
+    def jog(self, velocity, frame: str = "joint") -> None:
+        """One teleop jog (TELEOP mode); silence past the deadman stops it. See `jogging()`."""
+        self._check_open()
+        msg = _argument(lambda: TeleopJog(stamp_ns=time.time_ns(), frame=frame,
+                                          velocity=_floats(velocity, "velocity", (6,)).tolist()))
+        self.session.put(self.keys.teleop_jog, msg.to_bytes(), encoding=ENCODING)
+
+    def jogging(self, frame: str = "joint") -> "Jogger":
+        """A context whose `.velocity` is re-sent every 50 ms (the deadman refresh) until exit,
+        which sends zero velocity."""
+        return Jogger(self, frame)
+
+    def base_odom(self, x: float, vx: float, stamp_ns: int | None = None) -> None:
+        """Publish the mobile base's displacement and speed along the rail (for hold_pose)."""
+        self._check_open()
+        msg = _argument(lambda: BaseOdom(stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns, x=x, vx=vx))
+        self.session.put(self.keys.base_odom, msg.to_bytes(), encoding=ENCODING)
+
+    # ---------------------------------------------------------------- receiving
+    def _keep(self, key: str):
+        def on_sample(sample: zenoh.Sample) -> None:
+            with self._changed:
+                self._latest[key] = (sample.payload.to_bytes(), time.monotonic())
+                self._changed.notify_all()
+        return on_sample
+
+    def _wait_latest(self, key: str, timeout_s: float | None) -> tuple[bytes, float]:
+        self._check_open()
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while key not in self._latest:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    if not self.connected:
+                        raise errors.Disconnected(f"no router: nothing on {key}")
+                    raise errors.Unavailable(f"nothing published on {key} within {timeout_s:g} s")
+                self._changed.wait(left)
+            return self._latest[key]
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            status = MotionStatus.from_bytes(sample.payload.to_bytes())
+        except MessageError:
+            return
+        with self._changed:
+            goal = self._goals.get(status.goal_id)
+            if goal is None:
+                self._early.append(status)
+        if goal is not None:
+            goal._feed(status)
+            if goal.done:
+                with self._changed:
+                    self._goals.pop(goal.goal_id, None)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(name)
+                return
+            self.alive.discard(name)
+            goals = list(self._goals.values()) if name == "trajectory" else []
+        for goal in goals:
+            goal._lose("the trajectory service went away (or the router did) while the goal ran")
+
+
+class Jogger:
+    """`with arm.jogging("tool") as jog: jog.velocity = [...]`: refreshed until the block ends."""
+
+    def __init__(self, arm: Arm, frame: str):
+        self.arm, self.frame = arm, frame
+        self.velocity = np.zeros(6)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="arm-jog", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(JOG_REFRESH_S):
+            try:
+                self.arm.jog(self.velocity, self.frame)
+            except errors.ArmClientError:      # closed, or a bad velocity set: the deadman stops the arm
+                return
+
+    def __enter__(self) -> "Jogger":
+        self.arm.jog(self.velocity, self.frame)      # checks the arguments at once
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self.arm.jog(np.zeros(6), self.frame)
