@@ -46,6 +46,8 @@ def bus_load(config) -> BusLoad:
     if n_offsets:
         parts.append(f"{n_offsets} x RPDO2 {frame_bits(RPDO2_BYTES)}")
     heartbeat = n_axes * frame_bits(HEARTBEAT_BYTES) * (1000.0 / config.cycle.heartbeat_producer_ms) / rate
+    # The master's own (PDO3/PDO4 are disabled at start-up: nothing else is sent).
+    heartbeat += frame_bits(HEARTBEAT_BYTES) * (1000.0 / max(config.cycle.master_heartbeat_ms, 1000.0 / rate)) / rate
     cycle_bits = n_axes * per_axis + n_offsets * frame_bits(RPDO2_BYTES) + frame_bits(SYNC_BYTES)
     total = cycle_bits + heartbeat
     load = total * rate / bitrate

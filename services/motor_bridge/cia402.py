@@ -10,7 +10,13 @@ from enum import IntEnum
 # ---------------------------------------------------------------- object dictionary indices
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
+DEVICE_NAME = 0x1008
+CONSUMER_HEARTBEAT = 0x1016  # sub 1..n: master node id << 16 | time in ms
 HEARTBEAT_TIME = 0x1017
+ABORT_CONNECTION = 0x6007    # what a drive does when it loses the master (0x1016 timeout, bus-off)
+INTERPOLATION_PERIOD = 0x60C2  # sub 1 value, sub 2 exponent (s = value * 10^exponent)
+SI_UNIT_POSITION = 0x60A8
+SI_UNIT_VELOCITY = 0x60A9
 IDENTITY = 0x1018            # sub 1 vendor, 2 product, 3 revision, 4 serial
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -31,6 +37,7 @@ TARGET_VELOCITY = 0x60FF
 ERROR_CODE = 0x603F
 
 DEVICE_TYPE_SERVO = 0x00020192   # CiA 402, servo drive
+PROFILE_402 = 0x0192             # the low 16 bits of 0x1000 of every CiA 402 device
 
 
 class Mode(IntEnum):

@@ -224,22 +224,32 @@ def _to_int(value: float, name: str, what: str, bounds: tuple[int, int]) -> int:
     return n
 
 
+def _position_scale(axis) -> float:
+    """Drive position units per m or rad: encoder counts unless the axis says the drive speaks
+    another unit (its factor group)."""
+    return getattr(axis, "position_per_unit", 0.0) or axis.counts_per_unit
+
+
+def _velocity_scale(axis) -> float:
+    return getattr(axis, "velocity_per_unit", 0.0) or axis.counts_per_unit
+
+
 def position_to_counts(axis, position: float) -> int:
-    """m or rad -> encoder counts (I32), rounded to the nearest count."""
-    return _to_int(position * axis.counts_per_unit, axis.name, "position counts", I32)
+    """m or rad -> the drive's position units (encoder counts by default, I32), rounded."""
+    return _to_int(position * _position_scale(axis), axis.name, "position counts", I32)
 
 
 def counts_to_position(axis, counts: int) -> float:
-    return counts / axis.counts_per_unit
+    return counts / _position_scale(axis)
 
 
 def velocity_to_counts(axis, velocity: float) -> int:
-    """m/s or rad/s -> counts/s (I32)."""
-    return _to_int(velocity * axis.counts_per_unit, axis.name, "velocity counts/s", I32)
+    """m/s or rad/s -> the drive's velocity units (counts/s by default, I32)."""
+    return _to_int(velocity * _velocity_scale(axis), axis.name, "velocity counts/s", I32)
 
 
 def counts_to_velocity(axis, counts_per_s: int) -> float:
-    return counts_per_s / axis.counts_per_unit
+    return counts_per_s / _velocity_scale(axis)
 
 
 def per_mille_to_torque(axis, per_mille: int, factor: float = 1.0) -> float:

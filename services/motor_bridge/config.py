@@ -5,12 +5,16 @@ Every problem is a ConfigError naming the dotted field.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from common.config import JOINT_NAMES, PRISMATIC, load_overlaid_toml
 from common.errors import ConfigError
+from services.motor_bridge.commissioning import DriveSettings, drive_settings, homing_method, load_eds, unit_scales
+
+PACKAGE_DIR = Path(__file__).parent      # relative EDS names are looked up here after the cwd
 
 MODES = ("csp", "csv")
 EMCY_REACTIONS = ("quick_stop", "disable", "none")
@@ -37,6 +41,12 @@ class CycleConfig:
     emcy_reaction: str
     map_velocity_actual: bool
     velocity_offset: bool
+    # The bridge's own heartbeat (NMT master) and what each drive is told to watch (0x1016):
+    master_node_id: int = 127
+    master_heartbeat_ms: int = 10
+    drive_watchdog_ms: int = 50
+    emcy_warning_codes: tuple[int, ...] = (0x8120,)
+    emcy_warning_reaction: str = "none"
 
     @property
     def period_s(self) -> float:
@@ -61,6 +71,10 @@ class AxisConfig:
     pid_ki: tuple[float, ...] = ()
     pid_kd: tuple[float, ...] = ()
     following_error: float = 0.0     # m: CSV axes, |command - measured| beyond this is a fault
+    encoder_counts_per_rev: int = 0
+    position_per_unit: float = 0.0   # drive position units per m or rad (0: counts_per_unit)
+    velocity_per_unit: float = 0.0   # drive velocity units per m/s or rad/s (0: counts_per_unit)
+    drive: DriveSettings = DriveSettings()
 
 
 @dataclass(frozen=True)
@@ -84,6 +98,7 @@ class SimConfig:
     heartbeat_timeout_ms: int
     stale_hold_cycles: int
     axes: dict[str, SimAxisConfig]
+    drive_watchdog_ms: int = 1000    # 0x1016 for drives in the bridge's own process (see bridge.toml)
 
 
 @dataclass(frozen=True)
@@ -123,7 +138,8 @@ def _axis(name: str, t: dict) -> AxisConfig:
     mode = _get(t, "mode", where, str)
     if mode not in MODES:
         raise ConfigError(f"{where}.mode", f"expected one of {', '.join(MODES)}, got {mode!r}")
-    counts = _get(t, "encoder_counts_per_rev", where, int, positive=True) * _get(t, "gear_ratio", where, positive=True)
+    counts_per_rev = _get(t, "encoder_counts_per_rev", where, int, positive=True)
+    counts = counts_per_rev * _get(t, "gear_ratio", where, positive=True)
     prismatic = name in PRISMATIC
     if prismatic:
         counts /= _get(t, "belt_pitch_m", where, positive=True) * _get(t, "pulley_teeth", where, int, positive=True)
@@ -139,13 +155,48 @@ def _axis(name: str, t: dict) -> AxisConfig:
             raise ConfigError(f"{where}.pid_ranges_m", "expected increasing positive upper bounds")
         pid = dict(pid_ranges=ranges, **{k: _floats(t, k, where, len(ranges)) for k in ("pid_kp", "pid_ki", "pid_kd")},
                    following_error=_get(t, "following_error_m", where, positive=True))
+    drive = drive_settings(t, where, prismatic, PACKAGE_DIR)
+    position_scale, velocity_scale = unit_scales(drive, "prismatic" if prismatic else "revolute", counts, counts_per_rev)
     return AxisConfig(name=name, node_id=node_id, mode=mode, counts_per_unit=counts,
                       rated_torque_nm=_get(t, "rated_torque_nm", where, positive=True),
                       max_step=_get(t, "max_step_m" if prismatic else "max_step_rad", where, positive=True),
-                      homing_method=_get(t, "homing_method", where, int),
+                      homing_method=homing_method(t, where),
                       home_position=_get(t, "home_position_m" if prismatic else "home_position_rad", where),
                       homing_speed=_get(t, "homing_speed_m_s" if prismatic else "homing_speed_rad_s", where, positive=True),
-                      **pid)
+                      encoder_counts_per_rev=counts_per_rev, position_per_unit=position_scale,
+                      velocity_per_unit=velocity_scale, drive=drive, **pid)
+
+
+def _watchdog(c: dict, cycle: CycleConfig) -> CycleConfig:
+    """The master heartbeat, the drives' watch of it and the EMCY warning class."""
+    w = {k: _get(c, k, "cycle", int, positive=True) for k in ("master_node_id", "master_heartbeat_ms",
+                                                               "drive_watchdog_ms") if k in c}
+    warnings = c.get("emcy_warning_codes", list(cycle.emcy_warning_codes))
+    if not isinstance(warnings, list) or not all(isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 0xFFFF
+                                                 for x in warnings):
+        raise ConfigError("cycle.emcy_warning_codes", f"expected a list of EMCY codes 0x0001..0xFFFF, got {warnings!r}")
+    reaction = c.get("emcy_warning_reaction", cycle.emcy_warning_reaction)
+    if reaction not in EMCY_REACTIONS:
+        raise ConfigError("cycle.emcy_warning_reaction", f"expected one of {', '.join(EMCY_REACTIONS)}, got {reaction!r}")
+    cycle = dataclasses.replace(cycle, **w, emcy_warning_codes=tuple(warnings), emcy_warning_reaction=reaction)
+    if not 1 <= cycle.master_node_id <= 127:
+        raise ConfigError("cycle.master_node_id", f"expected 1..127, got {cycle.master_node_id}")
+    if cycle.drive_watchdog_ms < 2 * cycle.master_heartbeat_ms:
+        raise ConfigError("cycle.drive_watchdog_ms", f"must be at least twice cycle.master_heartbeat_ms "
+                          f"({cycle.master_heartbeat_ms} ms), got {cycle.drive_watchdog_ms}")
+    return cycle
+
+
+def _check_eds(axes: dict[str, AxisConfig], cycle: CycleConfig) -> dict[str, AxisConfig]:
+    """Axes that name an EDS: it must parse and hold every object the start-up touches."""
+    from services.motor_bridge.startup import required_objects
+    out = {}
+    for name, axis in axes.items():
+        if axis.drive.eds:
+            names = load_eds(axis.drive, axis.node_id, f"axes.{name}", required_objects(axis, cycle))
+            axis = dataclasses.replace(axis, drive=dataclasses.replace(axis.drive, object_names=names))
+        out[name] = axis
+    return out
 
 
 def bridge_config_from_dict(data: dict) -> BridgeConfig:
@@ -167,6 +218,7 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
         velocity_offset=_get(c, "velocity_offset", "cycle", bool))
     if cycle.emcy_reaction not in EMCY_REACTIONS:
         raise ConfigError("cycle.emcy_reaction", f"expected one of {', '.join(EMCY_REACTIONS)}")
+    cycle = _watchdog(c, cycle)
     if cycle.stale_stop_cycles <= cycle.stale_hold_cycles:
         raise ConfigError("cycle.stale_stop_cycles", "must exceed stale_hold_cycles")
     if cycle.heartbeat_timeout_ms <= cycle.heartbeat_producer_ms:
@@ -179,6 +231,9 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
     ids = [a.node_id for a in axes.values()]
     if len(set(ids)) != len(ids):
         raise ConfigError("axes.node_id", f"node ids must differ, got {ids}")
+    if cycle.master_node_id in ids:
+        raise ConfigError("cycle.master_node_id", f"{cycle.master_node_id} is a drive's node id ({ids})")
+    axes = _check_eds(axes, cycle)
     s = data.get("sim", {})
     sim_axes = {}
     for n in JOINT_NAMES:
@@ -188,7 +243,9 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
     sim = SimConfig(seed=_get(s, "seed", "sim", int), transport_delay_cycles=_get(s, "transport_delay_cycles", "sim", int),
                     tpdo_missed_limit=_get(s, "tpdo_missed_limit", "sim", int, positive=True),
                     heartbeat_timeout_ms=_get(s, "heartbeat_timeout_ms", "sim", int, positive=True),
-                    stale_hold_cycles=_get(s, "stale_hold_cycles", "sim", int, positive=True), axes=sim_axes)
+                    stale_hold_cycles=_get(s, "stale_hold_cycles", "sim", int, positive=True), axes=sim_axes,
+                    drive_watchdog_ms=_get(s, "drive_watchdog_ms", "sim", int, positive=True)
+                    if "drive_watchdog_ms" in s else 1000)
     config = BridgeConfig(bus=bus, cycle=cycle, axes=axes, sim=sim)
     from services.motor_bridge.busload import check_bus_load   # the arithmetic lives there
     check_bus_load(config)

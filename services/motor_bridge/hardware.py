@@ -1,9 +1,17 @@
 """The hardware interface: six CiA 402 drives on one CAN bus, through canopen over python-can.
 
 `open()` runs the start-up of every drive; then each cycle the control loop calls
-`write(controlwords, targets)` (RPDOs, then SYNC) and `read(deadline)` (the TPDOs that answered
-that SYNC). Heartbeats, EMCY and bus errors are collected as events for the loop to act on.
-The loop never touches the bus directly and this class makes no decisions.
+`write(controlwords, targets)` (RPDOs, then SYNC, and the master's heartbeat when due) and
+`read(deadline)` (the TPDOs that answered that SYNC). Heartbeats, EMCY, bus errors and drive
+reboots are collected as events for the loop to act on. The loop never touches the bus
+directly; the decisions are the controller's, except two that must not wait for a cycle:
+  - a drive that reboots (boot-up message) is re-configured by the same start-up in a thread of
+    its own while `write()` leaves that node out (its RPDOs paused; the SDOs never run in a
+    Zenoh query thread nor hold up the cycle), then rejoins at the next fault reset;
+  - `close()` (and a failed `open()`) stops safely: quick stop of whatever moves, disable
+    voltage for every drive (transition 12 out of QUICK STOP ACTIVE), NMT pre-operational.
+Between the two, should the process die, each drive watches the master's heartbeat (0x1016)
+and stops by itself per 0x6007.
 """
 from __future__ import annotations
 
@@ -16,12 +24,17 @@ from dataclasses import dataclass, field
 import can
 import canopen
 
-from services.motor_bridge import codecs
+from services.motor_bridge import cia402, codecs
 from services.motor_bridge.config import BridgeConfig
-from services.motor_bridge.startup import DriveStartup
+from services.motor_bridge.startup import DriveStartup, StartupError
 
 log = logging.getLogger("motor_bridge.hardware")
 _RPDO2 = struct.Struct("<i")      # velocity offset, counts/s
+#: Buses whose drives live in this process (python-can's virtual bus, the sim-inline bus): they
+#: stop with it, and share its GIL, so their 0x1016 watch is sim.drive_watchdog_ms, not the cycle's.
+IN_PROCESS_INTERFACES = ("virtual", "sim-inline")
+STOP_TIMEOUT_S = 2.0              # close(): quick stop, then disable, within this
+NMT_PRE_OPERATIONAL = 0x80
 
 
 @dataclass
@@ -66,10 +79,18 @@ class CanHardware:
         self.heartbeat_seen = [0.0] * n        # monotonic time of each drive's last heartbeat
         self._can_log = can_log
         self._logger = None
+        self.startups: list[DriveStartup] = []
+        self.paused = [False] * n               # re-configuring after a reboot: no RPDOs to it
+        self._reconfig: list[threading.Thread | None] = [None] * n
+        self._last_heartbeat_sent = 0.0
+        self._last_targets: list[int] = [0] * n
+        self._opened = self._closed = False
 
     # ---------------------------------------------------------------- lifecycle
-    def open(self, vendor_id: int, product_code: int) -> list[int]:
-        """Connect, bring every drive up; returns the actual positions (counts)."""
+    def open(self, vendor_id: int | None = None, product_code: int | None = None) -> list[int]:
+        """Connect, bring every drive up; returns the actual positions (drive units). The
+        identity is the configuration's per axis; `vendor_id`/`product_code` override it for
+        every axis. A failed start stops and disables whatever was brought up, then raises."""
         bus = self.config.bus
         self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
         self.network.notifier.add_listener(_ErrorFrames(self._event))
@@ -81,44 +102,97 @@ class CanHardware:
             # cycle thread, for the TPDOs that answer its SYNC) rather than wake the notifier.
             listeners = self.network.notifier.listeners
             self.network.bus.deliver = lambda msg: [listener(msg) for listener in listeners]
+        watchdog = self.config.sim.drive_watchdog_ms if bus.interface in IN_PROCESS_INTERFACES else None
         positions = []
-        self.startups = []
-        for i, axis in enumerate(self.axes):
-            startup = DriveStartup(self.network, axis, self.config.cycle, vendor_id, product_code)
-            positions.append(startup.run())
-            self.startups.append(startup)
-            self.network.subscribe(0x180 + axis.node_id, self._on_tpdo1(i))
-            if self.config.cycle.map_velocity_actual:
-                self.network.subscribe(0x280 + axis.node_id, self._on_tpdo2(i))
-            self.network.subscribe(0x700 + axis.node_id, self._on_heartbeat(i))
-            self.network.subscribe(0x080 + axis.node_id, self._on_emcy(axis.name))
-            self.heartbeat_seen[i] = time.monotonic()
+        self._opened = True
+        try:
+            for i, axis in enumerate(self.axes):
+                startup = DriveStartup(self.network, axis, self.config.cycle, vendor_id, product_code,
+                                       drive_watchdog_ms=watchdog)
+                self.startups.append(startup)
+                positions.append(startup.run())
+                self._last_targets[i] = positions[-1] if axis.mode == "csp" else 0
+                self.network.subscribe(0x180 + axis.node_id, self._on_tpdo1(i))
+                if self.config.cycle.map_velocity_actual:
+                    self.network.subscribe(0x280 + axis.node_id, self._on_tpdo2(i))
+                self.network.subscribe(0x700 + axis.node_id, self._on_heartbeat(i))
+                self.network.subscribe(0x080 + axis.node_id, self._on_emcy(axis.name))
+                self.heartbeat_seen[i] = time.monotonic()
+        except BaseException:
+            log.error("start-up failed: stopping the drives brought up so far")
+            self.close()
+            raise
         return positions
 
     def close(self) -> None:
+        """Stop safely (quick stop, disable, NMT pre-operational), then leave the bus. Called
+        after the control loop's last cycle: the bus is this thread's alone now."""
+        if self._closed:
+            return
+        self._closed = True
         try:
-            self.network.disconnect()
+            if self._opened and self.network.bus is not None:
+                self.safe_stop()
+        except Exception as exc:       # never keep the process from closing; the drives' own watch remains
+            log.error("safe stop incomplete: %s", exc)
         finally:
-            if self._logger is not None:
-                self._logger.stop()
+            try:
+                self.network.disconnect()
+            finally:
+                if self._logger is not None:
+                    self._logger.stop()
+
+    def safe_stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """Quick stop what is enabled, disable voltage once stopped (every 0x605A option), then
+        NMT pre-operational; cycles of RPDOs + SYNC at the configured period meanwhile."""
+        n, period = len(self.axes), self.config.cycle.period_s
+        fb = self.read(time.monotonic())
+        deadline = time.monotonic() + timeout_s
+        pending = set(range(n))
+        while pending and time.monotonic() < deadline:
+            cws = []
+            for i in range(n):
+                cw, done = stop_controlword(fb.statusword[i]) if fb.received[i] else (0, True)
+                cws.append(cw)
+                if done:
+                    pending.discard(i)
+            self.write(cws, list(self._last_targets))
+            fb = self.read(time.monotonic() + period)
+        if pending:
+            log.error("safe stop: %s not disabled within %.1f s", ", ".join(self.axes[i].name for i in pending), timeout_s)
+        for axis in self.axes:
+            self.network.send_message(0, bytes([NMT_PRE_OPERATIONAL, axis.node_id]))
+        log.info("drives stopped, disabled and pre-operational")
 
     # ---------------------------------------------------------------- the cycle
     def write(self, controlwords: list[int], targets: list[int], velocity_offsets=None) -> None:
         """RPDO1 (and RPDO2 where a velocity offset is given) of every drive, then SYNC: the
         drives apply the RPDOs at this SYNC."""
         with self._lock:
-            self._pending = len(self.axes)
+            self._pending = len(self.axes) - sum(self.paused)
             self._fb.received = [False] * len(self.axes)
         try:
-            for axis, cw, target in zip(self.axes, controlwords, targets):
+            self._heartbeat()
+            for i, (axis, cw, target) in enumerate(zip(self.axes, controlwords, targets)):
+                if self.paused[i]:
+                    continue
+                self._last_targets[i] = target if axis.mode == "csp" else 0
                 frame = codecs.encode_rpdo1(axis.node_id, cw, target)
                 self._send(frame.can_id, frame.data)
-            for axis, offset in zip(self.axes, velocity_offsets or ()):
-                if offset is not None:
+            for i, (axis, offset) in enumerate(zip(self.axes, velocity_offsets or ())):
+                if offset is not None and not self.paused[i]:
                     self._send(0x300 + axis.node_id, _RPDO2.pack(offset))
             self._send(0x080, b"")
         except can.CanError as exc:
             self._event(BusEvent("bus_error", None, 0, f"sending failed: {exc}"))
+
+    def _heartbeat(self) -> None:
+        """The master's heartbeat (state OPERATIONAL) from the cycle itself: while the cycle runs
+        the drives hear the master; when it stops, for whatever reason, they stop too."""
+        now = time.monotonic()
+        if now - self._last_heartbeat_sent >= self.config.cycle.master_heartbeat_ms / 1000.0:
+            self._last_heartbeat_sent = now
+            self._send(0x700 + self.config.cycle.master_node_id, bytes([codecs.NmtState.OPERATIONAL]))
 
     def _send(self, can_id: int, data: bytes) -> None:
         self.network.send_message(can_id, data)
@@ -172,7 +246,36 @@ class CanHardware:
     def _on_heartbeat(self, i: int):
         def on_frame(can_id, data, timestamp):
             self.heartbeat_seen[i] = time.monotonic()
+            if len(data) >= 1 and data[0] & 0x7F == codecs.NmtState.BOOT_UP:
+                self._rebooted(i)
         return on_frame
+
+    # ---------------------------------------------------------------- a drive that rebooted
+    def _rebooted(self, i: int) -> None:
+        """Boot-up from a configured drive: it came back with its defaults, PRE-OPERATIONAL."""
+        axis = self.axes[i]
+        worker = self._reconfig[i]
+        if self._closed or i >= len(self.startups) or (worker is not None and worker.is_alive()):
+            return
+        self.paused[i] = True
+        self._event(BusEvent("rebooted", axis.name, 0, f"{axis.name} (node {axis.node_id}) rebooted (boot-up "
+                             f"message): re-configuring; fault_reset once it is back"))
+        worker = threading.Thread(target=self._reconfigure, args=(i,), name=f"reconfigure-{axis.name}", daemon=True)
+        self._reconfig[i] = worker
+        worker.start()
+
+    def _reconfigure(self, i: int) -> None:
+        axis = self.axes[i]
+        try:
+            position = self.startups[i].run()
+        except StartupError as exc:
+            self._event(BusEvent("reconfigure_failed", axis.name, 0, f"re-configuring after a reboot failed: {exc}"))
+            return                         # stays paused: its TPDOs stay missing, the fault latched
+        self._last_targets[i] = position if axis.mode == "csp" else 0
+        self.heartbeat_seen[i] = time.monotonic()
+        self.paused[i] = False
+        self._event(BusEvent("reconfigured", axis.name, 0, f"{axis.name} (node {axis.node_id}) re-configured "
+                             f"after its reboot"))
 
     def _on_emcy(self, name: str):
         def on_frame(can_id, data, timestamp):
@@ -182,3 +285,19 @@ class CanHardware:
                 return
             self._event(BusEvent("emcy", name, emcy.error_code, emcy.description))
         return on_frame
+
+
+def stop_controlword(statusword: int) -> tuple[int, bool]:
+    """The controlword that brings a drive to a safe stop, and whether it is there. Moving
+    (OPERATION ENABLED): quick stop. QUICK STOP ACTIVE: quick stop until the drive reports the
+    stop complete (bit 10), then disable voltage (transition 12), whatever its 0x605A. FAULT
+    (REACTION ACTIVE): the drive's own reaction; done. Everything else: disable voltage."""
+    state = cia402.state_from_statusword(statusword)
+    if state == cia402.OPERATION_ENABLED:
+        return int(cia402.Command.QUICK_STOP), False
+    if state == cia402.QUICK_STOP_ACTIVE:
+        stopped = bool(statusword & cia402.SW_TARGET_REACHED)
+        return int(cia402.Command.DISABLE_VOLTAGE if stopped else cia402.Command.QUICK_STOP), False
+    if state in (cia402.FAULT, cia402.FAULT_REACTION_ACTIVE):
+        return 0, state == cia402.FAULT
+    return int(cia402.Command.DISABLE_VOLTAGE), state in (cia402.SWITCH_ON_DISABLED, cia402.NOT_READY)

@@ -20,7 +20,6 @@ from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.controller import BridgeController, CycleOutput, FaultEvent
 from services.motor_bridge.hardware import CanHardware
 from services.motor_bridge.loop import SETPOINT_CAPACITY, ControlLoop
-from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
 
 log = logging.getLogger("motor_bridge")
 NAME = "motor_bridge"
@@ -156,7 +155,7 @@ def start(ctx: ServiceContext) -> list:
         sims.start()
         handles.append(sims)
     hardware = CanHardware(config, can_log=args.can_log)
-    counts = hardware.open(VENDOR_ID, PRODUCT_CODE)
+    counts = hardware.open()      # identities per axis from bridge.toml (any CiA 402 drive by default)
     handles.append(hardware)
     controller = BridgeController(config, ctx.model, counts)
     state_pub = session.declare_publisher(keys.state_joints, encoding=ENCODING)

@@ -1,8 +1,13 @@
-"""Bringing one drive up over SDO: NMT, identity, PDO mapping written and read back, heartbeat,
-mode of operation, and the actual position that seeds the first target (so enabling never jumps).
+"""Bringing one drive up over SDO, in this order (docs/motor_bridge.md, "bringing up real drives"):
+NMT pre-operational and the device type (a CiA 402 profile), identity and name, the axis'
+commissioning writes (factor group), its units, the PDO mapping (PDO3/PDO4 disabled), mode of
+operation (until 0x6061 shows it), 0x605A, 0x6007, 0x60C2, homing, producer heartbeat, the
+consumer heartbeat that watches the master (0x1016), then the actual position that seeds the
+first target (so enabling never jumps) and NMT start.
 
 Raw SDO transfers (index, subindex, bytes) through canopen's SdoClient, so the master needs no
-EDS; every value written is read back and a mismatch refuses to run.
+EDS (an axis' EDS only names the objects); every value written is read back and a mismatch
+refuses to run, naming the object and the value.
 """
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ import canopen
 
 from common.errors import ArmError
 from services.motor_bridge import cia402
+from services.motor_bridge.commissioning import interpolation_period, unit_mismatch
 from services.motor_bridge.config import AxisConfig, CycleConfig
 
 log = logging.getLogger("motor_bridge.startup")
@@ -22,6 +28,17 @@ log = logging.getLogger("motor_bridge.startup")
 NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80
 PDO_INVALID = 0x8000_0000
 SYNC_TRANSMISSION = 1       # RPDO: applied at the next SYNC; TPDO: sent on every SYNC
+ABSENT = (0x06020000, 0x06090011)     # SDO aborts: object / subindex does not exist
+UNUSED_PDOS = (0x1402, 0x1403, 0x1802, 0x1803)      # PDO3/PDO4: disabled, the bridge does not use them
+MODE_SWITCH_TIMEOUT_S = 1.0           # 0x6061 must show a new 0x6060 within this
+MODE_POLL_S = 0.005
+NAMES = {0x1000: "device type", 0x1008: "device name", 0x1016: "consumer heartbeat time",
+         0x1017: "producer heartbeat time", 0x1018: "identity", 0x6007: "abort connection option code",
+         0x605A: "quick stop option code", 0x6060: "modes of operation", 0x6061: "modes of operation display",
+         0x6098: "homing method", 0x607C: "home offset", 0x6099: "homing speeds", 0x60C2: "interpolation period",
+         0x6040: "controlword", 0x6041: "statusword", 0x6064: "position actual value", 0x6077: "torque actual value",
+         0x607A: "target position", 0x60FF: "target velocity", 0x60B1: "velocity offset",
+         0x606C: "velocity actual value", 0x60A8: "SI unit position", 0x60A9: "SI unit velocity"}
 
 
 class StartupError(ArmError):
@@ -61,44 +78,109 @@ def layout_for(axis: AxisConfig, cycle: CycleConfig) -> PdoLayout:
     )
 
 
+def required_objects(axis: AxisConfig, cycle: CycleConfig) -> list[tuple[int, int, str]]:
+    """(index, subindex, what) of every object the start-up and the cycle need on this drive:
+    an axis' EDS must list them all."""
+    lay = layout_for(axis, cycle)
+    out = [(cia402.DEVICE_TYPE, 0, "device type"), (cia402.IDENTITY, 1, "vendor id")]
+    pdos = [(0x1400, 0x1600, lay.rpdo1_map), (0x1800, 0x1A00, lay.tpdo1_map)]
+    if lay.rpdo2_cob:
+        pdos.append((0x1401, 0x1601, lay.rpdo2_map))
+    if lay.tpdo2_cob:
+        pdos.append((0x1801, 0x1A01, lay.tpdo2_map))
+    for comm, mapping, entries in pdos:
+        out += [(comm, 1, "PDO COB-ID"), (comm, 2, "transmission type")]
+        out += [(mapping, sub, "PDO mapping") for sub in range(len(entries) + 1)]
+        out += [(e >> 16, (e >> 8) & 0xFF, NAMES.get(e >> 16, "mapped object")) for e in entries]
+    out += [(i, 0, NAMES[i]) for i in (cia402.MODES_OF_OPERATION, cia402.MODES_DISPLAY, cia402.QUICK_STOP_OPTION,
+                                       cia402.ABORT_CONNECTION, cia402.HOMING_METHOD, cia402.HOME_OFFSET,
+                                       cia402.HEARTBEAT_TIME)]
+    out += [(cia402.HOMING_SPEEDS, 1, "homing speed (switch)"), (cia402.HOMING_SPEEDS, 2, "homing speed (zero)"),
+            (cia402.CONSUMER_HEARTBEAT, 1, "consumer heartbeat time")]
+    if axis.drive.interpolation_period:
+        out += [(cia402.INTERPOLATION_PERIOD, 1, "interpolation period"),
+                (cia402.INTERPOLATION_PERIOD, 2, "interpolation period exponent")]
+    out += [(w.index, w.subindex, "commissioning write") for w in axis.drive.commissioning]
+    return out
+
+
+def _scale(value: float, per_unit: float) -> int:
+    return round(value * per_unit)
+
+
 class DriveStartup:
     """Runs the start-up sequence of one drive through an SdoClient."""
 
     def __init__(self, network: canopen.Network, axis: AxisConfig, cycle: CycleConfig,
-                 vendor_id: int, product_code: int, sdo_timeout_s: float = 0.5):
+                 vendor_id: int | None = None, product_code: int | None = None, sdo_timeout_s: float = 0.5,
+                 drive_watchdog_ms: int | None = None):
         self.network, self.axis, self.cycle = network, axis, cycle
-        self.expected_identity = (vendor_id, product_code)
+        self.expected = dict(axis.drive.expected_identity)
+        if vendor_id is not None:            # a caller's override of the configured identity
+            self.expected[1] = vendor_id
+        if product_code is not None:
+            self.expected[2] = product_code
+        self.drive_watchdog_ms = drive_watchdog_ms or cycle.drive_watchdog_ms
         self.node = canopen.RemoteNode(axis.node_id, canopen.ObjectDictionary())
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
         self.layout = layout_for(axis, cycle)
+        self.identity: dict[int, int] = {}
+        self.name = ""
+
+    @property
+    def who(self) -> str:
+        return f"{self.axis.name} (node {self.axis.node_id})"
+
+    def _obj(self, index: int, sub: int) -> str:
+        name = self.axis.drive.object_names.get((index, sub)) or NAMES.get(index)
+        return f"0x{index:04X}:{sub}" + (f" ({name})" if name else "")
 
     # -- raw SDO with the node and object in every error
-    def _read(self, index: int, sub: int, fmt: str) -> int:
+    def _upload(self, index: int, sub: int) -> bytes:
         try:
-            return struct.unpack(fmt, self.node.sdo.upload(index, sub))[0]
-        except (canopen.SdoCommunicationError, canopen.SdoAbortedError, struct.error) as exc:
-            raise StartupError(f"{self.axis.name} (node {self.axis.node_id}): reading 0x{index:04X}:{sub} failed: {exc}") from None
+            return self.node.sdo.upload(index, sub)
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
+            raise StartupError(f"{self.who}: reading {self._obj(index, sub)} failed: {exc}") from exc
+
+    def _read(self, index: int, sub: int, fmt: str) -> int:
+        data = self._upload(index, sub)
+        try:
+            return struct.unpack(fmt, data[:struct.calcsize(fmt)])[0]
+        except struct.error:
+            raise StartupError(f"{self.who}: {self._obj(index, sub)} answered {data.hex()}, "
+                               f"expected {struct.calcsize(fmt)} bytes") from None
+
+    def _read_optional(self, index: int, sub: int, fmt: str) -> int | None:
+        """None when the drive does not have the object."""
+        try:
+            return self._read(index, sub, fmt)
+        except StartupError as exc:
+            if isinstance(exc.__cause__, canopen.SdoAbortedError) and exc.__cause__.code in ABSENT:
+                return None
+            raise
 
     def _write(self, index: int, sub: int, fmt: str, value: int) -> None:
         try:
             self.node.sdo.download(index, sub, struct.pack(fmt, value))
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-            raise StartupError(f"{self.axis.name} (node {self.axis.node_id}): writing 0x{index:04X}:{sub} "
-                               f"= 0x{value:X} failed: {exc}") from None
+            raise StartupError(f"{self.who}: writing {self._obj(index, sub)} = {value} (0x{value & 0xFFFFFFFF:X}) "
+                               f"failed: {exc}") from exc
 
     def _write_checked(self, index: int, sub: int, fmt: str, value: int) -> None:
         self._write(index, sub, fmt, value)
         back = self._read(index, sub, fmt)
         if back != value:
-            raise StartupError(f"{self.axis.name} (node {self.axis.node_id}): 0x{index:04X}:{sub} reads back "
-                               f"0x{back:X}, wrote 0x{value:X}; refusing to run on a mismatched mapping")
+            raise StartupError(f"{self.who}: {self._obj(index, sub)} reads back {back} (0x{back & 0xFFFFFFFF:X}), "
+                               f"wrote {value} (0x{value & 0xFFFFFFFF:X}); refusing to run on a mismatch")
 
     def _map_pdo(self, comm: int, mapping: int, cob: int | None, entries: tuple[int, ...], default_cob: int) -> None:
-        """Disable, rewrite the mapping, re-enable: the order CiA 301 requires."""
-        self._write(comm, 1, "<I", PDO_INVALID | (cob or default_cob))
+        """Disable, rewrite the mapping, re-enable: the order CiA 301 requires. An unused PDO
+        the drive does not have is fine."""
         if cob is None:
+            self._disable_pdo(comm)
             return
+        self._write(comm, 1, "<I", PDO_INVALID | cob)
         self._write(mapping, 0, "<B", 0)
         for i, entry in enumerate(entries, start=1):
             self._write_checked(mapping, i, "<I", entry)
@@ -106,9 +188,23 @@ class DriveStartup:
         self._write_checked(comm, 2, "<B", SYNC_TRANSMISSION)
         self._write_checked(comm, 1, "<I", cob)
 
-    def set_mode(self, mode: cia402.Mode) -> None:
-        """Modes of operation over SDO (homing in and out), checked by reading back."""
+    def _disable_pdo(self, comm: int) -> None:
+        current = self._read_optional(comm, 1, "<I")
+        if current is None or current & PDO_INVALID:
+            return
+        self._write_checked(comm, 1, "<I", current | PDO_INVALID)
+        log.info("%s: %s was valid (0x%08X): disabled", self.who, self._obj(comm, 1), current)
+
+    def set_mode(self, mode: cia402.Mode, timeout_s: float = MODE_SWITCH_TIMEOUT_S) -> None:
+        """Modes of operation over SDO (homing in and out), checked by reading back, then until
+        the drive shows it in 0x6061: a drive may switch modes some cycles later."""
         self._write_checked(cia402.MODES_OF_OPERATION, 0, "<b", int(mode))
+        deadline = time.monotonic() + timeout_s
+        while (shown := self._read(cia402.MODES_DISPLAY, 0, "<b")) != int(mode):
+            if time.monotonic() >= deadline:
+                raise StartupError(f"{self.who}: 0x6061 (modes of operation display) still {shown} "
+                                   f"{timeout_s:g} s after 0x6060 = {int(mode)}")
+            time.sleep(MODE_POLL_S)       # polling the drive's object: it has no event for this
 
     @property
     def run_mode(self) -> cia402.Mode:
@@ -123,32 +219,83 @@ class DriveStartup:
                 return self._read(cia402.DEVICE_TYPE, 0, "<I")
             except StartupError:
                 if time.monotonic() >= deadline:
-                    raise StartupError(f"{self.axis.name} (node {self.axis.node_id}): no SDO answer within "
-                                       f"{boot_timeout_s:g} s; is the drive powered and on the bus?") from None
+                    raise StartupError(f"{self.who}: no SDO answer within {boot_timeout_s:g} s; "
+                                       f"is the drive powered and on the bus?") from None
+
+    def _identify(self) -> None:
+        """0x1018 (and 0x1008) logged; the configured identity, where given, enforced."""
+        self.identity = {sub: v for sub in (1, 2, 3, 4)
+                         if (v := self._read(cia402.IDENTITY, 1, "<I") if sub == 1
+                             else self._read_optional(cia402.IDENTITY, sub, "<I")) is not None}
+        try:
+            self.name = self.node.sdo.upload(cia402.DEVICE_NAME, 0).decode("latin-1").rstrip("\0 ")
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
+            self.name = ""
+        fields = {1: "vendor", 2: "product", 3: "revision", 4: "serial"}
+        seen = ", ".join(f"{fields[k]} 0x{v:X}" for k, v in self.identity.items())
+        log.info("%s: %s, %s", self.who, self.name or "(no 0x1008 name)", seen)
+        wrong = {k: v for k, v in self.expected.items() if self.identity.get(k) != v}
+        if wrong:
+            expected = ", ".join(f"{fields[k]} 0x{v:X}" for k, v in self.expected.items())
+            raise StartupError(f"{self.who}: identity 0x1018 reads {seen}, expected {expected} "
+                               f"(axes.{self.axis.name}.identity)")
+
+    def _check_units(self) -> None:
+        for index, velocity in ((cia402.SI_UNIT_POSITION, False), (cia402.SI_UNIT_VELOCITY, True)):
+            code = self._read_optional(index, 0, "<I")
+            if code is None:
+                continue
+            problem = unit_mismatch(self.axis.drive, f"axes.{self.axis.name}", index, code, velocity)
+            if problem:
+                raise StartupError(f"{self.who}: {problem}")
+
+    def _options(self) -> None:
+        d = self.axis.drive
+        self._write_checked(cia402.QUICK_STOP_OPTION, 0, "<h", d.quick_stop_option)
+        self._write_checked(cia402.ABORT_CONNECTION, 0, "<h", d.abort_connection_option)
+        if d.interpolation_period:
+            value, exponent = interpolation_period(self.cycle.period_s)
+            self._write_checked(cia402.INTERPOLATION_PERIOD, 1, "<B", value)
+            self._write_checked(cia402.INTERPOLATION_PERIOD, 2, "<b", exponent)
+
+    def _homing(self) -> None:
+        a = self.axis
+        pos, vel = a.position_per_unit or a.counts_per_unit, a.velocity_per_unit or a.counts_per_unit
+        self._write_checked(cia402.HOMING_METHOD, 0, "<b", a.homing_method)
+        self._write_checked(cia402.HOME_OFFSET, 0, "<i", _scale(a.home_position, pos))
+        self._write_checked(cia402.HOMING_SPEEDS, 1, "<I", _scale(a.homing_speed, vel))
+        self._write_checked(cia402.HOMING_SPEEDS, 2, "<I", _scale(a.homing_speed / 10, vel))
+
+    def _heartbeats(self) -> None:
+        """Ours to watch theirs (0x1017), theirs to watch ours (0x1016 sub 1)."""
+        self._write_checked(cia402.HEARTBEAT_TIME, 0, "<H", self.cycle.heartbeat_producer_ms)
+        watch = self.cycle.master_node_id << 16 | self.drive_watchdog_ms
+        self._write(cia402.CONSUMER_HEARTBEAT, 1, "<I", 0)      # CiA 301: change an entry through 0
+        self._write_checked(cia402.CONSUMER_HEARTBEAT, 1, "<I", watch)
 
     def run(self, boot_timeout_s: float = 10.0) -> int:
-        """The whole sequence; returns the actual position in counts."""
+        """The whole sequence; returns the actual position in drive units."""
         nid = self.axis.node_id
         device_type = self._first_contact(boot_timeout_s)
-        if device_type & 0xFFFF != cia402.DEVICE_TYPE_SERVO & 0xFFFF:
-            raise StartupError(f"{self.axis.name} (node {nid}): device type 0x{device_type:08X} is not a CiA 402 drive")
-        identity = (self._read(cia402.IDENTITY, 1, "<I"), self._read(cia402.IDENTITY, 2, "<I"))
-        if identity != self.expected_identity:
-            raise StartupError(f"{self.axis.name} (node {nid}): identity vendor 0x{identity[0]:X} product "
-                               f"0x{identity[1]:X}, expected 0x{self.expected_identity[0]:X} / 0x{self.expected_identity[1]:X}")
+        if device_type & 0xFFFF != cia402.PROFILE_402:
+            raise StartupError(f"{self.who}: 0x1000 (device type) reads 0x{device_type:08X}: profile "
+                               f"{device_type & 0xFFFF}, not a CiA 402 drive")
+        self._identify()
+        for w in self.axis.drive.commissioning:
+            self._write_checked(w.index, w.subindex, w.fmt, w.value)
+        self._check_units()
         lay = self.layout
         self._map_pdo(0x1400, 0x1600, lay.rpdo1_cob, lay.rpdo1_map, 0x200 + nid)
         self._map_pdo(0x1401, 0x1601, lay.rpdo2_cob, lay.rpdo2_map, 0x300 + nid)
         self._map_pdo(0x1800, 0x1A00, lay.tpdo1_cob, lay.tpdo1_map, 0x180 + nid)
         self._map_pdo(0x1801, 0x1A01, lay.tpdo2_cob, lay.tpdo2_map, 0x280 + nid)
+        for comm in UNUSED_PDOS:
+            self._disable_pdo(comm)
         self.set_mode(self.run_mode)
-        self._write_checked(cia402.HOMING_METHOD, 0, "<b", self.axis.homing_method)
-        cpu = self.axis.counts_per_unit
-        self._write_checked(cia402.HOME_OFFSET, 0, "<i", round(self.axis.home_position * cpu))
-        self._write_checked(cia402.HOMING_SPEEDS, 1, "<I", round(self.axis.homing_speed * cpu))
-        self._write_checked(cia402.HOMING_SPEEDS, 2, "<I", round(self.axis.homing_speed * cpu / 10))
-        self._write_checked(cia402.HEARTBEAT_TIME, 0, "<H", self.cycle.heartbeat_producer_ms)
+        self._options()
+        self._homing()
+        self._heartbeats()
         position = self._read(cia402.POSITION_ACTUAL, 0, "<i")
         self.network.send_message(0, bytes([NMT_START, nid]))
-        log.info("%s (node %d) configured: %s, position %d counts", self.axis.name, nid, self.axis.mode.upper(), position)
+        log.info("%s configured: %s, position %d", self.who, self.axis.mode.upper(), position)
         return position
