@@ -38,6 +38,9 @@ class TrajectoryConfig:
     odom_timeout_s: float = 0.5
     rail_margin_m: float = 0.005
     deadman_timeout_s: float = 0.25
+    clock_lead_s: float = 0.1
+    planning_sample_cap: int = 60_000
+    planning_handover_s: float = 0.3
 
     @property
     def period_s(self) -> float:
@@ -57,6 +60,8 @@ _LAYOUT = [
     ("duck", "clearance_m", "duck_clearance_m"),
     ("hold_pose", "odom_timeout_s", "odom_timeout_s"), ("hold_pose", "rail_margin_m", "rail_margin_m"),
     ("teleop", "deadman_timeout_s", "deadman_timeout_s"),
+    ("inputs", "clock_lead_s", "clock_lead_s"),
+    ("planning", "sample_cap", "planning_sample_cap"), ("planning", "handover_s", "planning_handover_s"),
 ]
 _MAY_BE_ZERO = {"tail_s", "resume_tolerance_m", "duck_clearance_m", "rail_margin_m", "min_sin_joint3", "min_cos_joint1"}
 
@@ -75,6 +80,9 @@ def trajectory_config_from_dict(data: dict) -> TrajectoryConfig:
         elif name == "realtime_priority":
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 99:
                 raise ConfigError(where, f"expected an integer in 0..99, got {value!r}")
+        elif name == "planning_sample_cap":
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 10_000_000:
+                raise ConfigError(where, f"expected an integer in 1..10000000, got {value!r}")
         else:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError(where, f"expected a finite number, got {value!r}")

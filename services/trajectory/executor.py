@@ -19,6 +19,8 @@ import numpy as np
 
 from common.config import JOINT_NAMES, PRISMATIC
 from common.errors import MessageError, NotReadyError
+from common.inputs import DropCounter, short, stamp_problem
+from common.keys import Keys
 from common.messages import (BaseOdom, JointCommand, JointState, ModeState, MotionCancel, MotionCancelReply,
                              MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
 from services.kinematics.core import ArmKinematics
@@ -53,8 +55,14 @@ class Commanded:
 
 
 class Executor:
-    def __init__(self, kin: ArmKinematics, config: TrajectoryConfig):
+    """`drops` counts the inputs dropped before they were acted on (stamps outside the window
+    around this host's clock, jogs beyond the limits), per key of `keys`."""
+
+    def __init__(self, kin: ArmKinematics, config: TrajectoryConfig, drops: DropCounter | None = None,
+                 keys: Keys = Keys()):
         self.kin, self.config = kin, config
+        self.drops = drops if drops is not None else DropCounter("trajectory")
+        self.keys = keys
         self.planner = Planner(kin, config)
         self.limits = Limits.of_model(kin.model)
         self.lead_ns = int(round(config.lead_s * 1e9))
@@ -71,6 +79,7 @@ class Executor:
         self.mode: ModeState | None = None
         self.mode_ns = 0
         self.odom: BaseOdom | None = None
+        self.odom_ns = 0                 # when it arrived, on this host's clock
         self.jog_cmd: TeleopJog | None = None
         self.jog_ns = 0
         self._seq = itertools.count(1)
@@ -104,12 +113,22 @@ class Executor:
     def on_mode(self, mode: ModeState, now_ns: int) -> None:
         self.mode, self.mode_ns = mode, now_ns
 
-    def on_odom(self, odom: BaseOdom, now_ns: int) -> None:
-        self.odom = odom
+    def on_odom(self, odom: BaseOdom, now_ns: int) -> bool:
+        """Take odometry; False (dropped and counted) when its stamp is outside the window."""
+        problem = stamp_problem(odom.stamp_ns, now_ns, self.config.odom_timeout_s, self.config.clock_lead_s)
+        if problem:
+            self.drops.drop(self.keys.base_odom, problem)
+            return False
+        self.odom, self.odom_ns = odom, now_ns
+        return True
 
     def on_jog(self, jog: TeleopJog, now_ns: int) -> bool:
-        """Take a jog; False when it is ignored (wrong mode, a goal active, not ready, stale)."""
-        if now_ns - jog.stamp_ns > self.config.deadman_timeout_s * 1e9:
+        """Take a jog; False when it is dropped (stamp outside the window, beyond the limits:
+        counted) or ignored (wrong mode, a goal active, not ready)."""
+        problem = (stamp_problem(jog.stamp_ns, now_ns, self.config.deadman_timeout_s, self.config.clock_lead_s)
+                   or self._jog_problem(jog))
+        if problem:
+            self.drops.drop(self.keys.teleop_jog, problem)
             return False
         if self.config.supervisor_required and self._mode(now_ns) != "TELEOP":
             return False
@@ -122,8 +141,25 @@ class Executor:
                 return False
             start, t0 = self._start_state(now_ns)
             self._begin(JogMotion(self.kin, start, self._jog_at, self.limits, self.config), t0)
-        self.jog_cmd, self.jog_ns = jog, now_ns
+        self.jog_cmd, self.jog_ns = jog, now_ns      # the deadman runs from its arrival
         return True
+
+    def _jog_problem(self, jog: TeleopJog) -> str | None:
+        """A jog faster than the arm may go is refused, not scaled down to full speed: joint
+        velocities beyond their limits; tool speeds beyond the Cartesian ones."""
+        v = np.array(jog.velocity)
+        if jog.frame == "joint":
+            over = np.flatnonzero(np.abs(v) > self.limits.velocity * (1 + 1e-9))
+            if len(over):
+                j = int(over[0])
+                return f"velocity[{j}]: {short(float(v[j]))} beyond {JOINT_NAMES[j]}'s limit {self.limits.velocity[j]:g}"
+            return None
+        c = self.config
+        for part, name, limit in ((v[:3], "linear", c.max_speed_m_s), (v[3:], "angular", c.max_angular_speed_rad_s)):
+            speed = float(np.linalg.norm(part)) if np.all(np.abs(part) < 1e150) else float("inf")
+            if speed > limit * (1 + 1e-9):
+                return f"velocity: {name} speed {short(speed)} beyond the tool's limit {limit:g}"
+        return None
 
     def _jog_at(self, t_set_s: float) -> tuple[str, np.ndarray] | None:
         if self.jog_cmd is None:
@@ -135,11 +171,16 @@ class Executor:
         return self.jog_cmd.frame, np.array(self.jog_cmd.velocity)
 
     def _odom_at(self, t_set_s: float) -> tuple[float, float] | None:
+        """The base's (x, vx) at a setpoint's time, or None when odometry is stale: older than
+        odom_timeout_s since it arrived (this host's clock), or stamped after the setpoint's
+        time (a negative age is stale, never extrapolated backwards into a blind drive)."""
         odom = self.odom
         if odom is None:
             return None
+        if t_set_s - self.config.lead_s - self.odom_ns / 1e9 > self.config.odom_timeout_s:
+            return None
         age = t_set_s - odom.stamp_ns / 1e9
-        if age - self.config.lead_s > self.config.odom_timeout_s:
+        if age < 0 or age - self.config.lead_s > self.config.odom_timeout_s:
             return None
         return odom.x + odom.vx * age, odom.vx       # extrapolated over its age, to the setpoint's time
 

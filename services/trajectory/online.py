@@ -20,13 +20,33 @@ OdomFn = Callable[[float], "tuple[float, float] | None"]
 JogFn = Callable[[float], "tuple[str, np.ndarray] | None"]
 
 
-def can_stop_within(state: State, limits: Limits, lower: np.ndarray, upper: np.ndarray) -> bool:
+def can_stop_within(state: State, limits: Limits, lower: np.ndarray, upper: np.ndarray,
+                    origin: np.ndarray | None = None) -> bool:
     """Whether a jerk-limited stop begun at `state` stays inside [lower, upper] all the way
-    (ruckig's exact position extrema of that stop)."""
+    (ruckig's exact position extrema of that stop). An axis already past a bound at `origin`
+    (default: the state's own position; a quick stop can coast past a limit) may stay there
+    or move back, never further out."""
+    origin = state.position if origin is None else origin
+    lower, upper = np.minimum(lower, origin), np.maximum(upper, origin)
     if not np.any(state.velocity) and not np.any(state.acceleration):
         return bool(np.all(state.position >= lower) and np.all(state.position <= upper))
     low, high = profiles.to_velocity(state, np.zeros_like(state.position), limits).extrema()
     return bool(np.all(low >= lower) and np.all(high <= upper))
+
+
+#: The spacing along a stop is sampled this often. Between two samples an extremum (where the
+#: carriages' relative velocity is zero) is missed by at most (a1 + a2) dt^2 / 8: 0.02 mm.
+SPACING_SAMPLE_S = 0.004
+
+
+def spacing_range(stop: profiles.Profile) -> tuple[float, float]:
+    """(min, max) of slider2 - slider1 along a stop of all six axes, as the stream runs it:
+    each carriage brakes with its own limits (synchronized with the others), so the spacing's
+    own stop is neither one carriage's nor twice that."""
+    times = np.append(np.arange(0.0, stop.duration, SPACING_SAMPLE_S), stop.duration)
+    q = stop.positions(times)
+    spacing = q[:, 1] - q[:, 0]
+    return float(spacing.min()), float(spacing.max())
 
 
 class _Online(Motion):
@@ -129,16 +149,20 @@ class JogMotion(_Online):
 
     def _blocked(self, target: np.ndarray, dt: float) -> bool:
         """Whether one more step toward `target` would leave no room to stop before a joint
-        limit or a carriage constraint (a stop now is safe: the last step checked it)."""
+        limit or a carriage constraint (a stop now is safe: the last step checked it). From
+        outside a limit or a constraint, a jog may only move back (never further out)."""
         nxt = profiles.velocity_step(self.last, target, self.limits, max(dt, self.config.period_s))
-        if not can_stop_within(nxt, self.limits, self.kin.lower, self.kin.upper):
+        origin = self.last.position
+        if not can_stop_within(nxt, self.limits, self.kin.lower, self.kin.upper, origin):
             return True
         m = self.kin.model
-        spacing = State(nxt.position[1:2] - nxt.position[0:1], nxt.velocity[1:2] - nxt.velocity[0:1],
-                        nxt.acceleration[1:2] - nxt.acceleration[0:1])
-        both = Limits(self.limits.velocity[:1] * 2, self.limits.acceleration[:1] * 2, self.limits.jerk[:1] * 2)
-        return not can_stop_within(spacing, both, np.array([m.min_carriage_spacing_m]),
-                                   np.array([m.max_carriage_spacing_m]))
+        here = origin[1] - origin[0]
+        lo, hi = min(m.min_carriage_spacing_m, here), max(m.max_carriage_spacing_m, here)
+        if not np.any(nxt.velocity[:2]) and not np.any(nxt.acceleration[:2]):
+            spacing = nxt.position[1] - nxt.position[0]
+            return not lo <= spacing <= hi
+        low, high = spacing_range(profiles.to_velocity(nxt, np.zeros(6), self.limits))
+        return low < lo or high > hi
 
     def sample(self, t: float) -> State:
         jog = self.jog(self.t0_abs + t)

@@ -2,7 +2,9 @@
 
 Every planner either returns a Motion or raises `Refused(reason, message)`: reason is a
 code (`unreachable`, `joint_limits`, `carriage_constraints`, `singularity`, `no_odometry`,
-`rail_limit`), message says what and where, in the units a person reads (mm, deg).
+`rail_limit`), message says what and where, in the units a person reads (mm, deg). A goal
+whose check would sample more cycles than `planning.sample_cap` raises TooLargeError
+(`too_large`, naming speed_scale) before the sampling starts.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import math
 import numpy as np
 
 from common.config import JOINT_NAMES
+from common.errors import TooLargeError
 from services.kinematics.core import EDGE_TOL, ArmKinematics
 from services.kinematics.rotations import quat_to_matrix
 from services.trajectory import profiles
@@ -46,9 +49,11 @@ class Planner:
                                   np.array([c.max_jerk_m_s3, c.max_angular_jerk_rad_s3]))
 
     # ------------------------------------------------------------------ checks
-    def check_joints(self, q: np.ndarray, start: np.ndarray, what: str) -> None:
+    def check_joints(self, q: np.ndarray, start: np.ndarray, what: str, carriages: bool = True) -> None:
         """Joint limits and carriage constraints at every row of q (N, 6). A start already
-        past a limit (a quick stop can coast past one) may stay there or move back."""
+        past a limit or inside a carriage constraint (a quick stop can coast there) may stay
+        there or move back, never further: the bounds widen to the start's own values."""
+        start = np.asarray(start, float)
         lower = np.minimum(self.kin.lower, start) - EDGE_TOL
         upper = np.maximum(self.kin.upper, start) + EDGE_TOL
         bad = (q < lower) | (q > upper)
@@ -56,15 +61,27 @@ class Planner:
             k, j = np.argwhere(bad)[0]
             raise Refused("joint_limits", f"{what}: {JOINT_NAMES[j]} would reach {_fmt(j, q[k, j])}, "
                           f"outside [{_fmt(j, self.kin.lower[j])}, {_fmt(j, self.kin.upper[j])}]")
+        if not carriages:
+            return
         spacing = q[:, 1] - q[:, 0]
-        lo = min(self.model.min_carriage_spacing_m, spacing[0]) - EDGE_TOL
-        hi = max(self.model.max_carriage_spacing_m, spacing[0]) + EDGE_TOL
+        here = start[1] - start[0]
+        lo = min(self.model.min_carriage_spacing_m, here) - EDGE_TOL
+        hi = max(self.model.max_carriage_spacing_m, here) + EDGE_TOL
         bad = (spacing < lo) | (spacing > hi)
         if bad.any():
             k = int(np.argmax(bad))
             raise Refused("carriage_constraints", f"{what}: the carriages would be {spacing[k] * 1000:.1f} mm apart, "
                           f"outside [{self.model.min_carriage_spacing_m * 1000:.1f}, "
-                          f"{self.model.max_carriage_spacing_m * 1000:.1f}] mm")
+                          f"{self.model.max_carriage_spacing_m * 1000:.1f}] mm, {here * 1000:.1f} mm now")
+
+    def check_samples(self, duration_s: float, what: str) -> None:
+        """Refuse, before any sampling, a check of more cycles than the configured cap: the
+        work (and memory) of a check grows with the motion's duration."""
+        samples = duration_s / self.dt
+        cap = self.config.planning_sample_cap
+        if not samples <= cap:
+            raise TooLargeError("speed_scale", f"{what} would last {duration_s:.4g} s, {samples:.4g} cycles to check; "
+                                f"at most {cap} ({cap * self.dt:g} s): a larger speed_scale or a shorter move")
 
     def checked_joint_motion(self, start: State, target: np.ndarray, limits: Limits, what: str) -> JointMotion:
         try:
@@ -72,7 +89,8 @@ class Planner:
         except profiles.ProfileError as exc:
             raise Refused("unreachable", f"{what}: {exc}") from None
         low, high = profile.extrema()
-        self.check_joints(np.stack([low, high]), start.position, what)
+        self.check_joints(np.stack([low, high]), start.position, what, carriages=False)   # rows mix times
+        self.check_samples(profile.duration, what)
         times = np.arange(0.0, profile.duration + self.dt, self.dt)
         self.check_joints(profile.positions(times), start.position, what)   # the carriages on the way
         return JointMotion(profile)
@@ -112,7 +130,11 @@ class Planner:
         u_limits = Limits(*(np.array([np.min(x[use] / extent[use])]) for x in (lim.velocity, lim.acceleration, lim.jerk)))
         joint_limits = self.limits.scaled(speed_scale)
         for _ in range(MAX_RETIMES):
-            u_profile = profiles.to_position(State.at_rest([0.0]), np.ones(1), u_limits)
+            try:
+                u_profile = profiles.to_position(State.at_rest([0.0]), np.ones(1), u_limits)
+            except profiles.ProfileError as exc:
+                raise Refused("unreachable", f"{what}: {exc}") from None
+            self.check_samples(u_profile.duration, what)
             q, branch = self._follow(path, u_profile, start_q, what)
             ratio = self._derivative_ratio(q, joint_limits)
             if ratio <= 1.0:

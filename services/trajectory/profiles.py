@@ -148,8 +148,8 @@ def _calculate(inp: InputParameter, dofs: int) -> Profile:
         inp.max_jerk = [j * nudge for j in jerk]
         try:
             result = Ruckig(dofs).calculate(inp, trajectory)
-        except RuckigError as exc:
-            result, error = None, str(exc).strip().splitlines()[0]
+        except (RuckigError, ValueError) as exc:      # ValueError: a result code pybind does not know (-101)
+            result, error = None, (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             continue
         break
     if result is None:

@@ -1,0 +1,228 @@
+"""Issue 19, the trajectory core's items, in simulated time (the Sim of test_trajectory_core):
+carriage spacing under jogs, recovery from inside a carriage constraint, bounded planning,
+stamps from the future, absurd jog velocities and the speed_scale floor."""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from common.errors import MessageError, TooLargeError
+from common.messages import BaseOdom, MotionGoal, TeleopJog
+from services.trajectory.executor import Executor
+from tests.test_trajectory_core import (CONFIG, DT, DT_NS, KIN, MODEL, Q_MID, UPPER, VEL_TOL, Sim, jog_sim, jogging,
+                                        odometry)
+
+MIN_SPACING = MODEL.min_carriage_spacing_m
+#: A regular pose with the carriages 400 mm apart: room for slider1 to reach full speed
+Q_WIDE = np.array([0.2, 0.6, 0.3, -0.5, 1.2, 0.1])
+
+
+def spacings(sim) -> np.ndarray:
+    q = np.array([sp.position for sp in sim.setpoints])
+    return q[:, 1] - q[:, 0]
+
+
+# ---------------------------------------------------------------------------- 1. one carriage brakes
+@pytest.mark.parametrize("speed", [0.5, 1.0, 1.5])
+def test_a_jog_of_slider1_alone_toward_slider2_stops_at_the_minimum_spacing(speed):
+    """Regression (issue 19.1): only slider1 moves, so only slider1 brakes; the spacing's stop
+    was planned with twice one carriage's limits and the carriages closed to -8 mm."""
+    sim = jog_sim(Q_WIDE)
+    sim.run(int(2.0 / DT), jogging([speed, 0, 0, 0, 0, 0], every=10))
+    s = spacings(sim)
+    assert s.min() < Q_WIDE[1] - Q_WIDE[0] - 0.1, "slider1 hardly moved"
+    assert s.min() >= MIN_SPACING - 1e-6, f"the carriages came {s.min() * 1000:.1f} mm apart"
+    assert np.all(np.abs(np.array([sp.velocity for sp in sim.setpoints[-20:]])) <= VEL_TOL)
+
+
+def test_a_jog_of_both_carriages_toward_each_other_stops_at_the_minimum_spacing():
+    sim = jog_sim(Q_WIDE)
+    sim.run(int(2.0 / DT), jogging([1.5, -1.5, 0, 0, 0, 0], every=10))
+    s = spacings(sim)
+    assert MIN_SPACING - 1e-6 <= s.min() < MIN_SPACING + 0.02
+
+
+# ---------------------------------------------------------------------------- 2. stranded
+def squeezed() -> np.ndarray:
+    """At rest 72.5 mm apart (what the quick stop of issue 19.1 left): inside the constraint."""
+    q = Q_MID.copy()
+    q[1] = q[0] + 0.0725
+    return q
+
+
+def test_a_joint_goal_that_widens_a_violated_gap_is_accepted_and_one_that_narrows_it_is_refused():
+    q0 = squeezed()
+    sim = Sim(q0)
+    narrower = q0.copy()
+    narrower[1] -= 0.01
+    refused = sim.submit(type="joint", joints=list(narrower))
+    assert not refused.goal_id and refused.reason == "carriage_constraints", refused
+    wider = q0.copy()
+    wider[0] -= 0.05                 # 122.5 mm: out of the violation
+    reply = sim.submit(type="joint", joints=list(wider), speed_scale=0.5)
+    assert reply.goal_id, reply
+    sim.run(int(3.0 / DT))
+    assert sim.final(reply.goal_id).state == "succeeded"
+    s = spacings(sim)
+    assert s.min() >= q0[1] - q0[0] - 1e-9, "the recovery squeezed the carriages further first"
+    assert s[-1] == pytest.approx(0.1225, abs=1e-9)
+
+
+def test_a_partial_recovery_that_only_widens_is_accepted():
+    q0 = squeezed()
+    sim = Sim(q0)
+    wider = q0.copy()
+    wider[1] += 0.01                 # still inside the constraint, but wider
+    assert sim.submit(type="joint", joints=list(wider)).goal_id
+
+
+def test_a_jog_out_of_a_violated_gap_moves_and_a_jog_further_in_does_not():
+    q0 = squeezed()
+    sim = jog_sim(q0)
+    sim.run(100, jogging([0, 0.1, 0, 0, 0, 0], every=5))          # slider2 away from slider1
+    assert all(sim.jog_accepted) and sim.setpoints, "the recovering jog was not taken"
+    assert spacings(sim)[-1] > q0[1] - q0[0] + 0.005, "the recovering jog did not widen the gap"
+    sim = jog_sim(q0)
+    sim.run(100, jogging([0.1, 0, 0, 0, 0, 0], every=5))          # slider1 toward slider2
+    s = spacings(sim)
+    assert len(s) == 0 or s.min() >= q0[1] - q0[0] - 1e-9, "a jog squeezed a violated gap further"
+
+
+def test_a_jog_back_from_beyond_a_joint_limit_is_taken():
+    """A quick stop can coast past a joint limit: jogging back inside moves, further out does not."""
+    q0 = Q_MID.copy()
+    q0[2] = UPPER[2] + 0.01
+    sim = jog_sim(q0)
+    sim.run(100, jogging([0, 0, -0.5, 0, 0, 0], every=5))
+    assert sim.setpoints and sim.setpoints[-1].position[2] < q0[2] - 0.01
+    sim = jog_sim(q0)
+    sim.run(100, jogging([0, 0, 0.5, 0, 0, 0], every=5))
+    assert all(sp.position[2] <= q0[2] + 1e-9 for sp in sim.setpoints)
+
+
+# ---------------------------------------------------------------------------- 3. bounded planning
+def test_a_slow_long_goal_is_too_large_before_any_sampling():
+    """Regression (issue 19.3): a 5 cm linear goal at speed_scale 0.001 sampled every 2 ms of
+    its ~320 s (3 s of IK, 1e-4 ran out of memory): refused with too_large, at once."""
+    sim = Sim(Q_MID)
+    p = KIN.fk(Q_MID)[0][0]
+    t = time.perf_counter()
+    with pytest.raises(TooLargeError) as err:
+        sim.submit(type="linear", position=(p + [0.05, 0, 0]).tolist(), speed_scale=0.001)
+    assert time.perf_counter() - t < 0.5
+    assert err.value.code == "too_large" and err.value.field == "speed_scale", err.value
+    far = Q_MID.copy()
+    far[2] += 1.0
+    with pytest.raises(TooLargeError):
+        sim.submit(type="joint", joints=list(far), speed_scale=0.001)
+    with pytest.raises(TooLargeError):
+        sim.submit(type="duck", under_height=0.3, travel=0.1, speed_scale=0.001)
+    assert sim.ex.motion is None and not sim.setpoints
+
+
+def test_the_sample_cap_is_the_configured_one():
+    config = dataclasses.replace(CONFIG, planning_sample_cap=100)     # 0.2 s of motion
+    sim = Sim(Q_MID, config)
+    with pytest.raises(TooLargeError):
+        sim.submit(type="joint", joints=list(Q_MID + [0, 0, 1.0, 0, 0, 0]))
+    assert sim.submit(type="joint", joints=list(Q_MID + [0, 0, 0.001, 0, 0, 0])).goal_id
+
+
+# ---------------------------------------------------------------------------- 15. speed_scale floor
+@pytest.mark.parametrize("scale", [1e-5, 1e-8, 1e-12, 0.0009])
+def test_a_speed_scale_below_the_floor_is_a_bad_request_naming_it(scale):
+    with pytest.raises(MessageError) as err:
+        MotionGoal.from_dict({"type": "joint", "joints": list(Q_MID), "speed_scale": scale})
+    assert err.value.code == "bad_request" and err.value.field == "speed_scale"
+
+
+def test_the_speed_scale_floor_plans_a_short_goal():
+    sim = Sim(Q_MID)
+    near = Q_MID + [0, 0, 1e-4, 0, 0, 0]
+    assert sim.submit(type="joint", joints=list(near), speed_scale=1e-3).goal_id
+
+
+# ---------------------------------------------------------------------------- 6. odometry from the future
+def test_odometry_from_the_future_is_dropped_and_the_hold_stops_when_odometry_ends():
+    """Regression (issue 19.6): one odom stamped 60 s ahead, then silence, drove the hold blind
+    (145 mm of carriage travel in 3 s): the sample is dropped and counted, the hold aborts
+    with odometry_lost once the last good odometry is older than odom_timeout_s."""
+    sim = Sim(Q_MID)
+    feed = odometry(until_tick=50)
+    for i in range(50):
+        feed(sim, i)
+        sim.step()
+    reply = sim.submit(type="hold_pose")
+    assert reply.goal_id
+    future = BaseOdom(stamp_ns=sim.now + 60_000_000_000, x=0.0, vx=0.2)
+    assert sim.ex.on_odom(future, sim.now) is False
+    assert sim.ex.drops.snapshot().get("arm/base/odom") == 1
+    q_at = sim.q.copy()
+    sim.run(int(3.0 / DT))
+    final = sim.final(reply.goal_id)
+    assert final.state == "aborted" and final.reason == "odometry_lost"
+    last_good_ns = sim.now - sim.ticks * DT_NS + 49 * DT_NS       # tick 49 fed the last one
+    assert final.stamp_ns <= last_good_ns + (CONFIG.odom_timeout_s + CONFIG.lead_s) * 1e9 + 2 * DT_NS
+    # what the base did while odometry was fresh (0.2 m/s for odom_timeout_s + lead), then a stop
+    travel = np.abs(np.array(sim.setpoints[-1].position[:2]) - q_at[:2]).max()
+    assert travel < 0.2 * (CONFIG.odom_timeout_s + CONFIG.lead_s) + 0.02, f"the hold drove {travel * 1000:.0f} mm"
+
+
+def test_an_odom_stamped_after_the_setpoint_it_extrapolates_to_is_stale():
+    ex = Executor(KIN, CONFIG)
+    now = 1_700_000_000_000_000_000
+    ex.odom, ex.odom_ns = BaseOdom(stamp_ns=now + 10**9, x=0.0, vx=0.1), now      # slipped in
+    assert ex._odom_at(now / 1e9) is None
+
+
+def test_odometry_too_old_on_arrival_is_dropped():
+    ex = Executor(KIN, CONFIG)
+    now = 1_700_000_000_000_000_000
+    assert ex.on_odom(BaseOdom(stamp_ns=now - 10**10, x=0.0, vx=0.0), now) is False
+    assert ex.on_odom(BaseOdom(stamp_ns=now, x=0.0, vx=0.0), now) is True
+    assert ex.drops.snapshot() == {"arm/base/odom": 1}
+
+
+# ---------------------------------------------------------------------------- 12. jogs
+def test_a_jog_stamped_in_the_future_is_dropped_and_counted():
+    """Regression (issue 19.12): a jog stamped ahead of the receiver's clock was taken."""
+    sim = jog_sim(Q_MID)
+    for ahead_s in (1.0, 3600.0):
+        jog = TeleopJog(stamp_ns=sim.now + int(ahead_s * 1e9), frame="joint", velocity=[0, 0, 0, 0, 0, 0.5])
+        assert sim.ex.on_jog(jog, sim.now) is False
+    assert sim.step() is None and sim.ex.motion is None
+    assert sim.ex.drops.snapshot() == {"arm/teleop/jog": 2}
+
+
+def test_a_jog_within_the_clock_window_is_taken():
+    sim = jog_sim(Q_MID)
+    ahead = int(CONFIG.clock_lead_s * 0.5e9)
+    assert sim.ex.on_jog(TeleopJog(stamp_ns=sim.now + ahead, frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]), sim.now)
+
+
+@pytest.mark.parametrize("frame, velocity", [
+    ("joint", [0, 0, 0, 0, 0, 1e308]), ("joint", [0, 0, 3.5, 0, 0, 0]), ("joint", [-1.6, 0, 0, 0, 0, 0]),
+    ("tool", [1e308, 0, 0, 0, 0, 0]), ("tool", [0, 0, 0, 0, 0, 50.0])])
+def test_a_jog_beyond_the_limits_is_refused_not_scaled_to_full_speed(frame, velocity):
+    """Regression (issue 19.12): velocities of 1e308 were scaled down to full speed."""
+    sim = jog_sim(Q_MID)
+    assert sim.ex.on_jog(TeleopJog(stamp_ns=sim.now, frame=frame, velocity=velocity), sim.now) is False
+    assert sim.step() is None and sim.ex.motion is None
+    assert sim.ex.drops.snapshot() == {"arm/teleop/jog": 1}
+
+
+def test_the_deadman_runs_on_the_receivers_clock():
+    """A jog stamped at the edge of the window lives deadman_timeout_s from its arrival, not
+    from its stamp (a stamp slightly ahead does not stretch the deadman)."""
+    sim = jog_sim(Q_MID)
+    ahead = int(CONFIG.clock_lead_s * 0.9e9)
+    assert sim.ex.on_jog(TeleopJog(stamp_ns=sim.now + ahead, frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]), sim.now)
+    arrived = sim.now
+    sim.run(int(2.0 / DT))
+    sent = np.array([sp.stamp_ns for sp in sim.setpoints]) - sim.ex.lead_ns
+    v = np.array([sp.velocity[2] for sp in sim.setpoints])
+    braking = sent[np.flatnonzero(v < 0.5 - VEL_TOL)]
+    assert len(braking) and braking[braking > arrived + DT_NS * 100][0] <= arrived + CONFIG.deadman_timeout_s * 1e9 + 2 * DT_NS
