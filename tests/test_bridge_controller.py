@@ -219,3 +219,134 @@ def test_a_carriage_that_does_not_follow_its_command_trips_following_error():
     assert cia402.OPERATION_ENABLED not in rig.drives.states
     # It tripped as the error passed the window, not later: slider2 had moved about as far.
     assert rig.drives.position[1] - START[1] < 0.025 + 0.5 * FOLLOWING_ERROR_TIME_S + 0.005
+
+
+# ---------------------------------------------------------------- issue 12: standard drives
+QSA, SOD, OE = cia402.QUICK_STOP_ACTIVE, cia402.SWITCH_ON_DISABLED, cia402.OPERATION_ENABLED
+
+
+def _statuswords(rig, extra):
+    """Feedback whose statuswords carry `extra(i, state)` bits on top of the state's."""
+    feedback = rig.drives.feedback
+
+    def with_bits():
+        fb = feedback()
+        fb.statusword = [cia402.statusword_for(s, extra(i, s)) for i, s in enumerate(rig.drives.states)]
+        return fb
+    rig.drives.feedback = with_bits
+
+
+def test_disable_from_quick_stop_active_for_options_that_stay_there():
+    """0x605A 5-8: the drive stops and stays in QUICK STOP ACTIVE; disable must then send
+    disable voltage (transition 12) once the stop is complete (bit 10)."""
+    rig = Rig()
+    rig.enable()
+
+    def stays_in_quick_stop(controlwords, targets):
+        for i, cw in enumerate(controlwords):
+            state = cia402.next_state(rig.drives.states[i], cw, rig.drives.previous_cw[i])
+            rig.drives.states[i], rig.drives.previous_cw[i] = state, cw
+    rig.drives.apply = stays_in_quick_stop
+    _statuswords(rig, lambda i, s: cia402.SW_TARGET_REACHED if s == QSA else 0)
+    rig.ctl.request("quick_stop")
+    rig.cycle(3)
+    assert rig.drives.states == [QSA] * 6
+    rig.ctl.request("disable")
+    rig.cycle(3)
+    assert rig.drives.states == [SOD] * 6
+
+
+def test_an_emcy_warning_does_not_stop_the_arm_and_an_error_does():
+    rig = Rig()
+    rig.enable()
+    rig.events = [BusEvent("emcy", "joint2", 0x8120, "CAN in error passive mode")]
+    rig.cycle(3)
+    assert [f.severity for f in rig.faults] == ["warning"] and "0x8120" in rig.faults[0].message
+    assert rig.ctl.fault is None and rig.drives.states == [OE] * 6
+    rig.events = [BusEvent("emcy", "joint2", 0x2310, "continuous over-current")]
+    rig.cycle(3)
+    assert rig.ctl.fault is not None and rig.ctl.fault.code == "emcy"
+    assert OE not in rig.drives.states
+
+
+def test_homing_is_not_trusted_while_the_drive_still_shows_its_cyclic_mode():
+    """A drive that switches to homing late still reports CSP's bits 12 (following) and 10
+    (target reached): read as "attained" that was a false success."""
+    from services.motor_bridge.controller import HOMING_START_TIMEOUT_S
+    rig = Rig()
+    rig.enable()
+    _statuswords(rig, lambda i, s: cia402.SW_MODE_12 | cia402.SW_TARGET_REACHED if s == OE else 0)
+    rig.ctl.request("home:2")
+    rig.cycle(5)
+    assert rig.ctl.homed(2) is None
+    rig.cycle(int(HOMING_START_TIMEOUT_S / DT) + 2)
+    assert rig.ctl.homed(2) is False
+    report = rig.ctl.homing_report(2)
+    assert "joint2" not in report and report.startswith("joint1") and "0/1/1" in report and "never seen" in report
+
+
+def test_homing_is_trusted_after_in_progress_or_when_the_home_offset_is_set():
+    rig = Rig()
+    rig.enable()
+    phase = {"bits": cia402.SW_TARGET_REACHED}         # not started
+    _statuswords(rig, lambda i, s: phase["bits"] if i == 0 else 0)
+    rig.ctl.request("home:0")                           # slider1, method 17: it runs for a while
+    rig.cycle(3)
+    phase["bits"] = 0                                   # in progress
+    rig.cycle(3)
+    assert rig.ctl.homed(0) is None
+    phase["bits"] = cia402.SW_MODE_12 | cia402.SW_TARGET_REACHED
+    rig.cycle()
+    assert rig.ctl.homed(0) is True
+    # Method 37 finishes within a cycle: trusted when the position reads the home offset.
+    rig.ctl.request("home_done")
+    rig.ctl.request("home:2")
+    _statuswords(rig, lambda i, s: cia402.SW_MODE_12 | cia402.SW_TARGET_REACHED if i == 2 else 0)
+    rig.cycle(4)
+    assert rig.ctl.homed(2) is None                     # joint1 at 0.1 rad, home 0
+    rig.drives.position[2] = AXES[2].home_position
+    rig.cycle(2)
+    assert rig.ctl.homed(2) is True
+
+
+def test_an_enable_without_dc_link_voltage_names_statusword_bit_4():
+    from services.motor_bridge.controller import ENABLE_STALL_S
+    rig = Rig()
+    apply = rig.drives.apply
+
+    def no_dc_link(controlwords, targets):
+        apply(controlwords, targets)
+        rig.drives.states[3] = min(rig.drives.states[3], cia402.READY_TO_SWITCH_ON,
+                                   key=[SOD, cia402.READY_TO_SWITCH_ON, cia402.SWITCHED_ON, OE].index)
+    rig.drives.apply = no_dc_link
+    _statuswords(rig, lambda i, s: 0)
+    fb = rig.drives.feedback
+
+    def bit4_clear():
+        out = fb()
+        out.statusword[3] &= ~cia402.SW_VOLTAGE_ENABLED
+        return out
+    rig.drives.feedback = bit4_clear
+    rig.ctl.request("enable")
+    rig.cycle(int(ENABLE_STALL_S / DT) + 5)
+    assert rig.drives.states[3] == cia402.READY_TO_SWITCH_ON
+    assert "joint2" in rig.ctl.enable_blocker() and "bit 4" in rig.ctl.enable_blocker()
+    warnings = [f for f in rig.faults if f.code == "dc_link_off"]
+    assert len(warnings) == 1 and warnings[0].axis == "joint2" and "bit 4" in warnings[0].message
+
+
+def test_a_rebooted_drive_latches_a_fault_until_it_is_re_configured():
+    rig = Rig()
+    rig.enable()
+    rig.events = [BusEvent("rebooted", "joint3", 0, "joint3 (node 5) rebooted")]
+    rig.cycle(3)
+    assert rig.ctl.fault.code == "drive_rebooted" and OE not in rig.drives.states
+    rig.ctl.request("fault_reset")
+    rig.cycle(5)
+    assert not rig.ctl.fault_cleared                     # still re-configuring
+    rig.events = [BusEvent("reconfigured", "joint3", 0, "joint3 (node 5) re-configured")]
+    rig.cycle(3)
+    assert rig.ctl.fault_cleared
+    rig.ctl.request("enable")
+    rig.cycle(6)
+    assert rig.drives.states == [OE] * 6

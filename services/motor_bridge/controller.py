@@ -234,7 +234,7 @@ class BridgeController:
         if (self.resetting and not self.reconfiguring
                 and not any(s in (cia402.FAULT, cia402.FAULT_REACTION_ACTIVE) for s in self.states)):
             self.resetting = False
-            if not faults:            # a fault raised during the reset stays latched
+            if not any(f.severity in ("error", "fatal") for f in faults):   # raised during the reset: stays latched
                 self.fault = None
         if self.following:
             self._follow(sample, faults)
