@@ -362,7 +362,7 @@ def test_a_mapping_that_reads_back_differently_refuses_to_run():
         stubborn._read_callbacks.insert(0, lambda index, subindex, od: 0x60FF0020 if (index, subindex) == (0x1600, 2) else None)
         hw = CanHardware(config)
         try:
-            with pytest.raises(StartupError, match=r"joint2 \(node 4\): 0x1600:2 reads back 0x60FF0020"):
+            with pytest.raises(StartupError, match=r"joint2 \(node 4\): 0x1600:2 reads back .*0x60FF0020"):
                 hw.open(VENDOR_ID, PRODUCT_CODE)
         finally:
             hw.close()

@@ -115,6 +115,11 @@ class BridgeController:
         if what == "home_done":
             self.homing_axis = None
             return
+        if what.startswith("trip:"):     # trip:<code>:<message>, the bridge's own stop: latched until a reset
+            code, _, message = what[len("trip:"):].partition(":")
+            self.homing_axis = None
+            self._trip(FaultEvent(code, None, message), [])
+            return
         if what in ("disable", "quick_stop", "fault_reset"):
             self.homing_axis = None         # a stop ends a homing run; it never resumes by itself
         self.disable_requested = what == "disable"

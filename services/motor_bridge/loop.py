@@ -5,6 +5,14 @@ RPDOs + SYNC -> publish `arm/state/joints`; `arm/bridge/stats` once per stats pe
 drives' answers to this SYNC are read at the start of the next cycle (a pipeline): a drive
 that has not answered within one period counts as a missed TPDO. The clock is `time.monotonic()`; the wait between cycles sleeps until the
 next deadline (the only sleep, and it is the clock itself).
+
+Setpoints on arrival (docs/motor_bridge_inputs.md): at most MAX_SETPOINTS_PER_CYCLE are taken
+from the inbox per cycle (the rest wait in its bounded ring), a payload over
+MAX_SETPOINT_BYTES is refused before it is decoded, and a setpoint is dropped, counted per
+reason and reported through a rate-limited `dropped_inputs` warning when it does not decode,
+is stamped outside [now - SETPOINT_MAX_AGE_S, now + SETPOINT_MAX_LEAD_S] on the bridge's clock,
+lies outside the joint limits or carriage constraints, steps faster than the step bound from
+the setpoint before it, or is not later than the newest one buffered.
 """
 from __future__ import annotations
 
@@ -12,8 +20,14 @@ import dataclasses
 import logging
 import threading
 import time
+from itertools import islice
 from typing import Callable, Iterable
 
+import numpy as np
+
+from common.errors import MessageError
+from common.inputs import DropCounter, stamp_problem
+from common.messages import JointCommand
 from common.realtime import request_fifo
 from services.motor_bridge import busload
 from services.motor_bridge.controller import BridgeController, CycleOutput, FaultEvent
@@ -25,6 +39,17 @@ log = logging.getLogger("motor_bridge.loop")
 NEW_STREAM_GAP_NS = 200_000_000     # 0.2 s without setpoints ends a stream
 SETPOINT_CAPACITY = 512             # a plan published up to ~1 s ahead at the bridge's rate
 SPIN_S = 0.0003     # the last stretch before a deadline is spun, not slept, to cut wake-up jitter
+#: Setpoints decoded per cycle: ~10 us each, so a flood adds at most ~0.3 ms to a 2 ms cycle;
+#: a stream sends one or two per cycle, and a backlog after a stall drains in a few cycles.
+MAX_SETPOINTS_PER_CYCLE = 32
+MAX_SETPOINT_BYTES = 4096           # a setpoint is ~150 bytes; anything far larger is refused undecoded
+#: The time window around the bridge's clock: the buffer holds ~1 s at 500 Hz, so a stamp
+#: further ahead is never reached by the stream it belongs to; one older than the stale stop
+#: (0.5 s at 500 Hz) could only be a stream that has already been stopped for.
+SETPOINT_MAX_LEAD_S = 1.0
+SETPOINT_MAX_AGE_S = 0.5
+SETPOINTS_KEY = "cmd/joints"        # how drops are named when no key is given
+DROP_REASONS = ("too_large", "malformed", "stamp", "limits", "step", "order")
 
 
 class ControlLoop:
@@ -32,12 +57,17 @@ class ControlLoop:
                  on_state: Callable[[int, int, CycleOutput], None],
                  on_fault: Callable[[FaultEvent], None],
                  on_stats: Callable[[StatsReport], None],
-                 setpoint_inbox: Callable[[], Iterable[tuple]] | None = None):
+                 setpoint_inbox: Callable[[], Iterable] | None = None,
+                 drops: DropCounter | None = None, setpoints_key: str = SETPOINTS_KEY):
         self.hw, self.ctl = hardware, controller
-        # Drained by the cycle thread itself: (stamp_ns, seq, position, velocity) queued by the
-        # network without the GIL. A callback per setpoint had to win the GIL from this thread,
-        # which a late cycle holds for a whole switch interval: setpoints fell behind.
+        # Drained by the cycle thread itself: raw `arm/cmd/joints` payloads (bytes, or anything
+        # bytes() takes, e.g. zenoh.ZBytes) queued by the network without the GIL. A callback
+        # per setpoint had to win the GIL from this thread, which a late cycle holds for a whole
+        # switch interval: setpoints fell behind.
         self.setpoint_inbox = setpoint_inbox
+        self.drops = drops or DropCounter("motor_bridge")
+        self.setpoints_key = setpoints_key
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)     # setpoints dropped since start, per reason
         self.on_state, self.on_fault, self.on_stats = on_state, on_fault, on_stats
         cfg = controller.config
         self.period = cfg.cycle.period_s
@@ -56,15 +86,60 @@ class ControlLoop:
 
     # ---------------------------------------------------------------- from other threads
     def push_setpoint(self, stamp_ns: int, seq: int, position, velocity) -> bool:
-        """Keep the newest setpoints. A setpoint far after the newest one starts a new stream:
-        interpolating across the gap from an old plan would be a jump."""
-        lead_ns = stamp_ns - time.time_ns()
+        """Keep the newest setpoints; False when this one was dropped (and counted). A setpoint
+        far after the newest one starts a new stream: interpolating across the gap from an old
+        plan would be a jump."""
+        now_ns = time.time_ns()
+        problem = stamp_problem(stamp_ns, now_ns, SETPOINT_MAX_AGE_S, SETPOINT_MAX_LEAD_S)
+        if problem is not None:
+            return self.drop_setpoint("stamp", f"stamp_ns: {problem}")
+        position = np.asarray(position, dtype=float)
+        violation = self.ctl.guard.check_bounds(position, self.ctl.command)
+        if violation is not None:
+            return self.drop_setpoint("limits", f"position: {violation.message}")
         with self.setpoint_lock:
-            self.min_lead_ns = min(self.min_lead_ns, lead_ns)     # how close to late they come
+            self.min_lead_ns = min(self.min_lead_ns, stamp_ns - now_ns)     # how close to late they come
             newest = self.setpoints.newest_stamp_ns
             if newest is not None and stamp_ns - newest > NEW_STREAM_GAP_NS:
                 self.setpoints.clear()
-            return self.setpoints.push(stamp_ns, seq, position, velocity)
+                newest = None
+            step = None if newest is None else self._step_problem(stamp_ns, newest, position)
+            pushed = step is None and self.setpoints.push(stamp_ns, seq, position, velocity)
+        if step is not None:
+            return self.drop_setpoint("step", f"position: {step}")
+        if not pushed:
+            return self.drop_setpoint("order", f"seq {seq} / stamp_ns {stamp_ns}: not later than the newest setpoint")
+        return True
+
+    def _step_problem(self, stamp_ns: int, newest_ns: int, position: np.ndarray) -> str | None:
+        """Whether the way from the newest buffered setpoint to this one breaks the step bound."""
+        if stamp_ns <= newest_ns:
+            return None          # the buffer drops it as out of order
+        cycles = (stamp_ns - newest_ns) / 1e9 / self.period
+        steps = np.abs(position - self.setpoints.newest_position) / max(cycles, 1.0)
+        over = np.flatnonzero(steps > np.asarray(self.ctl.guard.max_step) + self.ctl.guard.tolerance)
+        if not len(over):
+            return None
+        k = int(over[0])
+        return (f"{self.ctl.names[k]} moves {steps[k]:.4g} per cycle from the setpoint before it "
+                f"(max_step {self.ctl.guard.max_step[k]:g})")
+
+    def drop_setpoint(self, reason: str, detail: str) -> bool:
+        """Count a dropped setpoint; the warning (rate-limited) names the key and the reason."""
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+        self.drops.drop(self.setpoints_key, f"{reason}: {detail}")
+        return False
+
+    def take_setpoint(self, payload) -> bool:
+        """One raw arm/cmd/joints payload: size first, then decode, then push_setpoint."""
+        size = len(payload)
+        if size > MAX_SETPOINT_BYTES:
+            return self.drop_setpoint("too_large", f"payload: {size} bytes (at most {MAX_SETPOINT_BYTES})")
+        try:
+            cmd = JointCommand.from_bytes(bytes(payload))
+        except MessageError as exc:
+            return self.drop_setpoint("malformed", str(exc))
+        return self.push_setpoint(cmd.stamp_ns, cmd.seq, cmd.position, cmd.velocity)
 
     def request(self, what: str, timeout_s: float = 1.0) -> None:
         """Hand a request to the cycle thread; raises what the controller raised."""
@@ -123,8 +198,8 @@ class ControlLoop:
             self.stats.count_frame(busload.TPDO1_BYTES, sum(feedback.received))
             self._take_requests()
             if self.setpoint_inbox is not None:
-                for setpoint in self.setpoint_inbox():
-                    self.push_setpoint(*setpoint)
+                for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
+                    self.take_setpoint(payload)
             now_ns = time.time_ns()
             with self.setpoint_lock:
                 sample = self.setpoints.sample(now_ns)
@@ -149,6 +224,7 @@ class ControlLoop:
                 self.changed.notify_all()
             if start - last_stats >= self.ctl.config.cycle.stats_period_s:
                 last_stats = start
+                self.drops.flush()
                 with self.setpoint_lock:
                     lead_ns, self.min_lead_ns = self.min_lead_ns, 2**62
                 self.on_stats(dataclasses.replace(self.stats.report(),

@@ -1,9 +1,14 @@
 """The motor bridge service: the control loop on the CAN bus, over Zenoh.
 
 Subscribes `arm/cmd/joints` (setpoints, newest kept), answers `arm/cmd/{enable, disable,
-quick_stop, fault_reset}`, publishes `arm/state/joints` every cycle, `arm/bridge/stats` once
-per stats period and `arm/fault` on every fault. With `--sim`, six simulated drives run in this
-process on the same (virtual) bus.
+quick_stop, fault_reset}` and `arm/cmd/home`, publishes `arm/state/joints` every cycle,
+`arm/bridge/stats` once per stats period and `arm/fault` on every fault. With `--sim`, six
+simulated drives run in this process on the same (virtual) bus.
+
+Every command decodes fully (DriveCommand: a possibly empty map; HomeCommand) and anything
+else is refused with `bad_request` before the drives are touched. The bridge's own stops
+(the supervisor's loss) are latched like its other faults, and a latched fault's code goes out
+in every `arm/state/joints` (`fault`) until a fault_reset clears it.
 """
 from __future__ import annotations
 
@@ -13,7 +18,8 @@ import logging
 import zenoh
 
 from common.errors import MessageError
-from common.messages import ENCODING, BridgeStats, Fault, JointCommand, JointState, now_ns, pack, unpack
+from common.inputs import DropCounter
+from common.messages import ENCODING, BridgeStats, DriveCommand, Fault, HomeCommand, JointState, now_ns, pack
 from common.service import ServiceContext, answer
 from services.motor_bridge import cia402
 from services.motor_bridge.config import load_bridge_config
@@ -44,6 +50,7 @@ def add_arguments(parser) -> None:
 
 def _command_handler(loop: ControlLoop, what: str):
     def handle(payload: bytes) -> bytes:
+        DriveCommand.from_bytes(payload)      # a map, or refused before anything is done
         try:
             loop.request(what)
         except RuntimeError as exc:
@@ -67,11 +74,9 @@ def _homing_handler(loop: ControlLoop, hardware: CanHardware, model):
     names = [a.name for a in loop.ctl.axes]
 
     def handle(payload: bytes) -> bytes:
-        data = unpack(payload)
-        wanted = data.get("axes") if isinstance(data, dict) else None
-        if wanted is None:
-            wanted = list(HOMING_ORDER)
-        if not isinstance(wanted, list) or not all(isinstance(n, str) and n in names for n in wanted):
+        cmd = HomeCommand.from_bytes(payload)
+        wanted = list(HOMING_ORDER) if cmd.axes is None else list(cmd.axes)
+        if not all(n in names for n in wanted):
             raise MessageError("axes", f"expected a list of axis names from {', '.join(names)}")
         homed = []
         for name in wanted:
@@ -120,13 +125,17 @@ def _supervisor_watch(loop: ControlLoop, on_fault):
         if sample.kind == zenoh.SampleKind.PUT:
             log.info("supervisor alive")
             return
-        was_enabled = any(s == cia402.OPERATION_ENABLED for s in loop.ctl.states)
+        was_enabled = (any(s == cia402.OPERATION_ENABLED for s in loop.ctl.states)
+                       or loop.ctl.target_state == cia402.OPERATION_ENABLED)
+        message = ("the supervisor's liveliness token went away; quick stop" if was_enabled
+                   else "the supervisor's liveliness token went away (drives were not enabled)")
         try:
-            loop.request("quick_stop")
+            # A stop of the bridge's own is latched like its other faults: a supervisor that
+            # comes back finds the fault (arm/state/joints `fault`) and must reset it.
+            loop.request(f"trip:supervisor_lost:{message}" if was_enabled else "quick_stop")
         except (TimeoutError, RuntimeError) as exc:     # still say why; the loop's own watchdogs remain
             log.error("quick stop after the supervisor's loss not taken: %s", exc)
-        on_fault(FaultEvent("supervisor_lost", None, "the supervisor's liveliness token went away; quick stop"
-                            if was_enabled else "the supervisor's liveliness token went away (drives were not enabled)"))
+        on_fault(FaultEvent("supervisor_lost", None, message))
     return on_token
 
 
@@ -163,8 +172,10 @@ def start(ctx: ServiceContext) -> list:
     stats_pub = session.declare_publisher(keys.bridge_stats, encoding=ENCODING)
 
     def on_state(stamp_ns: int, cycle: int, out: CycleOutput) -> None:
+        latched = controller.fault      # read in the cycle thread, which alone changes it
         state_pub.put(JointState(stamp_ns=stamp_ns, cycle=cycle, position=out.position, velocity=out.velocity,
-                                 effort=out.effort, drive_state=out.drive_state).to_bytes(), encoding=ENCODING)
+                                 effort=out.effort, drive_state=out.drive_state,
+                                 fault=latched.code if latched else None).to_bytes(), encoding=ENCODING)
 
     def on_fault(f: FaultEvent) -> None:
         log.warning("fault %s: %s", f.code, f.message)
@@ -176,21 +187,18 @@ def start(ctx: ServiceContext) -> list:
                           period_p99_us=r.period_p99_us, period_max_us=r.period_max_us,
                           overruns=r.overruns_total, bus_load=r.bus_load).to_dict()
         msg.update(jitter_p99_us=r.jitter_p99_us, overruns_window=r.overruns, cycles=r.cycles,
-                   setpoint_lead_min_ms=r.setpoint_lead_min_ms)      # ours: < 0 means a setpoint came late
+                   setpoint_lead_min_ms=r.setpoint_lead_min_ms,      # ours: < 0 means a setpoint came late
+                   dropped_setpoints=sum(loop.dropped.values()), dropped_setpoints_by_reason=dict(loop.dropped))
         stats_pub.put(pack(msg), encoding=ENCODING)
 
     setpoint_sub = session.declare_subscriber(keys.cmd_joints, zenoh.handlers.RingChannel(SETPOINT_CAPACITY))
 
-    def setpoint_inbox():
+    def setpoint_inbox():       # raw payloads: the loop checks their size before it decodes them
         while (sample := setpoint_sub.try_recv()) is not None:
-            try:
-                cmd = JointCommand.from_bytes(sample.payload.to_bytes())
-            except MessageError as exc:
-                log.warning("dropping a bad setpoint: %s", exc)
-                continue
-            yield cmd.stamp_ns, cmd.seq, cmd.position, cmd.velocity
+            yield sample.payload
 
-    loop = ControlLoop(hardware, controller, on_state, on_fault, on_stats, setpoint_inbox)
+    drops = DropCounter(NAME, lambda f: fault_pub.put(f.to_bytes(), encoding=ENCODING))
+    loop = ControlLoop(hardware, controller, on_state, on_fault, on_stats, setpoint_inbox, drops, keys.cmd_joints)
     loop.start()
     # Closed in reverse: the loop stops before the publishers it uses are undeclared.
     handles += [state_pub, fault_pub, stats_pub, setpoint_sub, loop]

@@ -57,6 +57,10 @@ class SetpointBuffer:
     def newest_stamp_ns(self) -> int | None:
         return self._stamps[-1] if self._stamps else None
 
+    @property
+    def newest_position(self) -> np.ndarray | None:
+        return self._points[-1][0] if self._points else None
+
     def clear(self) -> None:
         """Forget everything, e.g. when a new trajectory process restarts seq."""
         self._stamps.clear()

@@ -1,0 +1,265 @@
+"""Hostile input on the motor bridge (issue 19): its own process with simulated drives, a real
+Zenoh router on loopback. Drive commands on garbage, setpoints from the future, floods and
+oversized payloads, setpoints past a limit, and the latch of the bridge's own stop."""
+from __future__ import annotations
+
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from armctl.client import query
+from common.errors import RemoteError
+from common.keys import Keys
+from common.messages import ENCODING, JointCommand
+from tests.conftest import require_realtime_sim, start_module, stop_process, wait_alive
+from tests.test_motor_bridge import OE, Watch
+
+KEYS = Keys()
+OFF = "SWITCH ON DISABLED"
+GARBAGE = {
+    "random bytes": bytes.fromhex("c1f3a0ffd9e87b02"),          # 0xc1 is never used in msgpack
+    "truncated msgpack": msgpack.packb({"axes": ["slider1", "slider2"]})[:-3],
+    "an int": msgpack.packb(5),
+    "a 1000-deep list": b"\x91" * 1000 + b"\x90",
+    "JSON text": b'{"axes": []}',
+    "a list": msgpack.packb([1, 2, 3]),
+}
+
+
+@pytest.fixture(scope="module")
+def bridge(router, client, tmp_path_factory):
+    log = tmp_path_factory.mktemp("bridge") / "bridge.log"
+    proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
+    wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
+    watch = Watch(client)
+    watch.log = log
+    watch.wait(lambda w: w.states > 5, what="joint states")
+    try:
+        require_realtime_sim(client, KEYS)
+    except pytest.skip.Exception:
+        watch.close()
+        stop_process(proc)
+        raise
+    yield watch
+    watch.close()
+    assert stop_process(proc) == 0, log.read_text()[-3000:]
+    assert "Traceback" not in log.read_text()
+
+
+def raw_query(client, key: str, payload: bytes, timeout_s: float = 10.0) -> tuple[bool, dict]:
+    """(ok, decoded reply) for a raw payload."""
+    for reply in client.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
+        if reply.ok is not None:
+            return True, msgpack.unpackb(reply.ok.payload.to_bytes())
+        return False, msgpack.unpackb(reply.err.payload.to_bytes())
+    raise AssertionError(f"no reply on {key}")
+
+
+def command(client, what):
+    return query(client, KEYS.cmd(what), {}, timeout_s=10.0)
+
+
+def settle(watch, cycles=25):
+    n = watch.states
+    watch.wait(lambda w: w.states > n + cycles, what=f"{cycles} cycles")
+
+
+def ensure_enabled(client, watch):
+    if watch.state["drive_state"] == [OE] * 6 and "fault" not in watch.state:
+        return
+    if "fault" in watch.state or any(s != OE for s in watch.state["drive_state"]):
+        command(client, "fault_reset")
+    assert command(client, "enable")["drive_state"] == [OE] * 6
+
+
+class Stream:
+    """Setpoints published as the trajectory would, with a seq of their own."""
+
+    def __init__(self, client):
+        self.pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
+        self.seq = 1000
+
+    def put(self, stamp_ns: int, position, velocity=(0.0,) * 6, seq: int | None = None):
+        self.seq = self.seq + 1 if seq is None else seq
+        self.pub.put(JointCommand(stamp_ns=stamp_ns, seq=self.seq, position=list(position),
+                                  velocity=list(velocity)).to_bytes(), encoding=ENCODING)
+
+    def ramp(self, start, goal, duration_s=0.4, lead_s=0.06, rate_hz=100.0):
+        """A smooth move (1 - cos) streamed in real time."""
+        start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+        t0, n = time.time(), int(duration_s * rate_hz) + 1
+        for k in range(n + 10):
+            s = min(k / (n - 1), 1.0)
+            p = start + (goal - start) * (1 - np.cos(np.pi * s)) / 2
+            v = (goal - start) * np.pi / 2 * np.sin(np.pi * s) / duration_s
+            self.put(int((t0 + k / rate_hz + lead_s) * 1e9), p, v)
+            time.sleep(max(0.0, t0 + (k + 1) / rate_hz - time.time()))
+
+    def close(self):
+        self.pub.undeclare()
+
+
+class Stats:
+    """The newest arm/bridge/stats."""
+
+    def __init__(self, client):
+        self.last: dict | None = None
+        self.got = threading.Condition()
+        self.sub = client.declare_subscriber(KEYS.bridge_stats, self._on)
+
+    def _on(self, sample):
+        with self.got:
+            self.last = msgpack.unpackb(sample.payload.to_bytes())
+            self.got.notify_all()
+
+    def wait(self, predicate, timeout_s=5.0):
+        deadline = time.monotonic() + timeout_s
+        with self.got:
+            while self.last is None or not predicate(self.last):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"stats never matched; last {self.last}")
+                self.got.wait(left)
+        return self.last
+
+    def close(self):
+        self.sub.undeclare()
+
+
+@pytest.mark.parametrize("what", ["enable", "disable", "quick_stop", "fault_reset"])
+def test_drive_commands_on_garbage_are_refused_and_change_nothing(client, bridge, what):
+    """Item 5: every payload that is not a map is a bad_request naming the payload; in OFF,
+    enable on garbage does not enable the drives behind the supervisor."""
+    if bridge.state["drive_state"] != [OFF] * 6:
+        command(client, "disable")
+    for name, payload in GARBAGE.items():
+        ok, reply = raw_query(client, KEYS.cmd(what), payload)
+        assert not ok, f"{what} carried out on {name}: {reply}"
+        assert reply["error"] == "bad_request" and "payload" in reply["message"], (name, reply)
+    settle(bridge)
+    assert bridge.state["drive_state"] == [OFF] * 6
+    assert command(client, what)["drive_state"]          # an empty map still works
+
+
+def test_home_on_a_non_map_is_refused_and_nothing_moves(client, bridge):
+    """Item 5: a list on arm/cmd/home used to home every axis (357 mm of travel)."""
+    ensure_enabled(client, bridge)
+    before = np.array(bridge.state["position"])
+    for name, payload in GARBAGE.items():
+        ok, reply = raw_query(client, KEYS.cmd("home"), payload, timeout_s=60.0)
+        assert not ok, f"homing ran on {name}: {reply}"
+        assert reply["error"] == "bad_request", (name, reply)
+    ok, reply = raw_query(client, KEYS.cmd("home"), msgpack.packb({"axes": "slider1"}))
+    assert not ok and "axes" in reply["message"]
+    settle(bridge)
+    np.testing.assert_allclose(bridge.state["position"], before, atol=2e-4)
+    assert bridge.state["drive_state"] == [OE] * 6
+
+
+def test_a_setpoint_from_the_future_does_not_block_the_stream(client, bridge):
+    """Item 7: one setpoint stamped an hour ahead (or 2^64 - 1) is dropped and counted; the
+    stream after it is followed."""
+    ensure_enabled(client, bridge)
+    stats, stream = Stats(client), Stream(client)
+    try:
+        here = np.array(bridge.state["position"])
+        stream.put(time.time_ns() + 3600 * 10**9, here)
+        stream.pub.put(msgpack.packb({"stamp_ns": 2**64 - 1, "seq": stream.seq + 1, "position": here.tolist(),
+                                      "velocity": [0.0] * 6}), encoding=ENCODING)
+        goal = here + [0, 0, 0, 0, 0, 0.1]
+        stream.ramp(here, goal)
+        settle(bridge, 100)
+        np.testing.assert_allclose(bridge.state["position"][5], goal[5], atol=3e-3)
+        last = stats.wait(lambda s: s.get("dropped_setpoints_by_reason", {}).get("stamp", 0) >= 1)
+        assert last["dropped_setpoints_by_reason"]["malformed"] >= 1          # 2^64 - 1 is not an int64
+        bridge.wait(lambda w: any(f["code"] == "dropped_inputs" and KEYS.cmd_joints in f["message"]
+                                  for f in w.faults), what="a dropped_inputs warning")
+        assert "fault" not in bridge.state
+    finally:
+        stream.close()
+        stats.close()
+
+
+def test_a_setpoint_past_a_limit_is_dropped_on_arrival_and_nothing_moves(client, bridge):
+    """Item 19: joint1 moved 4 mrad towards an out-of-limit setpoint before the guard tripped."""
+    command(client, "disable")             # a disable voids whatever an earlier test left buffered
+    ensure_enabled(client, bridge)
+    stats, stream = Stats(client), Stream(client)
+    try:
+        bridge.faults.clear()
+        here = np.array(bridge.state["position"])
+        t0 = time.time_ns() + 60_000_000
+        beyond, squeezed = here.copy(), here.copy()
+        beyond[2] = 3.1                                   # joint1's limit is 2.967 rad
+        squeezed[1] = squeezed[0] + 0.05                  # carriages 50 mm apart (minimum 100 mm)
+        positions = []
+        stream.put(t0, here)
+        # Within one stream (< 0.2 s apart): the interpolation starts slowly towards each.
+        for k, bad in enumerate((beyond, squeezed)):
+            stream.put(t0 + (k + 1) * 150_000_000, bad)
+        for k in range(150):                              # then watch joint1 and the carriages for 0.3 s
+            bridge.wait(lambda w, n=bridge.states: w.states > n, what="a cycle")
+            positions.append(bridge.state["position"])
+        moved = np.abs(np.array(positions) - here).max(axis=0)
+        assert moved[2] < 5e-4 and moved[:2].max() < 5e-4, moved
+        assert bridge.state["drive_state"] == [OE] * 6
+        assert not [f for f in bridge.faults if f["severity"] == "error"], bridge.faults
+        last = stats.wait(lambda s: s.get("dropped_setpoints_by_reason", {}).get("limits", 0) >= 2)
+        assert last["dropped_setpoints"] >= 2
+    finally:
+        stream.close()
+        stats.close()
+
+
+def test_a_flood_of_bad_setpoints_does_not_stall_the_cycle(client, bridge):
+    """Item 10: 5,000 malformed setpoints in ~0.1 s and one 10 MB list: the cycle keeps its
+    period (the state stamps are the bridge's own clock), one warning a second, not a line each."""
+    ensure_enabled(client, bridge)
+    stats = Stats(client)
+    pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
+    stamps: list[int] = []
+    sub = client.declare_subscriber(KEYS.state_joints, lambda s: stamps.append(msgpack.unpackb(s.payload.to_bytes())["stamp_ns"]))
+    try:
+        before = bridge.log.read_text().count("\n")
+        bad = msgpack.packb({"stamp_ns": time.time_ns(), "seq": "x", "position": [0] * 6, "velocity": [0] * 6})
+        settle(bridge, 50)
+        for k in range(5000):
+            pub.put(bad if k % 2 else b"\xc1" * 40, encoding=ENCODING)
+        pub.put(msgpack.packb([0.0] * (10 * 2**20 // 9)), encoding=ENCODING)     # ~10 MB
+        settle(bridge, 250)
+        gaps_ms = np.diff(np.array(stamps)) / 1e6
+        assert gaps_ms.max() < 40.0, f"the cycle stalled {gaps_ms.max():.0f} ms"
+        new_lines = bridge.log.read_text().splitlines()[before:]
+        assert len([line for line in new_lines if "dropped" in line or "bad setpoint" in line]) <= 5, new_lines[-5:]
+        last = stats.wait(lambda s: s.get("dropped_setpoints_by_reason", {}).get("too_large", 0) >= 1, 10.0)
+        assert last["dropped_setpoints_by_reason"]["malformed"] >= 500
+        assert bridge.state["drive_state"] == [OE] * 6
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+        stats.close()
+
+
+def test_the_bridges_own_stop_is_latched_and_published(client, bridge):
+    """Item 11: the supervisor_lost quick stop is latched until a fault_reset, and the latched
+    code goes out in every arm/state/joints (`fault`, omitted when none)."""
+    ensure_enabled(client, bridge)
+    assert "fault" not in bridge.state
+    token = client.liveliness().declare_token(KEYS.alive("supervisor"))
+    settle(bridge)
+    token.undeclare()
+    bridge.wait(lambda w: "supervisor_lost" in w.fault_codes(), what="supervisor_lost")
+    bridge.wait(lambda w: OE not in w.state["drive_state"], what="the quick stop")
+    bridge.wait(lambda w: w.state.get("fault") == "supervisor_lost", what="the latched code in the state")
+    with pytest.raises(RemoteError, match="fault_reset"):
+        command(client, "enable")
+    settle(bridge)
+    assert bridge.state.get("fault") == "supervisor_lost" and OE not in bridge.state["drive_state"]
+    command(client, "fault_reset")
+    settle(bridge, 5)
+    assert "fault" not in bridge.state
+    assert command(client, "enable")["drive_state"] == [OE] * 6
