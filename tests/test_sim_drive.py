@@ -16,17 +16,18 @@ from canopen.profiles.p402 import BaseNode402
 
 from services.motor_bridge import cia402
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.od import (PDO_INVALID, PRODUCT_CODE, REVISION, TPDO1, VENDOR_ID, bridge_pdos,
-                                      drive_object_dictionary, mapping_entry)
+from services.motor_bridge.od import PDO_INVALID, TPDO1, bridge_pdos, mapping_entry
 from services.motor_bridge.sim import AxisPhysics, Drive, SimDrives
+from services.motor_bridge.sim.dictionary import drive_object_dictionary
 from services.motor_bridge.sim.drives import axis_params
+from services.motor_bridge.sim.variant import PRODUCT_CODE, REVISION, VENDOR_ID
 
 CONFIG = load_bridge_config()
 NODE = {name: axis.node_id for name, axis in CONFIG.axes.items()}
 CPU = {name: axis.counts_per_unit for name, axis in CONFIG.axes.items()}
 WAIT_S = 2.0
 
-SOD, RTSO, SO, OE = 0x0240, 0x0231, 0x0233, 0x0237        # + bit 9 remote; OE adds mode bits
+SOD, RTSO, SO, OE = 0x0250, 0x0231, 0x0233, 0x0237        # + bit 9 remote, bit 4 DC link; OE adds mode bits
 
 
 class Master:
@@ -241,8 +242,8 @@ def test_state_machine_statuswords(bench):
     for cw, expected in STATE_TABLE:
         sw = master.cycle({nid: (cw, 0)})[nid][0]
         assert sw & 0x0277 == expected, f"cw 0x{cw:04X}: statusword 0x{sw:04X}"
-        if expected == OE:   # CSP at its target: target reached (10), drive follows (12)
-            assert sw == OE | cia402.SW_TARGET_REACHED | cia402.SW_MODE_12
+        if expected == OE:   # CSP: the drive follows (12); bit 10 is reserved in CSP/CSV
+            assert sw == OE | cia402.SW_MODE_12
 
 
 def test_canopen_base_node_402_as_master(bench):
@@ -308,7 +309,7 @@ def test_csv_enable_move_disable_coasts(bench):
     v_counts = round(0.2 * cpu)                                 # 0.2 m/s
     for _ in range(250):
         sw, pos, torque = master.cycle({nid: (0x0F, v_counts)})[nid]
-    assert sw & cia402.SW_TARGET_REACHED and abs((pos - start) / cpu - 0.2 * 0.5) < 0.01
+    assert sw & cia402.SW_MODE_12 and not sw & cia402.SW_TARGET_REACHED and abs((pos - start) / cpu - 0.2 * 0.5) < 0.01
     assert torque > 0 and abs(master.nodes[nid].sdo[0x606C].raw - v_counts) < 0.02 * v_counts
     trace = [master.cycle({nid: (0x07, v_counts)})[nid] for _ in range(200)]   # disable operation
     assert trace[0][0] & 0x0277 == SO and all(t[2] == 0 for t in trace[2:])   # unpowered
@@ -441,7 +442,8 @@ def test_frozen_encoder_and_bus_off(bench):
 
 
 def _trace(bench, seed_positions) -> list[int]:
-    drives, master = bench(["joint3", "slider2"], positions=seed_positions)
+    # Lockstep (no time without SYNC): a loaded machine's pause between two SYNCs would pass time
+    drives, master = bench(["joint3", "slider2"], positions=seed_positions, own_clock=False)
     use_csv(master, NODE["slider2"])
     master.nmt(0x01, 0)
     for cw in (0x06, 0x07, 0x0F):

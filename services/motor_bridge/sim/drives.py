@@ -1,4 +1,8 @@
-"""The six simulated drives of the arm on one CAN bus, built from the bridge configuration."""
+"""The six simulated drives of the arm on one CAN bus, built from the bridge configuration.
+
+Each axis's drive is the standard simulated drive or a variation of it (`sim.variant`), taken
+from `[sim.axes.<axis>.drive]` of the bridge TOML (`variants=` or `bridge_config_path=`).
+"""
 from __future__ import annotations
 
 import logging
@@ -12,6 +16,7 @@ from services.motor_bridge.config import AxisConfig, BridgeConfig, load_bridge_c
 from services.motor_bridge.sim import inline_bus
 from services.motor_bridge.sim.drive import SimDrive
 from services.motor_bridge.sim.physics import AxisParams, AxisPhysics
+from services.motor_bridge.sim.variant import STANDARD, DriveVariant, load_variants
 
 log = logging.getLogger("motor_bridge.sim")
 
@@ -44,13 +49,13 @@ def axis_params(config: BridgeConfig, name: str) -> AxisParams:
 
 
 def sim_drive(config: BridgeConfig, name: str, *, cycle_s: float | None = None,
-              position: float | None = None) -> SimDrive:
+              position: float | None = None, variant: DriveVariant = STANDARD) -> SimDrive:
     """One drive of the configuration, not yet on a network."""
     axis = config.axes[name]
     cycle_s = cycle_s or config.cycle.period_s
     physics = AxisPhysics(axis_params(config, name), cycle_s, seed=f"{config.sim.seed}/{name}",
                           position=DEFAULT_POSITIONS.get(name, 0.0) if position is None else position)
-    return SimDrive(axis.node_id, physics, cycle_s=cycle_s, name=name,
+    return SimDrive(axis.node_id, physics, cycle_s=cycle_s, name=name, variant=variant,
                     rated_effort=axis.rated_torque_nm * motor_radians_per_unit(axis))
 
 
@@ -60,17 +65,25 @@ class SimDrives:
     def __init__(self, config: BridgeConfig | None = None, *, interface: str | None = None,
                  channel: str | None = None, bitrate: int | None = None, cycle_s: float | None = None,
                  positions: dict[str, float] | None = None, names: tuple[str, ...] | None = None,
-                 realtime: bool = False, sync_watchdog_s: float | None = None):
-        self.config = config or load_bridge_config()
+                 realtime: bool = False, sync_watchdog_s: float | None = None, own_clock: bool = True,
+                 variants: dict[str, DriveVariant] | None = None, bridge_config_path: str | None = None):
+        """`realtime`: a SYNC integrates the time since the last step (else one period each);
+        `own_clock=False`: no time passes without SYNC (only for bit-exact lockstep tests);
+        `variants` per axis, or read from the TOML at `bridge_config_path`."""
+        self.config = config or load_bridge_config(bridge_config_path)
         bus = self.config.bus
         self.interface, self.channel = interface or bus.interface, channel or bus.channel
         self.bitrate = bitrate or bus.bitrate
         positions = positions or {}
+        if variants is None:
+            variants = load_variants(bridge_config_path)
         self.drives: dict[str, SimDrive] = {
-            name: sim_drive(self.config, name, cycle_s=cycle_s, position=positions.get(name))
+            name: sim_drive(self.config, name, cycle_s=cycle_s, position=positions.get(name),
+                            variant=variants.get(name, STANDARD))
             for name in (names or tuple(self.config.axes))}
         for drive in self.drives.values():
             drive.realtime = realtime      # the physics follows the wall clock, not the SYNC count
+            drive.own_clock = own_clock
             drive.sync_watchdog_s = sync_watchdog_s
         self.network = canopen.Network()
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S

@@ -34,10 +34,12 @@ class DriveObjects:
     """Decoded OD values, SDO hooks and the PDO channels the master configured."""
 
     def __init__(self, node: canopen.LocalNode, allowed: dict[Key, frozenset[int]],
-                 on_written: Callable[[int, int, int], None], on_pdos_changed: Callable[[], None]):
+                 on_written: Callable[[int, int, int], None], on_pdos_changed: Callable[[], None],
+                 on_check: Callable[[int, int, int], None] | None = None):
         self.od = node.object_dictionary
         self.allowed = allowed
         self.on_written, self.on_pdos_changed = on_written, on_pdos_changed
+        self.on_check = on_check            # raises SdoAbortedError to refuse a value
         self.values: dict[Key, int] = {}
         self.defaults: dict[Key, int] = {}
         for index in self.od:
@@ -68,6 +70,8 @@ class DriveObjects:
         allowed = self.allowed.get((index, subindex))
         if allowed is not None and value not in allowed:
             raise SdoAbortedError(ABORT_VALUE_RANGE)
+        if self.on_check is not None:
+            self.on_check(index, subindex, value)
         pdo_object = _is_comm(index) or _is_mapping(index)
         if pdo_object:
             self._check_pdo_write(index, subindex, value)
@@ -88,8 +92,10 @@ class DriveObjects:
                 count = self.values[(mapping, 0)]
                 build_channel(self.od, value, self.values[(index, 2)],
                               [self.values[(mapping, s)] for s in range(1, count + 1)], receive)
-            elif sub == 2 and 241 <= value <= 251:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)         # reserved transmission types
+            elif sub == 2 and 241 <= value <= 253:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)         # reserved, and RTR-only (not supported)
+            elif sub == 3 and not self.values[(index, 1)] & PDO_INVALID:
+                raise SdoAbortedError(ABORT_DEVICE_STATE)        # inhibit time only while invalid
             return
         comm = index - 0x200
         if not self.values[(comm, 1)] & PDO_INVALID:
@@ -109,7 +115,8 @@ class DriveObjects:
         count = self.values[(mapping, 0)]
         try:
             return build_channel(self.od, self.values[(comm, 1)], self.values[(comm, 2)],
-                                 [self.values[(mapping, s)] for s in range(1, count + 1)], comm < 0x1800)
+                                 [self.values[(mapping, s)] for s in range(1, count + 1)], comm < 0x1800,
+                                 self.values.get((comm, 3), 0), self.values.get((comm, 5), 0))
         except SdoAbortedError as exc:       # only reachable through defaults or resets
             log.warning("PDO 0x%04X not usable: %s", comm, exc)
             return None

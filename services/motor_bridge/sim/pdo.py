@@ -35,10 +35,17 @@ class PdoChannel:
     transmission_type: int
     keys: tuple[tuple[int, int], ...]
     codec: struct.Struct
+    inhibit_s: float = 0.0          # TPDO: no two frames closer than this (0x18xx:3, 100 us units)
+    event_s: float = 0.0            # TPDO: a frame at least this often; RPDO: its deadline (xx:5, ms)
 
     @property
     def synchronous(self) -> bool:
         return self.transmission_type <= 240
+
+    @property
+    def event_driven(self) -> bool:
+        """Sent on change (and by the event timer): 254 manufacturer-specific, 255 profile-specific."""
+        return self.transmission_type >= 254
 
 
 def mapped_object(od: ObjectDictionary, index: int, subindex: int) -> ODVariable:
@@ -65,7 +72,7 @@ def check_entry(od: ObjectDictionary, entry: int, receive: bool) -> None:
 
 
 def build_channel(od: ObjectDictionary, cob_word: int, transmission_type: int, entries: list[int],
-                  receive: bool) -> PdoChannel | None:
+                  receive: bool, inhibit_100us: int = 0, event_ms: int = 0) -> PdoChannel | None:
     """The channel for a communication/mapping pair, or None while the PDO is invalid or empty."""
     if cob_word & PDO_INVALID or not entries:
         return None
@@ -82,7 +89,7 @@ def build_channel(od: ObjectDictionary, cob_word: int, transmission_type: int, e
     if bits_total > 64:
         raise SdoAbortedError(ABORT_PDO_TOO_LONG)
     return PdoChannel(cob_id=cob_word & 0x7FF, transmission_type=transmission_type, keys=tuple(keys),
-                      codec=struct.Struct(fmt))
+                      codec=struct.Struct(fmt), inhibit_s=inhibit_100us * 1e-4, event_s=event_ms * 1e-3)
 
 
 def check_mapping_count(od: ObjectDictionary, entries: list[int], receive: bool) -> None:

@@ -1,8 +1,12 @@
 """The CANopen side of a simulated drive: NMT, SDO, heartbeat, PDOs, EMCY, and going silent.
 
-canopen's LocalNode provides the SDO server and the NMT slave (boot-up, heartbeat producer);
-this class routes SYNC and RPDOs to the device behind it (`SimDrive`), sends its TPDOs as the
-master mapped them, and gates everything so a fault injection can silence the node.
+canopen's LocalNode provides the SDO server and the NMT slave state; this class routes SYNC
+and RPDOs to the device behind it (`SimDrive`), sends its TPDOs as the master mapped them
+(synchronous at SYNC, event-driven on change), and gates everything so a fault injection can
+silence the node. NMT per CiA 301: PDOs only in OPERATIONAL, SDO in PRE-OPERATIONAL and
+OPERATIONAL; leaving OPERATIONAL for PRE-OPERATIONAL changes nothing in the drive, STOPPED and
+the resets are a communication loss (0x6007 decides). The drive's own clock (`clock.py`)
+passes time with or without SYNC.
 """
 from __future__ import annotations
 
@@ -11,15 +15,23 @@ import threading
 import time
 
 import canopen
+from canopen.sdo import SdoAbortedError
 
 from services.motor_bridge import cia402
-from services.motor_bridge.od import drive_object_dictionary
+from services.motor_bridge.sim.clock import (IDLE_TICK_S, OWN_CLOCK_AFTER_S, OWN_TICK_S, DriveClock, EventTpdos,
+                                             HeartbeatConsumer)
+from services.motor_bridge.sim.dictionary import (CONSUMER_HEARTBEAT, CONSUMER_HEARTBEAT_ENTRIES, EMCY_COB_ID_OBJECT,
+                                                  SYNC_COB_ID_OBJECT)
 from services.motor_bridge.sim.objects import DriveObjects, Key
+from services.motor_bridge.sim.pdo import ABORT_INCOMPATIBLE, ABORT_VALUE_RANGE
 
 log = logging.getLogger("motor_bridge.sim.slave")
 
-SYNC_COB_ID = 0x080
+NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
+COB_INVALID = 1 << 31
+EMCY_HEARTBEAT = 0x8130          # CiA 301: life guard error or heartbeat error
+EMCY_RPDO_TIMEOUT = 0x8250       # CiA 301: RPDO timeout
 
 #: A SYNC later than this many periods integrates only this many (a paused process). A real
 #: load keeps moving through a stall of the master's process; with a short cap, the sim lost
@@ -28,78 +40,51 @@ NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 MAX_CATCH_UP_CYCLES = 125
 
 
-class HeartbeatProducer:
-    """Heartbeats from a thread of our own. canopen's NmtSlave uses bus.send_periodic, which
-    some python-can interfaces do not implement well (python-can-remote's breaks on 4.6)."""
-
-    def __init__(self, slave: "CanopenSlave"):
-        self.slave = slave
-        self.period_s = 0.0
-        self._wake = threading.Event()
-        self._closed = False
-        self._thread: threading.Thread | None = None
-
-    def start(self, period_ms: int) -> None:
-        resumed = not self.period_s
-        self.period_s = period_ms / 1000.0
-        slave = self.slave
-        if resumed and not slave._silent and slave.network is not None:    # the first one at once
-            slave.network.send_message(0x700 + slave.node_id, bytes([slave.node.nmt._state]))
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name=f"{self.slave.name}-heartbeat", daemon=True)
-            self._thread.start()
-        self._wake.set()
-
-    def stop(self) -> None:
-        self.period_s = 0.0
-
-    def close(self) -> None:
-        self._closed = True
-        self._wake.set()
-
-    def _run(self) -> None:
-        while not self._closed:
-            period = self.period_s
-            self._wake.wait(period if period else None)    # the producer's own clock
-            self._wake.clear()
-            slave = self.slave
-            if period and self.period_s and not self._closed and not slave._silent and slave.network is not None:
-                slave.network.send_message(0x700 + slave.node_id, bytes([slave.node.nmt._state]))
-            if not self._closed:
-                slave.watch_sync()          # the drive's own clock: see CanopenSlave.sync_watchdog_s
-
-
 class CanopenSlave:
     """A LocalNode with gated reception; subclasses implement `_cycle` and the hooks below."""
 
-    def __init__(self, node_id: int, allowed: dict[Key, frozenset[int]], name: str = ""):
+    def __init__(self, node_id: int, od: canopen.ObjectDictionary, allowed: dict[Key, frozenset[int]],
+                 name: str = "", cycle_s: float = 0.002):
         self.name = name or f"node{node_id}"
-        self.node = canopen.LocalNode(node_id, drive_object_dictionary(node_id))
+        self.cycle_s = cycle_s
+        self.node = canopen.LocalNode(node_id, od)
         self.network: canopen.Network | None = None
         self._lock = threading.RLock()
         self._rpdo_cobs: set[int] = set()
         self.sync_count = 0
         self.realtime = False          # True: a late SYNC integrates the time that really passed
-        # Seconds without SYNC while OPERATIONAL after which the drive takes the communication
-        # as lost (0x6007's reaction: quick stop) and runs on its own clock. None: never (in the
-        # master's own process the drives stall with it, so silence there is no loss).
+        self.own_clock = True          # False: time passes only at SYNC (bit-exact lockstep tests)
+        # Seconds without SYNC while OPERATIONAL after which the simulator takes the master as
+        # gone and quick-stops (not a CiA object: the sim's option --sync-watchdog-ms). None: never.
         self.sync_watchdog_s: float | None = None
-        self.sync_cycles = 1           # periods the current SYNC stands for
+        self.sync_cycles = 1           # periods the current step stands for
         self._last_sync: float | None = None
+        self._stepped_to: float | None = None      # monotonic time the physics has reached
+        self._sync_lost_at: float | None = None
         self.error_register = 0
         self._bus_off = self._heartbeat_lost = False
         self._emcy_backlog: list[int] = []
         self._pending: dict[Key, int] = {}
-        self._async_sent: dict[int, bytes] = {}
-        self.objects = DriveObjects(self.node, allowed, self._written, self._on_pdos_changed)
+        self._sync_sent: dict[int, bytes] = {}
+        self._rpdo_seen: dict[int, float] = {}
+        self._rpdo_late: set[int] = set()
+        self._sync_cob = self._emcy_cob = None
+        self.event_tpdos = EventTpdos(self._send)
+        self.consumer = HeartbeatConsumer()
+        self._consumer_cobs: set[int] = set()
+        self._heartbeat_period = 0.0
+        self._heartbeat_next = 0.0
+        self.clock = DriveClock(self.name, self._tick)
+        self.objects = DriveObjects(self.node, allowed, self._written, self._on_pdos_changed, self._check_write)
         self.values = self.objects.values
-        self.heartbeat = HeartbeatProducer(self)
-        self.node.nmt.start_heartbeat = self.heartbeat.start     # canopen calls these itself, too
-        self.node.nmt.stop_heartbeat = self.heartbeat.stop
+        self._on_pdos_changed()
+        self.node.nmt.start_heartbeat = self._start_heartbeat     # canopen calls these itself, too
+        self.node.nmt.stop_heartbeat = self._stop_heartbeat
 
     # ------------------------------------------------------------ hooks for the device
     def _cycle(self, latched: dict[Key, int] | None) -> None:
-        """One SYNC period; `latched` holds the synchronous RPDO values (None unless OPERATIONAL)."""
+        """One step of `sync_cycles` periods; `latched` holds the synchronous RPDO values (None
+        unless OPERATIONAL at a SYNC)."""
         raise NotImplementedError
 
     def _apply_rpdo(self, decoded: dict[Key, int]) -> None:
@@ -108,11 +93,23 @@ class CanopenSlave:
     def _object_written(self, index: int, subindex: int, value: int) -> None:
         """After an SDO download."""
 
-    def _left_operational(self) -> None:
-        """NMT left OPERATIONAL (the cyclic master is gone)."""
+    def _check_object(self, index: int, subindex: int, value: int) -> None:
+        """Before an SDO download is stored: raise SdoAbortedError to refuse it."""
+
+    def _communication_lost(self, code: int, what: str) -> None:
+        """The master is gone (heartbeat, RPDO deadline, NMT stopped/reset): 0x6007's reaction."""
 
     def _reset_application(self) -> None:
-        """NMT reset node: the device's own state back to power-up."""
+        """NMT reset node or power-up: the device's own state back to power-up."""
+
+    def _device_timers(self, now: float) -> float | None:
+        """The device's own deadlines (mode switch lag, ...): act on what is due, return the next."""
+        return None
+
+    @property
+    def _moving(self) -> bool:
+        """Powered or in motion: the own clock steps often."""
+        return True
 
     # ------------------------------------------------------------ network
     @property
@@ -131,7 +128,7 @@ class CanopenSlave:
         network.unsubscribe(0, self.node.nmt.on_command)
         network.subscribe(0x600 + nid, self._on_sdo)
         network.subscribe(0, self._on_nmt)
-        network.subscribe(SYNC_COB_ID, self._on_sync)
+        self._comm_objects_changed()
         self._on_pdos_changed()
 
     def start(self) -> None:
@@ -139,74 +136,147 @@ class CanopenSlave:
         with self._lock:
             self.node.nmt.state = "INITIALISING"
             self.node.nmt.state = "PRE-OPERATIONAL"
+            self.clock.start()
 
     def stop(self) -> None:
         with self._lock:
-            self.heartbeat.close()
+            self.clock.close()
             if self.network is None:
                 return
             net, nid = self.network, self.node_id
-            for cob, callback in ((0x600 + nid, self._on_sdo), (0, self._on_nmt), (SYNC_COB_ID, self._on_sync),
-                                  *((c, self._on_rpdo) for c in self._rpdo_cobs)):
+            subscribed = ((0x600 + nid, self._on_sdo), (0, self._on_nmt),
+                          *(((self._sync_cob, self._on_sync),) if self._sync_cob is not None else ()),
+                          *((c, self._on_rpdo) for c in self._rpdo_cobs),
+                          *((c, self._on_consumer_heartbeat) for c in self._consumer_cobs))
+            for cob, callback in subscribed:
                 net.unsubscribe(cob, callback)
             self._rpdo_cobs.clear()
+            self._consumer_cobs.clear()
             self.network = None
             net.subscribe(0x600 + nid, self.node.sdo.on_request)   # what remove_network takes off
             net.subscribe(0, self.node.nmt.on_command)
             del net[nid]
 
+    def _send(self, cob_id: int, payload: bytes) -> None:
+        if self.network is not None and not self._bus_off:
+            self.network.send_message(cob_id, payload)
+
+    def _resubscribe(self, have: set[int], want: set[int], callback) -> set[int]:
+        for cob in have - want:
+            self.network.unsubscribe(cob, callback)
+        for cob in want - have:
+            self.network.subscribe(cob, callback)
+        return want
+
     def _on_pdos_changed(self) -> None:
+        if not hasattr(self, "objects"):
+            return                                  # DriveObjects' first build; attach() follows
+        self.event_tpdos.configure(self.objects.tpdos)
         if self.network is None:
             return
-        wanted = set(self.objects.rpdos)
-        for cob in self._rpdo_cobs - wanted:
-            self.network.unsubscribe(cob, self._on_rpdo)
-        for cob in wanted - self._rpdo_cobs:
-            self.network.subscribe(cob, self._on_rpdo)
-        self._rpdo_cobs = wanted
+        self._rpdo_cobs = self._resubscribe(self._rpdo_cobs, set(self.objects.rpdos), self._on_rpdo)
+        self._rpdo_seen = {c: t for c, t in self._rpdo_seen.items() if c in self._rpdo_cobs}
+        self.clock.poke()
+
+    def _comm_objects_changed(self) -> None:
+        """0x1005 (SYNC), 0x1014 (EMCY) or 0x1016 (consumer heartbeat) changed, or a reset."""
+        sync = self.values[(SYNC_COB_ID_OBJECT, 0)] & 0x7FF
+        if self.network is not None and sync != self._sync_cob:
+            if self._sync_cob is not None:
+                self.network.unsubscribe(self._sync_cob, self._on_sync)
+            self.network.subscribe(sync, self._on_sync)
+            self._sync_cob = sync
+        emcy = self.values[(EMCY_COB_ID_OBJECT, 0)]
+        self._emcy_cob = None if emcy & COB_INVALID else emcy & 0x7FF
+        self.consumer.configure(self._consumer_words())
+        if self.network is not None:
+            want = {0x700 + n for n in self.consumer.entries}
+            self._consumer_cobs = self._resubscribe(self._consumer_cobs, want, self._on_consumer_heartbeat)
+        self.clock.poke()
+
+    def _consumer_words(self) -> list[int]:
+        return [self.values[(CONSUMER_HEARTBEAT, k)] for k in range(1, CONSUMER_HEARTBEAT_ENTRIES + 1)]
 
     @property
     def _silent(self) -> bool:
         return self._bus_off or self._heartbeat_lost
 
+    # ------------------------------------------------------------ SDO and NMT
     def _on_sdo(self, can_id, data, timestamp) -> None:
         if self._silent or self.node.nmt.state in ("STOPPED", "INITIALISING"):
             return
         with self._lock:
             self.node.sdo.on_request(can_id, data, timestamp)
 
+    def _check_write(self, index: int, subindex: int, value: int) -> None:
+        if index == SYNC_COB_ID_OBJECT and value & ~0x7FF:
+            raise SdoAbortedError(ABORT_VALUE_RANGE)           # a SYNC consumer only, 11-bit ids
+        if index == EMCY_COB_ID_OBJECT and value & ~(COB_INVALID | 0x7FF):
+            raise SdoAbortedError(ABORT_VALUE_RANGE)
+        if index == CONSUMER_HEARTBEAT and subindex > 0:
+            words = self._consumer_words()
+            words[subindex - 1] = value
+            if not HeartbeatConsumer.check_entries(words):
+                raise SdoAbortedError(ABORT_INCOMPATIBLE)       # one producer in two entries
+        self._check_object(index, subindex, value)
+
     def _written(self, index: int, subindex: int, value: int) -> None:
         with self._lock:
+            if index in (SYNC_COB_ID_OBJECT, EMCY_COB_ID_OBJECT, CONSUMER_HEARTBEAT):
+                self._comm_objects_changed()
+            elif index == cia402.HEARTBEAT_TIME:
+                self._heartbeat_changed()
             self._object_written(index, subindex, value)
+            self._events(time.monotonic())
 
     def _on_nmt(self, can_id, data, timestamp) -> None:
         if self._silent or len(data) < 2 or data[1] not in (0, self.node_id):
             return
         with self._lock:
-            if data[0] in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
-                self._reset(communication_only=data[0] == NMT_RESET_COMMUNICATION)
+            command = data[0]
+            if command in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
+                self._communication_lost(0, "an NMT reset")
+                self._reset(communication_only=command == NMT_RESET_COMMUNICATION)
                 return
-            was_operational = self.node.nmt.state == "OPERATIONAL"
+            was = self.node.nmt.state
             self.node.nmt.on_command(can_id, data, timestamp)
-            if was_operational and self.node.nmt.state != "OPERATIONAL":
-                self._left_operational()
+            now = self.node.nmt.state
+            if now == "STOPPED" and was != "STOPPED":
+                self._communication_lost(0, "NMT stopped")
+            if now == "OPERATIONAL" and was != now:
+                self._rpdo_seen.clear()               # RPDO deadlines start with the first RPDO
+                self._rpdo_late.clear()
+            self.clock.poke()
 
     def _reset(self, communication_only: bool) -> None:
-        self.node.nmt.stop_heartbeat()
+        self._stop_heartbeat()
         self._pending.clear()
+        self._sync_sent.clear()
+        self.event_tpdos.clear()
         self.objects.reset(communication_only)
         if not communication_only:
             self._reset_application()
+        self._comm_objects_changed()
+        self.consumer.last_seen.clear()
+        self.consumer.lost.clear()
         self.start()
 
-    def send_emcy(self, code: int) -> None:
-        """EMCY with the current error register; held back while bus-off."""
+    def power_cycle(self) -> None:
+        """The drive reboots by itself (power loss, watchdog): boot-up message, every object
+        back to its default, PRE-OPERATIONAL, SWITCH ON DISABLED. The axis keeps its position."""
+        with self._lock:
+            log.info("%s: rebooting", self.name)
+            self._reset(communication_only=False)
+
+    def send_emcy(self, code: int, register: int | None = None) -> None:
+        """EMCY with the current error register (or `register`); held back while bus-off."""
         if self._bus_off:
             self._emcy_backlog.append(code)
-        elif self.network is not None:
-            self.node.emcy.send(code, self.error_register)
+        elif self.network is not None and self._emcy_cob is not None:
+            self.node.emcy.cob_id = self._emcy_cob
+            self.node.emcy.send(code, self.error_register if register is None else register)
 
-    # ------------------------------------------------------------ PDOs
+    # ------------------------------------------------------------ PDOs and SYNC
     def _on_rpdo(self, can_id, data, timestamp) -> None:
         channel = self.objects.rpdos.get(can_id)
         if self._bus_off or channel is None or self.node.nmt.state != "OPERATIONAL":
@@ -216,20 +286,25 @@ class CanopenSlave:
             return
         decoded = dict(zip(channel.keys, channel.codec.unpack_from(data)))
         with self._lock:
+            if channel.event_s:
+                self._rpdo_seen[can_id] = time.monotonic()
             if channel.synchronous:
                 self._pending.update(decoded)       # applied at the next SYNC
             else:
                 self._apply_rpdo(decoded)
+                self._events(time.monotonic())
 
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
             self.sync_count += 1
             now = time.monotonic()
-            if self.realtime and self._last_sync is not None:
+            if self.realtime and self._stepped_to is not None:
                 # A physical load moves on in real time, however late the master's SYNC is.
-                late = round((now - self._last_sync) / getattr(self, "cycle_s", 1.0))
+                late = round((now - self._stepped_to) / self.cycle_s)
                 self.sync_cycles = max(1, min(MAX_CATCH_UP_CYCLES, late))
-            self._last_sync = now
+            else:
+                self.sync_cycles = 1
+            self._last_sync = self._stepped_to = now
             if self._bus_off or self.node.nmt.state != "OPERATIONAL":
                 self._cycle(None)                   # time passes; nothing is sent or applied
                 return
@@ -237,38 +312,113 @@ class CanopenSlave:
             self._cycle(latched)
             self._transmit_tpdos()
 
-    def watch_sync(self) -> None:
-        """From the heartbeat thread: without SYNC for sync_watchdog_s, time passes anyway."""
-        with self._lock:
-            if self.sync_watchdog_s is None or self._last_sync is None or self.node.nmt.state != "OPERATIONAL":
-                return
-            now = time.monotonic()
-            if now - self._last_sync < self.sync_watchdog_s:
-                return
-            last = getattr(self, "_own_clock", None)
-            if last is None or last < self._last_sync:
-                last = self._last_sync
-                self._sync_lost()
-            self._own_clock = now
-            cycle = getattr(self, "cycle_s", 0.002)
-            self.sync_cycles = max(1, min(MAX_CATCH_UP_CYCLES, round((now - last) / cycle)))
-            self._cycle(None)                       # braking goes on without the master
-
-    def _sync_lost(self) -> None:
-        """The master's SYNC stopped (CiA 402 communication loss)."""
-
     def _transmit_tpdos(self) -> None:
         v, n, send = self.values, self.sync_count, self.network.send_message
         for ch in self.objects.tpdos:
-            payload = ch.codec.pack(*[v[k] for k in ch.keys])
             tt = ch.transmission_type
-            if tt <= 240:
-                if tt > 1 and n % tt:
-                    continue
-            elif self._async_sent.get(ch.cob_id) == payload:
-                continue                            # event-driven: on change, checked once per SYNC
-            self._async_sent[ch.cob_id] = payload
+            if tt > 240 or (tt > 1 and n % tt):
+                continue                            # event-driven ones go out on change
+            payload = ch.codec.pack(*[v[k] for k in ch.keys])
+            if tt == 0 and self._sync_sent.get(ch.cob_id) == payload:
+                continue                            # acyclic synchronous: at SYNC, when changed
+            self._sync_sent[ch.cob_id] = payload
             send(ch.cob_id, payload)
+        if self.event_tpdos.channels:
+            self._events(time.monotonic())
+
+    def _events(self, now: float) -> float | None:
+        """Event-driven TPDOs after a change of the values (OPERATIONAL only)."""
+        if not self.event_tpdos.channels or self._bus_off or self.node.nmt.state != "OPERATIONAL":
+            return None
+        due = self.event_tpdos.update(self.values, now)
+        if due is not None:
+            self.clock.wake_by(due)
+        return due
+
+    def _on_consumer_heartbeat(self, can_id, data, timestamp) -> None:
+        if not self._bus_off:
+            with self._lock:
+                self.consumer.seen(can_id - 0x700, time.monotonic())
+                self.clock.poke()
+
+    # ------------------------------------------------------------ the drive's own clock
+    def _tick(self, now: float) -> float | None:
+        """The clock thread: do what is due, return the next deadline."""
+        with self._lock:
+            dues = [self._heartbeat_tick(now), self._watchdogs(now), self._own_clock(now),
+                    self._device_timers(now), self._events(now)]
+        dues = [d for d in dues if d is not None]
+        return min(dues) if dues else None
+
+    def _own_clock(self, now: float) -> float | None:
+        if not self.own_clock:
+            return None
+        if self._stepped_to is None:
+            self._stepped_to = now
+        if self._last_sync is not None and now - self._last_sync < OWN_CLOCK_AFTER_S:
+            return self._last_sync + OWN_CLOCK_AFTER_S
+        cycles = int((now - self._stepped_to) / self.cycle_s)
+        if cycles >= 1:
+            self.sync_cycles = min(MAX_CATCH_UP_CYCLES, cycles)
+            self._stepped_to = now if cycles > MAX_CATCH_UP_CYCLES else self._stepped_to + cycles * self.cycle_s
+            self._cycle(None)
+        return self._stepped_to + (OWN_TICK_S if self._moving else IDLE_TICK_S)
+
+    def _watchdogs(self, now: float) -> float | None:
+        dues = []
+        lost, due = self.consumer.expired(now)
+        for node in lost:
+            log.info("%s: heartbeat of node %d lost", self.name, node)
+            self._communication_lost(EMCY_HEARTBEAT, f"the heartbeat of node {node}")
+        dues.append(due)
+        if self.node.nmt.state == "OPERATIONAL":
+            for cob, seen in list(self._rpdo_seen.items()):
+                channel = self.objects.rpdos.get(cob)
+                if channel is None or not channel.event_s or cob in self._rpdo_late:
+                    continue
+                if now - seen >= channel.event_s:
+                    self._rpdo_late.add(cob)
+                    self._communication_lost(EMCY_RPDO_TIMEOUT, f"RPDO 0x{cob:03X}")
+                else:
+                    dues.append(seen + channel.event_s)
+            dues.append(self._sync_watchdog(now))
+        dues = [d for d in dues if d is not None]
+        return min(dues) if dues else None
+
+    def _sync_watchdog(self, now: float) -> float | None:
+        if self.sync_watchdog_s is None or self._last_sync is None:
+            return None
+        deadline = self._last_sync + self.sync_watchdog_s
+        if now < deadline:
+            return deadline
+        if self._sync_lost_at != self._last_sync:
+            self._sync_lost_at = self._last_sync
+            self._sync_lost()
+        return None
+
+    def _sync_lost(self) -> None:
+        """The master's SYNC stopped for sync_watchdog_s."""
+
+    # ------------------------------------------------------------ heartbeat producer
+    def _start_heartbeat(self, period_ms: int) -> None:
+        resumed = not self._heartbeat_period
+        self._heartbeat_period = period_ms / 1000.0
+        if resumed:             # the first one at once
+            self._heartbeat_next = time.monotonic()
+        self.clock.poke()
+
+    def _stop_heartbeat(self) -> None:
+        self._heartbeat_period = 0.0
+
+    def _heartbeat_tick(self, now: float) -> float | None:
+        period = self._heartbeat_period
+        if not period:
+            return None
+        if now >= self._heartbeat_next:
+            if not self._silent and self.network is not None:
+                self.network.send_message(0x700 + self.node_id, bytes([self.node.nmt._state]))
+            self._heartbeat_next = max(self._heartbeat_next + period, now)
+        return self._heartbeat_next
 
     # ------------------------------------------------------------ going silent
     def lose_heartbeat(self, lost: bool = True) -> None:
@@ -292,9 +442,9 @@ class CanopenSlave:
             self._heartbeat_changed()
 
     def _heartbeat_changed(self) -> None:
-        nmt = self.node.nmt
         period = self.values[(cia402.HEARTBEAT_TIME, 0)]
-        if self._silent or nmt.state == "INITIALISING" or not period:
-            nmt.stop_heartbeat()
+        if self._silent or self.node.nmt.state == "INITIALISING" or not period:
+            self._stop_heartbeat()
         else:
-            nmt.start_heartbeat(period)
+            self._start_heartbeat(period)
+
