@@ -277,6 +277,19 @@ class Arm:
                 self._changed.wait(left)
             return ModeState.from_bytes(self._latest[self.keys.mode][0])
 
+    def wait_mode(self, predicate: Callable[[ModeState], bool], timeout_s: float | None = None) -> ModeState:
+        """The first arm/mode (the latest, or one to come) for which `predicate` holds."""
+        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
+        state = self.mode
+        while not predicate(state):
+            state = self._next_mode(deadline)
+        return state
+
+    def sim(self, name: str, axis: str, **fields) -> dict:
+        """A simulated drive's fault injection (`armctl up --sim` only; docs/motor_bridge.md):
+        `sim("emcy", axis="joint3", code=0x2310)`, `sim("heartbeat", axis=..., lost=True)`, ..."""
+        return self._query(self.keys.sim(name), {"axis": axis, **fields})
+
     @property
     def mode(self) -> ModeState:
         """The supervisor's latest arm/mode (published on change and at 1 Hz)."""
