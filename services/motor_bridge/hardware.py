@@ -146,15 +146,17 @@ class CanHardware:
         """Quick stop what is enabled, disable voltage once stopped (every 0x605A option), then
         NMT pre-operational; cycles of RPDOs + SYNC at the configured period meanwhile."""
         n, period = len(self.axes), self.config.cycle.period_s
-        fb = self.read(time.monotonic())
+        fb = self.read(time.monotonic() + period)        # the last cycle's answers
         deadline = time.monotonic() + timeout_s
-        pending = set(range(n))
+        pending, silent = set(range(n)), [0] * n
         while pending and time.monotonic() < deadline:
             cws = []
             for i in range(n):
-                cw, done = stop_controlword(fb.statusword[i]) if fb.received[i] else (0, True)
+                # The last statusword heard, fresh or not: a late TPDO must not read as "stopped".
+                cw, done = stop_controlword(fb.statusword[i])
                 cws.append(cw)
-                if done:
+                silent[i] = 0 if fb.received[i] else silent[i] + 1
+                if (done and fb.received[i]) or silent[i] > self.config.cycle.tpdo_missed_limit or self.paused[i]:
                     pending.discard(i)
             self.write(cws, list(self._last_targets))
             fb = self.read(time.monotonic() + period)

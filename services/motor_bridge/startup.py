@@ -164,15 +164,15 @@ class DriveStartup:
         try:
             self.node.sdo.download(index, sub, struct.pack(fmt, value))
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-            raise StartupError(f"{self.who}: writing {self._obj(index, sub)} = {value} (0x{value & 0xFFFFFFFF:X}) "
+            raise StartupError(f"{self.who}: writing {self._obj(index, sub)} = 0x{value & 0xFFFFFFFF:X} ({value}) "
                                f"failed: {exc}") from exc
 
     def _write_checked(self, index: int, sub: int, fmt: str, value: int) -> None:
         self._write(index, sub, fmt, value)
         back = self._read(index, sub, fmt)
         if back != value:
-            raise StartupError(f"{self.who}: {self._obj(index, sub)} reads back {back} (0x{back & 0xFFFFFFFF:X}), "
-                               f"wrote {value} (0x{value & 0xFFFFFFFF:X}); refusing to run on a mismatch")
+            raise StartupError(f"{self.who}: {self._obj(index, sub)} reads back 0x{back & 0xFFFFFFFF:X} ({back}), "
+                               f"wrote 0x{value & 0xFFFFFFFF:X} ({value}); refusing to run on a mismatch")
 
     def _map_pdo(self, comm: int, mapping: int, cob: int | None, entries: tuple[int, ...], default_cob: int) -> None:
         """Disable, rewrite the mapping, re-enable: the order CiA 301 requires. An unused PDO
