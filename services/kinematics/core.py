@@ -289,14 +289,10 @@ class ArmKinematics:
         mid = cx - m.e3_m
         return mid - m.e2_m / 2 - half, mid + m.e2_m / 2 + half, ok
 
-    def _family(self, p, c3, s3, r_target, yaw_free, delta, step, pose_idx):
-        """Solutions along the slider1 grid for rows of (P, theta3 branch, orientation target).
-
-        yaw_free: the target is Rz(psi) r_target with psi = phi + delta (the paper's mode);
-        otherwise r_target is the orientation itself (the redundant full pose).
-        """
+    def _grid(self, p, c3, s3, step):
+        """The slider1 grid of each row of `_family`: where it lies and how many points
+        (`counts`); cheap, so a request's work is known before any candidate is made."""
         m = self.model
-        theta3 = np.arctan2(s3, c3)
         rho = m.d3_m + m.d4_m * s3
         vert = p[:, 2] + m.d4_m * c3 - m.h_m - m.e1_m
         lift_ok = (vert > 0) & (vert <= m.d1_m + EDGE_TOL)
@@ -314,6 +310,41 @@ class ArmKinematics:
         k_lo = np.ceil(lo_lim / step - 1e-9)
         k_hi = np.floor(hi_lim / step + 1e-9)
         counts = np.where(geo_ok, np.maximum(k_hi - k_lo + 1, 0), 0).astype(np.int64)
+        return rho, half, dy, offset, geo_ok, lo, hi, k_lo, counts
+
+    def candidate_counts(self, position, full, orientation, pitch, step) -> np.ndarray:
+        """How many candidates the solvers will make per pose (N,), without making them:
+        4 for a regular full pose; for the paper's mode and a vertical approach axis, 2 elbows
+        per point of each joint-3 branch's slider1 grid. Orientations are unit quaternions."""
+        p = np.atleast_2d(np.asarray(position, dtype=float))
+        n = len(p)
+        step = np.broadcast_to(np.asarray(step, dtype=float), (n,))
+        out = np.where(full, 4, 0).astype(np.int64)
+        with np.errstate(invalid="ignore"):
+            q = np.asarray(orientation, dtype=float).reshape(n, 4)
+            az = 1 - 2 * (q[:, 0] ** 2 + q[:, 1] ** 2)           # the approach axis' z
+            horiz = np.sqrt(np.maximum(1 - az * az, 0.0))
+        sing = np.flatnonzero(full & (horiz < SINGULAR_SIN3))
+        if len(sing):
+            c3 = np.sign(-az[sing])
+            out[sing] = 2 * self._grid(p[sing], c3, np.zeros(len(sing)), step[sing])[-1]
+        paper = np.flatnonzero(~np.asarray(full))
+        if len(paper):
+            c3, s3 = -np.sin(pitch[paper]), np.cos(pitch[paper])
+            counts = self._grid(p[paper], c3, s3, step[paper])[-1]
+            counts += np.where(s3 > SINGULAR_SIN3, self._grid(p[paper], c3, -s3, step[paper])[-1], 0)
+            out[paper] = 2 * counts
+        return out
+
+    def _family(self, p, c3, s3, r_target, yaw_free, delta, step, pose_idx):
+        """Solutions along the slider1 grid for rows of (P, theta3 branch, orientation target).
+
+        yaw_free: the target is Rz(psi) r_target with psi = phi + delta (the paper's mode);
+        otherwise r_target is the orientation itself (the redundant full pose).
+        """
+        m = self.model
+        theta3 = np.arctan2(s3, c3)
+        rho, half, dy, offset, geo_ok, lo, hi, k_lo, counts = self._grid(p, c3, s3, step)
         limited_out = pose_idx[geo_ok & (counts == 0) & (hi >= lo)]
 
         row = np.repeat(np.arange(len(p)), counts)

@@ -5,26 +5,46 @@ bad request raises MessageError (or TooLargeError) naming the field.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import msgpack
 import numpy as np
 
 from common.config import ArmModel
 from common.errors import MessageError
 from common.fields import items, vector
 from common.messages import JointState, ToolState, batch_items, pack, unpack
+from services.kinematics.budget import Cost, RequestCaps, check, chunks, cost_of
 from services.kinematics.core import ArmKinematics, IKResult
 from services.kinematics.ik_requests import PoseBatch, parse_poses, validated_request
 from services.kinematics.single import solve_full_pose
 from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
 
 
+@dataclass(frozen=True)
+class IKJob:
+    """A validated arm/ik request and what it will cost; `reply` is set when it was answered
+    already (one full pose: cheaper to solve than to schedule)."""
+
+    reply: bytes | None = None
+    batch: PoseBatch | None = None
+    candidates: np.ndarray | None = None     # (N,) per pose
+    cost: Cost | None = None
+    single: bool = False
+
+
 class KinematicsHandlers:
-    def __init__(self, model: ArmModel):
-        self.model = model
+    def __init__(self, model: ArmModel, caps: RequestCaps = RequestCaps()):
+        self.model, self.caps = model, caps
         self.kin = ArmKinematics(model)
         self._limits = (self.kin.lower.tolist(), self.kin.upper.tolist())   # for the scalar single-pose path
 
     # ------------------------------------------------------------------ arm/ik
     def ik(self, payload: bytes) -> bytes:
+        return self.run(self.ik_job(payload))
+
+    def ik_job(self, payload: bytes) -> IKJob:
+        """Decode, validate and cost a request (cheap); raises MessageError, TooLargeError."""
         data = unpack(payload)
         poses = batch_items(data, "poses", self.model.max_batch)
         if poses is None:
@@ -33,9 +53,29 @@ class KinematicsHandlers:
                 answer = solve_full_pose(self.model, *self._limits, req.position, req.orientation,
                                          req.seed, req.max_solutions)
                 if answer is not None:
-                    return pack({"solutions": answer[0], "reason": answer[1]})
-            return pack(self.solve(parse_poses([data], self.model, lambda i: ""))[0])
-        return pack({"results": self.solve(parse_poses(poses, self.model))})
+                    return IKJob(reply=pack({"solutions": answer[0], "reason": answer[1]}))
+            return self._costed(parse_poses([data], self.model, lambda i: ""), "step", single=True)
+        return self._costed(parse_poses(poses, self.model), "poses")
+
+    def _costed(self, batch: PoseBatch, field: str, single: bool = False) -> IKJob:
+        candidates = self.kin.candidate_counts(batch.position, batch.full, batch.orientation, batch.pitch, batch.step)
+        cost = cost_of(candidates, batch.max_solutions)
+        check(cost, self.caps, field)
+        return IKJob(batch=batch, candidates=candidates, cost=cost, single=single)
+
+    def run(self, job: IKJob) -> bytes:
+        """Solve a costed job, a chunk of poses at a time, in order."""
+        if job.reply is not None:
+            return job.reply
+        if job.single:
+            return pack(self.solve(job.batch)[0])
+        # Packed a chunk at a time: the reply is held as bytes, not as lists of Python floats
+        # (~5x the memory).
+        packer = msgpack.Packer(use_bin_type=True)
+        parts = [packer.pack_map_header(1), packer.pack("results"), packer.pack_array_header(len(job.batch))]
+        for start, stop in chunks(job.candidates, self.caps.chunk_candidates):
+            parts.extend(packer.pack(reply) for reply in self.solve(job.batch.take(start, stop)))
+        return b"".join(parts)
 
     def solve(self, batch: PoseBatch) -> list[dict]:
         """Replies for validated poses, full poses and the paper's mode together, in input order."""

@@ -46,6 +46,13 @@ class PoseBatch:
     def __len__(self) -> int:
         return len(self.position)
 
+    def take(self, start: int, stop: int) -> "PoseBatch":
+        """Poses [start, stop), as views."""
+        sl = slice(start, stop)
+        return PoseBatch(self.position[sl], self.full[sl], self.orientation[sl], self.pitch[sl], self.roll[sl],
+                         self.step[sl], None if self.seed is None else self.seed[sl],
+                         None if self.max_solutions is None else self.max_solutions[sl])
+
 
 def validated_request(data, prefix: str, model: ArmModel) -> IKRequest:
     """The slow, exact path: an IKRequest, or a MessageError naming the field."""
@@ -112,7 +119,7 @@ def _looks_valid(d) -> bool:
     if s is not None and not _is_vector(s, 6):
         return False
     c = d.get("max_solutions")
-    return c is None or (type(c) is int and c >= 1)
+    return c is None or (type(c) is int and 1 <= c <= NO_CAP)     # beyond int64: IKRequest names it
 
 
 def _first_out_of_range(b: PoseBatch, model: ArmModel, has_seed: np.ndarray) -> int | None:

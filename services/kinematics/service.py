@@ -1,64 +1,200 @@
-"""The kinematics service: queryables arm/ik and arm/fk, and arm/state/tool from arm/state/joints."""
+"""The kinematics service: queryables arm/ik and arm/fk, and arm/state/tool from arm/state/joints.
+
+No work runs in a Zenoh callback (a callback that holds its thread, and the GIL, stalls the
+session: a 3.7 s request cost the service its lease). Queries are put in one of two lanes, each
+a bounded queue and a worker thread: the quick lane takes small payloads and requests whose
+cost (`budget.py`, known before any work) is small, the bulk lane the rest, so a small request
+is not stuck behind a maximal one. A full lane answers `busy` at once. arm/state/joints comes
+through a one-slot ring channel (no GIL on Zenoh's side) that a thread of its own reads at the
+tool rate.
+"""
 from __future__ import annotations
 
 import gc
 import logging
+import queue
+import threading
 import time
+from typing import Callable
 
 import zenoh
 
 from common.errors import MessageError
-from common.messages import ENCODING
+from common.inputs import DropCounter
+from common.messages import ENCODING, ErrorReply
 from common.service import ServiceContext, answer
+from services.kinematics.budget import RequestCaps
 from services.kinematics.handlers import KinematicsHandlers
 
 log = logging.getLogger("kinematics")
 NAME = "kinematics"
 
-
 TOOL_RATE_HZ = 100.0     # arm/state/tool at most this often: the bridge's 500 Hz FK cost a third of a core
+QUICK_PAYLOAD_BYTES = 4096        # a request this small is costed in the quick lane
+QUICK_QUEUE, BULK_QUEUE = 64, 4   # queries waiting per lane; more are answered busy
+STOP_TIMEOUT_S = 5.0
+
+
+class BusyError(MessageError):
+    code = "busy"
 
 
 def add_arguments(parser) -> None:
+    caps = RequestCaps()
     parser.add_argument("--tool-rate", type=float, default=TOOL_RATE_HZ, metavar="HZ",
                         help=f"most arm/state/tool per second (default {TOOL_RATE_HZ:g}; 0: every joint state)")
+    parser.add_argument("--max-candidates", type=int, default=caps.max_candidates, metavar="N",
+                        help=f"IK candidates per arm/ik request (default {caps.max_candidates:,}); more: too_large")
+    parser.add_argument("--max-solutions", type=int, default=caps.max_solutions, metavar="N",
+                        help=f"solutions per arm/ik reply (default {caps.max_solutions:,}); more: too_large")
+
+
+class _Lane:
+    """A bounded queue of work and the thread that does it, in order."""
+
+    def __init__(self, name: str, capacity: int, work: Callable):
+        self.name, self.work = name, work
+        self.queue: queue.Queue = queue.Queue(capacity)
+        self.thread = threading.Thread(target=self._run, name=f"kinematics-{name}", daemon=True)
+        self.thread.start()
+
+    def offer(self, item) -> bool:
+        try:
+            self.queue.put_nowait(item)
+            return True
+        except queue.Full:
+            return False
+
+    def _run(self) -> None:
+        while (item := self.queue.get()) is not None:
+            try:
+                self.work(item)
+            except Exception:        # answer() never raises; this is a bug, not a reason to stop
+                log.exception("%s lane", self.name)
+
+    def stop(self) -> None:
+        try:
+            self.queue.put(None, timeout=STOP_TIMEOUT_S)
+        except queue.Full:
+            pass
+        self.thread.join(STOP_TIMEOUT_S)
+
+
+def _busy(query: zenoh.Query, lane: str) -> None:
+    query.reply_err(ErrorReply(error="busy", message=f"the {lane} lane is full; try again").to_bytes(),
+                    encoding=ENCODING)
+    query.drop()
+
+
+def _finish(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
+    answer(query, handle)
+    query.drop()         # the final reply goes now, not when the object is collected
+
+
+class _Queries:
+    """arm/ik and arm/fk through the two lanes."""
+
+    def __init__(self, handlers: KinematicsHandlers):
+        self.handlers = handlers
+        self.bulk = _Lane("bulk", BULK_QUEUE, self._bulk)
+        self.quick = _Lane("quick", QUICK_QUEUE, self._quick)
+
+    def on_query(self, kind: str):
+        def callback(query: zenoh.Query) -> None:     # Zenoh's thread: route, nothing more
+            size = len(query.payload) if query.payload is not None else 0
+            lane = self.quick if size <= QUICK_PAYLOAD_BYTES else self.bulk
+            if not lane.offer((kind, query, None)):
+                _busy(query, lane.name)
+        return callback
+
+    def _quick(self, item) -> None:
+        kind, query, _ = item
+        if kind == "ik":
+            try:
+                job = self.handlers.ik_job(query.payload.to_bytes() if query.payload is not None else b"")
+            except MessageError:
+                job = None              # answered below, naming the field
+            if job is not None and job.reply is None and job.cost.candidates > self.handlers.caps.quick_candidates:
+                if not self.bulk.offer((kind, query, job)):
+                    _busy(query, "bulk")
+                return
+            if job is not None:
+                return _finish(query, lambda _: self.handlers.run(job))
+        self._bulk(item)
+
+    def _bulk(self, item) -> None:
+        kind, query, job = item
+        if job is not None:
+            _finish(query, lambda _: self.handlers.run(job))
+        else:
+            _finish(query, self.handlers.ik if kind == "ik" else self.handlers.fk)
+
+    def stop(self) -> None:
+        self.quick.stop()
+        self.bulk.stop()
 
 
 class _ToolPublisher:
-    """Publishes arm/state/tool from arm/state/joints, at most `rate_hz` (the newest state when
-    due, so it is never stale by more than one bridge cycle); bad states are logged, at most 1/s."""
+    """arm/state/tool from arm/state/joints, at most `rate_hz`: the newest state when due (so
+    it is never stale by more than one bridge cycle). Bad states are dropped and counted."""
 
-    def __init__(self, handlers: KinematicsHandlers, publisher: zenoh.Publisher, rate_hz: float):
-        self.handlers, self.publisher = handlers, publisher
-        self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.0
-        self._next = 0.0
-        self._last_warning = 0.0
+    def __init__(self, session: zenoh.Session, keys, handlers: KinematicsHandlers, rate_hz: float,
+                 drops: DropCounter):
+        self.handlers, self.drops, self.key = handlers, drops, keys.state_joints
+        self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.001
+        self.every = rate_hz <= 0
+        self.publisher = session.declare_publisher(keys.state_tool, encoding=ENCODING)
+        self.sub = session.declare_subscriber(keys.state_joints, zenoh.handlers.RingChannel(64 if self.every else 1))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="kinematics-tool", daemon=True)
 
-    def __call__(self, sample: zenoh.Sample) -> None:
-        now = time.monotonic()
-        if now < self._next:
-            return
-        self._next = max(self._next + self.period_s, now)
+    def on_ready(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_due = next_flush = time.monotonic()
+        while not self._stop.wait(max(next_due - time.monotonic(), 0.0)):
+            now = time.monotonic()
+            next_due = max(next_due + self.period_s, now)
+            if now >= next_flush:          # the summary of drops since the last warning
+                next_flush = now + 1.0
+                self.drops.flush()
+            newest = None
+            while (sample := self.sub.try_recv()) is not None:
+                if self.every:
+                    self._publish(sample)
+                newest = sample
+            if newest is not None and not self.every:
+                self._publish(newest)
+
+    def _publish(self, sample: zenoh.Sample) -> None:
         try:
             self.publisher.put(self.handlers.tool_state(sample.payload.to_bytes()), encoding=ENCODING)
         except MessageError as exc:
-            now = time.monotonic()
-            if now - self._last_warning > 1.0:
-                self._last_warning = now
-                log.warning("dropping a bad %s: %s", sample.key_expr, exc)
+            self.drops.drop(self.key, str(exc))
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(STOP_TIMEOUT_S)
+        self.sub.undeclare()          # only once the thread is out of try_recv
+        self.publisher.undeclare()
 
 
 def start(ctx: ServiceContext) -> list:
     # A 10k-pose batch makes ~10^5 short-lived objects and no reference cycles: collecting
     # less often saves ~10% of its time.
     gc.set_threshold(50_000, 20, 20)
-    handlers = KinematicsHandlers(ctx.model)
+    args = ctx.args
+    caps = RequestCaps(max_candidates=getattr(args, "max_candidates", RequestCaps.max_candidates),
+                       max_solutions=getattr(args, "max_solutions", RequestCaps.max_solutions))
+    handlers = KinematicsHandlers(ctx.model, caps)
     session, keys = ctx.session, ctx.keys
-    tool_pub = session.declare_publisher(keys.state_tool, encoding=ENCODING)
-    return [
-        session.declare_queryable(keys.ik, lambda q: answer(q, handlers.ik)),
-        session.declare_queryable(keys.fk, lambda q: answer(q, handlers.fk)),
-        tool_pub,
-        session.declare_subscriber(keys.state_joints, _ToolPublisher(handlers, tool_pub,
-                                                                     getattr(ctx.args, "tool_rate", TOOL_RATE_HZ))),
-    ]
+    fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
+    drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
+    queries = _Queries(handlers)
+    tool = _ToolPublisher(session, keys, handlers, getattr(args, "tool_rate", TOOL_RATE_HZ), drops)
+    # Undeclared in reverse: the queryables first, then the lanes drain, then the rest.
+    return [fault_pub, tool, queries,
+            session.declare_queryable(keys.ik, queries.on_query("ik")),
+            session.declare_queryable(keys.fk, queries.on_query("fk"))]
