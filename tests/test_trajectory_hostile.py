@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from common.errors import MessageError, TooLargeError
-from common.messages import BaseOdom, MotionGoal, TeleopJog
+from common.messages import BaseOdom, MotionCancel, MotionGoal, TeleopJog
 from services.trajectory.executor import Executor
-from tests.test_trajectory_core import (CONFIG, DT, DT_NS, KIN, MODEL, Q_MID, UPPER, VEL_TOL, Sim, jog_sim, jogging,
-                                        odometry)
+from tests.test_trajectory_core import (CONFIG, DT, DT_NS, KIN, MODEL, Q_MID, UPPER, VEL_TOL, Sim, assert_continuous,
+                                        at_rest_before, fk, jog_sim, jogging, odometry)
 
 MIN_SPACING = MODEL.min_carriage_spacing_m
 #: A regular pose with the carriages 400 mm apart: room for slider1 to reach full speed
@@ -226,3 +226,112 @@ def test_the_deadman_runs_on_the_receivers_clock():
     v = np.array([sp.velocity[2] for sp in sim.setpoints])
     braking = sent[np.flatnonzero(v < 0.5 - VEL_TOL)]
     assert len(braking) and braking[braking > arrived + DT_NS * 100][0] <= arrived + CONFIG.deadman_timeout_s * 1e9 + 2 * DT_NS
+
+
+# ---------------------------------------------------------------------------- 3. planned off the lock
+HANDOVER_NS = 300_000_000
+
+
+def prepared(sim, **goal):
+    return sim.ex.prepare(MotionGoal(**goal), sim.now, HANDOVER_NS, sim.ex.cancels)
+
+
+def commit(sim, ticket, planned):
+    reply = sim.ex.commit(ticket, planned, sim.now)
+    sim.statuses += sim.ex.drain_statuses()
+    return reply
+
+
+def test_a_goal_planned_while_the_arm_moves_takes_over_at_the_handover_continuously():
+    """The stream goes on while a linear goal is planned (here: 100 ms of ticks between the
+    prepare and the commit); the first goal runs until the handover, then the new one."""
+    target_a = Q_MID + np.array([0.1, 0.1, 0.3, 0.2, -0.2, 0.5])
+    sim = Sim(Q_MID)
+    first = sim.submit(type="joint", joints=list(target_a))
+    for _ in range(int(first.duration / DT / 3)):
+        sim.step()
+    point = fk(Q_MID)[0][0] + [0.0, 0.0, -0.05]
+    ticket = prepared(sim, type="linear", position=list(point))
+    handover = ticket.handover_ns
+    assert handover == sim.setpoints[-1].stamp_ns + HANDOVER_NS
+    planned = sim.ex.plan_ticket(ticket)
+    n = len(sim.setpoints)
+    for _ in range(50):
+        sim.step()
+    second = commit(sim, ticket, planned)
+    assert second.accepted, second
+    assert sim.final(first.goal_id).state == "cancelled"
+    sim.run(20_000)
+    assert_continuous(at_rest_before(Q_MID, sim.positions()), sim.velocities(), "handover")
+    assert sim.final(second.goal_id).state == "succeeded"
+    assert np.linalg.norm(fk(sim.positions()[-1])[0][0] - point) <= 1e-6
+    # until the handover the setpoints are the first goal's (its S-curve toward target_a)
+    before = [sp for sp in sim.setpoints[n:] if sp.stamp_ns <= handover]
+    reference = Sim(Q_MID)
+    reference.submit(type="joint", joints=list(target_a))
+    ref = {sp.stamp_ns: sp.position for sp in (reference.step() for _ in range(int(first.duration / DT) + 5)) if sp}
+    assert before and all(np.allclose(sp.position, ref[sp.stamp_ns], atol=1e-12) for sp in before)
+
+
+def test_a_plan_committed_after_its_handover_is_stale():
+    sim = Sim(Q_MID)
+    sim.submit(type="joint", joints=list(Q_MID + [0, 0, 0.8, 0, 0, 0]))
+    for _ in range(50):
+        sim.step()
+    ticket = sim.ex.prepare(MotionGoal(type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03])),
+                            sim.now, 20_000_000, sim.ex.cancels)
+    planned = sim.ex.plan_ticket(ticket)
+    for _ in range(20):                     # 40 ms: past the 20 ms handover
+        sim.step()
+    assert sim.ex.commit(ticket, planned, sim.now) is None
+
+
+def test_a_cancel_while_a_goal_is_planned_voids_it():
+    sim = Sim(Q_MID)
+    cancels = sim.ex.cancels                # when the goal arrived
+    ticket = sim.ex.prepare(MotionGoal(type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03])),
+                            sim.now, HANDOVER_NS, cancels)
+    planned = sim.ex.plan_ticket(ticket)
+    sim.ex.cancel(MotionCancel(), sim.now)
+    reply = sim.ex.commit(ticket, planned, sim.now)
+    assert not reply.accepted and reply.reason == "cancelled"
+    assert sim.step() is None
+
+
+def test_a_goal_planned_from_rest_starts_a_lead_after_its_commit():
+    sim = Sim(Q_MID)
+    ticket = prepared(sim, type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03]))
+    planned = sim.ex.plan_ticket(ticket)
+    for _ in range(30):
+        sim.step()
+    assert commit(sim, ticket, planned).accepted
+    sp = sim.step()
+    assert sp.stamp_ns == sim.now - DT_NS + sim.ex.lead_ns
+    sim.run(20_000)
+    assert_continuous(at_rest_before(Q_MID, sim.positions()), sim.velocities(), "from rest")
+
+
+def test_a_goal_planned_while_jogging_is_brought_to_its_start_continuously():
+    sim = jog_sim(Q_MID)
+    send = jogging([0, 0, 0.5, 0, 0, 0], every=5)
+    for i in range(100):
+        send(sim, i)
+        sim.step()
+    ticket = prepared(sim, type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03]))
+    assert ticket.online
+    planned = sim.ex.plan_ticket(ticket)
+    for i in range(25):
+        send(sim, i)
+        sim.step()
+    reply = commit(sim, ticket, planned)
+    assert reply.accepted, reply
+    sim.run(20_000)
+    assert_continuous(at_rest_before(Q_MID, sim.positions()), sim.velocities(), "jog, then a goal")
+    assert sim.final(reply.goal_id).state == "succeeded"
+
+
+def test_a_cheap_goal_is_planned_at_its_commit():
+    sim = Sim(Q_MID)
+    ticket = prepared(sim, type="joint", joints=list(Q_MID + [0, 0, 0.1, 0, 0, 0]))
+    assert ticket.start is None
+    assert commit(sim, ticket, sim.ex.plan_ticket(ticket)).accepted

@@ -23,6 +23,7 @@ class TrajectoryConfig:
     realtime_priority: int = 10
     supervisor_required: bool = False
     mode_timeout_s: float = 3.0
+    supervisor_check_source: bool = True
     max_speed_m_s: float = 1.5
     max_acceleration_m_s2: float = 5.0
     max_jerk_m_s3: float = 50.0
@@ -53,6 +54,7 @@ _LAYOUT = [
     ("stream", "state_timeout_s", "state_timeout_s"), ("stream", "resume_tolerance_m", "resume_tolerance_m"),
     ("stream", "realtime_priority", "realtime_priority"),
     ("supervisor", "required", "supervisor_required"), ("supervisor", "mode_timeout_s", "mode_timeout_s"),
+    ("supervisor", "check_source", "supervisor_check_source"),
     *[("cartesian", f.name, f.name) for f in fields(TrajectoryConfig) if f.name.startswith("max_")],
     ("checks", "min_sin_joint3", "min_sin_joint3"), ("checks", "min_cos_joint1", "min_cos_joint1"),
     ("checks", "settle_tolerance_m", "settle_tolerance_m"), ("checks", "settle_tolerance_rad", "settle_tolerance_rad"),
@@ -74,7 +76,7 @@ def trajectory_config_from_dict(data: dict) -> TrajectoryConfig:
         if key not in section:
             raise ConfigError(where, "missing")
         value = section[key]
-        if name == "supervisor_required":
+        if name in ("supervisor_required", "supervisor_check_source"):
             if not isinstance(value, bool):
                 raise ConfigError(where, f"expected true or false, got {value!r}")
         elif name == "realtime_priority":

@@ -25,6 +25,7 @@ from common.messages import (BaseOdom, JointCommand, JointState, ModeState, Moti
                              MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
 from services.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
+from services.trajectory.handover import HandoverMixin
 from services.trajectory.motions import Motion, SequenceMotion
 from services.trajectory.online import HoldPoseMotion, JogMotion
 from services.trajectory.planner import Planner, Refused
@@ -54,7 +55,7 @@ class Commanded:
     state: State
 
 
-class Executor:
+class Executor(HandoverMixin):
     """`drops` counts the inputs dropped before they were acted on (stamps outside the window
     around this host's clock, jogs beyond the limits), per key of `keys`."""
 
@@ -66,6 +67,8 @@ class Executor:
         self.planner = Planner(kin, config)
         self.limits = Limits.of_model(kin.model)
         self.lead_ns = int(round(config.lead_s * 1e9))
+        self.generation = 0              # bumped whenever the motion changes (handover.py)
+        self.cancels = 0                 # cancels and stop goals so far (they void goals sent before)
         self.motion: Motion | None = None
         self.motion_t0_ns = 0
         self.goal: Goal | None = None
@@ -75,6 +78,7 @@ class Executor:
         self.statuses: list[MotionStatus] = []
         self._joint_state: JointState | None = None
         self._joint_state_raw: tuple[bytes, int] | None = None
+        self._joint_state_decoded: tuple[bytes, int] | None = None
         self._joint_state_ns = 0
         self.mode: ModeState | None = None
         self.mode_ns = 0
@@ -86,23 +90,34 @@ class Executor:
         self._tol = np.array([config.settle_tolerance_m if n in PRISMATIC else config.settle_tolerance_rad
                               for n in JOINT_NAMES])
 
+    @property
+    def motion(self) -> Motion | None:
+        return self._motion
+
+    @motion.setter
+    def motion(self, motion: Motion | None) -> None:
+        self._motion = motion
+        self.generation += 1
+
     # ------------------------------------------------------------------ inputs
     def on_joint_state(self, state: JointState, now_ns: int) -> None:
         self._joint_state, self._joint_state_raw, self._joint_state_ns = state, None, now_ns
 
     def on_joint_state_payload(self, payload: bytes, now_ns: int) -> None:
-        """arm/state/joints as it arrives (500 Hz): decoded only when it is used."""
+        """arm/state/joints as it arrives (500 Hz, without the lock: one assignment), decoded
+        only when it is used."""
         self._joint_state_raw = (payload, now_ns)
 
     @property
     def joint_state(self) -> JointState | None:
-        if self._joint_state_raw is not None:
-            payload, at_ns = self._joint_state_raw
-            self._joint_state_raw = None
+        raw = self._joint_state_raw
+        if raw is not None and raw is not self._joint_state_decoded:
+            self._joint_state_decoded = raw          # never written back to the arrival slot
+            payload, at_ns = raw
             try:
                 self._joint_state, self._joint_state_ns = JointState.from_bytes(payload), at_ns
             except MessageError as exc:
-                log.warning("dropping a bad arm/state/joints: %s", exc)
+                self.drops.drop(self.keys.state_joints, str(exc))
         return self._joint_state
 
     @property
@@ -246,20 +261,25 @@ class Executor:
             return SequenceMotion([stop, p.joint(State.at_rest(stop.end_position), goal.joints, goal.speed_scale)])
         stop = p.stop(start) if moving else None
         rest = start.position if stop is None else stop.end_position
-        if goal.type == "linear":
-            motion = p.linear(rest, goal.position, goal.orientation, goal.speed_scale)
-        elif goal.type == "reorient":
-            motion = p.reorient(rest, goal.orientation, goal.speed_scale)
-        elif goal.type == "duck":
-            motion = p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
-        else:   # hold_pose
-            if self._odom_at((self.joint_state_ns + self.lead_ns) / 1e9) is None:
-                raise Refused("no_odometry", f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s")
-            motion = HoldPoseMotion(State.at_rest(rest), self._odom_at, self.limits, self.kin.lower,
-                                    self.kin.upper, self.config)
+        motion = self._rest_plan(goal, rest)
         return motion if stop is None else SequenceMotion([stop, motion])
 
+    def _rest_plan(self, goal: MotionGoal, rest: np.ndarray) -> Motion:
+        """A goal other than joint and stop, from rest at `rest`."""
+        p = self.planner
+        if goal.type == "linear":
+            return p.linear(rest, goal.position, goal.orientation, goal.speed_scale)
+        if goal.type == "reorient":
+            return p.reorient(rest, goal.orientation, goal.speed_scale)
+        if goal.type == "duck":
+            return p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
+        if self._odom_at((self.joint_state_ns + self.lead_ns) / 1e9) is None:      # hold_pose
+            raise Refused("no_odometry", f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s")
+        return HoldPoseMotion(State.at_rest(rest), self._odom_at, self.limits, self.kin.lower, self.kin.upper,
+                              self.config)
+
     def _stop_goal(self, now_ns: int) -> MotionGoalReply:
+        self.cancels += 1
         if self.motion is None or self.last is None:
             goal_id = self._new_id()
             self._finish(Goal(goal_id, "stop"), "succeeded", "", now_ns)
@@ -279,6 +299,8 @@ class Executor:
     def cancel(self, request: MotionCancel, now_ns: int) -> MotionCancelReply:
         active = self.goal if self.goal is not None and self.goal.state == "active" else None
         goal_id = request.goal_id
+        if goal_id is None:
+            self.cancels += 1           # "cancel the active goal": also one still being planned
         if goal_id is None and active is None:
             return MotionCancelReply(goal_id="", state="idle")
         if goal_id is not None and (active is None or goal_id != active.goal_id):

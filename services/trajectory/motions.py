@@ -25,6 +25,10 @@ class Motion:
     def finished(self, t: float) -> bool:
         return self.duration is not None and t >= self.duration
 
+    def state_at(self, t: float) -> State:
+        """The state at t without advancing anything (a preemption's look ahead)."""
+        return self.sample(t)
+
     def progress(self, t: float) -> float:
         if not self.duration:
             return 1.0 if self.duration == 0 else 0.0
@@ -67,6 +71,10 @@ class SequenceMotion(Motion):
         i = self._index(t)
         return self.parts[i].sample(t - self.starts[i])
 
+    def state_at(self, t: float) -> State:
+        i = self._index(t)
+        return self.parts[i].state_at(t - self.starts[i])
+
     @property
     def abort_reason(self) -> str:          # an online last part may abort
         return self.parts[-1].abort_reason
@@ -74,6 +82,20 @@ class SequenceMotion(Motion):
     @property
     def end_position(self):
         return self.parts[-1].end_position
+
+
+class Window(Motion):
+    """What is left of a motion being preempted: `duration` s of it from `offset` s in, so a
+    goal planned meanwhile takes over at a time set in advance, where that motion will be."""
+
+    def __init__(self, motion: Motion, offset: float, duration: float):
+        self.motion, self.offset, self.duration = motion, offset, duration
+
+    def sample(self, t: float) -> State:
+        return self.motion.sample(self.offset + t)
+
+    def state_at(self, t: float) -> State:
+        return self.motion.state_at(self.offset + t)
 
 
 class CartesianPath:
@@ -150,6 +172,13 @@ class CartesianMotion(Motion):
         g00, g10, g01, g11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
         p0, p1, v0, v1 = q[i], q[i + 1], qd[i] * dt, qd[i + 1] * dt
         return h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1, (g00 * p0 + g10 * v0 + g01 * p1 + g11 * v1) / dt
+
+    def state_at(self, t: float) -> State:
+        q, qd = self.joints_at(t)
+        if t <= 0 or t >= self.duration:
+            return State(q, qd, np.zeros(6))
+        dt = min(t, 1e-3)
+        return State(q, qd, (qd - self.joints_at(t - dt)[1]) / dt)
 
     def sample(self, t: float) -> State:
         q, qd = self.joints_at(t)
