@@ -13,7 +13,7 @@ import zenoh
 
 from common.config import load_arm_model
 from common.keys import Keys
-from common.messages import ENCODING
+from common.messages import ENCODING, Fault
 from services.kinematics.budget import RequestCaps
 from services.kinematics.core import ArmKinematics
 from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
@@ -192,3 +192,26 @@ def test_the_cost_is_counted_exactly_before_the_work():
     counted = kin.candidate_counts(p3, np.ones(3, bool), quats, np.full(3, np.nan), 1e-3)
     kin.ik_pose(p3, quat_to_matrix(quats), step=np.full(3, 1e-3))
     assert counted[2] == 4 and counted.sum() == kin.made and counted[0] > 4
+
+
+def test_a_bad_joint_state_is_dropped_and_reported_as_dropped_inputs(service, client):
+    proc, log, lost = service
+    got, faults = threading.Event(), []
+
+    def on_fault(sample):
+        fault = Fault.from_bytes(sample.payload.to_bytes())
+        if fault.code == "dropped_inputs" and fault.source == "kinematics":
+            faults.append(fault)
+            got.set()
+
+    sub = client.declare_subscriber(KEYS.fault, on_fault)
+    try:
+        bad = msgpack.packb({"stamp_ns": time.time_ns(), "cycle": 1, "position": JOINTS, "velocity": [0.0] * 6,
+                             "effort": [0.0] * 6, "drive_state": "OPERATION_ENABLED"})
+        for payload in (bad, b"\xc1", msgpack.packb([1, 2, 3])):
+            client.put(KEYS.state_joints, payload, encoding=ENCODING)
+        assert got.wait(10), "no dropped_inputs warning"
+    finally:
+        sub.undeclare()
+    assert faults[0].severity == "warning" and KEYS.state_joints in faults[0].message
+    assert proc.poll() is None
