@@ -1,7 +1,8 @@
-"""Item 1 of issue 19, the bridge's part: the carriages driven towards each other at full speed
-(a setpoint stream that would cross them) are quick-stopped early enough to stop at or above
-the minimum carriage spacing. In process: the control loop, the hardware interface and the
-simulated drives on the bus `--sim` uses, as the service runs them."""
+"""Issue 19 in process: the control loop, the hardware interface and the simulated drives on
+the bus `--sim` uses, as the service runs them. Item 1, the bridge's part: the carriages driven
+towards each other at full speed (a setpoint stream that would cross them) are quick-stopped
+early enough to stop at or above the minimum carriage spacing. Item 10: a full inbox is
+drained a bounded number of setpoints per cycle."""
 from __future__ import annotations
 
 import dataclasses
@@ -78,3 +79,35 @@ def test_a_full_speed_approach_stops_at_or_above_the_minimum_spacing(speed):
             hw.close()
     assert faults and faults[0].code == "carriage_gap", faults
     assert spacing >= MODEL.min_carriage_spacing_m, f"the carriages stopped {spacing * 1000:.1f} mm apart"
+
+
+def test_a_full_inbox_is_drained_a_bounded_number_per_cycle():
+    """Item 10: the cycle thread decoded the whole inbox in one cycle (94 ms for 5,000)."""
+    from services.motor_bridge.loop import MAX_SETPOINTS_PER_CYCLE
+    config = sim_config()
+    flood = iter([b"\xc1" * 40, b'{"stamp_ns": 1}', bytes(100_000)] * 700)
+    taken_by_cycle: list[tuple[int, int]] = []
+    taken = 0
+
+    def inbox():
+        nonlocal taken
+        for payload in flood:
+            taken += 1
+            yield payload
+
+    with SimDrives(config, realtime=True):
+        hw = CanHardware(config)
+        try:
+            ctl = BridgeController(config, MODEL, hw.open(VENDOR_ID, PRODUCT_CODE))
+            loop = ControlLoop(hw, ctl, lambda s, c, o: taken_by_cycle.append((c, taken)), lambda f: None,
+                               lambda r: None, inbox)
+            loop.start()
+            try:
+                assert loop.wait_until(lambda c: sum(loop.dropped.values()) >= 2100, 10), loop.dropped
+            finally:
+                loop.close()
+        finally:
+            hw.close()
+    counts = np.diff([0] + [n for _, n in taken_by_cycle])
+    assert counts.max() <= MAX_SETPOINTS_PER_CYCLE, counts.max()
+    assert loop.dropped["too_large"] == 700 and loop.dropped["malformed"] == 1400

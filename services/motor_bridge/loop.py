@@ -6,8 +6,9 @@ drives' answers to this SYNC are read at the start of the next cycle (a pipeline
 that has not answered within one period counts as a missed TPDO. The clock is `time.monotonic()`; the wait between cycles sleeps until the
 next deadline (the only sleep, and it is the clock itself).
 
-Setpoints on arrival (docs/motor_bridge_inputs.md): at most MAX_SETPOINTS_PER_CYCLE are taken
-from the inbox per cycle (the rest wait in its bounded ring), a payload over
+Setpoints on arrival (docs/motor_bridge_inputs.md): at most MAX_SETPOINTS_PER_CYCLE, and
+SETPOINT_BUDGET_S of the cycle, are taken from the inbox per cycle (the rest wait in its
+bounded ring), a payload over
 MAX_SETPOINT_BYTES is refused before it is decoded, and a setpoint is dropped, counted per
 reason and reported through a rate-limited `dropped_inputs` warning when it does not decode,
 is stamped outside [now - SETPOINT_MAX_AGE_S, now + SETPOINT_MAX_LEAD_S] on the bridge's clock,
@@ -42,6 +43,9 @@ SPIN_S = 0.0003     # the last stretch before a deadline is spun, not slept, to 
 #: Setpoints decoded per cycle: ~10 us each, so a flood adds at most ~0.3 ms to a 2 ms cycle;
 #: a stream sends one or two per cycle, and a backlog after a stall drains in a few cycles.
 MAX_SETPOINTS_PER_CYCLE = 32
+#: ... and no more than this much of the cycle: a payload that decodes but is refused later
+#: (a stamp, a limit) costs a few times a plain decode.
+SETPOINT_BUDGET_S = 0.0003
 MAX_SETPOINT_BYTES = 4096           # a setpoint is ~150 bytes; anything far larger is refused undecoded
 #: The time window around the bridge's clock: the buffer holds ~1 s at 500 Hz, so a stamp
 #: further ahead is never reached by the stream it belongs to; one older than the stale stop
@@ -49,6 +53,8 @@ MAX_SETPOINT_BYTES = 4096           # a setpoint is ~150 bytes; anything far lar
 SETPOINT_MAX_LEAD_S = 1.0
 SETPOINT_MAX_AGE_S = 0.5
 SETPOINTS_KEY = "cmd/joints"        # how drops are named when no key is given
+#: First bytes of a msgpack map (fixmap, map 16, map 32): anything else is refused undecoded.
+MAP_HEADERS = frozenset(range(0x80, 0x90)) | {0xDE, 0xDF}
 DROP_REASONS = ("too_large", "malformed", "stamp", "limits", "step", "order")
 
 
@@ -93,8 +99,8 @@ class ControlLoop:
         problem = stamp_problem(stamp_ns, now_ns, SETPOINT_MAX_AGE_S, SETPOINT_MAX_LEAD_S)
         if problem is not None:
             return self.drop_setpoint("stamp", f"stamp_ns: {problem}")
-        position = np.asarray(position, dtype=float)
-        violation = self.ctl.guard.check_bounds(position, self.ctl.command)
+        values = list(map(float, position))        # plain floats: the checks run per value
+        violation = self.ctl.guard.check_bounds(values, self.ctl.command.tolist())
         if violation is not None:
             return self.drop_setpoint("limits", f"position: {violation.message}")
         with self.setpoint_lock:
@@ -103,8 +109,8 @@ class ControlLoop:
             if newest is not None and stamp_ns - newest > NEW_STREAM_GAP_NS:
                 self.setpoints.clear()
                 newest = None
-            step = None if newest is None else self._step_problem(stamp_ns, newest, position)
-            pushed = step is None and self.setpoints.push(stamp_ns, seq, position, velocity)
+            step = None if newest is None else self._step_problem(stamp_ns, newest, np.array(values))
+            pushed = step is None and self.setpoints.push(stamp_ns, seq, values, velocity)
         if step is not None:
             return self.drop_setpoint("step", f"position: {step}")
         if not pushed:
@@ -135,8 +141,11 @@ class ControlLoop:
         size = len(payload)
         if size > MAX_SETPOINT_BYTES:
             return self.drop_setpoint("too_large", f"payload: {size} bytes (at most {MAX_SETPOINT_BYTES})")
+        raw = bytes(payload)
+        if not raw or raw[0] not in MAP_HEADERS:
+            return self.drop_setpoint("malformed", "payload: expected a msgpack map")
         try:
-            cmd = JointCommand.from_bytes(bytes(payload))
+            cmd = JointCommand.from_bytes(raw)
         except MessageError as exc:
             return self.drop_setpoint("malformed", str(exc))
         return self.push_setpoint(cmd.stamp_ns, cmd.seq, cmd.position, cmd.velocity)
@@ -198,8 +207,11 @@ class ControlLoop:
             self.stats.count_frame(busload.TPDO1_BYTES, sum(feedback.received))
             self._take_requests()
             if self.setpoint_inbox is not None:
+                budget_end = time.monotonic() + SETPOINT_BUDGET_S
                 for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
                     self.take_setpoint(payload)
+                    if time.monotonic() > budget_end:     # the rest wait in the inbox's ring
+                        break
             now_ns = time.time_ns()
             with self.setpoint_lock:
                 sample = self.setpoints.sample(now_ns)
