@@ -17,14 +17,23 @@ EXAMPLES = REPO / "examples"
 @pytest.fixture(scope="module")
 def stack():
     with armctl_stack() as (ep, proc, lines):
+        STACK_LINES[:] = [lines]
         yield ep
+
+
+STACK_LINES: list = []
+
+
+def _stack_faults() -> str:
+    """The stack's warnings and errors so far, for a failure message."""
+    return "".join(line for line in STACK_LINES[0].all if " WARNING " in line or " ERROR " in line)[-3000:]
 
 
 def run(example: str, ep: str, *extra: str) -> str:
     done = subprocess.run([sys.executable, str(EXAMPLES / example), "--connect", ep, *extra], cwd=REPO,
                           capture_output=True, text=True, timeout=180,
                           env=dict(os.environ, PYTHONPATH=str(REPO)))     # this tree, installed or not
-    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr + "\nthe stack said:\n" + _stack_faults()
     return done.stdout
 
 

@@ -15,7 +15,6 @@ import os
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -30,53 +29,10 @@ from common.session import DEFAULT_CONNECT, session_config
 from hybrid_arm.client import errors
 from hybrid_arm.client.goal import Goal
 from hybrid_arm.client.streams import Stream
+from hybrid_arm.client.types import IKResult, Jogger, Joints, Pose, _argument, _floats
 
 DEFAULT_TIMEOUT_S = 5.0
 HOMING_TIMEOUT_S = 180.0
-JOG_REFRESH_S = 0.05      # well inside the trajectory's 0.25 s deadman
-
-
-@dataclass(frozen=True)
-class IKResult:
-    solutions: np.ndarray       # (n, 6), best first; empty when unreachable
-    reason: str                 # empty when solutions exist, else why not
-
-
-@dataclass(frozen=True)
-class Pose:
-    position: np.ndarray        # (3,) m in frame A
-    orientation: np.ndarray     # (4,) unit quaternion [x, y, z, w]
-    within_limits: bool = True
-
-
-@dataclass(frozen=True)
-class Joints:
-    position: np.ndarray        # (6,) m, m, rad x4
-    velocity: np.ndarray
-    effort: np.ndarray
-    drive_state: tuple[str, ...]
-    stamp_ns: int
-    age_s: float                # on this host's clock when it was read
-    fault: str | None = None
-
-
-def _argument(build: Callable[[], Any]) -> Any:
-    try:
-        return build()
-    except MessageError as exc:
-        raise errors.ArgumentError(exc.field or "payload", exc.message) from None
-
-
-def _floats(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise errors.ArgumentError(name, f"expected numbers of shape {shape}") from None
-    if array.shape[-len(shape):] != shape:
-        raise errors.ArgumentError(name, f"expected shape {shape} (or a batch of it), got {array.shape}")
-    if not np.isfinite(array).all():
-        raise errors.ArgumentError(name, "expected finite numbers")
-    return array
 
 
 class Arm:
@@ -208,28 +164,31 @@ class Arm:
         n = len(positions)
         if (orientations is None) == (pitch is None):
             raise errors.ArgumentError("orientations", "give exactly one of orientations and pitch")
-        poses: list[dict] = [{"position": p} for p in positions.tolist()]
+        columns: dict[str, list] = {"position": positions.tolist()}
         if orientations is not None:
             quats = _floats(orientations, "orientations", (4,)).reshape(-1, 4)
             if len(quats) != n:
                 raise errors.ArgumentError("orientations", f"expected {n} quaternions, got {len(quats)}")
             if np.abs(np.linalg.norm(quats, axis=1) - 1.0).max(initial=0.0) > 1e-6:
                 raise errors.ArgumentError("orientations", "expected unit quaternions [x, y, z, w]")
-            for pose, q in zip(poses, quats.tolist()):
-                pose["orientation"] = q
+            columns["orientation"] = quats.tolist()
         for name, value in (("pitch", pitch), ("roll", roll)):
             if value is not None:
-                column = np.broadcast_to(_floats(np.atleast_1d(value)[:, None], name, (1,))[:, 0], (n,))
-                for pose, v in zip(poses, column.tolist()):
-                    pose[name] = v
-        for pose in poses:
-            if max_solutions is not None:
-                pose["max_solutions"] = max_solutions
-            if step is not None:
-                pose["step"] = step
-        reply = self._query(self.keys.ik, {"poses": poses})
-        return [IKResult(np.asarray(r["solutions"], dtype=float).reshape(-1, 6), str(r.get("reason", "")))
-                for r in reply["results"]]
+                column = _floats(np.atleast_1d(value)[:, None], name, (1,))[:, 0]
+                if len(column) not in (1, n):
+                    raise errors.ArgumentError(name, f"expected one number or {n}, got {len(column)}")
+                columns[name] = np.broadcast_to(column, (n,)).tolist()
+        fixed = {k: v for k, v in (("max_solutions", max_solutions), ("step", step)) if v is not None}
+        names = list(columns)
+        if names == ["position", "orientation"] and not fixed:      # the common case, as literals
+            poses = [{"position": a, "orientation": b} for a, b in zip(*columns.values())]
+        else:
+            poses = [dict(zip(names, values), **fixed) for values in zip(*columns.values())]
+        results = self._query(self.keys.ik, {"poses": poses})["results"]
+        ends = np.cumsum([len(r["solutions"]) for r in results]).tolist()
+        rows = np.array([q for r in results for q in r["solutions"]], dtype=float).reshape(-1, 6)
+        starts = [0] + ends[:-1]                              # views of one array, not n small ones
+        return [IKResult(rows[a:b], r["reason"]) for a, b, r in zip(starts, ends, results)]
 
     def fk(self, joints) -> Pose | list[Pose]:
         """The tool pose of `joints` (6,), or of each row of (n, 6)."""
@@ -383,7 +342,7 @@ class Arm:
                                           velocity=_floats(velocity, "velocity", (6,)).tolist()))
         self.session.put(self.keys.teleop_jog, msg.to_bytes(), encoding=ENCODING)
 
-    def jogging(self, frame: str = "joint") -> "Jogger":
+    def jogging(self, frame: str = "joint") -> Jogger:
         """A context whose `.velocity` is re-sent every 50 ms (the deadman refresh) until exit,
         which sends zero velocity."""
         return Jogger(self, frame)
@@ -441,30 +400,3 @@ class Arm:
             goals = list(self._goals.values()) if name == "trajectory" else []
         for goal in goals:
             goal._lose("the trajectory service went away (or the router did) while the goal ran")
-
-
-class Jogger:
-    """`with arm.jogging("tool") as jog: jog.velocity = [...]`: refreshed until the block ends."""
-
-    def __init__(self, arm: Arm, frame: str):
-        self.arm, self.frame = arm, frame
-        self.velocity = np.zeros(6)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="arm-jog", daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.wait(JOG_REFRESH_S):
-            try:
-                self.arm.jog(self.velocity, self.frame)
-            except errors.ArmClientError:      # closed, or a bad velocity set: the deadman stops the arm
-                return
-
-    def __enter__(self) -> "Jogger":
-        self.arm.jog(self.velocity, self.frame)      # checks the arguments at once
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self.arm.jog(np.zeros(6), self.frame)
