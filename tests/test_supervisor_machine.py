@@ -252,3 +252,58 @@ def test_a_failed_disable_in_fault_keeps_the_first_cause():
     reason = m.reason
     m.finish(m.request("disable", 2), "disable: nothing answered", 3)
     assert m.mode == "FAULT" and m.reason == reason
+
+
+#: Written out independently of machine.START_FAULT_STATES: the drive states that, found by a
+#: supervisor at start-up, mean it starts in FAULT (CiA 402 state names).
+STARTS_IN_FAULT = {"QUICK STOP ACTIVE", "FAULT", "FAULT REACTION ACTIVE", "OPERATION ENABLED"}
+CIA402_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
+                 "OPERATION ENABLED", "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
+
+
+@pytest.mark.parametrize("state", CIA402_STATES)
+@pytest.mark.parametrize("bridge_fault", [None, "supervisor_lost"])
+def test_the_first_joint_state_decides_between_off_and_fault(state, bridge_fault):
+    m = ModeMachine(since_ns=0)
+    states = ("SWITCH ON DISABLED",) * 5 + (state,)
+    change = m.on_start(states, bridge_fault, 5)
+    if state in STARTS_IN_FAULT or bridge_fault:
+        assert m.mode == "FAULT" and m.reason.startswith("start-up: ") and m.since_ns == 5
+        assert (bridge_fault or state) in m.reason
+        assert change.actions[0] == QUICK_STOP                    # every new FAULT stops first
+        with pytest.raises(InvalidTransition):
+            m.request("enable", 6)                                # a restart does not unlatch
+        m.finish(m.request("reset", 7), "", 8)
+        assert m.mode == "OFF"
+    else:
+        assert change is None and m.mode == "OFF" and m.reason == "start-up"
+
+
+def test_the_start_check_never_overrides_a_mode_already_taken():
+    for mode in MODES:
+        m = machine_in(mode)
+        m.on_start(("FAULT",) * 6, "x", 1)
+        assert m.mode == (mode if mode != "OFF" else "FAULT")
+    m = ModeMachine()
+    enabling = m.request("enable", 1)
+    assert m.on_start(("OPERATION ENABLED",) * 6, None, 2) is None and m.mode == "OFF"   # its own enable
+    m.finish(enabling, "", 3)
+    assert m.mode == "READY"
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_a_loss_of_its_own_session_faults_without_blaming_the_service(mode):
+    m = machine_in(mode)
+    change = m.on_own_loss("kinematics", "supervisor_stalled: did not run for 2 s", 5)
+    assert "kinematics" in m.missing                   # still refused until the token is back
+    if mode in ("FAULT", "ESTOP"):
+        assert change is None and m.mode == mode
+        return
+    assert m.mode == "FAULT" and "kinematics" not in m.reason and "supervisor_stalled" in m.reason
+    assert change.actions == (QUICK_STOP, CANCEL_GOAL)
+
+
+def test_a_huge_fault_message_is_quoted_short_in_the_reason():
+    m = machine_in("READY")
+    m.on_fault("x" * 10**6, "c", "m" * 10**6, "error", 1)
+    assert m.mode == "FAULT" and len(m.reason) < 400

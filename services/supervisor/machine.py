@@ -52,6 +52,28 @@ assert set(TRANSITIONS) == set(MODES) and all(set(t) <= set(REQUESTS) for t in T
 ENABLED_MODES = ("READY", "MOVING", "TELEOP", "HOLD_POSE", "HOMING")
 #: Modes that a goal of the trajectory service shows as.
 GOAL_MODE = {"hold_pose": "HOLD_POSE"}      # any other goal type: MOVING
+#: The contract's drive_state strings: CiA 402's state names. Anything else is a bad joint state.
+DRIVE_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
+                "OPERATION ENABLED", "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
+#: Characters of another service's text (a fault's message, the bridge's latched code) that a
+#: reason quotes: arm/mode goes out every second and into every log.
+QUOTE_CHARS = 300
+#: Drive states that, found at start-up, mean the arm was stopped or faulted (or enabled
+#: behind the supervisor's back): it starts in FAULT, not OFF (a restart must not unlatch).
+START_FAULT_STATES = ("QUICK STOP ACTIVE", "FAULT", "FAULT REACTION ACTIVE", "OPERATION ENABLED")
+
+
+def start_fault(drive_states: tuple[str, ...] | None, bridge_fault: str | None) -> str:
+    """Why the first joint state a supervisor sees means FAULT ("" when it does not): the
+    bridge's latched fault, else the drives' states that START_FAULT_STATES names."""
+    if bridge_fault:
+        return f"the bridge holds a latched fault: {cut(bridge_fault)}"
+    found = sorted({s for s in drive_states or () if s in START_FAULT_STATES})
+    return f"drives found {', '.join(found)}" if found else ""
+
+
+def cut(text: str, limit: int = QUOTE_CHARS) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 class InvalidTransition(Exception):
@@ -160,11 +182,25 @@ class ModeMachine:
         self.missing.add(name)
         return self._fault(f"service_lost: {name}", now_ns)
 
+    def on_own_loss(self, name: str, cause: str, now_ns: int) -> Change | None:
+        """A required service's token went away because the supervisor itself lost its session
+        (it stalled, or its own link closed): FAULT naming that cause, not the service."""
+        self.missing.add(name)
+        return self._fault(cause, now_ns)
+
+    def on_start(self, drive_states: tuple[str, ...] | None, bridge_fault: str | None,
+                 now_ns: int) -> Change | None:
+        """The first joint state since start: a latched stop or fault found there is FAULT."""
+        why = start_fault(drive_states, bridge_fault)
+        if not why or self.mode != "OFF" or self.busy is not None:
+            return None
+        return self._fault(f"start-up: {why}", now_ns)
+
     def on_fault(self, source: str, code: str, message: str, severity: str, now_ns: int) -> Change | None:
         """An arm/fault; warnings are only logged by the service."""
         if severity not in ("error", "fatal"):
             return None
-        return self._fault(f"{source}: {code}: {message}", now_ns)
+        return self._fault(cut(f"{source}: {code}: {message}"), now_ns)
 
     def on_drives(self, all_enabled: bool, summary: str, now_ns: int) -> Change | None:
         """Called whenever the drives' "all OPERATION ENABLED" changes (from arm/state/joints)."""
@@ -220,6 +256,11 @@ def apply_event(m: ModeMachine, kind: str, args: tuple, now_ns: int, all_enabled
         return out
     if kind == "alive":
         return [(m.on_service(*args, now_ns), "service_lost")]
+    if kind == "own_loss":                   # (name, code, detail)
+        name, code, detail = args
+        return [(m.on_own_loss(name, f"{code}: {detail}", now_ns), code)]
+    if kind == "start":
+        return [(m.on_start(*args, now_ns), "latched_at_start")]
     if kind == "fault":
         return [(m.on_fault(*args, now_ns), "")]
     if kind == "drives":

@@ -17,12 +17,14 @@ import time
 import zenoh
 
 from common.errors import InvalidTransitionError, MessageError, RemoteError, ServiceUnavailable
-from common.messages import (ENCODING, Fault, ModeReply, ModeRequest, ModeState, MotionStatus, SupervisorLog, now_ns,
-                             pack, unpack)
-from common.service import ServiceContext
+from common.inputs import DropCounter, short, stamp_problem
+from common.messages import (ENCODING, Fault, JointState, ModeReply, ModeRequest, ModeState, MotionStatus,
+                             SupervisorLog, now_ns, pack, unpack)
+from common.service import MAX_ERROR_MESSAGE, ServiceContext
 from services.supervisor.config import SupervisorConfig, load_supervisor_config
-from services.supervisor.machine import (CANCEL_GOAL, DISABLE, ENABLE, FAULT_RESET, HOME, QUICK_STOP, Change,
-                                         InvalidTransition, ModeMachine, Pending, apply_event)
+from services.supervisor.machine import (CANCEL_GOAL, DISABLE, DRIVE_STATES, ENABLE, FAULT_RESET, HOME, QUICK_STOP,
+                                         Change, InvalidTransition, ModeMachine, Pending, apply_event)
+from services.supervisor.watch import LinkWatch, StallWatch, own_cause
 
 log = logging.getLogger("supervisor")
 NAME = "supervisor"
@@ -35,6 +37,12 @@ CLOSE = ("close",)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--supervisor-config", metavar="FILE.toml",
                         help="overrides of services/supervisor/supervisor.toml (or $SUPERVISOR_CONFIG)")
+
+
+def _check_drive_states(states: tuple[str, ...]) -> None:
+    for i, state in enumerate(states):
+        if state not in DRIVE_STATES:
+            raise MessageError(f"drive_state[{i}]", f"expected a CiA 402 state name, got {short(state)}")
 
 
 class Supervisor:
@@ -53,11 +61,17 @@ class Supervisor:
         # The machine's inputs that are not publications, with the time it used: a log replays it.
         self.log_pub = session.declare_publisher(keys.log_supervisor, encoding=ENCODING)
         self.events: queue.Queue = queue.Queue()
+        # Bad or out-of-window inputs: counted per key, reported (rate-limited) through the worker.
+        self.drops = DropCounter(NAME, lambda fault: self.events.put(("publish", fault)))
+        self.stall, self.link = StallWatch(), LinkWatch()
+        self._first_state: tuple | None = None       # (drive_state, fault) of the first joint state
+        self._first_seen = threading.Event()
+        self._started = False                        # the start-up check is done
         self._worker = threading.Thread(target=self._run, name="supervisor", daemon=True)
 
     # ------------------------------------------------------------ the one thread
     def _run(self) -> None:
-        self.publish_mode()
+        self._start_up()
         next_publish = time.monotonic() + self.config.mode_period_s
         while True:
             try:
@@ -75,13 +89,39 @@ class Supervisor:
             if published or time.monotonic() >= next_publish:
                 if not published:
                     self.publish_mode()
+                    self.drops.flush()
                 next_publish = time.monotonic() + self.config.mode_period_s
+
+    def _start_up(self) -> None:
+        """The first mode: wait (first_state_wait_s) for the bridge's first joint state, so that
+        a restart finds a latched stop or fault and starts in FAULT, not OFF."""
+        if self._first_seen.wait(self.config.first_state_wait_s):
+            self._started = True
+            change = self.machine.on_start(*self._first_state, now_ns())
+            if self._apply(change, event="latched_at_start"):
+                return
+        else:
+            log.info("no joint state within %g s: starting in %s (checked when one arrives)",
+                     self.config.first_state_wait_s, self.machine.mode)
+        self.publish_mode()
 
     def _handle(self, kind: str, *args) -> bool:
         """One event; True when the mode was published."""
         m, now = self.machine, now_ns()
         if kind == "request":
             return self._request(*args)
+        if kind == "publish":                # a dropped_inputs warning from the callbacks
+            self.fault_pub.put(args[0].to_bytes(), encoding=ENCODING)
+            return False
+        if kind == "start":
+            if self._started:
+                return False
+            self._started = True
+        if kind == "alive" and not args[1]:
+            cause = own_cause(self.stall, self.link)
+            if cause is not None:            # not the service's doing: do not blame it
+                log.warning("%s's token went away with the supervisor's own session: %s", args[0], cause[0])
+                kind, args = "own_loss", (args[0], *cause)
         query = None
         if kind == "finish":
             pending, error, query = args
@@ -134,12 +174,24 @@ class Supervisor:
                 else RemoteError("internal", repr(err))
         raise ServiceUnavailable(f"nothing answered on {key} within {timeout:g} s")
 
+    def _call_retrying(self, action: str) -> None:
+        """A stop is worth insisting on: "nothing answered" at once (the session reconnecting
+        after a stall or a lost link) is retried until command_timeout_s."""
+        deadline = time.monotonic() + self.config.command_timeout_s
+        while True:
+            try:
+                return self._call(action)
+            except ServiceUnavailable:
+                if time.monotonic() + 0.05 >= deadline:
+                    raise
+                time.sleep(0.05)
+
     def _run_actions(self, actions: tuple[str, ...]) -> str:
         """Carry out `actions` in order (in a thread of their own); the first failure of a
         required one ends them."""
         for action in actions:
             try:
-                self._call(action)
+                self._call_retrying(action) if action == QUICK_STOP else self._call(action)
             except (RemoteError, ServiceUnavailable) as exc:
                 if action in BEST_EFFORT:
                     log.info("%s: %s (ignored)", action, exc)
@@ -186,7 +238,8 @@ class Supervisor:
                 raise MessageError("payload", "empty; expected a msgpack map")
             request = ModeRequest.from_bytes(payload).request
         except MessageError as exc:
-            query.reply_err(pack({"error": exc.code, "message": str(exc)}), encoding=ENCODING)
+            self.drops.drop(self.keys.mode_request, str(exc))
+            query.reply_err(pack({"error": exc.code, "message": str(exc)[:MAX_ERROR_MESSAGE]}), encoding=ENCODING)
             return
         self.events.put(("request", request, query))
 
@@ -197,32 +250,46 @@ class Supervisor:
             log.info("service %s %s", name, "alive" if alive else "LOST")
             self.events.put(("alive", name, alive))
 
-    def on_fault(self, sample: zenoh.Sample) -> None:
+    def _decode(self, sample: zenoh.Sample, message, key: str):
+        """The sample as `message`, fully validated and stamped inside the window on this
+        clock; None (dropped and counted) otherwise. Nothing is acted on before this."""
         try:
-            fault = Fault.from_bytes(sample.payload.to_bytes())
+            msg = message.from_bytes(sample.payload.to_bytes())
+            if message is JointState:
+                _check_drive_states(msg.drive_state)
         except MessageError as exc:
-            log.warning("dropping a bad fault: %s", exc)
-            return
-        if fault.source != NAME:
+            self.drops.drop(key, str(exc))
+            return None
+        problem = stamp_problem(msg.stamp_ns, now_ns(), self.config.max_age_s, self.config.max_lead_s)
+        if problem:
+            self.drops.drop(key, f"stamp_ns: {problem}")
+            return None
+        return msg
+
+    def on_fault(self, sample: zenoh.Sample) -> None:
+        fault = self._decode(sample, Fault, self.keys.fault)
+        if fault is not None and fault.source != NAME:
             self.events.put(("fault", fault.source, fault.code, fault.message, fault.severity))
 
     def on_state(self, sample: zenoh.Sample) -> None:
-        try:
-            states = unpack(sample.payload.to_bytes())["drive_state"]
-            all_enabled = all(s == ENABLED for s in states)
-        except (MessageError, KeyError, TypeError):
+        state = self._decode(sample, JointState, self.keys.state_joints)
+        if state is None:
             return
+        states = state.drive_state
+        if self._first_state is None:
+            self._first_state = (states, state.fault)
+            self._first_seen.set()
+            self.events.put(("start", states, state.fault))
+        all_enabled = all(s == ENABLED for s in states)
         if all_enabled != self.all_enabled:       # the common case at 500 Hz: nothing changed
             self.all_enabled = all_enabled
             self.drive_summary = ", ".join(sorted(set(states)))
             self.events.put(("drives", all_enabled, self.drive_summary))
 
     def on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = MotionStatus.from_bytes(sample.payload.to_bytes())
-        except MessageError:
-            return
-        self.events.put(("goal", status.goal_id, status.type, status.state))
+        status = self._decode(sample, MotionStatus, self.keys.motion_status)
+        if status is not None:
+            self.events.put(("goal", status.goal_id, status.type, status.state))
 
     def start(self) -> list:
         """Declare everything; the worker (which publishes) starts in on_ready, after the
@@ -235,12 +302,15 @@ class Supervisor:
             session.declare_subscriber(keys.state_joints, self.on_state),
             session.declare_subscriber(keys.motion_status, self.on_status),
             session.declare_queryable(keys.mode_request, self.on_request),
+            session.info.declare_transport_events_listener(self.link.on_event, history=True),
         ]
 
     def on_ready(self) -> None:
+        self.stall.start()
         self._worker.start()
 
     def close(self) -> None:
+        self.stall.stop()
         self.events.put(CLOSE)
         if self._worker.is_alive():
             self._worker.join(2.0)
