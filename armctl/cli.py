@@ -83,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_health_parser(sub, add_session_args)
     from armctl.certs_cmd import add_certs_parser
     add_certs_parser(sub)
+    from armctl.can_cmd import add_can_parser
+    add_can_parser(sub)
 
     ws = sub.add_parser("workspace", help="Monte Carlo workspace, Table II and Fig. 9 views")
     ws.add_argument("--samples", type=int, default=5_000_000, metavar="N", help="samples per arm (default 5M, ~40 s)")
@@ -221,6 +223,9 @@ def main(args: argparse.Namespace) -> int:
         if args.command == "certs":
             from armctl.certs_cmd import run_certs
             return run_certs(args)
+        if args.command == "can":
+            from armctl.can_cmd import run_can
+            return run_can(args)
         if args.command == "workspace":
             from armctl.workspace_cmd import run_workspace
             return run_workspace(args)
