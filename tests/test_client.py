@@ -6,6 +6,8 @@ import asyncio
 import os
 import signal
 import subprocess
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ import zenoh
 
 from common.messages import ServiceInfo
 from common.session import session_config
-from hybrid_arm.client import (ArgumentError, Arm, AsyncArm, ClientClosed, GoalLost, GoalRefused, IncompatibleStack,
+from hybrid_arm.client import (ArgumentError, Arm, AsyncArm, ClientClosed, Disconnected, GoalLost, GoalRefused, IncompatibleStack,
                                InvalidTransition, NotReady, Unavailable)
 from tests.conftest import armctl_stack, endpoint, free_port
 
@@ -139,3 +141,39 @@ def test_a_goal_whose_service_dies_raises_goal_lost_at_once(arm, stack):
     os.kill(pid, signal.SIGKILL)
     with pytest.raises(GoalLost, match="trajectory service went away"):
         goal.wait(timeout=goal.duration)
+
+
+def _until(predicate, timeout_s: float) -> bool:
+    """Wait for a condition the client exposes (no event for it), checking every 20 ms."""
+    tick = threading.Event()
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        tick.wait(0.02)
+    return True
+
+
+def test_a_router_that_goes_away_is_noticed_within_the_lease_and_the_client_reconnects():
+    ep = endpoint(free_port())
+    info = ServiceInfo(service="kinematics", version="t", contract=1, arm_model="x").to_bytes()
+    router = zenoh.open(session_config(listen=[ep], mode="router"))
+    service = zenoh.open(session_config(connect=[ep], mode="client"))
+    service.declare_queryable("lost/arm/info", lambda q: q.reply(q.key_expr, info))
+    arm = Arm.connect(ep, root="lost/arm", timeout_s=1.0)
+    try:
+        assert arm.connected
+        router.close()
+        t0 = time.monotonic()
+        assert _until(lambda: not arm.connected, 3.0), "the router's loss was not noticed"
+        noticed_s = time.monotonic() - t0
+        with pytest.raises(Disconnected, match="no router"):
+            arm.ik(A, pitch=0.0)
+        assert noticed_s < 2.0, noticed_s          # lease 400 ms (common/session.py), with slack for load
+        router = zenoh.open(session_config(listen=[ep], mode="router"))
+        assert _until(lambda: arm.connected and arm.info(), 15.0), "the client did not reconnect"
+        assert arm.info()[0].service == "kinematics"
+    finally:
+        arm.close()
+        service.close()
+        router.close()
