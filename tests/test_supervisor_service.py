@@ -199,10 +199,51 @@ def test_killing_the_supervisor_stops_the_drives_through_the_bridge(ready):
     arm.wait(lambda a: any(f.code == "supervisor_lost" and f.source == "motor_bridge" for f in a.faults), 10,
              "the bridge's supervisor_lost fault")
     arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives stopped by the bridge")
-    # armctl up restarts it; the new supervisor starts in OFF and enables again.
-    arm.wait(lambda a: a.mode.mode == "OFF" and a.mode.reason == "start-up" and not a.mode.missing, 60,
-             "the restarted supervisor")
+    # armctl up restarts it. The new supervisor starts in FAULT when the bridge holds its
+    # supervisor_lost stop latched (JointState.fault), else in OFF (the drives at rest, disabled).
+    arm.wait(lambda a: a.mode.reason.startswith("start-up") and not a.mode.missing, 60, "the restarted supervisor")
+    expected = "FAULT" if arm.state.fault else "OFF"
+    assert arm.mode.mode == expected, (arm.mode, arm.state.fault)
+    if expected == "FAULT":
+        assert arm.state.fault in arm.mode.reason
+        assert request(session, "reset") == "OFF"
     assert request(session, "enable") == "READY"
+
+
+def test_a_restarted_supervisor_keeps_a_drive_fault_latched(ready):
+    """Issue 19 item 11: a drive faults (EMCY), then the supervisor is SIGKILLed: the new one
+    finds the drive in FAULT and starts in FAULT; enable alone is refused, reset recovers."""
+    ep, proc, session, arm = ready
+    query(session, KEYS.sim("emcy"), {"axis": "joint2", "code": 0x2310})
+    arm.wait_mode("FAULT")
+    os.kill(child_pid(proc, "services.supervisor"), signal.SIGKILL)
+    arm.wait(lambda a: a.mode.reason.startswith("start-up") and not a.mode.missing, 60, "the restarted supervisor")
+    # Found in the drive's state (FAULT) or in the bridge's latch (JointState.fault: emcy).
+    assert arm.mode.mode == "FAULT" and ("FAULT" in arm.mode.reason or "emcy" in arm.mode.reason), arm.mode
+    with pytest.raises(RemoteError) as err:
+        request(session, "enable")
+    assert err.value.code == "invalid_transition"
+    assert ENABLED not in arm.state.drive_state
+    assert request(session, "reset") == "OFF"
+    assert request(session, "enable") == "READY"
+
+
+def test_a_stalled_supervisor_faults_naming_its_own_stall(ready):
+    """Issue 19 item 13: SIGSTOP the supervisor for 2 s (lease 400 ms). The bridge stops the
+    drives (supervisor_lost); the supervisor, resumed, sees every token go and come back with
+    its own session and must name its stall, not the first service whose loss it handled."""
+    ep, proc, session, arm = ready
+    pid = child_pid(proc, "services.supervisor")
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the bridge's own quick stop")
+        time.sleep(1.5)                   # the rest of a 2 s stall: the stimulus, not a synchronization
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    mode = arm.wait_mode("FAULT", 10)
+    assert "supervisor_stalled" in mode.reason and "service_lost" not in mode.reason, mode
+    assert not any(f.code == "service_lost" for f in arm.faults), arm.faults
+    recover(session, arm)
 
 
 def test_a_silently_lost_link_is_noticed_within_the_lease(ready):
