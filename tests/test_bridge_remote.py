@@ -1,5 +1,7 @@
 """The simulated drives in their own process, on a bus shared with the bridge's process through
 a python-can-remote server on 127.0.0.1: any python-can interface works."""
+import logging
+import os
 import socket
 import subprocess
 import sys
@@ -14,6 +16,18 @@ from tests.conftest import REPO, free_port, start_module, stop_process, wait_ali
 from tests.test_motor_bridge import Watch, stream_move
 
 KEYS = Keys("remote/arm")
+#: The drives' process and the bus server run as real drives and a real bus do, on compute of
+#: their own: SCHED_FIFO above the machine's other work (below the bridge's cycle thread, 20),
+#: where permitted. On a loaded 2-core machine they were otherwise held off for 50-200 ms:
+#: heartbeats "lost" that a drive's controller never loses.
+DRIVE_PRIORITY = 10
+
+
+def _drive_priority() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(DRIVE_PRIORITY))
+    except (PermissionError, OSError):
+        pass                  # normal scheduling: the tests then depend on the machine's load
 
 
 def wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
@@ -34,14 +48,14 @@ def remote_stack(router, client, tmp_path):
     port = free_port()
     server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "shared",
                                "-H", "127.0.0.1", "-p", str(port)], cwd=REPO,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=_drive_priority)
     procs = [server]
     try:
         wait_for_port(port, server)
         channel = f"127.0.0.1:{port}"
         procs.append(subprocess.Popen([sys.executable, "-m", "services.motor_bridge.sim", "--interface", "remote",
                                        "--channel", channel], cwd=REPO, stdout=open(tmp_path / "sim.log", "wb"),
-                                      stderr=subprocess.STDOUT))
+                                      stderr=subprocess.STDOUT, preexec_fn=_drive_priority))
         cfg = tmp_path / "bridge.toml"
         cfg.write_text("[cycle]\nrate_hz = 100.0\n")       # websockets between processes: a slower bus
         bridge = start_module("services.motor_bridge", router, "--root", "remote/arm", "--interface", "remote",
@@ -80,3 +94,144 @@ def watch_keys(watch, client):
         s.undeclare()
     watch.subs = [client.declare_subscriber(KEYS.state_joints, watch._on_state),
                   client.declare_subscriber(KEYS.fault, watch._on_fault)]
+
+
+# ---------------------------------------------------------------- issue 12: a killed bridge
+#: The documented bound (docs/motor_bridge.md, "every kind of stop"): the carriages stop
+#: within this of the master's last frame when the bridge dies.
+KILL_STOP_BOUND_S = 0.100
+CARRIAGE_TOLERANCE_M = 5e-5      # standing still: within this of where they end
+
+
+class BusObserver:
+    """Another node on the shared bus: when the master's frames were last heard, the
+    carriages' TPDO1 positions, and SDO reads of the drives once the master is gone."""
+
+    MASTER = {0x080, 0x201, 0x202, 0x77F}       # SYNC, the carriages' RPDO1s, the master's heartbeat
+
+    def __init__(self, channel: str):
+        import canopen
+        self.network = canopen.Network()
+        self.network.connect(interface="remote", channel=channel)
+        self.last_master = 0.0
+        self.positions: dict[int, list[tuple[float, int]]] = {1: [], 2: []}
+        for cob in self.MASTER:
+            self.network.subscribe(cob, self._master)
+        for node in (1, 2):
+            self.network.subscribe(0x180 + node, self._tpdo(node))
+        self.nodes = {n: self.network.add_node(canopen.RemoteNode(n, canopen.ObjectDictionary())) for n in (1, 2)}
+
+    def _master(self, can_id, data, stamp):
+        self.last_master = time.monotonic()
+
+    def _tpdo(self, node):
+        def on_frame(can_id, data, stamp):
+            if len(data) >= 6:
+                self.positions[node].append((time.monotonic(), int.from_bytes(bytes(data[2:6]), "little", signed=True)))
+        return on_frame
+
+    def read(self, node: int, index: int, fmt: str) -> int:
+        import struct
+        return struct.unpack(fmt, self.node_sdo(node).upload(index, 0))[0]
+
+    def node_sdo(self, node):
+        return self.nodes[node].sdo
+
+    def close(self):
+        self.network.disconnect()
+
+
+@pytest.fixture()
+def remote_bus(tmp_path):
+    """A python-can-remote server and the simulated drives in their own process (no SYNC
+    watchdog of the simulator's: the drives stop only as the bridge configured them)."""
+    port = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "shared",
+                               "-H", "127.0.0.1", "-p", str(port)], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=_drive_priority)
+    procs = [server]
+    cfg = tmp_path / "bridge.toml"
+    cfg.write_text("[cycle]\nrate_hz = 100.0\n")
+    try:
+        wait_for_port(port, server)
+        channel = f"127.0.0.1:{port}"
+        procs.append(subprocess.Popen([sys.executable, "-m", "services.motor_bridge.sim", "--interface", "remote",
+                                       "--channel", channel, "--bridge-config", str(cfg)], cwd=REPO,
+                                      stdout=open(tmp_path / "sim.log", "wb"), stderr=subprocess.STDOUT,
+                                      preexec_fn=_drive_priority))
+        yield channel, cfg, procs
+    finally:
+        for proc in reversed(procs):
+            stop_process(proc)
+
+
+def stream_carriages(client, start, distance_m, duration_s, stop_event):
+    """A minimum-jerk carriage move streamed at 100 Hz, until done or `stop_event`."""
+    from armctl.drives import minimum_jerk
+    from common.messages import ENCODING, JointCommand
+    pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
+    goal = np.asarray(start) + [distance_m, distance_m, 0, 0, 0, 0]
+    t0, seq, next_send = time.time(), 0, time.monotonic()
+    try:
+        while not stop_event.is_set():
+            t = time.time() - t0 + 0.04
+            p, v = minimum_jerk(np.asarray(start), goal, duration_s, t)
+            seq += 1
+            pub.put(JointCommand(stamp_ns=int((t0 + t) * 1e9), seq=seq, position=p.tolist(),
+                                 velocity=v.tolist()).to_bytes(), encoding=ENCODING)
+            if t >= duration_s:
+                return
+            next_send += 0.01
+            stop_event.wait(max(0.0, next_send - time.monotonic()))     # the stream's own clock
+    finally:
+        pub.undeclare()
+
+
+def test_a_killed_bridge_leaves_no_carriage_moving(router, client, remote_bus, tmp_path):
+    """SIGKILL mid-move, the drives in another process: no close runs, so only the drives'
+    own watch of the master's heartbeat (0x1016, 0x6007) can stop the carriages."""
+    import threading
+    channel, cfg, procs = remote_bus
+    bridge = start_module("services.motor_bridge", router, "--root", "remote/arm", "--interface", "remote",
+                          "--channel", channel, "--bridge-config", str(cfg), log_path=tmp_path / "bridge.log")
+    procs.append(bridge)
+    watch = Watch(client)
+    observer = BusObserver(channel)
+    stop = threading.Event()
+    try:
+        watch_keys(watch, client)
+        wait_alive(client, KEYS.alive("motor_bridge"), proc=bridge)
+        watch.wait(lambda w: w.states > 5, what="joint states")
+        assert query(client, KEYS.cmd("enable"), {}, timeout_s=10)["drive_state"] == ["OPERATION ENABLED"] * 6
+        mover = threading.Thread(target=stream_carriages, args=(client, watch.state["position"], 0.12, 2.0, stop))
+        mover.start()
+        watch.wait(lambda w: w.state["velocity"][0] > 0.05 and w.state["velocity"][1] > 0.05, what="carriages moving")
+        bridge.kill()
+        bridge.wait(5)
+        stop.set()
+        mover.join(5)
+        samples = []
+        deadline = time.monotonic() + 0.6
+        while time.monotonic() < deadline:       # as fast as SDO answers: each read is a round trip
+            samples.append((time.monotonic(), observer.read(1, 0x6064, "<i"), observer.read(2, 0x6064, "<i")))
+        states = [observer.read(n, 0x6041, "<H") for n in (1, 2)]
+    finally:
+        stop.set()
+        observer.close()
+        watch.close()
+    counts_per_m = 16384 / (0.003 * 20)
+    tol = CARRIAGE_TOLERANCE_M * counts_per_m
+    end = samples[-1]
+    moving = [t for t, p1, p2 in samples if abs(p1 - end[1]) > tol or abs(p2 - end[2]) > tol]
+    # Moving at the kill, per the drives' own TPDOs in the master's last 50 ms.
+    recent = [p for t, p in observer.positions[1] if t > observer.last_master - 0.05]
+    assert len(recent) >= 2 and recent[-1] - recent[0] > tol, "slider1 was not moving when the bridge died"
+    stopped_after_s = (max(moving) if moving else samples[0][0]) - observer.last_master
+    logging.getLogger(__name__).info("carriages stopped %.0f ms after the master's last frame (%d SDO samples)",
+                                     stopped_after_s * 1000, len(samples))
+    assert stopped_after_s < KILL_STOP_BOUND_S, (
+        f"carriages still moving {stopped_after_s * 1000:.0f} ms after the master's last frame "
+        f"(bound {KILL_STOP_BOUND_S * 1000:.0f} ms); sim log: {(tmp_path / 'sim.log').read_text()[-1500:]}")
+    for sw in states:
+        from services.motor_bridge import cia402
+        assert cia402.state_from_statusword(sw) != cia402.OPERATION_ENABLED, f"statusword 0x{sw:04X}"
