@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: run test bench workspace clean
+.PHONY: run test test-compose bench workspace clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -rs
+
+# docker-compose.yml on a real Docker engine (started here when none runs; Debian's docker.io,
+# docker-compose and debootstrap installed when missing): tests/compose/compose_up.py.
+test-compose: $(STAMP)
+	$(BIN)/python -m pytest -q -rs -s tests/compose/compose_up.py
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench

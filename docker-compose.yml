@@ -1,18 +1,27 @@
-# The stack on the robot PC: `docker compose up`. One container per service, the same modules and
-# arguments as `armctl up` (armctl/stack.py); tests/test_compose.py checks that they agree and runs
-# every command here locally (no Docker engine runs in this project's CI).
+# The stack on the robot PC: `docker compose up` (Compose v2) or `docker-compose up` (v1.29, Debian
+# 12's package). One container per service, the same modules and arguments as `armctl up`
+# (armctl/stack.py); tests/test_compose.py checks that they agree, and `make test-compose` runs this
+# file on a real Docker engine (tests/compose/).
 #
-# Profiles (.env sets COMPOSE_PROFILES=hardware):
-#   hardware  the motor bridge on SocketCAN can0 (bring it up on the host first, see docs/deployment.md)
-#   sim       the motor bridge with simulated drives instead:  COMPOSE_PROFILES=sim docker compose up
-# Settings from the environment (or .env): ARM_ROOT, ARM_LISTEN (the router's endpoint), and the
-# config files below, which live in ARM_CONFIG_DIR (mounted read-only at /etc/hybrid-arm).
-name: hybrid-arm
+# Settings from the environment (or .env, which names the project and picks the drives):
+#   ARM_BRIDGE_ARGS  empty: the motor bridge on SocketCAN can0 (bring it up on the host first, see
+#                    docs/deployment.md); `--sim`: simulated drives instead:
+#                        ARM_BRIDGE_ARGS=--sim docker compose up
+#   ARM_ROOT, ARM_LISTEN (the router's endpoint), ARM_PORT (the published port, default 7447), and
+#   the config files below, which live in ARM_CONFIG_DIR (mounted read-only at /etc/hybrid-arm).
+# No top-level `name:` (Compose v1 refuses it): COMPOSE_PROJECT_NAME in .env names the project.
+# Stop order, as `armctl up`'s (reverse of its start order): the supervisor first, then trajectory
+# and kinematics, the motor bridge, the recorder, the router last (the depends_on chain below);
+# a service has stop_grace_period to close before it is killed, as armctl up's STOP_GRACE_S.
+# Real-time priority for the bridge's cycle and the trajectory stream: deploy/compose/realtime.yml.
+# Access rules on the router: deploy/compose/access.yml. Both in docs/deployment.md.
 x-arm: &arm
   build: .
   image: hybrid-arm:latest
-  restart: on-failure
-  depends_on: [router]
+  # As `armctl up`: a failed service is restarted, at most 5 times (Docker counts restarts in a
+  # row for this container, armctl up counts 5 failures within 60 s: see docs/deployment.md).
+  restart: on-failure:5
+  stop_grace_period: 10s
   volumes: ["${ARM_CONFIG_DIR:-./config}:/etc/hybrid-arm:ro"]
   environment: &env
     ARM_MODEL_CONFIG: ${ARM_MODEL_CONFIG:-}
@@ -24,63 +33,61 @@ x-arm: &arm
     # rules, e.g. /etc/hybrid-arm/zenoh/client-service.json5: docs/deployment.md.
     ARM_ZENOH_CONFIG: ${ARM_ZENOH_CONFIG:-}
   healthcheck: &health
-    interval: 10s
-    timeout: 5s
+    # Each check is a Python process (`armctl health`, ~1 s of CPU): every 5 s keeps six of them
+    # light on a small PC, and a container shows healthy within ~5 s of being alive.
+    interval: 5s
+    timeout: 10s
     retries: 3
-    start_period: 20s
+    start_period: 30s
 
 services:
   router:
     <<: *arm
-    depends_on: []
     command: ["armctl", "router", "--listen", "${ARM_LISTEN:-tcp/0.0.0.0:7447}"]
-    ports: ["7447:7447"]
+    ports: ["${ARM_PORT:-7447}:7447"]
     healthcheck:
       <<: *health
       test: ["CMD", "armctl", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
+  recorder:
+    <<: *arm
+    depends_on: [router]
+    command: ["python", "-m", "services.recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}", "--out", "/logs"]
+    volumes: ["${ARM_CONFIG_DIR:-./config}:/etc/hybrid-arm:ro", "logs:/logs"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "armctl", "health", "recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   motor_bridge:
     <<: *arm
-    profiles: [hardware]
-    # SocketCAN: the host's can0 is only visible with host networking; a raw CAN socket needs NET_RAW.
-    # From the host's network the router is the published port on 127.0.0.1.
+    depends_on: [router, recorder]
+    # SocketCAN: the host's can0 is only visible with host networking; a raw CAN socket needs no
+    # capability. From the host's network the router is the published port on 127.0.0.1.
+    # A string, so that ARM_BRIDGE_ARGS may add arguments (--sim) or none.
     network_mode: host
-    cap_add: [NET_RAW]
-    command: ["python", "-m", "services.motor_bridge", "--connect", "tcp/127.0.0.1:7447", "--root", "${ARM_ROOT:-arm}"]
+    command: "python -m services.motor_bridge --connect tcp/127.0.0.1:${ARM_PORT:-7447} --root ${ARM_ROOT:-arm} ${ARM_BRIDGE_ARGS:-}"
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:7447", "--root", "${ARM_ROOT:-arm}"]
-  motor_bridge_sim:
-    <<: *arm
-    profiles: [sim]
-    command: ["python", "-m", "services.motor_bridge", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}", "--sim"]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "armctl", "health", "motor_bridge", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:${ARM_PORT:-7447}", "--root", "${ARM_ROOT:-arm}"]
   kinematics:
     <<: *arm
+    depends_on: [router, recorder, motor_bridge]
     command: ["python", "-m", "services.kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
       test: ["CMD", "armctl", "health", "kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   trajectory:
     <<: *arm
+    depends_on: [router, recorder, motor_bridge]
     command: ["python", "-m", "services.trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
       test: ["CMD", "armctl", "health", "trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   supervisor:
     <<: *arm
+    depends_on: [router, recorder, motor_bridge, kinematics, trajectory]
     command: ["python", "-m", "services.supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
       test: ["CMD", "armctl", "health", "supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
-  recorder:
-    <<: *arm
-    command: ["python", "-m", "services.recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}", "--out", "/logs"]
-    volumes: ["${ARM_CONFIG_DIR:-./config}:/etc/hybrid-arm:ro", "logs:/logs"]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "armctl", "health", "recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
 
 volumes:
   logs:

@@ -1,12 +1,14 @@
 """docker-compose.yml agrees with `armctl up`, and every command in it runs here and becomes alive.
 
-No Docker engine runs on this machine: nothing here pretends compose ran. The file is parsed,
-compared with armctl/stack.py, and its commands and health checks are run as local processes
-against a local router (`tcp/router:7447` becomes that router's loopback endpoint).
+These run in `make test` without a Docker engine: the file is parsed, compared with
+armctl/stack.py, and its commands and health checks are run as local processes against a local
+router (`tcp/router:7447` and the published port become that router's loopback endpoint).
+`make test-compose` (tests/compose/compose_up.py) runs the file on a real engine.
 """
 from __future__ import annotations
 
 import re
+import shlex
 import subprocess
 import sys
 
@@ -17,57 +19,124 @@ from tests.conftest import REPO, Lines, endpoint, free_port, start_module, stop_
 
 COMPOSE_ROUTER = "tcp/router:7447"
 HOST_ROUTER = "tcp/127.0.0.1:7447"        # the bridge on the host's network reaches the published port
-BRIDGE_PROFILES = {"motor_bridge": ("hardware", False), "motor_bridge_sim": ("sim", True)}
+OVERRIDES = ("access.yml", "realtime.yml")
 
 
-def load() -> dict:
-    return yaml.safe_load((REPO / "docker-compose.yml").read_text())
+def load(name: str = "docker-compose.yml") -> dict:
+    return yaml.safe_load((REPO / name).read_text())
 
 
-def defaults(value):
-    """Compose's `${VAR:-default}` as the default, as `docker compose up` with nothing set does."""
+def defaults(value, env: dict | None = None):
+    """Compose's `${VAR:-default}` as `docker compose up` with only `env` set does; a string
+    command split as compose splits it."""
+    env = env or {}
     if isinstance(value, list):
-        return [defaults(v) for v in value]
-    return re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", value) if isinstance(value, str) else value
+        return [defaults(v, env) for v in value]
+    if not isinstance(value, str):
+        return value
+    return re.sub(r"\$\{([A-Z_]+):-([^}]*)\}", lambda m: env.get(m.group(1)) or m.group(2), value)
+
+
+def command(service: dict, env: dict | None = None) -> list[str]:
+    cmd = service["command"]
+    return shlex.split(defaults(cmd, env)) if isinstance(cmd, str) else defaults(cmd, env)
 
 
 def test_compose_runs_the_stack_services_with_the_same_commands_as_armctl_up():
     services = load()["services"]
-    assert defaults(services["router"]["command"]) == ["armctl", "router", "--listen", "tcp/0.0.0.0:7447"]
-    assert "7447:7447" in services["router"]["ports"]
+    assert command(services["router"]) == ["armctl", "router", "--listen", "tcp/0.0.0.0:7447"]
+    assert defaults(services["router"]["ports"]) == ["7447:7447"]
     specs = {s.name: s for s in stack_services(record=True)}
-    for name, service in services.items():
-        if name == "router":
-            continue
-        spec = specs[name.removesuffix("_sim")]
-        profile, sim = BRIDGE_PROFILES.get(name, (None, False))
-        connect = HOST_ROUTER if service.get("network_mode") == "host" else COMPOSE_ROUTER
-        assert defaults(service["command"]) == spec.command(connect, "arm", sim, python="python",
-                                                            out_dir="/logs" if spec.out_flag else None), name
-        assert service.get("profiles", [None]) == [profile], name
-        assert "router" in service["depends_on"] and service["restart"] == "on-failure"
-        assert defaults(service["healthcheck"]["test"])[:4] == ["CMD", "armctl", "health", spec.name]
-    assert {n.removesuffix("_sim") for n in services} == {"router"} | set(specs)
+    for sim in (False, True):
+        env = {"ARM_BRIDGE_ARGS": "--sim"} if sim else {}
+        for name, service in services.items():
+            if name == "router":
+                continue
+            connect = HOST_ROUTER if service.get("network_mode") == "host" else COMPOSE_ROUTER
+            assert command(service, env) == specs[name].command(connect, "arm", sim, python="python",
+                                                                out_dir="/logs" if specs[name].out_flag else None), name
+            assert "profiles" not in service and service["restart"] == "on-failure:5", name
+            assert defaults(service["healthcheck"]["test"])[:4] == ["CMD", "armctl", "health", specs[name].name]
+    assert set(services) == {"router"} | set(specs)
     assert set(STACK) < set(stack_services(record=True))
+
+
+def stop_order(services: dict) -> list[set[str]]:
+    """Compose stops a service once nothing that depends on it runs: waves, first to last."""
+    deps = {n: set(s.get("depends_on", [])) for n, s in services.items()}
+    running, waves = set(deps), []
+    while running:
+        wave = {n for n in running if not any(n in deps[m] for m in running)}
+        assert wave, f"a depends_on cycle among {running}"
+        waves.append(wave)
+        running -= wave
+    return waves
+
+
+def test_compose_stops_in_armctl_ups_order_supervisor_first_router_last():
+    """`armctl up` stops its services in reverse start order (recorder first started, supervisor
+    last), then the router: compose's depends_on gives the same order."""
+    waves = stop_order(load()["services"])
+    order = [s.name for s in reversed(stack_services(record=True))] + ["router"]
+    flat = [name for wave in waves for name in sorted(wave, key=order.index)]
+    assert flat == order and waves[0] == {"supervisor"} and waves[-1] == {"router"}, waves
 
 
 def test_the_hardware_bridge_gets_can0_and_the_configs_come_from_env_and_a_mounted_directory():
     compose = load()
     bridge = compose["services"]["motor_bridge"]
-    assert bridge["network_mode"] == "host" and "NET_RAW" in bridge["cap_add"]
+    # No cap_add: a raw CAN socket needs no capability, and one would not reach the user `arm`.
+    assert bridge["network_mode"] == "host" and "cap_add" not in bridge
     for service in compose["services"].values():
         assert any(v.endswith(":/etc/hybrid-arm:ro") for v in service["volumes"])
         assert {"ARM_MODEL_CONFIG", "BRIDGE_CONFIG", "TRAJECTORY_CONFIG", "SUPERVISOR_CONFIG",
                 "RECORDER_CONFIG", "ARM_ZENOH_CONFIG"} <= set(service["environment"])
     assert "logs:/logs" in compose["services"]["recorder"]["volumes"] and "logs" in compose["volumes"]
-    assert (REPO / ".env").read_text().strip() == "COMPOSE_PROFILES=hardware"
+    env = dict(line.split("=", 1) for line in (REPO / ".env").read_text().splitlines()
+               if line and not line.startswith("#"))
+    assert env == {"COMPOSE_PROJECT_NAME": "hybrid-arm", "ARM_BRIDGE_ARGS": ""}
+
+
+def test_compose_v1_can_read_it_no_top_level_name():
+    """Debian 12's docker-compose 1.29 refuses a top-level `name:` (Compose v2 only)."""
+    assert set(load()) <= {"x-arm", "services", "volumes"}
+
+
+def test_the_overrides_name_only_services_of_the_stack():
+    services = set(load()["services"])
+    for name in OVERRIDES:
+        override = load(f"deploy/compose/{name}")
+        assert set(override["services"]) <= services, name
+    access = load("deploy/compose/access.yml")["services"]
+    assert command(access["router"])[-2:] == ["--config", "/etc/hybrid-arm/zenoh/router.json5"]
+    assert all(defaults(s["environment"]["ARM_ZENOH_CONFIG"]) == "/etc/hybrid-arm/zenoh/client-service.json5"
+               for s in access.values())
+    realtime = load("deploy/compose/realtime.yml")["services"]
+    assert realtime["motor_bridge"]["ulimits"]["rtprio"] >= 20 and realtime["trajectory"]["ulimits"]["rtprio"] >= 10
 
 
 def test_every_image_builds_from_the_project_dockerfile():
     services = load()["services"]
     assert all(s["build"] == "." for s in services.values())
     text = (REPO / "Dockerfile").read_text()
-    assert "python:3.11-slim" in text and "USER arm" in text
+    assert text.count("FROM python:3.11-slim") == 2 and "USER arm" in text
+    assert "install -d -o arm -g arm /logs" in text, "the logs volume must be created writable by arm"
+    ignored = [line for line in (REPO / ".dockerignore").read_text().splitlines() if line and line[0] != "#"]
+    assert ignored[0] == "*" and "!.venv" not in ignored and "!.git" not in ignored
+
+
+def test_the_image_pins_are_the_tested_versions():
+    """deploy/requirements.txt: every runtime dependency of pyproject.toml but matplotlib, pinned
+    to the version installed here (what `make test` runs against)."""
+    import importlib.metadata as md
+    pins = dict(line.split("==") for line in (REPO / "deploy/requirements.txt").read_text().splitlines()
+                if line and not line.startswith("#"))
+    norm = lambda n: re.sub(r"[-_.]+", "-", n).lower()
+    pins = {norm(k): v for k, v in pins.items()}
+    needed = {norm(re.split(r"[<>=!~ ;\[]", r)[0]) for r in md.requires("hybrid-arm") if "extra ==" not in r}
+    assert needed - {"matplotlib"} <= set(pins), needed - set(pins)
+    for name, version in pins.items():
+        assert md.version(name) == version, f"{name}: pinned {version}, installed {md.version(name)}"
 
 
 def local(command: list[str], ep: str, tmp_path) -> list[str]:
@@ -98,14 +167,14 @@ def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_che
         health[health.index("--connect") + 1] = router_ep
         ok = subprocess.run(health, cwd=REPO, capture_output=True, text=True, timeout=60)
         assert ok.returncode == 0, ok.stderr
-        names = [n for n, s in services.items() if n != "router" and s.get("profiles", ["sim"]) == ["sim"]]
+        names = [n for n in services if n != "router"]
         started = {}
         for name in names:
-            module_args = local(services[name]["command"], router, tmp_path)[2:]    # after "python -m"
+            module_args = local(command(services[name], {"ARM_BRIDGE_ARGS": "--sim"}), router, tmp_path)[2:]
             started[name] = start_module(module_args[0], router, *module_args[3:], log_path=tmp_path / f"{name}.log")
             procs.append(started[name])
         for name in names:
-            wait_alive(client, f"arm/alive/{name.removesuffix('_sim')}", proc=started[name])
+            wait_alive(client, f"arm/alive/{name}", proc=started[name])
         for name in names:
             check = local(services[name]["healthcheck"]["test"][1:], router, tmp_path)
             result = subprocess.run(check, cwd=REPO, capture_output=True, text=True, timeout=60)
