@@ -117,8 +117,11 @@ class BusObserver:
         self.positions: dict[int, list[tuple[float, int]]] = {1: [], 2: []}
         for cob in self.MASTER:
             self.network.subscribe(cob, self._master)
+        self.nmt: dict[int, int] = {}                 # node -> the NMT state its last heartbeat said
         for node in (1, 2):
             self.network.subscribe(0x180 + node, self._tpdo(node))
+        for node in range(1, 7):
+            self.network.subscribe(0x700 + node, lambda can_id, data, stamp: self.nmt.__setitem__(can_id - 0x700, data[0]))
         self.nodes = {n: self.network.add_node(canopen.RemoteNode(n, canopen.ObjectDictionary())) for n in (1, 2)}
 
     def _master(self, can_id, data, stamp):
@@ -187,9 +190,8 @@ def stream_carriages(client, start, distance_m, duration_s, stop_event):
         pub.undeclare()
 
 
-def test_a_killed_bridge_leaves_no_carriage_moving(router, client, remote_bus, tmp_path):
-    """SIGKILL mid-move, the drives in another process: no close runs, so only the drives'
-    own watch of the master's heartbeat (0x1016, 0x6007) can stop the carriages."""
+def start_moving(client, remote_bus, router, tmp_path, stop):
+    """The bridge on the shared bus, enabled, the carriages moving: (bridge, watch, observer, mover)."""
     import threading
     channel, cfg, procs = remote_bus
     bridge = start_module("services.motor_bridge", router, "--root", "remote/arm", "--interface", "remote",
@@ -197,7 +199,6 @@ def test_a_killed_bridge_leaves_no_carriage_moving(router, client, remote_bus, t
     procs.append(bridge)
     watch = Watch(client)
     observer = BusObserver(channel)
-    stop = threading.Event()
     try:
         watch_keys(watch, client)
         wait_alive(client, KEYS.alive("motor_bridge"), proc=bridge)
@@ -206,6 +207,43 @@ def test_a_killed_bridge_leaves_no_carriage_moving(router, client, remote_bus, t
         mover = threading.Thread(target=stream_carriages, args=(client, watch.state["position"], 0.12, 2.0, stop))
         mover.start()
         watch.wait(lambda w: w.state["velocity"][0] > 0.05 and w.state["velocity"][1] > 0.05, what="carriages moving")
+    except BaseException:
+        stop.set()
+        observer.close()
+        watch.close()
+        raise
+    return bridge, watch, observer, mover
+
+
+def test_sigterm_mid_move_stops_disables_and_leaves_the_drives_pre_operational(router, client, remote_bus, tmp_path):
+    import threading
+
+    from services.motor_bridge import cia402
+    stop = threading.Event()
+    bridge, watch, observer, mover = start_moving(client, remote_bus, router, tmp_path, stop)
+    try:
+        bridge.terminate()
+        assert bridge.wait(15) == 0, (tmp_path / "bridge.log").read_text()[-2000:]
+        stop.set()
+        mover.join(5)
+        states = [cia402.state_from_statusword(observer.read(n, 0x6041, "<H")) for n in (1, 2)]
+        assert states == [cia402.SWITCH_ON_DISABLED] * 2
+        standing = 0.001 * 16384 / (0.003 * 20)             # 1 mm/s in counts/s
+        assert all(abs(observer.read(n, 0x606C, "<i")) < standing for n in (1, 2))     # velocity actual
+        assert all(observer.nmt.get(n) == 0x7F for n in range(1, 7)), observer.nmt      # PRE-OPERATIONAL
+    finally:
+        stop.set()
+        observer.close()
+        watch.close()
+
+
+def test_a_killed_bridge_leaves_no_carriage_moving(router, client, remote_bus, tmp_path):
+    """SIGKILL mid-move, the drives in another process: no close runs, so only the drives'
+    own watch of the master's heartbeat (0x1016, 0x6007) can stop the carriages."""
+    import threading
+    stop = threading.Event()
+    bridge, watch, observer, mover = start_moving(client, remote_bus, router, tmp_path, stop)
+    try:
         bridge.kill()
         bridge.wait(5)
         stop.set()
