@@ -18,7 +18,7 @@ import zenoh
 from armctl.client import query
 from armctl.drives import latest_state, open_session
 from common.config import JOINT_NAMES
-from common.errors import ArmError, RemoteError, ServiceUnavailable
+from common.errors import ArmError, MessageError, RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import MotionStatus
 
@@ -97,23 +97,36 @@ def goal_request(args) -> dict:
 
 
 class StatusWatch:
-    """arm/motion/status of one goal; declared before the goal is sent so nothing is missed."""
+    """arm/motion/status of one goal; declared before the goal is sent so nothing is missed.
+    Also the trajectory service's liveliness token: its loss ends the wait at once."""
 
     def __init__(self, session: zenoh.Session, keys: Keys):
         self.goal_id: str | None = None
         self.latest: MotionStatus | None = None
         self.seen: list[MotionStatus] = []
+        self.lost = False               # the trajectory's token went away
         self.changed = threading.Condition()
         self._sub = session.declare_subscriber(keys.motion_status, self._on_status)
+        self._alive = session.liveliness().declare_subscriber(keys.alive("trajectory"), self._on_alive)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        status = MotionStatus.from_bytes(sample.payload.to_bytes())
+        try:
+            status = MotionStatus.from_bytes(sample.payload.to_bytes())
+        except MessageError:
+            return                      # not a status: nothing to follow
         with self.changed:
             self.seen.append(status)
             self.changed.notify_all()
 
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            with self.changed:
+                self.lost = True
+                self.changed.notify_all()
+
     def wait_end(self, until: float | None) -> MotionStatus | None:
-        """The goal's terminal status, or None at `until` (monotonic)."""
+        """The goal's terminal status, or None at `until` (monotonic) or once the trajectory
+        service is gone (`lost`)."""
         with self.changed:
             while True:
                 for status in self.seen:
@@ -123,12 +136,13 @@ class StatusWatch:
                             return status
                 self.seen.clear()
                 left = None if until is None else until - time.monotonic()
-                if left is not None and left <= 0:
+                if self.lost or (left is not None and left <= 0):
                     return None
                 self.changed.wait(0.5 if left is None else min(left, 0.5))
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._alive.undeclare()
 
 
 def _describe(state) -> str:
@@ -164,6 +178,10 @@ def run_move(args) -> int:
             if args.no_wait:
                 return 0
             final = _follow(session, keys, watch, args, duration)
+            if final is None and watch.lost:
+                print(f"armctl: the trajectory service went away during goal {watch.goal_id} "
+                      f"({keys.alive('trajectory')} ended); the motor bridge holds or stops the arm", file=sys.stderr)
+                return 3
         finally:
             watch.close()
         state = latest_state(session, keys, args.timeout)
@@ -187,8 +205,12 @@ def _follow(session, keys: Keys, watch: StatusWatch, args, duration) -> MotionSt
         final = watch.wait_end(until)
     except KeyboardInterrupt:
         final = None
-    if final is None:
-        query(session, keys.motion_cancel, {"goal_id": watch.goal_id}, args.timeout)
+    if final is None and not watch.lost:
+        try:
+            query(session, keys.motion_cancel, {"goal_id": watch.goal_id}, args.timeout)
+        except (ServiceUnavailable, RemoteError) as exc:
+            print(f"armctl: cancel: {exc}", file=sys.stderr)
+            return None
         final = watch.wait_end(time.monotonic() + args.timeout)
     return final
 
