@@ -8,12 +8,12 @@ next deadline (the only sleep, and it is the clock itself).
 
 Setpoints on arrival (docs/motor_bridge_inputs.md): at most MAX_SETPOINTS_PER_CYCLE, and
 SETPOINT_BUDGET_S of the cycle, are taken from the inbox per cycle (the rest wait in its
-bounded ring), a payload over
-MAX_SETPOINT_BYTES is refused before it is decoded, and a setpoint is dropped, counted per
-reason and reported through a rate-limited `dropped_inputs` warning when it does not decode,
-is stamped outside [now - SETPOINT_MAX_AGE_S, now + SETPOINT_MAX_LEAD_S] on the bridge's clock,
-lies outside the joint limits or carriage constraints, steps faster than the step bound from
-the setpoint before it, or is not later than the newest one buffered.
+bounded ring); a payload over MAX_SETPOINT_BYTES is refused before it is decoded; a setpoint
+is dropped, counted per reason and reported through a rate-limited `dropped_inputs` warning
+when it does not decode, is stamped outside [now - SETPOINT_MAX_AGE_S, now +
+SETPOINT_MAX_LEAD_S] on the bridge's clock, lies outside the joint limits or carriage
+constraints, steps faster than the step bound from the setpoint before it, or is not later
+than the newest one buffered.
 """
 from __future__ import annotations
 
