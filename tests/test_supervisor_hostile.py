@@ -283,3 +283,30 @@ def test_a_stalled_supervisor_does_not_blame_a_service_for_its_own_stall(net):
     watch.wait(lambda w: not w.mode.missing, 10, "every token seen again")
     assert mode_request(session, "reset") == "OFF"
     assert mode_request(session, "enable") == "READY"
+
+
+def test_the_stall_watch_reports_a_stall_while_it_lasts_and_for_the_grace_after():
+    from services.supervisor.watch import LinkWatch, StallWatch, own_cause
+    now = [100.0]
+    watch = StallWatch(stall_s=0.2, grace_s=1.0, clock=lambda: now[0])
+    link = LinkWatch(grace_s=1.0, clock=lambda: now[0])
+    for _ in range(10):                       # ticking normally: no stall
+        now[0] += 0.05
+        watch.tick()
+    assert watch.recent() == 0.0 and own_cause(watch, link) is None
+    now[0] += 0.15                            # a short hiccup is not a stall
+    watch.tick()
+    assert watch.recent() == 0.0
+    now[0] += 2.0                             # stopped: seen before the ticker runs again...
+    assert watch.recent() == pytest.approx(2.0)
+    watch.tick()                              # ...and after it did, for the grace
+    for _ in range(10):
+        now[0] += 0.05
+        watch.tick()
+    assert watch.recent() == pytest.approx(2.0)
+    code, detail = own_cause(watch, link)
+    assert code == "supervisor_stalled" and "2.00 s" in detail
+    for _ in range(20):
+        now[0] += 0.05
+        watch.tick()
+    assert watch.recent() == 0.0 and own_cause(watch, link) is None
