@@ -19,7 +19,7 @@ import numpy as np
 
 from common.config import JOINT_NAMES, PRISMATIC
 from common.errors import MessageError, NotReadyError
-from common.inputs import DropCounter, short, stamp_problem
+from common.inputs import DropCounter, stamp_problem
 from common.keys import Keys
 from common.messages import (BaseOdom, JointCommand, JointState, ModeState, MotionCancel, MotionCancelReply,
                              MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
@@ -27,7 +27,7 @@ from services.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.handover import HandoverMixin
 from services.trajectory.motions import Motion, SequenceMotion
-from services.trajectory.online import HoldPoseMotion, JogMotion
+from services.trajectory.online import HoldPoseMotion, JogMotion, jog_problem
 from services.trajectory.planner import Planner, Refused
 from services.trajectory.profiles import Limits, State
 
@@ -141,7 +141,7 @@ class Executor(HandoverMixin):
         """Take a jog; False when it is dropped (stamp outside the window, beyond the limits:
         counted) or ignored (wrong mode, a goal active, not ready)."""
         problem = (stamp_problem(jog.stamp_ns, now_ns, self.config.deadman_timeout_s, self.config.clock_lead_s)
-                   or self._jog_problem(jog))
+                   or jog_problem(jog.frame, np.array(jog.velocity), self.limits, self.config))
         if problem:
             self.drops.drop(self.keys.teleop_jog, problem)
             return False
@@ -158,23 +158,6 @@ class Executor(HandoverMixin):
             self._begin(JogMotion(self.kin, start, self._jog_at, self.limits, self.config), t0)
         self.jog_cmd, self.jog_ns = jog, now_ns      # the deadman runs from its arrival
         return True
-
-    def _jog_problem(self, jog: TeleopJog) -> str | None:
-        """A jog faster than the arm may go is refused, not scaled down to full speed: joint
-        velocities beyond their limits; tool speeds beyond the Cartesian ones."""
-        v = np.array(jog.velocity)
-        if jog.frame == "joint":
-            over = np.flatnonzero(np.abs(v) > self.limits.velocity * (1 + 1e-9))
-            if len(over):
-                j = int(over[0])
-                return f"velocity[{j}]: {short(float(v[j]))} beyond {JOINT_NAMES[j]}'s limit {self.limits.velocity[j]:g}"
-            return None
-        c = self.config
-        for part, name, limit in ((v[:3], "linear", c.max_speed_m_s), (v[3:], "angular", c.max_angular_speed_rad_s)):
-            speed = float(np.linalg.norm(part)) if np.all(np.abs(part) < 1e150) else float("inf")
-            if speed > limit * (1 + 1e-9):
-                return f"velocity: {name} speed {short(speed)} beyond the tool's limit {limit:g}"
-        return None
 
     def _jog_at(self, t_set_s: float) -> tuple[str, np.ndarray] | None:
         if self.jog_cmd is None:

@@ -8,6 +8,8 @@ from typing import Callable
 
 import numpy as np
 
+from common.config import JOINT_NAMES
+from common.inputs import short
 from services.kinematics.core import ArmKinematics
 from services.trajectory import profiles
 from services.trajectory.config import TrajectoryConfig
@@ -47,6 +49,23 @@ def spacing_range(stop: profiles.Profile) -> tuple[float, float]:
     q = stop.positions(times)
     spacing = q[:, 1] - q[:, 0]
     return float(spacing.min()), float(spacing.max())
+
+
+def jog_problem(frame: str, v: np.ndarray, limits: Limits, config: TrajectoryConfig) -> str | None:
+    """Why a jog is refused, or None: one faster than the arm may go is refused, not scaled
+    down to full speed: joint velocities beyond their limits; tool speeds beyond the
+    Cartesian ones (the tool frame's joint velocities are scaled down, near a singularity)."""
+    if frame == "joint":
+        over = np.flatnonzero(np.abs(v) > limits.velocity * (1 + 1e-9))
+        if len(over):
+            j = int(over[0])
+            return f"velocity[{j}]: {short(float(v[j]))} beyond {JOINT_NAMES[j]}'s limit {limits.velocity[j]:g}"
+        return None
+    for part, name, limit in ((v[:3], "linear", config.max_speed_m_s), (v[3:], "angular", config.max_angular_speed_rad_s)):
+        speed = float(np.linalg.norm(part)) if np.all(np.abs(part) < 1e150) else float("inf")
+        if speed > limit * (1 + 1e-9):
+            return f"velocity: {name} speed {short(speed)} beyond the tool's limit {limit:g}"
+    return None
 
 
 class _Online(Motion):
