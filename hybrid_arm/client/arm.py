@@ -35,6 +35,21 @@ DEFAULT_TIMEOUT_S = 5.0
 HOMING_TIMEOUT_S = 180.0
 
 
+def query(session: zenoh.Session, key: str, request: Any, timeout_s: float = DEFAULT_TIMEOUT_S) -> Any:
+    """One request (msgpack of `request`, or bytes as they are) to the queryable on `key`; its
+    decoded reply. Raises the contract's error as an exception (errors.py) and Unavailable when
+    nothing answers. The one query of armctl and the client."""
+    payload = request if isinstance(request, bytes) else pack(request)
+    for reply in session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
+        if reply.ok is not None:
+            return unpack(reply.ok.payload.to_bytes())
+        err = unpack(reply.err.payload.to_bytes())
+        if isinstance(err, dict):
+            raise errors.from_reply(str(err.get("error", "internal")), str(err.get("message", "")))
+        raise errors.Internal(repr(err))
+    raise errors.Unavailable(f"nothing answered on {key} within {timeout_s:g} s")
+
+
 class Arm:
     """A connection to one arm's stack (keys under `root`). Thread-safe; close it (or use `with`)."""
 
@@ -129,20 +144,14 @@ class Arm:
     # ---------------------------------------------------------------- queries
     def _query(self, key: str, request: Any, timeout_s: float | None = None) -> Any:
         self._check_open()
-        timeout_s = self.timeout_s if timeout_s is None else timeout_s
         if not self.connected:
             raise errors.Disconnected(f"no router: {key} cannot be reached (the session keeps trying)")
-        payload = request if isinstance(request, bytes) else pack(request)
-        for reply in self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
-            if reply.ok is not None:
-                return unpack(reply.ok.payload.to_bytes())
-            err = unpack(reply.err.payload.to_bytes())
-            if isinstance(err, dict):
-                raise errors.from_reply(str(err.get("error", "internal")), str(err.get("message", "")))
-            raise errors.Internal(repr(err))
-        if not self.connected:
-            raise errors.Disconnected(f"the router went away during {key}")
-        raise errors.Unavailable(f"nothing answered on {key} within {timeout_s:g} s")
+        try:
+            return query(self.session, key, request, self.timeout_s if timeout_s is None else timeout_s)
+        except errors.Unavailable:
+            if not self.connected:
+                raise errors.Disconnected(f"the router went away during {key}") from None
+            raise
 
     def ik(self, position: Sequence[float], orientation: Sequence[float] | None = None, *, pitch: float | None = None,
            roll: float | None = None, seed: Sequence[float] | None = None, max_solutions: int | None = None,

@@ -2,21 +2,21 @@
 fail without an answer (nothing answered, the router went away, the client was closed)."""
 from __future__ import annotations
 
-from common.errors import ArmError
+from common.errors import ArmError, RemoteError, ServiceUnavailable
 
 
 class ArmClientError(ArmError):
     """Base of every error the client raises."""
 
 
-class RequestError(ArmClientError):
+class RequestError(ArmClientError, RemoteError):
     """A service refused a request; `code` is the contract's error code, `field` the field it
     named (the text before the first ':' of its message), `message` what it said."""
 
     code = "internal"
 
     def __init__(self, message: str, field: str | None = None):
-        super().__init__(f"{self.code}: {message}")
+        Exception.__init__(self, f"{self.code}: {message}")
         self.message = message
         self.field = field if field is not None else _field_of(message)
 
@@ -65,7 +65,7 @@ class GoalLost(ArmClientError):
     """The goal's service went away or restarted while the goal ran: its end is unknown."""
 
 
-class Unavailable(ArmClientError):
+class Unavailable(ArmClientError, ServiceUnavailable):
     """Nothing answered on a key expression within the timeout."""
 
 
