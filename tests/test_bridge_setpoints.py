@@ -142,3 +142,81 @@ def test_hold_from_rest_is_done_at_once():
     assert hold.duration == 0.0
     s = hold.step(DT)
     assert s.done and np.array_equal(s.position, vec(0.2))
+
+
+# ---------------------------------------------------------------- on arrival (issue 19: 7, 10, 19)
+class _NoBus:
+    """The loop's checks on arrival touch neither the bus nor the cycle thread."""
+
+
+@pytest.fixture
+def arrival():
+    """(loop, the dropped_inputs warnings it published) with the controller at rest at START."""
+    from common.config import load_arm_model
+    from common.inputs import DropCounter
+    from services.motor_bridge.config import load_bridge_config
+    from services.motor_bridge.controller import BridgeController
+    from services.motor_bridge.loop import ControlLoop
+    config = load_bridge_config()
+    ctl = BridgeController(config, load_arm_model(), [0] * 6)
+    ctl.command = np.array(START)
+    published = []
+    loop = ControlLoop(_NoBus(), ctl, None, None, None, drops=DropCounter("motor_bridge", published.append),
+                       setpoints_key="arm/cmd/joints")
+    return loop, published
+
+
+START = [0.40, 0.80, 0.0, 0.0, 0.0, 0.0]
+
+
+def _now_ns():
+    import time
+    return time.time_ns()
+
+
+def test_a_stamp_outside_the_window_is_dropped_and_the_stream_goes_on(arrival):
+    """Item 7: a setpoint an hour ahead stayed in the buffer and every later one was 'not later'."""
+    from services.motor_bridge.loop import SETPOINT_MAX_AGE_S, SETPOINT_MAX_LEAD_S
+    loop, published = arrival
+    now = _now_ns()
+    assert not loop.push_setpoint(now + 3600 * 10**9, 10**12, START, [0] * 6)
+    assert not loop.push_setpoint(now + int((SETPOINT_MAX_LEAD_S + 0.05) * 1e9), 1, START, [0] * 6)
+    assert not loop.push_setpoint(now - int((SETPOINT_MAX_AGE_S + 0.05) * 1e9), 2, START, [0] * 6)
+    assert len(loop.setpoints) == 0 and loop.dropped["stamp"] == 3
+    for k in range(5):                       # the stream after them is taken
+        assert loop.push_setpoint(now + (50 + 2 * k) * MS, 3 + k, START, [0] * 6)
+    assert len(loop.setpoints) == 5
+    assert [f.code for f in published] == ["dropped_inputs"]          # rate-limited: one for the burst
+    assert published[0].message.startswith("arm/cmd/joints:") and "future" in published[0].message
+
+
+def test_endpoints_past_a_limit_or_too_far_a_step_are_dropped_on_arrival(arrival):
+    """Item 19: the interpolation moved joint1 towards an out-of-limit setpoint."""
+    loop, _ = arrival
+    now = _now_ns() + 50 * MS
+    assert loop.push_setpoint(now, 1, START, [0] * 6)
+    beyond = list(START)
+    beyond[2] = 3.1
+    assert not loop.push_setpoint(now + 100 * MS, 2, beyond, [0] * 6)
+    squeezed = [0.40, 0.49, 0, 0, 0, 0]                      # 90 mm apart, minimum 100 mm
+    assert not loop.push_setpoint(now + 100 * MS, 3, squeezed, [0] * 6)
+    jump = list(START)
+    jump[2] = 0.5                                            # 0.5 rad in 5 cycles: max_step 0.012
+    assert not loop.push_setpoint(now + 10 * MS, 4, jump, [0] * 6)
+    assert loop.dropped["limits"] == 2 and loop.dropped["step"] == 1
+    assert not loop.push_setpoint(now, 5, START, [0] * 6)   # not later than the newest
+    assert loop.dropped["order"] == 1 and len(loop.setpoints) == 1
+
+
+def test_payloads_are_refused_by_size_and_shape_before_they_are_decoded(arrival):
+    """Item 10: a 10 MB list on arm/cmd/joints was decoded in the cycle."""
+    import msgpack
+    loop, published = arrival
+    assert not loop.take_setpoint(msgpack.packb([0.0] * (10 * 2**20 // 9)))
+    assert not loop.take_setpoint(b"\xc1garbage")
+    assert not loop.take_setpoint(msgpack.packb({"stamp_ns": 1, "seq": "x", "position": [0] * 6, "velocity": [0] * 6}))
+    assert not loop.take_setpoint(b"")
+    assert loop.dropped["too_large"] == 1 and loop.dropped["malformed"] == 3
+    good = {"stamp_ns": _now_ns() + 50 * MS, "seq": 1, "position": START, "velocity": [0] * 6}
+    assert loop.take_setpoint(msgpack.packb(good)) and len(loop.setpoints) == 1
+    assert len(published) == 1 and "too_large" in published[0].message
