@@ -93,10 +93,14 @@ class Master:
 
 @pytest.fixture
 def bench(request):
-    """make(names, **SimDrives kwargs) -> (drives, master) on a fresh virtual channel."""
+    """make(names, **SimDrives kwargs) -> (drives, master) on a fresh virtual channel (lockstep:
+    own_clock=False unless given)."""
     made = []
 
     def make(names=("joint1",), **kwargs):
+        # Lockstep unless a test asks for the drives' own clock: these tests count SYNCs as time,
+        # and on a loaded machine a pause between two of them would pass time of its own.
+        kwargs.setdefault("own_clock", False)
         channel = f"sim-drive-{request.node.name}-{uuid.uuid4().hex[:8]}"
         master = Master(channel, [NODE[n] for n in names])
         drives = SimDrives(CONFIG, interface="virtual", channel=channel, names=tuple(names), **kwargs)
@@ -442,8 +446,7 @@ def test_frozen_encoder_and_bus_off(bench):
 
 
 def _trace(bench, seed_positions) -> list[int]:
-    # Lockstep (no time without SYNC): a loaded machine's pause between two SYNCs would pass time
-    drives, master = bench(["joint3", "slider2"], positions=seed_positions, own_clock=False)
+    drives, master = bench(["joint3", "slider2"], positions=seed_positions)
     use_csv(master, NODE["slider2"])
     master.nmt(0x01, 0)
     for cw in (0x06, 0x07, 0x0F):

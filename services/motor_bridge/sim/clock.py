@@ -88,7 +88,7 @@ class EventTpdos:
 
     def update(self, values: dict, now: float) -> float | None:
         """Send what is due; returns the next deadline."""
-        due = None
+        due, now = None, max(now, time.monotonic())     # `now` may be stale after waiting for the lock
         for ch in self.channels:
             payload = ch.codec.pack(*[values[k] for k in ch.keys])
             last = self._last.get(ch.cob_id)
@@ -98,8 +98,9 @@ class EventTpdos:
                     next_at = last[0] + ch.inhibit_s
                 else:
                     self._pending.pop(ch.cob_id, None)
-                    self._last[ch.cob_id] = (now, payload)
                     self.send(ch.cob_id, payload)
+                    now = time.monotonic()          # after the frame left: the inhibit time counts from here
+                    self._last[ch.cob_id] = (now, payload)
                     next_at = now + ch.event_s if ch.event_s else None
             else:
                 next_at = last[0] + ch.event_s if ch.event_s else None

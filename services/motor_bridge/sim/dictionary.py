@@ -183,11 +183,16 @@ def _drive_objects(od: ObjectDictionary, variant: DriveVariant, factors: FactorG
 
 
 def interpolation_period(cycle_s: float) -> tuple[int, int]:
-    """0x60C2 as (value, power of ten): the smallest exponent >= -6 whose value fits a byte."""
+    """0x60C2 as (value, power of ten): the coarsest exponent (0 down to -6) that states the
+    period exactly in a byte, else the finest that fits (2 ms: 2 x 10^-3 s)."""
+    for index in range(0, -7, -1):
+        value = round(cycle_s / 10.0 ** index)
+        if 1 <= value <= 255 and abs(value * 10.0 ** index - cycle_s) < 1e-9:
+            return value, index
     for index in range(-6, 1):
         value = round(cycle_s / 10.0 ** index)
         if value <= 255:
-            return value, index
+            return max(value, 1), index
     return 255, 0
 
 

@@ -272,7 +272,7 @@ class CanopenSlave:
         """EMCY with the current error register (or `register`); held back while bus-off."""
         if self._bus_off:
             self._emcy_backlog.append(code)
-        elif self.network is not None and self._emcy_cob is not None:
+        elif self.network is not None and self._emcy_cob is not None and self.node.nmt.state != "STOPPED":
             self.node.emcy.cob_id = self._emcy_cob
             self.node.emcy.send(code, self.error_register if register is None else register)
 
