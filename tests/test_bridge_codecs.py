@@ -230,12 +230,16 @@ def test_stats_window_slides_and_counts_overruns():
 
 
 def test_stats_bus_load_matches_the_configured_arithmetic():
-    """Counting what one cycle puts on the bus (6 RPDOs, 6 TPDO1s, SYNC, and six heartbeats
-    every 20 ms) gives the load busload computes for the configuration."""
+    """Counting what one cycle puts on the bus (6 RPDOs, 6 TPDO1s, SYNC, six drives' heartbeats
+    every heartbeat_producer_ms and the bridge's own every master_heartbeat_ms) gives the load
+    busload computes for the configuration."""
     config = load_bridge_config()
     stats = CycleStats.from_config(config)
+    cycles_ms = config.cycle.period_s * 1000
     run(stats, [PERIOD] * 1500, frames=[(busload.RPDO_BYTES, 6, 1), (busload.TPDO1_BYTES, 6, 1),
-                                        (busload.SYNC_BYTES, 1, 1), (busload.HEARTBEAT_BYTES, 6, 10)])
+                                        (busload.SYNC_BYTES, 1, 1),
+                                        (busload.HEARTBEAT_BYTES, 6, round(config.cycle.heartbeat_producer_ms / cycles_ms)),
+                                        (busload.HEARTBEAT_BYTES, 1, round(config.cycle.master_heartbeat_ms / cycles_ms))])
     r = stats.report()
     assert r.bus_load == pytest.approx(busload.bus_load(config).load, rel=1e-3)
     assert r.bits_per_s == pytest.approx(r.bus_load * config.bus.bitrate)

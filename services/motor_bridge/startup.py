@@ -253,7 +253,9 @@ class DriveStartup:
         d = self.axis.drive
         self._write_checked(cia402.QUICK_STOP_OPTION, 0, "<h", d.quick_stop_option)
         self._write_checked(cia402.ABORT_CONNECTION, 0, "<h", d.abort_connection_option)
-        if d.interpolation_period:
+        if d.interpolation_period and self._read_optional(cia402.INTERPOLATION_PERIOD, 1, "<B") is None:
+            log.warning("%s: no 0x60C2 (interpolation period): the drive must take the period from SYNC", self.who)
+        elif d.interpolation_period:
             value, exponent = interpolation_period(self.cycle.period_s)
             self._write_checked(cia402.INTERPOLATION_PERIOD, 1, "<B", value)
             self._write_checked(cia402.INTERPOLATION_PERIOD, 2, "<b", exponent)
