@@ -248,3 +248,14 @@ def test_an_enable_without_dc_link_says_so():
         assert "joint3" in s.ctl.enable_blocker() and "bit 4" in s.ctl.enable_blocker()
         s.sims["joint3"].set_dc_link(True)
         s.wait(lambda c: c.all_enabled, what="enabled once the DC link is up")
+
+
+def test_commissioning_writes_set_a_drives_factor_group_before_the_units_are_checked():
+    """The ace drive counts micrometres; three writes from its manual make it count encoder
+    increments (feed = increments per pulley turn), which the packaged config expects."""
+    feed = [[0x608F, 1, "u32", 16384], [0x608F, 2, "u32", 1], [0x6091, 1, "u32", 1], [0x6091, 2, "u32", 1],
+            [0x6092, 1, "u32", 16384], [0x6092, 2, "u32", 1]]
+    config, variants = setup(axes={"slider1": {"commissioning": feed}}, drives={"slider1": {"preset": "ace"}})
+    with stack(config, variants, enable=False) as s:
+        assert s.sims["slider1"].values[(0x6092, 1)] == 16384
+        assert s.ctl.measured[0] == pytest.approx(0.40, abs=1e-5)

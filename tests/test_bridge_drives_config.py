@@ -74,10 +74,11 @@ def test_the_drives_unit_objects_are_checked_against_the_configured_units():
     assert unit_mismatch(counts, "axes.slider1", 0x60A8, 0x00B50000, False) is None     # increments
 
 
-def test_interpolation_period_is_the_cycle_period_in_the_finest_exponent_that_fits():
-    assert interpolation_period(0.002) == (200, -5)
-    assert interpolation_period(0.01) == (100, -4)
-    assert interpolation_period(1 / 350) == (29, -4)       # 2.857 ms: the nearest 0.1 ms
+def test_interpolation_period_is_the_cycle_period_in_milliseconds_where_exact():
+    assert interpolation_period(0.002) == (2, -3)
+    assert interpolation_period(0.01) == (10, -3)
+    assert interpolation_period(0.0025) == (25, -4)        # 400 Hz
+    assert interpolation_period(1 / 350) == (29, -4)       # 2.857 ms: the nearest 0.1 ms that fits a byte
 
 
 def test_the_master_node_id_must_not_be_a_drives():
@@ -126,3 +127,11 @@ def test_the_bridge_refuses_a_bad_drive_setting_before_it_touches_a_bus(router, 
                           "--bridge-config", str(cfg)], cwd=REPO, capture_output=True, text=True, timeout=30)
     assert out.returncode == 2, out.stderr[-2000:]
     assert "axes.joint2.homing_method" in out.stderr
+
+
+def test_the_simulated_drives_shipped_eds_holds_everything_the_bridge_uses():
+    """services/motor_bridge/sim/hybrid_arm_drive.eds, named relative to the package."""
+    config = config_with(**{n: {"eds": "sim/hybrid_arm_drive.eds"} for n in ("slider1", "joint1")})
+    for name in ("slider1", "joint1"):
+        names = config.axes[name].drive.object_names
+        assert names[(0x1016, 1)] and names[(0x6007, 0)] and names[(0x60C2, 1)], names

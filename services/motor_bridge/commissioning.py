@@ -174,7 +174,12 @@ def _resolve(name: str, base: Path | None) -> str:
 
 
 def interpolation_period(period_s: float) -> tuple[int, int]:
-    """0x60C2 (sub 1 value U8, sub 2 exponent I8) nearest to the period, finest exponent first."""
+    """0x60C2 (sub 1 value U8, sub 2 exponent I8): whole milliseconds when exact (what most
+    drives take), else the finest exponent whose value fits a byte (the nearest value)."""
+    for exponent in (-3, -4, -5, -6):
+        value = round(period_s / 10.0 ** exponent)
+        if 1 <= value <= 255 and abs(value * 10.0 ** exponent - period_s) < 1e-9:
+            return value, exponent
     for exponent in range(-6, 1):
         value = round(period_s / 10.0 ** exponent)
         if 1 <= value <= 255:
