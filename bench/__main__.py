@@ -33,6 +33,7 @@ BENCHMARKS = {
     "hold_pose": "9. hold_pose while the base moves at 0.2 m/s (issue 4)",
     "supervisor": "10. A service's death to the drives' quick stop; a frozen link (issue 5)",
     "recorder": "11. Recorder throughput and replay speed (issue 6)",
+    "kinematics_load": "12. Kinematics under a maximal allowed request (issue 19)",
     "client": "12. The client library against the same raw Zenoh calls (issue 17)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).

@@ -215,3 +215,19 @@ def test_a_bad_joint_state_is_dropped_and_reported_as_dropped_inputs(service, cl
         sub.undeclare()
     assert faults[0].severity == "warning" and KEYS.state_joints in faults[0].message
     assert proc.poll() is None
+
+
+def test_a_full_batch_of_max_batch_poses_is_answered_whole(service, client):
+    """The largest batch the contract allows: 8.7 MB in, 24 MB out, from a worker thread (on a
+    loaded machine a reply that size sent with the default congestion control was dropped
+    whole: the querier got no answer)."""
+    kin = ArmKinematics(MODEL)
+    q = np.tile(JOINTS, (MODEL.max_batch, 1))
+    q[:, 2] += np.linspace(-0.3, 0.3, MODEL.max_batch)
+    p, r = kin.fk(q)
+    payload = msgpack.packb({"poses": [{"position": a, "orientation": b}
+                                       for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())]})
+    for _ in range(2):
+        kind, reply = ask(client, KEYS.ik, payload, timeout_s=60.0)
+        assert kind == "ok" and len(reply["results"]) == MODEL.max_batch
+        assert all(res["solutions"] for res in reply["results"][:: MODEL.max_batch // 100])

@@ -1,7 +1,9 @@
 """The kinematics service: queryables arm/ik and arm/fk, and arm/state/tool from arm/state/joints.
 
-No work runs in a Zenoh callback (a callback that holds its thread, and the GIL, stalls the
-session: a 3.7 s request cost the service its lease). Queries are put in one of two lanes, each
+No work runs on Zenoh's threads, and none of them ever waits for the GIL (a callback that
+holds its thread, or waits for the GIL behind a long request, stalls the session: a 3.7 s
+request cost the service its lease). Queries come through FIFO channels and a dispatcher
+thread puts each in one of two lanes, each
 a bounded queue and a worker thread: the quick lane takes small payloads and requests whose
 cost (`budget.py`, known before any work) is small, the bulk lane the rest, so a small request
 is not stuck behind a maximal one. A full lane answers `busy` at once. arm/state/joints comes
@@ -32,6 +34,7 @@ NAME = "kinematics"
 TOOL_RATE_HZ = 100.0     # arm/state/tool at most this often: the bridge's 500 Hz FK cost a third of a core
 QUICK_PAYLOAD_BYTES = 4096        # a request this small is costed in the quick lane
 QUICK_QUEUE, BULK_QUEUE = 64, 4   # queries waiting per lane; more are answered busy
+DISPATCH_QUEUE = 256              # queries Zenoh holds for a dispatcher (routing them takes microseconds)
 STOP_TIMEOUT_S = 5.0
 
 
@@ -87,25 +90,58 @@ def _busy(query: zenoh.Query, lane: str) -> None:
 
 
 def _finish(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
-    answer(query, handle)
+    answer(_Blocking(query), handle)
     query.drop()         # the final reply goes now, not when the object is collected
 
 
+class _Blocking:
+    """A query whose replies wait for room in the link's queue: a reply of many MB sent with
+    the default congestion control (drop) was lost whole, and the querier got no answer."""
+
+    def __init__(self, query: zenoh.Query):
+        self._query = query
+        self.payload, self.key_expr = query.payload, query.key_expr
+
+    def reply(self, key_expr, payload, **kwargs) -> None:
+        self._query.reply(key_expr, payload, congestion_control=zenoh.CongestionControl.BLOCK, **kwargs)
+
+    def reply_err(self, payload, **kwargs) -> None:
+        self._query.reply_err(payload, **kwargs)
+
+
 class _Queries:
-    """arm/ik and arm/fk through the two lanes."""
+    """arm/ik and arm/fk through the two lanes. Each queryable hands its queries to a FIFO
+    channel (Zenoh's threads never wait for the GIL, which a worker may hold through a long
+    numpy or msgpack call: a Python callback there stalled the session's keep-alives), and a
+    dispatcher thread puts them in a lane."""
 
     def __init__(self, handlers: KinematicsHandlers):
         self.handlers = handlers
         self.bulk = _Lane("bulk", BULK_QUEUE, self._bulk)
         self.quick = _Lane("quick", QUICK_QUEUE, self._quick)
+        self._dispatchers: list[threading.Thread] = []
 
-    def on_query(self, kind: str):
-        def callback(query: zenoh.Query) -> None:     # Zenoh's thread: route, nothing more
+    def declare(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Queryable:
+        queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(DISPATCH_QUEUE))
+        thread = threading.Thread(target=self._dispatch, args=(queryable, kind), name=f"kinematics-{kind}",
+                                  daemon=True)
+        self._dispatchers.append(thread)
+        return queryable
+
+    def on_ready(self) -> None:
+        for thread in self._dispatchers:
+            thread.start()
+
+    def _dispatch(self, queryable: zenoh.Queryable, kind: str) -> None:
+        while True:
+            try:
+                query = queryable.recv()          # waits without the GIL
+            except zenoh.ZError:                  # the session closed: the service is stopping
+                return
             size = len(query.payload) if query.payload is not None else 0
             lane = self.quick if size <= QUICK_PAYLOAD_BYTES else self.bulk
             if not lane.offer((kind, query, None)):
                 _busy(query, lane.name)
-        return callback
 
     def _quick(self, item) -> None:
         kind, query, _ = item
@@ -194,7 +230,8 @@ def start(ctx: ServiceContext) -> list:
     drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
     queries = _Queries(handlers)
     tool = _ToolPublisher(session, keys, handlers, getattr(args, "tool_rate", TOOL_RATE_HZ), drops)
-    # Undeclared in reverse: the queryables first, then the lanes drain, then the rest.
-    return [fault_pub, tool, queries,
-            session.declare_queryable(keys.ik, queries.on_query("ik")),
-            session.declare_queryable(keys.fk, queries.on_query("fk"))]
+    queries.declare(session, keys.ik, "ik")
+    queries.declare(session, keys.fk, "fk")
+    # The queryables stay declared until the session closes (undeclaring one while its
+    # dispatcher waits in recv() fails); stopping drains the lanes.
+    return [fault_pub, tool, queries]
