@@ -15,6 +15,8 @@ import numpy as np
 from common.config import ArmModel
 from services.motor_bridge import cia402, codecs
 from services.motor_bridge.config import BridgeConfig
+from services.motor_bridge.drive_checks import (ENABLE_STALL_S, HOMING_START_TIMEOUT_S,  # noqa: F401 (re-exported)
+                                                 DriveChecks, FaultEvent)
 from services.motor_bridge.guards import CommandGuard
 from services.motor_bridge.hardware import BusEvent, Feedback
 from services.motor_bridge.pid import SegmentedPid
@@ -27,26 +29,8 @@ MAX_STEP_SCALE = 25.0
 #: A CSV axis (the bridge closes its loop) further than its following_error_m from the command
 #: for this long trips following_error, as a CSP drive does itself (0x6065/0x6066).
 FOLLOWING_ERROR_TIME_S = 0.02
-#: Homing: the drive must show the run in progress (statusword bits 13/12/10 = 0/0/0) within
-#: this after the start edge, or, for the current-position methods that finish at once, have
-#: set its position to the home offset; else the run failed (a drive still in another mode
-#: shows bits 12 and 10 set, which would read as "attained").
-HOMING_START_TIMEOUT_S = 1.0
-CURRENT_POSITION_METHODS = (35, 37)
-HOMING_BITS = cia402.SW_MODE_13 | cia402.SW_MODE_12 | cia402.SW_TARGET_REACHED
 #: disable from QUICK STOP ACTIVE waits for the stop (bit 10) this long, then disables anyway.
 QUICK_STOP_DISABLE_TIMEOUT_S = 2.0
-#: An enable that leaves a drive in READY TO SWITCH ON / SWITCHED ON this long without
-#: statusword bit 4 (voltage enabled) is reported: no DC-link voltage.
-ENABLE_STALL_S = 0.5
-
-
-@dataclass(frozen=True)
-class FaultEvent:
-    code: str
-    axis: str | None
-    message: str
-    severity: str = "error"
 
 
 @dataclass(frozen=True)
@@ -61,7 +45,7 @@ class CycleOutput:
     faults: list[FaultEvent]
 
 
-class BridgeController:
+class BridgeController(DriveChecks):
     def __init__(self, config: BridgeConfig, model: ArmModel, initial_counts: list[int]):
         self.config, self.model = config, model
         self.axes = list(config.axes.values())
@@ -122,20 +106,20 @@ class BridgeController:
             return
         if what in ("disable", "quick_stop", "fault_reset"):
             self.homing_axis = None         # a stop ends a homing run; it never resumes by itself
-        self.disable_requested = what == "disable"
         if what == "enable":
             if self.fault is not None:
                 raise RuntimeError(f"latched fault {self.fault.code}: {self.fault.message}; send fault_reset first")
-            self.quick_stop = False
+            self.quick_stop = self.disable_requested = False
             self.enable_cycles = [0] * len(self.axes)
             self.target_state = cia402.OPERATION_ENABLED
         elif what == "disable":
+            self.disable_requested = True     # out of QUICK STOP ACTIVE too, once stopped
             self.target_state = cia402.SWITCH_ON_DISABLED
         elif what == "quick_stop":
-            self.quick_stop = True
+            self.quick_stop, self.disable_requested = True, False
             self.target_state = cia402.SWITCH_ON_DISABLED
         elif what == "fault_reset":
-            self.resetting, self.quick_stop = True, False
+            self.resetting, self.quick_stop, self.disable_requested = True, False, False
             self.target_state = cia402.SWITCH_ON_DISABLED
             # Forget what was reported so a cause that persists is reported (and latched) again.
             self.heartbeat_lost = [False] * len(self.axes)
@@ -155,67 +139,6 @@ class BridgeController:
         """Whether this cycle's command came from the setpoints (all enabled, no stop, not homing)."""
         return (self.target_state == cia402.OPERATION_ENABLED and self.all_enabled and not self.quick_stop
                 and self.homing_axis is None)
-
-    def homed(self, i: int) -> bool | None:
-        """Axis i's homing outcome from its statusword: True attained, False error (or never
-        seen homing, see HOMING_START_TIMEOUT_S), None running. The mode must have been
-        switched first (DriveStartup.set_mode waits for 0x6061 = 6)."""
-        if self.homing_axis != i or self.homing_cycles < 3:     # bit 12 of the previous run may linger
-            return None
-        sw = self.statuswords[i]
-        if sw & cia402.SW_MODE_13:
-            return False
-        attained = sw & cia402.SW_MODE_12 and sw & cia402.SW_TARGET_REACHED
-        if attained and (self.homing_progress or self._home_set(i)):
-            return True
-        if not self.homing_progress and self.homing_cycles * self.dt > HOMING_START_TIMEOUT_S:
-            return False
-        return None
-
-    def _home_set(self, i: int) -> bool:
-        """A current-position method done at once: the position now reads the home offset."""
-        axis = self.axes[i]
-        if axis.homing_method not in CURRENT_POSITION_METHODS:
-            return False
-        return abs(codecs.position_to_counts(axis, self.measured[i]) - codecs.position_to_counts(axis, axis.home_position)) <= 1
-
-    def homing_report(self, i: int) -> str:
-        """Why axis i's homing is not trusted: the bits seen since the start edge."""
-        seen = ", ".join(self.homing_seen) or "none"
-        return (f"{self.names[i]}: statusword 0x{self.statuswords[i]:04X}; bits 13/12/10 seen since the start edge: "
-                f"{seen}; homing in progress (0/0/0) {'seen' if self.homing_progress else 'never seen'}")
-
-    def _watch_homing(self) -> None:
-        i = self.homing_axis
-        if i is None or self.homing_cycles < 2:
-            return
-        bits = self.statuswords[i] & HOMING_BITS
-        pattern = "/".join("1" if bits & b else "0" for b in (cia402.SW_MODE_13, cia402.SW_MODE_12, cia402.SW_TARGET_REACHED))
-        if not self.homing_seen or self.homing_seen[-1] != pattern:
-            self.homing_seen.append(pattern)
-        self.homing_progress |= bits == 0
-
-    def enable_blocker(self) -> str:
-        """Why an enable does not complete, from the statuswords ("" when nothing is known)."""
-        out = []
-        for name, state, sw in zip(self.names, self.states, self.statuswords):
-            if state in (cia402.READY_TO_SWITCH_ON, cia402.SWITCHED_ON) and not sw & cia402.SW_VOLTAGE_ENABLED:
-                out.append(f"{name}: {state}, statusword 0x{sw:04X} bit 4 (voltage enabled) clear: no DC-link "
-                           f"voltage (mains, STO or the e-stop chain)")
-            elif state in (cia402.FAULT, cia402.FAULT_REACTION_ACTIVE, cia402.NOT_READY):
-                out.append(f"{name}: {state} (statusword 0x{sw:04X})")
-        return "; ".join(out)
-
-    def _watch_enable(self, faults: list[FaultEvent]) -> None:
-        if self.target_state != cia402.OPERATION_ENABLED:
-            return
-        for i, (state, sw) in enumerate(zip(self.states, self.statuswords)):
-            stalled = state in (cia402.READY_TO_SWITCH_ON, cia402.SWITCHED_ON) and not sw & cia402.SW_VOLTAGE_ENABLED
-            self.enable_cycles[i] = self.enable_cycles[i] + 1 if stalled else 0
-            if self.enable_cycles[i] == max(1, round(ENABLE_STALL_S / self.dt)):
-                faults.append(FaultEvent("dc_link_off", self.names[i], f"{self.names[i]}: enable stalls in {state}, "
-                                         f"statusword 0x{sw:04X} bit 4 (voltage enabled) clear: no DC-link voltage",
-                                         "warning"))
 
     @property
     def fault_cleared(self) -> bool:
@@ -286,34 +209,6 @@ class BridgeController:
             self.heartbeat_lost[i] = lost
         for ev in events:
             self._bus_event(ev, faults)
-
-    def _bus_event(self, ev: BusEvent, faults: list[FaultEvent]) -> None:
-        """EMCY by class (cycle.emcy_warning_codes: a warning; every other code an error, whose
-        drive faults by itself, shown by its statusword), each class with its reaction; reboots."""
-        c = self.config.cycle
-        if ev.kind == "emcy" and ev.code == 0:
-            return                                   # EMCY reset: the drive's error cleared
-        if ev.kind == "reconfigured":
-            self.reconfiguring.discard(ev.axis)
-            faults.append(FaultEvent("drive_reconfigured", ev.axis, ev.message, "info"))
-            return
-        if ev.kind == "rebooted":
-            self.reconfiguring.add(ev.axis)
-            self._trip(FaultEvent("drive_rebooted", ev.axis, ev.message), faults)
-            return
-        event = FaultEvent(ev.kind, ev.axis, f"{ev.axis or 'bus'}: {ev.message} (0x{ev.code:04X})")
-        reaction = c.emcy_reaction
-        if ev.kind == "emcy" and ev.code in c.emcy_warning_codes:
-            reaction = c.emcy_warning_reaction
-            event = FaultEvent(ev.kind, ev.axis, event.message + ", a warning", "warning")
-        if ev.kind == "emcy" and reaction == "none":
-            faults.append(FaultEvent(ev.kind, ev.axis, event.message, "warning"))
-        elif ev.kind == "emcy" and reaction == "disable":
-            faults.append(event)
-            self.fault = self.fault or event
-            self.target_state = cia402.SWITCH_ON_DISABLED
-        else:
-            self._trip(event, faults)
 
     def _track_measured(self) -> None:
         self.command = self.measured.copy()
