@@ -84,7 +84,7 @@ class CanHardware:
         self._reconfig: list[threading.Thread | None] = [None] * n
         self._last_heartbeat_sent = 0.0
         self._last_targets: list[int] = [0] * n
-        self._opened = self._closed = False
+        self._opened = self._closed = self._stopped = False
 
     # ---------------------------------------------------------------- lifecycle
     def open(self, vendor_id: int | None = None, product_code: int | None = None) -> list[int]:
@@ -131,7 +131,7 @@ class CanHardware:
             return
         self._closed = True
         try:
-            if self._opened and self.network.bus is not None:
+            if self._opened and not self._stopped and self.network.bus is not None:
                 self.safe_stop()
         except Exception as exc:       # never keep the process from closing; the drives' own watch remains
             log.error("safe stop incomplete: %s", exc)
@@ -144,7 +144,9 @@ class CanHardware:
 
     def safe_stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
         """Quick stop what is enabled, disable voltage once stopped (every 0x605A option), then
-        NMT pre-operational; cycles of RPDOs + SYNC at the configured period meanwhile."""
+        NMT pre-operational; cycles of RPDOs + SYNC at the configured period meanwhile. For the
+        thread that owns the bus: close() after the loop's last cycle, or the loop itself."""
+        self._stopped = True
         n, period = len(self.axes), self.config.cycle.period_s
         fb = self.read(time.monotonic() + period)        # the last cycle's answers
         deadline = time.monotonic() + timeout_s
