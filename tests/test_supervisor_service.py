@@ -157,6 +157,8 @@ def test_enable_and_home_from_a_second_terminal_bring_the_arm_to_ready(stack):
     ep, proc, session, arm = stack
     out = run_armctl("mode", "-e", ep)
     assert out.returncode == 0 and out.stdout.startswith("mode "), out.stderr
+    if arm.mode.mode == "FAULT":     # e.g. the bridge latched a drive's EMCY while the stack came up
+        assert request(session, "reset") == "OFF", arm.mode
     if arm.mode.mode != "OFF":
         request(session, "disable")
     refused = run_armctl("mode", "home", "-e", ep)
