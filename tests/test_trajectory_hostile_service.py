@@ -17,8 +17,8 @@ import zenoh
 from armctl.client import query
 from common.errors import RemoteError
 from common.keys import Keys
-from common.messages import (ENCODING, ErrorReply, Fault, JointCommand, JointState, ModeState, TeleopJog, pack,
-                             unpack)
+from common.messages import (CONTRACT_VERSION, ENCODING, Fault, JointCommand, JointState, ModeState, ServiceInfo,
+                             TeleopJog, pack, unpack)
 from common.session import session_config
 from services.kinematics.core import ArmKinematics
 from common.config import load_arm_model
@@ -31,7 +31,7 @@ ENABLED = "OPERATION ENABLED"
 
 class ScriptedArm:
     """Joint states at 100 Hz at the newest setpoint (a perfect arm), and a supervisor: arm/mode
-    at 20 Hz with its session's source info, and an arm/mode/request queryable."""
+    at 20 Hz with its session's source info, and its arm/info reply."""
 
     def __init__(self, session: zenoh.Session, keys: Keys):
         self.keys, self.session = keys, session
@@ -47,7 +47,7 @@ class ScriptedArm:
         self.mode_pub = session.declare_publisher(keys.mode, encoding=ENCODING)
         self.handles = [
             self.state_pub, self.mode_pub,
-            session.declare_queryable(keys.mode_request, self._on_request),
+            session.declare_queryable(keys.info, self._on_info),
             session.declare_subscriber(keys.cmd_joints, self._on_setpoint),
             session.declare_subscriber(keys.fault, self._on_fault),
             session.declare_subscriber(f"{keys.root}/trajectory/stats", self._on_stats),
@@ -57,8 +57,9 @@ class ScriptedArm:
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
-    def _on_request(self, query):
-        query.reply_err(ErrorReply(error="bad_request", message="payload: empty").to_bytes(), encoding=ENCODING)
+    def _on_info(self, query):
+        query.reply(query.key_expr, ServiceInfo(service="supervisor", version="test", contract=CONTRACT_VERSION,
+                                                arm_model="test").to_bytes(), encoding=ENCODING)
 
     def _on_setpoint(self, sample):
         sp = JointCommand.from_bytes(sample.payload.to_bytes())

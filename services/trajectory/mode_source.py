@@ -1,11 +1,11 @@
 """arm/mode only from the supervisor's session (issue 19.14), without relying on the ACL.
 
-Who the supervisor is: the one session that answers `arm/mode/request`. An empty query there
-is side-effect free (the supervisor answers `bad_request` before anything else) and its
-reply names the replier's session (`Reply.replier_id`); asked at start, whenever the
-supervisor's liveliness token appears, and when a mode sample comes from another session.
-Two sessions answering is ambiguous: no mode is taken from anyone (goals and jogs are then
-not_ready, the safe side).
+Who the supervisor is: the session whose `arm/info` reply says `"service": "supervisor"`
+(every service answers arm/info; the reply names the replier's session, `Reply.replier_id`).
+Asked at start, whenever the supervisor's liveliness token appears, and when a mode sample
+comes from another session (at most once a second). Two sessions claiming to be the
+supervisor is ambiguous: no mode is taken from anyone (goals and jogs are then not_ready, the
+safe side).
 
 Which sample is the supervisor's: its zenoh source info (`Sample.source_info`, the publishing
 session's id), which the supervisor attaches to its arm/mode puts. A sample from any other
@@ -22,12 +22,14 @@ import threading
 
 import zenoh
 
+from common.errors import MessageError
 from common.keys import Keys
-from common.messages import ModeState
+from common.messages import ModeState, ServiceInfo
 
 log = logging.getLogger("trajectory")
 PROBE_TIMEOUT_S = 1.0
 PROBE_MIN_INTERVAL_S = 1.0      # at most one probe a second, whatever the samples say
+SUPERVISOR = "supervisor"       # its service name in arm/info
 
 
 def sample_zid(sample: zenoh.Sample) -> str | None:
@@ -58,7 +60,7 @@ class ModeSource:
             return None
         zid, supervisor = sample_zid(sample), self.supervisor_zid
         if self.ambiguous:
-            return f"more than one session answers {self.keys.mode_request}: no mode is taken"
+            return "more than one session says it is the supervisor: no mode is taken"
         if zid is None:
             if self.signed:
                 return "no source info (the supervisor's arm/mode carries it)"
@@ -99,20 +101,26 @@ class ModeSource:
             self._stop.wait(PROBE_MIN_INTERVAL_S)
 
     def probe(self) -> str | None:
-        """Ask who answers arm/mode/request; sets (and returns) the supervisor's session id."""
+        """Ask arm/info who the supervisor is; sets (and returns) its session's id."""
         repliers = set()
         try:
-            for reply in self.session.get(self.keys.mode_request, target=zenoh.QueryTarget.ALL,
-                                          timeout=PROBE_TIMEOUT_S):
-                if reply.replier_id is not None:
+            for reply in self.session.get(self.keys.info, target=zenoh.QueryTarget.ALL, timeout=PROBE_TIMEOUT_S,
+                                          consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is None or reply.replier_id is None:
+                    continue
+                try:
+                    info = ServiceInfo.from_bytes(reply.ok.payload.to_bytes())
+                except MessageError:
+                    continue
+                if info.service == SUPERVISOR:
                     repliers.add(str(reply.replier_id.zid))
         except zenoh.ZError as exc:
             log.warning("could not ask who the supervisor is: %s", exc)
             return self.supervisor_zid
         found = next(iter(repliers)) if len(repliers) == 1 else None
         if len(repliers) > 1:
-            log.warning("%d sessions answer %s (%s): arm/mode is taken from none of them",
-                        len(repliers), self.keys.mode_request, ", ".join(sorted(repliers)))
+            log.warning("%d sessions say they are the supervisor on %s (%s): arm/mode is taken from none of them",
+                        len(repliers), self.keys.info, ", ".join(sorted(repliers)))
         if found != self.supervisor_zid:
             log.info("the supervisor's session: %s", found or "none")
         self.supervisor_zid, self.ambiguous = found, len(repliers) > 1
