@@ -128,7 +128,7 @@ def net(tmp_path):
     """A router with its own port (the stand-in's tokens must not leak into other tests), the
     test's session on it, and a way to start the supervisor."""
     ep = endpoint(free_port())
-    router = zenoh.open(session_config(listen=[ep], mode="router"))
+    routers = [zenoh.open(session_config(listen=[ep], mode="router"))]
     session = zenoh.open(session_config(connect=[ep], mode="client"))
     watch = Watch(session)
     started: list[Supervisor] = []
@@ -136,6 +136,8 @@ def net(tmp_path):
     def supervisor() -> Supervisor:
         started.append(Supervisor(ep, session, tmp_path / f"supervisor{len(started)}.log"))
         return started[-1]
+    supervisor.restart_router = lambda: (routers[-1].close(),
+                                         routers.append(zenoh.open(session_config(listen=[ep], mode="router"))))
     yield session, watch, supervisor
     for s in started:
         if s.proc.poll() is None:
@@ -145,7 +147,7 @@ def net(tmp_path):
     BRIDGES.clear()
     watch.close()
     session.close()
-    router.close()
+    routers[-1].close()
 
 
 def mode_request(session, what: str) -> str:
@@ -283,6 +285,16 @@ def test_a_stalled_supervisor_does_not_blame_a_service_for_its_own_stall(net):
     watch.wait(lambda w: not w.mode.missing, 10, "every token seen again")
     assert mode_request(session, "reset") == "OFF"
     assert mode_request(session, "enable") == "READY"
+
+
+def test_a_router_restart_is_the_supervisor_s_lost_link_not_a_lost_service(net):
+    """The router goes away and comes back: every token goes with the supervisor's own link.
+    FAULT (its commands could not reach the bridge meanwhile), named link_lost."""
+    session, watch, bridge, sup = ready_arm(net)
+    net[2].restart_router()
+    watch.wait(lambda w: w.mode.mode == "FAULT" and not w.mode.missing, 20, "FAULT once every token is back")
+    assert "link_lost" in watch.mode.reason and "service_lost" not in watch.mode.reason, (watch.mode, sup.log())
+    assert mode_request(session, "reset") == "OFF"
 
 
 def test_the_stall_watch_reports_a_stall_while_it_lasts_and_for_the_grace_after():

@@ -63,7 +63,8 @@ class Supervisor:
         self.events: queue.Queue = queue.Queue()
         # Bad or out-of-window inputs: counted per key, reported (rate-limited) through the worker.
         self.drops = DropCounter(NAME, lambda fault: self.events.put(("publish", fault)))
-        self.stall, self.link = StallWatch(), LinkWatch()
+        self.stall = StallWatch()
+        self.link = LinkWatch(routers=lambda: len(list(session.info.routers_zid())))
         self._first_state: tuple | None = None       # (drive_state, fault) of the first joint state
         self._first_seen = threading.Event()
         self._started = False                        # the start-up check is done
@@ -117,6 +118,7 @@ class Supervisor:
             if self._started:
                 return False
             self._started = True
+        token_event = kind == "alive"
         if kind == "alive" and not args[1]:
             cause = own_cause(self.stall, self.link)
             if cause is not None:            # not the service's doing: do not blame it
@@ -132,7 +134,7 @@ class Supervisor:
             published |= self._apply(change, event=fault_code)
             if i == 0 and query is not None:      # answered with the request's own outcome
                 self._reply(query, args[0], args[1])
-        if kind == "alive" and not published:
+        if token_event and not published:
             self.publish_mode()          # `missing` changed: say so at once
             published = True
         return published

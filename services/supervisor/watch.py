@@ -70,10 +70,13 @@ class StallWatch:
 
 class LinkWatch:
     """The session's transports to routers, from Zenoh's transport events: whether the
-    supervisor's own link is down now or closed within grace_s."""
+    supervisor's own link is down now or closed within grace_s. The events can come after the
+    token losses they cause (measured: a router closing, the losses 2 ms before the event), so
+    `routers()` (the session's routers now) is asked too; it is already empty then."""
 
-    def __init__(self, grace_s: float = GRACE_S, clock: Callable[[], float] = time.monotonic):
-        self.grace_s, self.clock = grace_s, clock
+    def __init__(self, grace_s: float = GRACE_S, clock: Callable[[], float] = time.monotonic,
+                 routers: Callable[[], int] | None = None):
+        self.grace_s, self.clock, self.count_routers = grace_s, clock, routers
         self.routers: set[str] = set()
         self.closed_at = float("-inf")
         self.seen_router = False
@@ -95,9 +98,13 @@ class LinkWatch:
         log.info("link to router %s %s", zid[:8], "up" if up else "CLOSED")
 
     def recent_loss(self) -> bool:
+        """Call from the worker, not from a Zenoh callback (it may ask the session)."""
         with self._lock:
-            down = self.seen_router and not self.routers
-            return down or self.clock() - self.closed_at <= self.grace_s
+            if not self.seen_router:          # a peer without routers: nothing to lose
+                return False
+            if not self.routers or self.clock() - self.closed_at <= self.grace_s:
+                return True
+        return self.count_routers is not None and self.count_routers() == 0
 
 
 def own_cause(stall: StallWatch, link: LinkWatch) -> tuple[str, str] | None:
