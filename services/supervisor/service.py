@@ -90,7 +90,7 @@ class Supervisor:
             if published or time.monotonic() >= next_publish:
                 if not published:
                     self.publish_mode()
-                    self.drops.flush()
+                self.drops.flush()          # the summary of drops since the last report
                 next_publish = time.monotonic() + self.config.mode_period_s
 
     def _start_up(self) -> None:
