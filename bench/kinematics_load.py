@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import threading
 import time
 
@@ -52,16 +53,22 @@ def _full_request() -> dict:
     return {"poses": [{"position": a, "orientation": b} for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())]}
 
 
-def _load(endpoint: str, payload: bytes, stop, durations, ready) -> None:
-    """In its own process: maximal requests back to back until `stop`."""
+def _load(endpoint: str, payload: bytes, stop, durations, failures, ready) -> None:
+    """In its own process: maximal requests back to back until `stop`; a refusal or a missing
+    reply is counted in `failures` (there should be none)."""
     with zenoh.open(session_config(connect=[endpoint], mode="client")) as session:
         querier = session.declare_querier(KEYS.ik, timeout=60.0)
         ready.set()
         while not stop.is_set():
             t0 = time.perf_counter()
-            reply = querier.get(payload=payload, encoding=ENCODING).recv()
-            if reply.ok is None:
-                raise RuntimeError(f"a maximal request was refused: {unpack(reply.err.payload.to_bytes())!r}")
+            try:
+                reply = querier.get(payload=payload, encoding=ENCODING).recv()
+            except zenoh.ZError as exc:
+                failures.append(f"no reply: {exc} after {time.perf_counter() - t0:.2f} s")
+                continue
+            if reply.ok is None:          # ours (msgpack) or Zenoh's own ("Timeout")
+                failures.append(repr(reply.err.payload.to_bytes()[:200]))
+                continue
             durations.append(time.perf_counter() - t0)
 
 
@@ -87,21 +94,26 @@ class _Rss:
         self._thread.join()
 
 
-def _small_phase(querier, request: bytes) -> list[float]:
+def _small_phase(querier, request: bytes, failures: list) -> list[float]:
+    """Round trips in ms; a refusal or a missing reply goes to `failures` (there should be none)."""
     out = []
     end = time.monotonic() + PHASE_S
     while time.monotonic() < end:
         t0 = time.perf_counter()
-        unpack(call(querier, request))
-        out.append((time.perf_counter() - t0) * 1e3)
+        try:
+            unpack(call(querier, request))
+            out.append((time.perf_counter() - t0) * 1e3)
+        except (RuntimeError, zenoh.ZError) as exc:
+            failures.append(f"{exc} after {time.perf_counter() - t0:.2f} s")
         time.sleep(GAP_S)
     return out
 
 
-def _loaded_phase(stack, querier, small: bytes, big: dict) -> tuple[list[float], list[float]]:
+def _loaded_phase(stack, querier, small: bytes, big: dict, small_failures: list):
     ctx = mp.get_context("spawn")
-    stop, ready, durations = ctx.Event(), ctx.Event(), ctx.Manager().list()
-    proc = ctx.Process(target=_load, args=(stack.endpoint, pack(big), stop, durations, ready))
+    manager = ctx.Manager()
+    stop, ready, durations, failures = ctx.Event(), ctx.Event(), manager.list(), manager.list()
+    proc = ctx.Process(target=_load, args=(stack.endpoint, pack(big), stop, durations, failures, ready))
     proc.start()
     if not ready.wait(60):
         raise RuntimeError("the load process did not start")
@@ -109,10 +121,15 @@ def _loaded_phase(stack, querier, small: bytes, big: dict) -> tuple[list[float],
         if not proc.is_alive():
             raise RuntimeError("the load process died")
         time.sleep(0.05)
-    times = _small_phase(querier, small)
+    times = _small_phase(querier, small, small_failures)
     stop.set()
     proc.join(120)
-    return times, list(durations)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join()
+    done, failed = list(durations), list(failures)
+    manager.shutdown()
+    return times, done, failed
 
 
 def run() -> dict:
@@ -128,23 +145,32 @@ def run() -> dict:
         querier = stack.querier(KEYS.ik)
         rss = _Rss(pid)
         phases: dict[str, list[float]] = {"alone": []}
+        small_failures: dict[str, list] = {name: [] for name in ("alone", *bigs)}
         try:
             rss.phase = "alone"
-            phases["alone"] += _small_phase(querier, small)
+            phases["alone"] += _small_phase(querier, small, small_failures["alone"])
             for name, big in bigs.items():
                 rss.phase = name
-                phases[name], durations = _loaded_phase(stack, querier, small, big)
+                phases[name], durations, failures = _loaded_phase(stack, querier, small, big, small_failures[name])
+                out[f"{name}_big_failed"] = len(failures)
+                if failures:
+                    log.warning("%s: %d maximal requests failed, e.g. %s", name, len(failures), failures[0])
                 out[f"{name}_big_s"] = float(np.median(durations))
                 out[f"{name}_big_n"] = len(durations)
                 out[f"{name}_poses"] = len(big["poses"])
                 out[f"{name}_bytes"] = len(pack(big))
             rss.phase = "alone"
-            phases["alone"] += _small_phase(querier, small)
+            phases["alone"] += _small_phase(querier, small, small_failures["alone"])
             out["peak_rss_mb"] = rss.field_mb("VmHWM")
         finally:
             rss.close()
             token.undeclare()
         out["session_lost"] = float(lost.is_set())
+    for name, failed in small_failures.items():
+        out[f"{name}_failed"] = len(failed)
+        if failed:
+            log.warning("small requests (%s): %d failed, e.g. %s", name, len(failed), failed[0])
+    out["load_avg"] = os.getloadavg()[0]
     for name, times in phases.items():
         out[f"{name}_ms_p50"], out[f"{name}_ms_p99"] = float(np.median(times)), float(np.percentile(times, 99))
         out[f"{name}_ms_max"], out[f"{name}_n"] = float(np.max(times)), len(times)
@@ -161,14 +187,16 @@ def rows(r: dict) -> list[tuple[str, ...]]:
     def lat(name, label, note, target=""):
         ok = r[f"{name}_ms_p99"] < TARGET_P99_MS
         return (label, fmt(r[f"{name}_ms_p50"]) + " ms", fmt(r[f"{name}_ms_p99"]) + " ms",
-                f"max {fmt(r[f'{name}_ms_max'])} ms, {r[f'{name}_n']} requests; {note}; service RSS median "
+                f"max {fmt(r[f'{name}_ms_max'])} ms, {r[f'{name}_n']} answered, {r.get(f'{name}_failed', 0)} failed; "
+                f"{note}; service RSS median "
                 f"{r[f'{name}_rss_p50']:.0f} MB, max {r[f'{name}_rss_max']:.0f} MB",
                 target, met(ok) if target else "")
 
     def big(name, label):
         return (f"  {label}", fmt(r[f"{name}_big_s"]) + " s", "",
                 f"{r[f'{name}_poses']:,} poses, {r[f'{name}_bytes'] / 1e6:.2f} MB request; "
-                f"{r[f'{name}_big_n']} done during the phase", "(info)", "")
+                f"{r[f'{name}_big_n']} done during the phase, {r.get(f'{name}_big_failed', 0)} failed",
+                "(info)", "")
 
     return [
         lat("alone", "small arm/ik (one full pose) alone [baseline]", "before and after the loaded phases"),
@@ -181,7 +209,8 @@ def rows(r: dict) -> list[tuple[str, ...]]:
             f"p99 < {TARGET_P99_MS:g} ms"),
         big("full", "a 100k-pose full-pose batch (ik.max_batch), back to back"),
         ("service peak RSS (VmHWM)", f"{r['peak_rss_mb']:.0f} MB", "", "the whole run", "(info)", ""),
-        ("service lost its session", "yes" if r["session_lost"] else "no", "", "its liveliness token, watched throughout",
+        ("service lost its session", "yes" if r["session_lost"] else "no", "",
+         f"its liveliness token, watched throughout; load average at the end {r.get('load_avg', 0):.1f}",
          "no", met(not r["session_lost"])),
     ]
 
