@@ -31,6 +31,7 @@ EMCY_FOLLOWING_ERROR = 0x8611
 EMCY_BUS_OFF_RECOVERED = 0x8140
 EMCY_COMMUNICATION = 0x8100       # CiA 301: communication error (SYNC stopped, NMT stopped)
 TARGET_VELOCITY_WINDOW = 1000     # increments/s: statusword bit 10 in QUICK STOP ACTIVE, homing
+POWERED = (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE)
 STAY_IN_QUICK_STOP = range(5, 9)  # 0x605A 5-8: stop, then stay in QUICK STOP ACTIVE
 ABORT_OPTIONS = frozenset(range(0, 4))
 QUICK_STOP_OPTIONS = frozenset(range(0, 9))
@@ -193,7 +194,7 @@ class SimDrive(CanopenSlave):
 
     @property
     def _moving(self) -> bool:
-        return self.state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE) or not self.physics.stopped
+        return self.state in POWERED or not self.physics.idle
 
     # ------------------------------------------------------------ the 402 state machine
     def _apply_controlword(self, cw: int) -> None:
@@ -288,7 +289,8 @@ class SimDrive(CanopenSlave):
             self._following_error_pending = False
             self._fault(EMCY_FOLLOWING_ERROR)
         p = self.physics
-        p.step(*self._command(), cycles=self.sync_cycles)
+        if not p.idle or self.state in POWERED:   # at rest and unpowered: nothing to integrate
+            p.step(*self._command(), cycles=self.sync_cycles)
         if p.braking_done and self.state == QUICK_STOP_ACTIVE and self.values[QS_OPTION] not in STAY_IN_QUICK_STOP:
             self.state = SWITCH_ON_DISABLED        # options 1-4: stop, then disable
         elif self.state == FAULT_REACTION_ACTIVE and p.braking_done:

@@ -97,6 +97,12 @@ class AxisPhysics:
         return self._last_mode == Drive.BRAKE and self.ramp == 0.0 and self.stopped
 
     @property
+    def idle(self) -> bool:
+        """Unpowered, standing still, and only OFF commands queued: a step would change nothing."""
+        return (self._last_mode == Drive.OFF and self.velocity == 0.0
+                and all(m == Drive.OFF for m, _, _ in self._queue))
+
+    @property
     def home_switch_active(self) -> bool:
         p = self.params
         return (self.load - p.home_switch) * p.switch_direction >= 0

@@ -417,7 +417,9 @@ class CanopenSlave:
         if now >= self._heartbeat_next:
             if not self._silent and self.network is not None:
                 self.network.send_message(0x700 + self.node_id, bytes([self.node.nmt._state]))
-            self._heartbeat_next = max(self._heartbeat_next + period, now)
+            self._heartbeat_next += period
+            if self._heartbeat_next <= now:        # late (a starved thread): no burst to catch up
+                self._heartbeat_next = now + period
         return self._heartbeat_next
 
     # ------------------------------------------------------------ going silent
