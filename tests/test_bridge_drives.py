@@ -259,3 +259,11 @@ def test_commissioning_writes_set_a_drives_factor_group_before_the_units_are_che
     with stack(config, variants, enable=False) as s:
         assert s.sims["slider1"].values[(0x6092, 1)] == 16384
         assert s.ctl.measured[0] == pytest.approx(0.40, abs=1e-5)
+
+
+def test_an_axis_naming_the_eds_of_one_drive_refuses_another():
+    config, variants = setup(axes={"joint1": {"eds": "sim/hybrid_arm_drive.eds"}},
+                             drives={"joint1": {"vendor_id": 0xACE}})
+    with SimDrives(config, variants=variants):
+        with pytest.raises(StartupError, match=r"joint1 \(node 3\): identity 0x1018 reads vendor 0xACE.*expected vendor 0x5E1"):
+            CanHardware(config).open()

@@ -135,3 +135,8 @@ def test_the_simulated_drives_shipped_eds_holds_everything_the_bridge_uses():
     for name in ("slider1", "joint1"):
         names = config.axes[name].drive.object_names
         assert names[(0x1016, 1)] and names[(0x6007, 0)] and names[(0x60C2, 1)], names
+        # Naming a drive's EDS names that drive: its [DeviceInfo] identity is expected...
+        assert config.axes[name].drive.expected_identity == {1: 0x5E1, 2: 0x402}
+    # ... unless the axis gives one.
+    config = config_with(joint1={"eds": "sim/hybrid_arm_drive.eds", "identity": {"vendor_id": 0xACE}})
+    assert config.axes["joint1"].drive.expected_identity == {1: 0xACE}

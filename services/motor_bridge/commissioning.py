@@ -7,6 +7,7 @@ naming the axis and the field, so a bad file is refused before any drive is enab
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -194,8 +195,10 @@ def decode_si_unit(code: int) -> tuple[str | None, int, str | None]:
     return SI_UNIT_CODES.get((code >> 16) & 0xFF), prefix, SI_TIME_CODES.get((code >> 8) & 0xFF)
 
 
-def load_eds(settings: DriveSettings, node_id: int, where: str, needed: list[tuple[int, int, str]]) -> dict:
-    """Parse the axis' EDS/DCF; every (index, sub) in `needed` must exist. Returns the names."""
+def load_eds(settings: DriveSettings, node_id: int, where: str, needed: list[tuple[int, int, str]]) -> DriveSettings:
+    """Parse the axis' EDS/DCF; every (index, sub) in `needed` must exist. Returns the settings
+    with the EDS's object names and, where the axis gives no identity, the EDS's vendor and
+    product ([DeviceInfo]) as the expected identity: naming a drive's EDS names that drive."""
     import canopen        # only when an EDS is given
     try:
         od = canopen.import_od(settings.eds, node_id)
@@ -213,7 +216,11 @@ def load_eds(settings: DriveSettings, node_id: int, where: str, needed: list[tup
             raise ConfigError(f"{where}.eds", f"{settings.eds} lacks 0x{index:04X}:{sub} ({what}), "
                               f"which the bridge writes or reads at start-up") from None
         names[(index, sub)] = var.name
-    return names
+    info = od.device_information
+    defaults = {}
+    if not settings.expected_identity:
+        defaults = {k: v for k, v in (("vendor_id", info.vendor_number), ("product_code", info.product_number)) if v}
+    return dataclasses.replace(settings, object_names=names, **defaults)
 
 
 _EXPECTED_VELOCITY = {"counts/s": ("inc", 0, "s"), "0.01deg/s": ("deg", -2, "s"), "0.001deg/s": ("deg", -3, "s"),

@@ -193,8 +193,8 @@ def _check_eds(axes: dict[str, AxisConfig], cycle: CycleConfig) -> dict[str, Axi
     out = {}
     for name, axis in axes.items():
         if axis.drive.eds:
-            names = load_eds(axis.drive, axis.node_id, f"axes.{name}", required_objects(axis, cycle))
-            axis = dataclasses.replace(axis, drive=dataclasses.replace(axis.drive, object_names=names))
+            drive = load_eds(axis.drive, axis.node_id, f"axes.{name}", required_objects(axis, cycle))
+            axis = dataclasses.replace(axis, drive=drive)
         out[name] = axis
     return out
 
