@@ -259,7 +259,7 @@ class CanHardware:
         """Boot-up from a configured drive: it came back with its defaults, PRE-OPERATIONAL."""
         axis = self.axes[i]
         worker = self._reconfig[i]
-        if self._closed or i >= len(self.startups) or (worker is not None and worker.is_alive()):
+        if self._closed or self._stopped or i >= len(self.startups) or (worker is not None and worker.is_alive()):
             return
         self.paused[i] = True
         self._event(BusEvent("rebooted", axis.name, 0, f"{axis.name} (node {axis.node_id}) rebooted (boot-up "
