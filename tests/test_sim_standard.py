@@ -138,17 +138,20 @@ def _heartbeats(master, stop: threading.Event, sent: list[float], period_s: floa
     return thread
 
 
-def test_csv_axis_runs_on_without_the_master_then_stops_on_heartbeat_loss_within_100_ms(bench):
+CONSUMER_MS = 80                 # the drive's consumer heartbeat time for the master's (10 ms) heartbeat
+
+
+def test_csv_axis_runs_on_without_the_master_then_stops_within_its_consumer_heartbeat_time(bench):
     drives, master = bench(["slider1"], own_clock=True)
     nid, cpu, sdo = NODE["slider1"], CPU["slider1"], master.nodes[NODE["slider1"]].sdo
     use_csv(master, nid)
-    sdo[0x1016][1].raw = MASTER_ID << 16 | 50        # the master's heartbeat, 50 ms
+    sdo[0x1016][1].raw = MASTER_ID << 16 | CONSUMER_MS
     sdo[0x6007].raw = 3                              # losing it: quick stop
     map_event_tpdo(sdo, 0x1801, 0x280 + nid, (SW_ENTRY, VEL_ENTRY), inhibit_100us=20, event_ms=10)
     frames = Frames(master.network, 0x280 + nid, 0x80 + nid)
     got = frames.got[0x280 + nid]
     stop, sent = threading.Event(), []
-    _heartbeats(master, stop, sent)
+    _heartbeats(master, stop, sent, period_s=0.01)
     try:
         enable(master, nid)
         v = round(0.2 * cpu)
@@ -164,7 +167,8 @@ def test_csv_axis_runs_on_without_the_master_then_stops_on_heartbeat_loss_within
     last_heartbeat = sent[-1]
     assert frames.wait(lambda: any(t > last_heartbeat and abs(_sw_vel(d)[1]) < 0.001 * cpu for t, d in got))
     stopped_at = next(t for t, d in got if t > last_heartbeat and abs(_sw_vel(d)[1]) < 0.001 * cpu)
-    assert 0.05 <= stopped_at - last_heartbeat < 0.100, stopped_at - last_heartbeat
+    # Detected after the consumer time, then braking from 0.2 m/s at the quick-stop ramp (8 ms).
+    assert CONSUMER_MS / 1000 <= stopped_at - last_heartbeat < CONSUMER_MS / 1000 + 0.03, stopped_at - last_heartbeat
     assert frames.wait(lambda: any(d[:2] == b"\x30\x81" for _, d in frames.got[0x80 + nid]))   # EMCY 0x8130
     assert frames.wait(lambda: _sw_vel(got[-1][1])[0] == cia402.SWITCH_ON_DISABLED)        # 0x605A = 2
 
@@ -192,8 +196,9 @@ def test_rpdo_deadline_with_0x6007_disable_voltage(bench):
     emcy = Frames(master.network, 0x80 + nid)
     enable(master, nid)
     for _ in range(10):
+        last_rpdo = time.monotonic()                 # before the last RPDO left
         master.cycle({nid: (0x0F, 0)})
-    last_rpdo, states = time.monotonic(), []
+    states = []
     while time.monotonic() < last_rpdo + WAIT_S:     # SYNC goes on, the RPDO stops
         states.append(cia402.state_from_statusword(_sync_only(master, nid)))
         if states[-1] == cia402.SWITCH_ON_DISABLED:
