@@ -5,6 +5,7 @@ liveliness tokens and a bridge that answers `arm/cmd/**` (counting each command)
 from __future__ import annotations
 
 import os
+import random
 import signal
 import threading
 import time
@@ -235,6 +236,63 @@ def test_malformed_faults_statuses_and_requests_are_refused_or_dropped(net):
     assert mode_request(session, "ready") == "READY"
     assert watch.mode.mode == "READY" and "quick_stop" not in bridge.commands, watch.mode
     assert sup.proc.poll() is None and "Traceback" not in sup.log(), sup.log()
+
+
+HOSTILE_VALUES = [None, True, -1, 2**63, -(2**63), 2**64 - 1, float("nan"), float("inf"), -1e308, "", "\u00e9\u0000\ud7ff",
+                  "x" * 100_000, [], [1] * 7, ["OPERATION ENABLED"] * 1000, {}, {"a": {"b": [None]}}, b"\x00" * 10]
+
+
+def nested(depth: int):
+    value: list = []
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+def corpus(template: dict, rng: random.Random) -> list[bytes]:
+    """Every field of a good message replaced by every hostile value, the field missing, the
+    whole payload as something else, truncations and random bytes."""
+    good = pack(template)
+    out = [pack(dict(template, **{k: v})) for k in template for v in HOSTILE_VALUES]
+    out += [pack({k: v for k, v in template.items() if k != key}) for key in template]
+    out += [pack(v) for v in HOSTILE_VALUES if not isinstance(v, dict)]
+    out += [good[:n] for n in range(1, len(good), 7)]
+    out += [rng.randbytes(rng.randint(1, 64)) for _ in range(30)]
+    out += [msgpack.packb(nested(1000)), b'{"stamp_ns": 1}', b"\xdf\xff\xff\xff\xff", pack("x" * 10_000_000)]
+    return out
+
+
+def test_a_corpus_of_hostile_inputs_on_every_supervisor_key_changes_nothing(net):
+    """Every subscription of the supervisor and its queryable, a few hundred hostile inputs
+    each: dropped and counted (a warning naming each key) or refused with bad_request; the arm
+    stays READY, no drive command goes out, no traceback, and a good request works after."""
+    session, watch, bridge, sup = ready_arm(net)
+    rng, now = random.Random(19), time.time_ns()
+    templates = {
+        KEYS.state_joints: dict(good_state(), drive_state=[ENABLED] * 6),
+        KEYS.fault: Fault(stamp_ns=now, source="fuzz", code="c", message="m", severity="info").to_dict(),
+        KEYS.motion_status: MotionStatus(stamp_ns=now, goal_id="g", type="joint", state="succeeded",
+                                         progress=1.0).to_dict(),
+    }
+    for key, template in templates.items():
+        pub = session.declare_publisher(key, encoding=ENCODING)
+        for payload in corpus(template, rng):
+            pub.put(payload, encoding=ENCODING)
+        pub.undeclare()
+    for payload in corpus({"request": "ready"}, rng):
+        replies = list(session.get(KEYS.mode_request, payload=payload, timeout=10))
+        assert len(replies) == 1, payload[:40]
+        if replies[0].err is not None:
+            err = msgpack.unpackb(replies[0].err.payload.to_bytes())
+            assert err["error"] == "bad_request" and len(err["message"]) <= 1000, err
+    keys = set(templates) | {KEYS.mode_request}
+    watch.wait(lambda w: keys <= {f.message.split(":")[0] for f in w.faults if f.code == "dropped_inputs"}, 10,
+               "a dropped_inputs warning naming every key")
+    assert mode_request(session, "ready") == "READY"
+    assert watch.mode.mode == "READY", watch.mode
+    assert set(bridge.commands) <= {"enable"}, bridge.commands
+    assert not [f for f in watch.faults if f.source == "supervisor" and f.severity != "warning"], watch.faults
+    assert sup.proc.poll() is None and "Traceback" not in sup.log(), sup.log()[-3000:]
 
 
 @pytest.mark.parametrize("drive_state,fault,expected", [

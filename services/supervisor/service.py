@@ -5,6 +5,12 @@ Answers `arm/mode/request`, publishes `arm/mode` on every change and every mode_
 tokens of the required services, every `arm/fault`, the drives' states on `arm/state/joints`
 and the trajectory's `arm/motion/status`. Drives the bridge through `arm/cmd/{enable, disable,
 home, quick_stop, fault_reset}` and cancels goals on `arm/motion/cancel`.
+
+Every input is decoded and validated in full, stamps judged on this clock, before anything is
+acted on; drops are counted per key and reported as rate-limited `dropped_inputs` warnings. At
+start it looks at the bridge's first joint state for a latched stop or fault (a restart does
+not unlatch); token losses caused by its own stall or link are not blamed on the services
+(watch.py). docs/supervisor.md has the rules.
 """
 from __future__ import annotations
 
