@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import Phase, given, settings
+from hypothesis import strategies as st
 
 from common.errors import MessageError, TooLargeError
 from common.messages import BaseOdom, MotionCancel, MotionGoal, TeleopJog
@@ -31,16 +33,30 @@ def test_a_jog_of_slider1_alone_toward_slider2_stops_at_the_minimum_spacing(spee
     """Regression (issue 19.1): only slider1 moves, so only slider1 brakes; the spacing's stop
     was planned with twice one carriage's limits and the carriages closed to -8 mm."""
     sim = jog_sim(Q_WIDE)
-    sim.run(int(2.0 / DT), jogging([speed, 0, 0, 0, 0, 0], every=10))
+    sim.run(int(1.2 / DT), jogging([speed, 0, 0, 0, 0, 0], every=10))
     s = spacings(sim)
     assert s.min() < Q_WIDE[1] - Q_WIDE[0] - 0.1, "slider1 hardly moved"
     assert s.min() >= MIN_SPACING - 1e-6, f"the carriages came {s.min() * 1000:.1f} mm apart"
     assert np.all(np.abs(np.array([sp.velocity for sp in sim.setpoints[-20:]])) <= VEL_TOL)
 
 
+@settings(max_examples=6, phases=[Phase.explicit, Phase.reuse, Phase.generate])      # ~0.3 s an example
+@given(v1=st.floats(-1.5, 1.5), v2=st.floats(-1.5, 1.5), spacing=st.floats(0.11, 0.6), joint1=st.floats(-3.0, 3.0))
+def test_no_carriage_jog_closes_the_carriages_below_the_minimum(v1, v2, spacing, joint1):
+    """Any two carriage velocities (with a serial joint moving too, which the synchronized
+    stop waits for), from any spacing: the commanded spacing never goes below the minimum
+    (up to the stop's sampling, 0.05 mm)."""
+    q0 = Q_WIDE.copy()
+    q0[1] = q0[0] + spacing
+    sim = jog_sim(q0)
+    sim.run(int(0.6 / DT), jogging([v1, v2, joint1, 0, 0, 0], every=10))
+    s = spacings(sim)
+    assert len(s) == 0 or s.min() >= MIN_SPACING - 5e-5, f"the carriages came {s.min() * 1000:.2f} mm apart"
+
+
 def test_a_jog_of_both_carriages_toward_each_other_stops_at_the_minimum_spacing():
     sim = jog_sim(Q_WIDE)
-    sim.run(int(2.0 / DT), jogging([1.5, -1.5, 0, 0, 0, 0], every=10))
+    sim.run(int(1.2 / DT), jogging([1.5, -1.5, 0, 0, 0, 0], every=10))
     s = spacings(sim)
     assert MIN_SPACING - 1e-6 <= s.min() < MIN_SPACING + 0.02
 

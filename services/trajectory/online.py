@@ -36,19 +36,17 @@ def can_stop_within(state: State, limits: Limits, lower: np.ndarray, upper: np.n
     return bool(np.all(low >= lower) and np.all(high <= upper))
 
 
-#: The spacing along a stop is sampled this often. Between two samples an extremum (where the
-#: carriages' relative velocity is zero) is missed by at most (a1 + a2) dt^2 / 8: 0.02 mm.
-SPACING_SAMPLE_S = 0.004
+#: A jog's stop is sampled this often (the check runs every cycle: one ruckig call and ~70
+#: samples, not a stop per constraint). Between two samples an extremum (where a velocity, or
+#: the carriages' relative velocity, is zero) is missed by at most a dt^2 / 8: 0.05 mm of
+#: spacing (a1 + a2 = 10 m/s^2), 0.1 mrad of a joint.
+STOP_SAMPLE_S = 0.006
 
 
-def spacing_range(stop: profiles.Profile) -> tuple[float, float]:
-    """(min, max) of slider2 - slider1 along a stop of all six axes, as the stream runs it:
-    each carriage brakes with its own limits (synchronized with the others), so the spacing's
-    own stop is neither one carriage's nor twice that."""
-    times = np.append(np.arange(0.0, stop.duration, SPACING_SAMPLE_S), stop.duration)
-    q = stop.positions(times)
-    spacing = q[:, 1] - q[:, 0]
-    return float(spacing.min()), float(spacing.max())
+def stop_positions(stop: profiles.Profile) -> np.ndarray:
+    """(N, dofs) positions along a stop every STOP_SAMPLE_S, its start and end included."""
+    times = np.append(np.arange(0.0, stop.duration, STOP_SAMPLE_S), stop.duration)
+    return stop.positions(times)
 
 
 def jog_problem(frame: str, v: np.ndarray, limits: Limits, config: TrajectoryConfig) -> str | None:
@@ -168,20 +166,23 @@ class JogMotion(_Online):
 
     def _blocked(self, target: np.ndarray, dt: float) -> bool:
         """Whether one more step toward `target` would leave no room to stop before a joint
-        limit or a carriage constraint (a stop now is safe: the last step checked it). From
-        outside a limit or a constraint, a jog may only move back (never further out)."""
+        limit or a carriage constraint (a stop now is safe: the last step checked it). The
+        stop checked is the one the stream runs: every axis braking with its own limits, so
+        the spacing's stop is neither one carriage's nor twice that. From outside a limit or a
+        constraint, a jog may only move back (never further out)."""
         nxt = profiles.velocity_step(self.last, target, self.limits, max(dt, self.config.period_s))
         origin = self.last.position
-        if not can_stop_within(nxt, self.limits, self.kin.lower, self.kin.upper, origin):
+        if np.any(nxt.velocity) or np.any(nxt.acceleration):
+            q = stop_positions(profiles.to_velocity(nxt, np.zeros(6), self.limits))
+        else:
+            q = nxt.position[None]
+        if np.any(q.min(axis=0) < np.minimum(self.kin.lower, origin)) or \
+                np.any(q.max(axis=0) > np.maximum(self.kin.upper, origin)):
             return True
         m = self.kin.model
         here = origin[1] - origin[0]
-        lo, hi = min(m.min_carriage_spacing_m, here), max(m.max_carriage_spacing_m, here)
-        if not np.any(nxt.velocity[:2]) and not np.any(nxt.acceleration[:2]):
-            spacing = nxt.position[1] - nxt.position[0]
-            return not lo <= spacing <= hi
-        low, high = spacing_range(profiles.to_velocity(nxt, np.zeros(6), self.limits))
-        return low < lo or high > hi
+        spacing = q[:, 1] - q[:, 0]
+        return spacing.min() < min(m.min_carriage_spacing_m, here) or spacing.max() > max(m.max_carriage_spacing_m, here)
 
     def sample(self, t: float) -> State:
         jog = self.jog(self.t0_abs + t)
