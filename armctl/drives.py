@@ -9,22 +9,14 @@ import numpy as np
 import zenoh
 
 from armctl.client import query
+from armctl.connect import open_session    # noqa: F401  (also imported from here by other commands)
 from common.config import JOINT_NAMES
 from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import JointState
-from common.session import session_config_from_args
 
 COMMANDS = {"enable": "enable", "disable": "disable", "quick-stop": "quick_stop", "reset": "fault_reset",
             "home": "home"}
-
-
-def open_session(args):
-    try:
-        return zenoh.open(session_config_from_args(args))
-    except zenoh.ZError:
-        print(f"armctl: cannot reach a Zenoh router at {', '.join(args.connect or ['tcp/127.0.0.1:7447'])}", file=sys.stderr)
-        return None
 
 
 def run_drives(args) -> int:

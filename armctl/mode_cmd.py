@@ -1,20 +1,17 @@
 """armctl mode [REQUEST]: show the supervisor's mode, or ask for a change (arm/mode/request).
 
 `home` answers HOMING at once; armctl then follows arm/mode until READY (or FAULT), since
-homing every axis can take a minute.
+homing every axis can take a minute. Built on hybrid_arm.client's Arm, like every program.
 """
 from __future__ import annotations
 
 import json
 import sys
-import threading
 import time
 
-from armctl.client import query
-from armctl.drives import open_session
-from common.errors import MessageError, RemoteError, ServiceUnavailable
-from common.keys import Keys
+from armctl.connect import open_arm
 from common.messages import REQUESTS, ModeState
+from hybrid_arm.client import RequestError, Unavailable
 
 HOMING_WAIT_S = 180.0
 
@@ -28,29 +25,6 @@ def add_mode_parser(sub, add_session_args) -> None:
     mode.add_argument("--json", action="store_true")
 
 
-class ModeWatch:
-    """The newest arm/mode."""
-
-    def __init__(self, session, keys: Keys):
-        self.latest: ModeState | None = None
-        self.changed = threading.Condition()
-        self.sub = session.declare_subscriber(keys.mode, self._on_mode)
-
-    def _on_mode(self, sample) -> None:
-        try:
-            mode = ModeState.from_bytes(sample.payload.to_bytes())
-        except MessageError:
-            return
-        with self.changed:
-            self.latest = mode
-            self.changed.notify_all()
-
-    def wait(self, predicate, timeout_s: float) -> ModeState | None:
-        with self.changed:
-            self.changed.wait_for(lambda: self.latest is not None and predicate(self.latest), timeout_s)
-            return self.latest
-
-
 def _show(mode: ModeState, as_json: bool) -> None:
     if as_json:
         print(json.dumps(mode.to_dict()))
@@ -60,37 +34,36 @@ def _show(mode: ModeState, as_json: bool) -> None:
 
 
 def run_mode(args) -> int:
-    session = open_session(args)
-    if session is None:
+    arm = open_arm(args, timeout_s=args.timeout)
+    if arm is None:
         return 2
-    keys = Keys(args.root)
-    with session:
-        watch = ModeWatch(session, keys)
+    with arm:
         if args.request is None:
-            mode = watch.wait(lambda m: True, args.timeout)
-            if mode is None:
-                print(f"armctl: no {keys.mode} within {args.timeout:g} s; is the supervisor running?", file=sys.stderr)
+            try:
+                mode = arm.wait_mode(lambda m: True, args.timeout)
+            except Unavailable:
+                print(f"armctl: no {arm.keys.mode} within {args.timeout:g} s; is the supervisor running?", file=sys.stderr)
                 return 2
             _show(mode, args.json)
             return 0
         try:
-            reply = query(session, keys.mode_request, {"request": args.request}, args.timeout)
-        except ServiceUnavailable:
-            print(f"armctl: nothing answered on {keys.mode_request}; is the supervisor running?", file=sys.stderr)
+            final = arm.request_mode(args.request, args.timeout)
+            if final == "HOMING":
+                print("homing every axis ...", file=sys.stderr)
+                final = arm.wait_mode(lambda m: m.mode != "HOMING", HOMING_WAIT_S).mode
+            mode = arm.wait_mode(lambda m: m.mode == final, 2.0)
+        except Unavailable:
+            print(f"armctl: nothing answered on {arm.keys.mode_request}; is the supervisor running?", file=sys.stderr)
             return 2
-        except RemoteError as exc:
+        except RequestError as exc:
             print(f"armctl: {args.request} refused: {exc.code}: {exc.message}", file=sys.stderr)
             return 1
-        final = reply["mode"]
-        if final == "HOMING":
-            print("homing every axis ...", file=sys.stderr)
-            mode = watch.wait(lambda m: m.mode != "HOMING", HOMING_WAIT_S)
-            final = mode.mode if mode is not None else "HOMING"
-        mode = watch.wait(lambda m: m.mode == final, 2.0)
+        except TimeoutError:
+            mode = None
         if mode is not None and mode.mode == final:
             _show(mode, args.json)
         else:
-            print(json.dumps(reply) if args.json else f"mode {final}")
+            print(json.dumps({"mode": final}) if args.json else f"mode {final}")
         expected = {"home": "READY", "enable": "READY", "reset": "OFF", "estop": "ESTOP", "release": "FAULT",
                     "disable": "OFF", "teleop": "TELEOP", "ready": "READY"}[args.request]
         return 0 if final == expected or (args.request == "disable" and final == "FAULT") else 1

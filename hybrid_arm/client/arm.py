@@ -76,10 +76,18 @@ class Arm:
         """Open a client session to the router at `endpoint` (default tcp/127.0.0.1:7447) or as a
         Zenoh config file says, and check that the stack speaks this client's contract."""
         connect = [endpoint] if endpoint else (None if config else [DEFAULT_CONNECT])
+        conf = session_config(connect, mode="client", config_file=str(config) if config else None)
+        return cls.open(conf, root=root, timeout_s=timeout_s, check_version=check_version,
+                        where=endpoint or str(config))
+
+    @classmethod
+    def open(cls, conf: zenoh.Config, *, root: str = "arm", timeout_s: float = DEFAULT_TIMEOUT_S,
+             check_version: bool = True, where: str = "the configured endpoints") -> "Arm":
+        """`connect` with a whole zenoh.Config (e.g. from common.session.session_config_from_args)."""
         try:
-            session = zenoh.open(session_config(connect, mode="client", config_file=str(config) if config else None))
+            session = zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise errors.Disconnected(f"cannot reach a router at {endpoint or config}: {exc}") from None
+            raise errors.Disconnected(f"cannot reach a router at {where}: {exc}") from None
         arm = cls(session, root, timeout_s, owns_session=True)
         if check_version:
             try:
@@ -210,6 +218,10 @@ class Arm:
                 zip(reply["position"], reply["orientation"], reply["within_limits"])]
 
     # ---------------------------------------------------------------- modes
+    def request_mode(self, request: str, timeout_s: float | None = None) -> str:
+        """Any mode request by name; the mode the supervisor answers (HOMING for `home`: see home())."""
+        return self._mode_request(_argument(lambda: ModeRequest(request=request)).request, timeout_s)
+
     def _mode_request(self, request: str, timeout_s: float | None) -> str:
         reply = self._query(self.keys.mode_request, ModeRequest(request=request).to_dict(),
                             timeout_s if timeout_s is not None else max(self.timeout_s, 10.0))
