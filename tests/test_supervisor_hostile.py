@@ -345,6 +345,24 @@ def test_a_stalled_supervisor_does_not_blame_a_service_for_its_own_stall(net):
     assert mode_request(session, "enable") == "READY"
 
 
+def test_arm_mode_carries_the_supervisor_s_session_as_its_source(net):
+    """So the trajectory can take arm/mode from the supervisor only (issue 19.14): the source
+    of every arm/mode sample is the session that answers arm/info as the supervisor."""
+    session, watch, supervisor = net
+    seen: list = []
+    got = threading.Event()
+    sub = session.declare_subscriber(KEYS.mode, lambda s: (seen.append(s.source_info), got.set()))
+    supervisor()
+    try:
+        assert got.wait(10), "no arm/mode"
+        replies = [r for r in session.get(KEYS.info, target=zenoh.QueryTarget.ALL, timeout=5) if r.ok is not None]
+        zids = [str(r.replier_id.zid) for r in replies
+                if msgpack.unpackb(r.ok.payload.to_bytes()).get("service") == "supervisor"]
+        assert len(zids) == 1 and seen[0] is not None and str(seen[0].source_id.zid) == zids[0], (zids, seen)
+    finally:
+        sub.undeclare()
+
+
 def test_a_router_restart_is_the_supervisor_s_lost_link_not_a_lost_service(net):
     """The router goes away and comes back: every token goes with the supervisor's own link.
     FAULT (its commands could not reach the bridge meanwhile), named link_lost."""

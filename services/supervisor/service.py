@@ -74,6 +74,7 @@ class Supervisor:
         self._first_state: tuple | None = None       # (drive_state, fault) of the first joint state
         self._first_seen = threading.Event()
         self._started = False                        # the start-up check is done
+        self._mode_sn = 0                            # arm/mode's source sequence number
         self._worker = threading.Thread(target=self._run, name="supervisor", daemon=True)
 
     # ------------------------------------------------------------ the one thread
@@ -146,9 +147,13 @@ class Supervisor:
         return published
 
     def publish_mode(self) -> None:
+        """arm/mode, with the source info (this session's id) by which the trajectory takes the
+        mode only from the supervisor (issue 19.14, services/trajectory/mode_source.py)."""
         m = self.machine
+        self._mode_sn += 1
         self.mode_pub.put(ModeState(stamp_ns=now_ns(), mode=m.mode, since_ns=m.since_ns, reason=m.reason,
-                                    missing=tuple(sorted(m.missing))).to_bytes(), encoding=ENCODING)
+                                    missing=tuple(sorted(m.missing))).to_bytes(), encoding=ENCODING,
+                          source_info=zenoh.SourceInfo(self.mode_pub.id, self._mode_sn))
 
     def _apply(self, change: Change | None, event: str = "") -> bool:
         """Publish a change; start its actions in the background. True when published."""
