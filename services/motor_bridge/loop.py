@@ -82,6 +82,7 @@ class ControlLoop:
         self.setpoints = SetpointBuffer(SETPOINT_CAPACITY)
         self.setpoint_lock = threading.Lock()
         self.min_lead_ns = 2**62          # the smallest (stamp - arrival) since the last stats
+        self.intake_max_s, self.intake_max_n = 0.0, 0     # the costliest inbox intake since the last stats
         self._requests: list[tuple[str, threading.Event, list]] = []
         self._request_lock = threading.Lock()
         self._stop = threading.Event()
@@ -188,6 +189,18 @@ class ControlLoop:
                 result.append(exc)
             done.set()
 
+    def _intake(self) -> None:
+        """This cycle's setpoints from the inbox, within MAX_SETPOINTS_PER_CYCLE and SETPOINT_BUDGET_S."""
+        t0 = time.monotonic()
+        n = 0
+        for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
+            n += 1
+            self.take_setpoint(payload)
+            if time.monotonic() - t0 > SETPOINT_BUDGET_S:     # the rest wait in the inbox's ring
+                break
+        self.intake_max_s = max(self.intake_max_s, time.monotonic() - t0)
+        self.intake_max_n = max(self.intake_max_n, n)
+
     def _set_priority(self) -> None:
         request_fifo(self.realtime_priority, "the cycle thread")
 
@@ -207,11 +220,7 @@ class ControlLoop:
             self.stats.count_frame(busload.TPDO1_BYTES, sum(feedback.received))
             self._take_requests()
             if self.setpoint_inbox is not None:
-                budget_end = time.monotonic() + SETPOINT_BUDGET_S
-                for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
-                    self.take_setpoint(payload)
-                    if time.monotonic() > budget_end:     # the rest wait in the inbox's ring
-                        break
+                self._intake()
             now_ns = time.time_ns()
             with self.setpoint_lock:
                 sample = self.setpoints.sample(now_ns)
@@ -239,8 +248,11 @@ class ControlLoop:
                 self.drops.flush()
                 with self.setpoint_lock:
                     lead_ns, self.min_lead_ns = self.min_lead_ns, 2**62
-                self.on_stats(dataclasses.replace(self.stats.report(),
-                                                  setpoint_lead_min_ms=lead_ns / 1e6 if lead_ns < 2**62 else None))
+                report = dataclasses.replace(self.stats.report(), setpoint_intake_max_us=self.intake_max_s * 1e6,
+                                             setpoints_per_cycle_max=self.intake_max_n,
+                                             setpoint_lead_min_ms=lead_ns / 1e6 if lead_ns < 2**62 else None)
+                self.intake_max_s, self.intake_max_n = 0.0, 0
+                self.on_stats(report)
             next_start += self.period
             if next_start < time.monotonic():            # late: skip ahead rather than burst
                 next_start = time.monotonic()
