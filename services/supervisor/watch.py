@@ -20,11 +20,13 @@ from common.session import LEASE_MS
 log = logging.getLogger("supervisor")
 
 TICK_S = 0.05
-#: A gap in the ticks this long counts as a stall: half the lease, the shortest silence after
-#: which the other side may already have dropped the session (keep-alives every lease/4).
-STALL_S = LEASE_MS / 2000.0
-#: Token losses this soon after a stall or a closed link are taken as consequences of it.
-GRACE_S = 1.0
+#: A gap in the ticks this long counts as a stall: 3/4 of the lease, the shortest stall after
+#: which the other side may have heard nothing for a whole lease (keep-alives every lease/4).
+#: Shorter hiccups are common on a loaded machine and cost no session: ignored.
+STALL_S = 0.75 * LEASE_MS / 1000.0
+#: Token losses this soon after a stall or a closed link are taken as consequences of it
+#: (measured: 1-3 ms after SIGCONT); short, so a genuine loss soon after is still blamed right.
+GRACE_S = 0.5
 
 
 class StallWatch:
