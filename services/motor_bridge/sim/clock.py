@@ -6,22 +6,32 @@ whose event timer expired, and watches the master (consumer heartbeat 0x1016, RP
 the optional SYNC watchdog). It sleeps until the earliest of those deadlines; while SYNC runs
 it wakes about once per heartbeat period, so the cost per SYNC cycle does not change.
 
-`EventTpdos` and `HeartbeatConsumer` are the bookkeeping, with no thread and no I/O.
+`DriveClock` is the thread; `ClockedNode` (a base of `CanopenSlave`) what it does at each
+deadline; `EventTpdos` and `HeartbeatConsumer` the bookkeeping, with no thread and no I/O.
 """
 from __future__ import annotations
 
-import struct
+import logging
 import threading
 import time
 from typing import Callable
 
 from services.motor_bridge.sim.pdo import PdoChannel
 
+log = logging.getLogger("motor_bridge.sim.slave")
+
 #: No SYNC this long: the drive's own clock steps the physics (a master that stalls for less
 #: is caught up by the next SYNC, which integrates the time that passed).
 OWN_CLOCK_AFTER_S = 0.05
 OWN_TICK_S = 0.005           # own-clock step while the drive is powered or the axis moves
 IDLE_TICK_S = 0.05           # ... and while it stands unpowered (nothing changes)
+EMCY_HEARTBEAT = 0x8130      # CiA 301: life guard error or heartbeat error
+EMCY_RPDO_TIMEOUT = 0x8250   # CiA 301: RPDO timeout
+#: A SYNC later than this many periods integrates only this many (a paused process). A real
+#: load keeps moving through a stall of the master's process; with a short cap, the sim lost
+#: the stall's time and trailed its command by velocity x stall (a following-error fault on a
+#: loaded machine that real drives would not see). 250 ms of physics costs a few ms to catch up.
+MAX_CATCH_UP_CYCLES = 125
 
 
 class DriveClock:
@@ -109,9 +119,6 @@ class EventTpdos:
         return due
 
 
-_CONSUMER = struct.Struct("<I")
-
-
 class HeartbeatConsumer:
     """0x1016: entries (node id, time); monitoring of an entry starts with the first heartbeat
     received from that node and a heartbeat event is raised once per loss (CiA 301)."""
@@ -155,3 +162,89 @@ class HeartbeatConsumer:
             elif due is None or deadline < due:
                 due = deadline
         return lost, due
+
+
+class ClockedNode:
+    """What `CanopenSlave` does on its own clock thread: `_tick(now)` does what is due and
+    returns the next deadline (heartbeat, watchdogs, own-clock step, device timers, TPDO events)."""
+
+    def _tick(self, now: float) -> float | None:
+        """The clock thread: do what is due, return the next deadline."""
+        with self._lock:
+            dues = [self._heartbeat_tick(now), self._watchdogs(now), self._own_clock(now),
+                    self._device_timers(now), self._events(now)]
+        dues = [d for d in dues if d is not None]
+        return min(dues) if dues else None
+
+    def _own_clock(self, now: float) -> float | None:
+        if not self.own_clock:
+            return None
+        if self._stepped_to is None:
+            self._stepped_to = now
+        if self._last_sync is not None and now - self._last_sync < OWN_CLOCK_AFTER_S:
+            return self._last_sync + OWN_CLOCK_AFTER_S
+        cycles = int((now - self._stepped_to) / self.cycle_s)
+        if cycles >= 1:
+            self.sync_cycles = min(MAX_CATCH_UP_CYCLES, cycles)
+            self._stepped_to = now if cycles > MAX_CATCH_UP_CYCLES else self._stepped_to + cycles * self.cycle_s
+            self._cycle(None)
+        return self._stepped_to + (OWN_TICK_S if self._moving else IDLE_TICK_S)
+
+    def _watchdogs(self, now: float) -> float | None:
+        dues = []
+        lost, due = self.consumer.expired(now)
+        for node in lost:
+            log.info("%s: heartbeat of node %d lost", self.name, node)
+            self._communication_lost(EMCY_HEARTBEAT, f"the heartbeat of node {node}")
+        dues.append(due)
+        if self.node.nmt.state == "OPERATIONAL":
+            for cob, seen in list(self._rpdo_seen.items()):
+                channel = self.objects.rpdos.get(cob)
+                if channel is None or not channel.event_s or cob in self._rpdo_late:
+                    continue
+                if now - seen >= channel.event_s:
+                    self._rpdo_late.add(cob)
+                    self._communication_lost(EMCY_RPDO_TIMEOUT, f"RPDO 0x{cob:03X}")
+                else:
+                    dues.append(seen + channel.event_s)
+            dues.append(self._sync_watchdog(now))
+        dues = [d for d in dues if d is not None]
+        return min(dues) if dues else None
+
+    def _sync_watchdog(self, now: float) -> float | None:
+        if self.sync_watchdog_s is None or self._last_sync is None:
+            return None
+        deadline = self._last_sync + self.sync_watchdog_s
+        if now < deadline:
+            return deadline
+        if self._sync_lost_at != self._last_sync:
+            self._sync_lost_at = self._last_sync
+            self._sync_lost()
+        return None
+
+    def _sync_lost(self) -> None:
+        """The master's SYNC stopped for sync_watchdog_s."""
+
+    # ------------------------------------------------------------ heartbeat producer
+    def _start_heartbeat(self, period_ms: int) -> None:
+        resumed = not self._heartbeat_period
+        self._heartbeat_period = period_ms / 1000.0
+        if resumed:             # the first one at once
+            self._heartbeat_next = time.monotonic()
+        self.clock.poke()
+
+    def _stop_heartbeat(self) -> None:
+        self._heartbeat_period = 0.0
+
+    def _heartbeat_tick(self, now: float) -> float | None:
+        period = self._heartbeat_period
+        if not period:
+            return None
+        if now >= self._heartbeat_next:
+            if not self._silent and self.network is not None:
+                self.network.send_message(0x700 + self.node_id, bytes([self.node.nmt._state]))
+            self._heartbeat_next += period
+            if self._heartbeat_next <= now:        # late (a starved thread): no burst to catch up
+                self._heartbeat_next = now + period
+        return self._heartbeat_next
+

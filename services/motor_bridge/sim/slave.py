@@ -18,8 +18,7 @@ import canopen
 from canopen.sdo import SdoAbortedError
 
 from services.motor_bridge import cia402
-from services.motor_bridge.sim.clock import (IDLE_TICK_S, OWN_CLOCK_AFTER_S, OWN_TICK_S, DriveClock, EventTpdos,
-                                             HeartbeatConsumer)
+from services.motor_bridge.sim.clock import MAX_CATCH_UP_CYCLES, ClockedNode, DriveClock, EventTpdos, HeartbeatConsumer
 from services.motor_bridge.sim.dictionary import (CONSUMER_HEARTBEAT, CONSUMER_HEARTBEAT_ENTRIES, EMCY_COB_ID_OBJECT,
                                                   SYNC_COB_ID_OBJECT)
 from services.motor_bridge.sim.objects import DriveObjects, Key
@@ -30,17 +29,9 @@ log = logging.getLogger("motor_bridge.sim.slave")
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 COB_INVALID = 1 << 31
-EMCY_HEARTBEAT = 0x8130          # CiA 301: life guard error or heartbeat error
-EMCY_RPDO_TIMEOUT = 0x8250       # CiA 301: RPDO timeout
-
-#: A SYNC later than this many periods integrates only this many (a paused process). A real
-#: load keeps moving through a stall of the master's process; with a short cap, the sim lost
-#: the stall's time and trailed its command by velocity x stall (a following-error fault on a
-#: loaded machine that real drives would not see). 250 ms of physics costs a few ms to catch up.
-MAX_CATCH_UP_CYCLES = 125
 
 
-class CanopenSlave:
+class CanopenSlave(ClockedNode):
     """A LocalNode with gated reception; subclasses implement `_cycle` and the hooks below."""
 
     def __init__(self, node_id: int, od: canopen.ObjectDictionary, allowed: dict[Key, frozenset[int]],
@@ -340,87 +331,6 @@ class CanopenSlave:
             with self._lock:
                 self.consumer.seen(can_id - 0x700, time.monotonic())
                 self.clock.poke()
-
-    # ------------------------------------------------------------ the drive's own clock
-    def _tick(self, now: float) -> float | None:
-        """The clock thread: do what is due, return the next deadline."""
-        with self._lock:
-            dues = [self._heartbeat_tick(now), self._watchdogs(now), self._own_clock(now),
-                    self._device_timers(now), self._events(now)]
-        dues = [d for d in dues if d is not None]
-        return min(dues) if dues else None
-
-    def _own_clock(self, now: float) -> float | None:
-        if not self.own_clock:
-            return None
-        if self._stepped_to is None:
-            self._stepped_to = now
-        if self._last_sync is not None and now - self._last_sync < OWN_CLOCK_AFTER_S:
-            return self._last_sync + OWN_CLOCK_AFTER_S
-        cycles = int((now - self._stepped_to) / self.cycle_s)
-        if cycles >= 1:
-            self.sync_cycles = min(MAX_CATCH_UP_CYCLES, cycles)
-            self._stepped_to = now if cycles > MAX_CATCH_UP_CYCLES else self._stepped_to + cycles * self.cycle_s
-            self._cycle(None)
-        return self._stepped_to + (OWN_TICK_S if self._moving else IDLE_TICK_S)
-
-    def _watchdogs(self, now: float) -> float | None:
-        dues = []
-        lost, due = self.consumer.expired(now)
-        for node in lost:
-            log.info("%s: heartbeat of node %d lost", self.name, node)
-            self._communication_lost(EMCY_HEARTBEAT, f"the heartbeat of node {node}")
-        dues.append(due)
-        if self.node.nmt.state == "OPERATIONAL":
-            for cob, seen in list(self._rpdo_seen.items()):
-                channel = self.objects.rpdos.get(cob)
-                if channel is None or not channel.event_s or cob in self._rpdo_late:
-                    continue
-                if now - seen >= channel.event_s:
-                    self._rpdo_late.add(cob)
-                    self._communication_lost(EMCY_RPDO_TIMEOUT, f"RPDO 0x{cob:03X}")
-                else:
-                    dues.append(seen + channel.event_s)
-            dues.append(self._sync_watchdog(now))
-        dues = [d for d in dues if d is not None]
-        return min(dues) if dues else None
-
-    def _sync_watchdog(self, now: float) -> float | None:
-        if self.sync_watchdog_s is None or self._last_sync is None:
-            return None
-        deadline = self._last_sync + self.sync_watchdog_s
-        if now < deadline:
-            return deadline
-        if self._sync_lost_at != self._last_sync:
-            self._sync_lost_at = self._last_sync
-            self._sync_lost()
-        return None
-
-    def _sync_lost(self) -> None:
-        """The master's SYNC stopped for sync_watchdog_s."""
-
-    # ------------------------------------------------------------ heartbeat producer
-    def _start_heartbeat(self, period_ms: int) -> None:
-        resumed = not self._heartbeat_period
-        self._heartbeat_period = period_ms / 1000.0
-        if resumed:             # the first one at once
-            self._heartbeat_next = time.monotonic()
-        self.clock.poke()
-
-    def _stop_heartbeat(self) -> None:
-        self._heartbeat_period = 0.0
-
-    def _heartbeat_tick(self, now: float) -> float | None:
-        period = self._heartbeat_period
-        if not period:
-            return None
-        if now >= self._heartbeat_next:
-            if not self._silent and self.network is not None:
-                self.network.send_message(0x700 + self.node_id, bytes([self.node.nmt._state]))
-            self._heartbeat_next += period
-            if self._heartbeat_next <= now:        # late (a starved thread): no burst to catch up
-                self._heartbeat_next = now + period
-        return self._heartbeat_next
 
     # ------------------------------------------------------------ going silent
     def lose_heartbeat(self, lost: bool = True) -> None:
