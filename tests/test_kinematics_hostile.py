@@ -10,12 +10,16 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from hypothesis import given
+from hypothesis import strategies as st
 
 from common.config import load_arm_model
 from common.keys import Keys
-from common.messages import ENCODING, Fault
+from common.errors import MessageError
+from common.messages import ENCODING, Fault, unpack
 from services.kinematics.budget import RequestCaps
 from services.kinematics.core import ArmKinematics
+from services.kinematics.decode import unpack_batch
 from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
 from tests.conftest import start_module, stop_process, wait_alive
 
@@ -231,3 +235,26 @@ def test_a_full_batch_of_max_batch_poses_is_answered_whole(service, client):
         kind, reply = ask(client, KEYS.ik, payload, timeout_s=60.0)
         assert kind == "ok" and len(reply["results"]) == MODEL.max_batch
         assert all(res["solutions"] for res in reply["results"][:: MODEL.max_batch // 100])
+
+
+_VALUES = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats() | st.text(max_size=4),
+                       lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=3), c, max_size=3),
+                       max_leaves=20)
+
+
+@given(st.one_of(st.dictionaries(st.sampled_from(["poses", "x", "joints"]), _VALUES, max_size=3), _VALUES),
+       st.binary(max_size=3))
+def test_a_batch_decoded_a_pose_at_a_time_equals_unpack(obj, tail):
+    payload = msgpack.packb(obj, use_bin_type=True) + tail
+
+    def outcome(decode):
+        try:
+            return "ok", decode(payload)
+        except MessageError as exc:
+            return exc.code, str(exc)
+
+    whole, walked = outcome(unpack), outcome(lambda p: unpack_batch(p, "poses", 2))
+    if walked[0] == "too_large":           # refused at the array's header, whatever follows it
+        assert walked[1].startswith("poses:") and isinstance(obj, dict) and len(obj["poses"]) > 2
+    else:
+        assert repr(walked) == repr(whole)

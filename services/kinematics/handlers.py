@@ -16,9 +16,14 @@ from common.fields import items, vector
 from common.messages import JointState, ToolState, batch_items, pack, unpack
 from services.kinematics.budget import Cost, RequestCaps, check, chunks, cost_of
 from services.kinematics.core import ArmKinematics, IKResult
+from services.kinematics.decode import unpack_batch
 from services.kinematics.ik_requests import PoseBatch, parse_poses, validated_request
 from services.kinematics.single import solve_full_pose
 from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
+
+
+#: Payloads larger than this are decoded a pose at a time (decode.py): one unpackb call holds the GIL.
+STREAM_DECODE_BYTES = 64 * 1024
 
 
 @dataclass(frozen=True)
@@ -45,7 +50,7 @@ class KinematicsHandlers:
 
     def ik_job(self, payload: bytes) -> IKJob:
         """Decode, validate and cost a request (cheap); raises MessageError, TooLargeError."""
-        data = unpack(payload)
+        data = self._decode(payload, "poses")
         poses = batch_items(data, "poses", self.model.max_batch)
         if poses is None:
             req = validated_request(data, "", self.model)
@@ -104,9 +109,14 @@ class KinematicsHandlers:
         return self.kin.ik_pitch(b.position[idx], b.pitch[idx], b.roll[idx], step=b.step[idx],
                                  seed=seed, max_solutions=cap)
 
+    def _decode(self, payload: bytes, key: str):
+        if len(payload) <= STREAM_DECODE_BYTES:
+            return unpack(payload)
+        return unpack_batch(payload, key, self.model.max_batch)
+
     # ------------------------------------------------------------------ arm/fk
     def fk(self, payload: bytes) -> bytes:
-        data = unpack(payload)
+        data = self._decode(payload, "joints")
         if not isinstance(data, dict):
             raise MessageError("payload", f"expected a map, got {type(data).__name__}")
         if "joints" not in data:
