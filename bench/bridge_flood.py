@@ -59,7 +59,10 @@ class Recorder:
         self.stats: list[dict] = []
         self.position: list[float] | None = None
         self.subs = [session.declare_subscriber(KEYS.state_joints, self._on_state),
-                     session.declare_subscriber(KEYS.bridge_stats, lambda s: self.stats.append(unpack(s.payload.to_bytes())))]
+                     session.declare_subscriber(KEYS.bridge_stats, self._on_stats)]
+
+    def _on_stats(self, sample) -> None:
+        self.stats.append(unpack(sample.payload.to_bytes()))
 
     def _on_state(self, sample) -> None:
         m = unpack(sample.payload.to_bytes())
@@ -116,6 +119,11 @@ def _periods(cycles: list[tuple[int, int]], floods: list[tuple[int, int, float]]
     return periods[~in_flood], periods[in_flood]
 
 
+def _stat_max(stats: list[dict], key: str) -> float:
+    """The largest `key` over the bridge's stats messages (nan where it has none)."""
+    return float(max((s.get(key, float("nan")) for s in stats), default=float("nan")))
+
+
 def run(rounds: int = 6) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with tempfile.TemporaryDirectory(prefix="bench-flood-") as tmp, \
@@ -143,13 +151,16 @@ def run(rounds: int = 6) -> dict:
             _stop("motor_bridge", proc, logfile)
     quiet, flood = _periods(rec.cycles, floods)
     last = rec.stats[-1] if rec.stats else {}
-    out = {"rounds": float(rounds), "flood_n": float(FLOOD_N), "flood_s_median": float(np.median([f[2] for f in floods])),
+    out = {"rounds": float(rounds), "flood_n": float(FLOOD_N),
+           "flood_s_median": float(np.median([f[2] for f in floods])),
            "quiet_cycles": float(len(quiet)), "flood_cycles": float(len(flood)),
            "quiet_p50_us": float(np.median(quiet)), "quiet_p99_us": float(np.percentile(quiet, 99)),
            "quiet_max_us": float(quiet.max()), "flood_p50_us": float(np.median(flood)),
            "flood_p99_us": float(np.percentile(flood, 99)), "flood_max_us": float(flood.max()),
            "stats_max_us": float(max((s["period_max_us"] for s in rec.stats), default=float("nan"))),
            "dropped": float(last.get("dropped_setpoints", float("nan"))),
+           "intake_max_us": _stat_max(rec.stats, "setpoint_intake_cpu_max_us"),
+           "per_cycle_max": _stat_max(rec.stats, "setpoints_per_cycle_max"),
            "log_lines_dropped": float(sum("dropped" in line or "bad setpoint" in line for line in lines)),
            "faults_in_log": float(sum(" fault " in line for line in lines))}
     out["p99_ratio"] = out["flood_p99_us"] / out["quiet_p99_us"]
@@ -176,6 +187,8 @@ def rows(r: dict) -> list[tuple[str, ...]]:
          f"the bridge's own stats: max {_ms(r['stats_max_us'])} over the whole run",
          f"< {TARGET_MAX_PERIODS:g} periods ({_ms(TARGET_MAX_PERIODS * PERIOD_US)})",
          met(r["flood_max_us"] < TARGET_MAX_PERIODS * PERIOD_US)),
+        ("inbox intake per cycle, worst CPU time (the bridge's stats)", _ms(r["intake_max_us"]), "",
+         f"at most {r['per_cycle_max']:.0f} setpoints in one cycle", "", ""),
         ("setpoints dropped (counted), log lines about them", f"{r['dropped']:,.0f}", "",
          f"{r['log_lines_dropped']:.0f} log lines; faults logged {r['faults_in_log']:.0f} (Zenoh's ring of 512 "
          f"drops the rest of each flood before the bridge sees it)", "a line a second, no fault",

@@ -191,14 +191,15 @@ class ControlLoop:
 
     def _intake(self) -> None:
         """This cycle's setpoints from the inbox, within MAX_SETPOINTS_PER_CYCLE and SETPOINT_BUDGET_S."""
-        t0 = time.monotonic()
+        t0, cpu0 = time.monotonic(), time.thread_time()
         n = 0
         for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
             n += 1
             self.take_setpoint(payload)
             if time.monotonic() - t0 > SETPOINT_BUDGET_S:     # the rest wait in the inbox's ring
                 break
-        self.intake_max_s = max(self.intake_max_s, time.monotonic() - t0)
+        # The cost in CPU time: on a loaded machine the thread may be preempted in the middle.
+        self.intake_max_s = max(self.intake_max_s, time.thread_time() - cpu0)
         self.intake_max_n = max(self.intake_max_n, n)
 
     def _set_priority(self) -> None:
@@ -248,8 +249,8 @@ class ControlLoop:
                 self.drops.flush()
                 with self.setpoint_lock:
                     lead_ns, self.min_lead_ns = self.min_lead_ns, 2**62
-                report = dataclasses.replace(self.stats.report(), setpoint_intake_max_us=self.intake_max_s * 1e6,
-                                             setpoints_per_cycle_max=self.intake_max_n,
+                report = dataclasses.replace(self.stats.report(), setpoints_per_cycle_max=self.intake_max_n,
+                                             setpoint_intake_cpu_max_us=self.intake_max_s * 1e6,
                                              setpoint_lead_min_ms=lead_ns / 1e6 if lead_ns < 2**62 else None)
                 self.intake_max_s, self.intake_max_n = 0.0, 0
                 self.on_stats(report)

@@ -188,7 +188,8 @@ def start(ctx: ServiceContext) -> list:
                           overruns=r.overruns_total, bus_load=r.bus_load).to_dict()
         msg.update(jitter_p99_us=r.jitter_p99_us, overruns_window=r.overruns, cycles=r.cycles,
                    setpoint_lead_min_ms=r.setpoint_lead_min_ms,      # ours: < 0 means a setpoint came late
-                   setpoint_intake_max_us=r.setpoint_intake_max_us, setpoints_per_cycle_max=r.setpoints_per_cycle_max,
+                   setpoint_intake_cpu_max_us=r.setpoint_intake_cpu_max_us,
+                   setpoints_per_cycle_max=r.setpoints_per_cycle_max,
                    dropped_setpoints=sum(loop.dropped.values()), dropped_setpoints_by_reason=dict(loop.dropped))
         stats_pub.put(pack(msg), encoding=ENCODING)
 

@@ -29,7 +29,7 @@ class StatsReport:
     bits_per_s: float
     bus_load: float            # share of the bitrate
     setpoint_lead_min_ms: float | None = None   # smallest (stamp - arrival) of the setpoints; < 0: late
-    setpoint_intake_max_us: float | None = None   # longest a cycle spent taking setpoints from its inbox
+    setpoint_intake_cpu_max_us: float | None = None   # most CPU time a cycle spent on its inbox
     setpoints_per_cycle_max: int | None = None    # most setpoints one cycle took from its inbox
 
 
