@@ -19,6 +19,7 @@ from canopen.profiles.p402 import BaseNode402
 from common.errors import ConfigError
 from services.motor_bridge import cia402
 from services.motor_bridge.od import PDO_INVALID
+from services.motor_bridge.sim import SimDrives
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
 from services.motor_bridge.sim.eds import EDS_PATH, _members, eds_text
 from services.motor_bridge.sim.variant import load_variants, variant_from_dict
@@ -423,6 +424,8 @@ def test_variants_from_the_bridge_toml(tmp_path):
     assert variants["joint1"].vendor_id == 0xACE and variants["joint1"].quick_stop_option == 5
     assert variants["slider2"].mode_switch_lag_ms == 20 and variants["slider2"].vendor_id == 0x5E1
     assert variants["joint2"] == load_variants(None)["joint2"]
+    drives = SimDrives(interface="virtual", channel="unused", bridge_config_path=str(path), names=("joint1", "joint2"))
+    assert drives["joint1"].node.sdo[0x1018][1].raw == 0xACE and drives["joint2"].node.sdo[0x1018][1].raw == 0x5E1
     for body, field in [('vendor_id = "0xACE"', "vendor_id"), ("homing_methods = [36]", "homing_methods"),
                         ('units = "rpm"', "units"), ("quick_stop_option = 9", "quick_stop_option"),
                         ('preset = "nope"', "preset"), ("colour = 1", "colour"), ("pdo34_valid = 1", "pdo34_valid")]:
