@@ -340,6 +340,8 @@ def test_a_stalled_supervisor_does_not_blame_a_service_for_its_own_stall(net):
     watch.wait(lambda w: w.mode.mode == "FAULT", 10, "FAULT after the stall")
     assert "service_lost" not in watch.mode.reason and "supervisor_stalled" in watch.mode.reason, watch.mode
     assert not any(f.code == "service_lost" for f in watch.faults), watch.faults
+    with bridge.cond:              # the FAULT's quick stop reaches the bridge once the session is back
+        assert bridge.cond.wait_for(lambda: "quick_stop" in bridge.commands, 6), (bridge.commands, sup.log())
     watch.wait(lambda w: not w.mode.missing, 10, "every token seen again")
     assert mode_request(session, "reset") == "OFF"
     assert mode_request(session, "enable") == "READY"

@@ -188,14 +188,16 @@ class Supervisor:
         raise ServiceUnavailable(f"nothing answered on {key} within {timeout:g} s")
 
     def _call_retrying(self, action: str) -> None:
-        """A stop is worth insisting on: "nothing answered" at once (the session reconnecting
-        after a stall or a lost link) is retried until command_timeout_s."""
+        """The stop of a FAULT or ESTOP is worth insisting on: "nothing answered" at once (the
+        session reconnecting after a stall or a lost link) is retried until command_timeout_s,
+        while the mode is still the one it stops for (never after a reset, into a new enable)."""
         deadline = time.monotonic() + self.config.command_timeout_s
         while True:
             try:
                 return self._call(action)
             except ServiceUnavailable:
-                if time.monotonic() + 0.05 >= deadline:
+                # The mode is read without a lock: a str, replaced whole by the worker.
+                if time.monotonic() + 0.05 >= deadline or self.machine.mode not in ("FAULT", "ESTOP"):
                     raise
                 time.sleep(0.05)
 
