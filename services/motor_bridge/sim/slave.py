@@ -279,6 +279,7 @@ class CanopenSlave(ClockedNode):
         with self._lock:
             if channel.event_s:
                 self._rpdo_seen[can_id] = time.monotonic()
+                self._rpdo_late.discard(can_id)     # back in time: the deadline watches again
             if channel.synchronous:
                 self._pending.update(decoded)       # applied at the next SYNC
             else:
