@@ -59,6 +59,7 @@ class BusWatch:
     """Heartbeat, EMCY and NMT frames of the watched nodes, as events (dicts)."""
 
     nodes: frozenset[int]
+    warning_codes: frozenset[int] = frozenset()      # the bridge's EMCY warnings (no stop)
     seen: dict[int, NodeSeen] = field(default_factory=dict)
     frames: int = 0
     sync: int = 0
@@ -85,6 +86,8 @@ class BusWatch:
             return self._heartbeat(nid, msg.data[0], t_s)
         if base == 0x080:
             emcy = decode_emcy(nid, bytes(msg.data))
+            emcy["class"] = ("reset" if emcy["code"] == 0 else
+                             "warning" if emcy["code"] in self.warning_codes else "error")
             node = self._node(nid)
             node.emcys, node.last_emcy = node.emcys + 1, emcy
             return [{"event": "emcy", "t_s": t_s, **emcy}]
@@ -142,7 +145,7 @@ def event_text(e: dict) -> str:
         return f"{t}  node {e['node']:3d}  heartbeat LOST ({e['silent_s']:.2f} s silent, last {e['last_state']})"
     if kind == "emcy":
         bits = ", ".join(e["register_bits"]) or "none"
-        return (f"{t}  node {e['node']:3d}  EMCY 0x{e['code']:04X} {e['text']}; error register 0x"
+        return (f"{t}  node {e['node']:3d}  EMCY {e['class']} 0x{e['code']:04X} {e['text']}; error register 0x"
                 f"{e['error_register']:02X} ({bits}); manufacturer [{e['manufacturer']}]")
     if kind == "nmt":
         return f"{t}  NMT master: {e['command']} -> node {e['node']}"
@@ -178,7 +181,7 @@ class _Queue(can.Listener):
 # ------------------------------------------------------------------ monitor
 def run_monitor(args) -> int:
     duration = _duration(args)
-    watch = BusWatch(frozenset(parse_nodes(args.nodes)))
+    watch = BusWatch(frozenset(parse_nodes(args.nodes)), warning_codes=emcy_warning_codes(args))
     where = bus_args(args)
     bus = open_bus(where)
     listener = _Queue()
@@ -206,6 +209,14 @@ def run_monitor(args) -> int:
     return 0
 
 
+def emcy_warning_codes(args) -> frozenset[int]:
+    """cycle.emcy_warning_codes of bridge.toml: the EMCYs the bridge reports without stopping."""
+    from common.config import load_overlaid_toml
+    cycle = load_overlaid_toml("services.motor_bridge", "bridge.toml", args.bridge_config).get("cycle", {})
+    codes = cycle.get("emcy_warning_codes", [])
+    return frozenset(c for c in codes if isinstance(c, int)) if isinstance(codes, list) else frozenset()
+
+
 class _Display:
     """JSON lines, or rich: events as lines and, on a terminal, a live table of the nodes."""
 
@@ -225,7 +236,8 @@ class _Display:
             if self.as_json:
                 print(json.dumps(e), flush=True)
             else:
-                style = "bold red" if e["event"] in ("emcy", "heartbeat_lost", "error_frame") else None
+                alarm = e["event"] in ("heartbeat_lost", "error_frame") or e.get("class") == "error"
+                style = "bold red" if alarm else "yellow" if e["event"] == "emcy" else None
                 self.console.print(event_text(e), style=style, markup=False)
         if self.live is not None:
             self.live.update(_table(watch.summary(1.0)["nodes"]))

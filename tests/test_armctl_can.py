@@ -365,7 +365,7 @@ def test_monitor_shows_heartbeats_and_an_injected_emcy_live(channel, sims):
                 assert seen["state"] == "PRE-OPERATIONAL"
             sims["joint1"].inject_emcy(0x2310)           # the simulator's fault injection
             emcy = json.loads(out.until(event("emcy", 3), "the EMCY"))
-            assert emcy["code"] == 0x2310 and emcy["text"] == "continuous over-current"
+            assert emcy["code"] == 0x2310 and emcy["text"] == "continuous over-current" and emcy["class"] == "error"
             assert {"generic", "current"} <= set(emcy["register_bits"])
             proc.send_signal(signal.SIGINT)              # Ctrl-C: the summary still comes
             summary = json.loads(out.until(lambda line: json.loads(line)["event"] == "summary", "the summary"))
@@ -397,6 +397,11 @@ def test_monitor_core_reports_a_silent_node_once_and_its_reboot():
     assert watch.frame(can.Message(arbitration_id=0x705, data=[5], is_extended_id=False), 1.1) == []   # not watched
     (nmt,) = watch.frame(can.Message(arbitration_id=0, data=[0x01, 0], is_extended_id=False), 1.2)
     assert nmt["command"] == "start" and nmt["node"] == "all"
+    warned = BusWatch(frozenset({4}), warning_codes=frozenset({0x8120}))
+    emcy = lambda code: can.Message(arbitration_id=0x84, data=code.to_bytes(2, "little") + bytes([0x11, 0, 0, 0, 0, 0]),   # noqa: E731
+                                    is_extended_id=False)
+    assert [e["class"] for c in (0x8120, 0x8611, 0) for e in warned.frame(emcy(c), 2.0)] == ["warning", "error", "reset"]
+    assert warned.seen[4].last_emcy["text"] == "error reset or no error"
 
 
 def event(kind: str, node: int):
