@@ -27,8 +27,9 @@ from common.keys import Keys
 from common.messages import ModeState, ServiceInfo
 
 log = logging.getLogger("trajectory")
-PROBE_TIMEOUT_S = 1.0
-PROBE_MIN_INTERVAL_S = 1.0      # at most one probe a second, whatever the samples say
+PROBE_TIMEOUT_S = 2.0           # replies are taken as they come: only a silent service costs this
+PROBE_MIN_INTERVAL_S = 1.0      # after finding the supervisor, at most one probe a second
+RETRY_INTERVAL_S = 0.25         # while it is not found (a loaded machine's reply came late)
 SUPERVISOR = "supervisor"       # its service name in arm/info
 
 
@@ -97,8 +98,8 @@ class ModeSource:
             if self._stop.is_set():
                 return
             self._wake.clear()
-            self.probe()
-            self._stop.wait(PROBE_MIN_INTERVAL_S)
+            found = self.probe()
+            self._stop.wait(PROBE_MIN_INTERVAL_S if found else RETRY_INTERVAL_S)
 
     def probe(self) -> str | None:
         """Ask arm/info who the supervisor is; sets (and returns) its session's id."""
