@@ -195,7 +195,12 @@ def test_rpdo_deadline_with_0x6007_disable_voltage(bench):
     sdo[0x1400][5].raw = 150                         # RPDO1 deadline 150 ms
     sdo[0x6007].raw = 2
     emcy = Frames(master.network, 0x80 + nid)
-    enable(master, nid)
+    timeouts = lambda: sum(d[:2] == b"\x50\x82" for _, d in emcy.got[0x80 + nid])   # EMCY 0x8250
+    master.nmt(0x01, nid)
+    master.cycle({nid: (0x00, 0)})                   # one RPDO, then none: not enabled, only reported
+    assert emcy.wait(lambda: timeouts() == 1)
+    assert cia402.state_from_statusword(_sync_only(master, nid)) == cia402.SWITCH_ON_DISABLED
+    enable(master, nid)                              # RPDOs again: the deadline watches again
     for _ in range(10):
         last_rpdo = time.monotonic()                 # before the last RPDO left
         master.cycle({nid: (0x0F, 0)})
@@ -206,7 +211,7 @@ def test_rpdo_deadline_with_0x6007_disable_voltage(bench):
             break
     assert states[0] == OE_STATE and states[-1] == cia402.SWITCH_ON_DISABLED
     assert time.monotonic() - last_rpdo >= 0.15
-    assert emcy.wait(lambda: any(d[:2] == b"\x50\x82" for _, d in emcy.got[0x80 + nid]))     # EMCY 0x8250
+    assert emcy.wait(lambda: timeouts() == 2)
 
 
 def _sync_only(master, nid: int) -> int:
