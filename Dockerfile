@@ -14,10 +14,12 @@ COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
 COPY armctl ./armctl
+COPY hybrid_arm ./hybrid_arm
 COPY deploy/image-slim.sh /tmp/image-slim.sh
 # The project without its dependencies (they are the pins above: matplotlib is left out), then
 # /tmp/image-slim.sh: no tests, pip or setuptools; extensions stripped; bytecode for what runs.
-RUN /opt/venv/bin/pip install --no-cache-dir --no-compile --no-deps . && sh /tmp/image-slim.sh /opt/venv
+RUN /opt/venv/bin/pip install --no-cache-dir --no-compile --no-deps . \
+    && cd / && sh /tmp/image-slim.sh /opt/venv
 
 FROM python:3.11-slim
 COPY --from=build /opt/venv /opt/venv

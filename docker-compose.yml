@@ -33,12 +33,12 @@ x-arm: &arm
     # rules, e.g. /etc/hybrid-arm/zenoh/client-service.json5: docs/deployment.md.
     ARM_ZENOH_CONFIG: ${ARM_ZENOH_CONFIG:-}
   healthcheck: &health
-    # Each check is a Python process (`armctl health`, ~1 s of CPU): every 5 s keeps six of them
-    # light on a small PC, and a container shows healthy within ~5 s of being alive.
-    interval: 5s
+    # Each check is a Python process (`armctl health`, ~0.6 s of CPU): six of them every 10 s
+    # cost a third of a core; a container shows healthy at its first check, 10 s after its start.
+    interval: 10s
     timeout: 10s
     retries: 3
-    start_period: 30s
+    start_period: 60s
 
 services:
   router:
@@ -50,7 +50,9 @@ services:
       test: ["CMD", "armctl", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
   recorder:
     <<: *arm
-    depends_on: [router]
+    depends_on: &after-router
+      # Ready, not only started: a service that finds no router exits (and would be restarted).
+      router: {condition: service_healthy}
     command: ["python", "-m", "services.recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}", "--out", "/logs"]
     volumes: ["${ARM_CONFIG_DIR:-./config}:/etc/hybrid-arm:ro", "logs:/logs"]
     healthcheck:
@@ -58,7 +60,9 @@ services:
       test: ["CMD", "armctl", "health", "recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   motor_bridge:
     <<: *arm
-    depends_on: [router, recorder]
+    depends_on:
+      <<: *after-router
+      recorder: {condition: service_started}
     # SocketCAN: the host's can0 is only visible with host networking; a raw CAN socket needs no
     # capability. From the host's network the router is the published port on 127.0.0.1.
     # A string, so that ARM_BRIDGE_ARGS may add arguments (--sim) or none.
@@ -69,21 +73,32 @@ services:
       test: ["CMD", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:${ARM_PORT:-7447}", "--root", "${ARM_ROOT:-arm}"]
   kinematics:
     <<: *arm
-    depends_on: [router, recorder, motor_bridge]
+    depends_on:
+      <<: *after-router
+      recorder: {condition: service_started}
+      motor_bridge: {condition: service_started}
     command: ["python", "-m", "services.kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
       test: ["CMD", "armctl", "health", "kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   trajectory:
     <<: *arm
-    depends_on: [router, recorder, motor_bridge]
+    depends_on:
+      <<: *after-router
+      recorder: {condition: service_started}
+      motor_bridge: {condition: service_started}
     command: ["python", "-m", "services.trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
       test: ["CMD", "armctl", "health", "trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   supervisor:
     <<: *arm
-    depends_on: [router, recorder, motor_bridge, kinematics, trajectory]
+    depends_on:
+      <<: *after-router
+      recorder: {condition: service_started}
+      motor_bridge: {condition: service_started}
+      kinematics: {condition: service_started}
+      trajectory: {condition: service_started}
     command: ["python", "-m", "services.supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # The base image `python:3.11-slim` made locally, for engines that cannot pull it (no registry
-# reachable): a minimal Debian bookworm from the mirror apt already uses, Python 3.11 with pip.
-# Skipped when the engine already has an image of that name carrying our label.
+# reachable): a minimal Debian bookworm from the mirror apt already uses, Python 3.11 and venv.
+# Skipped when the engine already has an image of that name carrying our label. No python3-pip
+# package: `python -m venv` brings pip into a venv from python3-venv's wheels, and the image's
+# runtime stage needs no pip (25 MB less).
 #   usage: scripts/compose_test_base.sh            (DOCKER_HOST names the engine)
 set -euo pipefail
 TAG=python:3.11-slim
-LABEL=org.hybrid-arm.base=debootstrap-bookworm-2
+LABEL=org.hybrid-arm.base=debootstrap-bookworm-3
 DOCKER=${DOCKER:-docker}
 
 if [ "$($DOCKER image inspect -f '{{index .Config.Labels "org.hybrid-arm.base"}}' "$TAG" 2>/dev/null)" = "${LABEL#*=}" ]; then
@@ -19,7 +21,7 @@ command -v debootstrap >/dev/null || { echo "debootstrap is not installed (apt-g
 rootfs=$(mktemp -d "${TMPDIR:-/tmp}/hybrid-arm-rootfs.XXXXXX")
 trap 'rm -rf "$rootfs"' EXIT
 echo "base image $TAG: debootstrap bookworm from $mirror"
-debootstrap --variant=minbase --include=python3,python3-pip,python3-venv,ca-certificates \
+debootstrap --variant=minbase --include=python3,python3-venv,ca-certificates \
     bookworm "$rootfs" "$mirror" >"$rootfs.log" 2>&1 || { tail -20 "$rootfs.log" >&2; exit 1; }
 rm -f "$rootfs.log"
 # pip installs into the system Python, as in the official image (PEP 668's marker removed).

@@ -121,6 +121,10 @@ def test_every_image_builds_from_the_project_dockerfile():
     text = (REPO / "Dockerfile").read_text()
     assert text.count("FROM python:3.11-slim") == 2 and "USER arm" in text
     assert "install -d -o arm -g arm /logs" in text, "the logs volume must be created writable by arm"
+    # Every package pyproject.toml installs is in the build context and copied (a new one was not).
+    packages = re.search(r"include = \[(.*)\]", (REPO / "pyproject.toml").read_text()).group(1)
+    for name in re.findall(r'"(\w+)\*"', packages):
+        assert f"COPY {name} ./{name}" in text and f"!{name}/" in (REPO / ".dockerignore").read_text(), name
     ignored = [line for line in (REPO / ".dockerignore").read_text().splitlines() if line and line[0] != "#"]
     assert ignored[0] == "*" and "!.venv" not in ignored and "!.git" not in ignored
 

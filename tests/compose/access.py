@@ -15,8 +15,9 @@ CONTAINER_UID = 1000          # the image's user `arm`: it must read what is mou
 
 def _client(role: str, password: str) -> str:
     text = (ZENOH / f"client-{role}.json5").read_text()
-    assert text.count("REPLACE-ME") == 1, f"client-{role}.json5 should hold one REPLACE-ME"
-    return text.replace("REPLACE-ME", password)
+    field = 'password: "REPLACE-ME"'
+    assert text.count(field) == 1, f"client-{role}.json5 should hold one {field}"
+    return text.replace(field, f'password: "{password}"')
 
 
 def _private(path: Path, text: str, uid: int | None) -> None:

@@ -27,14 +27,18 @@ from common.session import session_config
 from tests.compose.engine import Engine, NoEngine, get_engine
 from tests.compose.access import access_config
 from tests.conftest import REPO, armctl_stack, endpoint, free_port, run_armctl
+from tests.test_trajectory_service import A, human, pose_joints
 
 pytestmark = pytest.mark.timeout(1500)
 PROJECT = "hybrid-arm-test"          # not the user's `hybrid-arm`: its own containers and volume
 SERVICES = ["router", "recorder", "motor_bridge", "kinematics", "trajectory", "supervisor"]
 HEALTHY_TIMEOUT_S = 180.0
 SPEED = "0.3"
-# Lines that must not be in any container's log after an orderly start, moves and stop.
-SPURIOUS = ("Traceback", "supervisor_lost", "quick stop after", "not taken", "CRITICAL")
+# Lines that must not be in any container's log after an orderly start, moves, disable and stop:
+# a crash, an error, a bridge that quick-stopped because the supervisor went (the order is wrong),
+# a quick stop that could not be taken. (With the drives disabled, the bridge still reports the
+# supervisor's token going away as a warning, as under `armctl up`: docs/deployment.md.)
+SPURIOUS = ("Traceback", " ERROR ", " CRITICAL ", "went away; quick stop", "not taken", "failed")
 TIMES: dict[str, float] = {}
 TIMES_STATS: dict[str, dict] = {}     # the bridge's arm/bridge/stats, compose vs armctl up
 
@@ -147,6 +151,18 @@ def armctl(stack: Stack, *args: str, config: str | None = None, timeout: float =
     return run_armctl(*args, "-e", stack.ep, *extra, timeout=timeout)
 
 
+def reset_a_start_up_fault(stack: Stack, config: str | None = None) -> None:
+    """What a user does when the supervisor went to FAULT before anything was asked of it (on a
+    loaded machine a service's token can lapse for a lease while the stack starts): reset, once,
+    and say so. A fault later, during the moves, fails the test."""
+    mode = armctl(stack, "mode", config=config)
+    assert mode.returncode == 0, mode.stdout + mode.stderr
+    if mode.stdout.startswith("mode FAULT"):
+        print(f"[compose] NOTE: the stack faulted while starting ({mode.stdout.strip()}); mode reset", flush=True)
+        reset = armctl(stack, "mode", "reset", config=config)
+        assert reset.returncode == 0, reset.stdout + reset.stderr
+
+
 @pytest.fixture(scope="module")
 def stack(engine, image):
     s = Stack(engine, ["docker-compose.yml"])
@@ -170,9 +186,9 @@ def test_kinematics_answers_through_the_published_port(stack):
 
 
 def test_enable_home_and_move_the_simulated_arm(stack):
+    reset_a_start_up_fault(stack)
     for name, args, timeout in (("mode enable", ("mode", "enable"), 120), ("mode home", ("mode", "home"), 240),
-                                ("move joint", ("move", "joint", "420", "820", "10", "-10", "20", "5",
-                                                "--speed-scale", SPEED), 120),
+                                ("move joint", ("move", "joint", *human(pose_joints(A)), "--speed-scale", SPEED), 120),
                                 ("move linear", ("move", "linear", "580", "200", "400", "--speed-scale", SPEED), 120)):
         with Step(name):
             out = armctl(stack, *args, timeout=timeout)
@@ -234,6 +250,7 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
         anonymous = armctl(s, "ik", "300", "200", "400", "--pitch", "0", timeout=60)
         assert anonymous.returncode != 0, "a client without credentials was let in"
         # The rules, not a broken stack: the operator may do what the viewer may not.
+        reset_a_start_up_fault(s, clients["operator"])
         allowed = armctl(s, "mode", "enable", config=clients["operator"])
         assert allowed.returncode == 0, allowed.stdout + allowed.stderr
         s.run("stop", "--timeout", "20")

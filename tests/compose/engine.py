@@ -17,6 +17,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from armctl.up import SERVICE_NICE
+
 log = logging.getLogger(__name__)
 
 CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hybrid-arm-docker"
@@ -84,6 +86,13 @@ def _compose_cli(docker: str, env: dict) -> list[str]:
     raise NoEngine("neither `docker compose` (v2) nor `docker-compose` (v1) is installed")
 
 
+def _service_priority() -> None:
+    """The engine, and so every container it starts, at `armctl up`'s priority for its services
+    (SERVICE_NICE), so that both run alike on a loaded machine; real-time priority inside the
+    containers is deploy/compose/realtime.yml's (docs/deployment.md)."""
+    os.setpriority(os.PRIO_PROCESS, 0, SERVICE_NICE)
+
+
 def _start_dockerd(env: dict, log_path: Path) -> subprocess.Popen:
     if os.geteuid() != 0:
         raise NoEngine("no Docker engine answers, and starting one needs root")
@@ -95,7 +104,8 @@ def _start_dockerd(env: dict, log_path: Path) -> subprocess.Popen:
     log.info("starting %s", " ".join(cmd))
     out = open(log_path, "ab")
     try:
-        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=_service_priority)
     finally:
         out.close()
 
