@@ -223,6 +223,7 @@ class _Display:
     def __init__(self, as_json: bool):
         self.as_json = as_json
         self.live = None
+        self._drawn = 0.0             # a busy bus brings thousands of frames/s: redraw 4 times/s
         if not as_json:
             from armctl.can_cmd import console
             self.console = console()
@@ -239,7 +240,8 @@ class _Display:
                 alarm = e["event"] in ("heartbeat_lost", "error_frame") or e.get("class") == "error"
                 style = "bold red" if alarm else "yellow" if e["event"] == "emcy" else None
                 self.console.print(event_text(e), style=style, markup=False)
-        if self.live is not None:
+        if self.live is not None and time.monotonic() - self._drawn >= REFRESH_S:
+            self._drawn = time.monotonic()
             self.live.update(_table(watch.summary(1.0)["nodes"]))
 
     def close(self, summary: dict) -> None:
