@@ -34,7 +34,8 @@ BENCHMARKS = {
     "supervisor": "10. A service's death to the drives' quick stop; a frozen link (issue 5)",
     "recorder": "11. Recorder throughput and replay speed (issue 6)",
     "kinematics_load": "12. Kinematics under a maximal allowed request (issue 19)",
-    "client": "12. The client library against the same raw Zenoh calls (issue 17)",
+    "client": "13. The client library against the same raw Zenoh calls (issue 17)",
+    "bridge_flood": "14. Bridge cycle under a flood of malformed setpoints (issue 19)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {name: ("trajectory", ["--case", name]) for name in ("tracking", "target_latency", "peak_speed", "hold_pose")}

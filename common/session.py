@@ -27,6 +27,11 @@ ZENOH_DEFAULT_LEASE_MS = 10000
 #: express (a batch each), so two queued and a tx task 1 ms late dropped the next one: ~2 % of
 #: setpoints were lost on a loaded 2-core machine, at the trajectory and again at the router.
 REAL_TIME_QUEUE_BATCHES = 16
+#: The largest message a session accepts (Zenoh's default is 1 GiB): above the largest reply the
+#: stack sends (kinematics caps replies at 32 MiB), far below what a flood of huge payloads
+#: would need to exhaust a subscriber's queue (issue 19).
+RX_MAX_MESSAGE_BYTES = 64 << 20
+ZENOH_DEFAULT_RX_MAX = 1 << 30
 
 
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
@@ -54,6 +59,8 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     conf.insert_json5("scouting/multicast/enabled", "false")
     if json.loads(conf.get_json("transport/link/tx/queue/size/real_time")) == 2:   # Zenoh's default
         conf.insert_json5("transport/link/tx/queue/size/real_time", str(REAL_TIME_QUEUE_BATCHES))
+    if json.loads(conf.get_json("transport/link/rx/max_message_size")) == ZENOH_DEFAULT_RX_MAX:
+        conf.insert_json5("transport/link/rx/max_message_size", str(RX_MAX_MESSAGE_BYTES))
     if json.loads(conf.get_json("transport/link/tx/lease")) == ZENOH_DEFAULT_LEASE_MS:   # a file's own value wins
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
