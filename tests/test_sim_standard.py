@@ -74,6 +74,9 @@ def test_base_node_402_from_the_eds_enables_and_moves_without_sync(bench):
     drives, master = bench(["joint1"], own_clock=True)
     nid = NODE["joint1"]
     node = BaseNode402(nid, str(EDS_PATH))          # the shipped EDS is the master's dictionary
+    # canopen's own waits (0.2-0.8 s) are for an unloaded host; the drive answers within ms.
+    node.TIMEOUT_CHECK_TPDO, node.TIMEOUT_SWITCH_STATE_SINGLE, node.TIMEOUT_SWITCH_STATE_FINAL = 1.0, 2.0, 5.0
+    node.TIMEOUT_SWITCH_OP_MODE = 2.0
     master.network.add_node(node)
     node.nmt.state = "PRE-OPERATIONAL"
     node.pdo.read()
