@@ -16,7 +16,7 @@ import can
 import pytest
 
 from services.motor_bridge.sim.drives import SimDrives
-from services.motor_bridge.sim.variant import DriveVariant
+from services.motor_bridge.sim.variant import PRESETS, DriveVariant
 from tests.conftest import ARMCTL, REPO, free_port, stop_process
 
 OTHER_DRIVE = DriveVariant(vendor_id=0xACE, product_code=0x402402, revision=0x20003, name="ACE Servo 402")
@@ -343,6 +343,25 @@ def test_check_refuses_a_bad_bridge_config_naming_the_field(channel, tmp_path):
     done = armctl_can_here(channel, "check", "--bridge-config", str(cfg))
     assert done.returncode == 2 and "axes.joint2.identity.vendor_id" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_check_reads_the_units_of_a_drive_configured_unlike_ours(quiet_channel, tmp_path):
+    """A drive speaking 0.001 deg by its factor group: blocked while bridge.toml says counts,
+    ready once the axis names the drive's units (as the bridge's start-up decides)."""
+    ace = DriveVariant(**PRESETS["ace"])
+    with SimDrives(interface="remote", channel=quiet_channel, names=("joint1",), variants={"joint1": ace}):
+        done = armctl_can_here(quiet_channel, "check", "--axes", "joint1", "--json")
+        assert done.returncode == 1, done.stdout + done.stderr
+        (axis,) = json.loads(done.stdout)["axes"]
+        blocks = {f["object"]: f["message"] for f in axis["findings"] if f["level"] == "block"}
+        assert set(blocks) == {"0x60A8", "0x60A9"}
+        assert "axes.joint1.position_unit is 'counts'" in blocks["0x60A8"]
+        cfg = tmp_path / "bridge.toml"
+        cfg.write_text('[axes.joint1]\nposition_unit = "0.001deg"\nvelocity_unit = "0.001deg/s"\n')
+        done = armctl_can_here(quiet_channel, "check", "--axes", "joint1", "--bridge-config", str(cfg), "--json")
+        assert done.returncode == 0, done.stdout + done.stderr
+        (axis,) = json.loads(done.stdout)["axes"]
+        assert axis["ok"] and {f["object"]: f["level"] for f in axis["findings"]}["0x60A8"] == "ok"
 
 
 # ------------------------------------------------------------------ monitor (last: it faults a drive)
