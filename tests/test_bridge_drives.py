@@ -202,7 +202,7 @@ def test_a_drive_that_reboots_is_reconfigured_and_rejoins_at_the_next_fault_rese
         s.wait(lambda c: c.fault is not None and c.fault.code == "drive_rebooted", what="the reboot noticed")
         s.wait(lambda c: not c.reconfiguring, what="re-configured")
         assert joint2.values[(cia402.CONSUMER_HEARTBEAT, 1)] == config.cycle.master_node_id << 16 | 1000
-        assert joint2.nmt_state == "OPERATIONAL"
+        s.wait(lambda c: joint2.nmt_state == "OPERATIONAL", what="NMT start")    # the drive takes it in its own thread
         s.recover()
         assert s.ctl.states == [OE] * 6
         assert "drive_reconfigured" in [f.code for f in s.faults]

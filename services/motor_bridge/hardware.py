@@ -16,6 +16,7 @@ and stops by itself per 0x6007.
 from __future__ import annotations
 
 import logging
+import os
 import struct
 import threading
 import time
@@ -94,6 +95,7 @@ class CanHardware:
         bus = self.config.bus
         self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
         self.network.notifier.add_listener(_ErrorFrames(self._event))
+        self._receiver_priority(self.config.cycle.realtime_priority)
         if self._can_log:
             self._logger = can.Logger(self._can_log)
             self.network.notifier.add_listener(self._logger)
@@ -123,6 +125,20 @@ class CanHardware:
             self.close()
             raise
         return positions
+
+    def _receiver_priority(self, priority: int) -> None:
+        """The thread that receives the TPDOs the cycle waits for runs at the cycle's SCHED_FIFO
+        priority: starved behind the machine's other work it made drives look silent."""
+        if not priority:
+            return
+        for reader in getattr(self.network.notifier, "_readers", ()):
+            if isinstance(reader, threading.Thread) and reader.native_id:
+                try:
+                    os.sched_setscheduler(reader.native_id, os.SCHED_FIFO, os.sched_param(priority))
+                except (PermissionError, OSError) as exc:
+                    log.info("the CAN receive thread keeps normal scheduling (SCHED_FIFO refused: %s)", exc)
+                    return
+                log.info("the CAN receive thread runs SCHED_FIFO priority %d", priority)
 
     def close(self) -> None:
         """Stop safely (quick stop, disable, NMT pre-operational), then leave the bus. Called
