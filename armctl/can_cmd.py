@@ -179,10 +179,12 @@ def run_sdo(args) -> int:
     data = encode_value(args.value, args.type) if args.sdo_command == "write" else None
     sdo_timeout = timeout_s(args)
     where = f"node {node_id} 0x{index:04X}:{sub:02X}"
+    back = None
     with Master(open_bus(bus_args(args)), sdo_timeout) as master:
         try:
             if data is not None:
                 master.download(node_id, index, sub, data)
+                back = read_optional(master, node_id, index, sub)     # drives may clamp or ignore
             else:
                 data = master.upload(node_id, index, sub)
         except canopen.SdoAbortedError as exc:
@@ -199,6 +201,15 @@ def run_sdo(args) -> int:
         return 1
     report = {"node": node_id, "index": index, "subindex": sub, "type": args.type, "value": value, "raw": data.hex(),
               "written": args.sdo_command == "write"}
-    emit(args, report, lambda r: print(f"{where} {'<-' if r['written'] else '='} {show_value(value, data)}"
-                                       + (f"  [{data.hex(' ')}]" if isinstance(value, int) else "")))
+    if back is not None:
+        report["reads_back"] = back.hex()
+    emit(args, report, lambda r: _print_sdo(where, r, value, data, back))
     return 0
+
+
+def _print_sdo(where: str, report: dict, value, data: bytes, back: bytes | None) -> None:
+    line = f"{where} {'<-' if report['written'] else '='} {show_value(value, data)}"
+    line += f"  [{data.hex(' ')}]" if isinstance(value, int) else ""
+    if back is not None and back != data:
+        line += f"; reads back [{back.hex(' ')}]: the drive changed it"
+    print(line)

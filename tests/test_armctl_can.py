@@ -159,8 +159,9 @@ def test_sdo_write_then_read_round_trips_through_the_drive(channel, sims):
     drive = sims["joint3"]
     before = local(drive, 0x607C, 0)
     try:
-        done = armctl_can_here(channel, "sdo", "write", "5", "607c", "-12345", "--type", "i32")
+        done = armctl_can_here(channel, "sdo", "write", "5", "607c", "-12345", "--type", "i32", "--json")
         assert done.returncode == 0, done.stderr
+        assert json.loads(done.stdout)["reads_back"] == (-12345).to_bytes(4, "little", signed=True).hex()
         assert int.from_bytes(local(drive, 0x607C, 0), "little", signed=True) == -12345   # the drive has it
         done = armctl_can_here(channel, "sdo", "read", "5", "0x607C:0", "--type", "i32", "--json")
         assert done.returncode == 0, done.stderr
