@@ -109,12 +109,19 @@ class Watch:
             s.undeclare()
 
 
+#: The supervisor's session lease in these tests (the router drops it after this long without a
+#: word): longer than the project's 400 ms so a loaded machine's stalls do not lapse it, except
+#: where a lapse is the point (the SIGSTOP test).
+TEST_LEASE_MS = 2000
+
+
 class Supervisor:
     """The supervisor service as a process on the router, with its log."""
 
-    def __init__(self, ep: str, client: zenoh.Session, log_path: Path):
+    def __init__(self, ep: str, client: zenoh.Session, log_path: Path, lease_ms: int = TEST_LEASE_MS):
         self.log_path = log_path
-        self.proc = start_module("services.supervisor", ep, log_path=log_path)
+        self.proc = start_module("services.supervisor", ep, log_path=log_path,
+                                 env={"ARM_ZENOH_LEASE_MS": str(lease_ms)})
         wait_alive(client, KEYS.alive("supervisor"), proc=self.proc)
 
     def log(self) -> str:
@@ -134,8 +141,8 @@ def net(tmp_path):
     watch = Watch(session)
     started: list[Supervisor] = []
 
-    def supervisor() -> Supervisor:
-        started.append(Supervisor(ep, session, tmp_path / f"supervisor{len(started)}.log"))
+    def supervisor(lease_ms: int = TEST_LEASE_MS) -> Supervisor:
+        started.append(Supervisor(ep, session, tmp_path / f"supervisor{len(started)}.log", lease_ms))
         return started[-1]
     supervisor.restart_router = lambda: (routers[-1].close(),
                                          routers.append(zenoh.open(session_config(listen=[ep], mode="router"))))
@@ -155,10 +162,10 @@ def mode_request(session, what: str) -> str:
     return query(session, KEYS.mode_request, {"request": what}, 10.0)["mode"]
 
 
-def ready_arm(net):
+def ready_arm(net, lease_ms: int = TEST_LEASE_MS):
     session, watch, supervisor = net
     bridge = StandInBridge(session)
-    sup = supervisor()
+    sup = supervisor(lease_ms)
     watch.wait(lambda w: w.mode is not None and not w.mode.missing, 10, "every required service seen")
     assert mode_request(session, "enable") == "READY"
     watch.wait(lambda w: w.mode.mode == "READY", 5, "READY on arm/mode")
@@ -331,7 +338,7 @@ def test_a_stalled_supervisor_does_not_blame_a_service_for_its_own_stall(net):
     """Item 13: SIGSTOP the supervisor for 2 s (its lease is 400 ms): the router drops its
     session, and on SIGCONT it sees every token go and come back. The arm must fault (the
     bridge would have stopped the drives) but the reason is the supervisor's own stall."""
-    session, watch, bridge, sup = ready_arm(net)
+    session, watch, bridge, sup = ready_arm(net, lease_ms=400)       # the project's lease
     os.kill(sup.proc.pid, signal.SIGSTOP)
     try:
         time.sleep(2.0)                       # the stall under test, not a synchronization
