@@ -288,6 +288,8 @@ class CanopenSlave(ClockedNode):
 
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
+            if self.network is None:
+                return                              # stopped while this frame was on its way
             self.sync_count += 1
             now = time.monotonic()
             if self.realtime and self._stepped_to is not None:
