@@ -12,7 +12,7 @@
 # No top-level `name:` (Compose v1 refuses it): COMPOSE_PROJECT_NAME in .env names the project.
 # Stop order, as `armctl up`'s (reverse of its start order): the supervisor first, then trajectory
 # and kinematics, the motor bridge, the recorder, the router last (the depends_on chain below);
-# a service has stop_grace_period to close before it is killed, as armctl up's STOP_GRACE_S.
+# each has stop_grace_period (10 s; armctl up: STOP_GRACE_S, 5 s) to close before it is killed.
 # Real-time priority for the bridge's cycle and the trajectory stream: deploy/compose/realtime.yml.
 # Access rules on the router: deploy/compose/access.yml. Both in docs/deployment.md.
 x-arm: &arm

@@ -205,10 +205,10 @@ def test_enable_home_and_move_the_simulated_arm(stack):
 def test_stop_is_orderly_and_the_recording_is_complete(stack):
     volume = f"{PROJECT}_logs"
     with Step("stop"):
-        stack.run("stop", "--timeout", "20")
-    codes = {s: stack.inspect(s, "{{.State.ExitCode}}") for s in SERVICES}
+        stack.run("stop")           # each service its stop_grace_period
+    codes = {s: stack.inspect(s, "{{.State.ExitCode}}/{{.RestartCount}}") for s in SERVICES}
     logs = stack.logs()
-    assert all(c == "0" for c in codes.values()), f"exit codes {codes}\n{logs[-4000:]}"
+    assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{logs[-4000:]}"
     spurious = [line for line in logs.splitlines() if any(word in line for word in SPURIOUS)]
     assert not spurious, "\n".join(spurious[:20])
     assert "SCHED_FIFO refused" in logs, "the refused real-time priority is not reported"
@@ -253,9 +253,9 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
         reset_a_start_up_fault(s, clients["operator"])
         allowed = armctl(s, "mode", "enable", config=clients["operator"])
         assert allowed.returncode == 0, allowed.stdout + allowed.stderr
-        s.run("stop", "--timeout", "20")
-        codes = {name: s.inspect(name, "{{.State.ExitCode}}") for name in SERVICES}
-        assert all(c == "0" for c in codes.values()), f"exit codes {codes}\n{s.logs()[-4000:]}"
+        s.run("stop")
+        codes = {name: s.inspect(name, "{{.State.ExitCode}}/{{.RestartCount}}") for name in SERVICES}
+        assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
     finally:
         s.down()
     print("[compose] times: " + ", ".join(f"{k} {v:.1f} s" for k, v in TIMES.items()), flush=True)
