@@ -258,4 +258,5 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
         assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
     finally:
         s.down()
-    print("[compose] times: " + ", ".join(f"{k} {v:.1f} s" for k, v in TIMES.items()), flush=True)
+    print("[compose] times: " + ", ".join(f"{k} {v:.1f} s" for k, v in TIMES.items())
+          + "; load average %.1f %.1f %.1f" % os.getloadavg(), flush=True)
