@@ -183,16 +183,24 @@ class ClockedNode:
             self._stepped_to = now
         if self._last_sync is not None and now - self._last_sync < OWN_CLOCK_AFTER_S:
             return self._last_sync + OWN_CLOCK_AFTER_S
+        self._catch_up(now)
+        return self._stepped_to + (OWN_TICK_S if self._moving else IDLE_TICK_S)
+
+    def _catch_up(self, now: float) -> None:
+        """Step the physics to `now` (whole periods) in the drive's present state."""
+        if not self.own_clock or self._stepped_to is None:
+            return
         cycles = int((now - self._stepped_to) / self.cycle_s)
         if cycles >= 1:
             self.sync_cycles = min(MAX_CATCH_UP_CYCLES, cycles)
             self._stepped_to = now if cycles > MAX_CATCH_UP_CYCLES else self._stepped_to + cycles * self.cycle_s
             self._cycle(None)
-        return self._stepped_to + (OWN_TICK_S if self._moving else IDLE_TICK_S)
 
     def _watchdogs(self, now: float) -> float | None:
         dues = []
         lost, due = self.consumer.expired(now)
+        if lost:
+            self._catch_up(now)      # the axis moved on until now; the reaction starts from here
         for node in lost:
             log.info("%s: heartbeat of node %d lost", self.name, node)
             self._communication_lost(EMCY_HEARTBEAT, f"the heartbeat of node {node}")
@@ -203,6 +211,7 @@ class ClockedNode:
                 if channel is None or not channel.event_s or cob in self._rpdo_late:
                     continue
                 if now - seen >= channel.event_s:
+                    self._catch_up(now)
                     self._rpdo_late.add(cob)
                     self._communication_lost(EMCY_RPDO_TIMEOUT, f"RPDO 0x{cob:03X}")
                 else:
