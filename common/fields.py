@@ -101,16 +101,19 @@ def vector(length: int) -> Validator:
     return check
 
 
-def text_list(length: int | None = None) -> Validator:
-    """A list of strings, of `length` when given."""
+def text_list(length: int | None = None, choices: tuple[str, ...] | None = None) -> Validator:
+    """A list of strings, of `length` when given, each one of `choices` when given."""
     def check(name: str, value: Any) -> tuple[str, ...]:
         if not isinstance(value, (list, tuple)) or (length is not None and len(value) != length):
             raise MessageError(name, f"expected a list of {length or 'any number of'} strings")
         for i, item in enumerate(value):
             if not isinstance(item, str):
                 raise MessageError(f"{name}[{i}]", f"expected a string, got {_type_name(item)}")
+            if choices is not None and item not in choices:
+                raise MessageError(f"{name}[{i}]", f"expected one of {', '.join(choices)}, got {_short(item)}")
         return tuple(value)
-    check.schema = {"type": "array", "items": {"type": "string"},
+    items_schema = {"type": "string", **({} if choices is None else {"enum": list(choices)})}
+    check.schema = {"type": "array", "items": items_schema,
                     **({} if length is None else {"minItems": length, "maxItems": length})}
     return check
 

@@ -24,6 +24,9 @@ MODES = ("OFF", "HOMING", "READY", "MOVING", "TELEOP", "HOLD_POSE", "FAULT", "ES
 REQUESTS = ("enable", "disable", "home", "teleop", "ready", "reset", "estop", "release")
 GOAL_TYPES = ("joint", "linear", "reorient", "duck", "hold_pose", "stop")
 GOAL_STATES = ("active", "succeeded", "aborted", "cancelled")
+#: The contract's drive_state strings: the state names of CiA 402 (IEC 61800-7-201).
+DRIVE_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
+                "OPERATION ENABLED", "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
 GOAL_ID_MAX_LEN = 128      # goal ids are ours (short); a longer one cannot name a goal
 ERROR_CODES = ("bad_request", "too_large", "not_ready", "invalid_transition", "busy", "internal")
 
@@ -149,7 +152,7 @@ class JointState(Message):
     position: tuple = _spec(vector(6))
     velocity: tuple = _spec(vector(6))
     effort: tuple = _spec(vector(6))
-    drive_state: tuple = _spec(text_list(6))
+    drive_state: tuple = _spec(text_list(6, DRIVE_STATES))
     # ours: the bridge's latched fault code while one is latched (omitted when none), so a
     # supervisor that restarts finds the arm still faulted instead of starting in OFF
     fault: str | None = _spec(optional(text()), None)

@@ -64,7 +64,7 @@ def test_unknown_joint_is_refused_and_a_custom_file_loads(tmp_path):
 
 def test_messages_round_trip_through_msgpack():
     state = JointState(stamp_ns=1, cycle=2, position=[0.1] * 6, velocity=[0] * 6, effort=[0] * 6,
-                       drive_state=["OPERATION_ENABLED"] * 6)
+                       drive_state=["OPERATION ENABLED"] * 6)
     again = JointState.from_bytes(state.to_bytes())
     assert again == state and isinstance(again.position, tuple) and again.position[0] == 0.1
     assert msgpack.unpackb(MotionGoalReply(goal_id="g", duration=None).to_bytes()) == {
@@ -163,3 +163,13 @@ def test_trajectory_config_errors_name_the_field(tmp_path, text, field):
     with pytest.raises(ConfigError) as err:
         load_trajectory_config(path)
     assert err.value.field == field
+
+
+def test_drive_states_are_the_bridge_s_cia402_names_and_nothing_else():
+    from common.messages import DRIVE_STATES, JointState
+    from services.motor_bridge import cia402
+    assert set(DRIVE_STATES) == set(cia402.STATES)
+    good = dict(stamp_ns=1, cycle=1, position=[0.0] * 6, velocity=[0.0] * 6, effort=[0.0] * 6)
+    JointState(**good, drive_state=[cia402.FAULT] * 6)
+    with pytest.raises(MessageError, match=r"drive_state\[2\]"):
+        JointState(**good, drive_state=["FAULT", "FAULT", "OFFLINE", "FAULT", "FAULT", "FAULT"])

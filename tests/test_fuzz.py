@@ -105,7 +105,7 @@ PUBLICATIONS = {
     + [_p({"stamp_ns": s, "frame": "joint", "velocity": [0.1] * 6}) for s in STAMPS],
     KEYS.state_joints: NOT_A_MAP + [_p({"drive_state": "FAULT"}), _p({"drive_state": [1, 2, 3, 4, 5, 6]})]
     + _bad_maps({"stamp_ns": NOW, "cycle": 1, "position": POSE6, "velocity": [0.0] * 6, "effort": [0.0] * 6,
-                 "drive_state": ["FAULT"] * 6}, valid={"drive_state": (["a"] * 6,)}),
+                 "drive_state": ["FAULT"] * 6}),
     KEYS.mode: NOT_A_MAP + _bad_maps({"stamp_ns": NOW, "mode": "TELEOP", "since_ns": NOW}),
     # a well-formed fault from anyone is taken (the access rules decide who may publish): only bad severities
     KEYS.fault: NOT_A_MAP + [_p({"stamp_ns": NOW, "source": "x", "code": "c", "message": "m", "severity": bad})

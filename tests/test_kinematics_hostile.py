@@ -111,7 +111,7 @@ def test_a_small_request_is_answered_while_a_maximal_one_runs_and_the_tool_pose_
     tool_sub = client.declare_subscriber(KEYS.state_tool, lambda s: tool_times.append(time.monotonic()))
     stop = threading.Event()
     state = msgpack.packb({"stamp_ns": time.time_ns(), "cycle": 1, "position": JOINTS, "velocity": [0.0] * 6,
-                           "effort": [0.0] * 6, "drive_state": ["OPERATION_ENABLED"] * 6})
+                           "effort": [0.0] * 6, "drive_state": ["OPERATION ENABLED"] * 6})
 
     def publish_states():       # the bridge's stream, at 200 Hz
         pub = client.declare_publisher(KEYS.state_joints, encoding=ENCODING)
@@ -211,7 +211,7 @@ def test_a_bad_joint_state_is_dropped_and_reported_as_dropped_inputs(service, cl
     sub = client.declare_subscriber(KEYS.fault, on_fault)
     try:
         bad = msgpack.packb({"stamp_ns": time.time_ns(), "cycle": 1, "position": JOINTS, "velocity": [0.0] * 6,
-                             "effort": [0.0] * 6, "drive_state": "OPERATION_ENABLED"})
+                             "effort": [0.0] * 6, "drive_state": "OPERATION ENABLED"})
         for payload in (bad, b"\xc1", msgpack.packb([1, 2, 3])):
             client.put(KEYS.state_joints, payload, encoding=ENCODING)
         assert got.wait(10), "no dropped_inputs warning"

@@ -154,7 +154,7 @@ def test_tool_state_follows_the_measured_joints(client, kin):
         # A bad state is dropped, the next good one is answered.
         client.put(KEYS.state_joints, msgpack.packb({"stamp_ns": 1, "position": [0, 0]}), encoding=ENCODING)
         state = JointState(stamp_ns=123456789, cycle=7, position=Q, velocity=[0] * 6, effort=[0] * 6,
-                           drive_state=["OPERATION_ENABLED"] * 6)
+                           drive_state=["OPERATION ENABLED"] * 6)
         # The subscription reaches the service through the router asynchronously: put until heard.
         for _ in range(100):
             client.put(KEYS.state_joints, state.to_bytes(), encoding=ENCODING)

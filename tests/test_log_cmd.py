@@ -68,7 +68,7 @@ def write_move(path: Path, cycles: int = 500, root: str = "arm", flush_every: in
             position, velocity = planned(k * PERIOD_NS / 1e9 - LAG_S)
             put(f"{root}/state/joints", JointState(stamp_ns=now_ns, cycle=k, position=tuple(position),
                                                    velocity=tuple(velocity), effort=(0.0,) * 6,
-                                                   drive_state=("OPERATION_ENABLED",) * 6), now_ns, k)
+                                                   drive_state=("OPERATION ENABLED",) * 6), now_ns, k)
         if k % MODE_EVERY == 0:
             put(f"{root}/mode", ModeState(stamp_ns=now_ns, mode="MOVING", since_ns=T0_NS), now_ns)
         if flush_every and (k + 1) % flush_every == 0:

@@ -69,7 +69,7 @@ def recorder(ep: str, root: str, out: Path, tmp_path: Path, config: str = "", pr
 
 def joint_state(stamp_ns, cycle, **extra):
     return msgpack.packb({"stamp_ns": stamp_ns, "cycle": cycle, "position": [0.0] * 6, "velocity": [0.0] * 6,
-                          "effort": [0.0] * 6, "drive_state": ["OPERATION_ENABLED"] * 6, **extra})
+                          "effort": [0.0] * 6, "drive_state": ["OPERATION ENABLED"] * 6, **extra})
 
 
 def setpoint(stamp_ns, seq):
