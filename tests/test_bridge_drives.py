@@ -7,6 +7,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import itertools
+import os
+import threading
 import time
 
 import can
@@ -38,7 +40,9 @@ def setup(axes: dict | None = None, drives: dict | None = None, cycle: dict | No
         data["axes"][name].update(table)
     for name, table in (drives or {}).items():
         data["sim"]["axes"][name]["drive"] = table
-    data["cycle"].update(cycle or {})
+    # 250 Hz: six drives and the bridge share this process (and a loaded machine); nothing
+    # tested here depends on the rate.
+    data["cycle"].update({"rate_hz": 250.0, **(cycle or {})})
     config = bridge_config_from_dict(data)
     bus = dataclasses.replace(config.bus, interface="virtual", channel=f"drives-{next(CHANNELS)}")
     # Drives in this process share its GIL: the bridge's deadlines for them are the ones the
@@ -72,11 +76,27 @@ class Stack:
         self.enable()
 
 
+#: The drives' threads run as drives on controllers of their own would: SCHED_FIFO above the
+#: machine's other work, below the bridge's cycle (20), where permitted (tests/test_bridge_remote.py).
+DRIVE_PRIORITY = 10
+
+
+def _drives_realtime(before: set[int]) -> None:
+    for thread in threading.enumerate():
+        if thread.ident not in before and thread.native_id:
+            try:
+                os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(DRIVE_PRIORITY))
+            except (PermissionError, OSError):
+                return                # normal scheduling: the tests then depend on the machine's load
+
+
 @contextlib.contextmanager
 def stack(config, variants, positions=None, enable=True):
     """Simulated drives, the hardware interface, the controller and the loop; closed as the
     service closes them (the loop after its last cycle, then the hardware)."""
+    before = {t.ident for t in threading.enumerate()}
     with SimDrives(config, variants=variants, positions=positions) as sims:
+        _drives_realtime(before)
         hw = CanHardware(config)
         loop = None
         try:
@@ -99,13 +119,15 @@ def tool_bus(config) -> can.BusABC:
     return can.Bus(interface="virtual", channel=config.bus.channel)
 
 
-def move_carriage(s: Stack, velocity_m_s: float, duration_s: float):
-    """Setpoints moving slider1 at a constant velocity, from now on (the trajectory's stream)."""
-    start, dt_ns = s.ctl.measured.copy(), int(s.ctl.dt * 1e9)
+def move_carriage(s: Stack, velocity_m_s: float, duration_s: float, ramp_s: float = 0.3):
+    """Setpoints moving slider1 up to a constant velocity, from now on (the trajectory's stream)."""
+    start, dt, dt_ns = s.ctl.measured.copy(), s.ctl.dt, int(s.ctl.dt * 1e9)
     t0 = time.time_ns() + 20_000_000
-    for k in range(int(duration_s / s.ctl.dt)):
-        p = start + [velocity_m_s * k * s.ctl.dt, 0, 0, 0, 0, 0]
-        s.loop.push_setpoint(t0 + k * dt_ns, k + 1, p, [velocity_m_s, 0, 0, 0, 0, 0])
+    x = 0.0
+    for k in range(int(duration_s / dt)):
+        v = velocity_m_s * min(k * dt / ramp_s, 1.0)
+        s.loop.push_setpoint(t0 + k * dt_ns, k + 1, start + [x, 0, 0, 0, 0, 0], [v, 0, 0, 0, 0, 0])
+        x += v * dt
 
 
 # ---------------------------------------------------------------- identity
@@ -152,8 +174,8 @@ def test_start_up_against_drives_configured_unlike_ours():
         start = s.ctl.measured.copy()
         goal = start + [0, 0, 0.2, 0, 0, 0]
         t0, dt_ns = time.time_ns() + 20_000_000, int(s.ctl.dt * 1e9)
-        steps = 250
-        for k in range(steps + 50):
+        steps = 250                                      # 1 s, then 1 s at rest: a stall still ends at rest
+        for k in range(2 * steps):
             p = start + (goal - start) * min(k / steps, 1.0)
             s.loop.push_setpoint(t0 + k * dt_ns, k + 1, p, (goal - start) / (steps * s.ctl.dt) * (k < steps))
         s.wait(lambda c: abs(c.measured[2] - goal[2]) < 1e-3, what="joint1 at its goal")
@@ -174,8 +196,8 @@ def test_close_quick_stops_a_moving_carriage_then_disables_and_leaves_the_drives
     carriages the stop ends in QUICK STOP ACTIVE, left only by transition 12."""
     config, variants = setup(axes={n: {"quick_stop_option": 6} for n in ("slider1", "slider2")})
     with stack(config, variants) as s:
-        move_carriage(s, 0.2, 2.0)
-        s.wait(lambda c: c.measured_velocity[0] > 0.15, what="slider1 moving")
+        move_carriage(s, 0.15, 1.8)
+        s.wait(lambda c: c.measured_velocity[0] > 0.1, what="slider1 moving")
         s.loop.close()
         s.hw.close()
         assert [d.state for d in s.sims] == [SOD] * 6
