@@ -53,9 +53,11 @@ class TrajectoryNode:
         self.goals: queue.Queue = queue.Queue(MAX_QUEUED_GOALS)
         self._worker = threading.Thread(target=self._plan_goals, name="trajectory-planner", daemon=True)
         self._next_stats = time.monotonic() + STATS_PERIOD_S
+        self._ready = False               # no stats put before the service's declarations are done
         self.planned = 0
 
     def on_ready(self) -> None:
+        self._ready = True
         self._worker.start()
 
     def close(self) -> None:
@@ -71,7 +73,7 @@ class TrajectoryNode:
     def cycle(self, now_ns: int) -> None:
         with self.lock:
             self._flush(self.executor.tick(now_ns))
-        if time.monotonic() >= self._next_stats:
+        if self._ready and time.monotonic() >= self._next_stats:
             self._next_stats += STATS_PERIOD_S
             self.executor.drops.flush()
             self._publish_stats(now_ns)
@@ -111,9 +113,10 @@ class TrajectoryNode:
             del item
             try:
                 answer(query, lambda payload: self.planned_goal(goal, cancels))
-            finally:
                 query.drop()         # the final reply goes now, not when the object is collected
-                del query
+            except Exception as exc:     # a reply that cannot go (the querier left): the next goal still can
+                log.warning("could not answer a %s goal: %s: %s", goal.type, type(exc).__name__, exc)
+            del query
             self.planned += 1
 
     def planned_goal(self, goal: MotionGoal, cancels: int) -> bytes:
@@ -200,6 +203,8 @@ def start(ctx: ServiceContext) -> list:
     stats_pub = session.declare_publisher(stats_key(keys), encoding=ENCODING)
     node = TrajectoryNode(executor, cmd_pub, status_pub, log_pub, stats_pub)
     source = ModeSource(session, keys, config.supervisor_check_source)
+    if config.supervisor_check_source:
+        source.probe()       # before the mode subscription: the supervisor's first arm/mode is not lost
     log.info("streaming at %g Hz, %g ms ahead; supervisor %s", config.rate_hz, config.lead_s * 1e3,
              "required" if config.supervisor_required else "not required (supervisor.required = false)")
     handles = [
