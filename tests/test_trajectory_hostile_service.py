@@ -15,13 +15,13 @@ import pytest
 import zenoh
 
 from armctl.client import query
+from common.config import load_arm_model
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import (CONTRACT_VERSION, ENCODING, Fault, JointCommand, JointState, ModeState, ServiceInfo,
                              TeleopJog, pack, unpack)
 from common.session import session_config
 from services.kinematics.core import ArmKinematics
-from common.config import load_arm_model
 from tests.conftest import REPO, start_module, stop_process, wait_alive
 
 KIN = ArmKinematics(load_arm_model())
