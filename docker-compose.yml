@@ -35,6 +35,8 @@ x-arm: &arm
   healthcheck: &health
     # Each check is a Python process (`armctl health`, ~0.6 s of CPU): six of them every 10 s
     # cost a third of a core; a container shows healthy at its first check, 10 s after its start.
+    # At nice +10 from the service's priority: a check never takes the CPU from the 500 Hz loop
+    # (six at once, at the services' priority, made their tokens lapse on a loaded 2-core PC).
     interval: 10s
     timeout: 10s
     retries: 3
@@ -47,7 +49,7 @@ services:
     ports: ["${ARM_PORT:-7447}:7447"]
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
   recorder:
     <<: *arm
     depends_on: &after-router
@@ -57,7 +59,7 @@ services:
     volumes: ["${ARM_CONFIG_DIR:-./config}:/etc/hybrid-arm:ro", "logs:/logs"]
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "recorder", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   motor_bridge:
     <<: *arm
     depends_on:
@@ -70,7 +72,7 @@ services:
     command: "python -m services.motor_bridge --connect tcp/127.0.0.1:${ARM_PORT:-7447} --root ${ARM_ROOT:-arm} ${ARM_BRIDGE_ARGS:-}"
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:${ARM_PORT:-7447}", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:${ARM_PORT:-7447}", "--root", "${ARM_ROOT:-arm}"]
   kinematics:
     <<: *arm
     depends_on:
@@ -80,7 +82,7 @@ services:
     command: ["python", "-m", "services.kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "kinematics", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   trajectory:
     <<: *arm
     depends_on:
@@ -90,7 +92,7 @@ services:
     command: ["python", "-m", "services.trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   supervisor:
     <<: *arm
     depends_on:
@@ -102,7 +104,7 @@ services:
     command: ["python", "-m", "services.supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health
-      test: ["CMD", "armctl", "health", "supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
 
 volumes:
   logs:

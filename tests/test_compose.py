@@ -56,7 +56,8 @@ def test_compose_runs_the_stack_services_with_the_same_commands_as_armctl_up():
             assert command(service, env) == specs[name].command(connect, "arm", sim, python="python",
                                                                 out_dir="/logs" if specs[name].out_flag else None), name
             assert "profiles" not in service and service["restart"] == "on-failure:5", name
-            assert defaults(service["healthcheck"]["test"])[:4] == ["CMD", "armctl", "health", specs[name].name]
+            assert defaults(service["healthcheck"]["test"])[:7] == ["CMD", "nice", "-n", "10", "armctl", "health",
+                                                                     specs[name].name]
     assert set(services) == {"router"} | set(specs)
     assert set(STACK) < set(stack_services(record=True))
 
@@ -167,7 +168,7 @@ def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_che
         cmd[cmd.index("--listen") + 1] = router_ep
         procs.append(subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
         Lines(procs[-1]).wait_for("router on", 30)
-        health = local(services["router"]["healthcheck"]["test"][1:], router_ep, tmp_path)
+        health = local(services["router"]["healthcheck"]["test"][4:], router_ep, tmp_path)
         health[health.index("--connect") + 1] = router_ep
         ok = subprocess.run(health, cwd=REPO, capture_output=True, text=True, timeout=60)
         assert ok.returncode == 0, ok.stderr
@@ -180,7 +181,7 @@ def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_che
         for name in names:
             wait_alive(client, f"arm/alive/{name}", proc=started[name])
         for name in names:
-            check = local(services[name]["healthcheck"]["test"][1:], router, tmp_path)
+            check = local(services[name]["healthcheck"]["test"][4:], router, tmp_path)     # after nice
             result = subprocess.run(check, cwd=REPO, capture_output=True, text=True, timeout=60)
             assert result.returncode == 0, f"{name}: {result.stdout}{result.stderr}"
         missing = subprocess.run(local(["armctl", "health", "no_such_service", "--connect", COMPOSE_ROUTER,

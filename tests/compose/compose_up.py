@@ -192,7 +192,7 @@ def test_enable_home_and_move_the_simulated_arm(stack):
                                 ("move linear", ("move", "linear", "580", "200", "400", "--speed-scale", SPEED), 120)):
         with Step(name):
             out = armctl(stack, *args, timeout=timeout)
-        assert out.returncode == 0, f"{name}: {out.stdout}{out.stderr}"
+        assert out.returncode == 0, f"{name}: {out.stdout}{out.stderr}; now {armctl(stack, 'mode').stdout}"
         if name.startswith("move"):
             assert "succeeded" in out.stdout, out.stdout
     with Step("bridge stats in the container"):
