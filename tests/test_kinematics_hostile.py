@@ -146,6 +146,7 @@ def test_a_small_request_is_answered_while_a_maximal_one_runs_and_the_tool_pose_
     print(f"maximal request {big['t'] - sent:.2f} s, small reply after {small_at - sent:.3f} s, "
           f"{len(during)} tool poses, longest gap {gaps.max() * 1000:.0f} ms "
           f"ending {[*during, big['t']][int(np.argmax(gaps))] - sent:.2f} s after the request")
+    assert len(during) >= 2, "no arm/state/tool while the maximal request ran"
     assert gaps.max() < 0.25, f"arm/state/tool stalled {gaps.max() * 1000:.0f} ms"
     assert not lost.is_set()
     assert peak_rss_mb(proc) < MAX_PEAK_RSS_MB
@@ -222,9 +223,7 @@ def test_a_bad_joint_state_is_dropped_and_reported_as_dropped_inputs(service, cl
 
 
 def test_a_full_batch_of_max_batch_poses_is_answered_whole(service, client):
-    """The largest batch the contract allows: 8.7 MB in, 24 MB out, from a worker thread (on a
-    loaded machine a reply that size sent with the default congestion control was dropped
-    whole: the querier got no answer)."""
+    """The largest batch the contract allows: 8.7 MB in, 24 MB out, from a worker thread."""
     kin = ArmKinematics(MODEL)
     q = np.tile(JOINTS, (MODEL.max_batch, 1))
     q[:, 2] += np.linspace(-0.3, 0.3, MODEL.max_batch)

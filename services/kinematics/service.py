@@ -90,23 +90,11 @@ def _busy(query: zenoh.Query, lane: str) -> None:
 
 
 def _finish(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
-    answer(_Blocking(query), handle)
+    # Replies keep Zenoh's default congestion control (drop). With BLOCK, a 24 MB reply on a
+    # congested link waited past Zenoh's 5 s block limit, which closes the transport: the
+    # service lost its session (and the supervisor would fault the arm) instead of one reply.
+    answer(query, handle)
     query.drop()         # the final reply goes now, not when the object is collected
-
-
-class _Blocking:
-    """A query whose replies wait for room in the link's queue: a reply of many MB sent with
-    the default congestion control (drop) was lost whole, and the querier got no answer."""
-
-    def __init__(self, query: zenoh.Query):
-        self._query = query
-        self.payload, self.key_expr = query.payload, query.key_expr
-
-    def reply(self, key_expr, payload, **kwargs) -> None:
-        self._query.reply(key_expr, payload, congestion_control=zenoh.CongestionControl.BLOCK, **kwargs)
-
-    def reply_err(self, payload, **kwargs) -> None:
-        self._query.reply_err(payload, **kwargs)
 
 
 class _Queries:
