@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 
 from bench._util import cli, fmt, full_poses, kinematics, met
+from bench.echo import ECHO_ALIVE
 from bench.stack import KEYS, call, running_stack
 from common.config import load_arm_model
 from common.messages import ENCODING, pack, unpack
@@ -139,9 +140,18 @@ def run() -> dict:
     out: dict[str, float] = {}
     with running_stack() as stack:
         pid = stack.pids["kinematics"]
-        lost = threading.Event()
-        token = stack.session.liveliness().declare_subscriber(
-            KEYS.alive("kinematics"), lambda s: lost.set() if s.kind == zenoh.SampleKind.DELETE else None)
+        lost, gone = threading.Event(), []       # the echo's token too: whose session went?
+        watched = (KEYS.alive("kinematics"), ECHO_ALIVE)
+
+        echo_gone = threading.Event()
+
+        def on_token(sample):
+            if sample.kind == zenoh.SampleKind.DELETE:
+                gone.append(f"{sample.key_expr} at {time.monotonic() - started:.1f} s")
+                (lost if str(sample.key_expr) == watched[0] else echo_gone).set()
+
+        started = time.monotonic()
+        token = stack.session.liveliness().declare_subscriber("**", on_token)
         querier = stack.querier(KEYS.ik)
         rss = _Rss(pid)
         phases: dict[str, list[float]] = {"alone": []}
@@ -165,7 +175,11 @@ def run() -> dict:
         finally:
             rss.close()
             token.undeclare()
-        out["session_lost"] = float(lost.is_set())
+        # Both tokens at once: this process's own link (its router and client) went, not the service's.
+        out["session_lost"] = float(lost.is_set() and not echo_gone.is_set())
+        if gone:
+            log.warning("liveliness tokens gone: %s", "; ".join(gone))
+        out["tokens_gone"] = "; ".join(gone)
     for name, failed in small_failures.items():
         out[f"{name}_failed"] = len(failed)
         if failed:
@@ -210,7 +224,8 @@ def rows(r: dict) -> list[tuple[str, ...]]:
         big("full", "a 100k-pose full-pose batch (ik.max_batch), back to back"),
         ("service peak RSS (VmHWM)", f"{r['peak_rss_mb']:.0f} MB", "", "the whole run", "(info)", ""),
         ("service lost its session", "yes" if r["session_lost"] else "no", "",
-         f"its liveliness token, watched throughout; load average at the end {r.get('load_avg', 0):.1f}",
+         f"its liveliness token, watched throughout; tokens gone: {r.get('tokens_gone') or 'none'}; "
+         f"load average at the end {r.get('load_avg', 0):.1f}",
          "no", met(not r["session_lost"])),
     ]
 
