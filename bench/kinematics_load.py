@@ -208,7 +208,7 @@ def rows(r: dict) -> list[tuple[str, ...]]:
 
     def big(name, label):
         return (f"  {label}", fmt(r[f"{name}_big_s"]) + " s", "",
-                f"{r[f'{name}_poses']:,} poses, {r[f'{name}_bytes'] / 1e6:.2f} MB request; "
+                f"{r[f'{name}_poses']:,} poses, {r[f'{name}_bytes'] / 1e3:,.0f} kB request; "
                 f"{r[f'{name}_big_n']} done during the phase, {r.get(f'{name}_big_failed', 0)} failed",
                 "(info)", "")
 
