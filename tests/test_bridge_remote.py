@@ -4,6 +4,7 @@ import logging
 import os
 import socket
 import subprocess
+import threading
 import sys
 import time
 
@@ -118,11 +119,22 @@ class BusObserver:
         for cob in self.MASTER:
             self.network.subscribe(cob, self._master)
         self.nmt: dict[int, int] = {}                 # node -> the NMT state its last heartbeat said
+        self.heard = threading.Condition()
         for node in (1, 2):
             self.network.subscribe(0x180 + node, self._tpdo(node))
         for node in range(1, 7):
-            self.network.subscribe(0x700 + node, lambda can_id, data, stamp: self.nmt.__setitem__(can_id - 0x700, data[0]))
+            self.network.subscribe(0x700 + node, self._heartbeat)
         self.nodes = {n: self.network.add_node(canopen.RemoteNode(n, canopen.ObjectDictionary())) for n in (1, 2)}
+
+    def _heartbeat(self, can_id, data, stamp):
+        with self.heard:
+            self.nmt[can_id - 0x700] = data[0]
+            self.heard.notify_all()
+
+    def wait_nmt(self, state: int, nodes, timeout_s: float) -> bool:
+        """Until every node's heartbeat says `state` (the next heartbeat after an NMT command)."""
+        with self.heard:
+            return self.heard.wait_for(lambda: all(self.nmt.get(n) == state for n in nodes), timeout_s)
 
     def _master(self, can_id, data, stamp):
         self.last_master = time.monotonic()
@@ -230,7 +242,7 @@ def test_sigterm_mid_move_stops_disables_and_leaves_the_drives_pre_operational(r
         assert states == [cia402.SWITCH_ON_DISABLED] * 2
         standing = 0.001 * 16384 / (0.003 * 20)             # 1 mm/s in counts/s
         assert all(abs(observer.read(n, 0x606C, "<i")) < standing for n in (1, 2))     # velocity actual
-        assert all(observer.nmt.get(n) == 0x7F for n in range(1, 7)), observer.nmt      # PRE-OPERATIONAL
+        assert observer.wait_nmt(0x7F, range(1, 7), 1.0), observer.nmt      # PRE-OPERATIONAL, by the next heartbeat
     finally:
         stop.set()
         observer.close()

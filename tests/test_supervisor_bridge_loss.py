@@ -19,11 +19,12 @@ from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.od import drive_object_dictionary
 from tests.conftest import REPO, free_port, start_module, stop_process, wait_alive
 from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
-from tests.test_bridge_remote import wait_for_port
+from tests.test_bridge_remote import _drive_priority, wait_for_port
 
 KEYS = Keys("bridgeloss/arm")
 BRIDGE_RATE_HZ = 100.0          # websockets between processes: a slower bus
 SYNC_WATCHDOG_MS = 200          # 20 bridge periods
+DRIVE_WATCHDOG_MS = 250         # the drives' watch of the bridge's heartbeat
 #: The end point's travel from the kill to standstill: the CSV carriages run on at their last
 #: velocity until the drives' SYNC watchdog (200 ms, checked every 20 ms), then brake; the CSP
 #: joints hold their last target. At speed_scale 0.2 the line A -> B peaks at 0.3 m/s; measured
@@ -70,10 +71,12 @@ def split_stack(router, client, tmp_path):
     port = free_port()
     procs = {"server": subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "shared",
                                          "-H", "127.0.0.1", "-p", str(port)], cwd=REPO,
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)}
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=_drive_priority)}
     channel = f"127.0.0.1:{port}"
     bridge_cfg = tmp_path / "bridge.toml"
-    bridge_cfg.write_text(f"[cycle]\nrate_hz = {BRIDGE_RATE_HZ}\n")
+    # The drives watch the bridge's heartbeat (0x1016): over websockets between processes on a
+    # loaded machine, 50 ms (5 periods at 100 Hz) is tripped by stalls that are not the bridge's death.
+    bridge_cfg.write_text(f"[cycle]\nrate_hz = {BRIDGE_RATE_HZ}\ndrive_watchdog_ms = {DRIVE_WATCHDOG_MS}\n")
     sup_cfg = tmp_path / "supervisor.toml"
     sup_cfg.write_text('[services]\nrequired = ["motor_bridge", "trajectory"]\n')
 
@@ -86,7 +89,7 @@ def split_stack(router, client, tmp_path):
         procs["drives"] = subprocess.Popen(
             [sys.executable, "-m", "services.motor_bridge.sim", "--interface", "remote", "--channel", channel,
              "--sync-watchdog-ms", str(SYNC_WATCHDOG_MS)], cwd=REPO,
-            stdout=open(tmp_path / "drives.log", "wb"), stderr=subprocess.STDOUT)
+            stdout=open(tmp_path / "drives.log", "wb"), stderr=subprocess.STDOUT, preexec_fn=_drive_priority)
         procs["bridge"] = bridge()
         wait_alive(client, KEYS.alive("motor_bridge"), proc=procs["bridge"])
         procs["trajectory"] = start_module("services.trajectory", router, "--root", KEYS.root,

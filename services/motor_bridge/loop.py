@@ -39,6 +39,7 @@ from services.motor_bridge.stats import CycleStats, StatsReport
 log = logging.getLogger("motor_bridge.loop")
 NEW_STREAM_GAP_NS = 200_000_000     # 0.2 s without setpoints ends a stream
 SETPOINT_CAPACITY = 512             # a plan published up to ~1 s ahead at the bridge's rate
+CLOSE_TIMEOUT_S = 10.0    # the last cycle, then the safe stop (hardware.STOP_TIMEOUT_S at most)
 SPIN_S = 0.0003     # the last stretch before a deadline is spun, not slept, to cut wake-up jitter
 #: Setpoints decoded per cycle: ~10 us each, so a flood adds at most ~0.3 ms to a 2 ms cycle;
 #: a stream sends one or two per cycle, and a backlog after a stall drains in a few cycles.
@@ -46,6 +47,10 @@ MAX_SETPOINTS_PER_CYCLE = 32
 #: ... and no more than this much of the cycle: a payload that decodes but is refused later
 #: (a stamp, a limit) costs a few times a plain decode.
 SETPOINT_BUDGET_S = 0.0003
+#: ... but at least this many are always taken, budget or not: a stream at 500 Hz into a bridge
+#: at 100 Hz sends 5 a cycle, and a budget spent on a preemption (a loaded machine) must not let
+#: the backlog grow until every setpoint is stale when it is read.
+MIN_SETPOINTS_PER_CYCLE = 12
 MAX_SETPOINT_BYTES = 4096           # a setpoint is ~150 bytes; anything far larger is refused undecoded
 #: The time window around the bridge's clock: the buffer holds ~1 s at 500 Hz, so a stamp
 #: further ahead is never reached by the stream it belongs to; one older than the stale stop
@@ -176,7 +181,7 @@ class ControlLoop:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(5.0)
+        self._thread.join(CLOSE_TIMEOUT_S)
 
     # ---------------------------------------------------------------- the cycle thread
     def _take_requests(self) -> None:
@@ -196,8 +201,8 @@ class ControlLoop:
         for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
             n += 1
             self.take_setpoint(payload)
-            if time.monotonic() - t0 > SETPOINT_BUDGET_S:     # the rest wait in the inbox's ring
-                break
+            if n >= MIN_SETPOINTS_PER_CYCLE and time.monotonic() - t0 > SETPOINT_BUDGET_S:
+                break            # the rest wait in the inbox's ring
         # The cost in CPU time: on a loaded machine the thread may be preempted in the middle.
         self.intake_max_s = max(self.intake_max_s, time.thread_time() - cpu0)
         self.intake_max_n = max(self.intake_max_n, n)
@@ -258,6 +263,14 @@ class ControlLoop:
             if next_start < time.monotonic():            # late: skip ahead rather than burst
                 next_start = time.monotonic()
             self._sleep_until(next_start)
+        # The last act of the bus's owner: the drives stopped, disabled and pre-operational at
+        # once, not after the service has closed its Zenoh handles (hardware.close skips it then).
+        safe_stop = getattr(self.hw, "safe_stop", None)
+        if safe_stop is not None:
+            try:
+                safe_stop()
+            except Exception as exc:        # the drives' own watch of the bridge remains
+                log.error("safe stop incomplete: %s", exc)
 
     def _sleep_until(self, t: float) -> None:
         left = t - time.monotonic()

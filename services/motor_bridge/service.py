@@ -26,6 +26,7 @@ from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.controller import BridgeController, CycleOutput, FaultEvent
 from services.motor_bridge.hardware import CanHardware
 from services.motor_bridge.loop import SETPOINT_CAPACITY, ControlLoop
+from services.motor_bridge.startup import StartupError
 
 log = logging.getLogger("motor_bridge")
 NAME = "motor_bridge"
@@ -58,7 +59,9 @@ def _command_handler(loop: ControlLoop, what: str):
         ok = loop.wait_until(_DONE[what], COMMAND_TIMEOUT_S)
         states = list(loop.ctl.states)
         if not ok:
-            raise MessageError("request", f"{what} not completed within {COMMAND_TIMEOUT_S:g} s; drive states {states}")
+            blocker = loop.ctl.enable_blocker() if what == "enable" else ""
+            raise MessageError("request", f"{what} not completed within {COMMAND_TIMEOUT_S:g} s; drive states {states}"
+                               + (f"; {blocker}" if blocker else ""))
         return pack({"drive_state": states, "fault": loop.ctl.fault.code if loop.ctl.fault else ""})
     return handle
 
@@ -94,11 +97,11 @@ def _homing_handler(loop: ControlLoop, hardware: CanHardware, model):
                 raise MessageError("request", "homing needs every drive OPERATION ENABLED and no latched fault")
             # The mode first: the drive starts homing on the rising edge of controlword bit 4,
             # which the controller sends one cycle after the request, long before an SDO is done.
-            startup.set_mode(cia402.Mode.HOMING)
+            _set_mode(startup, cia402.Mode.HOMING)
             try:
                 loop.request(f"home:{i}")
             except RuntimeError as exc:
-                startup.set_mode(startup.run_mode)
+                _set_mode(startup, startup.run_mode)
                 raise MessageError("request", str(exc)) from None
             try:
                 if not loop.wait_until(lambda c: c.homed(i) is not None or c.fault is not None or c.homing_axis != i,
@@ -107,14 +110,24 @@ def _homing_handler(loop: ControlLoop, hardware: CanHardware, model):
                 if loop.ctl.homing_axis != i:
                     raise MessageError("axes", f"{name}: homing interrupted (a stop, disable or reset)")
                 if loop.ctl.homed(i) is not True:
-                    raise MessageError("axes", f"{name}: homing failed (statusword 0x{loop.ctl.statuswords[i]:04X}, "
+                    raise MessageError("axes", f"{name}: homing failed ({loop.ctl.homing_report(i)}; "
                                        f"fault {loop.ctl.fault.code if loop.ctl.fault else 'none'})")
             finally:
-                startup.set_mode(startup.run_mode)
-                loop.request("home_done")
+                try:
+                    _set_mode(startup, startup.run_mode)
+                finally:
+                    loop.request("home_done")
             homed.append(name)
         return pack({"homed": homed, "position": list(map(float, loop.ctl.measured))})
     return handle
+
+
+def _set_mode(startup, mode) -> None:
+    """A mode switch by SDO that waits for 0x6061; a drive that does not follow is named."""
+    try:
+        startup.set_mode(mode)
+    except StartupError as exc:
+        raise MessageError("axes", str(exc)) from None
 
 
 def _supervisor_watch(loop: ControlLoop, on_fault):
@@ -160,7 +173,7 @@ def start(ctx: ServiceContext) -> list:
         from services.motor_bridge.sim import inline_bus
         from services.motor_bridge.sim.drives import SimDrives
         inline_bus.register()
-        sims = SimDrives(config, realtime=True)
+        sims = SimDrives(config, realtime=True, bridge_config_path=args.bridge_config)   # [sim.axes.X.drive] too
         sims.start()
         handles.append(sims)
     hardware = CanHardware(config, can_log=args.can_log)
