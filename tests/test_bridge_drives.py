@@ -289,3 +289,13 @@ def test_an_axis_naming_the_eds_of_one_drive_refuses_another():
     with SimDrives(config, variants=variants):
         with pytest.raises(StartupError, match=r"joint1 \(node 3\): identity 0x1018 reads vendor 0xACE.*expected vendor 0x5E1"):
             CanHardware(config).open()
+
+
+def test_the_carriages_quick_stop_deceleration_is_written_to_the_drive_and_brakes_it():
+    """The braking margin's deceleration (guards.py) is what the drive brakes with: 0x6085."""
+    config, variants = setup(axes={"slider1": {"quick_stop_deceleration_m_s2": 12.5}})
+    with stack(config, variants, enable=False) as s:
+        axis = config.axes["slider1"]
+        assert s.sims["slider1"].values[(0x6085, 0)] == round(12.5 * axis.counts_per_unit)
+        assert s.sims["slider1"].physics.quick_stop_decel == pytest.approx(12.5, rel=1e-6)
+        assert s.ctl.guard.quick_stop_decel[0] == 12.5

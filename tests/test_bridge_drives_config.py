@@ -42,6 +42,7 @@ def test_the_packaged_config_accepts_any_identity_and_homes_the_joints_with_37()
     ("joint1", {"commissioning": [[0x6092, 1, "u64", 1]]}, "axes.joint1.commissioning[0].type"),
     ("joint1", {"commissioning": [[0x6092, 1, "u8", 300]]}, "axes.joint1.commissioning[0].value"),
     ("joint1", {"interpolation_period": "yes"}, "axes.joint1.interpolation_period"),
+    ("slider1", {"quick_stop_deceleration_m_s2": -5.0}, "axes.slider1.quick_stop_deceleration_m_s2"),
 ])
 def test_bad_drive_settings_name_the_axis_and_field(axis, table, field):
     with pytest.raises(ConfigError) as info:

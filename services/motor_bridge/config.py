@@ -75,6 +75,7 @@ class AxisConfig:
     position_per_unit: float = 0.0   # drive position units per m or rad (0: counts_per_unit)
     velocity_per_unit: float = 0.0   # drive velocity units per m/s or rad/s (0: counts_per_unit)
     drive: DriveSettings = DriveSettings()
+    quick_stop_deceleration: float | None = None    # m/s^2 or rad/s^2, written to 0x6085 when given
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,13 @@ def _axis(name: str, t: dict) -> AxisConfig:
                       home_position=_get(t, "home_position_m" if prismatic else "home_position_rad", where),
                       homing_speed=_get(t, "homing_speed_m_s" if prismatic else "homing_speed_rad_s", where, positive=True),
                       encoder_counts_per_rev=counts_per_rev, position_per_unit=position_scale,
-                      velocity_per_unit=velocity_scale, drive=drive, **pid)
+                      velocity_per_unit=velocity_scale, drive=drive, **pid,
+                      quick_stop_deceleration=_optional_positive(
+                          t, "quick_stop_deceleration_m_s2" if prismatic else "quick_stop_deceleration_rad_s2", where))
+
+
+def _optional_positive(table: dict, key: str, where: str) -> float | None:
+    return _get(table, key, where, positive=True) if key in table else None
 
 
 def _watchdog(c: dict, cycle: CycleConfig) -> CycleConfig:

@@ -172,10 +172,11 @@ class CommandGuard:
 def quick_stop_decelerations(bridge_config) -> tuple[float, float]:
     """The quick-stop deceleration (m/s^2) of slider1 and slider2, for the braking margin.
 
-    The drives' own 0x6085 is what brakes them. The bridge configuration does not carry it
-    (yet: an axis `quick_stop_deceleration` takes precedence once it exists), so this takes the
-    value the simulated drives brake with: half the peak force over the moved mass, and no
-    harder than stopping from their velocity limit in 0.1 s (sim/drives.axis_params)."""
+    The drives' own 0x6085 is what brakes them: a carriage's `quick_stop_deceleration_m_s2` in
+    bridge.toml is written there at start-up (and read back), so the margin and the drive agree.
+    Without it, this takes the value the simulated drives brake with: half the peak force over
+    the moved mass, and no harder than stopping from their velocity limit in 0.1 s
+    (sim/drives.axis_params)."""
     out = []
     for name in JOINT_NAMES[:2]:
         decel = getattr(bridge_config.axes[name], "quick_stop_deceleration", None)

@@ -34,11 +34,14 @@ MODE_SWITCH_TIMEOUT_S = 1.0           # 0x6061 must show a new 0x6060 within thi
 MODE_POLL_S = 0.005
 NAMES = {0x1000: "device type", 0x1008: "device name", 0x1016: "consumer heartbeat time",
          0x1017: "producer heartbeat time", 0x1018: "identity", 0x6007: "abort connection option code",
-         0x605A: "quick stop option code", 0x6060: "modes of operation", 0x6061: "modes of operation display",
+         0x605A: "quick stop option code", 0x6085: "quick stop deceleration", 0x6060: "modes of operation", 0x6061: "modes of operation display",
          0x6098: "homing method", 0x607C: "home offset", 0x6099: "homing speeds", 0x60C2: "interpolation period",
          0x6040: "controlword", 0x6041: "statusword", 0x6064: "position actual value", 0x6077: "torque actual value",
          0x607A: "target position", 0x60FF: "target velocity", 0x60B1: "velocity offset",
          0x606C: "velocity actual value", 0x60A8: "SI unit position", 0x60A9: "SI unit velocity"}
+
+
+QUICK_STOP_DECELERATION = 0x6085    # acceleration units (velocity units per second)
 
 
 class StartupError(ArmError):
@@ -100,6 +103,8 @@ def required_objects(axis: AxisConfig, cycle: CycleConfig) -> list[tuple[int, in
     if axis.drive.interpolation_period:
         out += [(cia402.INTERPOLATION_PERIOD, 1, "interpolation period"),
                 (cia402.INTERPOLATION_PERIOD, 2, "interpolation period exponent")]
+    if axis.quick_stop_deceleration is not None:
+        out.append((QUICK_STOP_DECELERATION, 0, NAMES[QUICK_STOP_DECELERATION]))
     out += [(w.index, w.subindex, "commissioning write") for w in axis.drive.commissioning]
     return out
 
@@ -250,8 +255,11 @@ class DriveStartup:
                 raise StartupError(f"{self.who}: {problem}")
 
     def _options(self) -> None:
-        d = self.axis.drive
+        d, a = self.axis.drive, self.axis
         self._write_checked(cia402.QUICK_STOP_OPTION, 0, "<h", d.quick_stop_option)
+        if a.quick_stop_deceleration is not None:     # the carriages' braking margin counts on it
+            vel = a.velocity_per_unit or a.counts_per_unit
+            self._write_checked(QUICK_STOP_DECELERATION, 0, "<I", _scale(a.quick_stop_deceleration, vel))
         self._write_checked(cia402.ABORT_CONNECTION, 0, "<h", d.abort_connection_option)
         if d.interpolation_period and self._read_optional(cia402.INTERPOLATION_PERIOD, 1, "<B") is None:
             log.warning("%s: no 0x60C2 (interpolation period): the drive must take the period from SYNC", self.who)
