@@ -90,6 +90,9 @@ QUERIES = {
        for name, extra in (("emcy", {"code": 0x1000}), ("heartbeat", {"lost": False}),
                            ("freeze_encoder", {"frozen": False}), ("bus_off", {"off": False}))},
 }
+QUERIES[KEYS.sim("emcy")] += [_p({"axis": "joint1", "code": 0x10000})]     # not a 16-bit EMCY code
+QUERIES = {**QUERIES,
+}
 
 STAMPS = [-1, 0, NOW - 24 * HOUR_NS, NOW + HOUR_NS, 2**63 - 1, 2**64 - 1]
 POSE6 = [0.3, 0.5, 0.0, 0.0, 0.0, 0.0]

@@ -38,7 +38,7 @@ def declare_sim_queryables(session, keys, sims) -> list:
         return lambda q: answer(q, handle)
 
     table = {
-        "emcy": action({"code": integer(0)}, lambda d, a: d.inject_emcy(a["code"])),
+        "emcy": action({"code": integer(0, 0xFFFF)}, lambda d, a: d.inject_emcy(a["code"])),   # 16-bit EMCY codes
         "heartbeat": action({"lost": boolean}, lambda d, a: d.lose_heartbeat(a["lost"])),
         "freeze_encoder": action({"frozen": boolean}, lambda d, a: d.freeze_encoder(a["frozen"])),
         "following_error": action({}, lambda d, a: d.inject_following_error()),
