@@ -76,6 +76,7 @@ class Engine:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(STOP_TIMEOUT_S)
+        _weigh_containers(1024)         # the kernel's default, as before the engine was started
 
 
 def _compose_cli(docker: str, env: dict) -> list[str]:
@@ -91,6 +92,25 @@ def _service_priority() -> None:
     (SERVICE_NICE), so that both run alike on a loaded machine; real-time priority inside the
     containers is deploy/compose/realtime.yml's (docs/deployment.md)."""
     os.setpriority(os.PRIO_PROCESS, 0, SERVICE_NICE)
+
+
+# CFS weight of one task at nice -10 (the kernel's sched_prio_to_weight): the containers' parent
+# cgroup gets that of `armctl up`'s six processes. Left at its 1024, the whole group, all six
+# containers together, weighs as much as ONE nice-0 process against every other process of the
+# machine, so on a loaded machine their Zenoh leases lapsed and the simulated drives fell behind.
+NICE_MINUS_10_WEIGHT = 9548
+STACK_PROCESSES = 6
+
+
+CONTAINERS_CGROUP = Path("/sys/fs/cgroup/cpu/docker")      # cgroup v1, dockerd's cgroupfs driver
+
+
+def _weigh_containers(shares: int) -> None:
+    if not CONTAINERS_CGROUP.parent.is_dir():
+        log.warning("no cgroup v1 cpu controller: the containers keep their default CPU weight")
+        return
+    CONTAINERS_CGROUP.mkdir(exist_ok=True)
+    (CONTAINERS_CGROUP / "cpu.shares").write_text(str(shares))
 
 
 def _start_dockerd(env: dict, log_path: Path) -> subprocess.Popen:
@@ -140,4 +160,5 @@ def get_engine(log_path: Path) -> Engine:
     env["DOCKER_HOST"] = f"unix://{SOCKET}"
     proc = _start_dockerd(env, log_path)
     _wait_until_it_answers(proc, docker, env, log_path)
+    _weigh_containers(NICE_MINUS_10_WEIGHT * STACK_PROCESSES)
     return Engine(docker, _compose_cli(docker, env), env, proc)
