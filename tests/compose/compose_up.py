@@ -252,7 +252,7 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
         # The rules, not a broken stack: the operator may do what the viewer may not.
         reset_a_start_up_fault(s, clients["operator"])
         allowed = armctl(s, "mode", "enable", config=clients["operator"])
-        assert allowed.returncode == 0, allowed.stdout + allowed.stderr
+        assert allowed.returncode == 0, allowed.stdout + allowed.stderr + armctl(s, "mode", config=clients["operator"]).stdout
         s.run("stop")
         codes = {name: s.inspect(name, "{{.State.ExitCode}}/{{.RestartCount}}") for name in SERVICES}
         assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
