@@ -20,6 +20,8 @@ COPY deploy/image-slim.sh /tmp/image-slim.sh
 # /tmp/image-slim.sh: no tests, pip or setuptools; extensions stripped; bytecode for what runs.
 RUN /opt/venv/bin/pip install --no-cache-dir --no-compile --no-deps . \
     && cd / && sh /tmp/image-slim.sh /opt/venv
+# Both stages' images carry it, so that old ones can be pruned by it alone (tests/compose).
+LABEL org.hybrid-arm.image=1
 
 FROM python:3.11-slim
 COPY --from=build /opt/venv /opt/venv
@@ -33,3 +35,4 @@ COPY deploy ./deploy
 USER arm
 EXPOSE 7447
 CMD ["armctl", "up", "--sim", "--listen", "tcp/0.0.0.0:7447"]
+LABEL org.hybrid-arm.image=1

@@ -83,7 +83,11 @@ def image(engine):
     with Step("base image"):
         sh(engine, ["bash", "scripts/compose_test_base.sh"], timeout=1200, env={"DOCKER": engine.docker})
     with Step("project image"):
-        sh(engine, [engine.docker, "build", "--network", "host", "-t", "hybrid-arm:latest", "."], timeout=1200)
+        # The build stage tagged too: the pruning below keeps it, and with it the pip layer's cache.
+        for target, tag in ((["--target", "build"], "hybrid-arm-build:latest"), ([], "hybrid-arm:latest")):
+            sh(engine, [engine.docker, "build", "--network", "host", *target, "-t", tag, "."], timeout=1200)
+    # Earlier builds' images, untagged now (each a few hundred MB in the engine's cache).
+    sh(engine, [engine.docker, "image", "prune", "--force", "--filter", "label=org.hybrid-arm.image"])
     size = sh(engine, [engine.docker, "image", "inspect", "-f", "{{.Size}}", "hybrid-arm:latest"]).stdout
     print(f"[compose] image hybrid-arm:latest: {int(size) / 1e6:.0f} MB", flush=True)
     return "hybrid-arm:latest"
