@@ -1,5 +1,6 @@
 """armctl move joint|linear|reorient|duck|hold|stop, and armctl cancel: goals through the
-trajectory service (arm/motion/goal), followed on arm/motion/status until they end.
+trajectory service (arm/motion/goal), followed on arm/motion/status until they end: the
+client library's Goal (hybrid_arm.client), as any program would.
 
 Human units: mm and degrees in, mm and degrees out; `--json` prints the SI reply and the
 final status.
@@ -9,20 +10,16 @@ from __future__ import annotations
 import json
 import math
 import sys
-import threading
-import time
 
 import numpy as np
-import zenoh
 
 from armctl.client import query
-from armctl.drives import latest_state, open_session
+from armctl.connect import open_arm, open_session
 from common.config import JOINT_NAMES
-from common.errors import ArmError, MessageError, RemoteError, ServiceUnavailable
+from common.errors import ArmError, RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import MotionStatus
-
-TERMINAL = ("succeeded", "aborted", "cancelled")
+from hybrid_arm.client import ArgumentError, ArmClientError, Goal, GoalLost, GoalRefused, RequestError, Unavailable
 
 
 def add_move_parser(sub, add_session_args) -> None:
@@ -96,55 +93,6 @@ def goal_request(args) -> dict:
     return goal
 
 
-class StatusWatch:
-    """arm/motion/status of one goal; declared before the goal is sent so nothing is missed.
-    Also the trajectory service's liveliness token: its loss ends the wait at once."""
-
-    def __init__(self, session: zenoh.Session, keys: Keys):
-        self.goal_id: str | None = None
-        self.latest: MotionStatus | None = None
-        self.seen: list[MotionStatus] = []
-        self.lost = False               # the trajectory's token went away
-        self.changed = threading.Condition()
-        self._sub = session.declare_subscriber(keys.motion_status, self._on_status)
-        self._alive = session.liveliness().declare_subscriber(keys.alive("trajectory"), self._on_alive)
-
-    def _on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = MotionStatus.from_bytes(sample.payload.to_bytes())
-        except MessageError:
-            return                      # not a status: nothing to follow
-        with self.changed:
-            self.seen.append(status)
-            self.changed.notify_all()
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            with self.changed:
-                self.lost = True
-                self.changed.notify_all()
-
-    def wait_end(self, until: float | None) -> MotionStatus | None:
-        """The goal's terminal status, or None at `until` (monotonic) or once the trajectory
-        service is gone (`lost`)."""
-        with self.changed:
-            while True:
-                for status in self.seen:
-                    if status.goal_id == self.goal_id:
-                        self.latest = status
-                        if status.state in TERMINAL:
-                            return status
-                self.seen.clear()
-                left = None if until is None else until - time.monotonic()
-                if self.lost or (left is not None and left <= 0):
-                    return None
-                self.changed.wait(0.5 if left is None else min(left, 0.5))
-
-    def close(self) -> None:
-        self._sub.undeclare()
-        self._alive.undeclare()
-
-
 def _describe(state) -> str:
     return ", ".join(f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
                      for i, (n, v) in enumerate(zip(JOINT_NAMES, state.position)))
@@ -152,40 +100,38 @@ def _describe(state) -> str:
 
 def run_move(args) -> int:
     goal = goal_request(args)
-    keys = Keys(args.root)
-    session = open_session(args)
-    if session is None:
+    arm = open_arm(args, timeout_s=args.timeout)
+    if arm is None:
         return 2
-    with session:
-        watch = StatusWatch(session, keys)
+    with arm:
         try:
-            try:
-                reply = query(session, keys.motion_goal, goal, args.timeout)
-            except ServiceUnavailable:
-                print(f"armctl: nothing answered on {keys.motion_goal}; is the trajectory service running?", file=sys.stderr)
-                return 2
-            except RemoteError as exc:
-                print(f"armctl: goal not taken: {exc.code}: {exc.message}", file=sys.stderr)
-                return 1
-            if not reply.get("goal_id"):
-                print(f"armctl: goal refused: {reply.get('reason')}: {reply.get('message')}", file=sys.stderr)
-                return 1
-            watch.goal_id = reply["goal_id"]
-            duration = reply.get("duration")
-            if not args.json:
-                print(f"goal {watch.goal_id} accepted ({goal['type']}"
-                      + (f", {duration:.2f} s" if duration is not None else ", open-ended") + ")")
-            if args.no_wait:
-                return 0
-            final = _follow(session, keys, watch, args, duration)
-            if final is None and watch.lost:
-                print(f"armctl: the trajectory service went away during goal {watch.goal_id} "
-                      f"({keys.alive('trajectory')} ended); the motor bridge holds or stops the arm", file=sys.stderr)
-                return 3
-        finally:
-            watch.close()
-        state = latest_state(session, keys, args.timeout)
+            handle = arm.submit(goal)
+        except Unavailable:
+            print(f"armctl: nothing answered on {arm.keys.motion_goal}; is the trajectory service running?", file=sys.stderr)
+            return 2
+        except GoalRefused as exc:
+            print(f"armctl: goal refused: {exc.reason}: {exc.message}", file=sys.stderr)
+            return 1
+        except (RequestError, ArgumentError) as exc:
+            code = getattr(exc, "code", "bad_request")
+            print(f"armctl: goal not taken: {code}: {exc.message}", file=sys.stderr)
+            return 1
+        if not args.json:
+            print(f"goal {handle.goal_id} accepted ({goal['type']}"
+                  + (f", {handle.duration:.2f} s" if handle.duration is not None else ", open-ended") + ")")
+        if args.no_wait:
+            return 0
+        final = _follow(handle, args)
+        if final is None and handle.lost:
+            print(f"armctl: the trajectory service went away during goal {handle.goal_id} "
+                  f"({arm.keys.alive('trajectory')} ended); the motor bridge holds or stops the arm", file=sys.stderr)
+            return 3
+        try:
+            state = arm.joints(args.timeout)
+        except ArmClientError:
+            state = None
     if args.json:
+        reply = {"goal_id": handle.goal_id, "duration": handle.duration}
         print(json.dumps({"goal": reply, "status": final.to_dict() if final else None}))
     else:
         print(f"{final.state if final else 'no final status'}"
@@ -194,25 +140,25 @@ def run_move(args) -> int:
     return 0 if final is not None and (final.state == "succeeded" or (goal["type"] == "hold_pose" and final.state == "cancelled")) else 1
 
 
-def _follow(session, keys: Keys, watch: StatusWatch, args, duration) -> MotionStatus | None:
-    """Wait for the goal's end; a hold is cancelled after --duration or on Ctrl-C."""
-    hold_for = getattr(args, "duration", None)
-    if duration is not None:
-        until = time.monotonic() + duration + 10.0
-    else:
-        until = None if hold_for is None else time.monotonic() + hold_for
+def _follow(handle: Goal, args) -> MotionStatus | None:
+    """Wait for the goal's end (its duration + 10 s); a hold is cancelled after --duration or on
+    Ctrl-C. None when the trajectory service went away (`handle.lost`) or nothing ended it."""
+    timeout = handle.duration + 10.0 if handle.duration is not None else getattr(args, "duration", None)
     try:
-        final = watch.wait_end(until)
-    except KeyboardInterrupt:
-        final = None
-    if final is None and not watch.lost:
-        try:
-            query(session, keys.motion_cancel, {"goal_id": watch.goal_id}, args.timeout)
-        except (ServiceUnavailable, RemoteError) as exc:
-            print(f"armctl: cancel: {exc}", file=sys.stderr)
-            return None
-        final = watch.wait_end(time.monotonic() + args.timeout)
-    return final
+        return handle.wait(timeout)
+    except GoalLost:
+        return None
+    except (TimeoutError, KeyboardInterrupt):
+        pass
+    try:
+        handle.cancel()
+    except ArmClientError as exc:
+        print(f"armctl: cancel: {exc}", file=sys.stderr)
+        return None
+    try:
+        return handle.wait(args.timeout)
+    except (TimeoutError, GoalLost):
+        return None
 
 
 def run_cancel(args) -> int:

@@ -158,37 +158,39 @@ def operator(deployment):
 
 
 class BridgeReports:
-    """`setpoint_lead_min_ms` of each arm/bridge/stats, in order (None: no setpoint came)."""
+    """`dropped_setpoints_by_reason` of each arm/bridge/stats, in order. The bridge counts every
+    setpoint that reaches it and that it refuses, by reason: these tests send refused ones as
+    markers (stale: `stamp`; oversized: `too_large`), so nothing they send can move the arm."""
 
     def __init__(self, session: zenoh.Session):
-        self.leads: queue.Queue = queue.Queue()
+        self.reports: queue.Queue = queue.Queue()
         self.sub = session.declare_subscriber(KEYS.bridge_stats, self._on_stats)
 
     def _on_stats(self, sample: zenoh.Sample) -> None:
-        self.leads.put(unpack(sample.payload.to_bytes()).get("setpoint_lead_min_ms"))
+        self.reports.put(dict(unpack(sample.payload.to_bytes()).get("dropped_setpoints_by_reason") or {}))
 
-    def fresh(self) -> None:
-        """Skip what is queued and wait for a new report: what arrives at the bridge from now on
-        is in the reports that follow."""
+    def fresh(self) -> dict:
+        """Skip what is queued and wait for a new report, the baseline: what arrives at the
+        bridge from now on is in the reports that follow."""
         while True:
             try:
-                self.leads.get_nowait()
+                self.reports.get_nowait()
             except queue.Empty:
                 break
-        self.leads.get(timeout=REPORT_TIMEOUT_S)
+        return self.reports.get(timeout=REPORT_TIMEOUT_S)
 
     def until(self, arrived, reports: int = REPORTS_UNTIL) -> list:
-        """Reports up to the first whose lead satisfies `arrived`, that one included."""
+        """Reports up to the first that satisfies `arrived`, that one included."""
         seen = []
         while len(seen) < reports:
             try:
-                lead = self.leads.get(timeout=REPORT_TIMEOUT_S)
+                report = self.reports.get(timeout=REPORT_TIMEOUT_S)
             except queue.Empty:
                 break
-            seen.append(lead)
-            if lead is not None and arrived(lead):
+            seen.append(report)
+            if arrived(report):
                 return seen
-        raise AssertionError(f"no arm/bridge/stats showed the setpoint; leads (ms) since: {seen}")
+        raise AssertionError(f"no arm/bridge/stats showed the setpoint; drops by reason since: {seen}")
 
 
 @pytest.fixture(scope="module")
@@ -206,6 +208,12 @@ def bridge(deployment, service, tmp_path_factory):
     yield reports
     reports.sub.undeclare()
     assert stop_process(proc) == 0, log.read_text()
+
+
+def oversized() -> bytes:
+    """A setpoint the bridge refuses by its size, before decoding it: a marker that moves nothing."""
+    return pack({"stamp_ns": time.time_ns(), "seq": 1, "position": [0.0] * 6, "velocity": [0.0] * 6,
+                 "padding": "x" * 8192})
 
 
 def setpoint(lead_s: float) -> bytes:
@@ -288,17 +296,16 @@ def test_viewer_receives_state_mode_and_faults(service, viewer, bridge):
 
 
 def test_viewer_setpoint_never_reaches_the_bridge(service, viewer, bridge, stand_ins):
-    bridge.fresh()
-    viewer.put(KEYS.cmd_joints, setpoint(-2000.0), encoding=ENCODING)
+    base = bridge.fresh()
+    viewer.put(KEYS.cmd_joints, setpoint(-2000.0), encoding=ENCODING)     # stale: counted as `stamp` if it came
     # The viewer's query follows its put on the same link: once it is answered, the router has
     # handled the put, and had it forwarded the put, it would be queued to the bridge ahead of
     # the service's marker below.
     replies, _ = ask(viewer, KEYS.ik, {"position": [0.3, 0.2, 0.4], "pitch": 0.0})
     assert replies and replies[0][0] == "ok"
-    service.put(KEYS.cmd_joints, setpoint(-1000.0), encoding=ENCODING)
-    leads_ms = bridge.until(lambda lead: lead < -500e3)
-    assert -1500e3 < leads_ms[-1] < -500e3, f"the service's marker setpoint: {leads_ms}"
-    assert all(lead is None or lead > -1500e3 for lead in leads_ms), f"the viewer's setpoint arrived: {leads_ms}"
+    service.put(KEYS.cmd_joints, oversized(), encoding=ENCODING)
+    seen = bridge.until(lambda r: r.get("too_large", 0) > base.get("too_large", 0))
+    assert all(r.get("stamp", 0) == base.get("stamp", 0) for r in seen), f"the viewer's setpoint arrived: {seen}"
 
 
 def test_viewer_queries_that_move_the_arm_are_refused(service, viewer, bridge, stand_ins):
@@ -355,10 +362,10 @@ def test_only_services_serve_or_declare_liveliness(deployment, service, viewer, 
 
 # ---------------------------------------------------------------------------------- operator
 def test_operator_setpoint_reaches_the_bridge(operator, bridge):
-    bridge.fresh()
+    base = bridge.fresh()
     operator.put(KEYS.cmd_joints, setpoint(-3000.0), encoding=ENCODING)
-    leads_ms = bridge.until(lambda lead: lead < -2500e3)
-    assert leads_ms[-1] > -3500e3
+    seen = bridge.until(lambda r: r.get("stamp", 0) > base.get("stamp", 0))
+    assert seen[-1]["stamp"] == base.get("stamp", 0) + 1, seen
 
 
 def test_operator_queries_get_through(service, operator, bridge, stand_ins):

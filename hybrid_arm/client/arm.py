@@ -278,8 +278,6 @@ class Arm:
     # ---------------------------------------------------------------- motion
     def _goal(self, fields: dict, asynchronous: bool, timeout_s: float | None) -> Goal:
         request = _argument(lambda: MotionGoal(**fields))
-        if not self.alive & {"trajectory"} and self.alive:
-            raise errors.Unavailable("the trajectory service is not alive")
         reply = MotionGoalReply.from_dict(self._query(self.keys.motion_goal, request.to_dict()))
         if not reply.accepted:
             raise errors.GoalRefused(reply.reason, reply.message)
@@ -292,6 +290,10 @@ class Arm:
         if not asynchronous:
             goal.wait(timeout_s)
         return goal
+
+    def submit(self, goal: dict, *, asynchronous: bool = True, timeout_s: float | None = None) -> Goal:
+        """Any goal as the contract's map (`{"type": ..., ...}`), e.g. one a CLI built."""
+        return self._goal(dict(goal), asynchronous, timeout_s)
 
     def move_joint(self, joints, *, speed_scale: float = 1.0, asynchronous: bool = False,
                    timeout_s: float | None = None) -> Goal:
