@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_log_parser(sub)
     from armctl.replay_cmd import add_replay_parser
     add_replay_parser(sub, add_session_args)
-    from armctl.foxglove_cmd import add_foxglove_parser
+    from armctl.foxglove_args import add_foxglove_parser
     add_foxglove_parser(sub, add_session_args)
     from armctl.health_cmd import add_health_parser
     add_health_parser(sub, add_session_args)

@@ -141,3 +141,13 @@ def test_the_simulated_drives_shipped_eds_holds_everything_the_bridge_uses():
     # ... unless the axis gives one.
     config = config_with(joint1={"eds": "sim/hybrid_arm_drive.eds", "identity": {"vendor_id": 0xACE}})
     assert config.axes["joint1"].drive.expected_identity == {1: 0xACE}
+
+
+def test_a_can_interface_that_cannot_be_opened_is_one_line_and_exit_3(router):
+    """No SocketCAN here (or no adapter, or the link down): the README promises one line, not a traceback."""
+    out = subprocess.run([sys.executable, "-m", "services.motor_bridge", "--connect", router,
+                          "--interface", "socketcan", "--channel", "nosuchcan0"], cwd=REPO, capture_output=True,
+                         text=True, timeout=30)
+    assert out.returncode == 3, out.stderr[-2000:]
+    assert "cannot open CAN socketcan channel nosuchcan0" in out.stderr and "is the interface up?" in out.stderr
+    assert "Traceback" not in out.stderr, out.stderr[-2000:]

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import can
 import canopen
 
+from common.errors import ArmError
 from services.motor_bridge import cia402, codecs
 from services.motor_bridge.config import BridgeConfig
 from services.motor_bridge.startup import DriveStartup, StartupError
@@ -93,7 +94,11 @@ class CanHardware:
         identity is the configuration's per axis; `vendor_id`/`product_code` override it for
         every axis. A failed start stops and disables whatever was brought up, then raises."""
         bus = self.config.bus
-        self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+        try:
+            self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+        except (OSError, can.CanError) as exc:     # no SocketCAN, no adapter, the interface down
+            raise ArmError(f"cannot open CAN {bus.interface} channel {bus.channel}: {exc}; is the interface up? "
+                           f"(docs/deployment.md)") from exc
         self.network.notifier.add_listener(_ErrorFrames(self._event))
         self._receiver_priority(self.config.cycle.realtime_priority)
         if self._can_log:

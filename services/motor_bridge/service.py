@@ -142,10 +142,13 @@ def _supervisor_watch(loop: ControlLoop, on_fault):
                        or loop.ctl.target_state == cia402.OPERATION_ENABLED)
         message = ("the supervisor's liveliness token went away; quick stop" if was_enabled
                    else "the supervisor's liveliness token went away (drives were not enabled)")
+        if not was_enabled:       # an orderly stop of the stack, or a supervisor restarting: nothing to stop
+            log.info("%s", message)
+            return
         try:
             # A stop of the bridge's own is latched like its other faults: a supervisor that
             # comes back finds the fault (arm/state/joints `fault`) and must reset it.
-            loop.request(f"trip:supervisor_lost:{message}" if was_enabled else "quick_stop")
+            loop.request(f"trip:supervisor_lost:{message}")
         except (TimeoutError, RuntimeError) as exc:     # still say why; the loop's own watchdogs remain
             log.error("quick stop after the supervisor's loss not taken: %s", exc)
         on_fault(FaultEvent("supervisor_lost", None, message))
