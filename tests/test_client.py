@@ -114,6 +114,43 @@ def test_enable_home_move_and_stream(arm):
     np.testing.assert_allclose(arm.tool().position, B, atol=3e-3)
 
 
+def _first(stream, predicate, timeout_s: float):
+    """The first sample of `stream` for which `predicate` holds, or None after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        sample = stream.get(timeout=timeout_s)
+        if predicate(sample):
+            return sample
+    return None
+
+
+def test_reorient_duck_stop_cancel_and_the_jogger(arm):
+    """After the moves above: the rest of the motion calls, and teleop with the deadman refresh."""
+    assert arm.mode.mode == "READY"
+    start = arm.tool()
+    tilted = arm.fk(arm.joints().position + np.array([0, 0, 0, 0, 0.15, 0])).orientation
+    turn = arm.reorient(tilted, speed_scale=0.5)
+    assert turn.succeeded
+    np.testing.assert_allclose(arm.tool().position, start.position, atol=3e-3)      # the end point stays
+    family = arm.ik(A, pitch=0.0).solutions
+    arm.move_joint(family[np.argsort(family[:, 0])[len(family) // 2]], speed_scale=0.5)   # rail to spare
+    duck = arm.duck(0.30, -0.02, speed_scale=0.5, asynchronous=True)
+    seen = []
+    duck.on_status(seen.append)
+    assert duck.cancel().state == "cancelled" and duck.wait(10.0).state == "cancelled"
+    assert seen and seen[-1].state == "cancelled"              # the callback saw the end
+    assert arm.stop().done
+    assert arm.teleop() == "TELEOP"
+    before = arm.joints().position[5]
+    with arm.stream_joints(maxsize=10) as states:
+        with arm.jogging("joint") as jog:
+            jog.velocity = np.array([0, 0, 0, 0, 0, 0.3])     # joint4 at 0.3 rad/s, refreshed every 50 ms
+            moved = _first(states, lambda q: q.position[5] - before > 0.1, 5.0)
+        assert moved, "the jog did not last past the 0.25 s deadman"      # 0.1 rad takes 0.33 s
+        assert _first(states, lambda q: abs(q.velocity[5]) < 0.01, 3.0), "the jog did not stop on exit"
+    assert arm.ready() == "READY"
+
+
 def test_the_async_arm_runs_the_same_calls(stack):
     async def pick():
         async with await AsyncArm.connect(stack[0]) as arm:
