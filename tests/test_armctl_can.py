@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,22 +17,10 @@ import pytest
 from services.motor_bridge.sim.drives import SimDrives
 from services.motor_bridge.sim.variant import PRESETS, DriveVariant
 from tests.conftest import ARMCTL, REPO, free_port, stop_process
+from tests.test_bridge_remote import wait_for_port
 
 OTHER_DRIVE = DriveVariant(vendor_id=0xACE, product_code=0x402402, revision=0x20003, name="ACE Servo 402")
 LINE_TIMEOUT_S = 30.0
-
-
-def wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the CAN server exited with {proc.returncode}")
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)      # polling a port that is not open yet; nothing to wait on
-    raise TimeoutError(f"no CAN server on 127.0.0.1:{port}")
 
 
 def can_server():
