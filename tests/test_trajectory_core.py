@@ -452,7 +452,10 @@ def test_preempting_or_cancelling_a_joint_goal_is_continuous(data, kind, fractio
     if kind == "joint":
         target_b = data.draw(target_near(sim.q), label="target_b")
         second = submit_or_reject(sim, type="joint", joints=list(target_b), speed_scale=scales[1])
-        assert second.accepted, second
+        event("joint accepted" if second.accepted else "joint refused")
+        if not second.accepted:          # from a moving state the way to B can overshoot a limit
+            assert second.reason in ("carriage_constraints", "joint_limits"), second
+            assert sim.ex.goal.goal_id == first.goal_id and sim.ex.goal.state == "active"
     elif kind == "linear":
         goal_point = fk(Q_MID)[0][0] + data.draw(offset_within(0.08, minimum=0.005), label="offset")
         second = submit_or_reject(sim, type="linear", position=list(goal_point), speed_scale=scales[1])
