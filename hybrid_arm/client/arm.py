@@ -152,13 +152,11 @@ class Arm:
     # ---------------------------------------------------------------- queries
     def _query(self, key: str, request: Any, timeout_s: float | None = None) -> Any:
         self._check_open()
-        if not self.connected:
-            raise errors.Disconnected(f"no router: {key} cannot be reached (the session keeps trying)")
-        try:
+        try:       # no router: the get finds no queryable and ends at once, so no check before it
             return query(self.session, key, request, self.timeout_s if timeout_s is None else timeout_s)
         except errors.Unavailable:
             if not self.connected:
-                raise errors.Disconnected(f"the router went away during {key}") from None
+                raise errors.Disconnected(f"no router: {key} cannot be reached (the session keeps trying)") from None
             raise
 
     def ik(self, position: Sequence[float], orientation: Sequence[float] | None = None, *, pitch: float | None = None,
