@@ -47,10 +47,11 @@ MAX_SETPOINTS_PER_CYCLE = 32
 #: ... and no more than this much of the cycle: a payload that decodes but is refused later
 #: (a stamp, a limit) costs a few times a plain decode.
 SETPOINT_BUDGET_S = 0.0003
-#: ... but at least this many are always taken, budget or not: a stream at 500 Hz into a bridge
+#: ... but at least this many are always taken, budget or not (8: a flood then costs ~0.5 ms at
+#: worst, bench/bridge_flood.py): a stream at 500 Hz into a bridge
 #: at 100 Hz sends 5 a cycle, and a budget spent on a preemption (a loaded machine) must not let
 #: the backlog grow until every setpoint is stale when it is read.
-MIN_SETPOINTS_PER_CYCLE = 12
+MIN_SETPOINTS_PER_CYCLE = 8
 MAX_SETPOINT_BYTES = 4096           # a setpoint is ~150 bytes; anything far larger is refused undecoded
 #: The time window around the bridge's clock: the buffer holds ~1 s at 500 Hz, so a stamp
 #: further ahead is never reached by the stream it belongs to; one older than the stale stop
