@@ -19,8 +19,11 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 
 #: (key under the root, kind, who, request or payload message, reply message, QoS)
 KEYS = [
-    ("ik", "queryable", "kinematics", "IKRequest (or `{\"poses\": [IKRequest, ...]}`)",
-     "IKReply (or `{\"results\": [IKReply, ...]}`)", "default"),
+    ("ik", "queryable", "kinematics", "IKRequest (or `{\"poses\": [IKRequest, ...]}`, or ours: a batch as byte "
+     "arrays `{\"arrays\": {\"position\", \"orientation\" or \"pitch\" [, \"roll\"]}, \"step\", \"max_solutions\"}`, "
+     "float64 little-endian, services/kinematics/binary.py)",
+     "IKReply (or `{\"results\": [IKReply, ...]}`; for byte arrays `{\"solutions\": M*6 float64, \"counts\": "
+     "N uint32, \"reasons\": [N str]}`)", "default"),
     ("fk", "queryable", "kinematics", "`{\"joints\": [6]}` or `{\"joints\": [[6], ...]}`", "FKReply (or lists of it)",
      "default"),
     ("state/joints", "publication, every control cycle (500 Hz)", "motor_bridge", "JointState", "", "default"),

@@ -32,6 +32,7 @@ from hybrid_arm.client.streams import Stream
 from hybrid_arm.client.types import IKResult, Jogger, Joints, Pose, _argument, _floats
 
 DEFAULT_TIMEOUT_S = 5.0
+F64, U32 = np.dtype("<f8"), np.dtype("<u4")      # arm/ik's byte arrays (services/kinematics/binary.py)
 HOMING_TIMEOUT_S = 180.0
 
 
@@ -179,31 +180,32 @@ class Arm:
         n = len(positions)
         if (orientations is None) == (pitch is None):
             raise errors.ArgumentError("orientations", "give exactly one of orientations and pitch")
-        columns: dict[str, list] = {"position": positions.tolist()}
+        arrays = {"position": positions.astype(F64).tobytes()}      # as bytes: no list of floats either way
         if orientations is not None:
             quats = _floats(orientations, "orientations", (4,)).reshape(-1, 4)
             if len(quats) != n:
                 raise errors.ArgumentError("orientations", f"expected {n} quaternions, got {len(quats)}")
             if np.abs(np.linalg.norm(quats, axis=1) - 1.0).max(initial=0.0) > 1e-6:
                 raise errors.ArgumentError("orientations", "expected unit quaternions [x, y, z, w]")
-            columns["orientation"] = quats.tolist()
+            arrays["orientation"] = quats.astype(F64).tobytes()
         for name, value in (("pitch", pitch), ("roll", roll)):
             if value is not None:
                 column = _floats(np.atleast_1d(value)[:, None], name, (1,))[:, 0]
                 if len(column) not in (1, n):
                     raise errors.ArgumentError(name, f"expected one number or {n}, got {len(column)}")
-                columns[name] = np.broadcast_to(column, (n,)).tolist()
-        fixed = {k: v for k, v in (("max_solutions", max_solutions), ("step", step)) if v is not None}
-        names = list(columns)
-        if names == ["position", "orientation"] and not fixed:      # the common case, as literals
-            poses = [{"position": a, "orientation": b} for a, b in zip(*columns.values())]
-        else:
-            poses = [dict(zip(names, values), **fixed) for values in zip(*columns.values())]
-        results = self._query(self.keys.ik, {"poses": poses})["results"]
-        ends = np.cumsum([len(r["solutions"]) for r in results]).tolist()
-        rows = np.array([q for r in results for q in r["solutions"]], dtype=float).reshape(-1, 6)
+                if name == "pitch" and np.abs(column).max() > np.pi / 2:
+                    raise errors.ArgumentError(name, "expected -pi/2 <= pitch <= pi/2")
+                arrays[name] = np.broadcast_to(column, (n,)).astype(F64).tobytes()
+        request: dict[str, Any] = {"arrays": arrays}
+        if max_solutions is not None:
+            request["max_solutions"] = max_solutions
+        if step is not None:
+            request["step"] = step
+        reply = self._query(self.keys.ik, request)
+        rows = np.frombuffer(reply["solutions"], dtype=F64).reshape(-1, 6)
+        ends = np.cumsum(np.frombuffer(reply["counts"], dtype=U32)).tolist()
         starts = [0] + ends[:-1]                              # views of one array, not n small ones
-        return [IKResult(rows[a:b], r["reason"]) for a, b, r in zip(starts, ends, results)]
+        return [IKResult(rows[a:b], r) for a, b, r in zip(starts, ends, reply["reasons"])]
 
     def fk(self, joints) -> Pose | list[Pose]:
         """The tool pose of `joints` (6,), or of each row of (n, 6)."""

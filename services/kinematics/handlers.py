@@ -14,6 +14,7 @@ from common.config import ArmModel
 from common.errors import MessageError
 from common.fields import items, vector
 from common.messages import JointState, ToolState, batch_items, pack, unpack
+from services.kinematics import binary
 from services.kinematics.budget import Cost, RequestCaps, check, chunks, cost_of
 from services.kinematics.core import ArmKinematics, IKResult
 from services.kinematics.decode import unpack_batch
@@ -36,6 +37,7 @@ class IKJob:
     candidates: np.ndarray | None = None     # (N,) per pose
     cost: Cost | None = None
     single: bool = False
+    binary: bool = False       # arrays as bytes in and out (binary.py)
 
 
 class KinematicsHandlers:
@@ -51,6 +53,8 @@ class KinematicsHandlers:
     def ik_job(self, payload: bytes) -> IKJob:
         """Decode, validate and cost a request (cheap); raises MessageError, TooLargeError."""
         data = self._decode(payload, "poses")
+        if binary.is_binary(data):
+            return self._costed(binary.parse_arrays(data, self.model), binary.KEY, binary=True)
         poses = batch_items(data, "poses", self.model.max_batch)
         if poses is None:
             req = validated_request(data, "", self.model)
@@ -62,11 +66,11 @@ class KinematicsHandlers:
             return self._costed(parse_poses([data], self.model, lambda i: ""), "step", single=True)
         return self._costed(parse_poses(poses, self.model), "poses")
 
-    def _costed(self, batch: PoseBatch, field: str, single: bool = False) -> IKJob:
+    def _costed(self, batch: PoseBatch, field: str, single: bool = False, binary: bool = False) -> IKJob:
         candidates = self.kin.candidate_counts(batch.position, batch.full, batch.orientation, batch.pitch, batch.step)
         cost = cost_of(candidates, batch.max_solutions)
         check(cost, self.caps, field)
-        return IKJob(batch=batch, candidates=candidates, cost=cost, single=single)
+        return IKJob(batch=batch, candidates=candidates, cost=cost, single=single, binary=binary)
 
     def run(self, job: IKJob) -> bytes:
         """Solve a costed job, a chunk of poses at a time, in order."""
@@ -74,6 +78,12 @@ class KinematicsHandlers:
             return job.reply
         if job.single:
             return pack(self.solve(job.batch)[0])
+        if job.binary:         # one mode for every pose: one solver call a chunk
+            reply = binary.BinaryReply()
+            solver = self._solve_full if job.batch.full[0] else self._solve_paper
+            for start, stop in chunks(job.candidates, self.caps.chunk_candidates):
+                reply.add(solver(job.batch.take(start, stop), slice(None)))
+            return reply.to_bytes()
         # Packed a chunk at a time: the reply is held as bytes, not as lists of Python floats
         # (~5x the memory).
         packer = msgpack.Packer(use_bin_type=True)
