@@ -384,7 +384,10 @@ def test_monitor_shows_heartbeats_and_an_injected_emcy_live(channel, sims):
     nodes = {n["node"]: n for n in summary["nodes"]}
     assert set(nodes) == {3, 4} and nodes[3]["emcys"] >= 1 and nodes[3]["last_emcy"]["code"] == 0x2310
     assert nodes[4]["emcys"] == 0, summary              # the live events above showed the NMT states
-    assert 25 < nodes[3]["period_ms"] < 100            # 50 ms written; a loaded host only stretches it
+    # 50 ms written; a loaded host only stretches it. A second process on the python-can-remote bus
+    # now and then hears only the first heartbeat (docs/can_bringup.md): then no period is shown,
+    # never a wrong one (BusWatch's period itself is tested on its own, in process).
+    assert nodes[3]["period_ms"] is None or 25 < nodes[3]["period_ms"] < 100, nodes[3]
 
 
 def test_monitor_core_reports_a_silent_node_once_and_its_reboot():
@@ -416,3 +419,15 @@ def event(kind: str, node: int):
         e = json.loads(line)
         return e["event"] == kind and e.get("node") == node
     return match
+
+
+def test_the_monitors_heartbeat_period_from_frames_in_process():
+    """BusWatch alone: heartbeats every 50 ms give a 50 ms period, a boot-up starts it again."""
+    from armctl.can_monitor import BusWatch
+    watch = BusWatch(frozenset({3}))
+    frame = lambda state: can.Message(arbitration_id=0x703, data=[state], is_extended_id=False)   # noqa: E731
+    for k in range(5):
+        watch.frame(frame(0x7F), 10.0 + 0.05 * k)
+    assert watch.seen[3].period_s == pytest.approx(0.05)
+    watch.frame(frame(0x00), 11.0)                       # boot-up
+    assert watch.seen[3].period_s is None
