@@ -126,7 +126,7 @@ def _first(stream, predicate, timeout_s: float):
 
 def test_reorient_duck_stop_cancel_and_the_jogger(arm):
     """After the moves above: the rest of the motion calls, and teleop with the deadman refresh."""
-    assert arm.mode.mode == "READY"
+    arm.wait_mode(lambda m: m.mode == "READY", 5.0)      # the supervisor follows a goal's end a moment later
     start = arm.tool()
     tilted = arm.fk(arm.joints().position + np.array([0, 0, 0, 0, 0.15, 0])).orientation
     turn = arm.reorient(tilted, speed_scale=0.5)
@@ -140,6 +140,7 @@ def test_reorient_duck_stop_cancel_and_the_jogger(arm):
     assert duck.cancel().state == "cancelled" and duck.wait(10.0).state == "cancelled"
     assert seen and seen[-1].state == "cancelled"              # the callback saw the end
     assert arm.stop().done
+    arm.wait_mode(lambda m: m.mode == "READY", 5.0)
     assert arm.teleop() == "TELEOP"
     before = arm.joints().position[5]
     with arm.stream_joints(maxsize=10) as states:
