@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from armctl import certs
+from hybrid_arm.tools import certs
 
 DEFAULT_PORT = 7447
 

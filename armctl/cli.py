@@ -115,7 +115,7 @@ def ik_request(args) -> dict:
             q = np.array(args.quat)
             req["orientation"] = (q / np.linalg.norm(q)).tolist()
         else:
-            from services.kinematics.rotations import matrix_to_quat, rpy_to_matrix
+            from hybrid_arm.kinematics.rotations import matrix_to_quat, rpy_to_matrix
             r, p, y = (math.radians(v) for v in args.rpy)
             req["orientation"] = matrix_to_quat(rpy_to_matrix(r, p, y)).tolist()
     if args.seed is not None:
@@ -145,7 +145,7 @@ def print_ik(reply: dict) -> None:
 
 
 def print_fk(reply: dict) -> None:
-    from services.kinematics.rotations import matrix_to_rpy, quat_to_matrix
+    from hybrid_arm.kinematics.rotations import matrix_to_rpy, quat_to_matrix
     x, y, z = (v * 1000 for v in reply["position"])
     rpy = np.degrees(matrix_to_rpy(quat_to_matrix(np.array(reply["orientation"]))))
     print(f"position [mm]: x {x:.3f}  y {y:.3f}  z {z:.3f}")

@@ -1,7 +1,7 @@
 """`armctl foxglove`: a live Foxglove WebSocket server (foxglove-sdk) showing the arm in 3D.
 
 It subscribes to the arm's keys over Zenoh and republishes them with Foxglove's built-in
-schemas (channels: armctl/foxglove_export.py). Zenoh callbacks only keep the newest payload
+schemas (channels: hybrid_arm/tools/foxglove_export.py). Zenoh callbacks only keep the newest payload
 of each key (faults are queued: none may be lost); one loop at `--rate` Hz decodes the newest
 and publishes it, so the 500 Hz joint state costs one decode per frame drawn.
 
@@ -22,13 +22,13 @@ import foxglove
 import zenoh
 from foxglove.websocket import ServerListener
 
-from armctl.foxglove_export import TOPIC_SCENE, TOPIC_SCENE_CMD, ArmChannels
+from hybrid_arm.tools.foxglove_export import TOPIC_SCENE, TOPIC_SCENE_CMD, ArmChannels
 from common.config import load_arm_model
 from common.errors import ArmError
 from common.keys import Keys
 from common.messages import Fault, JointCommand, JointState, ModeState, ToolState
 from common.session import DEFAULT_CONNECT, session_config_from_args
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 
 log = logging.getLogger("armctl.foxglove")
 LOOPBACK = ("127.0.0.1", "localhost", "::1")

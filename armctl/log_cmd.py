@@ -182,7 +182,7 @@ def log_root(path: Path, explicit: str | None) -> str:
 
 
 def run_plot(args: argparse.Namespace) -> int:
-    from armctl.log_plot import plot_log
+    from hybrid_arm.tools.log_plot import plot_log
     path = mcap_file(args.file)
     out = Path(args.out) if args.out else path.with_suffix(".png")
     if out.resolve() == path.resolve():
@@ -198,7 +198,7 @@ def run_export_foxglove(args: argparse.Namespace) -> int:
     src = mcap_file(args.src)
     dst = output_file(src, args.dst, args.force)
     try:
-        from armctl.foxglove_export import export_log
+        from hybrid_arm.tools.foxglove_export import export_log
     except ImportError as exc:
         print(f"armctl log export-foxglove: the Foxglove exporter is not available ({exc})", file=sys.stderr)
         return 2

@@ -68,7 +68,7 @@ def _orientation(args) -> list[float] | None:
             raise ArmError("--quat: expected a non-zero quaternion")
         return (q / np.linalg.norm(q)).tolist()
     if getattr(args, "rpy", None) is not None:
-        from services.kinematics.rotations import matrix_to_quat, rpy_to_matrix
+        from hybrid_arm.kinematics.rotations import matrix_to_quat, rpy_to_matrix
         r, p, y = (math.radians(v) for v in args.rpy)
         return matrix_to_quat(rpy_to_matrix(r, p, y)).tolist()
     return None

@@ -1,6 +1,6 @@
 """`armctl replay FILE`: publish an MCAP log back onto Zenoh with its original timing.
 
-The timing and filtering are `armctl.replay` (no I/O); this module reads the file, opens the
+The timing and filtering are `hybrid_arm.tools.replay` (no I/O); this module reads the file, opens the
 session, publishes (one publisher per key, encoding application/msgpack, payloads unchanged
 unless `--restamp`), turns recorded AliveEvents back into liveliness tokens, draws the progress
 bar and prints the summary. `replay_file(session, path, options)` is the same without the
@@ -22,7 +22,7 @@ from typing import Iterable, Iterator
 
 import zenoh
 
-from armctl.replay import (ALIVE_SCHEMA, OptionError, ReplayOptions, ReplayPlan, ReplayStats, glob_match,
+from hybrid_arm.tools.replay import (ALIVE_SCHEMA, OptionError, ReplayOptions, ReplayPlan, ReplayStats, glob_match,
                            make_options, run)
 from common.mcaplog import is_complete, read_log
 from common.messages import ENCODING

@@ -144,7 +144,7 @@ class StatusView:
             return table
 
         def tool(ts: ToolState):
-            from services.kinematics.rotations import matrix_to_rpy, quat_to_matrix
+            from hybrid_arm.kinematics.rotations import matrix_to_rpy, quat_to_matrix
             import numpy as np
             rpy = np.degrees(matrix_to_rpy(quat_to_matrix(np.array(ts.orientation))))
             x, y, z = (v * 1e3 for v in ts.position)

@@ -3,7 +3,7 @@
 Samples each arm (a progress bar on stderr), prints the paper's Table II side by side with
 what we measure (mm, mm^2, mm^3), writes Fig. 9-like views of our arm's point cloud as PNGs.
 `--json` prints the SI metrics instead of the tables. Definitions live in
-services/kinematics/workspace.py.
+hybrid_arm/kinematics/workspace.py.
 """
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ import numpy as np
 
 from common.config import load_arm_model
 from common.errors import ArmError
-from services.kinematics.core import ArmKinematics
-from services.kinematics.workspace import (
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.workspace import (
     PAPER_ENVELOPE_LOWER_M, PAPER_ENVELOPE_UPPER_M, PAPER_TABLE_II, WorkspaceMetrics,
     hybrid_point_chunks, irb360_point_chunks, ur3_point_chunks, voxel_volume, workspace_metrics)
 

@@ -16,7 +16,7 @@ from rich.logging import RichHandler
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from common.config import ArmModel, load_arm_model
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 
 SEED = 20240601
 console = Console(stderr=True)

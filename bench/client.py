@@ -20,7 +20,7 @@ from bench._util import cli, fmt, full_poses, kinematics, met, progress
 from bench.stack import KEYS, ROOT, running_stack
 from common.messages import ENCODING, JointState, pack, unpack
 from hybrid_arm.client import Arm, GoalRefused, NotReady
-from services.kinematics.rotations import matrix_to_quat
+from hybrid_arm.kinematics.rotations import matrix_to_quat
 
 log = logging.getLogger(__name__)
 REPEATS = 2000

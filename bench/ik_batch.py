@@ -16,8 +16,8 @@ import numpy as np
 
 from bench._util import (angle_diff, approach_pitch_roll, cli, closed_form_fk, fmt, full_poses, kinematics,
                          met, paper_targets, progress)
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import rotation_angle
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import rotation_angle
 
 log = logging.getLogger(__name__)
 

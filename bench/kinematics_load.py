@@ -27,7 +27,7 @@ from common.config import load_arm_model
 from common.messages import ENCODING, pack, unpack
 from common.session import session_config
 from services.kinematics.budget import RequestCaps
-from services.kinematics.rotations import matrix_to_quat
+from hybrid_arm.kinematics.rotations import matrix_to_quat
 
 log = logging.getLogger(__name__)
 

@@ -419,7 +419,7 @@ def replay_cli() -> list[str] | None:
 
 
 def core_plan(path: Path):
-    from armctl.replay import ReplayOptions, ReplayPlan
+    from hybrid_arm.tools.replay import ReplayOptions, ReplayPlan
     start = end = None
     alive = set()
     for m in read_log(path, ordered=False):
@@ -431,26 +431,26 @@ def core_plan(path: Path):
 
 
 def replay_core_alone(out: dict, path: Path) -> None:
-    """armctl.replay.run at rate max into a CountingSink: the core and the reading, no network."""
-    from armctl.replay import CountingSink, run as replay_run
+    """hybrid_arm.tools.replay.run at rate max into a CountingSink: the core and the reading, no network."""
+    from hybrid_arm.tools.replay import CountingSink, run as replay_run
     stats = replay_run(core_plan(path), lambda: read_log(path), CountingSink())
     out["replay_core"] = {"published": stats.published, "replayed_s": stats.replayed_s, "wall_s": stats.wall_s}
 
 
 def replay(out: dict, path: Path) -> None:
     """The file from 1 replayed at the fastest rate onto a router of its own (`armctl replay` when
-    it is implemented, else armctl.replay.run with a zenoh sink in this process); a subscriber on
+    it is implemented, else hybrid_arm.tools.replay.run with a zenoh sink in this process); a subscriber on
     a second session counts what arrives."""
     try:
         replay_core_alone(out, path)
     except ImportError as exc:
-        out["replay_note"] = f"armctl.replay not importable: {exc}"
+        out["replay_note"] = f"hybrid_arm.tools.replay not importable: {exc}"
         return
     cli_args = replay_cli()
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([sys.executable, "-m", "armctl", "router", "--listen", ep], cwd=ROOT,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    res: dict = {"via": "armctl replay " + " ".join(cli_args) if cli_args else "armctl.replay.run, rate max, in process"}
+    res: dict = {"via": "armctl replay " + " ".join(cli_args) if cli_args else "hybrid_arm.tools.replay.run, rate max, in process"}
     try:
         for _ in range(50):
             line = router.stdout.readline()
@@ -481,7 +481,7 @@ def replay(out: dict, path: Path) -> None:
                 if said:      # its own account: the replay loop, without the process's start-up
                     res.update(published=int(said[1]), loop_wall_s=float(said[2]), replayed_s=float(said[3]))
             else:
-                from armctl.replay import run as replay_run
+                from hybrid_arm.tools.replay import run as replay_run
                 from armctl.replay_cmd import ZenohSink
                 with zenoh.open(session_config(connect=[ep], mode="client")) as pub_session:
                     sink = ZenohSink(pub_session)
@@ -650,7 +650,7 @@ def _replay_rows(r: dict) -> list[tuple[str, ...]]:
         rows.append(("replay onto a router", "n/a", "", note.replace("|", "\\|").replace("\n", " "), "", ""))
     core = r.get("replay_core")
     if core:
-        rows.append(_info("  the replay core alone (armctl.replay.run, rate max, a counting sink)",
+        rows.append(_info("  the replay core alone (hybrid_arm.tools.replay.run, rate max, a counting sink)",
                           f"{core['replayed_s'] / core['wall_s']:.1f}x", f"{fmt(core['published'] / core['wall_s'])} "
                           f"messages/s: reading and planning, no network"))
     for key, what in (("read_ordered", "read_log, log-time order (what a replay reads)"),

@@ -20,8 +20,8 @@ from roboticstoolbox import ET
 
 from bench._util import cli, fmt, full_poses, kinematics, met, progress, random_joints, stats_us
 from common.config import ArmModel
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import rotation_angle
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import rotation_angle
 
 log = logging.getLogger(__name__)
 

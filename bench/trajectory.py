@@ -39,7 +39,7 @@ from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import ENCODING, BaseOdom, Fault, JointCommand, JointState, MotionStatus, unpack
 from common.session import session_config
-from services.kinematics.rotations import matrix_to_quat
+from hybrid_arm.kinematics.rotations import matrix_to_quat
 from services.trajectory.config import load_trajectory_config
 from services.trajectory.planner import Planner, Refused
 

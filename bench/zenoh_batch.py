@@ -27,7 +27,7 @@ from common.config import load_arm_model
 from common.messages import pack, unpack
 from services.kinematics.ik_requests import parse_poses
 from services.kinematics.handlers import KinematicsHandlers, _replies
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
 
 log = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ from bench.stack import KEYS, call, running_stack
 from common.config import load_arm_model
 from common.messages import ENCODING, pack, unpack
 from services.kinematics.handlers import KinematicsHandlers
-from services.kinematics.rotations import matrix_to_quat
+from hybrid_arm.kinematics.rotations import matrix_to_quat
 
 log = logging.getLogger(__name__)
 

@@ -17,13 +17,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from armctl import foxglove_scene as scene
-from armctl.foxglove_export import TOPICS, ExportError, export_log
+from hybrid_arm.tools import foxglove_scene as scene
+from hybrid_arm.tools.foxglove_export import TOPICS, ExportError, export_log
 from common.config import load_arm_model
 from common.mcaplog import LogWriter
 from common.messages import Fault, JointCommand, JointState, ModeState, ToolState
 from common.schemas import message_type, schema_for
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from tests.conftest import ARMCTL, REPO, Lines, free_port, stop_process
 
 KIN = ArmKinematics(load_arm_model())

@@ -4,9 +4,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from common.config import load_arm_model
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
-from services.kinematics.single import solve_full_pose
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from hybrid_arm.kinematics.single import solve_full_pose
 from tests.test_kinematics_ik import joints
 
 MODEL = load_arm_model()

@@ -9,9 +9,9 @@ import pytest
 from common.config import load_arm_model
 from common.errors import MessageError, TooLargeError
 from services.kinematics.handlers import KinematicsHandlers
-from services.kinematics.rotations import matrix_to_quat
+from hybrid_arm.kinematics.rotations import matrix_to_quat
 from bench._util import random_joints
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 
 MODEL = load_arm_model()
 HANDLERS = KinematicsHandlers(MODEL)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix, rotation_angle
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix, rotation_angle
 
 # A 3-4-5 linkage: half span 0.8 d1 = 0.3144, lift 0.6 d1 = 0.2358 above the pivots.
 S1 = 0.1

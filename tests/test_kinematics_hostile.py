@@ -18,9 +18,9 @@ from common.keys import Keys
 from common.errors import MessageError
 from common.messages import ENCODING, Fault, unpack
 from services.kinematics.budget import RequestCaps
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.kinematics.decode import unpack_batch
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
 from tests.conftest import start_module, stop_process, wait_alive
 
 KEYS = Keys("h19kin/arm")

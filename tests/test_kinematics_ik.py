@@ -7,8 +7,8 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from common.config import load_arm_model
-from services.kinematics.core import REASON_JOINT_LIMITS, REASON_UNREACHABLE, ArmKinematics
-from services.kinematics.rotations import quat_to_matrix, rotation_angle, wrap_angle
+from hybrid_arm.kinematics.core import REASON_JOINT_LIMITS, REASON_UNREACHABLE, ArmKinematics
+from hybrid_arm.kinematics.rotations import quat_to_matrix, rotation_angle, wrap_angle
 
 MODEL = load_arm_model()
 KIN = ArmKinematics(MODEL)

@@ -11,8 +11,8 @@ from armctl.client import query
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, JointState
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix, rotation_angle
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix, rotation_angle
 
 KEYS = Keys()
 A = [0.300, 0.200, 0.400]

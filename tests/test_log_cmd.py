@@ -210,7 +210,7 @@ def test_export_foxglove_runs_the_exporter_or_says_it_is_missing(tmp_path):
     src, dst = tmp_path / "in.mcap", tmp_path / "fox.mcap"
     write_move(src, cycles=20)
     done = run_armctl("log", "export-foxglove", str(src), str(dst))
-    if importlib.util.find_spec("armctl.foxglove_export") is None:
+    if importlib.util.find_spec("hybrid_arm.tools.foxglove_export") is None:
         assert done.returncode == 2 and "exporter is not available" in done.stderr
     else:
         assert done.returncode == 0, done.stderr

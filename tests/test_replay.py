@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from hypothesis import given, strategies as st
 
-from armctl.replay import (ALIVE, GONE, PUT, CountingSink, OptionError, Remapper, ReplayOptions, ReplayPlan,
+from hybrid_arm.tools.replay import (ALIVE, GONE, PUT, CountingSink, OptionError, Remapper, ReplayOptions, ReplayPlan,
                            canonical_glob, check_key, glob_match, make_options, parse_rate, parse_remap, restamp, run)
 from armctl.replay_cmd import LogFileError, LogInfo, command_keys, inspect_log, replay_file
 from common.mcaplog import LogMessage, LogWriter

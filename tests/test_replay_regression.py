@@ -20,7 +20,7 @@ from common.config import arm_model_from_dict
 from common.mcaplog import read_log, read_metadata
 from common.messages import (AliveEvent, Fault, JointCommand, ModeState, MotionCancel, MotionGoal, MotionStatus,
                              SupervisorLog, TrajectoryLog)
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.supervisor.config import load_supervisor_config
 from services.supervisor.machine import ModeMachine, apply_event
 from services.trajectory.config import load_trajectory_config

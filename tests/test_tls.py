@@ -32,7 +32,7 @@ from cryptography.hazmat.primitives.asymmetric import ec, rsa
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from cryptography.x509.verification import PolicyBuilder, Store, VerificationError
 
-from armctl import certs
+from hybrid_arm.tools import certs
 from common.session import session_config
 from tests.conftest import REPO, Lines, free_port, stop_process, wait_alive
 
@@ -383,7 +383,7 @@ def test_certs_issue_without_a_ca_names_out(tmp_path):
         assert f"armctl certs init --out {out}" in proc.stderr
 
 
-# -- armctl/certs.py, the library --------------------------------------------------------------
+# -- hybrid_arm/tools/certs.py, the library --------------------------------------------------------------
 
 @pytest.fixture(scope="module")
 def ca():

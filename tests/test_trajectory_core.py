@@ -22,8 +22,8 @@ from hypothesis import strategies as st
 from common.config import JOINT_NAMES, load_arm_model
 from common.errors import MessageError, NotReadyError
 from common.messages import BaseOdom, JointState, ModeState, MotionCancel, MotionGoal, TeleopJog
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import matrix_to_quat, rotation_angle
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import matrix_to_quat, rotation_angle
 from services.trajectory.config import load_trajectory_config
 from services.trajectory.executor import Executor
 from services.trajectory.profiles import Limits

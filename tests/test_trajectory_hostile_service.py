@@ -21,7 +21,7 @@ from common.keys import Keys
 from common.messages import (CONTRACT_VERSION, ENCODING, Fault, JointCommand, JointState, ModeState, ServiceInfo,
                              TeleopJog, pack, unpack)
 from common.session import session_config
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from tests.conftest import REPO, start_module, stop_process, wait_alive
 
 KIN = ArmKinematics(load_arm_model())

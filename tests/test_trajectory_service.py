@@ -17,9 +17,9 @@ from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, BaseOdom, Fault, JointCommand, JointState, ModeState, MotionStatus
 from common.session import session_config
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix, rot_z
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix, rot_z
 from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
 
 KEYS = Keys("arm")

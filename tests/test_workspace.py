@@ -8,8 +8,8 @@ import pytest
 from armctl.cli import build_parser
 from armctl.workspace_cmd import VIEWS, run_workspace
 from common.errors import ArmError
-from services.kinematics import workspace as ws
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics import workspace as ws
+from hybrid_arm.kinematics.core import ArmKinematics
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -23,7 +23,7 @@ import numpy as np
 from common.config import ArmModel
 from common.errors import MessageError, TooLargeError
 from common.fields import INT64_MAX, integer, number
-from services.kinematics.core import IKResult
+from hybrid_arm.kinematics.core import IKResult
 from services.kinematics.ik_requests import NO_CAP, PoseBatch
 
 F64, U32 = np.dtype("<f8"), np.dtype("<u4")

@@ -16,11 +16,11 @@ from common.fields import items, vector
 from common.messages import JointState, ToolState, batch_items, pack, unpack
 from services.kinematics import binary
 from services.kinematics.budget import Cost, RequestCaps, check, chunks, cost_of
-from services.kinematics.core import ArmKinematics, IKResult
+from hybrid_arm.kinematics.core import ArmKinematics, IKResult
 from services.kinematics.decode import unpack_batch
 from services.kinematics.ik_requests import PoseBatch, parse_poses, validated_request
-from services.kinematics.single import solve_full_pose
-from services.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from hybrid_arm.kinematics.single import solve_full_pose
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
 
 
 #: Payloads larger than this are decoded a pose at a time (decode.py): one unpackb call holds the GIL.

@@ -23,7 +23,7 @@ from common.inputs import DropCounter, stamp_problem
 from common.keys import Keys
 from common.messages import (BaseOdom, JointCommand, JointState, ModeState, MotionCancel, MotionCancelReply,
                              MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.handover import HandoverMixin
 from services.trajectory.motions import Motion, SequenceMotion

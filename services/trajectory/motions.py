@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.profiles import Profile, State
 
 

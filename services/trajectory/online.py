@@ -10,7 +10,7 @@ import numpy as np
 
 from common.config import JOINT_NAMES
 from common.inputs import short
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory import profiles
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.motions import Motion

@@ -14,8 +14,8 @@ import numpy as np
 
 from common.config import JOINT_NAMES
 from common.errors import TooLargeError
-from services.kinematics.core import EDGE_TOL, ArmKinematics
-from services.kinematics.rotations import quat_to_matrix
+from hybrid_arm.kinematics.core import EDGE_TOL, ArmKinematics
+from hybrid_arm.kinematics.rotations import quat_to_matrix
 from services.trajectory import profiles
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.motions import CartesianMotion, CartesianPath, JointMotion, Motion, SequenceMotion

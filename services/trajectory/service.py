@@ -20,7 +20,7 @@ from common.inputs import DropCounter
 from common.keys import Keys
 from common.messages import ENCODING, BaseOdom, MotionCancel, MotionGoal, TeleopJog, TrajectoryLog, pack
 from common.service import ServiceContext, answer
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
 from services.trajectory.executor import Executor
 from services.trajectory.mode_source import ModeSource

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 
 DEFAULT_CHUNK = 100_000
 

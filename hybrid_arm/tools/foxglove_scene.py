@@ -28,8 +28,8 @@ from foxglove.messages import (CubePrimitive, CylinderPrimitive, FrameTransform,
                                TextPrimitive, Timestamp, Vector3)
 
 from common.config import ArmModel
-from services.kinematics.core import ArmKinematics
-from services.kinematics.rotations import quat_to_matrix
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.rotations import quat_to_matrix
 
 FRAME_A = "A"
 CARRIAGES = ("carriage1", "carriage2")

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import ArmModel
-from services.kinematics.rotations import rot_x, rot_z
+from hybrid_arm.kinematics.rotations import rot_x, rot_z
 
 REASON_OK = ""
 REASON_UNREACHABLE = "unreachable"

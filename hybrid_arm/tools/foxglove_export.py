@@ -32,14 +32,14 @@ from foxglove.channels import (FrameTransformsChannel, JointStatesChannel, LogCh
 from foxglove.messages import JointState as FoxgloveJoint
 from foxglove.messages import JointStates, Log, LogLevel, Pose, PoseInFrame, Quaternion, Vector3
 
-from armctl import foxglove_scene as scene
+from hybrid_arm.tools import foxglove_scene as scene
 from common import messages as msgs
 from common.config import JOINT_NAMES, load_arm_model
 from common.errors import ArmError
 from common.keys import Keys
 from common.mcaplog import ReadResult, read_log, read_schemas
 from common.schemas import json_schema
-from services.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
 
 log = logging.getLogger("armctl.foxglove")
 

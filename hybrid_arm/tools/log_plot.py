@@ -15,7 +15,7 @@ from common.errors import ArmError
 from common.mcaplog import ReadResult, read_log, read_schemas
 from common.messages import unpack
 
-log = logging.getLogger("armctl.log_plot")
+log = logging.getLogger("hybrid_arm.tools.log_plot")
 
 MAX_POINTS_PER_LINE = 20_000     # more than the pixels of a panel: decimate before drawing
 STREAM_GAP_S = 0.1               # setpoints further apart than this: the stream paused between them
@@ -152,7 +152,7 @@ def plot_log(path: Path, out: Path, root: str) -> PlotResult:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from services.kinematics.core import ArmKinematics
+    from hybrid_arm.kinematics.core import ArmKinematics
 
     t0 = min(meas.stamp_ns[0], cmd.stamp_ns[0] if len(cmd) else meas.stamp_ns[0])
     tm, tc = (meas.stamp_ns - t0) * 1e-9, (cmd.stamp_ns - t0) * 1e-9
