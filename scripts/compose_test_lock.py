@@ -16,13 +16,14 @@ HEADER = """\
 # The image's Python packages, pinned: the runtime dependencies of pyproject.toml (no extras) and
 # everything they pull in, at the versions of a venv the test suite passed in. The Dockerfile
 # installs exactly these, then the project with --no-deps, so a later build gets the same Zenoh.
-# Left out: matplotlib and what only it needs (~90 MB): `armctl log plot` and `armctl workspace`
-# draw figures on a workstation's install, not in the robot PC's containers.
+# Left out: matplotlib and what only it needs (~90 MB), and foxglove-sdk (~54 MB): `armctl log
+# plot`, `armctl workspace` and `armctl foxglove` run on a workstation's install, not in the
+# robot PC's containers (the services never import them).
 # Regenerate after changing pyproject.toml's dependencies, from a venv that passes `make test`:
 #   .venv/bin/python scripts/compose_test_lock.py > deploy/requirements.txt"""
 
 
-IMAGE_LEAVES_OUT = {"matplotlib"}
+IMAGE_LEAVES_OUT = {"matplotlib", "foxglove-sdk"}
 
 
 def normal(name: str) -> str:

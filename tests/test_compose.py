@@ -131,17 +131,51 @@ def test_every_image_builds_from_the_project_dockerfile():
 
 
 def test_the_image_pins_are_the_tested_versions():
-    """deploy/requirements.txt: every runtime dependency of pyproject.toml but matplotlib, pinned
-    to the version installed here (what `make test` runs against)."""
+    """deploy/requirements.txt: every runtime dependency of pyproject.toml but matplotlib and
+    foxglove-sdk (workstation-only, see the next test), pinned to the version installed here."""
     import importlib.metadata as md
     pins = dict(line.split("==") for line in (REPO / "deploy/requirements.txt").read_text().splitlines()
                 if line and not line.startswith("#"))
     norm = lambda n: re.sub(r"[-_.]+", "-", n).lower()
     pins = {norm(k): v for k, v in pins.items()}
     needed = {norm(re.split(r"[<>=!~ ;\[]", r)[0]) for r in md.requires("hybrid-arm") if "extra ==" not in r}
-    assert needed - {"matplotlib"} <= set(pins), needed - set(pins)
+    assert needed - IMAGE_LEAVES_OUT <= set(pins), needed - set(pins)
+    assert not IMAGE_LEAVES_OUT & set(pins)
     for name, version in pins.items():
         assert md.version(name) == version, f"{name}: pinned {version}, installed {md.version(name)}"
+
+
+IMAGE_LEAVES_OUT = {"matplotlib", "foxglove-sdk"}
+
+# Imports every module a container runs, in a Python where the packages the image leaves out
+# cannot be imported: a service or `armctl up` that starts importing them breaks the image.
+BLOCKED_IMPORT_PROBE = """
+import importlib, importlib.abc, sys
+class Blocked(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("matplotlib", "foxglove"):
+            raise ImportError(f"{name} is not in the image")
+sys.meta_path.insert(0, Blocked())
+for name in sys.argv[1:]:
+    importlib.import_module(name)
+import runpy
+sys.argv = ["armctl", "up", "--help"]
+try:
+    runpy.run_module("armctl", run_name="__main__")
+except SystemExit as end:
+    assert end.code in (0, None), end.code
+"""
+
+
+def test_what_the_containers_run_imports_without_the_packages_the_image_leaves_out():
+    modules = ["services.motor_bridge.service", "services.kinematics.service",
+               "services.trajectory.service", "services.supervisor.service",
+               "services.recorder.service", "armctl.cli"]
+    for name in modules:
+        assert (REPO / (name.replace(".", "/") + ".py")).exists(), name
+    out = subprocess.run([sys.executable, "-c", BLOCKED_IMPORT_PROBE, *modules], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
 
 
 def local(command: list[str], ep: str, tmp_path) -> list[str]:
