@@ -24,9 +24,13 @@ MODES = ("OFF", "HOMING", "READY", "MOVING", "TELEOP", "HOLD_POSE", "FAULT", "ES
 REQUESTS = ("enable", "disable", "home", "teleop", "ready", "reset", "estop", "release")
 GOAL_TYPES = ("joint", "linear", "reorient", "duck", "hold_pose", "stop")
 GOAL_STATES = ("active", "succeeded", "aborted", "cancelled")
+#: The modes in which the trajectory service takes a goal (and the supervisor shows one).
+GOAL_MODES = ("READY", "MOVING", "HOLD_POSE")
+#: The drive state in which a drive follows setpoints (CiA 402's name).
+OPERATION_ENABLED = "OPERATION ENABLED"
 #: The contract's drive_state strings: the state names of CiA 402 (IEC 61800-7-201).
 DRIVE_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
-                "OPERATION ENABLED", "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
+                OPERATION_ENABLED, "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
 GOAL_ID_MAX_LEN = 128      # goal ids are ours (short); a longer one cannot name a goal
 ERROR_CODES = ("bad_request", "too_large", "not_ready", "invalid_transition", "busy", "internal")
 

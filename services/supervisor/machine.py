@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.messages import MODES, REQUESTS
+from common.messages import DRIVE_STATES, GOAL_MODES, MODES, OPERATION_ENABLED, REQUESTS
 
 # Actions the service carries out, in the order given.
 ENABLE, DISABLE, HOME, QUICK_STOP, FAULT_RESET, CANCEL_GOAL = (
@@ -52,15 +52,12 @@ assert set(TRANSITIONS) == set(MODES) and all(set(t) <= set(REQUESTS) for t in T
 ENABLED_MODES = ("READY", "MOVING", "TELEOP", "HOLD_POSE", "HOMING")
 #: Modes that a goal of the trajectory service shows as.
 GOAL_MODE = {"hold_pose": "HOLD_POSE"}      # any other goal type: MOVING
-#: The contract's drive_state strings: CiA 402's state names. Anything else is a bad joint state.
-DRIVE_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
-                "OPERATION ENABLED", "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
 #: Characters of another service's text (a fault's message, the bridge's latched code) that a
 #: reason quotes: arm/mode goes out every second and into every log.
 QUOTE_CHARS = 300
 #: Drive states that, found at start-up, mean the arm was stopped or faulted (or enabled
 #: behind the supervisor's back): it starts in FAULT, not OFF (a restart must not unlatch).
-START_FAULT_STATES = ("QUICK STOP ACTIVE", "FAULT", "FAULT REACTION ACTIVE", "OPERATION ENABLED")
+START_FAULT_STATES = ("QUICK STOP ACTIVE", "FAULT", "FAULT REACTION ACTIVE", OPERATION_ENABLED)
 
 
 def start_fault(drive_states: tuple[str, ...] | None, bridge_fault: str | None) -> str:
@@ -211,7 +208,7 @@ class ModeMachine:
     def on_goal(self, goal_id: str, goal_type: str, state: str, now_ns: int) -> Change | None:
         """A status of the trajectory service: an active goal shows as MOVING or HOLD_POSE."""
         if state == "active":
-            if self.mode not in ("READY", "MOVING", "HOLD_POSE") or self.busy is not None:
+            if self.mode not in GOAL_MODES or self.busy is not None:
                 return None
             if goal_id == self.cancelled_goal:
                 return None                      # still stopping after ready: READY stays

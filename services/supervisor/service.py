@@ -24,7 +24,7 @@ import zenoh
 
 from common.errors import InvalidTransitionError, MessageError, RemoteError, ServiceUnavailable
 from common.inputs import DropCounter, short, stamp_problem
-from common.messages import (ENCODING, Fault, JointState, ModeReply, ModeRequest, ModeState, MotionStatus,
+from common.messages import (ENCODING, OPERATION_ENABLED, Fault, JointState, ModeReply, ModeRequest, ModeState, MotionStatus,
                              SupervisorLog, now_ns, pack, unpack)
 from common.service import MAX_ERROR_MESSAGE, ServiceContext
 from services.supervisor.config import SupervisorConfig, load_supervisor_config
@@ -34,7 +34,6 @@ from services.supervisor.watch import LinkWatch, StallWatch, own_cause
 
 log = logging.getLogger("supervisor")
 NAME = "supervisor"
-ENABLED = "OPERATION ENABLED"
 #: Best-effort actions: their failure does not fail the request (no goal, no trajectory).
 BEST_EFFORT = (CANCEL_GOAL,)
 CLOSE = ("close",)
@@ -295,7 +294,7 @@ class Supervisor:
             self._first_state = (states, state.fault)
             self._first_seen.set()
             self.events.put(("start", states, state.fault))
-        all_enabled = all(s == ENABLED for s in states)
+        all_enabled = all(s == OPERATION_ENABLED for s in states)
         if all_enabled != self.all_enabled:       # the common case at 500 Hz: nothing changed
             self.all_enabled = all_enabled
             self.drive_summary = ", ".join(sorted(set(states)))
