@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.interp import hermite_uniform
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.profiles import Profile, State
 
@@ -156,22 +157,13 @@ class CartesianMotion(Motion):
         if t >= self.duration:
             return self._end, np.zeros(6)
         if self._table is not None:
-            return self._interpolated(max(t, 0.0))
+            return hermite_uniform(*self._table, max(t, 0.0))
         u = self.u_profile.at(t)
         pos, rot = self.path.poses(u.position)
         q = self.kin.ik_branches(pos, rot)[0][0, self.branch]
         jac = self.kin.jacobian(q)[0]
         qd = np.linalg.solve(jac, self.path.twist(float(u.velocity[0])))
         return q, qd
-
-    def _interpolated(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        dt, q, qd = self._table
-        i = min(int(t / dt), len(q) - 2)
-        s = t / dt - i
-        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
-        g00, g10, g01, g11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
-        p0, p1, v0, v1 = q[i], q[i + 1], qd[i] * dt, qd[i + 1] * dt
-        return h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1, (g00 * p0 + g10 * v0 + g01 * p1 + g11 * v1) / dt
 
     def state_at(self, t: float) -> State:
         q, qd = self.joints_at(t)
