@@ -182,7 +182,7 @@ def remote_bus(tmp_path):
 
 def stream_carriages(client, start, distance_m, duration_s, stop_event):
     """A minimum-jerk carriage move streamed at 100 Hz, until done or `stop_event`."""
-    from armctl.drives import minimum_jerk
+    from hybrid_arm.testing import minimum_jerk
     from common.messages import ENCODING, JointCommand
     pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
     goal = np.asarray(start) + [distance_m, distance_m, 0, 0, 0, 0]
