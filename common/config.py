@@ -14,6 +14,7 @@ from importlib import resources
 from pathlib import Path
 
 from common.errors import ConfigError
+from common.fields import config_number, config_positive, config_value, table
 
 JOINT_NAMES = ("slider1", "slider2", "joint1", "joint2", "joint3", "joint4")
 PRISMATIC = frozenset({"slider1", "slider2"})
@@ -79,29 +80,22 @@ class ArmModel:
         return d
 
 
-def _number(table: dict, key: str, where: str, positive: bool = False) -> float:
-    if key not in table:
-        raise ConfigError(f"{where}.{key}", "missing")
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{where}.{key}", f"expected a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ConfigError(f"{where}.{key}", f"must be > 0, got {value!r}")
-    return float(value)
+def _number(data: dict, path: str, positive: bool = False) -> float:
+    return config_value(data, path, config_positive if positive else config_number)
 
 
-def _joint(name: str, table: dict) -> JointLimits:
+def _joint(name: str, data: dict) -> JointLimits:
     where = f"joints.{name}"
     prismatic = name in PRISMATIC
     pos, vel, acc, jerk = _UNITS[prismatic]
     limits = JointLimits(
         name=name,
         prismatic=prismatic,
-        min_position=_number(table, f"min_position_{pos}", where),
-        max_position=_number(table, f"max_position_{pos}", where),
-        max_velocity=_number(table, f"max_velocity_{vel}", where, positive=True),
-        max_acceleration=_number(table, f"max_acceleration_{acc}", where, positive=True),
-        max_jerk=_number(table, f"max_jerk_{jerk}", where, positive=True),
+        min_position=_number(data, f"{where}.min_position_{pos}"),
+        max_position=_number(data, f"{where}.max_position_{pos}"),
+        max_velocity=_number(data, f"{where}.max_velocity_{vel}", positive=True),
+        max_acceleration=_number(data, f"{where}.max_acceleration_{acc}", positive=True),
+        max_jerk=_number(data, f"{where}.max_jerk_{jerk}", positive=True),
     )
     if limits.min_position >= limits.max_position:
         raise ConfigError(f"{where}.min_position_{pos}", "must be below max_position")
@@ -110,32 +104,28 @@ def _joint(name: str, table: dict) -> JointLimits:
     return limits
 
 
+_GEOMETRY = ("d1_m", "d2_m", "d3_m", "d4_m", "rail_length_m", "h_m", "e1_m", "e2_m", "e3_m", "e4_m")
+
+
 def arm_model_from_dict(data: dict) -> ArmModel:
     """Build and validate an ArmModel from the TOML structure."""
-    geo = data.get("geometry", {})
-    car = data.get("carriage", {})
-    ik = data.get("ik", {})
-    geometry = {k: _number(geo, k, "geometry", positive=k.startswith("d") or k == "rail_length_m")
-                for k in ("d1_m", "d2_m", "d3_m", "d4_m", "rail_length_m", "h_m", "e1_m", "e2_m", "e3_m", "e4_m")}
-    carriage = dict(carriage_width_m=_number(car, "width_m", "carriage", positive=True),
-                    carriage_min_gap_m=_number(car, "min_gap_m", "carriage"),
-                    min_link_angle_rad=_number(car, "min_link_angle_rad", "carriage"))
-    joints_table = data.get("joints", {})
+    geometry = {k: _number(data, f"geometry.{k}", positive=k.startswith("d") or k == "rail_length_m")
+                for k in _GEOMETRY}
+    carriage = dict(carriage_width_m=_number(data, "carriage.width_m", positive=True),
+                    carriage_min_gap_m=_number(data, "carriage.min_gap_m"),
+                    min_link_angle_rad=_number(data, "carriage.min_link_angle_rad"))
+    joints_table = config_value(data, "joints", table)
     for name in joints_table:
         if name not in JOINT_NAMES:
             raise ConfigError(f"joints.{name}", f"unknown joint; expected one of {', '.join(JOINT_NAMES)}")
-    joints = {}
-    for name in JOINT_NAMES:
-        if name not in joints_table:
-            raise ConfigError(f"joints.{name}", "missing")
-        joints[name] = _joint(name, joints_table[name])
+    joints = {name: _joint(name, data) for name in JOINT_NAMES}
     model = ArmModel(
         **geometry,
         **carriage,
         joints=joints,
-        max_batch=int(_number(ik, "max_batch", "ik", positive=True)),
-        min_step_m=_number(ik, "min_step_m", "ik", positive=True),
-        default_step_m=_number(ik, "default_step_m", "ik", positive=True),
+        max_batch=int(_number(data, "ik.max_batch", positive=True)),
+        min_step_m=_number(data, "ik.min_step_m", positive=True),
+        default_step_m=_number(data, "ik.default_step_m", positive=True),
     )
     _check_consistency(model)
     return model

@@ -1,39 +1,38 @@
 """The recorder's configuration (`recorder.toml`): packaged defaults overlaid with
-`--recorder-config FILE` or $RECORDER_CONFIG. Problems are ConfigErrors naming the field."""
+`--recorder-config FILE` or $RECORDER_CONFIG. Problems are ConfigErrors naming the field.
+Every value comes from the file (the packaged one holds them all)."""
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 
 from common.config import load_overlaid_toml
 from common.errors import ConfigError
+from common.fields import config_positive, config_value, text
 
 ENV_VAR = "RECORDER_CONFIG"
 
 
 @dataclass(frozen=True)
 class RecorderConfig:
-    output_dir: str = "logs"
-    flush_period_s: float = 0.05
-    rotate_max_size_mb: float = 512.0
-    rotate_max_duration_s: float = 3600.0
-    report_period_s: float = 1.0
+    output_dir: str
+    flush_period_s: float
+    rotate_max_size_mb: float
+    rotate_max_duration_s: float
+    report_period_s: float
 
 
-def _positive(data: dict, table: str, key: str) -> float:
-    value = data.get(table, {}).get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{table}.{key}", f"expected a number > 0, got {value!r}")
-    return float(value)
+_POSITIVE = {"flush_period_s": "flush.period_s", "rotate_max_size_mb": "rotate.max_size_mb",
+             "rotate_max_duration_s": "rotate.max_duration_s", "report_period_s": "report.period_s"}
+_path = text(error=ConfigError)
 
 
 def recorder_config_from_dict(data: dict) -> RecorderConfig:
-    out = data.get("output", {}).get("dir")
-    if not isinstance(out, str) or not out:
-        raise ConfigError("output.dir", f"expected a directory path, got {out!r}")
-    return RecorderConfig(out, _positive(data, "flush", "period_s"), _positive(data, "rotate", "max_size_mb"),
-                          _positive(data, "rotate", "max_duration_s"), _positive(data, "report", "period_s"))
+    out = config_value(data, "output.dir", _path)
+    if not out:
+        raise ConfigError("output.dir", "expected a directory path, got ''")
+    values = {name: config_value(data, path, config_positive) for name, path in _POSITIVE.items()}
+    return RecorderConfig(output_dir=out, **values)
 
 
 def load_recorder_config(path: str | os.PathLike | None = None) -> RecorderConfig:

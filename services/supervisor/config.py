@@ -1,45 +1,45 @@
 """The supervisor's configuration (`supervisor.toml`): packaged defaults overlaid with
-`--supervisor-config FILE` or $SUPERVISOR_CONFIG. Problems are ConfigErrors naming the field."""
+`--supervisor-config FILE` or $SUPERVISOR_CONFIG. Problems are ConfigErrors naming the field.
+Every value comes from the file (the packaged one holds them all): the dataclass has no
+defaults of its own to disagree with it."""
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 
 from common.config import load_overlaid_toml
 from common.errors import ConfigError
+from common.fields import config_positive, config_value, text_list
 
 ENV_VAR = "SUPERVISOR_CONFIG"
 
 
 @dataclass(frozen=True)
 class SupervisorConfig:
-    required_services: tuple[str, ...] = ("motor_bridge", "trajectory", "kinematics")
-    mode_period_s: float = 1.0
-    command_timeout_s: float = 5.0
-    homing_timeout_s: float = 180.0
-    first_state_wait_s: float = 1.0     # for the first joint state before the first mode
-    max_age_s: float = 1.0              # stamped inputs: the window around the receiver's clock
-    max_lead_s: float = 0.5
+    required_services: tuple[str, ...]
+    mode_period_s: float
+    command_timeout_s: float
+    homing_timeout_s: float
+    first_state_wait_s: float     # for the first joint state before the first mode
+    max_age_s: float              # stamped inputs: the window around the receiver's clock
+    max_lead_s: float
 
 
-def _seconds(data: dict, key: str, section: str = "timing") -> float:
-    value = data.get(section, {}).get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{section}.{key}", f"expected a number of seconds > 0, got {value!r}")
-    return float(value)
+_SECONDS = {"mode_period_s": "timing.mode_period_s", "command_timeout_s": "timing.command_timeout_s",
+            "homing_timeout_s": "timing.homing_timeout_s", "first_state_wait_s": "timing.first_state_wait_s",
+            "max_age_s": "inputs.max_age_s", "max_lead_s": "inputs.max_lead_s"}
+_service_names = text_list(error=ConfigError)
 
 
 def supervisor_config_from_dict(data: dict) -> SupervisorConfig:
-    required = data.get("services", {}).get("required")
-    if not isinstance(required, list) or not all(isinstance(n, str) and n and "/" not in n for n in required):
-        raise ConfigError("services.required", f"expected a list of service names, got {required!r}")
+    required = config_value(data, "services.required", _service_names)
+    for i, name in enumerate(required):
+        if not name or "/" in name:
+            raise ConfigError(f"services.required[{i}]", f"expected a service name, got {name!r}")
     if "supervisor" in required:
         raise ConfigError("services.required", "the supervisor cannot watch itself (the bridge watches it)")
-    timing = (_seconds(data, k) for k in ("mode_period_s", "command_timeout_s", "homing_timeout_s",
-                                          "first_state_wait_s"))
-    window = (_seconds(data, k, "inputs") for k in ("max_age_s", "max_lead_s"))
-    return SupervisorConfig(tuple(required), *timing, *window)
+    seconds = {name: config_value(data, path, config_positive) for name, path in _SECONDS.items()}
+    return SupervisorConfig(required_services=required, **seconds)
 
 
 def load_supervisor_config(path: str | os.PathLike | None = None) -> SupervisorConfig:
