@@ -1,14 +1,8 @@
 """Shared fixtures: a real Zenoh router on a free loopback port, services as real processes."""
 from __future__ import annotations
 
-import contextlib
 import os
-import queue
-import socket
-import subprocess
-import sys
 import threading
-from pathlib import Path
 
 import pytest
 import zenoh
@@ -16,116 +10,19 @@ from hypothesis import HealthCheck, settings
 
 from common.config import load_arm_model
 from common.keys import Keys
-from common.session import session_config
+from hybrid_arm.testing import (  # noqa: F401 (re-exported: the test modules import them from here)
+    ARMCTL, REPO, START_TIMEOUT_S, UP_TIMEOUT_S, Lines, armctl_stack, client_session, endpoint, free_port,
+    raise_priority, router_session, run_armctl, start_module, stop_process, wait_alive)
 
-REPO = Path(__file__).resolve().parents[1]
-START_TIMEOUT_S = 30.0
 settings.register_profile("ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
-# The tests' clients measure the stack, which `armctl up` runs at nice -10: at the same
-# priority, or a loaded machine starves the measuring client (its samples dropped) rather than
-# the stack. Set before any session starts its threads, which inherit it.
-with contextlib.suppress(OSError):
-    os.setpriority(os.PRIO_PROCESS, 0, -10)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-def wait_alive(session: zenoh.Session, key: str, timeout_s: float = START_TIMEOUT_S,
-               proc: subprocess.Popen | None = None) -> None:
-    """Block until the liveliness token `key` is seen (fail fast if `proc` exits)."""
-    seen = threading.Event()
-
-    def on_token(sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            seen.set()
-
-    sub = session.liveliness().declare_subscriber(key, on_token, history=True)
-    try:
-        waited = 0.0
-        while not seen.wait(0.25):
-            waited += 0.25
-            if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"{proc.args} exited with {proc.returncode} before {key} was alive")
-            if waited >= timeout_s:
-                raise TimeoutError(f"no liveliness token {key} within {timeout_s} s")
-    finally:
-        sub.undeclare()
-
-
-def start_module(module: str, connect: str, *extra: str, log_path: Path | None = None,
-                 env: dict | None = None) -> subprocess.Popen:
-    out = open(log_path, "wb") if log_path else subprocess.DEVNULL
-    return subprocess.Popen([sys.executable, "-m", module, "--connect", connect, *extra],
-                            cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                            env=dict(os.environ, **(env or {})))
-
-
-ARMCTL = [sys.executable, "-m", "armctl"]
-UP_TIMEOUT_S = 60.0
-
-
-def run_armctl(*args, timeout=60):
-    return subprocess.run([*ARMCTL, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
-
-
-class Lines:
-    """Lines of a child's stdout, readable with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen):
-        self.q: queue.Queue = queue.Queue()
-        self.seen: list[str] = []
-        self.all: list[str] = []          # every line so far, read or not (for failure messages)
-        threading.Thread(target=self._pump, args=(proc.stdout,), daemon=True).start()
-
-    def _pump(self, stream):
-        for line in stream:
-            self.all.append(line)
-            self.q.put(line)
-        self.q.put(None)
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        while True:
-            line = self.q.get(timeout=timeout_s)
-            if line is None:
-                raise AssertionError(f"stream ended before {text!r}; got {self.seen}")
-            self.seen.append(line)
-            if text in line:
-                return line
-
-
-@contextlib.contextmanager
-def armctl_stack(*extra: str, env: dict | None = None):
-    """`armctl up --sim` on a free port, as a user would run it: yields (endpoint, proc, lines)."""
-    ep = endpoint(free_port())
-    proc = subprocess.Popen([*ARMCTL, "up", "--sim", "--listen", ep, *extra], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})))
-    lines = Lines(proc)
-    try:
-        lines.wait_for("stack up", UP_TIMEOUT_S)
-        yield ep, proc, lines
-    finally:
-        stop_process(proc, 30.0)       # SIGTERM: the services stop in order
-
-
-def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+def pytest_configure(config):
+    # The tests' clients measure the stack, which `armctl up` runs at nice -10: at the same
+    # priority, or a loaded machine starves the measuring client (its samples dropped) rather than
+    # the stack. Before any session starts its threads, which inherit it.
+    raise_priority()
 
 
 @pytest.fixture(scope="session")
@@ -136,15 +33,13 @@ def model():
 @pytest.fixture(scope="session")
 def router():
     """(endpoint, router session) listening on a free loopback port."""
-    ep = endpoint(free_port())
-    session = zenoh.open(session_config(listen=[ep], mode="router"))
-    yield ep
-    session.close()
+    with router_session() as (ep, _):
+        yield ep
 
 
 @pytest.fixture(scope="session")
 def client(router):
-    session = zenoh.open(session_config(connect=[router], mode="client"))
+    session = client_session(router)
     yield session
     session.close()
 

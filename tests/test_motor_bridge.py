@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import sys
-import threading
 import time
 
 import msgpack
@@ -14,10 +13,11 @@ import pytest
 import zenoh
 
 from armctl.client import query
-from armctl.drives import minimum_jerk
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, JointCommand
+from services.motor_bridge.config import load_bridge_config
+from hybrid_arm.testing import Watcher, minimum_jerk, recover_bridge
 from tests.conftest import REPO, require_realtime_sim, start_module, stop_process, wait_alive
 
 KEYS = Keys()
@@ -25,46 +25,43 @@ OE = "OPERATION ENABLED"
 SIM_START = np.array([0.40, 0.80, 0.0, 0.0, 0.0, 0.0])   # SimDrives' default positions
 
 
-class Watch:
-    """The newest arm/state/joints and every arm/fault, with events to wait on."""
+class Watch(Watcher):
+    """The newest arm/state/joints (a dict) and every arm/fault, from one bridge process; it
+    also carries that bridge's setpoint seq, which must keep increasing across the tests that
+    share the bridge. `record` keeps every state while set."""
 
-    def __init__(self, session: zenoh.Session):
+    def __init__(self, session: zenoh.Session, keys: Keys | None = None):
+        self.keys = keys or KEYS
         self.state: dict | None = None
         self.states = 0
         self.cycles: list[int] = []
         self.faults: list[dict] = []
-        self.changed = threading.Condition()
-        self.subs = [session.declare_subscriber(KEYS.state_joints, self._on_state),
-                     session.declare_subscriber(KEYS.fault, self._on_fault)]
+        self.recorded: list[dict] | None = None
+        self.seq = 0
+        self.first_position: list[float] | None = None
+        super().__init__(session, self.keys.state_joints, self.keys.fault)
+        # Sample callbacks for a caller that subscribes them under another root itself.
+        self._on_state = self._callback(self.topics[self.keys.state_joints])
+        self._on_fault = self._callback(self.topics[self.keys.fault])
 
-    def _on_state(self, sample):
-        with self.changed:
-            self.state = msgpack.unpackb(sample.payload.to_bytes())
-            self.states += 1
-            if len(self.cycles) < 400:
-                self.cycles.append(self.state["cycle"])
-            self.changed.notify_all()
+    def on_value(self, key, value):
+        if key == self.keys.fault:
+            self.faults.append(value)
+            return
+        self.state = value
+        self.states += 1
+        if self.first_position is None:
+            self.first_position = value["position"]
+        if len(self.cycles) < 400:
+            self.cycles.append(value["cycle"])
+        if self.recorded is not None:
+            self.recorded.append(value)
 
-    def _on_fault(self, sample):
-        with self.changed:
-            self.faults.append(msgpack.unpackb(sample.payload.to_bytes()))
-            self.changed.notify_all()
-
-    def wait(self, predicate, timeout_s=10.0, what="condition"):
-        deadline = time.monotonic() + timeout_s
-        with self.changed:
-            while not predicate(self):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"timed out waiting for {what}; state {self.state and self.state['drive_state']}, faults {self.faults[-3:]}")
-                self.changed.wait(left)
+    def describe(self):
+        return f"state {self.state and self.state['drive_state']}, faults {self.faults[-3:]}"
 
     def fault_codes(self):
         return [f["code"] for f in self.faults]
-
-    def close(self):
-        for s in self.subs:
-            s.undeclare()
 
 
 @pytest.fixture(scope="module")
@@ -73,10 +70,10 @@ def bridge(router, client, tmp_path_factory):
     proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
     wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
     watch = Watch(client)
-    watch.wait(lambda w: w.states > 5, what="joint states")
     try:
+        watch.wait(lambda w: w.states > 5, what="joint states")
         require_realtime_sim(client, KEYS)
-    except pytest.skip.Exception:
+    except BaseException:
         watch.close()
         stop_process(proc)
         raise
@@ -85,52 +82,57 @@ def bridge(router, client, tmp_path_factory):
     assert stop_process(proc) == 0, log.read_text()[-3000:]
 
 
+@pytest.fixture()
+def enabled(client, bridge):
+    """The shared bridge with every drive enabled and no fault left by an earlier test; its
+    faults list emptied."""
+    if bridge.state["drive_state"] != [OE] * 6 or bridge.state.get("fault"):
+        recover(client, bridge)
+    with bridge.cond:
+        bridge.faults.clear()
+    return bridge
+
+
 def command(client, what):
     return query(client, KEYS.cmd(what), {}, timeout_s=10.0)
 
 
-def recover(client, watch, attempts=3):
-    """fault_reset then enable. A reset is refused while its cause persists (a heartbeat that
-    has not been heard again yet), so an operator tries again after a few cycles."""
-    for attempt in range(attempts):
-        try:
-            command(client, "fault_reset")
-            break
-        except RemoteError:
-            if attempt == attempts - 1:
-                raise
-            n = watch.states
-            watch.wait(lambda w: w.states > n + 25, what="a few cycles")
-    reply = command(client, "enable")
-    assert reply["drive_state"] == [OE] * 6
+def recover(client, watch):
+    """fault_reset (tried again while its cause persists), then enable."""
+    assert recover_bridge(client, KEYS) == [OE] * 6
 
 
 def stream_move(client, watch, goal, duration=0.6, lead_s=0.04, rate_hz=100.0):
-    """A minimum-jerk move streamed as the trajectory service would."""
+    """A minimum-jerk move streamed as the trajectory service would (seq: the watched bridge's)."""
     start = np.array(watch.state["position"])
     pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
-    t0, seq = time.time(), getattr(stream_move, "seq", 0)
+    t0 = time.time()
     next_send = time.monotonic()
-    while True:
-        t = time.time() - t0 + lead_s
-        p, v = minimum_jerk(start, np.asarray(goal), duration, t)
-        seq += 1
-        pub.put(JointCommand(stamp_ns=int((t0 + t) * 1e9), seq=seq, position=p.tolist(), velocity=v.tolist()).to_bytes(),
-                encoding=ENCODING)
-        if t >= duration:
-            break
-        next_send += 1.0 / rate_hz
-        time.sleep(max(0.0, next_send - time.monotonic()))     # the stream's own clock, as armctl move
-    stream_move.seq = seq
-    pub.undeclare()
+    try:
+        while True:
+            t = time.time() - t0 + lead_s
+            p, v = minimum_jerk(start, np.asarray(goal), duration, t)
+            watch.seq += 1
+            pub.put(JointCommand(stamp_ns=int((t0 + t) * 1e9), seq=watch.seq, position=p.tolist(),
+                                 velocity=v.tolist()).to_bytes(), encoding=ENCODING)
+            if t >= duration:
+                break
+            next_send += 1.0 / rate_hz
+            time.sleep(max(0.0, next_send - time.monotonic()))     # the stream's own clock, as armctl move
+    finally:
+        pub.undeclare()
 
 
 def test_state_streams_every_cycle_and_enable_never_jumps(client, bridge):
     bridge.wait(lambda w: len(w.cycles) >= 200, what="200 cycles")
     cycles = np.array(bridge.cycles[:200])
     assert np.all(np.diff(cycles) == 1), "a cycle was skipped or repeated"
+    np.testing.assert_allclose(bridge.first_position, SIM_START, atol=1e-4)   # the drives' defaults
+    if bridge.state["drive_state"] != ["SWITCH ON DISABLED"] * 6:
+        command(client, "disable")
+        n = bridge.states
+        bridge.wait(lambda w: w.states > n + 5, what="disabled cycles")
     before = np.array(bridge.state["position"])
-    np.testing.assert_allclose(before, SIM_START, atol=1e-4)
     reply = command(client, "enable")
     assert reply["drive_state"] == [OE] * 6
     n = bridge.states
@@ -138,9 +140,8 @@ def test_state_streams_every_cycle_and_enable_never_jumps(client, bridge):
     np.testing.assert_allclose(bridge.state["position"], before, atol=2e-4)   # no jump on enable
 
 
-def test_joint_move_reaches_the_goal_and_disable(client, bridge):
-    if bridge.state["drive_state"] != [OE] * 6:
-        command(client, "enable")
+def test_joint_move_reaches_the_goal_and_disable(client, enabled):
+    bridge = enabled
     goal = SIM_START + [0.05, 0.04, 0.3, -0.2, 0.4, 0.5]
     stream_move(client, bridge, goal)
     n = bridge.states
@@ -150,10 +151,10 @@ def test_joint_move_reaches_the_goal_and_disable(client, bridge):
     assert not bridge.faults
     reply = command(client, "disable")
     assert reply["drive_state"] == ["SWITCH ON DISABLED"] * 6
-    command(client, "enable")
 
 
-def test_a_setpoint_past_a_joint_limit_is_a_fault(client, bridge):
+def test_a_setpoint_past_a_joint_limit_is_a_fault(client, enabled):
+    bridge = enabled
     bad = np.array(bridge.state["position"])
     bad[2] = 3.1
     stream_move(client, bridge, bad, duration=2.0)
@@ -176,10 +177,8 @@ def test_a_setpoint_past_a_joint_limit_is_a_fault(client, bridge):
     ("bus_off", {"axis": "slider2", "off": True}, "tpdo_timeout"),
     ("following_error", {"axis": "joint1"}, "drive_fault"),
 ])
-def test_injected_faults_stop_the_drives_and_reset_recovers(client, bridge, inject, payload, code):
-    if bridge.state["drive_state"] != [OE] * 6:
-        recover(client, bridge)
-    bridge.faults.clear()
+def test_injected_faults_stop_the_drives_and_reset_recovers(client, enabled, inject, payload, code):
+    bridge = enabled
     query(client, KEYS.sim(inject), payload)
     bridge.wait(lambda w: code in w.fault_codes(), what=code)
     bridge.wait(lambda w: OE not in w.state["drive_state"], what="drives stopped")
@@ -194,23 +193,43 @@ def test_injected_faults_stop_the_drives_and_reset_recovers(client, bridge, inje
     recover(client, bridge)
 
 
-def test_stale_setpoints_mid_motion_hold_then_quick_stop(client, bridge):
-    if bridge.state["drive_state"] != [OE] * 6:
-        recover(client, bridge)
-    bridge.faults.clear()
+#: Joint1's speed when its setpoints stop, and how still "held" is (rad/s).
+STALE_SPEED, AT_REST = 0.3, 0.01
+
+
+def test_stale_setpoints_mid_motion_hold_then_quick_stop(client, enabled, model):
+    """Setpoints that stop while joint1 moves at 0.3 rad/s: the bridge brings it to rest with
+    a jerk-limited hold near the last setpoint, enabled, and only after stale_stop_cycles
+    without a setpoint quick-stops."""
+    bridge = enabled
     start = np.array(bridge.state["position"])
+    with bridge.cond:
+        bridge.recorded = []
     pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
-    seq = getattr(stream_move, "seq", 0)
     t0 = time.time() + 0.04
     for k in range(20):                              # moving joint1 at -0.3 rad/s, then silence
-        seq += 1
-        p = start + [0, 0, -0.3 * k * 0.01, 0, 0, 0]
-        pub.put(JointCommand(stamp_ns=int((t0 + k * 0.01) * 1e9), seq=seq, position=p.tolist(),
-                             velocity=[0, 0, -0.3, 0, 0, 0]).to_bytes(), encoding=ENCODING)
-    stream_move.seq = seq
+        bridge.seq += 1
+        p = start + [0, 0, -STALE_SPEED * k * 0.01, 0, 0, 0]
+        pub.put(JointCommand(stamp_ns=int((t0 + k * 0.01) * 1e9), seq=bridge.seq, position=p.tolist(),
+                             velocity=[0, 0, -STALE_SPEED, 0, 0, 0]).to_bytes(), encoding=ENCODING)
     pub.undeclare()
+    last = p[2]
     bridge.wait(lambda w: "stale_setpoints" in w.fault_codes(), what="stale setpoints")
     bridge.wait(lambda w: OE not in w.state["drive_state"], what="quick stop")
+    with bridge.cond:
+        states, bridge.recorded = bridge.recorded, None
+    enabled_states = [s for s in states if s["drive_state"] == [OE] * 6]
+    moving = [i for i, s in enumerate(enabled_states) if s["velocity"][2] < -STALE_SPEED / 2]
+    assert moving, "joint1 never moved at the streamed speed"
+    held = [s for s in enabled_states[moving[-1]:] if abs(s["velocity"][2]) < AT_REST]
+    assert held, "joint1 still moving when the quick stop came: no hold"
+    # Braking from 0.3 rad/s at the joint's acceleration limit: well within 0.05 rad of the last setpoint.
+    assert abs(held[0]["position"][2] - last) < 0.05, (held[0]["position"][2], last)
+    # The hold lasted until the stop threshold, not a quick stop at the first stale cycle.
+    stop_cycles = load_bridge_config().cycle.stale_stop_cycles
+    fault = next(f for f in bridge.faults if f["code"] == "stale_setpoints")
+    assert f"no setpoint for {stop_cycles} cycles" in fault["message"], fault
+    assert held[-1]["cycle"] - held[0]["cycle"] > stop_cycles / 2, "held for too short a time"
     recover(client, bridge)
 
 
@@ -223,10 +242,8 @@ def test_a_rate_over_the_bus_budget_is_refused_with_the_arithmetic(router, tmp_p
     assert "cycle.rate_hz" in out.stderr and "kbit/s" in out.stderr and "budget" in out.stderr
 
 
-def test_homing_finds_the_switches_then_back_to_cyclic_modes(client, bridge):
-    if bridge.state["drive_state"] != [OE] * 6:
-        recover(client, bridge)
-    bridge.faults.clear()
+def test_homing_finds_the_switches_then_back_to_cyclic_modes(client, enabled):
+    bridge = enabled
     reply = query(client, KEYS.cmd("home"), {"axes": ["slider1", "slider2", "joint1"]}, timeout_s=60.0)
     assert reply["homed"] == ["slider1", "slider2", "joint1"]
     # The switch edges define the positions (0x607C): slider1 at 0.045 m, slider2 at 0.55 m.
@@ -241,16 +258,18 @@ def test_homing_finds_the_switches_then_back_to_cyclic_modes(client, bridge):
         query(client, KEYS.cmd("home"), {"axes": ["elbow"]})
 
 
-def test_a_frozen_encoder_trips_the_drive_and_reset_recovers(client, bridge):
-    if bridge.state["drive_state"] != [OE] * 6:
-        recover(client, bridge)
-    bridge.faults.clear()
+def test_a_frozen_encoder_trips_the_drive_and_reset_recovers(client, enabled):
+    bridge = enabled
     query(client, KEYS.sim("freeze_encoder"), {"axis": "joint4", "frozen": True})
     goal = np.array(bridge.state["position"]) + [0, 0, 0, 0, 0, 0.3]
     stream_move(client, bridge, goal)          # the motor turns, the reading does not: following error
     bridge.wait(lambda w: "drive_fault" in w.fault_codes() or "emcy" in w.fault_codes(), what="following error")
+    bridge.wait(lambda w: OE not in w.state["drive_state"], what="drives stopped")
+    fault = next(f for f in bridge.faults if f["code"] in ("drive_fault", "emcy"))
+    assert "joint4" in fault["message"], fault
     query(client, KEYS.sim("freeze_encoder"), {"axis": "joint4", "frozen": False})
     recover(client, bridge)
+    assert not any(f["code"] in ("drive_fault", "emcy") and "joint4" not in f["message"] for f in bridge.faults)
 
 
 def test_sim_queryables_name_bad_fields(client, bridge):
