@@ -93,7 +93,7 @@ def _axis_joint(out: _Lines, dyn: Dynamics, arm: ArmModel, name: str, kind: str,
     limited = "false" if kind == "slide" else "true"
     out.add(f'<joint name="{name}" type="{kind}" {extra} range="{_f(lim.min_position, lim.max_position)}" '
             f'limited="{limited}" armature="{a.armature!r}" damping="{a.viscous!r}" '
-            f'frictionloss="{a.coulomb!r}"/>',
+            f'frictionloss="{a.coulomb!r}" solreffriction="{_f(2 * dyn.timestep_s, 1.0)}"/>',
             f"dynamics.axes.{name}", f"joints.{name}")
 
 
@@ -212,6 +212,10 @@ def build_mjcf(arm: ArmModel, dyn: Dynamics, obstacles: tuple[Obstacle, ...] = (
             "dynamics.equality_time_constant_s")
     out.add(f'<joint name="gear_1to1" joint1="bar2" joint2="platform" polycoef="0 1 0 0 0" {solref}/>',
             "dynamics.equality_time_constant_s")
+    for name in JOINT_NAMES:          # holding brakes: the joint held where it stood, while active
+        if dyn.axes[name].brake:
+            out.add(f'<joint name="brake_{name}" joint1="{name}" polycoef="0 0 0 0 0" active="false" {solref}/>',
+                    f"dynamics.axes.{name}.brake")
     out.add("</equality>")
     out.add('<contact><exclude body1="bar2" body2="carriage2"/></contact>')
     out.add("<actuator>")
