@@ -17,7 +17,6 @@ from hybrid_arm.kinematics.core import ArmKinematics
 from hybrid_arm.model.dynamics import load_dynamics
 from hybrid_arm.model.mjcf import HOME_JOINTS, ModelError, Obstacle, build_mjcf, compile_model, linkage_angle
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.sim.drives import motor_radians_per_unit
 
 ARM = load_arm_model()
 DYN = load_dynamics(ARM)
@@ -78,7 +77,9 @@ def test_transmissions_match_the_bridge_axes():
     """The twin's gears are the bridge's: one motor turn moves the same distance in both."""
     bridge = load_bridge_config()
     for name in JOINT_NAMES:
-        assert DYN.axes[name].motor_rad_per_unit == pytest.approx(motor_radians_per_unit(bridge.axes[name]))
+        axis = bridge.axes[name]      # counts per joint unit over counts per motor turn
+        motor_rad = 2 * math.pi * axis.counts_per_unit / axis.encoder_counts_per_rev
+        assert DYN.axes[name].motor_rad_per_unit == pytest.approx(motor_rad)
         assert DYN.axes[name].rated_torque_nm == pytest.approx(bridge.axes[name].rated_torque_nm)
 
 
