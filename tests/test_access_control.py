@@ -46,6 +46,7 @@ import zenoh
 from common.keys import Keys
 from common.messages import ENCODING, JointCommand, JointState, pack, unpack
 from common.session import session_config
+from hybrid_arm.testing import Topic, Watcher
 from tests.conftest import REPO, Lines, endpoint, free_port, start_module, stop_process, wait_alive
 
 DEPLOY = REPO / "deploy" / "zenoh"
@@ -157,35 +158,37 @@ def operator(deployment):
     session.close()
 
 
-class BridgeReports:
+class BridgeReports(Watcher):
     """`dropped_setpoints_by_reason` of each arm/bridge/stats, in order. The bridge counts every
     setpoint that reaches it and that it refuses, by reason: these tests send refused ones as
     markers (stale: `stamp`; oversized: `too_large`), so nothing they send can move the arm."""
 
     def __init__(self, session: zenoh.Session):
-        self.reports: queue.Queue = queue.Queue()
-        self.sub = session.declare_subscriber(KEYS.bridge_stats, self._on_stats)
+        super().__init__(session, Topic(KEYS.bridge_stats, keep=None, decode=lambda payload: dict(
+            unpack(payload).get("dropped_setpoints_by_reason") or {})))
+        self.read = 0               # reports taken so far
 
-    def _on_stats(self, sample: zenoh.Sample) -> None:
-        self.reports.put(dict(unpack(sample.payload.to_bytes()).get("dropped_setpoints_by_reason") or {}))
+    def _next(self) -> dict:
+        """The next report not taken yet (AssertionError after REPORT_TIMEOUT_S)."""
+        self.wait(lambda w: w.count(KEYS.bridge_stats) > w.read, REPORT_TIMEOUT_S, "the next arm/bridge/stats")
+        with self.cond:
+            self.read += 1
+            return self.history(KEYS.bridge_stats)[self.read - 1]
 
     def fresh(self) -> dict:
-        """Skip what is queued and wait for a new report, the baseline: what arrives at the
+        """Skip what came so far and wait for a new report, the baseline: what arrives at the
         bridge from now on is in the reports that follow."""
-        while True:
-            try:
-                self.reports.get_nowait()
-            except queue.Empty:
-                break
-        return self.reports.get(timeout=REPORT_TIMEOUT_S)
+        with self.cond:
+            self.read = self.count(KEYS.bridge_stats)
+        return self._next()
 
     def until(self, arrived, reports: int = REPORTS_UNTIL) -> list:
         """Reports up to the first that satisfies `arrived`, that one included."""
         seen = []
         while len(seen) < reports:
             try:
-                report = self.reports.get(timeout=REPORT_TIMEOUT_S)
-            except queue.Empty:
+                report = self._next()
+            except AssertionError:
                 break
             seen.append(report)
             if arrived(report):
@@ -206,7 +209,7 @@ def bridge(deployment, service, tmp_path_factory):
         raise AssertionError(f"the motor bridge did not come up: {log.read_text()}") from None
     reports = BridgeReports(service)
     yield reports
-    reports.sub.undeclare()
+    reports.close()
     assert stop_process(proc) == 0, log.read_text()
 
 

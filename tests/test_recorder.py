@@ -21,6 +21,7 @@ from common.messages import ENCODING, Fault, JointCommand, JointState, MotionSta
 from common.schemas import json_schema, schema_for
 from common.session import session_config
 from services.recorder.counter import MessageCounter
+from hybrid_arm.testing import Topic, Watcher
 from tests.conftest import armctl_stack, start_module, stop_process, wait_alive
 from tests.test_trajectory_service import A, pose_joints      # the paper's point A, tool along +y
 
@@ -30,21 +31,19 @@ MAX_KILL_LOSS_S = 0.1         # the issue's bound; the recorder flushes every 50
 MAX_GAP_CYCLES = 10
 
 
-class Stats:
-    """arm/recorder/stats as they come, with a condition to wait on."""
+class Stats(Watcher):
+    """arm/recorder/stats as they come; `wait`'s predicate gets the list of them."""
 
     def __init__(self, session: zenoh.Session, keys: Keys = KEYS):
-        self.cond, self.items = threading.Condition(), []
-        self.sub = session.declare_subscriber(keys.recorder_stats, self._on)
+        self.key = keys.recorder_stats
+        super().__init__(session, Topic(self.key, RecorderStats.from_bytes, keep=None))
 
-    def _on(self, sample):
-        with self.cond:
-            self.items.append(RecorderStats.from_bytes(sample.payload.to_bytes()))
-            self.cond.notify_all()
+    @property
+    def items(self) -> list[RecorderStats]:
+        return self.history(self.key)
 
     def wait(self, predicate, timeout_s: float, what: str):
-        with self.cond:
-            assert self.cond.wait_for(lambda: predicate(self.items), timeout_s), f"timed out waiting for {what}"
+        return super().wait(lambda w: predicate(w.items), timeout_s, what)
 
 
 @pytest.fixture(scope="module")
