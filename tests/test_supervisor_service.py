@@ -18,6 +18,8 @@ from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import ENCODING, Fault, JointState, ModeState, TeleopJog
 from common.session import session_config
+from hybrid_arm import testing
+from hybrid_arm.testing import Watcher
 from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
 from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
 
@@ -29,54 +31,38 @@ ENABLED = "OPERATION ENABLED"
 STOP_DISTANCE_BOUND_M = 0.05
 
 
-class Arm:
+class Arm(Watcher):
     """The newest mode, joint state and faults, from a client session."""
 
     def __init__(self, session: zenoh.Session, log_lines: list[str] | None = None):
         self.log_lines = log_lines if log_lines is not None else []    # the stack's output, for failures
-        self.cond = threading.Condition()
         self.mode: ModeState | None = None
         self.modes: list[ModeState] = []
         self.state: JointState | None = None
         self.states: list[tuple[float, JointState]] = []
         self.faults: list[Fault] = []
         self.record = False
-        self.subs = [session.declare_subscriber(KEYS.mode, self._on_mode),
-                     session.declare_subscriber(KEYS.state_joints, self._on_state),
-                     session.declare_subscriber(KEYS.fault, self._on_fault)]
+        super().__init__(session, (KEYS.mode, ModeState.from_bytes), (KEYS.state_joints, JointState.from_bytes),
+                         (KEYS.fault, Fault.from_bytes))
 
-    def _on_mode(self, s):
-        with self.cond:
-            self.mode = ModeState.from_bytes(s.payload.to_bytes())
-            self.modes.append(self.mode)
-            self.cond.notify_all()
-
-    def _on_state(self, s):
-        with self.cond:
-            self.state = JointState.from_bytes(s.payload.to_bytes())
+    def on_value(self, key, value):
+        if key == KEYS.mode:
+            self.mode = value
+            self.modes.append(value)
+        elif key == KEYS.state_joints:
+            self.state = value
             if self.record:
-                self.states.append((time.monotonic(), self.state))
-            self.cond.notify_all()
+                self.states.append((time.monotonic(), value))
+        else:
+            self.faults.append(value)
 
-    def _on_fault(self, s):
-        with self.cond:
-            self.faults.append(Fault.from_bytes(s.payload.to_bytes()))
-            self.cond.notify_all()
-
-    def wait(self, predicate, timeout_s: float, what: str):
-        with self.cond:
-            if not self.cond.wait_for(lambda: predicate(self), timeout_s):
-                warnings = [line for line in self.log_lines if " INFO " not in line][-10:]
-                raise AssertionError(f"timed out waiting for {what}; mode {self.mode}, "
-                                     f"drives {self.state and self.state.drive_state}; stack: {''.join(warnings)}")
+    def describe(self):
+        warnings = [line for line in self.log_lines if " INFO " not in line][-10:]
+        return f"mode {self.mode}, drives {self.state and self.state.drive_state}; stack: {''.join(warnings)}"
 
     def wait_mode(self, mode: str, timeout_s: float = 10.0) -> ModeState:
         self.wait(lambda a: a.mode is not None and a.mode.mode == mode, timeout_s, f"mode {mode}")
         return self.mode
-
-    def close(self):
-        for s in self.subs:
-            s.undeclare()
 
 
 WATCHERS: dict[int, "Arm"] = {}     # session id -> its Arm, so a reply's mode is also seen there
@@ -116,10 +102,11 @@ def alive_waiter(session, name: str):
 
 def recover(session, arm: Arm) -> None:
     """After a fault: wait until every required service is alive again (armctl up restarts a
-    killed one), then reset and enable back to READY."""
-    arm.wait(lambda a: a.mode is not None and not a.mode.missing, 60, "every required service alive")
-    assert request(session, "reset") == "OFF"
-    assert request(session, "enable") == "READY"
+    killed one), then reset and enable back to READY, with no request refused."""
+    refused: list[str] = []
+    testing.recover(session, KEYS, notes=refused)
+    assert not refused, refused
+    arm.wait_mode("READY", 5)
 
 
 @pytest.fixture(scope="module")
@@ -166,8 +153,7 @@ def test_enable_and_home_from_a_second_terminal_bring_the_arm_to_ready(stack):
     assert "allowed in OFF: enable, disable, estop" in refused.stderr
     out = run_armctl("mode", "enable", "-e", ep)
     assert out.returncode == 0 and "mode READY" in out.stdout, out.stdout + out.stderr
-    assert arm.state.drive_state == (ENABLED,) * 6 or arm.wait(
-        lambda a: a.state.drive_state == (ENABLED,) * 6, 5, "enabled drives") is None
+    arm.wait(lambda a: a.state.drive_state == (ENABLED,) * 6, 5, "enabled drives")
     out = run_armctl("mode", "home", "-e", ep, timeout=240)
     assert out.returncode == 0 and "mode READY" in out.stdout and "homed" in out.stdout, out.stdout + out.stderr
     assert any(m.mode == "HOMING" for m in arm.modes)

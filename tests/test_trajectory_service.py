@@ -20,6 +20,7 @@ from common.session import session_config
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
 from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix, rot_z
+from hybrid_arm.testing import Watcher
 from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
 
 KEYS = Keys("arm")
@@ -49,53 +50,39 @@ def human(q) -> list[str]:
     return [f"{q[0] * 1000:.4f}", f"{q[1] * 1000:.4f}"] + [f"{math.degrees(v):.5f}" for v in q[2:]]
 
 
-class Watch:
+class Watch(Watcher):
     """The newest joint state and every status and setpoint, from a client session."""
 
     def __init__(self, session: zenoh.Session, keys: Keys = KEYS, log_lines: list[str] | None = None):
+        self.keys = keys
         self.log_lines = log_lines if log_lines is not None else []     # the stack's output
-        self.cond = threading.Condition()
         self.state: JointState | None = None
         self.statuses: list[MotionStatus] = []
         self.setpoints: list[JointCommand] = []
         self.odoms = 0
         self.history: list[JointState] | None = None     # every joint state while not None
         self.faults: list[str] = []
-        self.subs = [session.declare_subscriber(keys.fault, self._on_fault),
-                     session.declare_subscriber(keys.base_odom, self._on_odom),
-                     session.declare_subscriber(keys.state_joints, self._on_state),
-                     session.declare_subscriber(keys.motion_status, self._on_status),
-                     session.declare_subscriber(keys.cmd_joints, self._on_setpoint)]
+        super().__init__(session, (keys.fault, Fault.from_bytes), (keys.base_odom, lambda b: None),
+                         (keys.state_joints, JointState.from_bytes),
+                         (keys.motion_status, MotionStatus.from_bytes),
+                         (keys.cmd_joints, JointCommand.from_bytes))
 
-    def _on_state(self, s):
-        with self.cond:
-            self.state = JointState.from_bytes(s.payload.to_bytes())
+    def on_value(self, key, value):
+        if key == self.keys.state_joints:
+            self.state = value
             if self.history is not None:
-                self.history.append(self.state)
-            self.cond.notify_all()
-
-    def _on_status(self, s):
-        with self.cond:
-            self.statuses.append(MotionStatus.from_bytes(s.payload.to_bytes()))
-            self.cond.notify_all()
-
-    def _on_fault(self, s):
-        with self.cond:
-            self.faults.append(Fault.from_bytes(s.payload.to_bytes()).message)
-
-    def _on_odom(self, s):
-        with self.cond:
+                self.history.append(value)
+        elif key == self.keys.motion_status:
+            self.statuses.append(value)
+        elif key == self.keys.cmd_joints:
+            self.setpoints.append(value)
+        elif key == self.keys.fault:
+            self.faults.append(value.message)
+        else:
             self.odoms += 1
-            self.cond.notify_all()
 
-    def _on_setpoint(self, s):
-        with self.cond:
-            self.setpoints.append(JointCommand.from_bytes(s.payload.to_bytes()))
-
-    def wait(self, predicate, timeout_s: float, what: str):
-        with self.cond:
-            if not self.cond.wait_for(lambda: predicate(self), timeout_s):
-                raise AssertionError(f"timed out waiting for {what}")
+    def describe(self):
+        return f"drives {self.state and self.state.drive_state}, faults {self.faults[-3:]}"
 
     def final(self, goal_id: str, timeout_s: float = 15.0) -> MotionStatus:
         ends = ("succeeded", "aborted", "cancelled")
@@ -107,10 +94,6 @@ class Watch:
             print(f"goal {goal_id} aborted: {final.reason}; faults {self.faults[-5:]}; stack: {''.join(warnings)}",
                   file=sys.stderr)
         return final
-
-    def close(self):
-        for sub in self.subs:
-            sub.undeclare()
 
 
 @pytest.fixture(scope="module")
