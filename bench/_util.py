@@ -7,7 +7,6 @@ import gc
 import json
 import logging
 import pstats
-import socket
 from typing import Callable
 
 import numpy as np
@@ -17,6 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from common.config import ArmModel, load_arm_model
 from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.testing import free_port  # noqa: F401 (the benchmarks' free port is the tests')
 
 SEED = 20240601
 console = Console(stderr=True)
@@ -52,13 +52,6 @@ def stats_us(samples_ns) -> tuple[float, float]:
     """(median, p99) in microseconds of durations in nanoseconds."""
     a = np.asarray(samples_ns, dtype=float) / 1e3
     return float(np.median(a)), float(np.percentile(a, 99))
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (bound to port 0, then released)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ---------------------------------------------------------------------------- targets

@@ -26,7 +26,7 @@ import zenoh
 
 from armctl.client import query
 from bench._util import cli, kinematics, progress
-from bench.trajectory import KEYS, Recorder, enable_drives, sim_stack, stack_warnings
+from bench.trajectory import KEYS, Recorder, enable_drives, recover, sim_stack, stack_warnings
 from common.messages import ENCODING, JointState, ModeState
 from common.session import LEASE_MS, ZENOH_DEFAULT_LEASE_MS, session_config
 
@@ -101,12 +101,6 @@ def standstill(rec: Recorder, timeout_s: float = 3.0) -> tuple:
         time.sleep(0.01)
 
 
-def recover(session, modes: Modes, rec: Recorder, notes: list[str]) -> None:
-    """Wait for every required service, reset, enable."""
-    modes.wait(lambda m: not m.missing, time.perf_counter_ns(), 60)     # published at least every 1 s
-    enable_drives(session, rec, notes, reset=True)
-
-
 def echo_round_trips(session, ep: str) -> list[int]:
     with zenoh.open(session_config(connect=[ep], mode="client")) as server:
         q = server.declare_queryable("bench/echo", lambda query_: query_.reply(query_.key_expr, b"x"))
@@ -142,7 +136,7 @@ def run() -> dict:
                         out["stop_ms"].append((stopped - since) / 1e6)
                     if fault is not None:
                         out["fault_ms"].append((fault - since) / 1e6)
-                    recover(session, modes, rec, out["notes"])
+                    recover(session, rec, out["notes"], wait_services=True)
                     bar.advance(task)
                 task = bar.add_task("kills mid-move", total=MOVING_KILLS)
                 for k in range(MOVING_KILLS):
@@ -159,7 +153,7 @@ def run() -> dict:
                     at_rest = standstill(rec)
                     out["travel_mm"].append(float(np.linalg.norm(kin.fk(np.array(at_rest))[0][0] -
                                                                  kin.fk(np.array(at_kill))[0][0]) * 1000))
-                    recover(session, modes, rec, out["notes"])
+                    recover(session, rec, out["notes"], wait_services=True)
                     bar.advance(task)
                 task = bar.add_task("frozen links", total=FREEZES)
                 for _ in range(FREEZES):
@@ -171,7 +165,7 @@ def run() -> dict:
                     os.kill(pid, signal.SIGCONT)
                     if fault is not None:
                         out["freeze_ms"].append((fault - since) / 1e6)
-                    recover(session, modes, rec, out["notes"])
+                    recover(session, rec, out["notes"], wait_services=True)
                     bar.advance(task)
         except (TimeoutError, RuntimeError) as exc:
             out["gave_up"] = f"{type(exc).__name__}: {exc}"

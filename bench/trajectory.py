@@ -34,12 +34,14 @@ import numpy as np
 import zenoh
 
 from armctl.client import query
-from bench._util import cli, fmt, free_port, kinematics, met, progress
+from bench._util import cli, fmt, kinematics, met, progress
 from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import ENCODING, BaseOdom, Fault, JointCommand, JointState, MotionStatus, unpack
 from common.session import session_config
+from hybrid_arm import testing
 from hybrid_arm.kinematics.rotations import matrix_to_quat
+from hybrid_arm.testing import armctl_stack
 from services.trajectory.config import load_trajectory_config
 from services.trajectory.planner import Planner, Refused
 
@@ -71,41 +73,16 @@ CASES = ("tracking", "target_latency", "peak_speed", "hold_pose")
 # ---------------------------------------------------------------------------- the stack
 @contextmanager
 def sim_stack(*extra: str):
-    """`armctl up --sim` on a free loopback port (tests/conftest.py's armctl_stack, copied so the
-    benchmarks do not import the tests): yields (endpoint, the stack's output lines so far).
-    `extra`: more arguments of `armctl up` (e.g. "--record", DIR)."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-m", "armctl", "up", "--sim", "--listen", ep, *extra], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    lines, up = [], threading.Event()
-
-    def pump():
-        for line in proc.stdout:
-            lines.append(line.rstrip())
-            if "stack up" in line:
-                up.set()
-    threading.Thread(target=pump, name="stack-output", daemon=True).start()
-    try:
-        deadline = time.monotonic() + UP_TIMEOUT_S
-        while not up.wait(0.25):
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("armctl up --sim did not come up:\n" + "\n".join(lines[-20:]))
-        log.info("stack up on %s", ep)
-        yield ep, lines
-    finally:
-        if proc.poll() is None:
-            proc.terminate()                 # SIGTERM: the services stop in order
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+    """`armctl up --sim` on a free loopback port (hybrid_arm.testing's, as the tests start it):
+    yields (endpoint, the stack's output lines so far). `extra`: more arguments of `armctl up`
+    (e.g. "--record", DIR)."""
+    with armctl_stack(*extra, up_timeout_s=UP_TIMEOUT_S) as (ep, _, lines):
+        yield ep, lines.all
 
 
 def stack_warnings(lines: list[str], limit: int = 30) -> list[str]:
     """The stack's WARNING and ERROR lines (faults, stopped streams), for the notes."""
-    return [line for line in lines if " WARNING " in line or " ERROR " in line][:limit]
+    return [line.rstrip() for line in lines if " WARNING " in line or " ERROR " in line][:limit]
 
 
 class Recorder:
@@ -181,32 +158,23 @@ def _mode(session: zenoh.Session, request: str, notes: list[str]) -> str | None:
         return None
 
 
-def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], reset: bool = False) -> float:
+def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], reset: bool = False,
+                  wait_services: bool = False) -> float:
     """Through the supervisor (the trajectory service takes goals only in READY): reset after a
-    fault, then enable until six OPERATION ENABLED show on
-    arm/state/joints, asking again every ENABLE_RETRY_S. Returns how long it took."""
-    t0 = time.monotonic()
-    if reset:
-        _mode(session, "reset", notes)
-    while not enabled(rec):
-        if _mode(session, "enable", notes) is None and "FAULT" in notes[-1]:
-            _mode(session, "reset", notes)
-        next_try = time.monotonic() + ENABLE_RETRY_S
-        while not enabled(rec) and time.monotonic() < next_try:
-            time.sleep(0.02)
-        if time.monotonic() - t0 > ENABLE_PATIENCE_S:
-            raise TimeoutError(f"drives not OPERATION ENABLED within {ENABLE_PATIENCE_S:g} s: "
-                               f"{rec.state().drive_state if rec.state() else 'no arm/state/joints'}")
-    took = time.monotonic() - t0
+    fault, then enable until six OPERATION ENABLED show on arm/state/joints, asking again every
+    ENABLE_RETRY_S (hybrid_arm.testing.recover). Returns how long it took."""
+    took = testing.recover(session, KEYS, reset=reset, wait_services=wait_services, timeout_s=ENABLE_PATIENCE_S,
+                           retry_s=ENABLE_RETRY_S, notes=notes)
     if took > 1.0:
         notes.append(f"{'reset + ' if reset else ''}enable took {took:.1f} s until all six drives were OPERATION ENABLED")
     log.info("drives enabled in %.2f s", took)
     return took
 
 
-def recover(session: zenoh.Session, rec: Recorder, notes: list[str]) -> None:
-    """After a fault: reset, then enable (the drives come back where they stand)."""
-    enable_drives(session, rec, notes, reset=True)
+def recover(session: zenoh.Session, rec: Recorder, notes: list[str], wait_services: bool = False) -> None:
+    """After a fault: (every required service alive again,) reset, then enable (the drives come
+    back where they stand)."""
+    enable_drives(session, rec, notes, reset=True, wait_services=wait_services)
 
 
 def all_faults(rec: Recorder) -> list[str]:

@@ -57,6 +57,10 @@ def recover(session: zenoh.Session, keys: Keys | None = None, *, reset: bool = T
     notes = notes if notes is not None else []
     t0 = time.monotonic()
     with Watcher(session, (keys.mode, ModeState.from_bytes), (keys.state_joints, JointState.from_bytes)) as w:
+        try:                                    # whether the drives are enabled already
+            w.wait(lambda w: w.latest(keys.state_joints) is not None, min(2.0, timeout_s), "a joint state")
+        except AssertionError:
+            pass                                # no bridge yet: asked below all the same
         if wait_services:
             w.wait(lambda w: (m := w.latest(keys.mode)) is not None and not m.missing, timeout_s,
                    "every required service alive (arm/mode)")
