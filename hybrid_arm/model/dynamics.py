@@ -173,7 +173,7 @@ def check_dynamics(arm: ArmModel, dyn: Dynamics) -> None:
         raise ConfigError("dynamics.timestep_s", "must be <= 0.0005 (the twin steps at >= 2 kHz)")
     if dyn.equality_time_constant_s < 2 * dyn.timestep_s:
         raise ConfigError("dynamics.equality_time_constant_s", "must be >= 2 timesteps (MuJoCo's stability limit)")
-    if dyn.floor_below_rail_m < dyn.rail_section_m:
+    if dyn.floor_below_rail_m <= dyn.rail_section_m:
         raise ConfigError("dynamics.floor_below_rail_m", "the floor must lie below the rail beam")
     load = worst_carriage_load_n(arm, dyn)
     for name in PRISMATIC:

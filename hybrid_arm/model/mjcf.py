@@ -2,7 +2,7 @@
 
 Tree (frame A: x along the rail from its home end, z up, the rail axis at z = 0):
 
-    world: floor, rail beam, end stops, obstacles
+    world: floor, the mobile base, rail beam, end stops, obstacles
       carriage1 (slide "slider1")
         bar1 (hinge "bar1" about y at the lower pivot, height h)
           platform (hinge "platform" about y at upper gear axis 1)
@@ -103,6 +103,9 @@ def _world(out: _Lines, arm: ArmModel, dyn: Dynamics, obstacles) -> None:
             f'size="{_f(rail, 1.0, 0.05)}" material="floor"/>', "dynamics.floor_below_rail_m")
     out.add(f'<geom name="rail" type="box" pos="{_f(rail / 2, 0, -sec / 2)}" size="{_f(rail / 2, sec / 2, sec / 2)}" '
             f'material="rail"/>', "dynamics.rail_section_m", "geometry.rail_length_m")
+    base = dyn.floor_below_rail_m - sec        # the mobile base under the rail, down to the floor
+    out.add(f'<geom name="base" type="box" pos="{_f(rail / 2, 0, -sec - base / 2)}" '
+            f'size="{_f(rail / 2, 2 * sec, base / 2)}" material="base"/>', "dynamics.floor_below_rail_m")
     stop_len, top = dyn.end_stop_length_m, 0.8 * dyn.bodies["carriage"].height_m
     for name, x in (("end_stop_home", -CLEARANCE_M - stop_len / 2), ("end_stop_far", rail + CLEARANCE_M + stop_len / 2)):
         out.add(f'<geom name="{name}" type="box" pos="{_f(x, 0, (top - sec) / 2)}" '
@@ -179,6 +182,7 @@ _HEAD = """<mujoco model="hybrid_arm">
 <texture name="grid" type="2d" builtin="checker" rgb1="0.25 0.27 0.3" rgb2="0.32 0.34 0.37" width="256" height="256"/>
 <material name="floor" texture="grid" texrepeat="8 8"/>
 <material name="rail" rgba="0.55 0.57 0.6 1"/>
+<material name="base" rgba="0.3 0.3 0.32 1"/>
 <material name="carriage" rgba="0.2 0.45 0.75 1"/>
 <material name="bar" rgba="0.85 0.55 0.15 1"/>
 <material name="link" rgba="0.8 0.8 0.82 1"/>
