@@ -21,6 +21,8 @@ from hybrid_arm.model.mjcf import HOME_JOINTS, Obstacle, build_mjcf, compile_mod
 
 #: A slipping brake grips again below this joint speed (m/s or rad/s).
 BRAKE_GRIP_SPEED = 1e-3
+#: Brakes are checked for slip every this many steps (2 ms at 2 kHz): the check is Python's.
+BRAKE_CHECK_STEPS = 4
 
 
 @dataclass(frozen=True)
@@ -144,9 +146,9 @@ class Twin:
 
     def step(self, n: int = 1) -> None:
         braking = bool(self._brake_eq) and not self.enabled[list(self._brake_eq)].all()
-        for _ in range(n):
+        for k in range(1, n + 1):
             mujoco.mj_step(self.model, self.data)
-            if braking:
+            if braking and (k % BRAKE_CHECK_STEPS == 0 or k == n):
                 self._brake_slip()
 
     def advance(self, until_s: float) -> int:
