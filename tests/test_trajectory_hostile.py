@@ -190,8 +190,8 @@ def test_odometry_from_the_future_is_dropped_and_the_hold_stops_when_odometry_en
 def test_an_odom_stamped_after_the_setpoint_it_extrapolates_to_is_stale():
     ex = Executor(KIN, CONFIG)
     now = 1_700_000_000_000_000_000
-    ex.odom, ex.odom_ns = BaseOdom(stamp_ns=now + 10**9, x=0.0, vx=0.1), now      # slipped in
-    assert ex._odom_at(now / 1e9) is None
+    ex.inputs.odom, ex.inputs.odom_ns = BaseOdom(stamp_ns=now + 10**9, x=0.0, vx=0.1), now      # slipped in
+    assert ex.inputs.odom_at(now) is None
 
 
 def test_odometry_too_old_on_arrival_is_dropped():

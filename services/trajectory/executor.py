@@ -6,47 +6,37 @@ Setpoints are stamped `lead` ahead. While streaming, a new goal starts from the 
 commanded state (position, velocity, acceleration), so preemption is continuous; from idle
 it starts from the measured joints, or from the last commanded point when the arm is still
 there (the bridge holds a stream that ended at rest).
+
+`tick(now)` takes one immutable `Inputs` snapshot (inputs.py) and samples the motion with it;
+the goals, their history and statuses are the `GoalBook`'s (goals.py).
 """
 from __future__ import annotations
 
 import itertools
 import logging
-import uuid
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from common.config import JOINT_NAMES, PRISMATIC
 from common.errors import MessageError, NotReadyError
-from common.inputs import DropCounter, stamp_problem
+from common.inputs import DropCounter
 from common.keys import Keys
-from common.messages import (BaseOdom, JointCommand, JointState, ModeState, MotionCancel, MotionCancelReply,
-                             MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
+from common.messages import (GOAL_MODES, OPERATION_ENABLED, BaseOdom, JointCommand, JointState, ModeState,
+                             MotionCancel, MotionCancelReply, MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
+from services.trajectory.goals import Goal, GoalBook, new_goal_id
 from services.trajectory.handover import HandoverMixin
+from services.trajectory.inputs import TELEOP, InputStore, Inputs
 from services.trajectory.motions import Motion, SequenceMotion
-from services.trajectory.online import HoldPoseMotion, JogMotion, jog_problem
+from services.trajectory.online import HoldPoseMotion, JogMotion
 from services.trajectory.planner import Planner, Refused
 from services.trajectory.profiles import Limits, State
 
 log = logging.getLogger("trajectory")
-ENABLED = "OPERATION ENABLED"
-GOAL_MODES = ("READY", "MOVING", "HOLD_POSE")
 STATUS_PERIOD_NS = 100_000_000      # progress of the active goal, 10 Hz
-HISTORY = 100                       # finished goals remembered for cancel replies
 SETTLE_TIME_S = 0.1                 # settled: within tolerance, and moving less than that per 0.1 s
-
-
-@dataclass
-class Goal:
-    goal_id: str
-    type: str
-    state: str = "active"
-    reason: str = ""
-    ended_ns: int | None = None          # when the commanded motion ended (settling from then)
-    last_status_ns: int = 0
 
 
 @dataclass
@@ -63,29 +53,17 @@ class Executor(HandoverMixin):
                  keys: Keys = Keys()):
         self.kin, self.config = kin, config
         self.drops = drops if drops is not None else DropCounter("trajectory")
-        self.keys = keys
         self.planner = Planner(kin, config)
         self.limits = Limits.of_model(kin.model)
-        self.lead_ns = int(round(config.lead_s * 1e9))
+        self.inputs = InputStore(config, self.limits, self.drops, keys)
+        self.goals = GoalBook()
+        self.lead_ns = self.inputs.lead_ns
         self.generation = 0              # bumped whenever the motion changes (handover.py)
         self.cancels = 0                 # cancels and stop goals so far (they void goals sent before)
         self.motion: Motion | None = None
         self.motion_t0_ns = 0
-        self.goal: Goal | None = None
         self.last: Commanded | None = None
         self.tail_until_ns: int | None = None
-        self.history: OrderedDict[str, str] = OrderedDict()
-        self.statuses: list[MotionStatus] = []
-        self._joint_state: JointState | None = None
-        self._joint_state_raw: tuple[bytes, int] | None = None
-        self._joint_state_decoded: tuple[bytes, int] | None = None
-        self._joint_state_ns = 0
-        self.mode: ModeState | None = None
-        self.mode_ns = 0
-        self.odom: BaseOdom | None = None
-        self.odom_ns = 0                 # when it arrived, on this host's clock
-        self.jog_cmd: TeleopJog | None = None
-        self.jog_ns = 0
         self._seq = itertools.count(1)
         self._tol = np.array([config.settle_tolerance_m if n in PRISMATIC else config.settle_tolerance_rad
                               for n in JOINT_NAMES])
@@ -99,55 +77,37 @@ class Executor(HandoverMixin):
         self._motion = motion
         self.generation += 1
 
+    @property
+    def goal(self) -> Goal | None:
+        return self.goals.goal
+
     # ------------------------------------------------------------------ inputs
     def on_joint_state(self, state: JointState, now_ns: int) -> None:
-        self._joint_state, self._joint_state_raw, self._joint_state_ns = state, None, now_ns
+        self.inputs.on_joint_state(state, now_ns)
 
     def on_joint_state_payload(self, payload: bytes, now_ns: int) -> None:
-        """arm/state/joints as it arrives (500 Hz, without the lock: one assignment), decoded
-        only when it is used."""
-        self._joint_state_raw = (payload, now_ns)
-
-    @property
-    def joint_state(self) -> JointState | None:
-        raw = self._joint_state_raw
-        if raw is not None and raw is not self._joint_state_decoded:
-            self._joint_state_decoded = raw          # never written back to the arrival slot
-            payload, at_ns = raw
-            try:
-                self._joint_state, self._joint_state_ns = JointState.from_bytes(payload), at_ns
-            except MessageError as exc:
-                self.drops.drop(self.keys.state_joints, str(exc))
-        return self._joint_state
-
-    @property
-    def joint_state_ns(self) -> int:
-        self.joint_state          # decode a pending one first
-        return self._joint_state_ns
+        """arm/state/joints as bytes, decoded now (the service decodes only what it uses);
+        a bad one is dropped and counted."""
+        try:
+            self.inputs.on_joint_state(JointState.from_bytes(payload), now_ns)
+        except MessageError as exc:
+            self.drops.drop(self.inputs.keys.state_joints, str(exc))
 
     def on_mode(self, mode: ModeState, now_ns: int) -> None:
-        self.mode, self.mode_ns = mode, now_ns
+        self.inputs.on_mode(mode, now_ns)
 
     def on_odom(self, odom: BaseOdom, now_ns: int) -> bool:
         """Take odometry; False (dropped and counted) when its stamp is outside the window."""
-        problem = stamp_problem(odom.stamp_ns, now_ns, self.config.odom_timeout_s, self.config.clock_lead_s)
-        if problem:
-            self.drops.drop(self.keys.base_odom, problem)
-            return False
-        self.odom, self.odom_ns = odom, now_ns
-        return True
+        return self.inputs.on_odom(odom, now_ns)
 
     def on_jog(self, jog: TeleopJog, now_ns: int) -> bool:
         """Take a jog; False when it is dropped (stamp outside the window, beyond the limits:
         counted) or ignored (wrong mode, a goal active, not ready)."""
-        problem = (stamp_problem(jog.stamp_ns, now_ns, self.config.deadman_timeout_s, self.config.clock_lead_s)
-                   or jog_problem(jog.frame, np.array(jog.velocity), self.limits, self.config))
-        if problem:
-            self.drops.drop(self.keys.teleop_jog, problem)
+        if not self.inputs.jog_acceptable(jog, now_ns):
             return False
-        if self.config.supervisor_required and self._mode(now_ns) != "TELEOP":
+        if self.config.supervisor_required and self.inputs.mode_at(now_ns) != TELEOP:
             return False
-        if self.goal is not None and self.goal.state == "active":
+        if self.goals.active is not None:
             return False
         if not isinstance(self.motion, JogMotion):
             try:
@@ -155,42 +115,14 @@ class Executor(HandoverMixin):
             except NotReadyError:
                 return False
             start, t0 = self._start_state(now_ns)
-            self._begin(JogMotion(self.kin, start, self._jog_at, self.limits, self.config), t0)
-        self.jog_cmd, self.jog_ns = jog, now_ns      # the deadman runs from its arrival
+            self._begin(JogMotion(self.kin, start, self.limits, self.config), t0)
+        self.inputs.on_jog(jog, now_ns)
         return True
 
-    def _jog_at(self, t_set_s: float) -> tuple[str, np.ndarray] | None:
-        if self.jog_cmd is None:
-            return None
-        if t_set_s - self.lead_ns / 1e9 - self.jog_ns / 1e9 > self.config.deadman_timeout_s:
-            return None
-        if self.config.supervisor_required and self._mode(int(t_set_s * 1e9) - self.lead_ns) != "TELEOP":
-            return None
-        return self.jog_cmd.frame, np.array(self.jog_cmd.velocity)
-
-    def _odom_at(self, t_set_s: float) -> tuple[float, float] | None:
-        """The base's (x, vx) at a setpoint's time, or None when odometry is stale: older than
-        odom_timeout_s since it arrived (this host's clock), or stamped after the setpoint's
-        time (a negative age is stale, never extrapolated backwards into a blind drive)."""
-        odom = self.odom
-        if odom is None:
-            return None
-        if t_set_s - self.config.lead_s - self.odom_ns / 1e9 > self.config.odom_timeout_s:
-            return None
-        age = t_set_s - odom.stamp_ns / 1e9
-        if age < 0 or age - self.config.lead_s > self.config.odom_timeout_s:
-            return None
-        return odom.x + odom.vx * age, odom.vx       # extrapolated over its age, to the setpoint's time
-
     # ------------------------------------------------------------------ gates
-    def _mode(self, now_ns: int) -> str | None:
-        if self.mode is None or now_ns - self.mode_ns > self.config.mode_timeout_s * 1e9:
-            return None
-        return self.mode.mode
-
     def _check_ready(self, now_ns: int) -> None:
         if self.config.supervisor_required:
-            mode = self._mode(now_ns)
+            mode = self.inputs.mode_at(now_ns)
             if mode is None:
                 raise NotReadyError("mode", "no arm/mode from the supervisor (supervisor.required is true)")
             if mode not in GOAL_MODES:
@@ -198,10 +130,10 @@ class Executor(HandoverMixin):
         self._check_drives(now_ns)
 
     def _check_drives(self, now_ns: int) -> None:
-        js = self.joint_state
-        if js is None or now_ns - self.joint_state_ns > self.config.state_timeout_s * 1e9:
+        js = self.inputs.joint_state
+        if js is None or self.inputs.joint_state_age_s(now_ns) > self.config.state_timeout_s:
             raise NotReadyError("arm/state/joints", "no recent joint state from the motor bridge")
-        off = [f"{n} {s}" for n, s in zip(JOINT_NAMES, js.drive_state) if s != ENABLED]
+        off = [f"{n} {s}" for n, s in zip(JOINT_NAMES, js.drive_state) if s != OPERATION_ENABLED]
         if off:
             raise NotReadyError("drive_state", f"drives not enabled: {', '.join(off)}")
 
@@ -209,7 +141,7 @@ class Executor(HandoverMixin):
         """Where a new motion starts, and when (setpoint time, ns)."""
         if self.motion is not None and self.last is not None:
             return self.last.state, self.last.stamp_ns
-        measured = np.array(self.joint_state.position)
+        measured = np.array(self.inputs.joint_state.position)
         start = measured
         if self.last is not None and np.all(np.abs(self.last.state.position - measured) <= self.config.resume_tolerance_m):
             start = self.last.state.position
@@ -256,40 +188,32 @@ class Executor(HandoverMixin):
             return p.reorient(rest, goal.orientation, goal.speed_scale)
         if goal.type == "duck":
             return p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
-        if self._odom_at((self.joint_state_ns + self.lead_ns) / 1e9) is None:      # hold_pose
+        if self.inputs.odom_at(self.inputs.joint_state_ns + self.lead_ns) is None:      # hold_pose
             raise Refused("no_odometry", f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s")
-        return HoldPoseMotion(State.at_rest(rest), self._odom_at, self.limits, self.kin.lower, self.kin.upper,
-                              self.config)
+        return HoldPoseMotion(State.at_rest(rest), self.limits, self.kin.lower, self.kin.upper, self.config)
 
     def _stop_goal(self, now_ns: int) -> MotionGoalReply:
         self.cancels += 1
         if self.motion is None or self.last is None:
-            goal_id = self._new_id()
-            self._finish(Goal(goal_id, "stop"), "succeeded", "", now_ns)
-            return MotionGoalReply(goal_id=goal_id, duration=0.0)
+            goal = Goal(new_goal_id(), "stop")
+            self._finish(goal, "succeeded", "", now_ns)
+            return MotionGoalReply(goal_id=goal.goal_id, duration=0.0)
         stop = self.planner.stop(self.last.state)
         return self._accept("stop", stop, self.last.stamp_ns, now_ns)
 
     def _accept(self, goal_type: str, motion: Motion, t0_ns: int, now_ns: int) -> MotionGoalReply:
-        goal = Goal(self._new_id(), goal_type)
-        if self.goal is not None and self.goal.state == "active":
-            self._finish(self.goal, "cancelled", f"preempted by {goal_type} goal {goal.goal_id}", now_ns)
-        self.goal = goal
+        goal = Goal(new_goal_id(), goal_type)
+        self.goals.replace(goal, now_ns, self._progress(now_ns), self._time_left())
         self._begin(motion, t0_ns)
-        self._status(goal, now_ns, 0.0)
+        self.goals.status(goal, now_ns, 0.0, self._time_left())
         return MotionGoalReply(goal_id=goal.goal_id, duration=motion.duration)
 
     def cancel(self, request: MotionCancel, now_ns: int) -> MotionCancelReply:
-        active = self.goal if self.goal is not None and self.goal.state == "active" else None
-        goal_id = request.goal_id
-        if goal_id is None:
+        if request.goal_id is None:
             self.cancels += 1           # "cancel the active goal": also one still being planned
-        if goal_id is None and active is None:
-            return MotionCancelReply(goal_id="", state="idle")
-        if goal_id is not None and (active is None or goal_id != active.goal_id):
-            if goal_id in self.history:
-                return MotionCancelReply(goal_id=goal_id, state=self.history[goal_id])
-            raise MessageError("goal_id", f"no goal {goal_id!r} (neither active nor among the last {HISTORY})")
+        active = self.goals.to_cancel(request.goal_id)
+        if isinstance(active, MotionCancelReply):
+            return active
         stop = self.planner.stop(self.last.state) if self.last is not None else None
         self._finish(active, "cancelled", "cancelled", now_ns)
         if stop is None:
@@ -307,58 +231,58 @@ class Executor(HandoverMixin):
         t_set = now_ns + self.lead_ns
         if self.last is not None and t_set <= self.last.stamp_ns:
             return None
-        if self._monitor(now_ns):
+        inputs = self.inputs.snapshot(now_ns, t_set)
+        if self._monitor(inputs):
             return None
         t = (t_set - self.motion_t0_ns) / 1e9
-        state = self.motion.sample(t)
-        if self.motion.abort_reason:
-            reason = self.motion.abort_reason
-            if self.goal is not None and self.goal.state == "active":
-                self._finish(self.goal, "aborted", reason, now_ns)
+        sample = self.motion.sample(t, inputs)
+        state = sample.setpoint
+        if sample.abort_reason:
+            if self.goals.active is not None:
+                self._finish(self.goals.active, "aborted", sample.abort_reason, now_ns)
             self._begin(self.planner.stop(self.last.state if self.last is not None else state),
                         self.last.stamp_ns if self.last is not None else t_set)
             t = (t_set - self.motion_t0_ns) / 1e9
-            state = self.motion.sample(t)
+            state = self.motion.sample(t, inputs).setpoint
         finished = self.motion.finished(t)
         if finished and self.motion.end_position is not None:
             state = State.at_rest(self.motion.end_position)      # held exactly, not ruckig's rounding
         self.last = Commanded(t_set, state)
         if finished:
-            self._settle(now_ns)
-        elif self.goal is not None and self.goal.state == "active" and now_ns - self.goal.last_status_ns >= STATUS_PERIOD_NS:
-            self._status(self.goal, now_ns, self.motion.progress(t))
+            self._settle(inputs)
+        elif (goal := self.goals.active) is not None and now_ns - goal.last_status_ns >= STATUS_PERIOD_NS:
+            self.goals.status(goal, now_ns, self.motion.progress(t), self._time_left())
         return JointCommand(stamp_ns=t_set, seq=next(self._seq), position=state.position.tolist(),
                             velocity=state.velocity.tolist())
 
-    def _monitor(self, now_ns: int) -> bool:
+    def _monitor(self, inputs: Inputs) -> bool:
         """Stop streaming (True) when the arm can no longer follow: drives off, no state, a
         mode that forbids motion. The bridge and the supervisor then stop the drives."""
-        js = self.joint_state
+        js, now_ns = inputs.joint_state, inputs.now_ns
         reason = ""
-        if js is None or now_ns - self.joint_state_ns > 2.5 * self.config.state_timeout_s * 1e9:
+        if js is None or now_ns - inputs.joint_state_ns > 2.5 * self.config.state_timeout_s * 1e9:
             reason = "no_joint_state"
-        elif any(s != ENABLED for s in js.drive_state):
+        elif any(s != OPERATION_ENABLED for s in js.drive_state):
             reason = "drives_not_enabled"
         elif self.config.supervisor_required:
-            mode = self._mode(now_ns)
-            allowed = ("TELEOP",) if isinstance(self.motion, JogMotion) else GOAL_MODES
-            if mode not in allowed:
-                reason = f"mode_{mode or 'unknown'}"
+            allowed = (TELEOP,) if isinstance(self.motion, JogMotion) else GOAL_MODES
+            if inputs.mode not in allowed:
+                reason = f"mode_{inputs.mode or 'unknown'}"
         if not reason:
             return False
-        if self.goal is not None and self.goal.state == "active":
-            self._finish(self.goal, "aborted", reason, now_ns)
+        if self.goals.active is not None:
+            self._finish(self.goals.active, "aborted", reason, now_ns)
         log.warning("stopped streaming: %s", reason)
         self.motion, self.last, self.tail_until_ns = None, None, None
         return True
 
-    def _settle(self, now_ns: int) -> None:
-        goal = self.goal
-        if goal is not None and goal.state == "active":
+    def _settle(self, inputs: Inputs) -> None:
+        goal, now_ns = self.goals.active, inputs.now_ns
+        if goal is not None:
             if goal.ended_ns is None:
                 goal.ended_ns = now_ns
             end = self.motion.end_position
-            js = self.joint_state
+            js = inputs.joint_state
             error = np.abs(np.array(js.position) - end) if end is not None else np.zeros(6)
             # at rest too: an axis passing through its target while it overshoots is not settled
             still = np.all(np.abs(np.array(js.velocity)) <= self._tol / SETTLE_TIME_S)
@@ -377,36 +301,16 @@ class Executor(HandoverMixin):
     # ------------------------------------------------------------------ helpers
     def _begin(self, motion: Motion, t0_ns: int) -> None:
         self.motion, self.motion_t0_ns, self.tail_until_ns = motion, t0_ns, None
-        anchor = getattr(motion, "anchor", None)
-        if anchor is not None:
-            anchor(t0_ns / 1e9)
-        elif isinstance(motion, SequenceMotion):
-            for start, part in zip(motion.starts, motion.parts):
-                if hasattr(part, "anchor"):
-                    part.anchor(t0_ns / 1e9 + start)
 
-    def _new_id(self) -> str:
-        return uuid.uuid4().hex[:12]
+    def _progress(self, now_ns: int) -> float:
+        motion = self.motion
+        return motion.progress((now_ns + self.lead_ns - self.motion_t0_ns) / 1e9) if motion else 0.0
+
+    def _time_left(self) -> float | None:
+        return self.motion.time_left_s() if self.motion is not None else None
 
     def _finish(self, goal: Goal, state: str, reason: str, now_ns: int) -> None:
-        goal.state, goal.reason = state, reason
-        self.history[goal.goal_id] = state
-        while len(self.history) > HISTORY:
-            self.history.popitem(last=False)
-        self._status(goal, now_ns, 1.0 if state == "succeeded" else None)
-
-    def _status(self, goal: Goal, now_ns: int, progress: float | None) -> None:
-        motion = self.motion
-        if progress is None:
-            progress = motion.progress((now_ns + self.lead_ns - self.motion_t0_ns) / 1e9) if motion else 0.0
-        time_left = None
-        hold = motion.parts[-1] if isinstance(motion, SequenceMotion) else motion
-        if isinstance(hold, HoldPoseMotion):
-            time_left = hold.time_left_s
-        goal.last_status_ns = now_ns
-        self.statuses.append(MotionStatus(stamp_ns=now_ns, goal_id=goal.goal_id, type=goal.type, state=goal.state,
-                                          progress=progress, reason=goal.reason, hold_time_left_s=time_left))
+        self.goals.finish(goal, state, reason, now_ns, self._progress(now_ns), self._time_left())
 
     def drain_statuses(self) -> list[MotionStatus]:
-        out, self.statuses = self.statuses, []
-        return out
+        return self.goals.drain()

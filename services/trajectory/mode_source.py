@@ -52,7 +52,7 @@ class ModeSource:
                                                               history=True) if check else None
 
     def subscription(self, handle):
-        """(message type, handler, accept) for TrajectoryNode.subscriber."""
+        """(message type, handler, accept) for TrajectoryService.subscriber."""
         return ModeState, handle, self.accept
 
     def accept(self, sample: zenoh.Sample) -> str | None:

@@ -1,12 +1,17 @@
 """Motions: what the stream samples every cycle. Pure (no I/O, no clock of their own).
 
-A motion is sampled at t seconds since it started, t never decreasing between calls, and
-returns the joint State there. Offline motions (`JointMotion`, `CartesianMotion`,
-`SequenceMotion`) have a duration and were checked whole before they were accepted; online
-ones (`HoldPoseMotion`, `JogMotion` in their own modules) react to inputs every cycle and
-have no duration.
+A motion is sampled at t seconds since it started, t never decreasing between calls, with the
+tick's `Inputs` (services/trajectory/inputs.py): `sample(t, inputs)` returns the setpoint's
+State and, for a motion that has to give up, the reason (the goal is then aborted and the arm
+stopped). Nothing is asked back of the executor. Offline motions (`JointMotion`,
+`CartesianMotion`, `SequenceMotion`) have a duration and were checked whole before they were
+accepted, and ignore the inputs; online ones (`HoldPoseMotion`, `JogMotion` in online.py)
+react to them every cycle and have no duration.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -14,26 +19,37 @@ from common.interp import hermite_uniform
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.profiles import Profile, State
 
+if TYPE_CHECKING:
+    from services.trajectory.inputs import Inputs
+
+
+@dataclass(frozen=True)
+class Sample:
+    setpoint: State
+    abort_reason: str | None = None       # set: the motion gives up (the goal is aborted)
+
 
 class Motion:
     duration: float | None = None
-    #: set by an online motion that has to give up (the goal is then aborted with this reason)
-    abort_reason: str = ""
 
-    def sample(self, t: float) -> State:
+    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
+        return Sample(self.state_at(t))
+
+    def state_at(self, t: float) -> State:
+        """The state at t without advancing anything (a preemption's look ahead)."""
         raise NotImplementedError
 
     def finished(self, t: float) -> bool:
         return self.duration is not None and t >= self.duration
 
-    def state_at(self, t: float) -> State:
-        """The state at t without advancing anything (a preemption's look ahead)."""
-        return self.sample(t)
-
     def progress(self, t: float) -> float:
         if not self.duration:
             return 1.0 if self.duration == 0 else 0.0
         return min(max(t / self.duration, 0.0), 1.0)
+
+    def time_left_s(self) -> float | None:
+        """hold_pose's time to its rail margin at the base's speed; None for every other."""
+        return None
 
     @property
     def end_position(self) -> np.ndarray | None:
@@ -48,7 +64,7 @@ class JointMotion(Motion):
         self.duration = profile.duration
         self._end = profile.at(profile.duration).position
 
-    def sample(self, t: float) -> State:
+    def state_at(self, t: float) -> State:
         return self.profile.at(t)
 
     @property
@@ -68,17 +84,16 @@ class SequenceMotion(Motion):
     def _index(self, t: float) -> int:
         return max(int(np.searchsorted(self.starts, t, side="right")) - 1, 0)
 
-    def sample(self, t: float) -> State:
+    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
         i = self._index(t)
-        return self.parts[i].sample(t - self.starts[i])
+        return self.parts[i].sample(t - self.starts[i], inputs)
 
     def state_at(self, t: float) -> State:
         i = self._index(t)
         return self.parts[i].state_at(t - self.starts[i])
 
-    @property
-    def abort_reason(self) -> str:          # an online last part may abort
-        return self.parts[-1].abort_reason
+    def time_left_s(self) -> float | None:          # an online last part may hold
+        return self.parts[-1].time_left_s()
 
     @property
     def end_position(self):
@@ -92,8 +107,8 @@ class Window(Motion):
     def __init__(self, motion: Motion, offset: float, duration: float):
         self.motion, self.offset, self.duration = motion, offset, duration
 
-    def sample(self, t: float) -> State:
-        return self.motion.sample(self.offset + t)
+    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
+        return self.motion.sample(self.offset + t, inputs)
 
     def state_at(self, t: float) -> State:
         return self.motion.state_at(self.offset + t)
@@ -172,7 +187,7 @@ class CartesianMotion(Motion):
         dt = min(t, 1e-3)
         return State(q, qd, (qd - self.joints_at(t - dt)[1]) / dt)
 
-    def sample(self, t: float) -> State:
+    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
         q, qd = self.joints_at(t)
         # The acceleration only seeds a preempting profile: a difference of velocities will do.
         if self._last is not None and t > self._last[0]:
@@ -180,7 +195,7 @@ class CartesianMotion(Motion):
         else:
             acc = np.zeros(6)
         self._last = (t, qd)
-        return State(q, qd, acc)
+        return Sample(State(q, qd, acc))
 
     @property
     def end_position(self) -> np.ndarray:

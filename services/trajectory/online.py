@@ -1,10 +1,11 @@
 """Online motions, recomputed every cycle from live inputs: holding the end pose while the
-mobile base moves, and teleop jogging. Pure: the inputs come in through callables that the
-executor feeds from arm/base/odom and arm/teleop/jog.
+mobile base moves, and teleop jogging. Pure: each sample gets the tick's `Inputs` (the base's
+odometry and the live jog, resolved for the setpoint's time from arm/base/odom and
+arm/teleop/jog) and reports a give-up in its `Sample`, never through the executor.
 """
 from __future__ import annotations
 
-from typing import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,13 +14,11 @@ from common.inputs import short
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory import profiles
 from services.trajectory.config import TrajectoryConfig
-from services.trajectory.motions import Motion
+from services.trajectory.motions import Motion, Sample
 from services.trajectory.profiles import Limits, State
 
-#: (x, vx) of the base extrapolated to the given wall time, or None when odometry is stale
-OdomFn = Callable[[float], "tuple[float, float] | None"]
-#: (frame, velocity[6]) of the newest jog, or None once the deadman has expired
-JogFn = Callable[[float], "tuple[str, np.ndarray] | None"]
+if TYPE_CHECKING:
+    from services.trajectory.inputs import Inputs
 
 
 def can_stop_within(state: State, limits: Limits, lower: np.ndarray, upper: np.ndarray,
@@ -72,10 +71,9 @@ class _Online(Motion):
     def __init__(self, start: State):
         self.last = start
         self.t_last = 0.0
-        self.t0_abs = 0.0
 
-    def anchor(self, t0_abs: float) -> None:
-        self.t0_abs = t0_abs
+    def state_at(self, t: float) -> State:
+        return self.last              # not known ahead: the newest state
 
 
 class HoldPoseMotion(_Online):
@@ -85,34 +83,39 @@ class HoldPoseMotion(_Online):
     to the request's pose would be a burst at full carriage speed). Aborts with `rail_limit` while it can still stop before a
     carriage reaches its limit, and with `odometry_lost` when odometry goes stale."""
 
-    def __init__(self, start: State, odom: OdomFn, limits: Limits, lower: np.ndarray, upper: np.ndarray,
+    def __init__(self, start: State, limits: Limits, lower: np.ndarray, upper: np.ndarray,
                  config: TrajectoryConfig):
         super().__init__(start)
-        self.odom, self.config = odom, config
+        self.config = config
         self.limits = Limits(limits.velocity[:2], limits.acceleration[:2], limits.jerk[:2])
         self.lower, self.upper = lower[:2] + config.rail_margin_m, upper[:2] - config.rail_margin_m
         self.x0: float | None = None
-        self.time_left_s: float | None = None
+        self._time_left_s: float | None = None
+        self._gave_up: str | None = None         # once given up, it stays given up
 
-    def sample(self, t: float) -> State:
-        if self.abort_reason:
-            return self.last
-        odom = self.odom(self.t0_abs + t)
+    def time_left_s(self) -> float | None:
+        return self._time_left_s
+
+    def sample(self, t: float, inputs: "Inputs") -> Sample:
+        if self._gave_up is None:
+            self._gave_up = self._advance(t, inputs.odom)
+        return Sample(self.last, self._gave_up)
+
+    def _advance(self, t: float, odom: tuple[float, float] | None) -> str | None:
         if odom is None:
-            self.abort_reason = "odometry_lost"
-            return self.last
+            return "odometry_lost"
         x, vx = odom
         if self.x0 is None:
             self.x0, self.s0 = x, self.last.position[:2].copy()
         step = self._track(self.s0 - (x - self.x0), -vx, t - self.t_last)
         if not self._room_to_stop(step, vx):
-            self.abort_reason = "rail_limit"
-            return self.last
-        position, velocity, acceleration = (x.copy() for x in (self.last.position, self.last.velocity, self.last.acceleration))
+            return "rail_limit"
+        last = self.last
+        position, velocity, acceleration = (a.copy() for a in (last.position, last.velocity, last.acceleration))
         position[:2], velocity[:2], acceleration[:2] = step.position, step.velocity, step.acceleration
         velocity[2:] = acceleration[2:] = 0.0
         self.last, self.t_last = State(position, velocity, acceleration), t
-        return self.last
+        return None
 
     def _track(self, target: np.ndarray, target_velocity: float, dt: float) -> State:
         """The carriages' state after dt, closing on a target that moves at target_velocity.
@@ -132,7 +135,7 @@ class HoldPoseMotion(_Online):
     def _room_to_stop(self, step: State, vx: float) -> bool:
         """Time left at the base's speed, and whether a stop begun next cycle still ends inside."""
         heading = step.position - self.lower if vx > 0 else self.upper - step.position   # carriages go -vx
-        self.time_left_s = float(max(np.min(heading), 0.0) / abs(vx)) if abs(vx) > 1e-9 else None
+        self._time_left_s = float(max(np.min(heading), 0.0) / abs(vx)) if abs(vx) > 1e-9 else None
         ahead = State(step.position + step.velocity * self.config.period_s, step.velocity, step.acceleration)
         return can_stop_within(ahead, self.limits, self.lower, self.upper)
 
@@ -144,9 +147,9 @@ class JogMotion(_Online):
 
     DAMPING = 0.01    # damped least squares near singular poses, in the Jacobian's units
 
-    def __init__(self, kin: ArmKinematics, start: State, jog: JogFn, limits: Limits, config: TrajectoryConfig):
+    def __init__(self, kin: ArmKinematics, start: State, limits: Limits, config: TrajectoryConfig):
         super().__init__(start)
-        self.kin, self.jog, self.limits, self.config = kin, jog, limits, config
+        self.kin, self.limits, self.config = kin, limits, config
         self._done = False
 
     def finished(self, t: float) -> bool:
@@ -184,8 +187,8 @@ class JogMotion(_Online):
         spacing = q[:, 1] - q[:, 0]
         return spacing.min() < min(m.min_carriage_spacing_m, here) or spacing.max() > max(m.max_carriage_spacing_m, here)
 
-    def sample(self, t: float) -> State:
-        jog = self.jog(self.t0_abs + t)
+    def sample(self, t: float, inputs: "Inputs") -> Sample:
+        jog = inputs.jog
         target = np.zeros(6) if jog is None else self._target_velocity(*jog)
         dt = t - self.t_last
         if jog is not None and self._blocked(target, dt):
@@ -195,4 +198,4 @@ class JogMotion(_Online):
             self.t_last = t
         if jog is None and not np.any(np.abs(self.last.velocity) > 1e-9):
             self._done = True
-        return self.last
+        return Sample(self.last)

@@ -68,32 +68,28 @@ class Profile:
     def positions(self, times: np.ndarray) -> np.ndarray:
         """(len(times), dofs) positions, for checking a path before it is accepted: the
         profiles' jerk-constant pieces evaluated with numpy (at_time per sample is ~1 us)."""
+        return self._evaluate(times, 0)
+
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), dofs) velocities, like positions()."""
+        return self._evaluate(times, 1)
+
+    def _evaluate(self, times: np.ndarray, derivative: int) -> np.ndarray:
+        """Position (derivative 0) or velocity (1) at `times`, clamped to [0, duration]."""
         t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
         out = np.empty((len(t), self.dofs))
         for d, prof in enumerate(self._trajectory.profiles[0]):
             pieces = _pieces(prof) if self._vectorizable else None
             if pieces is None:                    # an unusual profile shape: sample it one by one
                 at = self._trajectory.at_time
-                return np.array([at(x)[0] for x in t.tolist()])
+                return np.array([at(x)[derivative] for x in t.tolist()])
             starts, jerk, acc, vel, pos = pieces
             k = np.searchsorted(starts, t, side="right") - 1
             tau = t - starts[k]
-            out[:, d] = pos[k] + tau * (vel[k] + tau * (acc[k] / 2 + tau * jerk[k] / 6))
-        return out
-
-    def velocities(self, times: np.ndarray) -> np.ndarray:
-        """(len(times), dofs) velocities, like positions()."""
-        t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
-        out = np.empty((len(t), self.dofs))
-        for d, prof in enumerate(self._trajectory.profiles[0]):
-            pieces = _pieces(prof) if self._vectorizable else None
-            if pieces is None:
-                at = self._trajectory.at_time
-                return np.array([at(x)[1] for x in t.tolist()])
-            starts, jerk, acc, vel, _ = pieces
-            k = np.searchsorted(starts, t, side="right") - 1
-            tau = t - starts[k]
-            out[:, d] = vel[k] + tau * (acc[k] + tau * jerk[k] / 2)
+            if derivative == 0:
+                out[:, d] = pos[k] + tau * (vel[k] + tau * (acc[k] / 2 + tau * jerk[k] / 6))
+            else:
+                out[:, d] = vel[k] + tau * (acc[k] + tau * jerk[k] / 2)
         return out
 
     def extrema(self) -> tuple[np.ndarray, np.ndarray]:
@@ -176,17 +172,6 @@ def to_velocity(start: State, velocity: np.ndarray, limits: Limits) -> Profile:
     inp.target_velocity = np.asarray(velocity, dtype=float).tolist()
     inp.target_acceleration = [0.0] * len(velocity)
     return _calculate(inp, len(velocity))
-
-
-def toward_state(start: State, target: State, limits: Limits, dt: float) -> State:
-    """One online step: where a time-optimal profile to the (moving) `target` is after dt.
-    Called every cycle with a fresh target, this is ruckig's online trajectory generation."""
-    inp = _input(start, limits)
-    inp.synchronization = Synchronization.No      # each axis as fast as it can on its own
-    inp.target_position = target.position.tolist()
-    inp.target_velocity = target.velocity.tolist()
-    inp.target_acceleration = target.acceleration.tolist()
-    return _calculate(inp, len(start.position)).at(dt)
 
 
 def velocity_step(start: State, velocity: np.ndarray, limits: Limits, dt: float) -> State:

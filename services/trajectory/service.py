@@ -2,35 +2,45 @@
 arm/cmd/joints at the bridge's rate, arm/motion/status; inputs arm/state/joints, arm/mode,
 arm/base/odom and arm/teleop/jog. The planning and the stream live in the pure Executor.
 
-No long work in a Zenoh callback or under the lock the 500 Hz paths take (issue 19.3):
-goals are planned by a worker thread, off the lock (handover.py); arm/state/joints is stored
-without the lock; cancels and stop goals are answered at once (they void goals sent before
-them that are still being planned)."""
+One owner (issue 13): the stream's thread (stream.py) owns the executor and every publisher.
+Zenoh callbacks only decode and post events to its inbox; it handles them between ticks, at
+once. arm/state/joints (500 Hz) is not posted: the callback leaves the newest payload in a
+one-slot mailbox, which the owner decodes only when it uses it. Goals whose check is long
+(linear, reorient, duck: IK at every cycle) are planned by a worker thread, off the owner:
+their prepare and commit run on the owner (`common.actor.call`), the plan between (handover.py).
+Cancels and stop goals void goals sent before them that are still being planned."""
 from __future__ import annotations
 
 import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass
+from typing import Callable
 
 import zenoh
 
+from common.actor import Inbox, call
 from common.errors import MessageError
 from common.inputs import DropCounter
 from common.keys import Keys
-from common.messages import ENCODING, BaseOdom, MotionCancel, MotionGoal, TeleopJog, TrajectoryLog, pack
+from common.messages import (ENCODING, BaseOdom, JointState, MotionCancel, MotionGoal, TeleopJog, TrajectoryLog,
+                             pack)
 from common.service import ServiceContext, answer
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
 from services.trajectory.executor import Executor
+from services.trajectory.handover import EXPENSIVE
 from services.trajectory.mode_source import ModeSource
-from services.trajectory.stream import StreamLoop
+from services.trajectory.stream import StreamOwner
 
 log = logging.getLogger("trajectory")
 NAME = "trajectory"
 MAX_QUEUED_GOALS = 8          # goals waiting for the planner; more are answered busy
 PLAN_ATTEMPTS = 3             # a plan made stale by the stream is prepared again, further ahead
 STATS_PERIOD_S = 1.0
+INBOX_SIZE = 1024             # events waiting for the owner; more are dropped (inputs) or busy (queries)
+OWNER_TIMEOUT_S = 5.0         # the planner's wait for the owner to run its prepare or commit
 
 
 class BusyError(MessageError):
@@ -42,136 +52,82 @@ def add_arguments(parser) -> None:
                         help="overrides of services/trajectory/trajectory.toml (or $TRAJECTORY_CONFIG)")
 
 
-class TrajectoryNode:
-    """The executor behind one lock, its publishers and the goal planner's thread."""
+# ---------------------------------------------------------------------- events for the owner
+@dataclass(frozen=True)
+class InputArrived:
+    handle: Callable[[object, int], object]      # the executor's on_mode, on_odom or on_jog
+    message: object
+    at_ns: int
 
-    def __init__(self, executor: Executor, cmd_pub, status_pub, log_pub=None, stats_pub=None):
-        self.executor, self.cmd_pub, self.status_pub = executor, cmd_pub, status_pub
-        self.log_pub = log_pub        # arm/log/trajectory: what a replay of this service needs
-        self.stats_pub = stats_pub
-        self.lock = threading.Lock()
-        self.goals: queue.Queue = queue.Queue(MAX_QUEUED_GOALS)
+
+@dataclass(frozen=True)
+class GoalArrived:
+    query: zenoh.Query
+    goal: MotionGoal
+
+
+@dataclass(frozen=True)
+class CancelArrived:
+    query: zenoh.Query
+
+
+class LatestPayload:
+    """The newest payload and its arrival time: put by a Zenoh callback (one reference
+    assignment, no lock), taken by the owner once, when it needs it."""
+
+    def __init__(self) -> None:
+        self._latest: tuple[bytes, int] | None = None
+        self._taken: tuple[bytes, int] | None = None
+
+    def put(self, payload: bytes, at_ns: int) -> None:
+        self._latest = (payload, at_ns)
+
+    def take(self) -> tuple[bytes, int] | None:
+        """The newest one if it was not taken yet, else None."""
+        latest = self._latest
+        if latest is None or latest is self._taken:
+            return None
+        self._taken = latest
+        return latest
+
+
+@dataclass(frozen=True)
+class Publishers:
+    cmd: object
+    status: object
+    log: object = None           # arm/log/trajectory: what a replay of this service needs
+    stats: object = None
+
+
+class TrajectoryService:
+    """The Zenoh side of one Executor: callbacks that post events, the owner's handlers (the
+    only code that touches the executor or publishes) and the planner's thread."""
+
+    def __init__(self, executor: Executor, pubs: Publishers):
+        self.executor, self.pubs = executor, pubs
+        config = executor.config
+        self.inbox: Inbox = Inbox(INBOX_SIZE)
+        self.joint_states = LatestPayload()
+        self.owner = StreamOwner(config.period_s, self.inbox, self.cycle, self.handle, config.realtime_priority)
+        self.plans: queue.Queue = queue.Queue(MAX_QUEUED_GOALS)
         self._worker = threading.Thread(target=self._plan_goals, name="trajectory-planner", daemon=True)
         self._next_stats = time.monotonic() + STATS_PERIOD_S
-        self._ready = False               # no stats put before the service's declarations are done
         self.planned = 0
 
     def on_ready(self) -> None:
-        self._ready = True
         self._worker.start()
 
     def close(self) -> None:
-        self.goals.put(None)
+        self.plans.put(None)
         self._worker.join(timeout=5.0)
 
-    def _flush(self, setpoint) -> None:
-        if setpoint is not None:
-            self.cmd_pub.put(setpoint.to_bytes())
-        for status in self.executor.drain_statuses():
-            self.status_pub.put(status.to_bytes())
-
-    def cycle(self, now_ns: int) -> None:
-        with self.lock:
-            self._flush(self.executor.tick(now_ns))
-        if self._ready and time.monotonic() >= self._next_stats:
-            self._next_stats += STATS_PERIOD_S
-            self.executor.drops.flush()
-            self._publish_stats(now_ns)
-
-    def _publish_stats(self, now_ns: int) -> None:
-        if self.stats_pub is not None:
-            self.stats_pub.put(pack({"stamp_ns": now_ns, "dropped": self.executor.drops.snapshot(),
-                                     "goals_waiting": self.goals.qsize(), "goals_planned": self.planned}))
-
-    # ------------------------------------------------------------------ goals
-    def on_goal_query(self, query: zenoh.Query) -> None:
-        """Zenoh callback: bad requests and stop goals answered at once, the rest queued."""
-        cancels = self.executor.cancels           # a cancel after this voids the goal
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        try:
-            goal = MotionGoal.from_bytes(payload) if payload else None
-        except MessageError:
-            goal = None
-        if goal is None or goal.type == "stop":
-            answer(query, self.goal)              # the error, or the stop: cheap
-            return
-        try:
-            self.goals.put_nowait((query, goal, cancels))
-        except queue.Full:
-            answer(query, self._busy)
-            query.drop()
-
-    def _busy(self, payload: bytes) -> bytes:
-        raise BusyError("goal", f"{MAX_QUEUED_GOALS} goals are waiting to be planned; try again")
-
-    def _plan_goals(self) -> None:
-        while True:
-            item = self.goals.get()
-            if item is None:
-                return
-            query, goal, cancels = item
-            del item
-            try:
-                answer(query, lambda payload: self.planned_goal(goal, cancels))
-                query.drop()         # the final reply goes now, not when the object is collected
-            except Exception as exc:     # a reply that cannot go (the querier left): the next goal still can
-                log.warning("could not answer a %s goal: %s: %s", goal.type, type(exc).__name__, exc)
-            del query
-            self.planned += 1
-
-    def planned_goal(self, goal: MotionGoal, cancels: int) -> bytes:
-        """Prepare under the lock, plan without it, commit under it; prepared again (further
-        ahead) when the stream made the plan stale meanwhile."""
-        handover_ns = int(self.executor.config.planning_handover_s * 1e9)
-        for _ in range(PLAN_ATTEMPTS):
-            with self.lock:
-                ticket = self.executor.prepare(goal, time.time_ns(), handover_ns, cancels)
-            started = time.monotonic()
-            planned = self.executor.plan_ticket(ticket)
-            took_ns = int((time.monotonic() - started) * 1e9)
-            with self.lock:
-                now = time.time_ns()
-                reply = self.executor.commit(ticket, planned, now)
-                if reply is not None:
-                    self._log("goal", goal.to_dict(), reply.to_dict(), now)
-                    self._flush(self.executor.tick(now) if reply.accepted else None)   # the first setpoint, now
-                    return reply.to_bytes()
-            handover_ns = max(2 * handover_ns, 3 * took_ns)
-            log.info("a %s goal's plan went stale (%.0f ms); planning it again", goal.type, took_ns / 1e6)
-        raise BusyError("goal", "the arm's motion kept changing while the goal was planned; send it again")
-
-    def goal(self, payload: bytes) -> bytes:
-        """A goal planned whole under the lock: stop goals (cheap), and tests."""
-        goal = MotionGoal.from_bytes(payload)
-        with self.lock:
-            now = time.time_ns()
-            reply = self.executor.submit(goal, now)
-            self._log("goal", goal.to_dict(), reply.to_dict(), now)
-            self._flush(self.executor.tick(now) if reply.accepted else None)
-        return reply.to_bytes()
-
-    def cancel(self, payload: bytes) -> bytes:
-        request = MotionCancel.from_bytes(payload)
-        with self.lock:
-            now = time.time_ns()
-            reply = self.executor.cancel(request, now)
-            self._log("cancel", request.to_dict(), reply.to_dict(), now)
-            self._flush(None)
-        return reply.to_bytes()
-
-    def _log(self, event: str, request: dict, reply: dict, now_ns: int) -> None:
-        if self.log_pub is not None:
-            self.log_pub.put(TrajectoryLog(stamp_ns=now_ns, event=event, request=request, reply=reply).to_bytes())
-
-    # ------------------------------------------------------------------ inputs
-    def raw_subscriber(self, handle):
-        """500 Hz: stored as it comes (one reference assignment), without the lock."""
-        def on_sample(sample: zenoh.Sample) -> None:
-            handle(sample.payload.to_bytes(), time.time_ns())
-        return on_sample
+    # ------------------------------------------------------------------ Zenoh callbacks
+    def on_joint_state(self, sample: zenoh.Sample) -> None:
+        """500 Hz: the newest payload kept (decoded by the owner when it uses it)."""
+        self.joint_states.put(sample.payload.to_bytes(), time.time_ns())
 
     def subscriber(self, key: str, message_type, handle, accept=None):
-        """Decoded and validated before anything acts on it; bad ones dropped and counted.
+        """Decoded and validated here, acted on by the owner; bad ones dropped and counted.
         `accept(sample)` may refuse a sample by its origin (a reason, or None to take it)."""
         drops = self.executor.drops
 
@@ -185,9 +141,156 @@ class TrajectoryNode:
             except MessageError as exc:
                 drops.drop(key, str(exc))
                 return
-            with self.lock:
-                handle(message, time.time_ns())
+            if not self.inbox.post(InputArrived(handle, message, time.time_ns())):
+                drops.drop(key, f"the stream's inbox is full ({INBOX_SIZE} events)")
         return on_sample
+
+    def on_goal_query(self, query: zenoh.Query) -> None:
+        """A bad request is answered here (it needs no state), every other goal by the owner."""
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            goal = MotionGoal.from_bytes(payload) if payload else None
+        except MessageError:
+            goal = None
+        if goal is None:
+            answer(query, MotionGoal.from_bytes)      # raises: the error, naming the field
+        elif not self.inbox.post(GoalArrived(query, goal)):
+            answer(query, self._busy)
+
+    def on_cancel_query(self, query: zenoh.Query) -> None:
+        if not self.inbox.post(CancelArrived(query)):
+            answer(query, self._busy)
+
+    def _busy(self, payload: bytes) -> bytes:
+        raise BusyError("goal", "the trajectory service is too busy to take it now; try again")
+
+    # ------------------------------------------------------------------ the owner
+    def handle(self, event) -> None:
+        if isinstance(event, InputArrived):
+            self._take_joint_state()               # a jog may start a motion from the measured joints
+            event.handle(event.message, event.at_ns)
+        elif isinstance(event, GoalArrived):
+            self._on_goal(event.query, event.goal)
+        elif isinstance(event, CancelArrived):
+            answer(event.query, self._cancel)
+            event.query.drop()
+
+    def cycle(self, now_ns: int) -> None:
+        if self.executor.motion is not None:       # idle: nothing reads the joint state
+            self._take_joint_state()
+        self._flush(self.executor.tick(now_ns))
+        if time.monotonic() >= self._next_stats:
+            self._next_stats += STATS_PERIOD_S
+            self.executor.drops.flush()
+            self._publish_stats(now_ns)
+
+    def _take_joint_state(self) -> None:
+        latest = self.joint_states.take()
+        if latest is None:
+            return
+        payload, at_ns = latest
+        try:
+            self.executor.on_joint_state(JointState.from_bytes(payload), at_ns)
+        except MessageError as exc:
+            self.executor.drops.drop(self.executor.inputs.keys.state_joints, str(exc))
+
+    def _flush(self, setpoint) -> None:
+        if setpoint is not None:
+            self.pubs.cmd.put(setpoint.to_bytes())
+        for status in self.executor.drain_statuses():
+            self.pubs.status.put(status.to_bytes())
+
+    def _publish_stats(self, now_ns: int) -> None:
+        if self.pubs.stats is not None:
+            self.pubs.stats.put(pack({"stamp_ns": now_ns, "dropped": self.executor.drops.snapshot(),
+                                      "goals_waiting": self.plans.qsize(), "goals_planned": self.planned}))
+
+    def _log(self, event: str, request: dict, reply: dict, now_ns: int) -> None:
+        if self.pubs.log is not None:
+            self.pubs.log.put(TrajectoryLog(stamp_ns=now_ns, event=event, request=request, reply=reply).to_bytes())
+
+    def _on_goal(self, query: zenoh.Query, goal: MotionGoal) -> None:
+        """Stop goals, and cheap goals with none waiting for the planner, now; the rest in turn."""
+        if goal.type == "stop" or (goal.type not in EXPENSIVE and self.plans.unfinished_tasks == 0):
+            answer(query, lambda payload: self._submit(goal))
+            query.drop()           # the final reply goes now, not when the object is collected
+            return
+        try:
+            self.plans.put_nowait((query, goal, self.executor.cancels))   # a cancel after this voids it
+        except queue.Full:
+            answer(query, self._busy)
+            query.drop()
+
+    def _submit(self, goal: MotionGoal) -> bytes:
+        """A goal planned whole on the owner: its first setpoint goes out before the reply."""
+        self._take_joint_state()
+        now = time.time_ns()
+        reply = self.executor.submit(goal, now)
+        self._log("goal", goal.to_dict(), reply.to_dict(), now)
+        self._flush(self.executor.tick(now) if reply.accepted else None)
+        return reply.to_bytes()
+
+    def _cancel(self, payload: bytes) -> bytes:
+        request = MotionCancel.from_bytes(payload)
+        now = time.time_ns()
+        reply = self.executor.cancel(request, now)
+        self._log("cancel", request.to_dict(), reply.to_dict(), now)
+        self._flush(None)
+        return reply.to_bytes()
+
+    # ------------------------------------------------------------------ the planner's thread
+    def _plan_goals(self) -> None:
+        while True:
+            item = self.plans.get()
+            if item is None:
+                return
+            query, goal, cancels = item
+            del item
+            try:
+                answer(query, lambda payload: self._planned_goal(goal, cancels))
+                query.drop()
+            except Exception as exc:     # a reply that cannot go (the querier left): the next goal still can
+                log.warning("could not answer a %s goal: %s: %s", goal.type, type(exc).__name__, exc)
+            del query
+            self.planned += 1
+            self.plans.task_done()
+
+    def _planned_goal(self, goal: MotionGoal, cancels: int) -> bytes:
+        """Prepare on the owner, plan here, commit on the owner; prepared again (further
+        ahead) when the stream made the plan stale meanwhile."""
+        ex = self.executor
+        handover_ns = int(ex.config.planning_handover_s * 1e9)
+        for _ in range(PLAN_ATTEMPTS):
+            ticket = self._on_owner(lambda: self._prepare(goal, handover_ns, cancels))
+            started = time.monotonic()
+            planned = ex.plan_ticket(ticket)
+            took_ns = int((time.monotonic() - started) * 1e9)
+            reply = self._on_owner(lambda: self._commit(goal, ticket, planned))
+            if reply is not None:
+                return reply
+            handover_ns = max(2 * handover_ns, 3 * took_ns)
+            log.info("a %s goal's plan went stale (%.0f ms); planning it again", goal.type, took_ns / 1e6)
+        raise BusyError("goal", "the arm's motion kept changing while the goal was planned; send it again")
+
+    def _on_owner(self, fn):
+        try:
+            return call(self.inbox, fn, OWNER_TIMEOUT_S)
+        except TimeoutError:
+            raise BusyError("goal", f"the stream did not take the goal within {OWNER_TIMEOUT_S:g} s") from None
+
+    def _prepare(self, goal: MotionGoal, handover_ns: int, cancels: int):
+        self._take_joint_state()
+        return self.executor.prepare(goal, time.time_ns(), handover_ns, cancels)
+
+    def _commit(self, goal: MotionGoal, ticket, planned) -> bytes | None:
+        self._take_joint_state()
+        now = time.time_ns()
+        reply = self.executor.commit(ticket, planned, now)
+        if reply is None:
+            return None
+        self._log("goal", goal.to_dict(), reply.to_dict(), now)
+        self._flush(self.executor.tick(now) if reply.accepted else None)   # the first setpoint, now
+        return reply.to_bytes()
 
 
 def start(ctx: ServiceContext) -> list:
@@ -196,27 +299,29 @@ def start(ctx: ServiceContext) -> list:
     fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
     drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
     executor = Executor(ArmKinematics(ctx.model), config, drops, keys)
-    cmd_pub = session.declare_publisher(keys.cmd_joints, encoding=ENCODING, express=True,
-                                        priority=zenoh.Priority.REAL_TIME)
-    status_pub = session.declare_publisher(keys.motion_status, encoding=ENCODING)
-    log_pub = session.declare_publisher(keys.log_trajectory, encoding=ENCODING)
-    stats_pub = session.declare_publisher(stats_key(keys), encoding=ENCODING)
-    node = TrajectoryNode(executor, cmd_pub, status_pub, log_pub, stats_pub)
+    pubs = Publishers(cmd=session.declare_publisher(keys.cmd_joints, encoding=ENCODING, express=True,
+                                                    priority=zenoh.Priority.REAL_TIME),
+                      status=session.declare_publisher(keys.motion_status, encoding=ENCODING),
+                      log=session.declare_publisher(keys.log_trajectory, encoding=ENCODING),
+                      stats=session.declare_publisher(stats_key(keys), encoding=ENCODING))
+    service = TrajectoryService(executor, pubs)
     source = ModeSource(session, keys, config.supervisor_check_source)
     if config.supervisor_check_source:
         source.probe()       # before the mode subscription: the supervisor's first arm/mode is not lost
     log.info("streaming at %g Hz, %g ms ahead; supervisor %s", config.rate_hz, config.lead_s * 1e3,
              "required" if config.supervisor_required else "not required (supervisor.required = false)")
-    handles = [
-        fault_pub, cmd_pub, status_pub, log_pub, stats_pub, node, source,
-        session.declare_subscriber(keys.state_joints, node.raw_subscriber(executor.on_joint_state_payload)),
-        session.declare_subscriber(keys.mode, node.subscriber(keys.mode, *source.subscription(executor.on_mode))),
-        session.declare_subscriber(keys.base_odom, node.subscriber(keys.base_odom, BaseOdom, executor.on_odom)),
-        session.declare_subscriber(keys.teleop_jog, node.subscriber(keys.teleop_jog, TeleopJog, executor.on_jog)),
-        session.declare_queryable(keys.motion_goal, node.on_goal_query),
-        session.declare_queryable(keys.motion_cancel, lambda q: answer(q, node.cancel)),
+    sub = service.subscriber
+    # Closed in reverse: the queryables and subscriptions first, then the planner (its last
+    # commit still served by the owner), then the owner, then the publishers.
+    return [
+        fault_pub, pubs.cmd, pubs.status, pubs.log, pubs.stats, service.owner, service, source,
+        session.declare_subscriber(keys.state_joints, service.on_joint_state),
+        session.declare_subscriber(keys.mode, sub(keys.mode, *source.subscription(executor.on_mode))),
+        session.declare_subscriber(keys.base_odom, sub(keys.base_odom, BaseOdom, executor.on_odom)),
+        session.declare_subscriber(keys.teleop_jog, sub(keys.teleop_jog, TeleopJog, executor.on_jog)),
+        session.declare_queryable(keys.motion_goal, service.on_goal_query),
+        session.declare_queryable(keys.motion_cancel, service.on_cancel_query),
     ]
-    return handles + [StreamLoop(config.period_s, node.cycle, config.realtime_priority).start()]
 
 
 def stats_key(keys: Keys) -> str:
