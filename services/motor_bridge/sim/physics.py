@@ -188,3 +188,41 @@ class AxisPhysics:
             self.load = self.motor - half
         elif gap < -half:
             self.load = self.motor + half
+
+
+# ---------------------------------------------------------------- the choice of physics
+#: `axes`: each axis this module's independent inertia (the default); `twin`: every axis one
+#: joint of the MuJoCo twin of the whole arm (services/motor_bridge/sim/twin.py, docs/twin.md).
+PHYSICS_KINDS = ("axes", "twin")
+DEFAULT_PHYSICS = "axes"
+
+
+def check_physics_kind(kind: str, field: str = "physics") -> str:
+    if kind not in PHYSICS_KINDS:
+        from common.errors import ConfigError
+        raise ConfigError(field, f"expected one of {', '.join(PHYSICS_KINDS)}, got {kind!r}")
+    return kind
+
+
+def make_axis_physics(kind: str, name: str, params: AxisParams, cycle_s: float, *, seed: int | str = 0,
+                      position: float = 0.0, shared=None):
+    """One axis's physics of `kind`; `twin` needs the drives' `SharedTwin` (`shared_twin`), whose
+    pose (not `position`) the axis starts from. MuJoCo is imported only for the twin."""
+    if check_physics_kind(kind) == "axes":
+        return AxisPhysics(params, cycle_s, seed=seed, position=position)
+    from services.motor_bridge.sim.twin import TwinAxis
+    if shared is None:
+        raise ValueError("the twin physics needs the drives' SharedTwin")
+    return TwinAxis(name, params, cycle_s, shared)
+
+
+def shared_twin(cycle_s: float, joints, arm_model_path: str | None = None):
+    """The one twin of all six drives, at `joints` (6,), from the arm model TOML and its
+    [dynamics] (the packaged one, `arm_model_path` or $ARM_MODEL_CONFIG)."""
+    from common.config import load_arm_model
+    from hybrid_arm.model.dynamics import load_dynamics
+    from hybrid_arm.model.twin import Twin
+    from services.motor_bridge.sim.twin import SharedTwin
+
+    arm = load_arm_model(arm_model_path)
+    return SharedTwin(Twin(arm, load_dynamics(arm, arm_model_path), joints=joints), cycle_s)

@@ -1,0 +1,112 @@
+"""The simulated drives' loops closed on the twin (issue 15): six `TwinAxis` on one shared twin,
+stepped cycle by cycle the way the drives' SYNC handlers step them."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.config import JOINT_NAMES, load_arm_model
+from hybrid_arm.model.dynamics import load_dynamics
+from hybrid_arm.model.twin import Twin
+from services.motor_bridge.config import load_bridge_config
+from services.motor_bridge.sim.physics import AxisParams, Drive
+from services.motor_bridge.sim.twin import SharedTwin, TwinAxis
+
+ARM = load_arm_model()
+DYN = load_dynamics(ARM)
+CYCLE_S = 0.002
+START = np.array([0.35, 0.75, 0.0, 0.3, 0.5, 0.0])
+
+
+def _axes(payload_kg: float = 3.0):
+    config = load_bridge_config()
+    shared = SharedTwin(Twin(ARM, DYN.with_payload(payload_kg), joints=START), CYCLE_S)
+    axes = []
+    for name in JOINT_NAMES:
+        axis, sim = config.axes[name], config.sim.axes[name]
+        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb, max_force=sim.max_force,
+                            bandwidth_hz=sim.position_bandwidth_hz, backlash=sim.backlash,
+                            counts_per_unit=axis.counts_per_unit, max_velocity=2.5 * axis.max_step / CYCLE_S,
+                            quick_stop_decel=20.0)
+        axes.append(TwinAxis(name, params, CYCLE_S, shared))
+    return shared, axes
+
+
+def _run(axes, mode, targets) -> np.ndarray:
+    """One SYNC per row of targets (6,), each drive stepped in node order; the largest tracking
+    error of each axis (against the target one cycle earlier: the twin's lag)."""
+    worst = np.zeros(6)
+    previous = None
+    for row in targets:
+        for axis, target in zip(axes, row):
+            axis.step(mode, target)
+        if previous is not None:
+            worst = np.maximum(worst, np.abs([a.load for a in axes] - previous))
+        previous = row
+    return worst
+
+
+def _move(a, b, seconds):
+    s = np.linspace(0, 1, int(seconds / CYCLE_S))[:, None]
+    return a + (b - a) * (0.5 - 0.5 * np.cos(math.pi * s))
+
+
+def test_the_drives_track_a_move_with_3_kg_on_the_twin():
+    shared, axes = _axes(3.0)
+    goal = START + np.array([0.05, -0.05, 0.4, -0.3, 0.4, 0.8])
+    during = _run(axes, Drive.POSITION, _move(START, goal, 1.0))
+    settled = _run(axes, Drive.POSITION, np.repeat(goal[None], 250, axis=0))
+    assert (during[:2] < 5e-4).all() and (during[2:] < 2e-3).all(), during
+    q = np.array([a.load for a in axes])
+    np.testing.assert_allclose(q, goal, atol=1e-5)        # under gravity, through the linkage
+    assert settled[:2].max() < 5e-4
+    # The carriages hold the arm's weight: opposite efforts, as statics says (within friction).
+    half = (goal[1] - goal[0] - ARM.e2_m) / 2
+    lift = math.sqrt(ARM.d1_m ** 2 - half ** 2)
+    lifted = ("platform", "link1", "link2", "link3", "link4")
+    mass = sum(DYN.bodies[b].mass_kg for b in lifted) + DYN.bodies["bar"].mass_kg + 3.0
+    load = mass * DYN.gravity_m_s2 * half / (2 * lift)
+    band = DYN.axes["slider1"].coulomb + 0.1 * load     # the joint friction may carry part of it
+    assert abs(axes[0].effort - load) <= band and abs(axes[1].effort + load) <= band
+
+
+def test_disabled_drives_leave_the_arm_on_its_brakes():
+    shared, axes = _axes(3.0)
+    _run(axes, Drive.POSITION, np.repeat(START[None], 100, axis=0))
+    held = np.array([a.load for a in axes])
+    _run(axes, Drive.OFF, np.zeros((250, 6)))
+    assert shared.twin.brakes_engaged[:5].all()
+    np.testing.assert_allclose([a.load for a in axes][:5], held[:5], atol=2e-4)   # the brakes' give
+    assert all(a.effort == 0.0 for a in axes)
+
+
+def test_a_quick_stop_ramps_a_moving_carriage_to_rest():
+    shared, axes = _axes(0.0)
+    goal = START + np.array([0.2, 0.2, 0, 0, 0, 0])
+    _run(axes, Drive.POSITION, _move(START, goal, 0.6)[:150])   # mid-move, ~0.5 m/s
+    assert abs(axes[0].velocity) > 0.2
+    for _ in range(200):
+        for axis in axes:
+            axis.step(Drive.BRAKE)
+        if axes[0].braking_done:
+            break
+    assert axes[0].braking_done and axes[0].stopped
+
+
+def test_the_physics_is_a_choice_with_axes_the_default():
+    from common.errors import ConfigError
+    from services.motor_bridge.sim.physics import (DEFAULT_PHYSICS, AxisPhysics, check_physics_kind,
+                                                   make_axis_physics, shared_twin)
+
+    assert DEFAULT_PHYSICS == "axes"
+    params = AxisParams(inertia=4.0, viscous=20.0, coulomb=4.0, max_force=300.0, bandwidth_hz=30.0,
+                        backlash=0.0, counts_per_unit=1e5, max_velocity=2.0, quick_stop_decel=20.0)
+    assert isinstance(make_axis_physics("axes", "slider1", params, CYCLE_S, position=0.4), AxisPhysics)
+    shared = shared_twin(CYCLE_S, START)
+    axis = make_axis_physics("twin", "slider1", params, CYCLE_S, shared=shared)
+    assert isinstance(axis, TwinAxis) and axis.load == START[0]
+    with pytest.raises(ConfigError) as err:
+        check_physics_kind("bullet", "--physics")
+    assert err.value.field == "--physics"
