@@ -42,7 +42,7 @@ def _bus_flags() -> argparse.ArgumentParser:
     return flags
 
 
-def add_can_parser(sub) -> None:
+def add_parser(sub) -> None:
     flags = _bus_flags()
     can = sub.add_parser("can", help="bring-up tools on a real CAN bus (read-only except `sdo write`; "
                                      "nothing enables a drive)")
@@ -66,6 +66,7 @@ def add_can_parser(sub) -> None:
     add_monitor_parsers(csub, flags)
     from armctl.can_check import add_check_parser
     add_check_parser(csub, flags)
+    can.set_defaults(run=run_can)
 
 
 def run_can(args: argparse.Namespace) -> int:

@@ -31,7 +31,7 @@ def _arg_type(check):
     return convert
 
 
-def add_certs_parser(sub) -> None:
+def add_parser(sub) -> None:
     p = sub.add_parser("certs", help="make a CA and TLS certificates for the router and clients (lab setups)",
                        description="A certificate authority and certificates for Zenoh's tls/ endpoints. "
                                    "For a lab: the CA key stays on the machine that makes the certificates.")
@@ -60,6 +60,7 @@ def add_certs_parser(sub) -> None:
     issue.add_argument("--server", action="store_true",
                        help="a server certificate (serverAuth); the default unless --client is given")
     _common(issue, certs.LEAF_DAYS, "cut to the CA's end")
+    p.set_defaults(run=run_certs)
 
 
 def _common(p: argparse.ArgumentParser, days: int, days_note: str = "") -> None:

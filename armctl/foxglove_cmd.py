@@ -19,16 +19,15 @@ import threading
 import time
 
 import foxglove
-import zenoh
 from foxglove.websocket import ServerListener
 
-from hybrid_arm.tools.foxglove_export import TOPIC_SCENE, TOPIC_SCENE_CMD, ArmChannels
+from armctl.connect import session_for
 from common.config import load_arm_model
 from common.errors import ArmError
 from common.keys import Keys
 from common.messages import Fault, JointCommand, JointState, ModeState, ToolState
-from common.session import DEFAULT_CONNECT, session_config_from_args
 from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.tools.foxglove_export import TOPIC_SCENE, TOPIC_SCENE_CMD, ArmChannels
 
 log = logging.getLogger("armctl.foxglove")
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -114,18 +113,6 @@ def _start_server(args, context, listener):
                        "(another `armctl foxglove`? pick one with --port)") from None
 
 
-def _open_session(args) -> zenoh.Session:
-    try:
-        conf = session_config_from_args(args)
-    except (zenoh.ZError, ValueError, OSError) as exc:
-        raise ArmError(f"the Zenoh configuration is not usable: {exc}") from None
-    try:
-        return zenoh.open(conf)
-    except zenoh.ZError:
-        endpoints = ", ".join(args.connect or [DEFAULT_CONNECT])
-        raise ArmError(f"cannot reach a Zenoh router at {endpoints}; is `armctl up` running?") from None
-
-
 def run_foxglove(args: argparse.Namespace) -> int:
     try:
         keys = Keys(args.root)
@@ -139,7 +126,7 @@ def run_foxglove(args: argparse.Namespace) -> int:
     context, listener = foxglove.Context(), SceneOnSubscribe()
     server = _start_server(args, context, listener)       # first: a taken port fails before any Zenoh wait
     try:
-        with _open_session(args) as session:
+        with session_for(args) as session:
             # The loop is the throttle (newest sample per tick), so the channels take every call.
             channels = ArmChannels(context, kin, transform_rate_hz=0)
             listener.channels = channels

@@ -13,21 +13,22 @@ import sys
 import threading
 import time
 
-from armctl.drives import open_session
 from common.errors import MessageError
 from common.keys import Keys
+from common.session import add_session_args
 from common.messages import RecorderStats
 
 #: service -> (the key of its heartbeat, the message it must decode as).
 HEARTBEATS = {"recorder": (lambda keys: keys.recorder_stats, RecorderStats)}
 
 
-def add_health_parser(sub, add_session_args) -> None:
+def add_parser(sub) -> None:
     p = sub.add_parser("health", help="is SERVICE alive (its arm/alive/SERVICE token; the recorder: writing)? "
                                       "exit 0 yes, 1 no")
     add_session_args(p)
     p.add_argument("service", help="a service name, e.g. motor_bridge, or 'router' for the router alone")
     p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="how long to look (default 3 s)")
+    p.set_defaults(run=run_health)
 
 
 def _wait_heartbeat(session, key: str, message_type, timeout_s: float) -> bool:
@@ -48,11 +49,9 @@ def _wait_heartbeat(session, key: str, message_type, timeout_s: float) -> bool:
 
 
 def run_health(args: argparse.Namespace) -> int:
-    session = open_session(args)
-    if session is None:
-        return 2
+    from armctl.connect import session_for
     deadline = time.monotonic() + args.timeout
-    with session:
+    with session_for(args) as session:
         if args.service == "router":          # reaching it was the check
             print("router reachable")
             return 0

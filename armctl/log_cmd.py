@@ -19,7 +19,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECOVER_HINT = "`armctl log recover {file} OUT` rewrites it as a complete, indexed file"
 
 
-def add_log_parser(sub) -> None:
+def add_parser(sub) -> None:
     p = sub.add_parser("log", help="inspect, recover, plot and export MCAP logs")
     cmds = p.add_subparsers(dest="log_command", required=True)
     info = cmds.add_parser("info", help="channels, counts, rates, time span, completeness, metadata")
@@ -40,6 +40,7 @@ def add_log_parser(sub) -> None:
     fox.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     fox.add_argument("--root", help="key prefix of the arm to export (default: the one the log holds)")
     fox.add_argument("--json", action="store_true")
+    p.set_defaults(run=run_log)
 
 
 def run_log(args: argparse.Namespace) -> int:

@@ -5,24 +5,25 @@ homing every axis can take a minute. Built on hybrid_arm.client's Arm, like ever
 """
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
 
-from armctl.connect import open_arm
 from common.messages import REQUESTS, ModeState
-from hybrid_arm.client import RequestError, Unavailable
+from common.session import add_session_args
 
 HOMING_WAIT_S = 180.0
 
 
-def add_mode_parser(sub, add_session_args) -> None:
+def add_parser(sub) -> None:
     mode = sub.add_parser("mode", help="show the mode, or request enable, disable, home, teleop, ready, "
                                        "reset, estop or release")
     add_session_args(mode)
     mode.add_argument("request", nargs="?", choices=REQUESTS, help="the request (none: show the mode)")
     mode.add_argument("--timeout", type=float, default=10.0, metavar="S", help="for the reply (default 10 s)")
     mode.add_argument("--json", action="store_true")
+    mode.set_defaults(run=run_mode)
 
 
 def _show(mode: ModeState, as_json: bool) -> None:
@@ -33,11 +34,10 @@ def _show(mode: ModeState, as_json: bool) -> None:
     print(f"mode {mode.mode} for {age_s:.1f} s" + (f" ({mode.reason})" if mode.reason else ""))
 
 
-def run_mode(args) -> int:
-    arm = open_arm(args, timeout_s=args.timeout)
-    if arm is None:
-        return 2
-    with arm:
+def run_mode(args: argparse.Namespace) -> int:
+    from armctl.connect import open_arm
+    from hybrid_arm.client import RequestError, Unavailable
+    with open_arm(args, timeout_s=args.timeout) as arm:
         if args.request is None:
             try:
                 mode = arm.wait_mode(lambda m: True, args.timeout)

@@ -7,22 +7,17 @@ final status.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
 
-import numpy as np
-
-from armctl.client import query
-from armctl.connect import open_arm, open_session
-from common.config import JOINT_NAMES
-from common.errors import ArmError, RemoteError, ServiceUnavailable
-from common.keys import Keys
-from common.messages import MotionStatus
-from hybrid_arm.client import ArgumentError, ArmClientError, Goal, GoalLost, GoalRefused, RequestError, Unavailable
+from armctl.units import joints_from_human, quat_from_rpy_deg, unit_quat
+from common.errors import ArmError
+from common.session import add_session_args
 
 
-def add_move_parser(sub, add_session_args) -> None:
+def add_parser(sub) -> None:
     move = sub.add_parser("move", help="send a goal to the trajectory service and follow it")
     kinds = move.add_subparsers(dest="goal_type", required=True)
 
@@ -54,23 +49,20 @@ def add_move_parser(sub, add_session_args) -> None:
     p = goal_parser("hold", "keep the end pose fixed in the world while the base moves (arm/base/odom)")
     p.add_argument("--duration", type=float, metavar="S", help="cancel after S seconds (default: until Ctrl-C)")
     goal_parser("stop", "jerk-limited stop")
+    move.set_defaults(run=run_move)
 
     cancel = sub.add_parser("cancel", help="cancel the active goal (or GOAL_ID): a jerk-limited stop")
     add_session_args(cancel)
     cancel.add_argument("goal_id", nargs="?")
     cancel.add_argument("--timeout", type=float, default=5.0, metavar="S")
+    cancel.set_defaults(run=run_cancel)
 
 
 def _orientation(args) -> list[float] | None:
     if getattr(args, "quat", None) is not None:
-        q = np.array(args.quat, dtype=float)
-        if not np.linalg.norm(q) > 0:
-            raise ArmError("--quat: expected a non-zero quaternion")
-        return (q / np.linalg.norm(q)).tolist()
+        return unit_quat(args.quat)
     if getattr(args, "rpy", None) is not None:
-        from hybrid_arm.kinematics.rotations import matrix_to_quat, rpy_to_matrix
-        r, p, y = (math.radians(v) for v in args.rpy)
-        return matrix_to_quat(rpy_to_matrix(r, p, y)).tolist()
+        return quat_from_rpy_deg(args.rpy)
     return None
 
 
@@ -81,7 +73,7 @@ def goal_request(args) -> dict:
     kind = args.goal_type
     goal: dict = {"type": "hold_pose" if kind == "hold" else kind, "speed_scale": args.speed_scale}
     if kind == "joint":
-        goal["joints"] = [args.joints[0] / 1000, args.joints[1] / 1000] + [math.radians(v) for v in args.joints[2:]]
+        goal["joints"] = joints_from_human(args.joints)
     elif kind == "linear":
         goal["position"] = [args.x_mm / 1000, args.y_mm / 1000, args.z_mm / 1000]
         if _orientation(args) is not None:
@@ -94,16 +86,16 @@ def goal_request(args) -> dict:
 
 
 def _describe(state) -> str:
+    from common.config import JOINT_NAMES
     return ", ".join(f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
                      for i, (n, v) in enumerate(zip(JOINT_NAMES, state.position)))
 
 
-def run_move(args) -> int:
+def run_move(args: argparse.Namespace) -> int:
+    from armctl.connect import open_arm
+    from hybrid_arm.client import ArgumentError, ArmClientError, GoalRefused, RequestError, Unavailable
     goal = goal_request(args)
-    arm = open_arm(args, timeout_s=args.timeout)
-    if arm is None:
-        return 2
-    with arm:
+    with open_arm(args, timeout_s=args.timeout) as arm:
         try:
             handle = arm.submit(goal)
         except Unavailable:
@@ -140,9 +132,11 @@ def run_move(args) -> int:
     return 0 if final is not None and (final.state == "succeeded" or (goal["type"] == "hold_pose" and final.state == "cancelled")) else 1
 
 
-def _follow(handle: Goal, args) -> MotionStatus | None:
+def _follow(handle, args):
     """Wait for the goal's end (its duration + 10 s); a hold is cancelled after --duration or on
-    Ctrl-C. None when the trajectory service went away (`handle.lost`) or nothing ended it."""
+    Ctrl-C: its final MotionStatus, or None when the trajectory service went away
+    (`handle.lost`) or nothing ended it."""
+    from hybrid_arm.client import ArmClientError, GoalLost
     timeout = handle.duration + 10.0 if handle.duration is not None else getattr(args, "duration", None)
     try:
         return handle.wait(timeout)
@@ -161,17 +155,11 @@ def _follow(handle: Goal, args) -> MotionStatus | None:
         return None
 
 
-def run_cancel(args) -> int:
-    session = open_session(args)
-    if session is None:
-        return 2
-    with session:
-        request = {} if args.goal_id is None else {"goal_id": args.goal_id}
-        try:
-            reply = query(session, Keys(args.root).motion_cancel, request, args.timeout)
-        except (ServiceUnavailable, RemoteError) as exc:
-            print(f"armctl: cancel: {exc}", file=sys.stderr)
-            return 1
+def run_cancel(args: argparse.Namespace) -> int:
+    from armctl.connect import call
+    request = {} if args.goal_id is None else {"goal_id": args.goal_id}
+    reply = call(args, lambda keys: keys.motion_cancel, request, args.timeout, service="trajectory service",
+                 missing_exit=1)
     print(f"goal {reply['goal_id'] or '(none)'}: {reply['state']}"
           + (f", stopping in {reply.get('stop_duration', 0):.2f} s" if reply["state"] == "cancelled" else ""))
     return 0

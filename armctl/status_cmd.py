@@ -16,10 +16,10 @@ import math
 import sys
 import time
 
-from armctl.drives import open_session
 from common.config import JOINT_NAMES
 from common.errors import MessageError
 from common.keys import Keys
+from common.session import add_session_args
 from common.messages import Fault, JointState, ModeState, MotionStatus, ToolState, unpack
 
 log = logging.getLogger("armctl.status")
@@ -27,12 +27,13 @@ FAULTS_KEPT = 5
 WAIT_FOR = ("mode", "state/joints", "state/tool", "bridge/stats")   # published periodically
 
 
-def add_status_parser(sub, add_session_args) -> None:
+def add_parser(sub) -> None:
     status = sub.add_parser("status", help="live view: mode, drives, joints, tool pose, goal, faults, bridge stats")
     add_session_args(status)
     status.add_argument("--once", action="store_true", help="print one snapshot instead of the live view")
     status.add_argument("--json", action="store_true", help="with --once: the latest SI values as one JSON object")
     status.add_argument("--timeout", type=float, default=3.0, metavar="S", help="--once waits up to S s (default 3)")
+    status.set_defaults(run=run_status)
 
 
 class Slot:
@@ -194,11 +195,9 @@ def _once(view: StatusView, keys: Keys, args) -> int:
 
 
 def run_status(args) -> int:
+    from armctl.connect import session_for
     keys = Keys(args.root)
-    session = open_session(args)
-    if session is None:
-        return 2
-    with session:
+    with session_for(args) as session:
         view = StatusView(session, keys)
         if args.once:
             return _once(view, keys, args)

@@ -18,10 +18,10 @@ import zenoh
 
 from armctl.stack import ServiceSpec, stack_services
 from common.keys import Keys
-from common.session import local_endpoint, session_config
+from common.session import DEFAULT_CONNECT, local_endpoint, session_config
 
 log = logging.getLogger("armctl.up")
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LISTEN = DEFAULT_CONNECT        # the router listens where clients connect by default
 STOP_GRACE_S = 5.0
 
 
@@ -103,17 +103,58 @@ def _die_with_parent() -> None:
         pass
 
 
-def _stop(procs: list[tuple[ServiceSpec, subprocess.Popen]]) -> None:
-    for spec, proc in reversed(procs):
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop within %.0f s; killing it", spec.name, STOP_GRACE_S)
+class ChildProcesses:
+    """The services as child processes of `armctl up`: started in order, a failed one restarted
+    while the RestartPolicy allows, all stopped in reverse order."""
+
+    def __init__(self, connect: str, root: str, sim: bool, record_dir: str | None = None):
+        self.connect, self.root, self.sim, self.record_dir = connect, root, sim, record_dir
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
+
+    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
+        return subprocess.Popen(spec.command(self.connect, self.root, self.sim, out_dir=self.record_dir),
+                                env=self.env, preexec_fn=_service_preexec)
+
+    def start(self, spec: ServiceSpec) -> None:
+        self.procs.append((spec, self._spawn(spec)))
+
+    def any_exited(self) -> bool:
+        return any(proc.poll() is not None for _, proc in self.procs)
+
+    def restart_failed(self, policy: RestartPolicy) -> bool:
+        """Restart each service that exited with an error; False (nothing more restarted) once
+        `policy` gives up on one. A clean exit stays down, as compose's on-failure leaves it."""
+        for i, (spec, proc) in enumerate(self.procs):
+            if proc.poll() is None or proc.returncode == 0:
+                continue
+            if not policy.allow(spec.name):
+                log.error("%s failed %d times within %.0f s; stopping the stack", spec.name,
+                          RESTART_LIMIT, RESTART_WINDOW_S)
+                return False
+            log.warning("%s exited (code %s); restarting it, as compose's restart: on-failure would",
+                        spec.name, proc.returncode)
+            self.procs[i] = (spec, self._spawn(spec))
+        return True
+
+    def stop_all(self) -> None:
+        """SIGTERM in reverse start order, each given STOP_GRACE_S before it is killed."""
+        for spec, proc in reversed(self.procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(STOP_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop within %.0f s; killing it", spec.name, STOP_GRACE_S)
+                    proc.kill()
+                    proc.wait()
+            log.info("%s stopped (exit %s)", spec.name, proc.returncode)
+
+    def kill_all(self) -> None:
+        """The last resort on the way out (an exception): no child outlives `armctl up`."""
+        for _, proc in self.procs:
+            if proc.poll() is None:
                 proc.kill()
-                proc.wait()
-        log.info("%s stopped (exit %s)", spec.name, proc.returncode)
 
 
 def run_router(listen: list[str] | None, config_file: str | None = None) -> int:
@@ -140,23 +181,18 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
     keys = Keys(root)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
+    children = ChildProcesses(local_endpoint(listen[0]), keys.root, sim, record_dir)
     _raise_priority()        # before the router's threads start: they inherit it
     try:
         with zenoh.open(session_config(listen=listen, mode="router", config_file=config_file)) as router:
             alive = AliveSet(keys)
             watcher = router.liveliness().declare_subscriber(keys.alive("*"), alive, history=True)
-            connect = local_endpoint(listen[0])
-            env = dict(os.environ, PYTHONUNBUFFERED="1")
             for spec in services:
-                procs.append((spec, subprocess.Popen(spec.command(connect, keys.root, sim, out_dir=record_dir), env=env,
-                                                     preexec_fn=_service_preexec)))
+                children.start(spec)
             names = {s.name for s in services}
-            died = lambda: stop.is_set() or any(p.poll() is not None for _, p in procs)
-            if not alive.wait_for(names, start_timeout_s, abort=died):
-                missing = sorted(names - alive.alive)
-                log.error("not up: no liveliness from %s", ", ".join(missing))
-                _stop(procs)
+            if not alive.wait_for(names, start_timeout_s, abort=lambda: stop.is_set() or children.any_exited()):
+                log.error("not up: no liveliness from %s", ", ".join(sorted(names - alive.alive)))
+                children.stop_all()
                 return 1
             print(f"stack up: {', '.join(s.name for s in services)} alive; router on {', '.join(listen)}"
                   f"{' (simulated drives)' if sim else ''}. Ctrl-C stops it.", flush=True)
@@ -164,26 +200,14 @@ def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | No
                 ready.set()
             restarts = RestartPolicy()
             while not stop.wait(0.5):
-                for i, (spec, proc) in enumerate(procs):
-                    if proc.poll() is None or proc.returncode == 0:
-                        continue           # running, or exited cleanly: compose's on-failure leaves it
-                    if not restarts.allow(spec.name):
-                        log.error("%s failed %d times within %.0f s; stopping the stack", spec.name,
-                                  RESTART_LIMIT, RESTART_WINDOW_S)
-                        stop.set()
-                        break
-                    log.warning("%s exited (code %s); restarting it, as compose's restart: on-failure would",
-                                spec.name, proc.returncode)
-                    procs[i] = (spec, subprocess.Popen(spec.command(connect, keys.root, sim, out_dir=record_dir), env=env,
-                                                       preexec_fn=_service_preexec))
+                if not children.restart_failed(restarts):
+                    break
             alive.stopping = True
-            _stop(procs)
+            children.stop_all()
             watcher.undeclare()
         print("stack stopped", flush=True)
         return 1 if restarts.gave_up else 0
     finally:
-        for spec, proc in procs:
-            if proc.poll() is None:
-                proc.kill()
+        children.kill_all()
         for s, handler in previous.items():
             signal.signal(s, handler)

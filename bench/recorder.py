@@ -482,7 +482,7 @@ def replay(out: dict, path: Path) -> None:
                     res.update(published=int(said[1]), loop_wall_s=float(said[2]), replayed_s=float(said[3]))
             else:
                 from hybrid_arm.tools.replay import run as replay_run
-                from armctl.replay_cmd import ZenohSink
+                from hybrid_arm.tools.replay_log import ZenohSink
                 with zenoh.open(session_config(connect=[ep], mode="client")) as pub_session:
                     sink = ZenohSink(pub_session)
                     stats = replay_run(core_plan(path), lambda: read_log(path), sink)

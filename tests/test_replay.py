@@ -15,9 +15,9 @@ import pytest
 import zenoh
 from hypothesis import given, strategies as st
 
-from hybrid_arm.tools.replay import (ALIVE, GONE, PUT, CountingSink, OptionError, Remapper, ReplayOptions, ReplayPlan,
+from hybrid_arm.tools.replay import (ALIVE, GONE, PUT, Clock, CountingSink, OptionError, Remapper, ReplayOptions, ReplayPlan,
                            canonical_glob, check_key, glob_match, make_options, parse_rate, parse_remap, restamp, run)
-from armctl.replay_cmd import LogFileError, LogInfo, command_keys, inspect_log, replay_file
+from hybrid_arm.tools.replay_log import LogFileError, LogInfo, command_keys, inspect_log, replay_file
 from common.mcaplog import LogMessage, LogWriter
 from common.session import session_config
 from tests.conftest import ARMCTL, REPO, endpoint, free_port, run_armctl, stop_process
@@ -82,21 +82,22 @@ PATTERN_CHUNKS = st.sampled_from(["a", "b", "ab", "*", "**", "a$*", "$*b", "a$*b
 
 
 @given(st.lists(PATTERN_CHUNKS, min_size=1, max_size=5), st.lists(CHUNKS, min_size=1, max_size=5))
-def test_glob_match_agrees_with_zenoh(pattern, key):
+def test_the_topic_filter_keeps_what_a_zenoh_subscriber_on_the_glob_would_receive(pattern, key):
     glob, concrete = "/".join(pattern), "/".join(key)
-    check_key("--topics", glob, wildcards=True)
-    canon = canonical_glob(glob)
-    assert glob_match(canon, concrete) == zenoh.KeyExpr(canon).intersects(zenoh.KeyExpr(concrete))
+    kept = ReplayPlan(make_options(topics=[glob]), 0, 1).wanted(concrete)
+    assert kept == zenoh.KeyExpr.autocanonize(glob).intersects(zenoh.KeyExpr(concrete))
 
 
 @given(st.text(alphabet="ab/*$@#?", min_size=1, max_size=12))
-def test_globs_we_accept_zenoh_accepts(text):
+def test_a_bad_glob_is_one_line_naming_the_option_and_a_good_one_is_canonical(text):
     try:
-        check_key("--topics", text, wildcards=True)
+        options = make_options(topics=[text])
     except OptionError as exc:
-        assert exc.option == "--topics"
+        assert exc.option == "--topics" and repr(text) in str(exc)
+        assert ".rs:" not in str(exc) and "\n" not in str(exc)       # Zenoh's why, not where in its source
         return
-    zenoh.KeyExpr(canonical_glob(text))       # raises if our canonical form is not Zenoh's
+    assert options.topics == (str(zenoh.KeyExpr.autocanonize(text)),)
+    assert check_key("--topics", text, wildcards=True) == text and canonical_glob(text) == options.topics[0]
 
 
 def test_glob_examples():
@@ -107,6 +108,8 @@ def test_glob_examples():
     assert not glob_match("arm/*", "arm")
     assert glob_match("arm/alive/$*tory", "arm/alive/trajectory")
     assert not glob_match("**", "@admin/x")
+    assert not glob_match("**", "arm//x")                   # a recorded topic that is no key expression
+    assert make_options(topics=["**/**/joints", "a/$*$*b"]).topics == ("**/joints", "a/$*b")
     for bad in ("arm/st*", "arm//x", "/arm", "arm/", "a?b", "a$b"):
         with pytest.raises(OptionError, match=r"^--topics: "):
             make_options(topics=[bad])
@@ -243,7 +246,7 @@ def test_pacing_uses_absolute_due_times_so_oversleeping_does_not_accumulate(rate
     plan = ReplayPlan(ReplayOptions(rate=rate, topics=("arm/state/joints",)), BASE_NS,
                       BASE_NS + int(LOG_SPAN_S * 1e9))
     t0 = clock.now
-    stats = run(plan, lambda: messages_of("arm"), sink, clock=clock, sleep=clock.sleep, wall_ns=lambda: 0)
+    stats = run(plan, lambda: messages_of("arm"), sink, clock=Clock(clock, clock.sleep, lambda: 0))
     errors = [t - t0 - i * 0.01 / rate for i, t in enumerate(sink.times)]
     assert len(errors) == JOINTS_N and max(errors) <= 0.002 + 1e-9      # one oversleep, not 199 of them
     assert stats.published == JOINTS_N and stats.late_max_s == pytest.approx(0.002)
@@ -255,7 +258,7 @@ def test_loop_passes_are_periodic_and_tokens_follow_the_window_start():
     sink = TimedSink(clock)
     opts = make_options(rate="10", end="1", loop=True, topics=["arm/mode", "arm/alive/*"])
     plan = ReplayPlan(opts, BASE_NS, BASE_NS + int(LOG_SPAN_S * 1e9), ["arm/alive/trajectory", "arm/alive/kinematics"])
-    stats = run(plan, lambda: messages_of("arm"), sink, clock=clock, sleep=clock.sleep, max_passes=3)
+    stats = run(plan, lambda: messages_of("arm"), sink, clock=Clock(clock, clock.sleep), max_passes=3)
     assert stats.passes == 3 and stats.published == 3 * 11
     firsts = sink.times[::11]
     assert [round(t - firsts[0], 9) for t in firsts] == [0.0, 0.1, 0.2]     # period = 1 s window / rate 10
@@ -276,7 +279,7 @@ def test_rate_max_never_sleeps_and_restamps_to_now():
 
     plan = ReplayPlan(make_options(rate="max", restamp=True, topics=["arm/mode"]), BASE_NS,
                       BASE_NS + int(LOG_SPAN_S * 1e9))
-    stats = run(plan, lambda: messages_of("arm"), Sink(), clock=clock, sleep=clock.sleep, wall_ns=lambda: 42)
+    stats = run(plan, lambda: messages_of("arm"), Sink(), clock=Clock(clock, clock.sleep, lambda: 42))
     assert clock.sleeps == 0 and stats.published == MODE_N and got == [42] * MODE_N
 
 

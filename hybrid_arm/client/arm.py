@@ -24,31 +24,17 @@ from common.errors import MessageError
 from common.keys import Keys
 from common.messages import (CONTRACT_VERSION, ENCODING, BaseOdom, FKReply, Fault, IKRequest, JointState,
                              ModeReply, ModeRequest, ModeState, MotionCancel, MotionCancelReply, MotionGoal,
-                             MotionGoalReply, MotionStatus, ServiceInfo, TeleopJog, ToolState, pack, unpack)
+                             MotionGoalReply, MotionStatus, ServiceInfo, TeleopJog, ToolState)
 from common.session import DEFAULT_CONNECT, session_config
 from hybrid_arm.client import errors
+from hybrid_arm.client.batch import ik_batch_request, ik_batch_results
 from hybrid_arm.client.goal import Goal
+from hybrid_arm.client.query import DEFAULT_TIMEOUT_S, query
 from hybrid_arm.client.streams import Stream
 from hybrid_arm.client.types import IKResult, Jogger, Joints, Pose, _argument, _floats
 
-DEFAULT_TIMEOUT_S = 5.0
-F64, U32 = np.dtype("<f8"), np.dtype("<u4")      # arm/ik's byte arrays (services/kinematics/binary.py)
 HOMING_TIMEOUT_S = 180.0
-
-
-def query(session: zenoh.Session, key: str, request: Any, timeout_s: float = DEFAULT_TIMEOUT_S) -> Any:
-    """One request (msgpack of `request`, or bytes as they are) to the queryable on `key`; its
-    decoded reply. Raises the contract's error as an exception (errors.py) and Unavailable when
-    nothing answers. The one query of armctl and the client."""
-    payload = request if isinstance(request, bytes) else pack(request)
-    for reply in session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
-        if reply.ok is not None:
-            return unpack(reply.ok.payload.to_bytes())
-        err = unpack(reply.err.payload.to_bytes())
-        if isinstance(err, dict):
-            raise errors.from_reply(str(err.get("error", "internal")), str(err.get("message", "")))
-        raise errors.Internal(repr(err))
-    raise errors.Unavailable(f"nothing answered on {key} within {timeout_s:g} s")
+__all__ = ["Arm", "DEFAULT_TIMEOUT_S", "HOMING_TIMEOUT_S", "query"]
 
 
 class Arm:
@@ -176,36 +162,8 @@ class Arm:
                  step: float | None = None) -> list[IKResult]:
         """IK of many poses in one request: `positions` (n, 3) with `orientations` (n, 4), or with
         `pitch` (a number or n numbers; `roll` likewise)."""
-        positions = _floats(positions, "positions", (3,)).reshape(-1, 3)
-        n = len(positions)
-        if (orientations is None) == (pitch is None):
-            raise errors.ArgumentError("orientations", "give exactly one of orientations and pitch")
-        arrays = {"position": positions.astype(F64).tobytes()}      # as bytes: no list of floats either way
-        if orientations is not None:
-            quats = _floats(orientations, "orientations", (4,)).reshape(-1, 4)
-            if len(quats) != n:
-                raise errors.ArgumentError("orientations", f"expected {n} quaternions, got {len(quats)}")
-            if np.abs(np.linalg.norm(quats, axis=1) - 1.0).max(initial=0.0) > 1e-6:
-                raise errors.ArgumentError("orientations", "expected unit quaternions [x, y, z, w]")
-            arrays["orientation"] = quats.astype(F64).tobytes()
-        for name, value in (("pitch", pitch), ("roll", roll)):
-            if value is not None:
-                column = _floats(np.atleast_1d(value)[:, None], name, (1,))[:, 0]
-                if len(column) not in (1, n):
-                    raise errors.ArgumentError(name, f"expected one number or {n}, got {len(column)}")
-                if name == "pitch" and np.abs(column).max() > np.pi / 2:
-                    raise errors.ArgumentError(name, "expected -pi/2 <= pitch <= pi/2")
-                arrays[name] = np.broadcast_to(column, (n,)).astype(F64).tobytes()
-        request: dict[str, Any] = {"arrays": arrays}
-        if max_solutions is not None:
-            request["max_solutions"] = max_solutions
-        if step is not None:
-            request["step"] = step
-        reply = self._query(self.keys.ik, request)
-        rows = np.frombuffer(reply["solutions"], dtype=F64).reshape(-1, 6)
-        ends = np.cumsum(np.frombuffer(reply["counts"], dtype=U32)).tolist()
-        starts = [0] + ends[:-1]                              # views of one array, not n small ones
-        return [IKResult(rows[a:b], r) for a, b, r in zip(starts, ends, reply["reasons"])]
+        request = ik_batch_request(positions, orientations, pitch, roll, max_solutions, step)
+        return ik_batch_results(self._query(self.keys.ik, request))
 
     def fk(self, joints) -> Pose | list[Pose]:
         """The tool pose of `joints` (6,), or of each row of (n, 6)."""

@@ -7,6 +7,7 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -137,6 +138,75 @@ def _every(n: int) -> slice:
     return slice(None, None, max(1, math.ceil(n / MAX_POINTS_PER_LINE)))
 
 
+@dataclass(frozen=True)
+class _Traces:
+    """What the panels draw: measured and commanded joints on one time axis (s from the first),
+    each thinned to at most MAX_POINTS_PER_LINE points (sm, sc), and their end points (FK, mm)."""
+    meas: Any
+    cmd: Any
+    tm: np.ndarray
+    tc: np.ndarray
+    sm: slice
+    sc: slice
+    pm: np.ndarray
+    pc: np.ndarray
+
+
+def _traces(meas, cmd) -> _Traces:
+    from hybrid_arm.kinematics.core import ArmKinematics
+    t0 = min(meas.stamp_ns[0], cmd.stamp_ns[0] if len(cmd) else meas.stamp_ns[0])
+    kin = ArmKinematics(load_arm_model())
+    sm, sc = _every(len(meas)), _every(len(cmd))
+    pc = kin.fk(cmd.position[sc])[0] * 1e3 if len(cmd) else np.empty((0, 3))
+    return _Traces(meas, cmd, (meas.stamp_ns - t0) * 1e-9, (cmd.stamp_ns - t0) * 1e-9, sm, sc,
+                   kin.fk(meas.position[sm])[0] * 1e3, pc)
+
+
+def _joint_panels(fig, grid, tr: _Traces) -> None:
+    for j, name in enumerate(JOINT_NAMES):
+        ax = fig.add_subplot(grid[j // 3, j % 3])
+        scale, unit = (1e3, "mm") if PRISMATIC[j] else (180 / math.pi, "deg")
+        if len(tr.cmd):
+            ax.plot(*broken_at_gaps(tr.tc[tr.sc], tr.cmd.position[tr.sc, j] * scale), "--", lw=1.5, color="C1",
+                    label="commanded")
+        ax.plot(tr.tm[tr.sm], tr.meas.position[tr.sm, j] * scale, lw=1, color="C0", label="measured")
+        ax.set(title=name, xlabel="t [s]", ylabel=f"{name} [{unit}]")
+        low, high = ax.get_ylim()
+        if high - low < 1.0:            # a joint that did not move: no axis of 1e-15 noise
+            middle = round((low + high) / 2, 3)
+            ax.set_ylim(middle - 1.0, middle + 1.0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+
+
+def _path_panels(fig, grid, tr: _Traces) -> None:
+    pm, pc = tr.pm, tr.pc
+    for col, (h, v, view) in enumerate(((0, 2, "x-z"), (0, 1, "x-y"))):
+        ax = fig.add_subplot(grid[2, col])
+        if len(pc):
+            _, ph, pv = broken_at_gaps(tr.tc[tr.sc], pc[:, h], pc[:, v])
+            ax.plot(ph, pv, "--", lw=2, color="C1", alpha=0.8, label="plan (FK of setpoints)")
+        ax.plot(pm[:, h], pm[:, v], lw=1, color="C0", label="measured (FK of joints)")
+        ax.plot(pm[:1, h], pm[:1, v], "o", color="C0", label="start")
+        ax.set(title=f"end point, {view} view (frame A)", xlabel=f"{'xyz'[h]} [mm]", ylabel=f"{'xyz'[v]} [mm]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+
+
+def _speed_panel(fig, grid, tr: _Traces) -> None:
+    ax = fig.add_subplot(grid[2, 2])
+    v_meas = speed_from_positions(tr.tm, tr.meas.position[:, :2]) * 1e3
+    for j, color in ((0, "C0"), (1, "C3")):
+        if len(tr.cmd):
+            ax.plot(*broken_at_gaps(tr.tc[tr.sc], tr.cmd.velocity[tr.sc, j] * 1e3), "--", lw=1.5, color=color,
+                    label=f"{JOINT_NAMES[j]} commanded")
+        ax.plot(tr.tm[tr.sm], v_meas[tr.sm, j], lw=1, color=color, alpha=0.8, label=f"{JOINT_NAMES[j]} measured")
+    ax.set(title="carriage speeds", xlabel="t [s]", ylabel="speed [mm/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+
+
 def plot_log(path: Path, out: Path, root: str) -> PlotResult:
     measured_key, setpoint_key = f"{root}/state/joints", f"{root}/cmd/joints"
     result = ReadResult()
@@ -152,53 +222,14 @@ def plot_log(path: Path, out: Path, root: str) -> PlotResult:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from hybrid_arm.kinematics.core import ArmKinematics
-
-    t0 = min(meas.stamp_ns[0], cmd.stamp_ns[0] if len(cmd) else meas.stamp_ns[0])
-    tm, tc = (meas.stamp_ns - t0) * 1e-9, (cmd.stamp_ns - t0) * 1e-9
-    kin = ArmKinematics(load_arm_model())
-    sm, sc = _every(len(meas)), _every(len(cmd))
-    pm = kin.fk(meas.position[sm])[0] * 1e3
-    pc = kin.fk(cmd.position[sc])[0] * 1e3 if len(cmd) else np.empty((0, 3))
-
+    traces = _traces(meas, cmd)
     # Fixed margins: a constrained layout would double the drawing time.
     fig = Figure(figsize=(16, 13))
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(3, 3, left=0.06, right=0.98, bottom=0.05, top=0.94, wspace=0.25, hspace=0.32)
-    for j, name in enumerate(JOINT_NAMES):
-        ax = fig.add_subplot(grid[j // 3, j % 3])
-        scale, unit = (1e3, "mm") if PRISMATIC[j] else (180 / math.pi, "deg")
-        if len(cmd):
-            ax.plot(*broken_at_gaps(tc[sc], cmd.position[sc, j] * scale), "--", lw=1.5, color="C1", label="commanded")
-        ax.plot(tm[sm], meas.position[sm, j] * scale, lw=1, color="C0", label="measured")
-        ax.set(title=name, xlabel="t [s]", ylabel=f"{name} [{unit}]")
-        low, high = ax.get_ylim()
-        if high - low < 1.0:            # a joint that did not move: no axis of 1e-15 noise
-            middle = round((low + high) / 2, 3)
-            ax.set_ylim(middle - 1.0, middle + 1.0)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    for col, (h, v, view) in enumerate(((0, 2, "x-z"), (0, 1, "x-y"))):
-        ax = fig.add_subplot(grid[2, col])
-        if len(pc):
-            _, ph, pv = broken_at_gaps(tc[sc], pc[:, h], pc[:, v])
-            ax.plot(ph, pv, "--", lw=2, color="C1", alpha=0.8, label="plan (FK of setpoints)")
-        ax.plot(pm[:, h], pm[:, v], lw=1, color="C0", label="measured (FK of joints)")
-        ax.plot(pm[:1, h], pm[:1, v], "o", color="C0", label="start")
-        ax.set(title=f"end point, {view} view (frame A)", xlabel=f"{'xyz'[h]} [mm]", ylabel=f"{'xyz'[v]} [mm]")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    ax = fig.add_subplot(grid[2, 2])
-    v_meas = speed_from_positions(tm, meas.position[:, :2]) * 1e3
-    for j, color in ((0, "C0"), (1, "C3")):
-        if len(cmd):
-            ax.plot(*broken_at_gaps(tc[sc], cmd.velocity[sc, j] * 1e3), "--", lw=1.5, color=color,
-                    label=f"{JOINT_NAMES[j]} commanded")
-        ax.plot(tm[sm], v_meas[sm, j], lw=1, color=color, alpha=0.8, label=f"{JOINT_NAMES[j]} measured")
-    ax.set(title="carriage speeds", xlabel="t [s]", ylabel="speed [mm/s]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _joint_panels(fig, grid, traces)
+    _path_panels(fig, grid, traces)
+    _speed_panel(fig, grid, traces)
     span = (meas.stamp_ns[-1] - meas.stamp_ns[0]) * 1e-9
     note = "" if result.complete else "  CUT OFF: the complete chunks only (`armctl log recover` fixes the file)"
     fig.suptitle(f"{path.name}: {span:.2f} s, {len(meas)} measured states, {len(cmd)} setpoints{note}")

@@ -8,254 +8,38 @@ rate, `key` the (remapped) key expression, `kind` one of
 - `put`: publish `payload` on `key`;
 - `alive` / `gone`: declare / undeclare the liveliness token `key` (recorded `AliveEvent`s).
 
-`run()` paces the items of one or more passes against a monotonic clock (absolute due times:
-an oversleep delays one message, never the ones after it) and hands them to a `Sink`; the
-clock, the sleep and the sink are arguments, so the pacing is testable with a fake clock.
-`rate=math.inf` (`--rate max`) sends everything as fast as the sink takes it, which is how a
-benchmark measures replay speed:
+A `Pacer` paces the items of one or more passes against a `Clock` (absolute due times: an
+oversleep delays one message, never the ones after it) and hands them to a `Sink`; the clock
+and the sink are arguments, so the pacing is testable with a fake clock. `rate=math.inf`
+(`--rate max`) sends everything as fast as the sink takes it, which is how a benchmark
+measures replay speed:
 
     stats = run(ReplayPlan(ReplayOptions(rate=math.inf), start_ns, end_ns), lambda: read_log(path), sink)
     stats.speed          # log seconds replayed per wall second
 
-Key-expression globs follow Zenoh: `*` is one chunk, `**` any number of chunks (also none),
-`$*` any part of one chunk; wildcards never match a verbatim chunk (one starting with `@`).
+The options (rate, window, Zenoh key-expression filter, remaps) are hybrid_arm.tools.replay_options.
 """
 from __future__ import annotations
 
 import itertools
 import math
-import re
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Callable, Iterable, Iterator, NamedTuple, Protocol
 
 import msgpack
 
+from hybrid_arm.tools.replay_options import (OptionError, Remapper, ReplayOptions, TopicFilter,
+                                             canonical_glob, check_key, glob_match, make_options, parse_rate,
+                                             parse_remap, parse_seconds)
+
 ALIVE_SCHEMA = "AliveEvent"
 PUT, ALIVE, GONE = "put", "alive", "gone"
 PROGRESS_EVERY_S = 0.1        # on_progress is called at most this often (wall time)
-RATE_MAX_WORDS = ("max", "inf", "infinity")
-
-
-class OptionError(ValueError):
-    """A bad command-line option; str() is `OPTION: what was expected`."""
-
-    def __init__(self, option: str, message: str):
-        super().__init__(f"{option}: {message}")
-        self.option, self.message = option, message
-
-
-# ---------------------------------------------------------------------------- key expressions
-_FORBIDDEN = set("#?")
-
-
-def check_key(option: str, key: str, wildcards: bool = False) -> str:
-    """`key` if it is a well-formed key expression (with `*`, `**`, `$*` when `wildcards`),
-    else an OptionError naming `option`."""
-    if not isinstance(key, str) or not key:
-        raise OptionError(option, "expected a key expression, got an empty one")
-    bad = sorted(_FORBIDDEN & set(key))
-    if bad:
-        raise OptionError(option, f"{key!r}: '{bad[0]}' is not allowed in a key expression")
-    if key.startswith("/") or key.endswith("/") or "//" in key:
-        raise OptionError(option, f"{key!r}: empty chunks (leading, trailing or double '/') are not allowed")
-    for chunk in key.split("/"):
-        if not wildcards:
-            if "*" in chunk or "$" in chunk:
-                raise OptionError(option, f"{key!r}: wildcards are not allowed here")
-            continue
-        if chunk in ("*", "**"):
-            continue
-        rest = chunk.replace("$*", "")
-        if "$" in rest:
-            raise OptionError(option, f"{key!r}: '$' is only allowed in '$*'")
-        if "*" in rest:
-            raise OptionError(option, f"{key!r}: '*' must be a whole chunk ('*', '**') or part of '$*'")
-    return key
-
-
-def canonical_glob(glob: str) -> str:
-    """Zenoh's canonical form of a valid glob: `$*$*` -> `$*`, a chunk `$*` -> `*`,
-    `**/**` -> `**`, `**/*` -> `*/**`."""
-    chunks = []
-    for chunk in glob.split("/"):
-        while "$*$*" in chunk:
-            chunk = chunk.replace("$*$*", "$*")
-        chunks.append("*" if chunk == "$*" else chunk)
-    changed = True
-    while changed:
-        changed = False
-        for i in range(len(chunks) - 1):
-            a, b = chunks[i], chunks[i + 1]
-            if a == "**" and b == "**":
-                del chunks[i + 1]
-                changed = True
-                break
-            if a == "**" and b == "*":
-                chunks[i], chunks[i + 1] = "*", "**"
-                changed = True
-                break
-    return "/".join(chunks)
-
-
-@lru_cache(maxsize=1024)
-def _chunk_regex(chunk: str) -> re.Pattern:
-    return re.compile("".join(".*" if i % 2 else re.escape(part)
-                              for i, part in enumerate(_split_keep(chunk))) + r"\Z", re.S)
-
-
-def _split_keep(chunk: str) -> list[str]:
-    """'a$*b' -> ['a', '$*', 'b'] (literal, wildcard, literal, ...)."""
-    out: list[str] = []
-    for i, part in enumerate(chunk.split("$*")):
-        if i:
-            out.append("$*")
-        out.append(part)
-    return out
-
-
-def _chunk_matches(pattern: str, chunk: str) -> bool:
-    if pattern == chunk:
-        return True
-    if chunk.startswith("@"):            # verbatim chunks match only themselves
-        return False
-    if pattern == "*":
-        return True
-    if "$*" in pattern:
-        return _chunk_regex(pattern).match(chunk) is not None
-    return False
-
-
-def glob_match(glob: str, key: str) -> bool:
-    """Whether the concrete key expression `key` matches `glob` (Zenoh semantics)."""
-    pat, chunks = glob.split("/"), key.split("/")
-    memo: dict[tuple[int, int], bool] = {}
-
-    def match(i: int, j: int) -> bool:
-        found = memo.get((i, j))
-        if found is not None:
-            return found
-        if i == len(pat):
-            result = j == len(chunks)
-        elif pat[i] == "**":
-            # none of the rest, or swallow one more non-verbatim chunk
-            result = match(i + 1, j) or (j < len(chunks) and not chunks[j].startswith("@") and match(i, j + 1))
-        else:
-            result = j < len(chunks) and _chunk_matches(pat[i], chunks[j]) and match(i + 1, j + 1)
-        memo[(i, j)] = result
-        return result
-
-    return match(0, 0)
-
-
-class TopicFilter:
-    """Keeps the keys matching any of `globs` (every key when there is none); cached per key."""
-
-    def __init__(self, globs: Iterable[str] = ()):
-        self.globs = tuple(globs)
-        self._cache: dict[str, bool] = {}
-
-    def __call__(self, key: str) -> bool:
-        hit = self._cache.get(key)
-        if hit is None:
-            hit = self._cache[key] = not self.globs or any(glob_match(g, key) for g in self.globs)
-        return hit
-
-
-def parse_remap(text: str) -> tuple[str, str]:
-    """'OLD=NEW' -> (OLD, NEW): plain key expressions (no wildcards), surrounding '/' stripped."""
-    old, sep, new = text.partition("=")
-    if not sep:
-        raise OptionError("--remap", f"expected OLD=NEW, got {text!r}")
-    old, new = old.strip().strip("/"), new.strip().strip("/")
-    if not old or not new:
-        raise OptionError("--remap", f"expected OLD=NEW with both sides non-empty, got {text!r}")
-    return check_key("--remap", old), check_key("--remap", new)
-
-
-class Remapper:
-    """Replaces a key prefix, chunk-wise: ('arm', 'replay/arm') maps `arm/state/joints` to
-    `replay/arm/state/joints` and `arm` to `replay/arm`, but leaves `armx/y` alone. The longest
-    matching OLD wins. Cached per key."""
-
-    def __init__(self, pairs: Iterable[tuple[str, str]] = ()):
-        self.pairs = sorted(pairs, key=lambda p: -len(p[0].split("/")))
-        self._cache: dict[str, str] = {}
-
-    def __call__(self, key: str) -> str:
-        out = self._cache.get(key)
-        if out is None:
-            out = key
-            for old, new in self.pairs:
-                if key == old or key.startswith(old + "/"):
-                    out = new + key[len(old):]
-                    break
-            self._cache[key] = out
-        return out
-
-
-# ---------------------------------------------------------------------------- options
-def parse_rate(text: str | float) -> float:
-    """'2', '0.5' -> float > 0; 'max' (or 'inf') -> math.inf: as fast as possible."""
-    if isinstance(text, str) and text.strip().lower() in RATE_MAX_WORDS:
-        return math.inf
-    try:
-        rate = float(text)
-    except (TypeError, ValueError):
-        raise OptionError("--rate", f"expected a number > 0 or 'max', got {text!r}") from None
-    if math.isnan(rate) or rate <= 0:
-        raise OptionError("--rate", f"must be > 0 (or 'max'), got {text!r}")
-    return rate
-
-
-def parse_seconds(option: str, text: str | float | None) -> float | None:
-    if text is None:
-        return None
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        raise OptionError(option, f"expected seconds from the log's start, got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise OptionError(option, f"must be a finite number of seconds >= 0, got {text!r}")
-    return value
-
-
-@dataclass(frozen=True)
-class ReplayOptions:
-    rate: float = 1.0                                   # x real time; math.inf: as fast as possible
-    start_s: float = 0.0                                # window, seconds from the log's start
-    end_s: float | None = None                          # inclusive; None: the log's end
-    topics: tuple[str, ...] = ()                        # globs on the recorded keys; () keeps all
-    remaps: tuple[tuple[str, str], ...] = ()            # (OLD, NEW) key prefixes
-    loop: bool = False
-    restamp: bool = False
-
-    def __post_init__(self) -> None:
-        if not (self.rate > 0):
-            raise OptionError("--rate", f"must be > 0, got {self.rate!r}")
-        if not (math.isfinite(self.start_s) and self.start_s >= 0):
-            raise OptionError("--start", f"must be a finite number of seconds >= 0, got {self.start_s!r}")
-        if self.end_s is not None:
-            if not (math.isfinite(self.end_s) and self.end_s >= 0):
-                raise OptionError("--end", f"must be a finite number of seconds >= 0, got {self.end_s!r}")
-            if self.end_s <= self.start_s:
-                raise OptionError("--end", f"must be after --start ({self.end_s:g} s <= {self.start_s:g} s)")
-
-
-def make_options(rate: str | float = "1", start: str | float | None = None, end: str | float | None = None,
-                 topics: Iterable[str] | None = None, remaps: Iterable[str] | None = None,
-                 loop: bool = False, restamp: bool = False) -> ReplayOptions:
-    """ReplayOptions from command-line strings; an OptionError names the bad option."""
-    globs = tuple(canonical_glob(check_key("--topics", g.strip(), wildcards=True)) for g in (topics or ()))
-    pairs = tuple(parse_remap(r) for r in (remaps or ()))
-    olds = [old for old, _ in pairs]
-    for old in olds:
-        if olds.count(old) > 1:
-            raise OptionError("--remap", f"{old!r} is remapped twice")
-    start_s = parse_seconds("--start", start)
-    return ReplayOptions(rate=parse_rate(rate), start_s=0.0 if start_s is None else start_s,
-                         end_s=parse_seconds("--end", end), topics=globs, remaps=pairs, loop=loop, restamp=restamp)
+__all__ = ["ALIVE", "ALIVE_SCHEMA", "GONE", "PUT", "Clock", "CountingSink", "Due", "OptionError", "Pacer",
+           "Remapper", "ReplayOptions", "ReplayPlan", "ReplayStats", "Sink", "TopicFilter", "alive_state",
+           "canonical_glob", "check_key", "glob_match", "make_options", "parse_rate", "parse_remap",
+           "parse_seconds", "restamp", "run"]
 
 
 # ---------------------------------------------------------------------------- the plan
@@ -427,6 +211,15 @@ class ReplayStats:
         return self.replayed_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
+@dataclass(frozen=True)
+class Clock:
+    """Where the pacing reads the time: monotonic seconds and a sleep for the schedule, the
+    wall clock (ns) for `--restamp`."""
+    monotonic: Callable[[], float] = time.monotonic
+    sleep: Callable[[float], object] = time.sleep
+    wall_ns: Callable[[], int] = time.time_ns
+
+
 def _primed(items: Iterator[Due]) -> Iterator[Due]:
     """`items` with its first element already read (opening a file, decompressing its first
     chunk), so that this cost falls before the pass's clock starts rather than on its first item."""
@@ -434,85 +227,115 @@ def _primed(items: Iterator[Due]) -> Iterator[Due]:
     return iter(()) if first is None else itertools.chain((first,), items)
 
 
-def run(plan: ReplayPlan, messages: Callable[[], Iterable], sink: Sink, *, ordered: bool = True,
-        clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], object] = time.sleep,
-        wall_ns: Callable[[], int] = time.time_ns, on_progress: Callable[[float, int], object] | None = None,
-        should_stop: Callable[[], bool] | None = None, stats: ReplayStats | None = None,
-        max_passes: int | None = None) -> ReplayStats:
-    """Replay `plan` (once, or until stopped with `options.loop`); `messages()` gives one pass's
-    log messages. Pass k starts at t0 + k * period: due times are absolute, so neither a late
-    wake-up nor a slow sink shifts what follows. `should_stop` is checked before each item;
-    KeyboardInterrupt propagates, with `stats` (pass your own to read it then) up to date.
-    `on_progress(offset_s, pass_index)` is called at most every PROGRESS_EVERY_S."""
-    stats = stats if stats is not None else ReplayStats()
-    opts = plan.options
-    fast = math.isinf(opts.rate)
-    period = plan.period_s
-    upcoming = _primed(plan.schedule(messages(), ordered=ordered))   # the file is open before t0
-    t0 = clock()
-    last_progress = -math.inf
-    tokens: set[str] = stats.tokens
-    k = 0
-    offset = 0.0             # log seconds into the current pass
-    done_s = 0.0             # log seconds of the passes completed
-    try:
-        while True:
-            pass_t0 = t0 + k * period
-            wall0 = wall_ns() + round((pass_t0 - clock()) * 1e9)      # wall clock at the pass's t0
-            offset = 0.0
-            items, upcoming = upcoming, None
-            for due in items:
-                if should_stop is not None and should_stop():
+class Pacer:
+    """Sends a plan's passes to a sink on time. Pass k starts at t0 + k * period: due times are
+    absolute, so neither a late wake-up nor a slow sink shifts what follows. `should_stop` is
+    checked before each item; KeyboardInterrupt propagates, with `stats` (pass your own to read
+    it then) up to date. `on_progress(offset_s, pass_index)` is called at most every
+    PROGRESS_EVERY_S."""
+
+    def __init__(self, plan: ReplayPlan, sink: Sink, clock: Clock = Clock(), *,
+                 on_progress: Callable[[float, int], object] | None = None,
+                 should_stop: Callable[[], bool] | None = None, stats: ReplayStats | None = None):
+        self.plan, self.sink, self.clock = plan, sink, clock
+        self.on_progress, self.should_stop = on_progress, should_stop
+        self.stats = stats if stats is not None else ReplayStats()
+        self.fast = math.isinf(plan.options.rate)
+        self._last_progress = -math.inf
+        self._offset = 0.0          # log seconds into the current pass
+
+    def run(self, messages: Callable[[], Iterable], ordered: bool = True,
+            max_passes: int | None = None) -> ReplayStats:
+        """Replay once, or until stopped (or `max_passes`) with `options.loop`; `messages()`
+        gives one pass's log messages."""
+        plan, stats, clock = self.plan, self.stats, self.clock
+        loop, period = plan.options.loop, plan.period_s
+        upcoming = _primed(plan.schedule(messages(), ordered=ordered))   # the file is open before t0
+        t0 = clock.monotonic()
+        done_s, k = 0.0, 0           # log seconds of the passes completed, passes begun
+        try:
+            while True:
+                pass_t0 = t0 + k * period
+                if not self._pass(upcoming, pass_t0, k):
                     stats.interrupted = True
                     return stats
-                if not fast:
-                    target = pass_t0 + due.due_s
-                    wait = target - clock()
-                    if wait > 0:
-                        sleep(wait)
-                    late = clock() - target
-                    if late > stats.late_max_s:
-                        stats.late_max_s = late
-                    if late > stats.LATE_S:
-                        stats.late_items += 1
-                if due.kind == PUT:
-                    payload = due.payload
-                    if opts.restamp:     # to the wall time it is due at (sent at, at rate max)
-                        now_ns = wall_ns() if fast else wall0 + round(due.due_s * 1e9)
-                        payload = restamp(payload, now_ns - due.log_time_ns)
-                    sink.put(due.key, payload)
-                    stats.published += 1
-                elif due.kind == ALIVE:
-                    if due.key not in tokens:
-                        sink.alive(due.key)
-                        tokens.add(due.key)
-                        stats.liveliness += 1
-                elif due.key in tokens:
-                    sink.gone(due.key)
-                    tokens.discard(due.key)
-                    stats.liveliness += 1
-                offset = due.offset_s
-                if on_progress is not None:
-                    now = clock()
-                    if now - last_progress >= PROGRESS_EVERY_S:
-                        last_progress = now
-                        on_progress(offset, k)
-            if opts.loop:          # a looped pass lasts its whole window, even if its last message is earlier
-                if max_passes is None or k + 1 < max_passes:
-                    upcoming = _primed(plan.schedule(messages(), ordered=ordered))
-                if not fast:
-                    wait = pass_t0 + period - clock()
-                    if wait > 0:
-                        sleep(wait)
-                offset = plan.duration_s
-            done_s, offset = done_s + offset, 0.0
-            stats.passes += 1
-            k += 1
-            if on_progress is not None:
-                on_progress(plan.duration_s, k - 1)
-            if not opts.loop or (max_passes is not None and k >= max_passes):
-                return stats
-    finally:
-        stats.replayed_s = done_s + offset
-        stats.wall_s = clock() - t0
-        stats.skipped = plan.skipped
+                more = loop and (max_passes is None or k + 1 < max_passes)
+                upcoming = _primed(plan.schedule(messages(), ordered=ordered)) if more else iter(())
+                done_s += self._end_pass(pass_t0 + period, k)
+                k += 1
+                if not more:
+                    return stats
+        finally:
+            stats.replayed_s = done_s + self._offset
+            stats.wall_s = clock.monotonic() - t0
+            stats.skipped = plan.skipped
+
+    def _pass(self, items: Iterator[Due], pass_t0: float, k: int) -> bool:
+        """One pass's items; False when `should_stop` said so."""
+        wall0 = self.clock.wall_ns() + round((pass_t0 - self.clock.monotonic()) * 1e9)   # wall time at t0
+        self._offset = 0.0
+        for due in items:
+            if self.should_stop is not None and self.should_stop():
+                return False
+            if not self.fast:
+                self._wait_for(pass_t0 + due.due_s)
+            self._emit(due, wall0)
+            self._offset = due.offset_s
+            if self.on_progress is not None:
+                now = self.clock.monotonic()
+                if now - self._last_progress >= PROGRESS_EVERY_S:
+                    self._last_progress = now
+                    self.on_progress(self._offset, k)
+        return True
+
+    def _wait_for(self, target: float) -> None:
+        clock, stats = self.clock, self.stats
+        wait = target - clock.monotonic()
+        if wait > 0:
+            clock.sleep(wait)
+        late = clock.monotonic() - target
+        if late > stats.late_max_s:
+            stats.late_max_s = late
+        if late > stats.LATE_S:
+            stats.late_items += 1
+
+    def _emit(self, due: Due, wall0: int) -> None:
+        stats, tokens = self.stats, self.stats.tokens
+        if due.kind == PUT:
+            payload = due.payload
+            if self.plan.options.restamp:     # to the wall time it is due at (sent at, at rate max)
+                now_ns = self.clock.wall_ns() if self.fast else wall0 + round(due.due_s * 1e9)
+                payload = restamp(payload, now_ns - due.log_time_ns)
+            self.sink.put(due.key, payload)
+            stats.published += 1
+        elif due.kind == ALIVE:
+            if due.key not in tokens:
+                self.sink.alive(due.key)
+                tokens.add(due.key)
+                stats.liveliness += 1
+        elif due.key in tokens:
+            self.sink.gone(due.key)
+            tokens.discard(due.key)
+            stats.liveliness += 1
+
+    def _end_pass(self, pass_end: float, k: int) -> float:
+        """Close pass k: a looped pass lasts its whole window, even if its last message is
+        earlier. The log seconds it covered."""
+        covered = self._offset
+        if self.plan.options.loop:
+            if not self.fast:
+                wait = pass_end - self.clock.monotonic()
+                if wait > 0:
+                    self.clock.sleep(wait)
+            covered = self.plan.duration_s
+        self._offset = 0.0
+        self.stats.passes += 1
+        if self.on_progress is not None:
+            self.on_progress(self.plan.duration_s, k)
+        return covered
+
+
+def run(plan: ReplayPlan, messages: Callable[[], Iterable], sink: Sink, *, ordered: bool = True,
+        clock: Clock = Clock(), max_passes: int | None = None, **pacer_options) -> ReplayStats:
+    """`Pacer(plan, sink, clock, **pacer_options).run(messages, ordered, max_passes)`."""
+    return Pacer(plan, sink, clock, **pacer_options).run(messages, ordered=ordered, max_passes=max_passes)
