@@ -135,16 +135,18 @@ class Actor(Generic[E]):
     """An Inbox plus its own owner thread. The thread runs `Call` events itself and passes every
     other event to `handle`; an exception in `handle` is logged and the actor goes on. With
     `on_idle` and `idle_s`, `on_idle()` runs on the owner thread every `idle_s` seconds
-    (events do not postpone it; `defer_idle()` from the owner does)."""
+    (events do not postpone it; `defer_idle()` from the owner does). `on_start()`, when given,
+    runs on the owner thread before the first event (events posted meanwhile wait)."""
 
     def __init__(self, name: str, handle: Callable[[E], None], *, maxsize: int = 1024,
-                 on_idle: Callable[[], None] | None = None, idle_s: float | None = None) -> None:
+                 on_idle: Callable[[], None] | None = None, idle_s: float | None = None,
+                 on_start: Callable[[], None] | None = None) -> None:
         if (on_idle is None) != (idle_s is None):
             raise ValueError("on_idle and idle_s go together")
         if idle_s is not None and idle_s <= 0.0:
             raise ValueError(f"idle_s: expected > 0, got {idle_s}")
         self.name, self.handle = name, handle
-        self.on_idle, self.idle_s = on_idle, idle_s
+        self.on_idle, self.idle_s, self.on_start = on_idle, idle_s, on_start
         self.inbox: Inbox = Inbox(maxsize)
         self._closing = False
         self._next_idle = float("inf")
@@ -184,6 +186,11 @@ class Actor(Generic[E]):
             _cancel_pending(self.inbox.drain())
 
     def _run(self) -> None:
+        if self.on_start is not None:
+            try:
+                self.on_start()
+            except Exception:          # a bug must not stop the owner
+                log.exception("%s: on_start", self.name)
         self.defer_idle()
         while not self._closing:
             event = self.inbox.take(max(0.0, self._next_idle - time.monotonic())

@@ -13,14 +13,16 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from typing import Callable, TypeVar
 
+from common.errors import MessageError
 from common.fields import _short as short     # one rule for quoting bad values
 from common.messages import Fault, now_ns
 
 log = logging.getLogger(__name__)
 
 DROP_REPORT_PERIOD_S = 1.0      # at most one dropped_inputs warning per key per period
+T = TypeVar("T")
 
 
 def stamp_problem(stamp_ns: int, now: int, max_age_s: float, max_lead_s: float) -> str | None:
@@ -60,6 +62,23 @@ class DropCounter:
             due = self.clock() - self._reported.get(key, float("-inf")) >= self.period_s
         if due:
             self._report(key)
+
+    def decode(self, key: str, decode: Callable[[bytes], T], payload: bytes,
+               window_s: tuple[float, float] | None = None) -> T | None:
+        """`decode(payload)` (e.g. `JointState.from_bytes`: validated in full); with window_s =
+        (max_age_s, max_lead_s) its `stamp_ns` must also lie inside the window on this clock.
+        None, dropped and counted under `key` (reported rate-limited), when it fails either."""
+        try:
+            msg = decode(payload)
+        except MessageError as exc:
+            self.drop(key, str(exc))
+            return None
+        if window_s is not None:
+            problem = stamp_problem(msg.stamp_ns, now_ns(), *window_s)
+            if problem:
+                self.drop(key, f"stamp_ns: {problem}")
+                return None
+        return msg
 
     def flush(self) -> None:
         """Report every key whose period has passed (call now and then, e.g. with the stats)."""

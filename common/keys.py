@@ -1,11 +1,9 @@
 """Key expressions of the contract under a configurable root (default `arm`)."""
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 DEFAULT_ROOT = "arm"
-ENV_VAR = "ARM_ROOT"
 
 
 @dataclass(frozen=True)
@@ -19,10 +17,6 @@ class Keys:
         if not root or any(c in root for c in "*$?#") or "//" in root:
             raise ValueError(f"root: {self.root!r} is not a plain key expression like 'arm' or 'robot7/arm'")
         object.__setattr__(self, "root", root)
-
-    @classmethod
-    def from_env(cls) -> "Keys":
-        return cls(os.environ.get(ENV_VAR, DEFAULT_ROOT))
 
     def _k(self, suffix: str) -> str:
         return f"{self.root}/{suffix}"
@@ -67,8 +61,6 @@ class Keys:
     def log_trajectory(self) -> str: return self._k("log/trajectory")
     @property
     def log_supervisor(self) -> str: return self._k("log/supervisor")
-    @property
-    def sim_all(self) -> str: return self._k("sim/**")
     @property
     def everything(self) -> str: return self._k("**")
 

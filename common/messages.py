@@ -110,8 +110,32 @@ class Message:
     def from_bytes(cls, payload: bytes):
         return cls.from_dict(unpack(payload))
 
+    @classmethod
+    def pack_trusted(cls, **values: Any) -> bytes:
+        """msgpack of values this stack's own code made, of the wire's types (a solver's reply on
+        a hot path, where validation cost 10x the packing): the names are checked against the
+        class (TypeError), the values are not; the receiver validates them, as every input."""
+        if cls not in _NAMES:          # (every field name, the required ones)
+            _NAMES[cls] = (frozenset(f.name for f in fields(cls)),
+                           frozenset(f.name for f in fields(cls) if f.default is MISSING))
+        names, required = _NAMES[cls]
+        if not names.issuperset(values) or not required.issubset(values):
+            raise TypeError(f"{cls.__name__}: fields {sorted(values)}; expected {sorted(names)}, "
+                            f"{sorted(required)} required")
+        return pack(values)
+
+
+_NAMES: dict[type, tuple[frozenset, frozenset]] = {}
+
 
 # ---------------------------------------------------------------------------- kinematics
+def _unit_quaternion(name: str, q: tuple | None) -> None:
+    if q is not None:
+        norm = math.sqrt(sum(v * v for v in q))
+        if abs(norm - 1.0) > 1e-6:
+            raise MessageError(name, f"expected a unit quaternion [x, y, z, w], norm is {norm:.9g}")
+
+
 @dataclass(frozen=True)
 class IKRequest(Message):
     """One pose for arm/ik: a full orientation, or the paper's pitch (+ roll) with yaw free."""
@@ -127,12 +151,9 @@ class IKRequest(Message):
     def validate(self) -> None:
         if (self.orientation is None) == (self.pitch is None):
             raise MessageError("orientation", "give exactly one of orientation (full pose) and pitch (yaw free)")
-        if self.orientation is not None:
-            norm = math.sqrt(sum(v * v for v in self.orientation))
-            if abs(norm - 1.0) > 1e-6:
-                raise MessageError("orientation", f"expected a unit quaternion [x, y, z, w], norm is {norm:.9g}")
-            if self.roll is not None:
-                raise MessageError("roll", "roll goes with pitch, not with a full orientation")
+        _unit_quaternion("orientation", self.orientation)
+        if self.orientation is not None and self.roll is not None:
+            raise MessageError("roll", "roll goes with pitch, not with a full orientation")
 
 
 @dataclass(frozen=True)
@@ -242,13 +263,6 @@ class ModeRequest(Message):
 @dataclass(frozen=True)
 class ModeReply(Message):
     mode: str = _spec(text(MODES))
-
-
-def _unit_quaternion(name: str, q: tuple | None) -> None:
-    if q is not None:
-        norm = math.sqrt(sum(v * v for v in q))
-        if abs(norm - 1.0) > 1e-6:
-            raise MessageError(name, f"expected a unit quaternion [x, y, z, w], norm is {norm:.9g}")
 
 
 #: The fields each goal type needs (beyond type and speed_scale); others are ignored.

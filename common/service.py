@@ -1,9 +1,12 @@
 """The service runner: one session, a liveliness token, an orderly close on SIGINT/SIGTERM.
 
-A service provides `start(ctx) -> list of things to undeclare`; the runner declares
-`<root>/alive/<service>` only after `start` returns, so a seen token means ready, and then
-calls `on_ready()` on the handles that have it (a put racing a declaration in another thread
-can hang a zenoh session at start-up, so publishing threads start only then).
+A service is a `Service`: built from its context (configuration, no network), it `declare`s
+its publishers, subscribers and queryables; the runner declares `<root>/alive/<service>` only
+after that, so a seen token means ready, and then calls `on_ready()` (a put racing a
+declaration in another thread can hang a zenoh session at start-up, so publishing threads
+start only then). On SIGINT/SIGTERM the token goes first, then `close()` (an ExitStack undoes
+everything in reverse order, also after a start that failed half way). Each
+`services/<name>/__main__.py` is one call of `main`.
 """
 from __future__ import annotations
 
@@ -14,9 +17,11 @@ import importlib.metadata
 import json
 import logging
 import signal
+import sys
 import threading
+from contextlib import ExitStack
 from dataclasses import dataclass
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Protocol, TypeVar
 
 import zenoh
 
@@ -27,7 +32,8 @@ from common.keys import Keys
 from common.session import add_session_args, session_config_from_args
 
 log = logging.getLogger(__name__)
-MAX_ERROR_MESSAGE = 1000     # characters of an error reply's message
+MAX_ERROR_MESSAGE = 1000     # characters of an error reply's message, at most
+CUT = "... (cut)"
 
 
 @dataclass
@@ -39,25 +45,59 @@ class ServiceContext:
     args: argparse.Namespace
 
 
+class Service(Protocol):
+    """What the runner drives. `declare` is called once, after the service was built;
+    `on_ready` once its liveliness token is out; `close` on the way out, also when `declare`
+    failed half way (so it undoes only what was done)."""
+
+    def declare(self, session: zenoh.Session, keys: Keys) -> None: ...
+
+    def on_ready(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+MakeFn = Callable[[ServiceContext], Service]
 StartFn = Callable[[ServiceContext], Iterable]
+E = TypeVar("E")
+
+
+def own(stack: ExitStack, entity: E) -> E:
+    """`entity` (a Zenoh publisher, subscriber, queryable, token) undeclared when `stack` closes."""
+    stack.callback(entity.undeclare)
+    return entity
+
+
+def error_reply(code: str, message: str) -> bytes:
+    """The payload of a reply_err: ErrorReply, its message cut to MAX_ERROR_MESSAGE characters."""
+    if len(message) > MAX_ERROR_MESSAGE:    # whatever a handler quoted, the reply stays small
+        message = message[:MAX_ERROR_MESSAGE - len(CUT)] + CUT
+    return ErrorReply(error=code, message=message).to_bytes()
+
+
+def reply_error(query: zenoh.Query, code: str, message: str) -> None:
+    query.reply_err(error_reply(code, message), encoding=ENCODING)
+
+
+def payload_of(query: zenoh.Query) -> bytes:
+    """A query's payload; MessageError when there is none (every request is a msgpack map)."""
+    payload = query.payload.to_bytes() if query.payload is not None else b""
+    if not payload:
+        raise MessageError("payload", "empty; expected a msgpack map")
+    return payload
 
 
 def answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
     """Reply with handle(payload), or with an error naming the field; never raise."""
-    payload = query.payload.to_bytes() if query.payload is not None else b""
     try:
-        if not payload:
-            raise MessageError("payload", "empty; expected a msgpack map")
-        query.reply(query.key_expr, handle(payload), encoding=ENCODING)
+        query.reply(query.key_expr, handle(payload_of(query)), encoding=ENCODING)
         return
     except MessageError as exc:
-        err = ErrorReply(error=exc.code, message=str(exc))
+        code, message = exc.code, str(exc)
     except Exception as exc:   # a bug must not kill the service; the client still gets an answer
         log.exception("internal error on %s", query.key_expr)
-        err = ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}")
-    if len(err.message) > MAX_ERROR_MESSAGE:    # whatever a handler quoted, the reply stays small
-        err = ErrorReply(error=err.error, message=err.message[:MAX_ERROR_MESSAGE] + "... (cut)")
-    query.reply_err(err.to_bytes(), encoding=ENCODING)
+        code, message = "internal", f"{type(exc).__name__}: {exc}"
+    reply_error(query, code, message)
 
 
 def stack_version() -> str:
@@ -109,43 +149,83 @@ def wait_for_stop_signal() -> None:
             signal.signal(s, handler)
 
 
-def run_service(name: str, args: argparse.Namespace, start: StartFn) -> int:
-    """Run a service until SIGINT/SIGTERM; returns the process exit code."""
-    setup_logging(args.log_level)
+class StartedHandles:
+    """A service written as `start(ctx) -> handles` (the older form, until it is a Service):
+    its handles' `on_ready` when they have one; on close each is undeclared, closed or stopped,
+    last first."""
+
+    def __init__(self, ctx: ServiceContext, start: StartFn):
+        self.ctx, self.start, self.handles = ctx, start, []
+
+    @classmethod
+    def maker(cls, start: StartFn) -> MakeFn:
+        return lambda ctx: cls(ctx, start)
+
+    def declare(self, session: zenoh.Session, keys: Keys) -> None:
+        self.handles = list(self.start(self.ctx))
+
+    def on_ready(self) -> None:
+        for handle in self.handles:
+            if hasattr(handle, "on_ready"):
+                handle.on_ready()
+
+    def close(self) -> None:
+        for handle in reversed(self.handles):
+            for method in ("undeclare", "close", "stop"):     # zenoh entities, loops, simulators
+                if hasattr(handle, method):
+                    getattr(handle, method)()
+                    break
+
+
+def _open(name: str, args: argparse.Namespace):
+    """(model, keys, session), or None after logging why not."""
     try:
-        model = load_arm_model(args.arm_config)
-        keys = Keys(args.root)
-        session = zenoh.open(session_config_from_args(args))
+        return load_arm_model(args.arm_config), Keys(args.root), zenoh.open(session_config_from_args(args))
     except (ConfigError, ValueError) as exc:
         log.error("%s: bad configuration: %s", name, exc)
-        return 2
     except zenoh.ZError as exc:
         log.error("%s: cannot open a Zenoh session (%s): %s", name, ", ".join(args.connect or ["default"]), exc)
+    return None
+
+
+def run_service(name: str, args: argparse.Namespace, make: MakeFn) -> int:
+    """Run a service until SIGINT/SIGTERM; returns the process exit code (2: bad configuration,
+    3: it cannot start)."""
+    setup_logging(args.log_level)
+    opened = _open(name, args)
+    if opened is None:
         return 2
-    with session:
+    model, keys, session = opened
+    with session, ExitStack() as stack:
         ctx = ServiceContext(name, session, keys, model, args)
         try:
-            handles = list(start(ctx))
+            service = make(ctx)
+            stack.callback(service.close)
+            service.declare(session, keys)
         except ConfigError as exc:
             log.error("%s: bad configuration: %s", name, exc)
             return 2
         except ArmError as exc:
             log.error("%s: cannot start: %s", name, exc)
             return 3
-        handles.append(declare_info(ctx))
+        own(stack, declare_info(ctx))
         gc.freeze()   # start-up objects live for good; keep them out of every later collection
-        token = session.liveliness().declare_token(keys.alive(name))
-        for handle in handles:       # declarations done: threads that publish may start now
-            if hasattr(handle, "on_ready"):
-                handle.on_ready()
+        own(stack, session.liveliness().declare_token(keys.alive(name)))
+        service.on_ready()            # declarations done: threads that publish may start now
         log.info("%s ready (root %s)", name, keys.root)
         wait_for_stop_signal()
         log.info("%s stopping", name)
-        token.undeclare()
-        for handle in reversed(handles):
-            for method in ("undeclare", "close", "stop"):     # zenoh entities, loops, simulators
-                if hasattr(handle, method):
-                    getattr(handle, method)()
-                    break
     log.info("%s stopped", name)
     return 0
+
+
+def main(name: str, description: str, make: MakeFn,
+         add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+         exit_code: Callable[[], int] | None = None) -> None:
+    """`python -m services.<name>`: parse the common flags and the service's own, run it, exit
+    with its code (or `exit_code()` after a clean stop, e.g. the recorder's failed writer)."""
+    parser = service_parser(name, description)
+    if add_arguments is not None:
+        add_arguments(parser)
+    code = run_service(name, parser.parse_args(), make)
+    sys.exit(code or (exit_code() if exit_code is not None else 0))

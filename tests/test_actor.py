@@ -198,3 +198,26 @@ def test_on_idle_and_idle_s_go_together():
         Actor("x", lambda event: None, on_idle=lambda: None)
     with pytest.raises(ValueError):
         Actor("x", lambda event: None, idle_s=1.0)
+
+
+def test_on_start_runs_first_on_the_owner_thread():
+    order, done = [], threading.Event()
+    gate = threading.Event()
+
+    def on_start() -> None:
+        gate.wait(WAIT_S)               # events posted meanwhile wait for it
+        order.append(("start", threading.current_thread().name))
+
+    def handle(event: Tick) -> None:
+        order.append(("event", event.n))
+        done.set()
+
+    actor = Actor("test-owner", handle, on_start=on_start)
+    actor.start()
+    try:
+        actor.post(Tick(1))
+        gate.set()
+        assert done.wait(WAIT_S)
+    finally:
+        actor.close()
+    assert order == [("start", "test-owner"), ("event", 1)]

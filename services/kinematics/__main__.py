@@ -1,15 +1,6 @@
 """python -m services.kinematics --connect tcp/127.0.0.1:7447"""
-import sys
-
-from common.service import run_service, service_parser
-from services.kinematics.service import NAME, add_arguments, start
-
-
-def main(args) -> int:
-    return run_service(NAME, args, start)
-
+from common.service import main
+from services.kinematics.service import NAME, KinematicsService, add_arguments
 
 if __name__ == "__main__":
-    parser = service_parser(NAME, "FK/IK queryables arm/ik and arm/fk; publishes arm/state/tool")
-    add_arguments(parser)
-    sys.exit(main(parser.parse_args()))
+    main(NAME, "FK/IK queryables arm/ik and arm/fk; publishes arm/state/tool", KinematicsService, add_arguments)

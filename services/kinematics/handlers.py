@@ -13,7 +13,7 @@ import numpy as np
 from common.config import ArmModel
 from common.errors import MessageError
 from common.fields import items, vector
-from common.messages import JointState, ToolState, batch_items, pack, unpack
+from common.messages import FKReply, IKReply, JointState, ToolState, batch_items, unpack
 from services.kinematics import binary
 from services.kinematics.budget import Cost, RequestCaps, check, chunks, cost_of
 from hybrid_arm.kinematics.core import ArmKinematics, IKResult
@@ -62,7 +62,7 @@ class KinematicsHandlers:
                 answer = solve_full_pose(self.model, *self._limits, req.position, req.orientation,
                                          req.seed, req.max_solutions)
                 if answer is not None:
-                    return IKJob(reply=pack({"solutions": answer[0], "reason": answer[1]}))
+                    return IKJob(reply=IKReply.pack_trusted(solutions=answer[0], reason=answer[1]))
             return self._costed(parse_poses([data], self.model, lambda i: ""), "step", single=True)
         return self._costed(parse_poses(poses, self.model), "poses")
 
@@ -77,7 +77,7 @@ class KinematicsHandlers:
         if job.reply is not None:
             return job.reply
         if job.single:
-            return pack(self.solve(job.batch)[0])
+            return IKReply.pack_trusted(**self.solve(job.batch)[0])
         if job.binary:         # one mode for every pose: one solver call a chunk
             reply = binary.BinaryReply()
             solver = self._solve_full if job.batch.full[0] else self._solve_paper
@@ -145,9 +145,9 @@ class KinematicsHandlers:
         pos, rot = self.kin.fk(joints)
         quat = matrix_to_quat(rot)
         ok = self.kin.within_limits(joints)
-        if batch:
-            return pack({"position": pos.tolist(), "orientation": quat.tolist(), "within_limits": ok.tolist()})
-        return pack({"position": pos[0].tolist(), "orientation": quat[0].tolist(), "within_limits": bool(ok[0])})
+        if batch:       # FKReply's fields, each a list over the batch
+            return FKReply.pack_trusted(position=pos.tolist(), orientation=quat.tolist(), within_limits=ok.tolist())
+        return FKReply.pack_trusted(position=pos[0].tolist(), orientation=quat[0].tolist(), within_limits=bool(ok[0]))
 
     # ------------------------------------------------------------------ arm/state/tool
     def tool_state(self, payload: bytes) -> bytes:
@@ -166,6 +166,7 @@ def _joint_row(name: str, row) -> tuple[float, ...]:
 
 
 def _replies(result: IKResult) -> list[dict]:
+    """One IKReply map per pose (built as dicts: a batch has up to max_batch of them)."""
     rows = result.joints.tolist()
     bounds = result.bounds().tolist()
     reasons = result.reasons.tolist()

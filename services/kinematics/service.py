@@ -17,14 +17,15 @@ import logging
 import queue
 import threading
 import time
+from contextlib import ExitStack
 from typing import Callable
 
 import zenoh
 
 from common.errors import MessageError
 from common.inputs import DropCounter
-from common.messages import ENCODING, ErrorReply
-from common.service import ServiceContext, answer
+from common.messages import ENCODING
+from common.service import ServiceContext, answer, own, reply_error
 from services.kinematics.budget import RequestCaps
 from services.kinematics.handlers import KinematicsHandlers
 
@@ -36,10 +37,6 @@ QUICK_PAYLOAD_BYTES = 4096        # a request this small is costed in the quick 
 QUICK_QUEUE, BULK_QUEUE = 64, 4   # queries waiting per lane; more are answered busy
 DISPATCH_QUEUE = 256              # queries Zenoh holds for a dispatcher (routing them takes microseconds)
 STOP_TIMEOUT_S = 5.0
-
-
-class BusyError(MessageError):
-    code = "busy"
 
 
 def add_arguments(parser) -> None:
@@ -84,8 +81,7 @@ class _Lane:
 
 
 def _busy(query: zenoh.Query, lane: str) -> None:
-    query.reply_err(ErrorReply(error="busy", message=f"the {lane} lane is full; try again").to_bytes(),
-                    encoding=ENCODING)
+    reply_error(query, "busy", f"the {lane} lane is full; try again")
     query.drop()
 
 
@@ -192,10 +188,9 @@ class _ToolPublisher:
                 self._publish(newest)
 
     def _publish(self, sample: zenoh.Sample) -> None:
-        try:
-            self.publisher.put(self.handlers.tool_state(sample.payload.to_bytes()), encoding=ENCODING)
-        except MessageError as exc:
-            self.drops.drop(self.key, str(exc))
+        tool = self.drops.decode(self.key, self.handlers.tool_state, sample.payload.to_bytes())
+        if tool is not None:
+            self.publisher.put(tool, encoding=ENCODING)
 
     def stop(self) -> None:
         self._stop.set()
@@ -205,21 +200,36 @@ class _ToolPublisher:
         self.publisher.undeclare()
 
 
-def start(ctx: ServiceContext) -> list:
-    # A 10k-pose batch makes ~10^5 short-lived objects and no reference cycles: collecting
-    # less often saves ~10% of its time.
-    gc.set_threshold(50_000, 20, 20)
-    args = ctx.args
-    caps = RequestCaps(max_candidates=getattr(args, "max_candidates", RequestCaps.max_candidates),
-                       max_solutions=getattr(args, "max_solutions", RequestCaps.max_solutions))
-    handlers = KinematicsHandlers(ctx.model, caps)
-    session, keys = ctx.session, ctx.keys
-    fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
-    drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
-    queries = _Queries(handlers)
-    tool = _ToolPublisher(session, keys, handlers, getattr(args, "tool_rate", TOOL_RATE_HZ), drops)
-    queries.declare(session, keys.ik, "ik")
-    queries.declare(session, keys.fk, "fk")
-    # The queryables stay declared until the session closes (undeclaring one while its
-    # dispatcher waits in recv() fails); stopping drains the lanes.
-    return [fault_pub, tool, queries]
+class KinematicsService:
+    """The service (common/service.py): the handlers built from the model and the flags, then
+    the two queryables and the tool publisher."""
+
+    def __init__(self, ctx: ServiceContext):
+        # A 10k-pose batch makes ~10^5 short-lived objects and no reference cycles: collecting
+        # less often saves ~10% of its time.
+        gc.set_threshold(50_000, 20, 20)
+        args = ctx.args
+        caps = RequestCaps(max_candidates=getattr(args, "max_candidates", RequestCaps.max_candidates),
+                           max_solutions=getattr(args, "max_solutions", RequestCaps.max_solutions))
+        self.handlers = KinematicsHandlers(ctx.model, caps)
+        self.tool_rate_hz = getattr(args, "tool_rate", TOOL_RATE_HZ)
+        self._stack = ExitStack()
+
+    def declare(self, session: zenoh.Session, keys) -> None:
+        fault_pub = own(self._stack, session.declare_publisher(keys.fault, encoding=ENCODING))
+        drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
+        self.tool = _ToolPublisher(session, keys, self.handlers, self.tool_rate_hz, drops)
+        self._stack.callback(self.tool.stop)
+        self.queries = _Queries(self.handlers)
+        self._stack.callback(self.queries.stop)
+        # The queryables stay declared until the session closes (undeclaring one while its
+        # dispatcher waits in recv() fails); stopping drains the lanes.
+        self.queries.declare(session, keys.ik, "ik")
+        self.queries.declare(session, keys.fk, "fk")
+
+    def on_ready(self) -> None:
+        self.tool.on_ready()
+        self.queries.on_ready()
+
+    def close(self) -> None:
+        self._stack.close()

@@ -87,6 +87,8 @@ def file_metadata(root: str, arm_config: str | None, started_ns: int):
 
 
 class Recorder:
+    """The recorder as a Service (common/service.py): one writer thread owns the file."""
+
     def __init__(self, ctx: ServiceContext, config: RecorderConfig, out_dir: str):
         self.keys, self.config = ctx.keys, config
         self.files = RotatingLog(out_dir, ctx.keys.root, file_metadata(ctx.keys.root, ctx.args.arm_config, time.time_ns()),
@@ -96,12 +98,24 @@ class Recorder:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._suffix_at = len(ctx.keys.root) + 1
-        session = ctx.session
-        self.stats_pub = session.declare_publisher(ctx.keys.recorder_stats, encoding=ENCODING)
-        self.fault_pub = session.declare_publisher(ctx.keys.fault, encoding=ENCODING)
-        self.sub = session.declare_subscriber(ctx.keys.everything, zenoh.handlers.FifoChannel(INBOX_CAPACITY))
-        self.alive_sub = session.liveliness().declare_subscriber(ctx.keys.alive("*"), self._on_alive, history=True)
         self._reported_drops = 0
+        self._declared = False
+
+    @classmethod
+    def build(cls, ctx: ServiceContext) -> "Recorder":
+        config = load_recorder_config(ctx.args.recorder_config)
+        out_dir = ctx.args.out or config.output_dir
+        try:
+            return cls(ctx, config, out_dir)
+        except OSError as exc:
+            raise ConfigError("--out", f"cannot write MCAP files into {out_dir!r}: {exc.strerror or exc}") from None
+
+    def declare(self, session: zenoh.Session, keys) -> None:
+        self.stats_pub = session.declare_publisher(keys.recorder_stats, encoding=ENCODING)
+        self.fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
+        self.sub = session.declare_subscriber(keys.everything, zenoh.handlers.FifoChannel(INBOX_CAPACITY))
+        self.alive_sub = session.liveliness().declare_subscriber(keys.alive("*"), self._on_alive, history=True)
+        self._declared = True
 
     def _on_alive(self, sample: zenoh.Sample) -> None:       # rare: a callback that only queues
         now, key = time.time_ns(), str(sample.key_expr)
@@ -179,6 +193,9 @@ class Recorder:
 
     def close(self) -> None:
         """SIGTERM: stop, write what was queued, finish the file (indexes, summary)."""
+        if not self._declared:           # the start failed before everything was declared
+            self.files.close()
+            return
         self.alive_sub.undeclare()
         self._stop.set()
         if self._thread.is_alive():
@@ -201,12 +218,3 @@ class Recorder:
 def _count(value) -> int | None:
     """A stamp or counter for the index: an int (not bool) in [0, INT64_MAX], else none."""
     return value if type(value) is int and 0 <= value <= INT64_MAX else None
-
-
-def start(ctx: ServiceContext) -> list:
-    config = load_recorder_config(ctx.args.recorder_config)
-    out_dir = ctx.args.out or config.output_dir
-    try:
-        return [Recorder(ctx, config, out_dir)]
-    except OSError as exc:
-        raise ConfigError("--out", f"cannot write MCAP files into {out_dir!r}: {exc.strerror or exc}") from None

@@ -240,28 +240,97 @@ class ModeMachine:
         return Change(mode, reason)
 
 
+# ---------------------------------------------------------------------------- events
+# The machine's inputs that are not requests, as the service's inbox carries them (and a log
+# replays them).
+@dataclass(frozen=True)
+class ServiceSeen:
+    """A required service's liveliness token appeared (alive) or went away."""
+    name: str
+    alive: bool
+
+
+@dataclass(frozen=True)
+class OwnLoss:
+    """A token went away with the supervisor's own session (watch.py): `code` names the cause."""
+    name: str
+    code: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class FirstState:
+    """The bridge's first joint state since the supervisor started."""
+    drive_states: tuple[str, ...] | None
+    bridge_fault: str | None
+
+
+@dataclass(frozen=True)
+class FaultSeen:
+    """An arm/fault of another source."""
+    source: str
+    code: str
+    message: str
+    severity: str
+
+
+@dataclass(frozen=True)
+class DrivesChanged:
+    """The drives' "all OPERATION ENABLED" changed."""
+    all_enabled: bool
+    summary: str
+
+
+@dataclass(frozen=True)
+class GoalSeen:
+    """A status of the trajectory service's goal."""
+    goal_id: str
+    goal_type: str
+    state: str
+
+
+@dataclass(frozen=True)
+class Finished:
+    """The actions of a request ended; `error` is empty when all of them succeeded."""
+    pending: Pending
+    error: str
+
+
+MachineEvent = ServiceSeen | OwnLoss | FirstState | FaultSeen | DrivesChanged | GoalSeen | Finished
+#: The events by the names a log replay uses (`apply_event`).
+EVENT_KINDS = {"alive": ServiceSeen, "own_loss": OwnLoss, "start": FirstState, "fault": FaultSeen,
+               "drives": DrivesChanged, "goal": GoalSeen, "finish": Finished}
+
+
+def apply(m: ModeMachine, event: MachineEvent, now_ns: int, all_enabled: bool | None,
+          drive_summary: str) -> list[tuple[Change | None, str]]:
+    """The machine's side of one event: the changes, each with the fault code it publishes
+    when it is a new FAULT. The service and the log replay share it."""
+    match event:
+        case Finished(pending, error):
+            out = [(m.finish(pending, error, now_ns), f"{pending.request}_failed")]
+            if all_enabled is False and pending.request != "enable":
+                # The drives dropped out while the request ran (on_drives ignores that then).
+                out.append((m.on_drives(False, drive_summary, now_ns), "drives_disabled"))
+            return out
+        case ServiceSeen(name, alive):
+            return [(m.on_service(name, alive, now_ns), "service_lost")]
+        case OwnLoss(name, code, detail):
+            return [(m.on_own_loss(name, f"{code}: {detail}", now_ns), code)]
+        case FirstState(states, fault):
+            return [(m.on_start(states, fault, now_ns), "latched_at_start")]
+        case FaultSeen(source, code, message, severity):
+            return [(m.on_fault(source, code, message, severity, now_ns), "")]
+        case DrivesChanged(enabled, summary):
+            return [(m.on_drives(enabled, summary, now_ns), "drives_disabled")]
+        case GoalSeen(goal_id, goal_type, state):
+            return [(m.on_goal(goal_id, goal_type, state, now_ns), "")]
+    raise ValueError(f"event: not a supervisor event: {event!r}")
+
+
 def apply_event(m: ModeMachine, kind: str, args: tuple, now_ns: int, all_enabled: bool | None,
                 drive_summary: str) -> list[tuple[Change | None, str]]:
-    """The machine's side of one supervisor event (not a request): the changes, each with the
-    fault code it publishes when it is a new FAULT. The service and the log replay share it."""
-    if kind == "finish":
-        pending, error = args
-        out = [(m.finish(pending, error, now_ns), f"{pending.request}_failed")]
-        if all_enabled is False and pending.request != "enable":
-            # The drives dropped out while the request ran (on_drives ignores that then).
-            out.append((m.on_drives(False, drive_summary, now_ns), "drives_disabled"))
-        return out
-    if kind == "alive":
-        return [(m.on_service(*args, now_ns), "service_lost")]
-    if kind == "own_loss":                   # (name, code, detail)
-        name, code, detail = args
-        return [(m.on_own_loss(name, f"{code}: {detail}", now_ns), code)]
-    if kind == "start":
-        return [(m.on_start(*args, now_ns), "latched_at_start")]
-    if kind == "fault":
-        return [(m.on_fault(*args, now_ns), "")]
-    if kind == "drives":
-        return [(m.on_drives(*args, now_ns), "drives_disabled")]
-    if kind == "goal":
-        return [(m.on_goal(*args, now_ns), "")]
-    raise ValueError(f"kind: unknown supervisor event {kind!r}")
+    """`apply` with the event given by its kind's name and its fields (a log replay's form)."""
+    if kind not in EVENT_KINDS:
+        raise ValueError(f"kind: unknown supervisor event {kind!r}")
+    return apply(m, EVENT_KINDS[kind](*args), now_ns, all_enabled, drive_summary)
