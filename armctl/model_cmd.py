@@ -10,20 +10,23 @@ log = logging.getLogger("armctl.model")
 
 
 def add_parser(sub) -> None:
-    model = sub.add_parser("model", help="the arm's model (MJCF for MuJoCo, URDF for Foxglove and RViz)")
+    model = sub.add_parser("model",
+                           help="the arm's model (MJCF for MuJoCo, URDF for Foxglove and RViz)")
     msub = model.add_subparsers(dest="model_command", required=True)
     export = msub.add_parser("export", help="write the arm's MJCF or URDF")
     which = export.add_mutually_exclusive_group(required=True)
     which.add_argument("--mjcf", metavar="FILE", help="MuJoCo's MJCF (loads in MuJoCo's viewer)")
-    which.add_argument("--urdf", metavar="FILE", help="URDF (the linkage's loop left open, see the file)")
+    which.add_argument("--urdf", metavar="FILE",
+                       help="URDF (the linkage's loop left open, see the file)")
     add_model_args(export)
     export.set_defaults(run=run_export)
 
 
 def add_model_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arm-model", metavar="FILE",
-                        help="arm model TOML laid over the packaged one (default: $ARM_MODEL_CONFIG)")
-    parser.add_argument("--payload", type=float, metavar="KG", help="payload mass (default: [dynamics].payload_kg)")
+                        help="arm model TOML over the packaged one (default: $ARM_MODEL_CONFIG)")
+    parser.add_argument("--payload", type=float, metavar="KG",
+                        help="payload mass (default: [dynamics].payload_kg)")
 
 
 def load_models(args: argparse.Namespace):

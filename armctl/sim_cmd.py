@@ -9,13 +9,17 @@ from armctl.model_cmd import add_model_args
 def add_parser(sub) -> None:
     sim = sub.add_parser("sim", help="the MuJoCo physics twin")
     ssub = sim.add_subparsers(dest="sim_command", required=True)
-    render = ssub.add_parser("render", help="render the twin into a PNG (offscreen, no display needed)")
-    render.add_argument("--out", default="twin.png", metavar="FILE.png", help="where the PNG goes (default twin.png)")
-    render.add_argument("--joints", type=float, nargs=6, metavar=("S1_M", "S2_M", "J1_RAD", "J2_RAD", "J3_RAD", "J4_RAD"),
+    render = ssub.add_parser("render",
+                             help="render the twin into a PNG (offscreen, no display needed)")
+    render.add_argument("--out", default="twin.png", metavar="FILE.png",
+                        help="where the PNG goes (default twin.png)")
+    render.add_argument("--joints", type=float, nargs=6,
+                        metavar=("S1_M", "S2_M", "J1_RAD", "J2_RAD", "J3_RAD", "J4_RAD"),
                         help="the pose: carriages in m, joints in rad (default: the home pose)")
     render.add_argument("--width", type=int, default=640, help="pixels (default 640)")
     render.add_argument("--height", type=int, default=480, help="pixels (default 480)")
-    render.add_argument("--camera", default="overview", help="the model's camera (default overview)")
+    render.add_argument("--camera", default="overview",
+                        help="the model's camera (default overview)")
     add_model_args(render)
     render.set_defaults(run=run_render)
 

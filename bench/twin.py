@@ -63,9 +63,10 @@ def _axes_cycles() -> list[int]:
     axes = []
     for name, q in zip(JOINT_NAMES, START):
         axis, sim = config.axes[name], config.sim.axes[name]
-        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb, max_force=sim.max_force,
-                            bandwidth_hz=sim.position_bandwidth_hz, backlash=sim.backlash,
-                            counts_per_unit=axis.counts_per_unit, max_velocity=10.0, quick_stop_decel=10.0)
+        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb,
+                            max_force=sim.max_force, bandwidth_hz=sim.position_bandwidth_hz,
+                            backlash=sim.backlash, counts_per_unit=axis.counts_per_unit,
+                            max_velocity=10.0, quick_stop_decel=10.0)
         axes.append(AxisPhysics(params, CYCLE_S, seed=name, position=q))
     samples, cpu = [], []
     for k in range(1, CYCLES + 1):
@@ -103,7 +104,8 @@ def _stepped_alone(arm, dyn) -> dict:
     t0 = time.perf_counter()
     rollout.rollout(model, data, state0[None], control)
     c_rate = STEPS / (time.perf_counter() - t0)
-    return dict(twin_step=glue, twin_step_braked=braked_rate, mj_step_loop=bare_rate, rollout=c_rate)
+    return dict(twin_step=glue, twin_step_braked=braked_rate, mj_step_loop=bare_rate,
+                rollout=c_rate)
 
 
 def run() -> dict:
@@ -116,9 +118,11 @@ def run() -> dict:
     axes_med, axes_p99 = stats_us(axes_samples)
     result = dict(cycles=CYCLES, twin_cycle_median_us=twin_med, twin_cycle_p99_us=twin_p99,
                   twin_cycle_max_us=max(twin_samples) / 1e3, contacts_seen=contacts,
-                  twin_cycle_cpu_median_us=stats_us(twin_cpu)[0], twin_cycle_cpu_p99_us=stats_us(twin_cpu)[1],
+                  twin_cycle_cpu_median_us=stats_us(twin_cpu)[0],
+                  twin_cycle_cpu_p99_us=stats_us(twin_cpu)[1],
                   axes_cycle_median_us=axes_med, axes_cycle_p99_us=axes_p99,
-                  axes_cycle_cpu_median_us=stats_us(axes_cpu)[0], axes_cycle_cpu_p99_us=stats_us(axes_cpu)[1],
+                  axes_cycle_cpu_median_us=stats_us(axes_cpu)[0],
+                  axes_cycle_cpu_p99_us=stats_us(axes_cpu)[1],
                   ratio_median=twin_med / axes_med, ratio_p99=twin_p99 / axes_p99,
                   budget_share_median=twin_med / (CYCLE_S * 1e6),
                   **{f"steps_per_s_{k}": v for k, v in alone.items()})

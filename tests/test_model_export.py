@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -57,7 +58,8 @@ def test_the_urdf_has_the_models_joints_and_limits(urdf):
     for name in JOINT_NAMES:
         lim, limit = ARM.joints[name], joints[name].find("limit")
         assert joints[name].get("type") == ("prismatic" if lim.prismatic else "revolute")
-        assert float(limit.get("lower")) == lim.min_position and float(limit.get("upper")) == lim.max_position
+        assert float(limit.get("lower")) == lim.min_position
+        assert float(limit.get("upper")) == lim.max_position
         assert float(limit.get("velocity")) == lim.max_velocity
         assert float(limit.get("effort")) == pytest.approx(DYN.axes[name].peak_effort)
     links = {link.get("name") for link in urdf.iter("link")}
@@ -99,7 +101,8 @@ def _urdf_tool(urdf, values: dict) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.floats(0.10, 0.80), st.floats(-2.9, 2.9), st.floats(-2.7, 2.7), st.floats(-2.9, 2.9), st.floats(-3.1, 3.1))
+@given(st.floats(0.10, 0.80), st.floats(-2.9, 2.9), st.floats(-2.7, 2.7), st.floats(-2.9, 2.9),
+       st.floats(-3.1, 3.1))
 def test_the_urdf_is_the_same_arm_as_the_kinematics(urdf, spacing, j1, j2, j3, j4):
     q = np.array([0.2, 0.2 + spacing, j1, j2, j3, j4])
     beta = linkage_angle(ARM, q[0], q[1])
@@ -118,7 +121,8 @@ def test_bad_input_names_the_option(tmp_path):
         _run("model", "export", "--urdf", str(tmp_path / "no" / "such" / "dir.urdf"))
     assert err.value.field == "--urdf"
     with pytest.raises(ConfigError) as err:
-        _run("sim", "render", "--out", str(tmp_path / "x.png"), "--joints", "0.5", "0.52", "0", "0", "0", "0")
+        _run("sim", "render", "--out", str(tmp_path / "x.png"),
+             "--joints", "0.5", "0.52", "0", "0", "0", "0")
     assert err.value.field == "--joints"
 
 
@@ -135,8 +139,10 @@ sys.exit(args.run(args))
 def test_render_writes_a_png_headless(tmp_path):
     """In a fresh process (MuJoCo picks its GL backend on import), without a display."""
     out = tmp_path / "twin.png"
-    env = {k: v for k, v in __import__("os").environ.items() if k not in ("DISPLAY", "MUJOCO_GL", "WAYLAND_DISPLAY")}
-    done = subprocess.run([sys.executable, "-c", RENDER, "sim", "render", "--out", str(out), "--width", "320",
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "MUJOCO_GL", "WAYLAND_DISPLAY")}
+    done = subprocess.run([sys.executable, "-c", RENDER, "sim", "render", "--out", str(out),
+                           "--width", "320",
                            "--height", "240", "--joints", "0.3", "0.8", "0.6", "-0.4", "0.9", "0"],
                           env=env, capture_output=True, text=True, timeout=90)
     assert done.returncode == 0, done.stderr

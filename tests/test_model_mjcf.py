@@ -15,7 +15,8 @@ from common.config import JOINT_NAMES, load_arm_model
 from common.errors import ConfigError
 from hybrid_arm.kinematics.core import ArmKinematics
 from hybrid_arm.model.dynamics import load_dynamics
-from hybrid_arm.model.mjcf import HOME_JOINTS, ModelError, Obstacle, build_mjcf, compile_model, linkage_angle
+from hybrid_arm.model.mjcf import (HOME_JOINTS, ModelError, Obstacle, build_mjcf, compile_model,
+                                   linkage_angle)
 from services.motor_bridge.config import load_bridge_config
 
 ARM = load_arm_model()

@@ -38,7 +38,8 @@ def test_a_disabled_arm_with_brakes_holds():
     z0 = _c_height(twin)
     twin.advance(0.4)
     s = twin.state()
-    np.testing.assert_allclose(s.positions[:4], start[:4], atol=5e-5)   # the belts' and brakes' give
+    # the brakes' give (their equalities' softness), no more
+    np.testing.assert_allclose(s.positions[:4], start[:4], atol=5e-5)
     assert abs(_c_height(twin) - z0) < 1e-4
     np.testing.assert_allclose(s.velocities[:4], 0.0, atol=1e-6)
     twin.advance(0.8)                                       # and it does not creep
@@ -46,8 +47,9 @@ def test_a_disabled_arm_with_brakes_holds():
 
 
 def test_a_brake_slips_when_the_load_exceeds_its_holding_torque():
-    weak = replace(DYN, axes={**DYN.axes, "slider1": replace(DYN.axes["slider1"], brake_torque_nm=0.2)})
-    twin = Twin(ARM, weak, joints=(0.30, 0.95, 0, 0, 0, 0))   # ~46 N on each carriage, 21 N of brake
+    weak_brake = replace(DYN.axes["slider1"], brake_torque_nm=0.2)
+    weak = replace(DYN, axes={**DYN.axes, "slider1": weak_brake})
+    twin = Twin(ARM, weak, joints=(0.30, 0.95, 0, 0, 0, 0))   # ~46 N on each carriage, 21 N brake
     twin.advance(0.5)
     q = twin.state().positions
     assert q[0] < 0.30 - 0.01                  # slider1's brake let go ...
@@ -82,7 +84,8 @@ def test_payload_changes_the_carriages_static_torques_as_statics_predicts(slider
     much the other way, and the other motors nothing (joint 3 hangs the payload straight down)."""
     target = np.array([*sliders, 0.3, -0.5, 0.0, 0.2])
     no_friction = DYN.without_friction()
-    torques = {kg: _hold(Twin(ARM, no_friction.with_payload(kg), joints=target), target) for kg in (0.0, 3.0)}
+    torques = {kg: _hold(Twin(ARM, no_friction.with_payload(kg), joints=target), target)
+               for kg in (0.0, 3.0)}
     half = (sliders[1] - sliders[0] - ARM.e2_m) / 2
     lift = math.sqrt(ARM.d1_m ** 2 - half ** 2)
     force = 3.0 * DYN.gravity_m_s2 * half / (2 * lift)

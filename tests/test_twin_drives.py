@@ -26,9 +26,11 @@ def _axes(payload_kg: float = 3.0):
     axes = []
     for name in JOINT_NAMES:
         axis, sim = config.axes[name], config.sim.axes[name]
-        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb, max_force=sim.max_force,
+        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb,
+                            max_force=sim.max_force,
                             bandwidth_hz=sim.position_bandwidth_hz, backlash=sim.backlash,
-                            counts_per_unit=axis.counts_per_unit, max_velocity=2.5 * axis.max_step / CYCLE_S,
+                            counts_per_unit=axis.counts_per_unit,
+                            max_velocity=2.5 * axis.max_step / CYCLE_S,
                             quick_stop_decel=20.0)
         axes.append(TwinAxis(name, params, CYCLE_S, shared))
     return shared, axes
@@ -103,7 +105,8 @@ def test_the_physics_is_a_choice_with_axes_the_default():
     assert DEFAULT_PHYSICS == "axes"
     params = AxisParams(inertia=4.0, viscous=20.0, coulomb=4.0, max_force=300.0, bandwidth_hz=30.0,
                         backlash=0.0, counts_per_unit=1e5, max_velocity=2.0, quick_stop_decel=20.0)
-    assert isinstance(make_axis_physics("axes", "slider1", params, CYCLE_S, position=0.4), AxisPhysics)
+    axes = make_axis_physics("axes", "slider1", params, CYCLE_S, position=0.4)
+    assert isinstance(axes, AxisPhysics)
     shared = shared_twin(CYCLE_S, START)
     axis = make_axis_physics("twin", "slider1", params, CYCLE_S, shared=shared)
     assert isinstance(axis, TwinAxis) and axis.load == START[0]

@@ -74,18 +74,21 @@ class Dynamics:
     bodies: dict[str, BodyDynamics] = field(default_factory=dict)
     axes: dict[str, AxisDynamics] = field(default_factory=dict)
 
-    def with_payload(self, kg: float, offset_m: tuple[float, float, float] | None = None) -> Dynamics:
+    def with_payload(self, kg: float, offset_m: tuple[float, float, float] | None = None,
+                     ) -> Dynamics:
         return replace(self, payload_kg=kg, payload_offset_m=offset_m or self.payload_offset_m)
 
     def without_friction(self) -> Dynamics:
         """The same arm with no joint friction (for statics, where friction leaves a band)."""
-        return replace(self, axes={n: replace(a, viscous=0.0, coulomb=0.0) for n, a in self.axes.items()})
+        axes = {n: replace(a, viscous=0.0, coulomb=0.0) for n, a in self.axes.items()}
+        return replace(self, axes=axes)
 
     def without_brakes(self) -> Dynamics:
         return replace(self, axes={n: replace(a, brake=False) for n, a in self.axes.items()})
 
 
-def _number(table: dict, key: str, where: str, *, positive: bool = False, minimum: float | None = None) -> float:
+def _number(table: dict, key: str, where: str, *, positive: bool = False,
+            minimum: float | None = None) -> float:
     path = f"{where}.{key}"
     if key not in table:
         raise ConfigError(path, "missing")
@@ -116,10 +119,12 @@ def _body(name: str, table: dict) -> BodyDynamics:
 def _axis(name: str, table: dict) -> AxisDynamics:
     where = f"dynamics.axes.{name}"
     prismatic = name in PRISMATIC
-    friction_keys = ("viscous_n_s_m", "coulomb_n") if prismatic else ("viscous_nm_s_rad", "coulomb_nm")
+    friction_keys = (("viscous_n_s_m", "coulomb_n") if prismatic
+                     else ("viscous_nm_s_rad", "coulomb_nm"))
     brake = table.get("brake")
     if not isinstance(brake, bool):
-        raise ConfigError(f"{where}.brake", "missing" if brake is None else f"expected true or false, got {brake!r}")
+        raise ConfigError(f"{where}.brake",
+                          "missing" if brake is None else f"expected true or false, got {brake!r}")
     axis = AxisDynamics(
         name=name, prismatic=prismatic,
         gear_ratio=_number(table, "gear_ratio", where, positive=True),
@@ -143,13 +148,16 @@ def dynamics_from_dict(data: dict) -> Dynamics:
     w = "dynamics"
     offset = data.get("payload_offset_m")
     if (not isinstance(offset, list) or len(offset) != 3
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in offset)):
-        raise ConfigError(f"{w}.payload_offset_m", f"expected 3 finite numbers (m, tool frame), got {offset!r}")
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       for v in offset)):
+        raise ConfigError(f"{w}.payload_offset_m",
+                          f"expected 3 finite numbers (m, tool frame), got {offset!r}")
     bodies_t, axes_t = _table(data, "bodies", w), _table(data, "axes", w)
     for group, names, table in (("bodies", BODY_NAMES, bodies_t), ("axes", JOINT_NAMES, axes_t)):
         for name in table:
             if name not in names:
-                raise ConfigError(f"{w}.{group}.{name}", f"unknown; expected one of {', '.join(names)}")
+                raise ConfigError(f"{w}.{group}.{name}",
+                                  f"unknown; expected one of {', '.join(names)}")
     dyn = Dynamics(
         gravity_m_s2=_number(data, "gravity_m_s2", w, minimum=0.0),
         timestep_s=_number(data, "timestep_s", w, positive=True),
@@ -172,15 +180,17 @@ def check_dynamics(arm: ArmModel, dyn: Dynamics) -> None:
     if dyn.timestep_s > 0.0005 + 1e-12:
         raise ConfigError("dynamics.timestep_s", "must be <= 0.0005 (the twin steps at >= 2 kHz)")
     if dyn.equality_time_constant_s < 2 * dyn.timestep_s:
-        raise ConfigError("dynamics.equality_time_constant_s", "must be >= 2 timesteps (MuJoCo's stability limit)")
+        raise ConfigError("dynamics.equality_time_constant_s",
+                          "must be >= 2 timesteps (MuJoCo's stability limit)")
     if dyn.floor_below_rail_m <= dyn.rail_section_m:
         raise ConfigError("dynamics.floor_below_rail_m", "the floor must lie below the rail beam")
     load = worst_carriage_load_n(arm, dyn)
     for name in PRISMATIC:
         axis = dyn.axes[name]
         if axis.peak_effort < load:
-            raise ConfigError("dynamics.payload_kg", f"{name}'s motor cannot hold the arm at its flattest "
-                              f"linkage: {load:.0f} N needed, {axis.peak_effort:.0f} N peak")
+            raise ConfigError("dynamics.payload_kg",
+                              f"{name}'s motor cannot hold the arm at its flattest linkage: "
+                              f"{load:.0f} N needed, {axis.peak_effort:.0f} N peak")
         if axis.brake and axis.brake_torque_nm * axis.motor_rad_per_unit < load:
             raise ConfigError(f"dynamics.axes.{name}.brake_torque_nm", f"cannot hold {load:.0f} N")
     pitch = worst_pitch_torque_nm(arm, dyn)
@@ -208,7 +218,8 @@ def worst_pitch_torque_nm(arm: ArmModel, dyn: Dynamics) -> float:
     """Joint 3's gravity torque with the roll axis horizontal (tool and payload at full lever)."""
     ox, oy, oz = dyn.payload_offset_m
     payload_lever = math.hypot(arm.d4_m + oz, math.hypot(ox, oy))
-    return dyn.gravity_m_s2 * (dyn.payload_kg * payload_lever + dyn.bodies["link4"].mass_kg * arm.d4_m)
+    tool = dyn.bodies["link4"].mass_kg * arm.d4_m
+    return dyn.gravity_m_s2 * (dyn.payload_kg * payload_lever + tool)
 
 
 def load_dynamics(arm: ArmModel, path: str | os.PathLike | None = None) -> Dynamics:

@@ -88,88 +88,124 @@ class _Lines:
             self.fields[len(self.lines)] = fields
 
 
-def _axis_joint(out: _Lines, dyn: Dynamics, arm: ArmModel, name: str, kind: str, extra: str) -> None:
+def _el(tag: str, attrs: dict, open_: bool = False) -> str:
+    """One XML element on one line: `<tag a="v" .../>`, or just its start tag when `open_`."""
+    text = " ".join(f'{k}="{v}"' for k, v in attrs.items())
+    return f"<{tag} {text}{'>' if open_ else '/>'}"
+
+
+def _axis_joint(out: _Lines, dyn: Dynamics, arm: ArmModel, name: str, kind: str,
+                extra: dict) -> None:
     a, lim = dyn.axes[name], arm.joints[name]
-    limited = "false" if kind == "slide" else "true"
-    out.add(f'<joint name="{name}" type="{kind}" {extra} range="{_f(lim.min_position, lim.max_position)}" '
-            f'limited="{limited}" armature="{a.armature!r}" damping="{a.viscous!r}" '
-            f'frictionloss="{a.coulomb!r}" solreffriction="{_f(2 * dyn.timestep_s, 1.0)}"/>',
+    out.add(_el("joint", dict(name=name, type=kind, **extra,
+                              range=_f(lim.min_position, lim.max_position),
+                              limited="false" if kind == "slide" else "true",
+                              armature=repr(a.armature), damping=repr(a.viscous),
+                              frictionloss=repr(a.coulomb),
+                              solreffriction=_f(2 * dyn.timestep_s, 1.0))),
             f"dynamics.axes.{name}", f"joints.{name}")
+
+
+def _box(name: str, pos, size, material: str, **extra) -> str:
+    return _el("geom", dict(name=name, type="box", pos=_f(*pos), size=_f(*size), **extra,
+                            material=material))
 
 
 def _world(out: _Lines, arm: ArmModel, dyn: Dynamics, obstacles) -> None:
     rail, sec = arm.rail_length_m, dyn.rail_section_m
-    out.add(f'<geom name="floor" type="plane" pos="{_f(rail / 2, 0, -dyn.floor_below_rail_m)}" '
-            f'size="{_f(rail, 1.0, 0.05)}" material="floor"/>', "dynamics.floor_below_rail_m")
-    out.add(f'<geom name="rail" type="box" pos="{_f(rail / 2, 0, -sec / 2)}" size="{_f(rail / 2, sec / 2, sec / 2)}" '
-            f'material="rail"/>', "dynamics.rail_section_m", "geometry.rail_length_m")
+    floor = _f(rail / 2, 0, -dyn.floor_below_rail_m)
+    out.add(_el("geom", dict(name="floor", type="plane", pos=floor, size=_f(rail, 1.0, 0.05),
+                             material="floor")),
+            "dynamics.floor_below_rail_m")
+    out.add(_box("rail", (rail / 2, 0, -sec / 2), (rail / 2, sec / 2, sec / 2), "rail"),
+            "dynamics.rail_section_m", "geometry.rail_length_m")
     base = dyn.floor_below_rail_m - sec        # the mobile base under the rail, down to the floor
-    out.add(f'<geom name="base" type="box" pos="{_f(rail / 2, 0, -sec - base / 2)}" '
-            f'size="{_f(rail / 2, 2 * sec, base / 2)}" material="base"/>', "dynamics.floor_below_rail_m")
+    out.add(_box("base", (rail / 2, 0, -sec - base / 2), (rail / 2, 2 * sec, base / 2), "base"),
+            "dynamics.floor_below_rail_m")
     stop_len, top = dyn.end_stop_length_m, 0.8 * dyn.bodies["carriage"].height_m
-    for name, x in (("end_stop_home", -CLEARANCE_M - stop_len / 2), ("end_stop_far", rail + CLEARANCE_M + stop_len / 2)):
-        out.add(f'<geom name="{name}" type="box" pos="{_f(x, 0, (top - sec) / 2)}" '
-                f'size="{_f(stop_len / 2, sec / 2, (top + sec) / 2)}" material="rail"/>', "dynamics.end_stop_length_m")
+    beyond = CLEARANCE_M + stop_len / 2
+    for name, x in (("end_stop_home", -beyond), ("end_stop_far", rail + beyond)):
+        size = (stop_len / 2, sec / 2, (top + sec) / 2)
+        out.add(_box(name, (x, 0, (top - sec) / 2), size, "rail"),
+                "dynamics.end_stop_length_m")
     for ob in obstacles:
         if ob.kind not in ("box", "cylinder") or len(ob.size_m) != (3 if ob.kind == "box" else 2):
-            raise ConfigError(f"obstacles.{ob.name}", "expected a box (3 half sizes) or a cylinder (radius, half length)")
-        out.add(f'<geom name="{OBSTACLE_PREFIX}{ob.name}" type="{ob.kind}" pos="{_f(*ob.position_m)}" '
-                f'size="{_f(*ob.size_m)}" euler="{_f(*ob.euler_rad)}" material="obstacle"/>', f"obstacles.{ob.name}")
+            raise ConfigError(f"obstacles.{ob.name}",
+                              "expected a box (3 half sizes) or a cylinder (radius, half length)")
+        out.add(_el("geom", dict(name=f"{OBSTACLE_PREFIX}{ob.name}", type=ob.kind,
+                                 pos=_f(*ob.position_m), size=_f(*ob.size_m),
+                                 euler=_f(*ob.euler_rad), material="obstacle")),
+                f"obstacles.{ob.name}")
 
 
 def _carriage(out: _Lines, arm: ArmModel, dyn: Dynamics, index: int, x: float) -> None:
     c = dyn.bodies["carriage"]
-    out.add(f'<body name="carriage{index}" pos="{_f(x, 0, 0)}">', "dynamics.bodies.carriage")
-    _axis_joint(out, dyn, arm, f"slider{index}", "slide", f'axis="1 0 0" ref="{x!r}"')
-    out.add(f'<geom name="carriage{index}" type="box" pos="{_f(0, 0, c.height_m / 2 + CLEARANCE_M / 2)}" '
-            f'size="{_f(arm.carriage_width_m / 2, c.depth_m / 2, c.height_m / 2)}" mass="{c.mass_kg!r}" '
-            f'material="carriage"/>', "dynamics.bodies.carriage", "carriage.width_m")
+    out.add(_el("body", dict(name=f"carriage{index}", pos=_f(x, 0, 0)), open_=True),
+            "dynamics.bodies.carriage")
+    _axis_joint(out, dyn, arm, f"slider{index}", "slide", dict(axis="1 0 0", ref=repr(x)))
+    out.add(_box(f"carriage{index}", (0, 0, c.height_m / 2 + CLEARANCE_M / 2),
+                 (arm.carriage_width_m / 2, c.depth_m / 2, c.height_m / 2), "carriage",
+                 mass=repr(c.mass_kg)),
+            "dynamics.bodies.carriage", "carriage.width_m")
+
+
+def _capsule(name: str, fromto, radius: float, mass: float, material: str) -> str:
+    return _el("geom", dict(name=name, type="capsule", fromto=_f(*fromto), size=repr(radius),
+                            mass=repr(mass), material=material))
 
 
 def _serial(out: _Lines, arm: ArmModel, dyn: Dynamics) -> None:
     b = dyn.bodies
-    l3 = arm.d4_m / 2       # where the pitch body ends and the roll body begins, along the roll axis
+    l3 = arm.d4_m / 2       # where the pitch body ends and the roll body begins, on the roll axis
 
-    def link(k: int, pos: str, quat: str, fromto: tuple) -> None:
+    def link(k: int, pos: str, turned: bool, fromto: tuple) -> None:
         body = b[f"link{k}"]
-        out.add(f'<body name="link{k}" pos="{pos}"{quat}>', f"dynamics.bodies.link{k}")
-        _axis_joint(out, dyn, arm, f"joint{k}", "hinge", 'axis="0 0 1"')
-        out.add(f'<geom name="link{k}" type="capsule" fromto="{_f(*fromto)}" size="{body.radius_m!r}" '
-                f'mass="{body.mass_kg!r}" material="link"/>', f"dynamics.bodies.link{k}", "geometry")
+        attrs = dict(name=f"link{k}", pos=pos, **(dict(quat=_QUAT_X90) if turned else {}))
+        out.add(_el("body", attrs, open_=True), f"dynamics.bodies.link{k}")
+        _axis_joint(out, dyn, arm, f"joint{k}", "hinge", dict(axis="0 0 1"))
+        out.add(_capsule(f"link{k}", fromto, body.radius_m, body.mass_kg, "link"),
+                f"dynamics.bodies.link{k}", "geometry")
 
-    link(1, _f(arm.e2_m / 2 + arm.e3_m, arm.e4_m, arm.e1_m), "", (0, 0, 0, arm.d2_m, 0, 0))
-    link(2, _f(arm.d2_m, 0, 0), "", (0, 0, 0, arm.d3_m, 0, 0))
-    link(3, _f(arm.d3_m, 0, 0), f' quat="{_QUAT_X90}"', (0, 0, 0, 0, -l3, 0))
-    link(4, _f(0, 0, 0), f' quat="{_QUAT_X90}"', (0, 0, l3, 0, 0, arm.d4_m - b["link4"].radius_m))
-    out.add(f'<site name="tool" pos="{_f(0, 0, arm.d4_m)}" size="0.01"/>')
+    link(1, _f(arm.e2_m / 2 + arm.e3_m, arm.e4_m, arm.e1_m), False, (0, 0, 0, arm.d2_m, 0, 0))
+    link(2, _f(arm.d2_m, 0, 0), False, (0, 0, 0, arm.d3_m, 0, 0))
+    link(3, _f(arm.d3_m, 0, 0), True, (0, 0, 0, 0, -l3, 0))
+    link(4, _f(0, 0, 0), True, (0, 0, l3, 0, 0, arm.d4_m - b["link4"].radius_m))
+    out.add(_el("site", dict(name="tool", pos=_f(0, 0, arm.d4_m), size="0.01")))
     if dyn.payload_kg > 0:
         ox, oy, oz = dyn.payload_offset_m
-        out.add(f'<body name="payload" pos="{_f(ox, oy, arm.d4_m + oz)}">', "dynamics.payload_kg")
-        out.add(f'<geom name="payload" type="sphere" size="{dyn.payload_radius_m!r}" mass="{dyn.payload_kg!r}" '
-                f'material="payload"/>', "dynamics.payload_kg", "dynamics.payload_radius_m")
+        out.add(_el("body", dict(name="payload", pos=_f(ox, oy, arm.d4_m + oz)), open_=True),
+                "dynamics.payload_kg")
+        out.add(_el("geom", dict(name="payload", type="sphere", size=repr(dyn.payload_radius_m),
+                                 mass=repr(dyn.payload_kg), material="payload")),
+                "dynamics.payload_kg", "dynamics.payload_radius_m")
         out.add("</body>")
     out.add("</body></body></body></body>")
+
+
+def _bar(out: _Lines, name: str, pos, beta: float, length: float, bar) -> None:
+    """A parallel bar's body, hinge about y (at `beta` from vertical in the reference pose) and
+    capsule of `length` along its z (negative: hanging down); the body is left open."""
+    out.add(_el("body", dict(name=name, pos=_f(*pos), quat=_quat_y(beta)), open_=True),
+            "dynamics.bodies.bar")
+    out.add(_el("joint", dict(name=name, type="hinge", axis="0 1 0", ref=repr(beta))))
+    out.add(_capsule(name, (0, 0, 0, 0, 0, length), bar.radius_m, bar.mass_kg, "bar"),
+            "dynamics.bodies.bar", "geometry.d1_m")
 
 
 def _linkage(out: _Lines, arm: ArmModel, dyn: Dynamics, beta: float) -> None:
     bar, plat = dyn.bodies["bar"], dyn.bodies["platform"]
     top = arm.e1_m - dyn.bodies["link1"].radius_m - CLEARANCE_M     # below link1's capsule
     bottom = -2 * bar.radius_m
-    out.add(f'<body name="bar1" pos="{_f(0, 0, arm.h_m)}" quat="{_quat_y(beta)}">', "dynamics.bodies.bar")
-    out.add(f'<joint name="bar1" type="hinge" axis="0 1 0" ref="{beta!r}"/>')
-    out.add(f'<geom name="bar1" type="capsule" fromto="{_f(0, 0, 0, 0, 0, arm.d1_m)}" size="{bar.radius_m!r}" '
-            f'mass="{bar.mass_kg!r}" material="bar"/>', "dynamics.bodies.bar", "geometry.d1_m")
-    out.add(f'<body name="platform" pos="{_f(0, 0, arm.d1_m)}" quat="{_quat_y(-beta)}">',
-            "dynamics.bodies.platform")
-    out.add(f'<joint name="platform" type="hinge" axis="0 1 0" ref="{-beta!r}"/>')
-    out.add(f'<geom name="platform" type="box" pos="{_f(arm.e2_m / 2, 0, (top + bottom) / 2)}" '
-            f'size="{_f(arm.e2_m / 2 + bar.radius_m + CLEARANCE_M, plat.depth_m / 2, (top - bottom) / 2)}" '
-            f'mass="{plat.mass_kg!r}" material="carriage"/>', "dynamics.bodies.platform", "geometry.e1_m")
-    out.add(f'<body name="bar2" pos="{_f(arm.e2_m, 0, 0)}" quat="{_quat_y(-beta)}">', "dynamics.bodies.bar")
-    out.add(f'<joint name="bar2" type="hinge" axis="0 1 0" ref="{-beta!r}"/>')
-    out.add(f'<geom name="bar2" type="capsule" fromto="{_f(0, 0, 0, 0, 0, -arm.d1_m)}" size="{bar.radius_m!r}" '
-            f'mass="{bar.mass_kg!r}" material="bar"/>', "dynamics.bodies.bar", "geometry.d1_m")
-    out.add(f'<site name="bar2_foot" pos="{_f(0, 0, -arm.d1_m)}" size="0.005"/>')
+    _bar(out, "bar1", (0, 0, arm.h_m), beta, arm.d1_m, bar)
+    out.add(_el("body", dict(name="platform", pos=_f(0, 0, arm.d1_m), quat=_quat_y(-beta)),
+                open_=True), "dynamics.bodies.platform")
+    out.add(_el("joint", dict(name="platform", type="hinge", axis="0 1 0", ref=repr(-beta))))
+    out.add(_box("platform", (arm.e2_m / 2, 0, (top + bottom) / 2),
+                 (arm.e2_m / 2 + bar.radius_m + CLEARANCE_M, plat.depth_m / 2, (top - bottom) / 2),
+                 "carriage", mass=repr(plat.mass_kg)),
+            "dynamics.bodies.platform", "geometry.e1_m")
+    _bar(out, "bar2", (arm.e2_m, 0, 0), -beta, -arm.d1_m, bar)
+    out.add(_el("site", dict(name="bar2_foot", pos=_f(0, 0, -arm.d1_m), size="0.005")))
     out.add("</body>")
     _serial(out, arm, dyn)
     out.add("</body></body>")
@@ -179,7 +215,8 @@ _HEAD = """<mujoco model="hybrid_arm">
 <compiler angle="radian" autolimits="true" inertiafromgeom="true"/>
 <visual><global offwidth="1280" offheight="960"/></visual>
 <asset>
-<texture name="grid" type="2d" builtin="checker" rgb1="0.25 0.27 0.3" rgb2="0.32 0.34 0.37" width="256" height="256"/>
+<texture name="grid" type="2d" builtin="checker" rgb1="0.25 0.27 0.3" rgb2="0.32 0.34 0.37"
+ width="256" height="256"/>
 <material name="floor" texture="grid" texrepeat="8 8"/>
 <material name="rail" rgba="0.55 0.57 0.6 1"/>
 <material name="base" rgba="0.3 0.3 0.32 1"/>
@@ -197,10 +234,12 @@ def build_mjcf(arm: ArmModel, dyn: Dynamics, obstacles: tuple[Obstacle, ...] = (
     for line in _HEAD.splitlines():
         out.add(line)
     out.add(f'<option timestep="{dyn.timestep_s!r}" integrator="implicitfast" '
-            f'gravity="{_f(0, 0, -dyn.gravity_m_s2)}"/>', "dynamics.timestep_s", "dynamics.gravity_m_s2")
+            f'gravity="{_f(0, 0, -dyn.gravity_m_s2)}"/>',
+            "dynamics.timestep_s", "dynamics.gravity_m_s2")
     out.add("<worldbody>")
     out.add('<light name="sun" pos="0.6 -1.5 2.0" dir="0 0.6 -1" directional="true"/>')
-    out.add(f'<camera name="overview" pos="{_f(arm.rail_length_m / 2, -1.9, 0.9)}" xyaxes="1 0 0 0 0.45 0.9"/>')
+    out.add(_el("camera", dict(name="overview", pos=_f(arm.rail_length_m / 2, -1.9, 0.9),
+                               xyaxes="1 0 0 0 0.45 0.9")))
     _world(out, arm, dyn, obstacles)
     s1, s2 = HOME_JOINTS[:2]
     _carriage(out, arm, dyn, 1, s1)
@@ -214,11 +253,13 @@ def build_mjcf(arm: ArmModel, dyn: Dynamics, obstacles: tuple[Obstacle, ...] = (
     out.add("<equality>")
     out.add(f'<connect name="linkage_closure" site1="bar2_foot" site2="pivot2" {solref}/>',
             "dynamics.equality_time_constant_s")
-    out.add(f'<joint name="gear_1to1" joint1="bar2" joint2="platform" polycoef="0 1 0 0 0" {solref}/>',
+    out.add(f'<joint name="gear_1to1" joint1="bar2" joint2="platform" polycoef="0 1 0 0 0" '
+            f'{solref}/>',
             "dynamics.equality_time_constant_s")
     for name in JOINT_NAMES:          # holding brakes: the joint held where it stood, while active
         if dyn.axes[name].brake:
-            out.add(f'<joint name="brake_{name}" joint1="{name}" polycoef="0 0 0 0 0" active="false" {solref}/>',
+            out.add(f'<joint name="brake_{name}" joint1="{name}" polycoef="0 0 0 0 0" '
+                    f'active="false" {solref}/>',
                     f"dynamics.axes.{name}.brake")
     out.add("</equality>")
     out.add('<contact><exclude body1="bar2" body2="carriage2"/></contact>')
@@ -247,4 +288,5 @@ def compile_model(mjcf: Mjcf):
         message = " ".join(str(exc).split())
         match = _LINE.search(message)
         fields = mjcf.fields.get(int(match.group(1)), ()) if match else ()
-        raise ModelError(", ".join(fields) or "model", f"MuJoCo rejected the model: {message}") from exc
+        raise ModelError(", ".join(fields) or "model",
+                         f"MuJoCo rejected the model: {message}") from exc

@@ -64,7 +64,8 @@ class Twin:
         self._has_brake = np.array([a.brake for a in axes])
         self._free_friction = np.array([a.coulomb for a in axes])
         self._brake_friction = np.array([a.brake_torque_nm * a.motor_rad_per_unit for a in axes])
-        self._brake_eq = {i: m.equality(f"brake_{n}").id for i, n in enumerate(JOINT_NAMES) if axes[i].brake}
+        self._brake_eq = {i: m.equality(f"brake_{n}").id
+                          for i, n in enumerate(JOINT_NAMES) if axes[i].brake}
         self._torques = np.zeros(6)
         self.enabled = np.zeros(6, dtype=bool)
         self._world_body = 0
@@ -110,7 +111,8 @@ class Twin:
                 self.data.eq_active[eq] = 0
             elif not self.data.eq_active[eq]:
                 self._grip(i, eq)
-        self.model.dof_frictionloss[self._vadr] = np.where(engaged, self._brake_friction, self._free_friction)
+        friction = np.where(engaged, self._brake_friction, self._free_friction)
+        self.model.dof_frictionloss[self._vadr] = friction
 
     def _grip(self, i: int, eq: int) -> None:
         adr = self._qadr[i]      # MuJoCo's joint equality is relative to the reference pose qpos0
@@ -140,7 +142,8 @@ class Twin:
     def command(self, motor_torques_nm) -> None:
         """The motors' torques (6,) N m until the next command; clipped to the peak torque,
         zero on disabled axes."""
-        t = np.clip(np.asarray(motor_torques_nm, dtype=float), -self.peak_torque_nm, self.peak_torque_nm)
+        peak = self.peak_torque_nm
+        t = np.clip(np.asarray(motor_torques_nm, dtype=float), -peak, peak)
         self._torques = np.where(self.enabled, t, 0.0)
         self.data.ctrl[self._act] = self._torques
 
@@ -168,7 +171,8 @@ class Twin:
         d = self.data
         return TwinState(time_s=float(d.time), positions=d.qpos[self._qadr].copy(),
                          velocities=d.qvel[self._vadr].copy(),
-                         efforts=d.qfrc_actuator[self._vadr].copy(), motor_torques_nm=self._torques.copy())
+                         efforts=d.qfrc_actuator[self._vadr].copy(),
+                         motor_torques_nm=self._torques.copy())
 
     def site_position(self, name: str = "tool") -> np.ndarray:
         return self.data.site_xpos[self.model.site(name).id].copy()

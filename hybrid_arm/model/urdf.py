@@ -71,8 +71,8 @@ def _link(robot: ET.Element, model, body: int, name: str) -> None:
         _origin(inertial, model.body_ipos[body], _mat(model.body_iquat[body]))
         ET.SubElement(inertial, "mass", value=repr(float(model.body_mass[body])))
         ixx, iyy, izz = model.body_inertia[body]
-        ET.SubElement(inertial, "inertia", ixx=repr(float(ixx)), iyy=repr(float(iyy)), izz=repr(float(izz)),
-                      ixy="0", ixz="0", iyz="0")
+        ET.SubElement(inertial, "inertia", ixx=repr(float(ixx)), iyy=repr(float(iyy)),
+                      izz=repr(float(izz)), ixy="0", ixz="0", iyz="0")
     for g in range(model.ngeom):
         if model.geom_bodyid[g] != body:
             continue
@@ -98,15 +98,18 @@ def _joint(robot: ET.Element, model, body: int, parent: str, arm: ArmModel, dyn:
         else:
             rot = rot @ _axis_rotation(axis, -ref)
         jname = model.joint(j).name
-        joint = ET.SubElement(robot, "joint", name=jname, type="prismatic" if prismatic else "revolute")
+        kind = "prismatic" if prismatic else "revolute"
+        joint = ET.SubElement(robot, "joint", name=jname, type=kind)
         _origin(joint, pos, rot)
         ET.SubElement(joint, "axis", xyz=_f(axis))
         if jname in JOINT_NAMES:
             lim = arm.joints[jname]
-            ET.SubElement(joint, "limit", lower=repr(lim.min_position), upper=repr(lim.max_position),
-                          velocity=repr(lim.max_velocity), effort=repr(dyn.axes[jname].peak_effort))
+            ET.SubElement(joint, "limit", lower=repr(lim.min_position),
+                          upper=repr(lim.max_position), velocity=repr(lim.max_velocity),
+                          effort=repr(dyn.axes[jname].peak_effort))
         else:    # a passive joint of the linkage: free within a half turn
-            ET.SubElement(joint, "limit", lower=repr(-math.pi / 2), upper=repr(math.pi / 2), velocity="10", effort="0")
+            ET.SubElement(joint, "limit", lower=repr(-math.pi / 2), upper=repr(math.pi / 2),
+                          velocity="10", effort="0")
     ET.SubElement(joint, "parent", link=parent)
     ET.SubElement(joint, "child", link=name)
 
@@ -114,9 +117,10 @@ def _joint(robot: ET.Element, model, body: int, parent: str, arm: ArmModel, dyn:
 def build_urdf(model, arm: ArmModel, dyn: Dynamics) -> str:
     """URDF text of the compiled MuJoCo `model` of the arm (`compile_model(build_mjcf(...))`)."""
     robot = ET.Element("robot", name="hybrid_arm")
-    robot.append(ET.Comment(" Generated from the MuJoCo model (hybrid_arm/model). The linkage loop "
-                            "bar2 -> carriage2 is not expressible in URDF: the passive joints bar1, "
-                            "platform, bar2 take their angles from the joint states. "))
+    robot.append(ET.Comment(" Generated from the MuJoCo model (hybrid_arm/model). The linkage "
+                            "loop bar2 -> carriage2 is not expressible in URDF: the passive "
+                            "joints bar1, platform, bar2 take their angles from the joint "
+                            "states. "))
     _link(robot, model, 0, "world")
     for body in range(1, model.nbody):
         parent = model.body_parentid[body]

@@ -204,8 +204,8 @@ def check_physics_kind(kind: str, field: str = "physics") -> str:
     return kind
 
 
-def make_axis_physics(kind: str, name: str, params: AxisParams, cycle_s: float, *, seed: int | str = 0,
-                      position: float = 0.0, shared=None):
+def make_axis_physics(kind: str, name: str, params: AxisParams, cycle_s: float, *,
+                      seed: int | str = 0, position: float = 0.0, shared=None):
     """One axis's physics of `kind`; `twin` needs the drives' `SharedTwin` (`shared_twin`), whose
     pose (not `position`) the axis starts from. MuJoCo is imported only for the twin."""
     if check_physics_kind(kind) == "axes":

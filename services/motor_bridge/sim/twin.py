@@ -145,7 +145,8 @@ class TwinAxis:
         return (self.load - p.home_switch) * p.switch_direction >= 0
 
     # ------------------------------------------------------------ stepping
-    def step(self, mode: Drive, target: float = 0.0, velocity_offset: float = 0.0, cycles: int = 1) -> None:
+    def step(self, mode: Drive, target: float = 0.0, velocity_offset: float = 0.0,
+             cycles: int = 1) -> None:
         """This cycle's command (applied from the twin's next cycle on), then the twin advanced to
         one cycle before this drive's time."""
         period = self.cycle_s * cycles
@@ -153,9 +154,11 @@ class TwinAxis:
             if mode != self._mode:
                 self.integral = 0.0
                 self.ramp = self.velocity
-                self._last_target = {Drive.POSITION: target, Drive.VELOCITY: self.velocity}.get(mode, self.load)
+                starts = {Drive.POSITION: target, Drive.VELOCITY: self.velocity}
+                self._last_target = starts.get(mode, self.load)
             start = self._last_target
-            self._v_ff = (target - start) / period + velocity_offset if mode == Drive.POSITION else 0.0
+            position = mode == Drive.POSITION
+            self._v_ff = (target - start) / period + velocity_offset if position else 0.0
             self._a_ff = (target - start) / period if mode == Drive.VELOCITY else 0.0
             self._mode, self._start, self._target = mode, start, target
             self._i, self._n = 0, self.shared.substeps * cycles
