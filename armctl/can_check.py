@@ -16,10 +16,10 @@ import canopen
 
 from armctl.can_bus import Master, bus_args, open_bus, probe
 from armctl.can_codec import CIA402_PROFILE, device_type_text, emcy_text, si_unit_text, supported_modes_text
-from services.motor_bridge import cia402
+from services.motor_bridge.protocol import cia402
 from services.motor_bridge.commissioning import unit_mismatch
 from services.motor_bridge.config import AxisConfig, BridgeConfig, load_bridge_config
-from services.motor_bridge.startup import required_objects
+from services.motor_bridge.protocol.drive_objects import required_objects
 
 MODE_NUMBER = {"csp": 8, "csv": 9}
 HOMING_MODE = 6

@@ -20,12 +20,12 @@ import numpy as np
 
 from bench._util import cli, fmt, met, progress
 from common.config import load_arm_model
-from services.motor_bridge import busload
+from services.motor_bridge.protocol import busload, pdo_layout
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.controller import BridgeController
-from services.motor_bridge.hardware import CanHardware
-from services.motor_bridge.loop import SPIN_S, ControlLoop
-from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
+from services.motor_bridge.core.controller import BridgeController
+from services.motor_bridge.io.hardware import CanHardware
+from services.motor_bridge.io.loop import SPIN_S, ControlLoop
+from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
 from services.motor_bridge.sim import inline_bus
 from services.motor_bridge.sim.drives import SimDrives
 
@@ -165,8 +165,8 @@ def _bus(config, head_us: float) -> dict:
            "ref_bits_per_cycle": float(12 * fb(8) + fb(0)), "ref_limit_hz": bitrate / (12 * fb(8) + fb(0)),
            "tpdo_deadline_us": config.cycle.period_s * 1e6}    # read at the next cycle's start
     for key, st in (("min", False), ("max", True)):
-        arrivals = [head_us + (n * fb(busload.RPDO_BYTES, st) + fb(busload.SYNC_BYTES, st)
-                               + k * fb(busload.TPDO1_BYTES, st)) / bitrate * 1e6 for k in range(1, n + 1)]
+        arrivals = [head_us + (n * fb(pdo_layout.RPDO1_BYTES, st) + fb(pdo_layout.SYNC_BYTES, st)
+                               + k * fb(pdo_layout.TPDO1_BYTES, st)) / bitrate * 1e6 for k in range(1, n + 1)]
         out[f"wire_last_tpdo_us_{key}"] = arrivals[-1]
         out[f"wire_tpdos_late_{key}"] = float(sum(t > out["tpdo_deadline_us"] for t in arrivals))
     return out

@@ -1,12 +1,19 @@
-"""CANopen frame codecs against hand-written byte tables, round trips and overflow errors."""
+"""CANopen frame codecs against hand-written byte tables, round trips and overflow errors; the
+one PDO layout (protocol/pdo_layout.py) against the frames the codecs make.
+
+The drive's side of each frame (what the bridge receives it encodes, what it sends it decodes)
+is written out here with struct, independently of the bridge's codecs: production has no use
+for it, and an independent inverse is the better check."""
 import math
+import struct
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from services.motor_bridge import cia402, codecs
 from services.motor_bridge.config import AxisConfig, load_bridge_config
+from services.motor_bridge.protocol import cia402, codecs, pdo_layout
+from services.motor_bridge.protocol.pdo_layout import NmtCommand, NmtState
 
 I32 = st.integers(-(1 << 31), (1 << 31) - 1)
 I16 = st.integers(-(1 << 15), (1 << 15) - 1)
@@ -16,6 +23,23 @@ U16 = st.integers(0, 0xFFFF)
 @pytest.fixture(scope="module")
 def axes():
     return load_bridge_config().axes
+
+
+# ---------------------------------------------------------------- the drive's side, by hand
+def drive_tpdo1(node, sw, pos, torque) -> codecs.Frame:
+    return codecs.Frame(0x180 + node, struct.pack("<Hih", sw, pos, torque))
+
+
+def drive_decode_rpdo1(data: bytes) -> tuple[int, int]:
+    return struct.unpack("<Hi", data)
+
+
+def drive_emcy(node, code, register, manufacturer=b"") -> codecs.Frame:
+    return codecs.Frame(0x080 + node, struct.pack("<HB5s", code, register, manufacturer))
+
+
+def drive_torque_to_per_mille(axis, torque, factor=1.0) -> int:
+    return round(torque / factor / axis.rated_torque_nm * 1000.0)
 
 
 # ---------------------------------------------------------------- byte tables
@@ -28,7 +52,11 @@ def axes():
 def test_rpdo1_bytes(node, cw, target, can_id, data):
     frame = codecs.encode_rpdo1(node, cw, target)
     assert frame == codecs.Frame(can_id, bytes.fromhex(data))
-    assert codecs.decode_rpdo1(frame.data) == codecs.Rpdo1(cw, target)
+    assert drive_decode_rpdo1(frame.data) == (cw, target)
+
+
+def test_rpdo2_bytes():
+    assert codecs.encode_rpdo2(4, -100000) == codecs.Frame(0x304, bytes.fromhex("6079feff"))
 
 
 @pytest.mark.parametrize("sw, pos, torque, data", [
@@ -37,26 +65,25 @@ def test_rpdo1_bytes(node, cw, target, can_id, data):
     (0x0008, 0, 0, "0800000000000000"),
 ])
 def test_tpdo1_bytes(sw, pos, torque, data):
-    frame = codecs.encode_tpdo1(2, sw, pos, torque)
+    frame = drive_tpdo1(2, sw, pos, torque)
     assert frame.can_id == 0x182 and frame.data == bytes.fromhex(data) and len(frame.data) == 8
     assert codecs.decode_tpdo1(bytes.fromhex(data)) == codecs.Tpdo1(sw, pos, torque)
 
 
 def test_tpdo2_bytes():
-    assert codecs.encode_tpdo2(5, -100000) == codecs.Frame(0x285, bytes.fromhex("6079feff"))
     assert codecs.decode_tpdo2(bytes.fromhex("a0860100")) == 100000
+    assert codecs.decode_tpdo2(bytes.fromhex("6079feff")) == -100000
 
 
 def test_nmt_sync_heartbeat_bytes():
-    assert codecs.encode_nmt(codecs.NmtCommand.START, 3) == codecs.Frame(0x000, b"\x01\x03")
-    assert codecs.encode_nmt(codecs.NmtCommand.RESET_COMMUNICATION) == codecs.Frame(0x000, b"\x82\x00")
-    assert codecs.decode_nmt(b"\x80\x06") == (codecs.NmtCommand.PRE_OPERATIONAL, 6)
+    assert codecs.encode_nmt(NmtCommand.START, 3) == codecs.Frame(0x000, b"\x01\x03")
+    assert codecs.encode_nmt(NmtCommand.RESET_COMMUNICATION) == codecs.Frame(0x000, b"\x82\x00")
+    assert codecs.encode_nmt(NmtCommand.PRE_OPERATIONAL, 6) == codecs.Frame(0x000, b"\x80\x06")
     assert codecs.encode_sync() == codecs.Frame(0x080, b"")
-    assert codecs.encode_heartbeat(4, codecs.NmtState.OPERATIONAL) == codecs.Frame(0x704, b"\x05")
-    table = {b"\x00": "BOOT_UP", b"\x04": "STOPPED", b"\x05": "OPERATIONAL", b"\x7f": "PRE_OPERATIONAL",
-             b"\x85": "OPERATIONAL"}       # bit 7: node guarding's toggle bit
-    for data, name in table.items():
-        assert codecs.decode_heartbeat(data).name == name
+    assert codecs.encode_heartbeat(4, NmtState.OPERATIONAL) == codecs.Frame(0x704, b"\x05")
+    assert codecs.encode_heartbeat(127, NmtState.OPERATIONAL) == codecs.Frame(0x77F, b"\x05")
+    assert codecs.is_boot_up(b"\x00") and codecs.is_boot_up(b"\x80")     # bit 7: node guarding's toggle
+    assert not codecs.is_boot_up(b"\x05") and not codecs.is_boot_up(b"\x7f") and not codecs.is_boot_up(b"")
 
 
 @pytest.mark.parametrize("data, code, register, text", [
@@ -77,59 +104,83 @@ def test_emcy_decodes_with_a_description(data, code, register, text):
     assert emcy.manufacturer == bytes.fromhex(data)[3:]
 
 
-def test_emcy_encode_pads_manufacturer_bytes():
-    frame = codecs.encode_emcy(2, 0x8120, 0x11, b"\xaa")
+def test_emcy_short_manufacturer_bytes_are_padded():
+    frame = drive_emcy(2, 0x8120, 0x11, b"\xaa")
     assert frame == codecs.Frame(0x082, bytes.fromhex("2081" "11" "aa00000000"))
-    with pytest.raises(ValueError, match="manufacturer"):
-        codecs.encode_emcy(2, 0x8120, 0x11, b"123456")
+    assert codecs.decode_emcy(frame.data).manufacturer == b"\xaa\0\0\0\0"
 
 
 def test_split_cob_id():
-    assert codecs.split_cob_id(0x183) == (codecs.TPDO1_BASE, 3)
-    assert codecs.split_cob_id(0x080) == (codecs.SYNC_ID, 0)
-    assert codecs.split_cob_id(0x085) == (codecs.EMCY_BASE, 5)
-    assert codecs.split_cob_id(0x77F) == (codecs.HEARTBEAT_BASE, 127)
+    assert pdo_layout.split_cob_id(0x183) == (pdo_layout.TPDO1_BASE, 3)
+    assert pdo_layout.split_cob_id(0x080) == (pdo_layout.SYNC_ID, 0)
+    assert pdo_layout.split_cob_id(0x085) == (pdo_layout.EMCY_BASE, 5)
+    assert pdo_layout.split_cob_id(0x77F) == (pdo_layout.HEARTBEAT_BASE, 127)
 
 
 def test_mapping_entries():
-    assert codecs.encode_mapping(0x6040, 0, 16) == 0x60400010
-    assert codecs.encode_mapping(0x607A, 0, 32) == 0x607A0020
-    assert codecs.encode_mapping(0x6099, 2, 32) == 0x60990220
-    assert codecs.decode_mapping(0x60770010) == (cia402.TORQUE_ACTUAL, 0, 16)
-    bits = [b for _, _, b in codecs.TPDO1_MAP]
-    assert sum(bits) == 64                   # fills the 8-byte TPDO1 exactly
-    assert sum(b for _, _, b in codecs.RPDO1_MAP_CSP) == 48
+    assert pdo_layout.mapping_entry(0x6040, 0, 16) == 0x60400010
+    assert pdo_layout.mapping_entry(0x607A, 0, 32) == 0x607A0020
+    assert pdo_layout.mapping_entry(0x6099, 2, 32) == 0x60990220
+    assert pdo_layout.split_mapping_entry(0x60770010) == (cia402.TORQUE_ACTUAL, 0, 16)
     with pytest.raises(ValueError):
-        codecs.encode_mapping(0x10000, 0, 8)
+        pdo_layout.mapping_entry(0x10000, 0, 8)
+
+
+# ---------------------------------------------------------------- the one layout
+@pytest.mark.parametrize("mode, offset, velocity", [("csp", False, False), ("csp", True, True),
+                                                    ("csv", True, False), ("csv", False, True)])
+def test_layout_matches_the_frames_the_codecs_make(mode, offset, velocity):
+    """Every PDO of the layout carries exactly what its codec packs, at the COB-ID the codec
+    uses; the second PDOs exist only when configured (RPDO2 on CSP axes only)."""
+    lay = pdo_layout.layout_for(5, mode, velocity_offset=offset, map_velocity_actual=velocity)
+    target = cia402.TARGET_VELOCITY if mode == "csv" else cia402.TARGET_POSITION
+    assert [pdo_layout.split_mapping_entry(e) for e in lay.rpdo1.entries] == [(cia402.CONTROLWORD, 0, 16),
+                                                                              (target, 0, 32)]
+    rpdo1 = codecs.encode_rpdo1(5, 0x000F, 1)
+    assert (lay.rpdo1.cob_id, lay.rpdo1.size_bytes) == (rpdo1.can_id, len(rpdo1.data))
+    assert [pdo_layout.split_mapping_entry(e) for e in lay.tpdo1.entries] == [
+        (cia402.STATUSWORD, 0, 16), (cia402.POSITION_ACTUAL, 0, 32), (cia402.TORQUE_ACTUAL, 0, 16)]
+    assert (lay.tpdo1.cob_id, lay.tpdo1.size_bytes) == (0x185, len(drive_tpdo1(5, 0, 0, 0).data))
+    assert (lay.rpdo2 is not None) == (offset and mode == "csp")
+    if lay.rpdo2:
+        rpdo2 = codecs.encode_rpdo2(5, 1)
+        assert (lay.rpdo2.cob_id, lay.rpdo2.size_bytes) == (rpdo2.can_id, len(rpdo2.data))
+        assert lay.rpdo2.entries == (pdo_layout.mapping_entry(cia402.VELOCITY_OFFSET, 0, 32),)
+    assert (lay.tpdo2 is not None) == velocity
+    if lay.tpdo2:
+        assert (lay.tpdo2.cob_id, lay.tpdo2.size_bytes) == (0x285, 4)
+    assert all(p.transmission_type == pdo_layout.SYNC_TRANSMISSION == 1 for p in lay.mapped)
+    assert set(lay.disabled_comms) | {p.comm_index for p in lay.mapped} == {
+        0x1400, 0x1401, 0x1402, 0x1403, 0x1800, 0x1801, 0x1802, 0x1803}
 
 
 # ---------------------------------------------------------------- round trips and errors
-@given(U16, I32, I16, st.integers(1, 127))
-def test_tpdo1_round_trip(sw, pos, torque, node):
-    assert codecs.decode_tpdo1(codecs.encode_tpdo1(node, sw, pos, torque).data) == codecs.Tpdo1(sw, pos, torque)
+@given(U16, I32, I16)
+def test_tpdo1_round_trip(sw, pos, torque):
+    assert codecs.decode_tpdo1(drive_tpdo1(1, sw, pos, torque).data) == codecs.Tpdo1(sw, pos, torque)
 
 
 @given(U16, I32)
 def test_rpdo1_round_trip(cw, target):
-    assert codecs.decode_rpdo1(codecs.encode_rpdo1(1, cw, target).data) == codecs.Rpdo1(cw, target)
+    assert drive_decode_rpdo1(codecs.encode_rpdo1(1, cw, target).data) == (cw, target)
 
 
 @given(st.integers(0, 0xFFFF), st.integers(0, 0xFF), st.integers(1, 64))
 def test_mapping_round_trip(index, sub, bits):
-    assert codecs.decode_mapping(codecs.encode_mapping(index, sub, bits)) == (index, sub, bits)
+    assert pdo_layout.split_mapping_entry(pdo_layout.mapping_entry(index, sub, bits)) == (index, sub, bits)
 
 
 def test_field_overflow_names_the_field():
     with pytest.raises(ValueError, match="target"):
         codecs.encode_rpdo1(1, 0x000F, 1 << 31)
-    with pytest.raises(ValueError, match="torque_actual"):
-        codecs.encode_tpdo1(1, 0x0237, 0, 40000)
+    with pytest.raises(ValueError, match="velocity_offset"):
+        codecs.encode_rpdo2(1, 1 << 31)
     with pytest.raises(ValueError, match="node_id"):
         codecs.encode_rpdo1(0, 0x000F, 0)
-    with pytest.raises(ValueError, match="6 bytes"):
-        codecs.decode_rpdo1(b"\x0f\x00\x00")
-    with pytest.raises(ValueError, match="NMT state"):
-        codecs.decode_heartbeat(b"\x06")
+    with pytest.raises(ValueError, match="8 bytes"):
+        codecs.decode_tpdo1(b"\x0f\x00\x00")
+    with pytest.raises(ValueError, match="4 bytes"):
+        codecs.decode_tpdo2(b"\x0f\x00\x00")
 
 
 def test_position_scaling_rounds_and_round_trips(axes):
@@ -167,16 +218,14 @@ def test_torque_scaling(axes):
     joint = axes["joint1"]                   # rated 0.64 N m
     assert codecs.per_mille_to_torque(joint, 500) == pytest.approx(0.32)
     assert codecs.per_mille_to_torque(joint, -1000, factor=10.0) == pytest.approx(-6.4)
-    assert codecs.torque_to_per_mille(joint, 0.32) == 500
-    assert codecs.torque_to_per_mille(joint, 6.4, factor=10.0) == 1000
-    with pytest.raises(ValueError, match="joint1.*overflow"):
-        codecs.torque_to_per_mille(joint, 100.0)
+    for per_mille in (500, -1000, 0, 1):       # the drive's inverse, by hand
+        assert drive_torque_to_per_mille(joint, codecs.per_mille_to_torque(joint, per_mille)) == per_mille
 
 
 # ---------------------------------------------------------------- cycle statistics (stats.py)
 # Here, beside the frame codecs, because the brief allows no test_bridge_stats.py yet.
-from services.motor_bridge import busload  # noqa: E402
-from services.motor_bridge.stats import CycleStats  # noqa: E402
+from services.motor_bridge.core.stats import CycleStats  # noqa: E402
+from services.motor_bridge.protocol import busload  # noqa: E402
 
 PERIOD = 0.002
 
@@ -236,10 +285,10 @@ def test_stats_bus_load_matches_the_configured_arithmetic():
     config = load_bridge_config()
     stats = CycleStats.from_config(config)
     cycles_ms = config.cycle.period_s * 1000
-    run(stats, [PERIOD] * 1500, frames=[(busload.RPDO_BYTES, 6, 1), (busload.TPDO1_BYTES, 6, 1),
-                                        (busload.SYNC_BYTES, 1, 1),
-                                        (busload.HEARTBEAT_BYTES, 6, round(config.cycle.heartbeat_producer_ms / cycles_ms)),
-                                        (busload.HEARTBEAT_BYTES, 1, round(config.cycle.master_heartbeat_ms / cycles_ms))])
+    run(stats, [PERIOD] * 1500, frames=[(pdo_layout.RPDO1_BYTES, 6, 1), (pdo_layout.TPDO1_BYTES, 6, 1),
+                                        (pdo_layout.SYNC_BYTES, 1, 1),
+                                        (pdo_layout.HEARTBEAT_BYTES, 6, round(config.cycle.heartbeat_producer_ms / cycles_ms)),
+                                        (pdo_layout.HEARTBEAT_BYTES, 1, round(config.cycle.master_heartbeat_ms / cycles_ms))])
     r = stats.report()
     assert r.bus_load == pytest.approx(busload.bus_load(config).load, rel=1e-3)
     assert r.bits_per_s == pytest.approx(r.bus_load * config.bus.bitrate)

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from common.config import load_arm_model
-from services.motor_bridge import cia402, codecs
+from services.motor_bridge.protocol import cia402, codecs
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.controller import BridgeController
-from services.motor_bridge.hardware import BusEvent, Feedback
-from services.motor_bridge.setpoints import SetpointBuffer
+from services.motor_bridge.core.controller import BridgeController
+from services.motor_bridge.core.types import BusEvent, Feedback
+from services.motor_bridge.core.setpoints import SetpointBuffer
 
 MODEL = load_arm_model()
 CONFIG = load_bridge_config()
@@ -201,7 +201,7 @@ def test_a_bus_error_is_a_fault_with_its_reason_and_reset_recovers():
 def test_a_carriage_that_does_not_follow_its_command_trips_following_error():
     """The bridge closes the CSV loop, so it must notice when the carriage does not follow
     (a slipping belt, a runaway loop): a fault within FOLLOWING_ERROR_TIME_S of the window."""
-    from services.motor_bridge.controller import FOLLOWING_ERROR_TIME_S
+    from services.motor_bridge.core.follower import FOLLOWING_ERROR_TIME_S
     rig = Rig()
     rig.enable()
     apply = rig.drives.apply
@@ -272,7 +272,7 @@ def test_an_emcy_warning_does_not_stop_the_arm_and_an_error_does():
 def test_homing_is_not_trusted_while_the_drive_still_shows_its_cyclic_mode():
     """A drive that switches to homing late still reports CSP's bits 12 (following) and 10
     (target reached): read as "attained" that was a false success."""
-    from services.motor_bridge.controller import HOMING_START_TIMEOUT_S
+    from services.motor_bridge.core.drive_checks import HOMING_START_TIMEOUT_S
     rig = Rig()
     rig.enable()
     _statuswords(rig, lambda i, s: cia402.SW_MODE_12 | cia402.SW_TARGET_REACHED if s == OE else 0)
@@ -310,7 +310,7 @@ def test_homing_is_trusted_after_in_progress_or_when_the_home_offset_is_set():
 
 
 def test_an_enable_without_dc_link_voltage_names_statusword_bit_4():
-    from services.motor_bridge.controller import ENABLE_STALL_S
+    from services.motor_bridge.core.drive_checks import ENABLE_STALL_S
     rig = Rig()
     apply = rig.drives.apply
 

@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 
 from common.config import load_arm_model, load_overlaid_toml
-from services.motor_bridge import cia402
+from services.motor_bridge.protocol import cia402
 from services.motor_bridge.config import bridge_config_from_dict
-from services.motor_bridge.controller import BridgeController
-from services.motor_bridge.hardware import CanHardware
-from services.motor_bridge.loop import ControlLoop
+from services.motor_bridge.core.controller import BridgeController
+from services.motor_bridge.io.hardware import CanHardware
+from services.motor_bridge.io.loop import ControlLoop
 from services.motor_bridge.sim.drives import SimDrives
 from services.motor_bridge.sim.variant import variants_from_dict
-from services.motor_bridge.startup import StartupError
+from services.motor_bridge.io.startup import StartupError
 
 OE, SOD, QSA = cia402.OPERATION_ENABLED, cia402.SWITCH_ON_DISABLED, cia402.QUICK_STOP_ACTIVE
 CHANNELS = itertools.count()

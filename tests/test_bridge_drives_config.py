@@ -10,7 +10,7 @@ import pytest
 
 from common.config import load_overlaid_toml
 from common.errors import ConfigError
-from services.motor_bridge import codecs
+from services.motor_bridge.protocol import codecs
 from services.motor_bridge.commissioning import interpolation_period, unit_mismatch
 from services.motor_bridge.config import bridge_config_from_dict
 from tests.conftest import REPO
@@ -94,7 +94,7 @@ def test_the_master_node_id_must_not_be_a_drives():
 
 def _eds(tmp_path, drop=()):
     """An EDS of the simulated drive (canopen writes it), without the objects in `drop`."""
-    from services.motor_bridge.od import drive_object_dictionary
+    from services.motor_bridge.sim.dictionary import drive_object_dictionary
     od = drive_object_dictionary(3)
     for index in drop:
         del od.indices[index]

@@ -5,7 +5,7 @@ import pytest
 
 from common.config import JOINT_NAMES
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.guards import CommandGuard, Violation
+from services.motor_bridge.core.guards import CommandGuard, Violation
 
 # A pose well inside everything: spacing 0.40 m (min 0.10, max ~0.83).
 HOME = [0.40, 0.80, 0.0, 0.5, -0.5, 1.0]
@@ -93,7 +93,7 @@ def test_not_clamped_first_violation_wins(guard, model):
 def test_outside_a_limit_holding_or_returning_is_allowed_but_not_going_further():
     from common.config import load_arm_model
     from services.motor_bridge.config import load_bridge_config
-    from services.motor_bridge.guards import CommandGuard
+    from services.motor_bridge.core.guards import CommandGuard
     guard = CommandGuard.from_config(load_arm_model(), load_bridge_config())
     past = [0.3, 0.8, 2.975, 0, 0, 0]          # joint1 coasted past 170 deg in a quick stop
     assert guard.check(past, past) is None                                   # hold there
@@ -105,7 +105,7 @@ def test_outside_a_limit_holding_or_returning_is_allowed_but_not_going_further()
 def test_the_step_bound_widens_after_a_late_cycle():
     from common.config import load_arm_model
     from services.motor_bridge.config import load_bridge_config
-    from services.motor_bridge.guards import CommandGuard
+    from services.motor_bridge.core.guards import CommandGuard
     guard = CommandGuard.from_config(load_arm_model(), load_bridge_config())
     before, after = [0.3, 0.8, 0.0, 0, 0, 0], [0.3, 0.8, 0.02, 0, 0, 0]     # joint1 bound 0.012 rad
     assert guard.check(after, before).code == "step_bound"
@@ -130,7 +130,7 @@ def _closing_stream(guard, v_m_s, start_spacing=0.40, slider2=0.80):
 def test_carriage_gap_trips_early_enough_for_a_quick_stop(guard, model, v):
     """Item 1 (issue 19): a quick stop from the commanded speed, after the trip reaches the
     drive, must end at or above the minimum spacing; it used to trip only at the minimum."""
-    from services.motor_bridge.guards import REACTION_CYCLES, quick_stop_decelerations
+    from services.motor_bridge.core.guards import REACTION_CYCLES, quick_stop_decelerations
     violation, last_sent = _closing_stream(guard, v)
     assert violation.code == "carriage_gap" and "braking margin" in violation.message, violation
     decel = quick_stop_decelerations(load_bridge_config())[0]
@@ -142,7 +142,7 @@ def test_carriage_gap_trips_early_enough_for_a_quick_stop(guard, model, v):
 def test_a_jerk_limited_stop_exactly_at_the_minimum_spacing_never_trips(guard, model):
     """The trajectory plans to the minimum spacing within the carriage's limits (5 m/s^2,
     50 m/s^3): the braking margin must not refuse a plan that brakes in time."""
-    from services.motor_bridge.setpoints import JerkLimitedHold
+    from services.motor_bridge.core.setpoints import JerkLimitedHold
     joint = model.joints["slider1"]
     for v in (1.5, 0.3, 0.02):
         stop = JerkLimitedHold([0.0], [v], [0.0], joint.max_acceleration, joint.max_jerk)

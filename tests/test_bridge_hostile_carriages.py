@@ -14,10 +14,10 @@ import pytest
 
 from common.config import load_arm_model
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.controller import BridgeController
-from services.motor_bridge.hardware import CanHardware
-from services.motor_bridge.loop import ControlLoop
-from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
+from services.motor_bridge.core.controller import BridgeController
+from services.motor_bridge.io.hardware import CanHardware
+from services.motor_bridge.io.loop import ControlLoop
+from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
 from services.motor_bridge.sim import inline_bus
 from services.motor_bridge.sim.drives import SimDrives
 
@@ -87,7 +87,7 @@ def test_a_full_speed_approach_stops_at_or_above_the_minimum_spacing(speed):
 
 def test_a_full_inbox_is_drained_a_bounded_number_per_cycle():
     """Item 10: the cycle thread decoded the whole inbox in one cycle (94 ms for 5,000)."""
-    from services.motor_bridge.loop import MAX_SETPOINTS_PER_CYCLE
+    from services.motor_bridge.io.loop import MAX_SETPOINTS_PER_CYCLE
     config = sim_config()
     flood = iter([b"\xc1" * 40, b'{"stamp_ns": 1}', bytes(100_000)] * 700)
     taken_by_cycle: list[tuple[int, int]] = []

@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.pid import SegmentedPid
+from services.motor_bridge.core.pid import SegmentedPid
 
 DT = 0.002          # 500 Hz
 

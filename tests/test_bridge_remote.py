@@ -230,7 +230,7 @@ def start_moving(client, remote_bus, router, tmp_path, stop):
 def test_sigterm_mid_move_stops_disables_and_leaves_the_drives_pre_operational(router, client, remote_bus, tmp_path):
     import threading
 
-    from services.motor_bridge import cia402
+    from services.motor_bridge.protocol import cia402
     stop = threading.Event()
     bridge, watch, observer, mover = start_moving(client, remote_bus, router, tmp_path, stop)
     try:
@@ -283,5 +283,5 @@ def test_a_killed_bridge_leaves_no_carriage_moving(router, client, remote_bus, t
         f"carriages still moving {stopped_after_s * 1000:.0f} ms after the master's last frame "
         f"(bound {KILL_STOP_BOUND_S * 1000:.0f} ms); sim log: {(tmp_path / 'sim.log').read_text()[-1500:]}")
     for sw in states:
-        from services.motor_bridge import cia402
+        from services.motor_bridge.protocol import cia402
         assert cia402.state_from_statusword(sw) != cia402.OPERATION_ENABLED, f"statusword 0x{sw:04X}"

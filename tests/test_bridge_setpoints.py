@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.motor_bridge.setpoints import AHEAD, OK, STALE, JerkLimitedHold, SetpointBuffer, hermite
+from services.motor_bridge.core.setpoints import AHEAD, OK, STALE, JerkLimitedHold, SetpointBuffer, hermite
 
 MS = 1_000_000
 T0 = 1_700_000_000_000_000_000          # wall-clock ns, as time.time_ns() gives
@@ -155,11 +155,11 @@ def arrival():
     from common.config import load_arm_model
     from common.inputs import DropCounter
     from services.motor_bridge.config import load_bridge_config
-    from services.motor_bridge.controller import BridgeController
-    from services.motor_bridge.loop import ControlLoop
+    from services.motor_bridge.core.controller import BridgeController
+    from services.motor_bridge.io.loop import ControlLoop
     config = load_bridge_config()
     ctl = BridgeController(config, load_arm_model(), [0] * 6)
-    ctl.command = np.array(START)
+    ctl.follower.command = np.array(START)
     published = []
     loop = ControlLoop(_NoBus(), ctl, None, None, None, drops=DropCounter("motor_bridge", published.append),
                        setpoints_key="arm/cmd/joints")
@@ -176,7 +176,7 @@ def _now_ns():
 
 def test_a_stamp_outside_the_window_is_dropped_and_the_stream_goes_on(arrival):
     """Item 7: a setpoint an hour ahead stayed in the buffer and every later one was 'not later'."""
-    from services.motor_bridge.loop import SETPOINT_MAX_AGE_S, SETPOINT_MAX_LEAD_S
+    from services.motor_bridge.core.follower import SETPOINT_MAX_AGE_S, SETPOINT_MAX_LEAD_S
     loop, published = arrival
     now = _now_ns()
     assert not loop.push_setpoint(now + 3600 * 10**9, 10**12, START, [0] * 6)

@@ -167,7 +167,7 @@ def test_trajectory_config_errors_name_the_field(tmp_path, text, field):
 
 def test_drive_states_are_the_bridge_s_cia402_names_and_nothing_else():
     from common.messages import DRIVE_STATES, JointState
-    from services.motor_bridge import cia402
+    from services.motor_bridge.protocol import cia402
     assert set(DRIVE_STATES) == set(cia402.STATES)
     good = dict(stamp_ns=1, cycle=1, position=[0.0] * 6, velocity=[0.0] * 6, effort=[0.0] * 6)
     JointState(**good, drive_state=[cia402.FAULT] * 6)

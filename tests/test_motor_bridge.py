@@ -18,7 +18,7 @@ from common.keys import Keys
 from common.messages import ENCODING, JointCommand
 from services.motor_bridge.config import load_bridge_config
 from hybrid_arm.testing import Watcher, minimum_jerk, recover_bridge
-from tests.conftest import REPO, require_realtime_sim, start_module, stop_process, wait_alive
+from tests.conftest import REPO, realtime, start_module, stop_process, wait_alive
 
 KEYS = Keys()
 OE = "OPERATION ENABLED"
@@ -66,20 +66,29 @@ class Watch(Watcher):
 
 @pytest.fixture(scope="module")
 def bridge(router, client, tmp_path_factory):
-    log = tmp_path_factory.mktemp("bridge") / "bridge.log"
-    proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
-    wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
-    watch = Watch(client)
-    try:
-        watch.wait(lambda w: w.states > 5, what="joint states")
-        require_realtime_sim(client, KEYS)
-    except BaseException:
-        watch.close()
-        stop_process(proc)
-        raise
-    yield watch
-    watch.close()
-    assert stop_process(proc) == 0, log.read_text()[-3000:]
+    """The bridge with simulated drives, its own process, at a rate it keeps here: its Watch."""
+    @contextlib.contextmanager
+    def start():
+        log = tmp_path_factory.mktemp("bridge") / "bridge.log"
+        proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
+        watch = None
+        try:
+            wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
+            watch = Watch(client)
+            watch.wait(lambda w: w.states > 5, what="joint states")
+        except BaseException:
+            if watch is not None:
+                watch.close()
+            stop_process(proc)
+            raise
+        try:
+            yield client, watch
+        finally:
+            watch.close()
+        assert stop_process(proc) == 0, log.read_text()[-3000:]
+
+    with realtime(start, KEYS) as (_, watch):
+        yield watch
 
 
 @pytest.fixture()
@@ -284,10 +293,10 @@ def test_can_frames_are_logged_and_a_wrong_identity_refuses_to_start(tmp_path):
     import dataclasses
 
     from services.motor_bridge.config import load_bridge_config
-    from services.motor_bridge.hardware import CanHardware
-    from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
+    from services.motor_bridge.io.hardware import CanHardware
+    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
     from services.motor_bridge.sim.drives import SimDrives
-    from services.motor_bridge.startup import StartupError
+    from services.motor_bridge.io.startup import StartupError
     config = load_bridge_config()
     config = dataclasses.replace(config, bus=dataclasses.replace(config.bus, interface="virtual", channel="log-test"))
     with SimDrives(config):
@@ -326,10 +335,10 @@ def enabled_loop(config):
     """Simulated drives, the hardware interface, the controller and the loop in this process,
     with every drive enabled: (sims, controller, loop)."""
     from common.config import load_arm_model
-    from services.motor_bridge.controller import BridgeController
-    from services.motor_bridge.hardware import CanHardware
-    from services.motor_bridge.loop import ControlLoop
-    from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
+    from services.motor_bridge.core.controller import BridgeController
+    from services.motor_bridge.io.hardware import CanHardware
+    from services.motor_bridge.io.loop import ControlLoop
+    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
     from services.motor_bridge.sim.drives import SimDrives
     with SimDrives(config) as sims:
         hw = CanHardware(config)
@@ -369,10 +378,10 @@ def test_a_mapping_that_reads_back_differently_refuses_to_run():
     import dataclasses
 
     from services.motor_bridge.config import load_bridge_config
-    from services.motor_bridge.hardware import CanHardware
-    from services.motor_bridge.od import PRODUCT_CODE, VENDOR_ID
+    from services.motor_bridge.io.hardware import CanHardware
+    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
     from services.motor_bridge.sim.drives import SimDrives
-    from services.motor_bridge.startup import StartupError
+    from services.motor_bridge.io.startup import StartupError
     config = load_bridge_config()
     config = dataclasses.replace(config, bus=dataclasses.replace(config.bus, interface="virtual", channel="readback"))
     with SimDrives(config) as sims:

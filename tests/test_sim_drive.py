@@ -14,9 +14,9 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 
-from services.motor_bridge import cia402
+from services.motor_bridge.protocol import cia402
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.od import PDO_INVALID, TPDO1, bridge_pdos, mapping_entry
+from services.motor_bridge.protocol.pdo_layout import PDO_INVALID, TPDO1, layout_for, mapping_entry
 from services.motor_bridge.sim import AxisPhysics, Drive, SimDrives
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
 from services.motor_bridge.sim.drives import axis_params
@@ -124,7 +124,7 @@ def enable(master: Master, nid: int, target: int = 0) -> tuple[int, int, int]:
 
 def use_csv(master: Master, nid: int) -> None:
     """RPDO1 = controlword + target velocity, mode 9, as the bridge maps a carriage."""
-    rpdo = next(p for p in bridge_pdos(nid, "csv") if p.comm_index == 0x1400)
+    rpdo = layout_for(nid, "csv").rpdo1
     master.map_pdo(nid, rpdo.comm_index, rpdo.map_index, rpdo.cob_id, rpdo.entries)
     master.nodes[nid].sdo[cia402.MODES_OF_OPERATION].raw = int(cia402.Mode.CSV)
 
@@ -157,11 +157,25 @@ def test_mapping_entry_bytes(entry, table):
 
 
 def test_bridge_pdo_data():
-    csp, csv = bridge_pdos(3, "csp", map_velocity_actual=True), bridge_pdos(1, "csv")
+    csp, csv = layout_for(3, "csp", map_velocity_actual=True).mapped, layout_for(1, "csv").mapped
     assert [(p.comm_index, p.cob_id, p.transmission_type, p.size_bytes) for p in csp] == [
         (0x1400, 0x203, 1, 6), (0x1800, 0x183, 1, 8), (0x1801, 0x283, 1, 4)]
     assert csp[0].entries == (0x60400010, 0x607A0020) and csv[0].entries == (0x60400010, 0x60FF0020)
     assert TPDO1 == (0x60410010, 0x60640020, 0x60770010) and len(csv) == 2
+
+
+@pytest.mark.parametrize("node_id", [1, 6, 127])
+def test_the_simulated_drive_serves_the_bridge_layout_by_default(node_id):
+    """The emulator's defaults are the one layout (protocol/pdo_layout.py) the bridge writes:
+    RPDO1 and TPDO1 valid at their COB-IDs, synchronous, with the bridge's entries."""
+    od = drive_object_dictionary(node_id)
+    lay = layout_for(node_id, "csp")
+    for pdo in (lay.rpdo1, lay.tpdo1):
+        assert od[pdo.comm_index][1].default == pdo.cob_id                 # valid: bit 31 clear
+        assert od[pdo.comm_index][2].default == pdo.transmission_type == 1
+        assert od[pdo.map_index][0].default == len(pdo.entries)
+        assert tuple(od[pdo.map_index][k + 1].default for k in range(len(pdo.entries))) == pdo.entries
+    assert od[0x1801][1].default == PDO_INVALID | 0x280 + node_id       # TPDO2: until the bridge maps it
 
 
 def test_mapping_written_over_sdo_is_checked_and_used(bench):

@@ -17,8 +17,8 @@ from canopen.objectdictionary.eds import import_eds
 from canopen.profiles.p402 import BaseNode402
 
 from common.errors import ConfigError
-from services.motor_bridge import cia402
-from services.motor_bridge.od import PDO_INVALID
+from services.motor_bridge.protocol import cia402
+from services.motor_bridge.protocol.pdo_layout import PDO_INVALID
 from services.motor_bridge.sim import SimDrives
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
 from services.motor_bridge.sim.eds import EDS_PATH, _members, eds_text

@@ -110,6 +110,25 @@ class BridgeConfig:
     sim: SimConfig
 
 
+#: The simulated drives (sim/drives.py): their velocity limit over the bridge's largest step
+#: rate, and their quick stop: at most this share of the peak acceleration, and no harder than
+#: stopping from the velocity limit in QUICK_STOP_MIN_S.
+SIM_VELOCITY_LIMIT_MARGIN = 1.25
+SIM_QUICK_STOP_SHARE = 0.5
+SIM_QUICK_STOP_MIN_S = 0.1
+
+
+def sim_max_velocity(config: BridgeConfig, name: str) -> float:
+    return SIM_VELOCITY_LIMIT_MARGIN * config.axes[name].max_step * config.cycle.rate_hz
+
+
+def sim_quick_stop_deceleration(config: BridgeConfig, name: str) -> float:
+    """What a simulated drive brakes with on a quick stop (m/s^2 or rad/s^2)."""
+    sim = config.sim.axes[name]
+    return min(SIM_QUICK_STOP_SHARE * sim.max_force / sim.inertia,
+               sim_max_velocity(config, name) / SIM_QUICK_STOP_MIN_S)
+
+
 def _get(table: dict, key: str, where: str, kind=float, positive=False):
     if key not in table:
         raise ConfigError(f"{where}.{key}", "missing")
@@ -196,7 +215,7 @@ def _watchdog(c: dict, cycle: CycleConfig) -> CycleConfig:
 
 def _check_eds(axes: dict[str, AxisConfig], cycle: CycleConfig) -> dict[str, AxisConfig]:
     """Axes that name an EDS: it must parse and hold every object the start-up touches."""
-    from services.motor_bridge.startup import required_objects
+    from services.motor_bridge.protocol.drive_objects import required_objects
     out = {}
     for name, axis in axes.items():
         if axis.drive.eds:
@@ -254,7 +273,7 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
                     drive_watchdog_ms=_get(s, "drive_watchdog_ms", "sim", int, positive=True)
                     if "drive_watchdog_ms" in s else 1000)
     config = BridgeConfig(bus=bus, cycle=cycle, axes=axes, sim=sim)
-    from services.motor_bridge.busload import check_bus_load   # the arithmetic lives there
+    from services.motor_bridge.protocol.busload import check_bus_load   # the arithmetic lives there
     check_bus_load(config)
     return config
 

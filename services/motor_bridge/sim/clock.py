@@ -16,6 +16,7 @@ import threading
 import time
 from typing import Callable
 
+from services.motor_bridge.protocol.pdo_layout import HEARTBEAT_BASE
 from services.motor_bridge.sim.pdo import PdoChannel
 
 log = logging.getLogger("motor_bridge.sim.slave")
@@ -251,7 +252,7 @@ class ClockedNode:
             return None
         if now >= self._heartbeat_next:
             if not self._silent and self.network is not None:
-                self.network.send_message(0x700 + self.node_id, bytes([self.node.nmt._state]))
+                self.network.send_message(HEARTBEAT_BASE + self.node_id, bytes([self.node.nmt._state]))
             self._heartbeat_next += period
             if self._heartbeat_next <= now:        # late (a starved thread): no burst to catch up
                 self._heartbeat_next = now + period

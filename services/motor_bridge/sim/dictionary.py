@@ -12,13 +12,16 @@ from canopen import ObjectDictionary
 from canopen.objectdictionary import (INTEGER8, INTEGER16, INTEGER32, UNSIGNED8, UNSIGNED16, UNSIGNED32,
                                       VISIBLE_STRING, ODArray, ODRecord, ODVariable)
 
-from services.motor_bridge import cia402
-from services.motor_bridge.od import (MAX_MAPPED, PDO_INVALID, RPDO1_CSP, RPDO1_CSV, SYNC_EVERY, TPDO1, TPDO2,
-                                      mapping_entry)
+from services.motor_bridge.protocol import cia402
+from services.motor_bridge.protocol.pdo_layout import (EMCY_BASE, MAX_MAPPED, PDO_INVALID, RPDO1_BASE, RPDO1_CSP,
+                                                       RPDO1_CSV, RPDO2_BASE, RPDO3_BASE, RPDO4_BASE, RPDO_COMM,
+                                                       RPDO_MAP, SYNC_ID, SYNC_TRANSMISSION, TPDO1, TPDO1_BASE, TPDO2,
+                                                       TPDO2_BASE, TPDO3_BASE, TPDO4_BASE, TPDO_COMM, TPDO_MAP,
+                                                       mapping_entry)
 from services.motor_bridge.sim import variant as _texts
 from services.motor_bridge.sim.variant import STANDARD, DriveVariant, FactorGroup, factor_group
 
-SYNC_COB_ID = 0x080
+SYNC_COB_ID = SYNC_ID
 ERROR_HISTORY = 0x1003
 SYNC_COB_ID_OBJECT = 0x1005
 DEVICE_NAME, HARDWARE_VERSION, SOFTWARE_VERSION = 0x1008, 0x1009, 0x100A
@@ -28,7 +31,7 @@ REBOOT_REQUEST = 0x2001          # manufacturer-specific (variant reboot_on_requ
 REBOOT_SIGNATURE = int.from_bytes(b"boot", "little")
 ABORT_CONNECTION = 0x6007
 PROFILE_DECELERATION = 0x6084
-QUICK_STOP_DECELERATION = 0x6085
+QUICK_STOP_DECELERATION = cia402.QUICK_STOP_DECELERATION
 POSITION_ENCODER_RESOLUTION, GEAR_RATIO, FEED_CONSTANT = 0x608F, 0x6091, 0x6092
 SI_UNIT_POSITION, SI_UNIT_VELOCITY = 0x60A8, 0x60A9
 INTERPOLATION_PERIOD = 0x60C2
@@ -77,11 +80,16 @@ def _record(od: ObjectDictionary, name: str, index: int, members: list[ODVariabl
 def _pdo_objects(od: ObjectDictionary, node_id: int, variant: DriveVariant) -> None:
     on34 = variant.pdo34_valid
     defaults = (  # (comm, map, COB-ID base, valid, entries, transmission type, event timer ms)
-        (0x1400, 0x1600, 0x200, True, RPDO1_CSP, SYNC_EVERY, 0), (0x1401, 0x1601, 0x300, False, RPDO1_CSV, SYNC_EVERY, 0),
-        (0x1402, 0x1602, 0x400, on34, RPDO3, EVENT_DRIVEN, 0), (0x1403, 0x1603, 0x500, on34, RPDO4, EVENT_DRIVEN, 0),
-        (0x1800, 0x1A00, 0x180, True, TPDO1, SYNC_EVERY, 0), (0x1801, 0x1A01, 0x280, False, TPDO2, SYNC_EVERY, 0),
-        (0x1802, 0x1A02, 0x380, on34, TPDO3, EVENT_DRIVEN, PDO34_EVENT_TIMER_MS[0]),
-        (0x1803, 0x1A03, 0x480, on34, TPDO4, EVENT_DRIVEN, PDO34_EVENT_TIMER_MS[1]))
+        # The bridge's layout (protocol/pdo_layout.py) as the defaults of PDO1; PDO2 invalid
+        # until the bridge maps it; PDO3/PDO4 a typical drive's event-driven extras.
+        (RPDO_COMM, RPDO_MAP, RPDO1_BASE, True, RPDO1_CSP, SYNC_TRANSMISSION, 0),
+        (RPDO_COMM + 1, RPDO_MAP + 1, RPDO2_BASE, False, RPDO1_CSV, SYNC_TRANSMISSION, 0),
+        (RPDO_COMM + 2, RPDO_MAP + 2, RPDO3_BASE, on34, RPDO3, EVENT_DRIVEN, 0),
+        (RPDO_COMM + 3, RPDO_MAP + 3, RPDO4_BASE, on34, RPDO4, EVENT_DRIVEN, 0),
+        (TPDO_COMM, TPDO_MAP, TPDO1_BASE, True, TPDO1, SYNC_TRANSMISSION, 0),
+        (TPDO_COMM + 1, TPDO_MAP + 1, TPDO2_BASE, False, TPDO2, SYNC_TRANSMISSION, 0),
+        (TPDO_COMM + 2, TPDO_MAP + 2, TPDO3_BASE, on34, TPDO3, EVENT_DRIVEN, PDO34_EVENT_TIMER_MS[0]),
+        (TPDO_COMM + 3, TPDO_MAP + 3, TPDO4_BASE, on34, TPDO4, EVENT_DRIVEN, PDO34_EVENT_TIMER_MS[1]))
     for comm, mapping, base, valid, entries, tt, timer in defaults:
         kind, n = ("RPDO" if comm < 0x1800 else "TPDO"), comm & 0xFF
         members = [_var("COB-ID", comm, 1, UNSIGNED32, default=base + node_id | (0 if valid else PDO_INVALID),
@@ -112,7 +120,7 @@ def _communication_objects(od: ObjectDictionary, node_id: int, variant: DriveVar
     add(_var("Manufacturer device name", DEVICE_NAME, 0, VISIBLE_STRING, "const", variant.name))
     add(_var("Manufacturer hardware version", HARDWARE_VERSION, 0, VISIBLE_STRING, "const", _texts.HARDWARE_VERSION))
     add(_var("Manufacturer software version", SOFTWARE_VERSION, 0, VISIBLE_STRING, "const", _texts.SOFTWARE_VERSION))
-    add(_var("COB-ID EMCY", EMCY_COB_ID_OBJECT, 0, UNSIGNED32, default=0x80 + node_id, relative=True))
+    add(_var("COB-ID EMCY", EMCY_COB_ID_OBJECT, 0, UNSIGNED32, default=EMCY_BASE + node_id, relative=True))
     _record(od, "Consumer heartbeat time", CONSUMER_HEARTBEAT, [
         _var(f"Consumer heartbeat time {k}", CONSUMER_HEARTBEAT, k, UNSIGNED32)
         for k in range(1, CONSUMER_HEARTBEAT_ENTRIES + 1)], cls=ODArray)

@@ -12,8 +12,8 @@ import time
 
 from canopen.sdo import SdoAbortedError
 
-from services.motor_bridge import cia402
-from services.motor_bridge.cia402 import (FAULT, FAULT_REACTION_ACTIVE, OPERATION_ENABLED, QUICK_STOP_ACTIVE,
+from services.motor_bridge.protocol import cia402
+from services.motor_bridge.protocol.cia402 import (FAULT, FAULT_REACTION_ACTIVE, OPERATION_ENABLED, QUICK_STOP_ACTIVE,
                                           SWITCH_ON_DISABLED, SWITCHED_ON, Mode)
 from services.motor_bridge.sim import units
 from services.motor_bridge.sim.dictionary import (ABORT_CONNECTION, ERROR_HISTORY, PROFILE_DECELERATION,

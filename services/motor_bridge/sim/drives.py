@@ -12,7 +12,8 @@ from collections.abc import Iterator
 import can
 import canopen
 
-from services.motor_bridge.config import AxisConfig, BridgeConfig, load_bridge_config
+from services.motor_bridge.config import (AxisConfig, BridgeConfig, load_bridge_config, sim_max_velocity,
+                                          sim_quick_stop_deceleration)
 from services.motor_bridge.sim import inline_bus
 from services.motor_bridge.sim.drive import SimDrive
 from services.motor_bridge.sim.physics import AxisParams, AxisPhysics
@@ -23,10 +24,7 @@ log = logging.getLogger("motor_bridge.sim")
 # Where the axes are at power-up (joint units); the carriages stand apart on the rail.
 DEFAULT_POSITIONS = {"slider1": 0.40, "slider2": 0.80}
 ENCODER_COUNTS_PER_REV = 16384   # used when AxisConfig does not say (it does not carry the value)
-VELOCITY_LIMIT_MARGIN = 1.25     # the drive's velocity limit over the bridge's largest step rate
-QUICK_STOP_SHARE = 0.5           # quick-stop deceleration: at most this share of the peak acceleration
 NOTIFIER_CYCLE_S = 0.1           # how long stop() may wait for the receive thread
-QUICK_STOP_MIN_S = 0.1           # ... and no harder than stopping from the velocity limit in this time
 
 
 def motor_radians_per_unit(axis: AxisConfig) -> float:
@@ -37,12 +35,12 @@ def motor_radians_per_unit(axis: AxisConfig) -> float:
 
 def axis_params(config: BridgeConfig, name: str) -> AxisParams:
     axis, sim = config.axes[name], config.sim.axes[name]
-    max_velocity = VELOCITY_LIMIT_MARGIN * axis.max_step * config.cycle.rate_hz
+    max_velocity = sim_max_velocity(config, name)
     return AxisParams(
         inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb, max_force=sim.max_force,
         bandwidth_hz=sim.position_bandwidth_hz, backlash=sim.backlash, counts_per_unit=axis.counts_per_unit,
         max_velocity=max_velocity,
-        quick_stop_decel=min(QUICK_STOP_SHARE * sim.max_force / sim.inertia, max_velocity / QUICK_STOP_MIN_S),
+        quick_stop_decel=sim_quick_stop_deceleration(config, name),
         home_switch=sim.home_switch, switch_direction=+1 if axis.homing_method == 18 else -1,
         delay_cycles=config.sim.transport_delay_cycles,
         ripple_period=2 * math.pi / motor_radians_per_unit(axis))     # friction ripple per motor turn

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from enum import Enum
 
-from services.motor_bridge import cia402
+from services.motor_bridge.protocol import cia402
 
 LIMIT_SWITCH_METHODS = {17: -1, 18: +1}      # method -> search direction
 CURRENT_POSITION_METHODS = (35, 37)

@@ -13,7 +13,7 @@ import canopen
 from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
-from services.motor_bridge.od import MAX_MAPPED, PDO_INVALID
+from services.motor_bridge.protocol.pdo_layout import MAX_MAPPED, PDO_INVALID
 from services.motor_bridge.sim.pdo import (ABORT_DEVICE_STATE, ABORT_VALUE_RANGE, PdoChannel,
                                            build_channel, check_entry, check_mapping_count)
 

@@ -13,7 +13,7 @@ from canopen import ObjectDictionary
 from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
-from services.motor_bridge.od import PDO_INVALID, split_mapping_entry
+from services.motor_bridge.protocol.pdo_layout import PDO_INVALID, split_mapping_entry
 
 ABORT_NOT_IN_OD = 0x0602_0000
 ABORT_NOT_MAPPABLE = 0x0604_0041

@@ -17,7 +17,8 @@ import time
 import canopen
 from canopen.sdo import SdoAbortedError
 
-from services.motor_bridge import cia402
+from services.motor_bridge.protocol import cia402
+from services.motor_bridge.protocol.pdo_layout import HEARTBEAT_BASE, PDO_INVALID, NmtCommand
 from services.motor_bridge.sim.clock import MAX_CATCH_UP_CYCLES, ClockedNode, DriveClock, EventTpdos, HeartbeatConsumer
 from services.motor_bridge.sim.dictionary import (CONSUMER_HEARTBEAT, CONSUMER_HEARTBEAT_ENTRIES, EMCY_COB_ID_OBJECT,
                                                   SYNC_COB_ID_OBJECT)
@@ -26,9 +27,6 @@ from services.motor_bridge.sim.pdo import ABORT_INCOMPATIBLE, ABORT_VALUE_RANGE
 
 log = logging.getLogger("motor_bridge.sim.slave")
 
-NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
-NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
-COB_INVALID = 1 << 31
 
 
 class CanopenSlave(ClockedNode):
@@ -178,10 +176,10 @@ class CanopenSlave(ClockedNode):
             self.network.subscribe(sync, self._on_sync)
             self._sync_cob = sync
         emcy = self.values[(EMCY_COB_ID_OBJECT, 0)]
-        self._emcy_cob = None if emcy & COB_INVALID else emcy & 0x7FF
+        self._emcy_cob = None if emcy & PDO_INVALID else emcy & 0x7FF
         self.consumer.configure(self._consumer_words())
         if self.network is not None:
-            want = {0x700 + n for n in self.consumer.entries}
+            want = {HEARTBEAT_BASE + n for n in self.consumer.entries}
             self._consumer_cobs = self._resubscribe(self._consumer_cobs, want, self._on_consumer_heartbeat)
         self.clock.poke()
 
@@ -202,7 +200,7 @@ class CanopenSlave(ClockedNode):
     def _check_write(self, index: int, subindex: int, value: int) -> None:
         if index == SYNC_COB_ID_OBJECT and value & ~0x7FF:
             raise SdoAbortedError(ABORT_VALUE_RANGE)           # a SYNC consumer only, 11-bit ids
-        if index == EMCY_COB_ID_OBJECT and value & ~(COB_INVALID | 0x7FF):
+        if index == EMCY_COB_ID_OBJECT and value & ~(PDO_INVALID | 0x7FF):
             raise SdoAbortedError(ABORT_VALUE_RANGE)
         if index == CONSUMER_HEARTBEAT and subindex > 0:
             words = self._consumer_words()
@@ -225,9 +223,9 @@ class CanopenSlave(ClockedNode):
             return
         with self._lock:
             command = data[0]
-            if command in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
+            if command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
                 self._communication_lost(0, "an NMT reset")
-                self._reset(communication_only=command == NMT_RESET_COMMUNICATION)
+                self._reset(communication_only=command == NmtCommand.RESET_COMMUNICATION)
                 return
             was = self.node.nmt.state
             self.node.nmt.on_command(can_id, data, timestamp)
@@ -332,7 +330,7 @@ class CanopenSlave(ClockedNode):
     def _on_consumer_heartbeat(self, can_id, data, timestamp) -> None:
         if not self._bus_off:
             with self._lock:
-                self.consumer.seen(can_id - 0x700, time.monotonic())
+                self.consumer.seen(can_id - HEARTBEAT_BASE, time.monotonic())
                 self.clock.poke()
 
     # ------------------------------------------------------------ going silent

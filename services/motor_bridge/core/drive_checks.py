@@ -1,13 +1,11 @@
 """The controller's checks of what the drives report, per CiA 402 (issue 12): EMCY classes and
 reboots, homing outcomes that can be trusted, and why an enable stalls (the DC link). A mixin
-of `BridgeController`, pure like it: statuswords and events in, decisions and FaultEvents out.
+of `DriveLifecycle`, pure like it: statuswords and events in, decisions and FaultEvents out.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-from services.motor_bridge import cia402, codecs
-from services.motor_bridge.hardware import BusEvent
+from services.motor_bridge.core.types import BusEvent, FaultEvent  # noqa: F401 (FaultEvent re-exported)
+from services.motor_bridge.protocol import cia402, codecs
 
 #: Homing: the drive must show the run in progress (statusword bits 13/12/10 = 0/0/0) within
 #: this after the start edge, or, for the current-position methods that finish at once, have
@@ -19,14 +17,6 @@ HOMING_BITS = cia402.SW_MODE_13 | cia402.SW_MODE_12 | cia402.SW_TARGET_REACHED
 #: An enable that leaves a drive in READY TO SWITCH ON / SWITCHED ON this long without
 #: statusword bit 4 (voltage enabled) is reported: no DC-link voltage.
 ENABLE_STALL_S = 0.5
-
-
-@dataclass(frozen=True)
-class FaultEvent:
-    code: str
-    axis: str | None
-    message: str
-    severity: str = "error"
 
 
 class DriveChecks:

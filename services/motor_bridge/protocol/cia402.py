@@ -33,6 +33,7 @@ HOMING_METHOD = 0x6098
 HOMING_SPEEDS = 0x6099       # sub 1 switch search, 2 zero search (counts/s)
 HOMING_ACCELERATION = 0x609A
 VELOCITY_OFFSET = 0x60B1
+QUICK_STOP_DECELERATION = 0x6085    # acceleration units (velocity units per second)
 TARGET_VELOCITY = 0x60FF
 ERROR_CODE = 0x603F
 

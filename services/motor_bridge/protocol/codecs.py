@@ -1,33 +1,28 @@
-"""CANopen frame codecs and unit scaling for the bridge and the emulator. Pure, no I/O.
+"""CANopen frames the bridge sends and receives, and unit scaling. Pure, no I/O.
 
-Every encoder returns a `Frame` (11-bit id + data); decoders take the data bytes of a frame
-the caller has already dispatched by id (`split_cob_id`). Multi-byte fields are little-endian,
-as CANopen sends them. Values that do not fit their field raise ValueError naming the field.
+Only what production uses: RPDO1/RPDO2, SYNC, NMT and the master's heartbeat out; TPDO1,
+TPDO2 and EMCY in. COB-IDs and sizes come from protocol/pdo_layout.py. Multi-byte fields are
+little-endian, as CANopen sends them. Values that do not fit their field raise ValueError
+naming the field.
 """
 from __future__ import annotations
 
 import math
 import struct
 from dataclasses import dataclass
-from enum import IntEnum
 
-from services.motor_bridge import cia402
-
-# ---------------------------------------------------------------- COB-IDs (predefined set)
-NMT_ID = 0x000
-SYNC_ID = 0x080
-EMCY_BASE = 0x080
-TPDO1_BASE = 0x180
-RPDO1_BASE = 0x200
-TPDO2_BASE = 0x280
-HEARTBEAT_BASE = 0x700
+from services.motor_bridge.protocol import pdo_layout as pdo
+from services.motor_bridge.protocol.pdo_layout import NmtCommand, NmtState  # noqa: F401 (re-exported)
 
 _RPDO1 = struct.Struct("<Hi")      # controlword, target position (CSP) or target velocity (CSV)
+_RPDO2 = struct.Struct("<i")       # velocity offset
 _TPDO1 = struct.Struct("<Hih")     # statusword, position actual, torque actual (per mille)
 _TPDO2 = struct.Struct("<i")       # velocity actual
 _NMT = struct.Struct("<BB")        # command specifier, node id (0 = all)
 _HEARTBEAT = struct.Struct("<B")
 _EMCY = struct.Struct("<HB5s")     # error code, error register, manufacturer bytes
+assert (_RPDO1.size, _RPDO2.size, _TPDO1.size, _TPDO2.size) == (
+    pdo.RPDO1_BYTES, pdo.RPDO2_BYTES, pdo.TPDO1_BYTES, pdo.TPDO2_BYTES), "codecs follow pdo_layout"
 
 I16 = (-(1 << 15), (1 << 15) - 1)
 I32 = (-(1 << 31), (1 << 31) - 1)
@@ -37,11 +32,6 @@ I32 = (-(1 << 31), (1 << 31) - 1)
 class Frame:
     can_id: int          # 11-bit COB-ID
     data: bytes
-
-
-def split_cob_id(can_id: int) -> tuple[int, int]:
-    """(function base, node id): 0x183 -> (0x180, 3); SYNC is (0x080, 0), EMCY (0x080, node)."""
-    return can_id & 0x780, can_id & 0x07F
 
 
 def _node(node_id: int) -> int:
@@ -65,12 +55,6 @@ def _unpack(s: struct.Struct, what: str, data: bytes) -> tuple:
 
 # ---------------------------------------------------------------- PDOs
 @dataclass(frozen=True)
-class Rpdo1:
-    controlword: int
-    target: int          # counts (CSP) or counts/s (CSV): the axis' mode says which
-
-
-@dataclass(frozen=True)
 class Tpdo1:
     statusword: int
     position_actual: int     # counts
@@ -78,93 +62,40 @@ class Tpdo1:
 
 
 def encode_rpdo1(node_id: int, controlword: int, target: int) -> Frame:
-    return Frame(RPDO1_BASE + _node(node_id), _pack(_RPDO1, "controlword, target", controlword, target))
+    return Frame(pdo.RPDO1_BASE + _node(node_id), _pack(_RPDO1, "controlword, target", controlword, target))
 
 
-def decode_rpdo1(data: bytes) -> Rpdo1:
-    return Rpdo1(*_unpack(_RPDO1, "RPDO1", data))
-
-
-def encode_tpdo1(node_id: int, statusword: int, position_actual: int, torque_actual: int) -> Frame:
-    return Frame(TPDO1_BASE + _node(node_id), _pack(_TPDO1, "statusword, position_actual, torque_actual",
-                                                    statusword, position_actual, torque_actual))
+def encode_rpdo2(node_id: int, velocity_offset: int) -> Frame:
+    return Frame(pdo.RPDO2_BASE + _node(node_id), _pack(_RPDO2, "velocity_offset", velocity_offset))
 
 
 def decode_tpdo1(data: bytes) -> Tpdo1:
     return Tpdo1(*_unpack(_TPDO1, "TPDO1", data))
 
 
-def encode_tpdo2(node_id: int, velocity_actual: int) -> Frame:
-    return Frame(TPDO2_BASE + _node(node_id), _pack(_TPDO2, "velocity_actual", velocity_actual))
-
-
 def decode_tpdo2(data: bytes) -> int:
     return _unpack(_TPDO2, "TPDO2", data)[0]
 
 
-# The mappings the bridge writes (0x1600/0x1A00...): (index, subindex, bits).
-RPDO1_MAP_CSP = ((cia402.CONTROLWORD, 0, 16), (cia402.TARGET_POSITION, 0, 32))
-RPDO1_MAP_CSV = ((cia402.CONTROLWORD, 0, 16), (cia402.TARGET_VELOCITY, 0, 32))
-TPDO1_MAP = ((cia402.STATUSWORD, 0, 16), (cia402.POSITION_ACTUAL, 0, 32), (cia402.TORQUE_ACTUAL, 0, 16))
-TPDO2_MAP = ((cia402.VELOCITY_ACTUAL, 0, 32),)
-
-
-def encode_mapping(index: int, subindex: int, bits: int) -> int:
-    """A PDO mapping entry: U32 `index << 16 | subindex << 8 | bits`."""
-    if not (0 <= index <= 0xFFFF and 0 <= subindex <= 0xFF and 1 <= bits <= 64):
-        raise ValueError(f"mapping entry: index 0..0xFFFF, subindex 0..0xFF, bits 1..64; got "
-                         f"({index:#x}, {subindex}, {bits})")
-    return index << 16 | subindex << 8 | bits
-
-
-def decode_mapping(value: int) -> tuple[int, int, int]:
-    if not 0 <= value <= 0xFFFFFFFF:
-        raise ValueError(f"mapping entry: expected a U32, got {value}")
-    return value >> 16, value >> 8 & 0xFF, value & 0xFF
-
-
 # ---------------------------------------------------------------- NMT, SYNC, heartbeat
-class NmtCommand(IntEnum):
-    START = 0x01
-    STOP = 0x02
-    PRE_OPERATIONAL = 0x80
-    RESET_NODE = 0x81
-    RESET_COMMUNICATION = 0x82
-
-
-class NmtState(IntEnum):
-    BOOT_UP = 0
-    STOPPED = 4
-    OPERATIONAL = 5
-    PRE_OPERATIONAL = 127
-
-
 def encode_nmt(command: NmtCommand, node_id: int = 0) -> Frame:
     """node_id 0 addresses every node."""
     if not 0 <= node_id <= 127:
         raise ValueError(f"node_id: expected 0..127, got {node_id}")
-    return Frame(NMT_ID, _NMT.pack(NmtCommand(command), node_id))
-
-
-def decode_nmt(data: bytes) -> tuple[NmtCommand, int]:
-    cs, node = _unpack(_NMT, "NMT", data)
-    return NmtCommand(cs), node
+    return Frame(pdo.NMT_ID, _NMT.pack(NmtCommand(command), node_id))
 
 
 def encode_sync() -> Frame:
-    return Frame(SYNC_ID, b"")
+    return Frame(pdo.SYNC_ID, b"")
 
 
 def encode_heartbeat(node_id: int, state: NmtState) -> Frame:
-    return Frame(HEARTBEAT_BASE + _node(node_id), _HEARTBEAT.pack(NmtState(state)))
+    return Frame(pdo.HEARTBEAT_BASE + _node(node_id), _HEARTBEAT.pack(NmtState(state)))
 
 
-def decode_heartbeat(data: bytes) -> NmtState:
-    (byte,) = _unpack(_HEARTBEAT, "heartbeat", data)
-    try:
-        return NmtState(byte & 0x7F)       # bit 7 is node guarding's toggle bit
-    except ValueError:
-        raise ValueError(f"heartbeat: unknown NMT state {byte & 0x7F}") from None
+def is_boot_up(data: bytes) -> bool:
+    """A heartbeat frame saying the node just booted (bit 7 is node guarding's toggle bit)."""
+    return len(data) >= 1 and data[0] & 0x7F == NmtState.BOOT_UP
 
 
 # ---------------------------------------------------------------- EMCY
@@ -200,13 +131,6 @@ def describe_emcy(error_code: int) -> str:
         if error_code & mask == value:
             return f"{text} ({error_code:#06x})"
     return f"unknown error ({error_code:#06x})"
-
-
-def encode_emcy(node_id: int, error_code: int, error_register: int, manufacturer: bytes = b"") -> Frame:
-    if len(manufacturer) > 5:
-        raise ValueError(f"manufacturer: at most 5 bytes, got {len(manufacturer)}")
-    return Frame(EMCY_BASE + _node(node_id), _pack(_EMCY, "error_code, error_register",
-                                                   error_code, error_register, manufacturer))
 
 
 def decode_emcy(data: bytes) -> Emcy:
@@ -255,8 +179,3 @@ def counts_to_velocity(axis, counts_per_s: int) -> float:
 def per_mille_to_torque(axis, per_mille: int, factor: float = 1.0) -> float:
     """Torque actual (per mille of rated) -> N m at the motor, times `factor` (e.g. N at the belt)."""
     return per_mille * axis.rated_torque_nm / 1000.0 * factor
-
-
-def torque_to_per_mille(axis, torque: float, factor: float = 1.0) -> int:
-    """The inverse of per_mille_to_torque (I16)."""
-    return _to_int(torque / factor / axis.rated_torque_nm * 1000.0, axis.name, "torque per mille", I16)

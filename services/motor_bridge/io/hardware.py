@@ -17,46 +17,24 @@ from __future__ import annotations
 
 import logging
 import os
-import struct
 import threading
 import time
-from dataclasses import dataclass, field
 
 import can
 import canopen
 
 from common.errors import ArmError
-from services.motor_bridge import cia402, codecs
 from services.motor_bridge.config import BridgeConfig
-from services.motor_bridge.startup import DriveStartup, StartupError
+from services.motor_bridge.core.types import BusEvent, Feedback
+from services.motor_bridge.io.startup import DriveStartup, StartupError
+from services.motor_bridge.protocol import cia402, codecs
+from services.motor_bridge.protocol import pdo_layout as pdo
 
 log = logging.getLogger("motor_bridge.hardware")
-_RPDO2 = struct.Struct("<i")      # velocity offset, counts/s
 #: Buses whose drives live in this process (python-can's virtual bus, the sim-inline bus): they
 #: stop with it, and share its GIL, so their 0x1016 watch is sim.drive_watchdog_ms, not the cycle's.
 IN_PROCESS_INTERFACES = ("virtual", "sim-inline")
 STOP_TIMEOUT_S = 2.0              # close(): quick stop, then disable, within this
-NMT_PRE_OPERATIONAL = 0x80
-
-
-@dataclass
-class Feedback:
-    """What one SYNC brought back, per axis in joint order."""
-
-    statusword: list[int]
-    position: list[int]          # counts
-    torque: list[int]            # per mille
-    velocity: list[int | None]   # counts/s, when TPDO2 is mapped
-    received: list[bool]
-
-
-@dataclass(frozen=True)
-class BusEvent:
-    kind: str                    # "emcy", "bus_error"
-    axis: str | None
-    code: int
-    message: str
-    stamp: float = field(default_factory=time.monotonic)
 
 
 class _ErrorFrames(can.Listener):
@@ -119,11 +97,12 @@ class CanHardware:
                 self.startups.append(startup)
                 positions.append(startup.run())
                 self._last_targets[i] = positions[-1] if axis.mode == "csp" else 0
-                self.network.subscribe(0x180 + axis.node_id, self._on_tpdo1(i))
-                if self.config.cycle.map_velocity_actual:
-                    self.network.subscribe(0x280 + axis.node_id, self._on_tpdo2(i))
-                self.network.subscribe(0x700 + axis.node_id, self._on_heartbeat(i))
-                self.network.subscribe(0x080 + axis.node_id, self._on_emcy(axis.name))
+                layout = startup.layout
+                self.network.subscribe(layout.tpdo1.cob_id, self._on_tpdo1(i))
+                if layout.tpdo2 is not None:
+                    self.network.subscribe(layout.tpdo2.cob_id, self._on_tpdo2(i))
+                self.network.subscribe(pdo.HEARTBEAT_BASE + axis.node_id, self._on_heartbeat(i))
+                self.network.subscribe(pdo.EMCY_BASE + axis.node_id, self._on_emcy(axis.name))
                 self.heartbeat_seen[i] = time.monotonic()
         except BaseException:
             log.error("start-up failed: stopping the drives brought up so far")
@@ -186,7 +165,7 @@ class CanHardware:
         if pending:
             log.error("safe stop: %s not disabled within %.1f s", ", ".join(self.axes[i].name for i in pending), timeout_s)
         for axis in self.axes:
-            self.network.send_message(0, bytes([NMT_PRE_OPERATIONAL, axis.node_id]))
+            self._send_frame(codecs.encode_nmt(codecs.NmtCommand.PRE_OPERATIONAL, axis.node_id))
         log.info("drives stopped, disabled and pre-operational")
 
     # ---------------------------------------------------------------- the cycle
@@ -202,12 +181,11 @@ class CanHardware:
                 if self.paused[i]:
                     continue
                 self._last_targets[i] = target if axis.mode == "csp" else 0
-                frame = codecs.encode_rpdo1(axis.node_id, cw, target)
-                self._send(frame.can_id, frame.data)
+                self._send_frame(codecs.encode_rpdo1(axis.node_id, cw, target))
             for i, (axis, offset) in enumerate(zip(self.axes, velocity_offsets or ())):
                 if offset is not None and not self.paused[i]:
-                    self._send(0x300 + axis.node_id, _RPDO2.pack(offset))
-            self._send(0x080, b"")
+                    self._send_frame(codecs.encode_rpdo2(axis.node_id, offset))
+            self._send_frame(codecs.encode_sync())
         except can.CanError as exc:
             self._event(BusEvent("bus_error", None, 0, f"sending failed: {exc}"))
 
@@ -217,7 +195,10 @@ class CanHardware:
         now = time.monotonic()
         if now - self._last_heartbeat_sent >= self.config.cycle.master_heartbeat_ms / 1000.0:
             self._last_heartbeat_sent = now
-            self._send(0x700 + self.config.cycle.master_node_id, bytes([codecs.NmtState.OPERATIONAL]))
+            self._send_frame(codecs.encode_heartbeat(self.config.cycle.master_node_id, codecs.NmtState.OPERATIONAL))
+
+    def _send_frame(self, frame: codecs.Frame) -> None:
+        self._send(frame.can_id, frame.data)
 
     def _send(self, can_id: int, data: bytes) -> None:
         self.network.send_message(can_id, data)
@@ -271,7 +252,7 @@ class CanHardware:
     def _on_heartbeat(self, i: int):
         def on_frame(can_id, data, timestamp):
             self.heartbeat_seen[i] = time.monotonic()
-            if len(data) >= 1 and data[0] & 0x7F == codecs.NmtState.BOOT_UP:
+            if codecs.is_boot_up(data):
                 self._rebooted(i)
         return on_frame
 

@@ -14,99 +14,25 @@ from __future__ import annotations
 import logging
 import struct
 import time
-from dataclasses import dataclass
 
 import canopen
 
 from common.errors import ArmError
-from services.motor_bridge import cia402
 from services.motor_bridge.commissioning import interpolation_period, unit_mismatch
 from services.motor_bridge.config import AxisConfig, CycleConfig
+from services.motor_bridge.protocol import cia402, codecs
+from services.motor_bridge.protocol.drive_objects import NAMES, layout_for
+from services.motor_bridge.protocol.pdo_layout import PDO_INVALID, NmtCommand, PdoSpec
 
 log = logging.getLogger("motor_bridge.startup")
 
-NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80
-PDO_INVALID = 0x8000_0000
-SYNC_TRANSMISSION = 1       # RPDO: applied at the next SYNC; TPDO: sent on every SYNC
 ABSENT = (0x06020000, 0x06090011)     # SDO aborts: object / subindex does not exist
-UNUSED_PDOS = (0x1402, 0x1403, 0x1802, 0x1803)      # PDO3/PDO4: disabled, the bridge does not use them
 MODE_SWITCH_TIMEOUT_S = 1.0           # 0x6061 must show a new 0x6060 within this
 MODE_POLL_S = 0.005
-NAMES = {0x1000: "device type", 0x1008: "device name", 0x1016: "consumer heartbeat time",
-         0x1017: "producer heartbeat time", 0x1018: "identity", 0x6007: "abort connection option code",
-         0x605A: "quick stop option code", 0x6085: "quick stop deceleration", 0x6060: "modes of operation", 0x6061: "modes of operation display",
-         0x6098: "homing method", 0x607C: "home offset", 0x6099: "homing speeds", 0x60C2: "interpolation period",
-         0x6040: "controlword", 0x6041: "statusword", 0x6064: "position actual value", 0x6077: "torque actual value",
-         0x607A: "target position", 0x60FF: "target velocity", 0x60B1: "velocity offset",
-         0x606C: "velocity actual value", 0x60A8: "SI unit position", 0x60A9: "SI unit velocity"}
-
-
-QUICK_STOP_DECELERATION = 0x6085    # acceleration units (velocity units per second)
 
 
 class StartupError(ArmError):
     """A drive did not come up as configured; the message names the node and the object."""
-
-
-def mapping_entry(index: int, subindex: int, bits: int) -> int:
-    return index << 16 | subindex << 8 | bits
-
-
-@dataclass(frozen=True)
-class PdoLayout:
-    """The PDOs the bridge maps on one drive (COB-IDs from the pre-defined connection set)."""
-
-    rpdo1_cob: int
-    rpdo2_cob: int | None
-    tpdo1_cob: int
-    tpdo2_cob: int | None
-    rpdo1_map: tuple[int, ...]
-    rpdo2_map: tuple[int, ...]
-    tpdo1_map: tuple[int, ...]
-    tpdo2_map: tuple[int, ...]
-
-
-def layout_for(axis: AxisConfig, cycle: CycleConfig) -> PdoLayout:
-    target = cia402.TARGET_VELOCITY if axis.mode == "csv" else cia402.TARGET_POSITION
-    nid = axis.node_id
-    offset = cycle.velocity_offset and axis.mode == "csp"
-    return PdoLayout(
-        rpdo1_cob=0x200 + nid, tpdo1_cob=0x180 + nid, rpdo2_cob=0x300 + nid if offset else None,
-        rpdo2_map=(mapping_entry(cia402.VELOCITY_OFFSET, 0, 32),) if offset else (),
-        tpdo2_cob=0x280 + nid if cycle.map_velocity_actual else None,
-        rpdo1_map=(mapping_entry(cia402.CONTROLWORD, 0, 16), mapping_entry(target, 0, 32)),
-        tpdo1_map=(mapping_entry(cia402.STATUSWORD, 0, 16), mapping_entry(cia402.POSITION_ACTUAL, 0, 32),
-                   mapping_entry(cia402.TORQUE_ACTUAL, 0, 16)),
-        tpdo2_map=(mapping_entry(cia402.VELOCITY_ACTUAL, 0, 32),) if cycle.map_velocity_actual else (),
-    )
-
-
-def required_objects(axis: AxisConfig, cycle: CycleConfig) -> list[tuple[int, int, str]]:
-    """(index, subindex, what) of every object the start-up and the cycle need on this drive:
-    an axis' EDS must list them all."""
-    lay = layout_for(axis, cycle)
-    out = [(cia402.DEVICE_TYPE, 0, "device type"), (cia402.IDENTITY, 1, "vendor id")]
-    pdos = [(0x1400, 0x1600, lay.rpdo1_map), (0x1800, 0x1A00, lay.tpdo1_map)]
-    if lay.rpdo2_cob:
-        pdos.append((0x1401, 0x1601, lay.rpdo2_map))
-    if lay.tpdo2_cob:
-        pdos.append((0x1801, 0x1A01, lay.tpdo2_map))
-    for comm, mapping, entries in pdos:
-        out += [(comm, 1, "PDO COB-ID"), (comm, 2, "transmission type")]
-        out += [(mapping, sub, "PDO mapping") for sub in range(len(entries) + 1)]
-        out += [(e >> 16, (e >> 8) & 0xFF, NAMES.get(e >> 16, "mapped object")) for e in entries]
-    out += [(i, 0, NAMES[i]) for i in (cia402.MODES_OF_OPERATION, cia402.MODES_DISPLAY, cia402.QUICK_STOP_OPTION,
-                                       cia402.ABORT_CONNECTION, cia402.HOMING_METHOD, cia402.HOME_OFFSET,
-                                       cia402.HEARTBEAT_TIME)]
-    out += [(cia402.HOMING_SPEEDS, 1, "homing speed (switch)"), (cia402.HOMING_SPEEDS, 2, "homing speed (zero)"),
-            (cia402.CONSUMER_HEARTBEAT, 1, "consumer heartbeat time")]
-    if axis.drive.interpolation_period:
-        out += [(cia402.INTERPOLATION_PERIOD, 1, "interpolation period"),
-                (cia402.INTERPOLATION_PERIOD, 2, "interpolation period exponent")]
-    if axis.quick_stop_deceleration is not None:
-        out.append((QUICK_STOP_DECELERATION, 0, NAMES[QUICK_STOP_DECELERATION]))
-    out += [(w.index, w.subindex, "commissioning write") for w in axis.drive.commissioning]
-    return out
 
 
 def _scale(value: float, per_unit: float) -> int:
@@ -179,21 +105,19 @@ class DriveStartup:
             raise StartupError(f"{self.who}: {self._obj(index, sub)} reads back 0x{back & 0xFFFFFFFF:X} ({back}), "
                                f"wrote 0x{value & 0xFFFFFFFF:X} ({value}); refusing to run on a mismatch")
 
-    def _map_pdo(self, comm: int, mapping: int, cob: int | None, entries: tuple[int, ...], default_cob: int) -> None:
-        """Disable, rewrite the mapping, re-enable: the order CiA 301 requires. An unused PDO
-        the drive does not have is fine."""
-        if cob is None:
-            self._disable_pdo(comm)
-            return
-        self._write(comm, 1, "<I", PDO_INVALID | cob)
+    def _map_pdo(self, pdo: PdoSpec) -> None:
+        """Disable, rewrite the mapping, re-enable: the order CiA 301 requires."""
+        comm, mapping = pdo.comm_index, pdo.map_index
+        self._write(comm, 1, "<I", PDO_INVALID | pdo.cob_id)
         self._write(mapping, 0, "<B", 0)
-        for i, entry in enumerate(entries, start=1):
+        for i, entry in enumerate(pdo.entries, start=1):
             self._write_checked(mapping, i, "<I", entry)
-        self._write_checked(mapping, 0, "<B", len(entries))
-        self._write_checked(comm, 2, "<B", SYNC_TRANSMISSION)
-        self._write_checked(comm, 1, "<I", cob)
+        self._write_checked(mapping, 0, "<B", len(pdo.entries))
+        self._write_checked(comm, 2, "<B", pdo.transmission_type)
+        self._write_checked(comm, 1, "<I", pdo.cob_id)
 
     def _disable_pdo(self, comm: int) -> None:
+        """An unused PDO made invalid; one the drive does not have is fine."""
         current = self._read_optional(comm, 1, "<I")
         if current is None or current & PDO_INVALID:
             return
@@ -203,13 +127,22 @@ class DriveStartup:
     def set_mode(self, mode: cia402.Mode, timeout_s: float = MODE_SWITCH_TIMEOUT_S) -> None:
         """Modes of operation over SDO (homing in and out), checked by reading back, then until
         the drive shows it in 0x6061: a drive may switch modes some cycles later."""
-        self._write_checked(cia402.MODES_OF_OPERATION, 0, "<b", int(mode))
+        self.request_mode(mode)
         deadline = time.monotonic() + timeout_s
-        while (shown := self._read(cia402.MODES_DISPLAY, 0, "<b")) != int(mode):
-            if time.monotonic() >= deadline:
-                raise StartupError(f"{self.who}: 0x6061 (modes of operation display) still {shown} "
-                                   f"{timeout_s:g} s after 0x6060 = {int(mode)}")
+        while not self.shows_mode(mode, time.monotonic() >= deadline, timeout_s):
             time.sleep(MODE_POLL_S)       # polling the drive's object: it has no event for this
+
+    def request_mode(self, mode: cia402.Mode) -> None:
+        """0x6060 written and read back (two SDO transfers)."""
+        self._write_checked(cia402.MODES_OF_OPERATION, 0, "<b", int(mode))
+
+    def shows_mode(self, mode: cia402.Mode, late: bool, timeout_s: float) -> bool:
+        """Whether 0x6061 shows `mode` (one SDO transfer); StartupError if not and `late`."""
+        shown = self._read(cia402.MODES_DISPLAY, 0, "<b")
+        if shown != int(mode) and late:
+            raise StartupError(f"{self.who}: 0x6061 (modes of operation display) still {shown} "
+                               f"{timeout_s:g} s after 0x6060 = {int(mode)}")
+        return shown == int(mode)
 
     @property
     def run_mode(self) -> cia402.Mode:
@@ -219,7 +152,7 @@ class DriveStartup:
         """The device type, asked again until the drive answers: drives may boot after the PC."""
         deadline = time.monotonic() + boot_timeout_s
         while True:
-            self.network.send_message(0, bytes([NMT_PRE_OPERATIONAL, self.axis.node_id]))
+            self._nmt(NmtCommand.PRE_OPERATIONAL)
             try:
                 return self._read(cia402.DEVICE_TYPE, 0, "<I")
             except StartupError:
@@ -259,7 +192,7 @@ class DriveStartup:
         self._write_checked(cia402.QUICK_STOP_OPTION, 0, "<h", d.quick_stop_option)
         if a.quick_stop_deceleration is not None:     # the carriages' braking margin counts on it
             vel = a.velocity_per_unit or a.counts_per_unit
-            self._write_checked(QUICK_STOP_DECELERATION, 0, "<I", _scale(a.quick_stop_deceleration, vel))
+            self._write_checked(cia402.QUICK_STOP_DECELERATION, 0, "<I", _scale(a.quick_stop_deceleration, vel))
         self._write_checked(cia402.ABORT_CONNECTION, 0, "<h", d.abort_connection_option)
         if d.interpolation_period and self._read_optional(cia402.INTERPOLATION_PERIOD, 1, "<B") is None:
             log.warning("%s: no 0x60C2 (interpolation period): the drive must take the period from SYNC", self.who)
@@ -283,9 +216,12 @@ class DriveStartup:
         self._write(cia402.CONSUMER_HEARTBEAT, 1, "<I", 0)      # CiA 301: change an entry through 0
         self._write_checked(cia402.CONSUMER_HEARTBEAT, 1, "<I", watch)
 
+    def _nmt(self, command: NmtCommand) -> None:
+        frame = codecs.encode_nmt(command, self.axis.node_id)
+        self.network.send_message(frame.can_id, frame.data)
+
     def run(self, boot_timeout_s: float = 10.0) -> int:
         """The whole sequence; returns the actual position in drive units."""
-        nid = self.axis.node_id
         device_type = self._first_contact(boot_timeout_s)
         if device_type & 0xFFFF != cia402.PROFILE_402:
             raise StartupError(f"{self.who}: 0x1000 (device type) reads 0x{device_type:08X}: profile "
@@ -294,18 +230,15 @@ class DriveStartup:
         for w in self.axis.drive.commissioning:
             self._write_checked(w.index, w.subindex, w.fmt, w.value)
         self._check_units()
-        lay = self.layout
-        self._map_pdo(0x1400, 0x1600, lay.rpdo1_cob, lay.rpdo1_map, 0x200 + nid)
-        self._map_pdo(0x1401, 0x1601, lay.rpdo2_cob, lay.rpdo2_map, 0x300 + nid)
-        self._map_pdo(0x1800, 0x1A00, lay.tpdo1_cob, lay.tpdo1_map, 0x180 + nid)
-        self._map_pdo(0x1801, 0x1A01, lay.tpdo2_cob, lay.tpdo2_map, 0x280 + nid)
-        for comm in UNUSED_PDOS:
+        for pdo in self.layout.mapped:
+            self._map_pdo(pdo)
+        for comm in self.layout.disabled_comms:      # PDO3/PDO4, and the second PDOs when unused
             self._disable_pdo(comm)
         self.set_mode(self.run_mode)
         self._options()
         self._homing()
         self._heartbeats()
         position = self._read(cia402.POSITION_ACTUAL, 0, "<i")
-        self.network.send_message(0, bytes([NMT_START, nid]))
+        self._nmt(NmtCommand.START)
         log.info("%s configured: %s, position %d", self.who, self.axis.mode.upper(), position)
         return position

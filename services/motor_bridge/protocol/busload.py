@@ -9,13 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from common.errors import ConfigError
+from services.motor_bridge.protocol.pdo_layout import (HEARTBEAT_BYTES, RPDO1_BYTES, RPDO2_BYTES, SYNC_BYTES,
+                                                       TPDO1_BYTES, TPDO2_BYTES)
 
-RPDO_BYTES = 6          # controlword (2) + target position or target velocity (4)
-TPDO1_BYTES = 8         # statusword (2) + position actual (4) + torque actual (2)
-TPDO2_BYTES = 4         # velocity actual (4), only with cycle.map_velocity_actual
-RPDO2_BYTES = 4         # velocity offset (4), CSP axes only, only with cycle.velocity_offset
-SYNC_BYTES = 0
-HEARTBEAT_BYTES = 1
+# Frame sizes come from the one layout (protocol/pdo_layout.py): RPDO1 controlword + target,
+# TPDO1 statusword + position + torque, TPDO2 velocity actual (cycle.map_velocity_actual),
+# RPDO2 velocity offset (CSP axes, cycle.velocity_offset).
 
 
 def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:
@@ -36,8 +35,8 @@ class BusLoad:
 def bus_load(config) -> BusLoad:
     n_axes = len(config.axes)
     rate, bitrate = config.cycle.rate_hz, config.bus.bitrate
-    per_axis = frame_bits(RPDO_BYTES) + frame_bits(TPDO1_BYTES)
-    parts = [f"{n_axes} x (RPDO {frame_bits(RPDO_BYTES)} + TPDO1 {frame_bits(TPDO1_BYTES)}"]
+    per_axis = frame_bits(RPDO1_BYTES) + frame_bits(TPDO1_BYTES)
+    parts = [f"{n_axes} x (RPDO {frame_bits(RPDO1_BYTES)} + TPDO1 {frame_bits(TPDO1_BYTES)}"]
     if config.cycle.map_velocity_actual:
         per_axis += frame_bits(TPDO2_BYTES)
         parts[0] += f" + TPDO2 {frame_bits(TPDO2_BYTES)}"

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.motor_bridge.busload import frame_bits
+from services.motor_bridge.protocol.busload import frame_bits
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from common.config import JOINT_NAMES, PRISMATIC
+from services.motor_bridge.config import sim_quick_stop_deceleration
 
 NOT_FINITE = "not_finite"
 JOINT_LIMIT = "joint_limit"
@@ -176,12 +177,11 @@ def quick_stop_decelerations(bridge_config) -> tuple[float, float]:
     bridge.toml is written there at start-up (and read back), so the margin and the drive agree.
     Without it, this takes the value the simulated drives brake with: half the peak force over
     the moved mass, and no harder than stopping from their velocity limit in 0.1 s
-    (sim/drives.axis_params)."""
+    (config.sim_quick_stop_deceleration)."""
     out = []
     for name in JOINT_NAMES[:2]:
         decel = getattr(bridge_config.axes[name], "quick_stop_deceleration", None)
         if decel is None:
-            from services.motor_bridge.sim.drives import axis_params     # the simulated drive's own value
-            decel = axis_params(bridge_config, name).quick_stop_decel
+            decel = sim_quick_stop_deceleration(bridge_config, name)     # the simulated drive's own value
         out.append(float(decel))
     return out[0], out[1]

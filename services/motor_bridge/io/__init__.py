@@ -1,0 +1,1 @@
+"""The bridge's I/O: the CAN hardware, the drives' start-up over SDO, the cycle thread that owns both."""
