@@ -14,9 +14,9 @@ import pytest
 from armctl.client import query
 from common.keys import Keys
 from common.messages import JointState, ModeState
-from services.motor_bridge import cia402, codecs
+from services.motor_bridge.protocol import cia402, codecs
 from services.motor_bridge.config import load_bridge_config
-from services.motor_bridge.od import drive_object_dictionary
+from services.motor_bridge.sim.dictionary import drive_object_dictionary
 from tests.conftest import REPO, free_port, start_module, stop_process, wait_alive
 from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
 from tests.test_bridge_remote import _drive_priority, wait_for_port
