@@ -5,7 +5,8 @@
   the contacts out. Baseline in the same run: the `axes` physics (six `AxisPhysics.step` of the
   simulated drives, 8 sub-steps each) for the same cycle.
 * Stepped alone: `Twin.step` (Python glue per step) against `mujoco.mj_step` in a bare loop on
-  the same model, and against `mujoco.rollout` (the loop in C), in steps per second.
+  the same model, and against `mujoco.rollout` (the loop in C), in steps per second (wall and
+  this thread's CPU; `rollout` runs in the calling thread with one MjData).
 
 `python -m bench.twin [--json FILE]`.
 """
@@ -29,7 +30,8 @@ from services.motor_bridge.sim.physics import AxisParams, AxisPhysics, Drive
 log = logging.getLogger("bench.twin")
 CYCLE_S = 0.002
 CYCLES = 5000
-STEPS = 20000
+STEPS = 4000
+REPEATS = 5
 START = np.array([0.40, 0.80, 0.0, 0.0, 0.0, 0.0])
 
 
@@ -79,33 +81,58 @@ def _axes_cycles() -> list[int]:
     return samples, cpu
 
 
-def _steps_per_s(fn, steps: int) -> float:
-    t0 = time.perf_counter()
+def _steps_per_s(fn, steps: int) -> tuple[float, float]:
+    """(steps per wall second, steps per CPU second of this thread): on a shared machine the
+    CPU figure is the one that says what the code costs."""
+    t0, c0 = time.perf_counter(), time.thread_time()
     fn(steps)
-    return steps / (time.perf_counter() - t0)
+    return steps / (time.perf_counter() - t0), steps / (time.thread_time() - c0)
 
 
 def _stepped_alone(arm, dyn) -> dict:
+    """Each way of stepping from the same state (the arm enabled at START with its holding
+    torques, so it stands still), REPEATS times; the median rate of each."""
     twin = Twin(arm, dyn, joints=START)
     twin.set_enabled(True)
-    glue = _steps_per_s(twin.step, STEPS)
-    braked = Twin(arm, dyn, joints=START)              # disabled: the brakes' slip check per step
-    braked_rate = _steps_per_s(braked.step, STEPS // 4)
+    hold = _holding_torques(twin)
     model, data = twin.model, twin.data
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data, state0, spec)
+    control = np.broadcast_to(hold, (1, STEPS, model.nu)).copy()
 
     def bare(n):
         for _ in range(n):
             mujoco.mj_step(model, data)
-    bare_rate = _steps_per_s(bare, STEPS)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
-    mujoco.mj_getState(model, data, state0, spec)
-    control = np.zeros((1, STEPS, model.nu))
-    t0 = time.perf_counter()
-    rollout.rollout(model, data, state0[None], control)
-    c_rate = STEPS / (time.perf_counter() - t0)
-    return dict(twin_step=glue, twin_step_braked=braked_rate, mj_step_loop=bare_rate,
-                rollout=c_rate)
+    ways = dict(twin_step=twin.step, mj_step_loop=bare,
+                rollout=lambda n: rollout.rollout(model, data, state0[None], control))
+    rates = {}
+    for name, fn in ways.items():
+        runs = []
+        for _ in range(REPEATS):
+            mujoco.mj_setState(model, data, state0, spec)
+            twin.command(hold)
+            runs.append(_steps_per_s(fn, STEPS))
+        rates[name] = np.median(runs, axis=0)
+    braked = Twin(arm, dyn, joints=START)              # disabled: the brakes' slip check
+    rates["twin_step_braked"] = _steps_per_s(braked.step, STEPS)
+    return {f"{k}{suffix}": float(v[i]) for k, v in rates.items()
+            for i, suffix in ((0, ""), (1, "_cpu"))}
+
+
+def _holding_torques(twin: Twin) -> np.ndarray:
+    """The motor torques that hold the arm at rest where it stands (from a 1 s PD-I hold)."""
+    gear = np.array([twin.dyn.axes[n].motor_rad_per_unit for n in JOINT_NAMES])
+    target = twin.state().positions
+    kp = np.array([9000.0, 9000.0, 180.0, 90.0, 45.0, 5.4])
+    kd, ki = kp / 20, kp * 5
+    integral = np.zeros(6)
+    for _ in range(2000):
+        s = twin.state()
+        integral += (target - s.positions) * twin.timestep_s
+        twin.command((kp * (target - s.positions) + ki * integral - kd * s.velocities) / gear)
+        twin.step()
+    return twin.state().motor_torques_nm
 
 
 def run() -> dict:
