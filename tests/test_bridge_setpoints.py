@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.motor_bridge.core.setpoints import AHEAD, OK, STALE, JerkLimitedHold, SetpointBuffer, hermite
+from services.motor_bridge.core.setpoints import AHEAD, OK, STALE, JerkLimitedHold, SetpointBuffer
 
 MS = 1_000_000
 T0 = 1_700_000_000_000_000_000          # wall-clock ns, as time.time_ns() gives
@@ -13,26 +13,6 @@ finite = st.floats(-10.0, 10.0, allow_nan=False)
 
 def vec(x):
     return np.full(6, float(x))
-
-
-def test_hermite_reproduces_endpoints_and_their_velocities():
-    p0, v0, p1, v1 = np.array([0.1, -1.0]), np.array([0.5, 2.0]), np.array([0.3, 1.0]), np.array([-0.2, 0.0])
-    assert np.array_equal(hermite(p0, v0, p1, v1, 0.004, 0.0)[0], p0)
-    assert np.array_equal(hermite(p0, v0, p1, v1, 0.004, 0.0)[1], v0)
-    np.testing.assert_allclose(hermite(p0, v0, p1, v1, 0.004, 1.0)[0], p1, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(hermite(p0, v0, p1, v1, 0.004, 1.0)[1], v1, rtol=0, atol=1e-12)
-
-
-@given(finite, finite, finite, finite, st.floats(0.0, 1.0))
-def test_hermite_is_exact_on_a_cubic(a, b, c, d, s):
-    h = 0.01
-    p = lambda t: a + b * t + c * t ** 2 + d * t ** 3
-    v = lambda t: b + 2 * c * t + 3 * d * t ** 2
-    t0, t1 = 0.2, 0.2 + h
-    position, velocity = hermite(p(t0), v(t0), p(t1), v(t1), h, s)
-    t = t0 + s * h
-    assert position == pytest.approx(p(t), abs=1e-9)
-    assert velocity == pytest.approx(v(t), abs=1e-6)
 
 
 def test_buffer_interpolates_a_cubic_trajectory_between_stamps():

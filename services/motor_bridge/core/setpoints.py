@@ -1,8 +1,8 @@
 """Time-stamped setpoints -> the bridge cycle's target, and the stop when they run out. Pure.
 
 `arm/cmd/joints` setpoints carry `stamp_ns`, the time the arm should be there. Each cycle
-samples the buffer at its own time: cubic Hermite between the two bracketing setpoints
-(positions and velocities), the first setpoint held while the stream is still ahead, and
+samples the buffer at its own time: cubic Hermite (common/interp.py, the one implementation)
+between the two bracketing setpoints (positions and velocities), the first setpoint held while the stream is still ahead, and
 `stale` with the age past the newest once it has run out; the caller then stops with
 `JerkLimitedHold`.
 """
@@ -16,6 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
+from common.interp import hermite
+
 OK, AHEAD, STALE = "ok", "ahead", "stale"
 
 
@@ -25,17 +27,6 @@ class Sample:
     velocity: np.ndarray       # zero unless status is ok (a hold)
     status: str                # ok | ahead | stale
     stale_ns: int = 0          # how long now is past the newest setpoint (stale only)
-
-
-def hermite(p0, v0, p1, v1, interval: float, s):
-    """Cubic Hermite at s in [0, 1] over `interval` seconds: (position, velocity).
-    The tangents are the velocities scaled by the interval."""
-    s2, s3 = s * s, s * s * s
-    position = ((2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * interval * v0
-                + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * interval * v1)
-    velocity = ((6 * s2 - 6 * s) * (p0 - p1) / interval + (3 * s2 - 4 * s + 1) * v0
-                + (3 * s2 - 2 * s) * v1)
-    return position, velocity
 
 
 class SetpointBuffer:

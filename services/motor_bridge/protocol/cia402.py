@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from common import messages
+
 # ---------------------------------------------------------------- object dictionary indices
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
@@ -69,7 +71,7 @@ NOT_READY = "NOT READY TO SWITCH ON"
 SWITCH_ON_DISABLED = "SWITCH ON DISABLED"
 READY_TO_SWITCH_ON = "READY TO SWITCH ON"
 SWITCHED_ON = "SWITCHED ON"
-OPERATION_ENABLED = "OPERATION ENABLED"
+OPERATION_ENABLED = messages.OPERATION_ENABLED      # the contract's one spelling
 QUICK_STOP_ACTIVE = "QUICK STOP ACTIVE"
 FAULT_REACTION_ACTIVE = "FAULT REACTION ACTIVE"
 FAULT = "FAULT"
