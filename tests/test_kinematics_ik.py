@@ -7,7 +7,8 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from common.config import load_arm_model
-from hybrid_arm.kinematics.core import REASON_JOINT_LIMITS, REASON_UNREACHABLE, ArmKinematics
+from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.kinematics.results import REASON_JOINT_LIMITS, REASON_UNREACHABLE
 from hybrid_arm.kinematics.rotations import quat_to_matrix, rotation_angle, wrap_angle
 
 MODEL = load_arm_model()

@@ -27,55 +27,13 @@ and the approach axis is (sin theta3 cos phi, sin theta3 sin phi, -cos theta3).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from common.config import ArmModel
+from hybrid_arm.kinematics.results import EDGE_TOL, SINGULAR_SIN3, IKResult
 from hybrid_arm.kinematics.rotations import rot_x, rot_z
 
-REASON_OK = ""
-REASON_UNREACHABLE = "unreachable"
-REASON_JOINT_LIMITS = "joint_limits"
-REASON_CARRIAGE = "carriage_constraints"
-REASONS = (REASON_OK, REASON_UNREACHABLE, REASON_JOINT_LIMITS, REASON_CARRIAGE)
-
-#: |sin theta3| below this makes the full-pose IK redundant (approach axis vertical).
-SINGULAR_SIN3 = 1e-9
-#: Slack for rounding at the edge of a domain (|cos| <= 1, limits); solutions are clipped.
-EDGE_TOL = 1e-9
-
 _RX90 = rot_x(np.pi / 2)
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """Solutions of a batch of poses.
-
-    `joints[k]` solves pose `pose_index[k]`; rows are grouped by pose in input order and,
-    within a pose, best first. `reasons[i]` is "" when pose i has solutions, otherwise why not.
-    """
-
-    joints: np.ndarray        # (M, 6)
-    pose_index: np.ndarray    # (M,) int
-    reason_codes: np.ndarray  # (N,) int8, index into REASONS
-
-    @property
-    def reasons(self) -> np.ndarray:
-        """(N,) str: "" or why pose i has no solution."""
-        return np.array(REASONS)[self.reason_codes]
-
-    @property
-    def n_poses(self) -> int:
-        return len(self.reason_codes)
-
-    def bounds(self) -> np.ndarray:
-        """(N + 1,) offsets: pose i's rows are joints[bounds[i]:bounds[i+1]]."""
-        return np.searchsorted(self.pose_index, np.arange(self.n_poses + 1))
-
-    def for_pose(self, i: int) -> np.ndarray:
-        b = self.bounds()
-        return self.joints[b[i]:b[i + 1]]
 
 
 def _dh(alpha: float, a: float, theta: np.ndarray, d: float) -> np.ndarray:
@@ -279,15 +237,6 @@ class ArmKinematics:
             qt[5, :, :, k] = theta4
         ok4 = np.repeat(ok.reshape(-1), 2)
         return qt.reshape(6, -1), np.repeat(pose_idx, 4), ok4, np.zeros(0, dtype=int)
-
-    def _sliders_for(self, cx, cz):
-        """Carriage positions that put point C at (cx, cz); ok where the linkage can lift there."""
-        m = self.model
-        vert = cz - m.h_m - m.e1_m
-        ok = (vert > 0) & (vert <= m.d1_m + EDGE_TOL)
-        half = np.sqrt(np.maximum(m.d1_m ** 2 - vert ** 2, 0.0))
-        mid = cx - m.e3_m
-        return mid - m.e2_m / 2 - half, mid + m.e2_m / 2 + half, ok
 
     def _grid(self, p, c3, s3, step):
         """The slider1 grid of each row of `_family`: where it lies and how many points

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from common.config import ArmModel
-from hybrid_arm.kinematics.core import EDGE_TOL, REASONS, SINGULAR_SIN3
+from hybrid_arm.kinematics.results import EDGE_TOL, REASONS, SINGULAR_SIN3
 
 _TWO_PI = 2 * math.pi
 
