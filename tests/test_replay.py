@@ -13,12 +13,13 @@ import time
 import msgpack
 import pytest
 import zenoh
-from hypothesis import given, strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from hybrid_arm.tools.replay import (ALIVE, GONE, PUT, Clock, CountingSink, OptionError, Remapper, ReplayOptions, ReplayPlan,
                            canonical_glob, check_key, glob_match, make_options, parse_rate, parse_remap, restamp, run)
-from hybrid_arm.tools.replay_log import LogFileError, LogInfo, command_keys, inspect_log, replay_file
-from common.mcaplog import LogMessage, LogWriter
+from hybrid_arm.tools.mcap_batch import read_ordered
+from hybrid_arm.tools.replay_log import LogFileError, LogInfo, command_keys, inspect_log, recorded, replay_file
+from common.mcaplog import LogMessage, LogWriter, read_log
 from common.session import session_config
 from tests.conftest import ARMCTL, REPO, endpoint, free_port, run_armctl, stop_process
 
@@ -281,6 +282,40 @@ def test_rate_max_never_sleeps_and_restamps_to_now():
                       BASE_NS + int(LOG_SPAN_S * 1e9))
     stats = run(plan, lambda: messages_of("arm"), Sink(), clock=Clock(clock, clock.sleep, lambda: 42))
     assert clock.sleeps == 0 and stats.published == MODE_N and got == [42] * MODE_N
+
+
+# ---------------------------------------------------------------------------- the fast reader's order
+def _fields(messages):
+    return [(m.topic, m.schema_name, m.log_time_ns, m.data) for m in messages]
+
+
+TOPICS = ("arm/state/joints", "arm/cmd/joints", "arm/mode", "arm/alive/trajectory")
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.sampled_from(TOPICS), st.integers(0, 40)), min_size=1, max_size=120),
+       st.sampled_from([60, 200, 1 << 20]), st.sampled_from([None, ["arm/mode"], ["arm/cmd/joints", "arm/mode"]]))
+def test_the_batch_reader_gives_mcaps_own_log_time_order_and_filter(tmp_path, records, chunk_size, topics):
+    """Messages written out of log-time order, with equal times inside and across overlapping chunks:
+    read_ordered yields exactly what mcap's ordered reader (common.mcaplog.read_log) yields."""
+    path = tmp_path / f"order_{chunk_size}.mcap"
+    writer = LogWriter(path, chunk_size=chunk_size)
+    for i, (topic, t) in enumerate(records):
+        schema = "AliveEvent" if "alive" in topic else "Msg"
+        writer.write(topic, schema, {"type": "object"}, msgpack.packb({"i": i}), BASE_NS + t * 1_000_000)
+    writer.close()
+    expected = _fields(read_log(path, topics=topics))
+    assert _fields(m for batch in read_ordered(path, topics) for m in batch) == expected
+    assert _fields(m for batch in read_ordered(path, topics, batch=3) for m in batch) == expected
+
+
+def test_a_replay_reads_the_session_log_in_the_order_and_with_the_filter_it_had(tmp_path):
+    session_log = REPO / "tests" / "data" / "session.mcap"
+    info = inspect_log(session_log)
+    for topics in (None, ["arm/state/joints", "arm/alive/trajectory"]):
+        assert _fields(recorded(info, topics)) == _fields(read_log(session_log, topics=topics))
+    killed = inspect_log(write_log(tmp_path / "killed.mcap", "arm", close=False))
+    assert _fields(recorded(killed, None)) == _fields(read_log(killed.path))      # file order, as before
 
 
 def test_a_killed_writers_file_is_inspected_and_scheduled(tmp_path):

@@ -36,6 +36,7 @@ from hybrid_arm.tools.replay_options import (OptionError, Remapper, ReplayOption
 ALIVE_SCHEMA = "AliveEvent"
 PUT, ALIVE, GONE = "put", "alive", "gone"
 PROGRESS_EVERY_S = 0.1        # on_progress is called at most this often (wall time)
+_UNSEEN = object()
 __all__ = ["ALIVE", "ALIVE_SCHEMA", "GONE", "PUT", "Clock", "CountingSink", "Due", "OptionError", "Pacer",
            "Remapper", "ReplayOptions", "ReplayPlan", "ReplayStats", "Sink", "TopicFilter", "alive_state",
            "canonical_glob", "check_key", "glob_match", "make_options", "parse_rate", "parse_remap",
@@ -130,39 +131,43 @@ class ReplayPlan:
         start, end = self.window_start_ns, self.window_end_ns
         before: dict[str, bool] = {t: False for t in self.alive_topics}   # state at the window's start
         opened = False
+        routes: dict[str, str | None] = {}      # topic -> its (remapped) key; None: filtered out
+        rate = self.options.rate
+        fast = math.isinf(rate)
 
         def opening() -> Iterator[Due]:
             for topic, alive in before.items():
                 yield Due(0.0, self.remap(topic), b"", ALIVE if alive else GONE, start, 0.0)
 
-        for msg in messages:
+        for msg in messages:           # the hot loop of a replay: one dict look-up per message
             t = msg.log_time_ns
             if t > end:
                 if ordered:
                     break
                 continue
             topic = msg.topic
-            if not self.wanted(topic):
+            key = routes.get(topic, _UNSEEN)
+            if key is _UNSEEN:
+                key = routes[topic] = self.remap(topic) if self.wanted(topic) else None
+            if key is None:
                 continue
-            is_alive = msg.schema_name == ALIVE_SCHEMA
-            state = alive_state(msg.data) if is_alive else None
-            if is_alive and state is None:
-                self.skipped += 1
-                continue
-            if t <= start:
-                if is_alive:
+            if msg.schema_name == ALIVE_SCHEMA:
+                state = alive_state(msg.data)
+                if state is None:
+                    self.skipped += 1
+                    continue
+                if t <= start:
                     before[topic] = state
                     continue
+                kind, payload = ALIVE if state else GONE, b""
+            else:
                 if t < start:
                     continue
-            elif not opened:
+                kind, payload = PUT, msg.data
+            if t > start and not opened:
                 opened = True
                 yield from opening()
-            offset_s = (t - start) / 1e9
-            if is_alive:
-                yield Due(self.due_s(t), self.remap(topic), b"", ALIVE if state else GONE, t, offset_s)
-            else:
-                yield Due(self.due_s(t), self.remap(topic), msg.data, PUT, t, offset_s)
+            yield Due(0.0 if fast else (t - start) / 1e9 / rate, key, payload, kind, t, (t - start) / 1e9)
         if not opened:
             yield from opening()
 
@@ -274,18 +279,25 @@ class Pacer:
         """One pass's items; False when `should_stop` said so."""
         wall0 = self.clock.wall_ns() + round((pass_t0 - self.clock.monotonic()) * 1e9)   # wall time at t0
         self._offset = 0.0
+        should_stop, on_progress, stats = self.should_stop, self.on_progress, self.stats
+        put = self.sink.put
+        plain = self.fast and not self.plan.options.restamp     # a put goes out as it is, at once
         for due in items:
-            if self.should_stop is not None and self.should_stop():
+            if should_stop is not None and should_stop():
                 return False
-            if not self.fast:
-                self._wait_for(pass_t0 + due.due_s)
-            self._emit(due, wall0)
+            if plain and due.kind == PUT:
+                put(due.key, due.payload)
+                stats.published += 1
+            else:
+                if not self.fast:
+                    self._wait_for(pass_t0 + due.due_s)
+                self._emit(due, wall0)
             self._offset = due.offset_s
-            if self.on_progress is not None:
+            if on_progress is not None:
                 now = self.clock.monotonic()
                 if now - self._last_progress >= PROGRESS_EVERY_S:
                     self._last_progress = now
-                    self.on_progress(self._offset, k)
+                    on_progress(self._offset, k)
         return True
 
     def _wait_for(self, target: float) -> None:

@@ -7,6 +7,7 @@ hybrid_arm.tools.replay (no I/O).
 """
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import queue
@@ -19,6 +20,7 @@ import zenoh
 
 from common.mcaplog import is_complete, read_log
 from common.messages import ENCODING
+from hybrid_arm.tools.mcap_batch import read_ordered
 from hybrid_arm.tools.replay import ALIVE_SCHEMA, OptionError, ReplayOptions, ReplayPlan, ReplayStats, glob_match, run
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -107,7 +109,8 @@ class ZenohSink:
         return pub
 
     def put(self, key: str, payload: bytes) -> None:
-        self.publisher(key).put(payload)
+        pub = self.publishers.get(key)          # declared up front by replay_file: one look-up
+        (pub if pub is not None else self.publisher(key)).put(payload)
 
     def alive(self, key: str) -> None:
         if key not in self.tokens:
@@ -198,6 +201,15 @@ def command_keys(info: LogInfo, options: ReplayOptions) -> list[str]:
                   and plan.remap(t) == t and glob_match("**/cmd/**", t))
 
 
+def recorded(info: LogInfo, topics: list[str] | None) -> Iterator:
+    """One pass's messages (of `topics`; None: all): a complete file's in log-time order, decoded a
+    chunk at a time (hybrid_arm.tools.mcap_batch, the order of mcap's own reader); a killed
+    writer's in file order (common.mcaplog.read_log scans its complete chunks)."""
+    if not info.complete:
+        return read_log(info.path, topics=topics)
+    return itertools.chain.from_iterable(read_ordered(info.path, topics))
+
+
 def replay_file(session: zenoh.Session, path: str | os.PathLike, options: ReplayOptions,
                 on_progress=None, stats: ReplayStats | None = None, info: LogInfo | None = None) -> ReplayStats:
     """Replay `path` on `session` (blocking). rate=math.inf: as fast as possible, no pacing."""
@@ -209,7 +221,7 @@ def replay_file(session: zenoh.Session, path: str | os.PathLike, options: Replay
             if schema != ALIVE_SCHEMA and plan.wanted(topic):
                 sink.publisher(plan.remap(topic))
         def messages():
-            log = read_log(info.path, topics=topics)
+            log = recorded(info, topics)
             return log if math.isinf(options.rate) else prefetched(log)   # rate max: no thread in between
 
         return run(plan, messages, sink, ordered=info.complete, on_progress=on_progress, stats=stats)
