@@ -20,6 +20,8 @@ def add_parser(sub) -> None:
     render.add_argument("--height", type=int, default=480, help="pixels (default 480)")
     render.add_argument("--camera", default="overview",
                         help="the model's camera (default overview)")
+    render.add_argument("--world", metavar="FILE",
+                        help="obstacles from a world file (config/world.toml)")
     add_model_args(render)
     render.set_defaults(run=run_render)
 
@@ -44,7 +46,11 @@ def run_render(args: argparse.Namespace) -> int:
     for name in ("width", "height"):
         if not 16 <= getattr(args, name) <= 4096:
             raise ConfigError(f"--{name}", "expected 16 to 4096 pixels")
-    twin = Twin(arm, dyn, joints=joints)
+    obstacles = ()
+    if args.world:
+        from hybrid_arm.model.world import world_obstacles
+        obstacles = world_obstacles(args.world)
+    twin = Twin(arm, dyn, obstacles, joints=joints)
     if args.camera not in [twin.model.camera(i).name for i in range(twin.model.ncam)]:
         raise ConfigError("--camera", f"no camera {args.camera!r} in the model")
     try:

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -23,6 +24,7 @@ from hybrid_arm.model.dynamics import load_dynamics
 from hybrid_arm.model.mjcf import linkage_angle
 
 ARM = load_arm_model()
+WORLD = Path(__file__).parents[1] / "config" / "world.toml"
 DYN = load_dynamics(ARM)
 KIN = ArmKinematics(ARM)
 
@@ -142,7 +144,7 @@ def test_render_writes_a_png_headless(tmp_path):
     env = {k: v for k, v in os.environ.items()
            if k not in ("DISPLAY", "MUJOCO_GL", "WAYLAND_DISPLAY")}
     done = subprocess.run([sys.executable, "-c", RENDER, "sim", "render", "--out", str(out),
-                           "--width", "320",
+                           "--width", "320", "--world", str(WORLD),
                            "--height", "240", "--joints", "0.3", "0.8", "0.6", "-0.4", "0.9", "0"],
                           env=env, capture_output=True, text=True, timeout=90)
     assert done.returncode == 0, done.stderr

@@ -86,7 +86,8 @@ def test_transmissions_match_the_bridge_axes():
 
 def test_payload_and_obstacles_are_in_the_model():
     table = Obstacle("table", "box", (0.6, 0.45, 0.2), (0.3, 0.2, 0.02))
-    pipe = Obstacle("pipe", "cylinder", (0.6, -0.4, 0.5), (0.03, 0.5), (math.pi / 2, 0, 0))
+    turn = (math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0)     # z onto -y
+    pipe = Obstacle("pipe", "cylinder", (0.6, -0.4, 0.5), (0.03, 0.5), turn)
     model = compile_model(build_mjcf(ARM, DYN.with_payload(2.0), (table, pipe)))
     assert model.body("payload").mass[0] == pytest.approx(2.0)
     assert model.geom("obstacle_table").type == mujoco.mjtGeom.mjGEOM_BOX

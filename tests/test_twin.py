@@ -140,3 +140,34 @@ def test_a_carriage_driven_into_the_end_stop_is_a_contact():
     hits = [c for c in twin.contacts() if set(c.bodies) == {"carriage1", "end_stop_home"}]
     assert hits and sum(c.force_n for c in hits) > 0
     assert twin.state().positions[0] < ARM.carriage_width_m / 2    # pressed against the stop
+
+
+def test_the_world_files_obstacles_are_in_the_twin():
+    """config/world.toml: its table's underside (z = 0.47 m) cuts the arm's links at the home
+    pose; split the carriages (the paper's duck) and the arm passes under it."""
+    from pathlib import Path
+
+    from hybrid_arm.model.world import world_obstacles
+
+    obstacles = world_obstacles(Path(__file__).parents[1] / "config" / "world.toml")
+    at_home = Twin(ARM, DYN, obstacles)
+    hits = {c.bodies for c in at_home.contacts()}
+    assert ("link2", "obstacle_table") in hits, hits
+    assert all("obstacle_table" in pair for pair in hits)
+    ducked = Twin(ARM, DYN, obstacles, joints=(0.30, 0.90, 0, 0, 0, 0))
+    assert ducked.contacts() == []
+    m, d = ducked.model, ducked.data
+    pipe_axis = d.geom_xmat[m.geom("obstacle_heating_pipe").id].reshape(3, 3)[:, 2]
+    np.testing.assert_allclose(np.abs(pipe_axis), [0, 1, 0], atol=1e-12)   # across the rail
+    assert d.geom_xpos[m.geom("obstacle_floor").id][2] == pytest.approx(-0.05)
+
+
+def test_a_bad_world_file_names_the_field(tmp_path):
+    from common.errors import ConfigError
+    from hybrid_arm.model.world import world_obstacles
+
+    bad = tmp_path / "world.toml"
+    bad.write_text('[[obstacles]]\nid = "t"\nshape = "box"\ncenter = [1, 0]\nsize = [1, 1, 1]\n')
+    with pytest.raises(ConfigError) as err:
+        world_obstacles(bad)
+    assert "center" in err.value.field

@@ -40,14 +40,15 @@ OBSTACLE_PREFIX = "obstacle_"
 
 @dataclass(frozen=True)
 class Obstacle:
-    """A fixed shape in frame A: a box (size = half extents) or a cylinder along z
-    (size = (radius, half length)), turned by `euler_rad` (x, y, z, MuJoCo's default order)."""
+    """A fixed shape in frame A, turned by `quat_wxyz`: a box (size = half extents), a cylinder
+    along its z (size = (radius, half length)) or a plane whose z is the normal, the solid
+    behind it (size = MuJoCo's: half extents for drawing, 0 = infinite, grid spacing)."""
 
     name: str
     kind: str
     position_m: tuple[float, float, float]
     size_m: tuple[float, ...]
-    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -129,12 +130,13 @@ def _world(out: _Lines, arm: ArmModel, dyn: Dynamics, obstacles) -> None:
         out.add(_box(name, (x, 0, (top - sec) / 2), size, "rail"),
                 "dynamics.end_stop_length_m")
     for ob in obstacles:
-        if ob.kind not in ("box", "cylinder") or len(ob.size_m) != (3 if ob.kind == "box" else 2):
-            raise ConfigError(f"obstacles.{ob.name}",
-                              "expected a box (3 half sizes) or a cylinder (radius, half length)")
+        if len(ob.size_m) != {"box": 3, "cylinder": 2, "plane": 3}.get(ob.kind):
+            raise ConfigError(f"obstacles.{ob.name}", "expected a box (3 half sizes), a cylinder "
+                              "(radius, half length) or a plane (3 sizes)")
         out.add(_el("geom", dict(name=f"{OBSTACLE_PREFIX}{ob.name}", type=ob.kind,
                                  pos=_f(*ob.position_m), size=_f(*ob.size_m),
-                                 euler=_f(*ob.euler_rad), material="obstacle")),
+                                 quat=_f(*ob.quat_wxyz),
+                                 material="floor" if ob.kind == "plane" else "obstacle")),
                 f"obstacles.{ob.name}")
 
 
