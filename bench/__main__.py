@@ -36,6 +36,7 @@ BENCHMARKS = {
     "kinematics_load": "12. Kinematics under a maximal allowed request (issue 19)",
     "client": "13. The client library against the same raw Zenoh calls (issue 17)",
     "bridge_flood": "14. Bridge cycle under a flood of malformed setpoints (issue 19)",
+    "replay": "15. Replay at rate max on the session log, against a bare put loop (issue 18)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {name: ("trajectory", ["--case", name]) for name in ("tracking", "target_latency", "peak_speed", "hold_pose")}
