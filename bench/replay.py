@@ -162,6 +162,22 @@ def summarize(rounds: list[dict], span_s: float, puts: int) -> dict:
     return out
 
 
+def rows(out: dict) -> list[tuple[str, ...]]:
+    """bench/__main__'s table: metric, median, p99, baseline / ratio / notes, target, status."""
+    arrived = "every put arrived" if out["all_arrived"] else "**puts lost**"
+    return [
+        ("bare Zenoh put loop of the log's messages [baseline], x real time at a subscriber",
+         f"{out['bare_speed_x_median']:.0f}x", f"{out['bare_speed_x_p99']:.0f}x",
+         f"{out['puts']:,} puts, {out['log_span_s']:.2f} s of log, {len(out['rounds'])} rounds", "", ""),
+        ("`armctl replay --rate max -q` on the session log, x real time at a subscriber",
+         f"{out['replay_speed_x_median']:.0f}x", f"{out['replay_speed_x_p99']:.0f}x",
+         f"ratio to the bare loop {out['replay_over_bare_median']:.2f} (same round, median); {arrived}",
+         f">= {TARGET_X:g}x", "met" if out["target_met"] and out["all_arrived"] else "**not met**"),
+        ("`armctl replay`, the whole process (start-up included) (s)", f"{out['replay_process_s_median']:.2f}",
+         f"{out['replay_process_s_p99']:.2f}", f"its own loop: {out['replay_loop_x_median']:.0f}x real time", "", ""),
+    ]
+
+
 def report(out: dict) -> str:
     """The rows for bench/RESULTS.md."""
     return "\n".join([
