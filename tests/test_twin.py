@@ -59,7 +59,7 @@ def test_a_brake_slips_when_the_load_exceeds_its_holding_torque():
 def _hold(twin: Twin, target, seconds: float = 1.0) -> np.ndarray:
     """Hold `target` with a PID per axis (joint units) and return the settled motor torques."""
     twin.set_enabled(True)
-    mass = np.array([10.0, 10.0, 0.2, 0.1, 0.05, 0.006])    # rough inertia per axis (kg, kg m^2)
+    mass = twin.effective_inertia()                         # what each axis moves (kg, kg m^2)
     omega = 30.0
     kp, kd, ki = mass * omega ** 2, 1.4 * omega * mass, mass * omega ** 3 / 5
     integral = np.zeros(6)
@@ -171,3 +171,14 @@ def test_a_bad_world_file_names_the_field(tmp_path):
     with pytest.raises(ConfigError) as err:
         world_obstacles(bad)
     assert "center" in err.value.field
+
+
+@pytest.mark.parametrize("pose", [(0.35, 0.70, 0.3, -0.5, 0.0, 0.2), (0.30, 0.95, 1.0, 0.7, 0.8, -0.4)])
+def test_static_torques_by_virtual_work_are_what_a_pid_holds(pose):
+    """Twin.static_motor_torques (gravity through the closed linkage, no stepping) equals the
+    settled torques of a PID holding the same pose on the stepped twin (no friction)."""
+    target = np.array(pose)
+    twin = Twin(ARM, DYN.without_friction(), joints=target)
+    predicted = twin.static_motor_torques()
+    held = _hold(twin, target, seconds=2.0)
+    np.testing.assert_allclose(held, predicted, rtol=2e-3, atol=2e-5)

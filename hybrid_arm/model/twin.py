@@ -174,6 +174,40 @@ class Twin:
                          efforts=d.qfrc_actuator[self._vadr].copy(),
                          motor_torques_nm=self._torques.copy())
 
+    # ------------------------------------------------------------ the six axes' view
+    def axis_map(self) -> np.ndarray:
+        """(nv, 6): the tree's joint rates for the six axes' rates at the present pose, the
+        linkage closed (each bar turns (v2 - v1) / (2 lift) for carriage speeds v1, v2; the
+        platform and bar2 as much the other way)."""
+        m, arm = self.model, self.arm
+        q = self.data.qpos[self._qadr]
+        half = (q[1] - q[0] - arm.e2_m) / 2
+        rate = 1 / (2 * np.sqrt(arm.d1_m ** 2 - half ** 2))
+        out = np.zeros((m.nv, 6))
+        out[self._vadr, np.arange(6)] = 1.0
+        for name, sign in (("bar1", 1.0), ("platform", -1.0), ("bar2", -1.0)):
+            dof = m.joint(name).dofadr[0]
+            out[dof, 0], out[dof, 1] = -sign * rate, sign * rate
+        return out
+
+    def effective_inertia(self) -> np.ndarray:
+        """(6,) each axis's inertia (kg or kg m^2, rotor included) with the other five held:
+        the mass matrix reduced to the six axes through the closed linkage."""
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, self.data, full)
+        g = self.axis_map()
+        return np.diag(g.T @ full @ g).copy()
+
+    def static_motor_torques(self, joints=None) -> np.ndarray:
+        """(6,) N m: the motor torques that hold the arm at rest at `joints` (default: where it
+        stands) against gravity, by virtual work through the closed linkage. The twin is left
+        placed there, at rest."""
+        if joints is None:
+            joints = self.data.qpos[self._qadr].copy()
+        self.place(joints)
+        effort = self.axis_map().T @ self.data.qfrc_bias
+        return effort / self.model.actuator_gear[self._act, 0]
+
     def site_position(self, name: str = "tool") -> np.ndarray:
         return self.data.site_xpos[self.model.site(name).id].copy()
 

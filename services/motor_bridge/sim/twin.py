@@ -39,21 +39,8 @@ class SharedTwin:
         present pose: the tree's mass matrix reduced to the six axes through the closed linkage
         (the bars turn (v2 - v1) / (2 lift) for carriage speeds v1, v2). What a drive's
         auto-tuning would identify; the drives' loops are tuned to it."""
-        import mujoco
-
-        twin, arm = self.twin, self.twin.arm
-        full = np.zeros((twin.model.nv, twin.model.nv))
-        mujoco.mj_fullM(twin.model, twin.data, full)
-        q = self.state.positions
-        half = (q[1] - q[0] - arm.e2_m) / 2
-        rate = 1 / (2 * math.sqrt(arm.d1_m ** 2 - half ** 2))
-        reduce = np.zeros((twin.model.nv, 6))
-        for k, name in enumerate(JOINT_NAMES):
-            reduce[twin.model.joint(name).dofadr[0], k] = 1.0
-        for name, sign in (("bar1", 1.0), ("platform", -1.0), ("bar2", -1.0)):
-            dof = twin.model.joint(name).dofadr[0]
-            reduce[dof, 0], reduce[dof, 1] = -sign * rate, sign * rate
-        return np.diag(reduce.T @ full @ reduce).copy()
+        with self.lock:
+            return self.twin.effective_inertia()
 
     def add(self, name: str, axis: TwinAxis) -> int:
         index = JOINT_NAMES.index(name)
