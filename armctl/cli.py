@@ -17,7 +17,6 @@ import sys
 
 from common.errors import ArmError
 
-log = logging.getLogger("armctl")
 
 #: The command modules, in `armctl --help` order. A module that is not installed yet (a
 #: command still being written) is skipped, so its line can be added first.
