@@ -5,7 +5,6 @@ supervisor sees the bridge's token go (FAULT); the arm is read over the bus itse
 service technician's tool would; a new bridge and `reset`, `enable` bring it back to READY."""
 import subprocess
 import sys
-import threading
 
 import canopen
 import numpy as np
@@ -17,6 +16,7 @@ from common.messages import JointState, ModeState
 from services.motor_bridge.protocol import cia402, codecs
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
+from hybrid_arm.testing import Watcher
 from tests.conftest import REPO, free_port, start_module, stop_process, wait_alive
 from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
 from tests.test_bridge_remote import _drive_priority, wait_for_port
@@ -33,31 +33,19 @@ MAX_TRAVEL_M = 0.15
 CONFIG = load_bridge_config()
 
 
-class Seen:
+class Seen(Watcher):
+    """The newest arm/mode and arm/state/joints under this test's root."""
+
     def __init__(self, session):
-        self.cond = threading.Condition()
-        self.mode: ModeState | None = None
-        self.state: JointState | None = None
-        self.subs = [session.declare_subscriber(KEYS.mode, self._on_mode),
-                     session.declare_subscriber(KEYS.state_joints, self._on_state)]
+        super().__init__(session, (KEYS.mode, ModeState.from_bytes), (KEYS.state_joints, JointState.from_bytes))
 
-    def _on_mode(self, s):
-        with self.cond:
-            self.mode = ModeState.from_bytes(s.payload.to_bytes())
-            self.cond.notify_all()
+    @property
+    def mode(self) -> ModeState | None:
+        return self.latest(KEYS.mode)
 
-    def _on_state(self, s):
-        with self.cond:
-            self.state = JointState.from_bytes(s.payload.to_bytes())
-            self.cond.notify_all()
-
-    def wait(self, predicate, timeout_s: float, what: str):
-        with self.cond:
-            assert self.cond.wait_for(lambda: predicate(self), timeout_s), f"timed out waiting for {what}; {self.mode}"
-
-    def close(self):
-        for s in self.subs:
-            s.undeclare()
+    @property
+    def state(self) -> JointState | None:
+        return self.latest(KEYS.state_joints)
 
 
 def request(client, what: str) -> str:
