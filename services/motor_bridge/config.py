@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -278,6 +279,10 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
     return config
 
 
+ENV_VAR = "ARM_BRIDGE_CONFIG"      # an overlay for a bridge started by `armctl up` (as the other services')
+
+
 def load_bridge_config(path: str | Path | None = None) -> BridgeConfig:
-    """The packaged bridge.toml, overlaid with `path` when given."""
-    return bridge_config_from_dict(load_overlaid_toml("services.motor_bridge", "bridge.toml", path))
+    """The packaged bridge.toml, overlaid with `path` or $ARM_BRIDGE_CONFIG when given."""
+    return bridge_config_from_dict(load_overlaid_toml("services.motor_bridge", "bridge.toml",
+                                                      path or os.environ.get(ENV_VAR)))
