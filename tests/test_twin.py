@@ -173,7 +173,8 @@ def test_a_bad_world_file_names_the_field(tmp_path):
     assert "center" in err.value.field
 
 
-@pytest.mark.parametrize("pose", [(0.35, 0.70, 0.3, -0.5, 0.0, 0.2), (0.30, 0.95, 1.0, 0.7, 0.8, -0.4)])
+@pytest.mark.parametrize("pose", [(0.35, 0.70, 0.3, -0.5, 0.0, 0.2),
+                                  (0.30, 0.95, 1.0, 0.7, 0.8, -0.4)])
 def test_static_torques_by_virtual_work_are_what_a_pid_holds(pose):
     """Twin.static_motor_torques (gravity through the closed linkage, no stepping) equals the
     settled torques of a PID holding the same pose on the stepped twin (no friction)."""
