@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: run test test-compose bench workspace clean
+.PHONY: run test test-fast test-compose bench workspace clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -rs
+
+# The pure tests only (marked `unit` by tests/conftest.py: no process, no Zenoh session).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not stack"
 
 # docker-compose.yml on a real Docker engine (started here when none runs; Debian's docker.io,
 # docker-compose and debootstrap installed when missing): tests/compose/compose_up.py.

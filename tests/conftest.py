@@ -1,8 +1,14 @@
 """Shared fixtures: a real Zenoh router on a free loopback port, services as real processes."""
 from __future__ import annotations
 
+import contextlib
+import inspect
 import os
-import threading
+import re
+import sys
+import tempfile
+import warnings
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -10,9 +16,10 @@ from hypothesis import HealthCheck, settings
 
 from common.config import load_arm_model
 from common.keys import Keys
+from hybrid_arm import testing
 from hybrid_arm.testing import (  # noqa: F401 (re-exported: the test modules import them from here)
-    ARMCTL, REPO, START_TIMEOUT_S, UP_TIMEOUT_S, Lines, armctl_stack, client_session, endpoint, free_port,
-    raise_priority, router_session, run_armctl, start_module, stop_process, wait_alive)
+    ARMCTL, REPO, START_TIMEOUT_S, UP_TIMEOUT_S, Lines, Topic, Watcher, client_session, endpoint,
+    free_port, raise_priority, router_session, run_armctl, stop_process, wait_alive)
 
 settings.register_profile("ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
@@ -23,6 +30,53 @@ def pytest_configure(config):
     # priority, or a loaded machine starves the measuring client (its samples dropped) rather than
     # the stack. Before any session starts its threads, which inherit it.
     raise_priority()
+
+
+# ------------------------------------------------------------------------------------ markers
+#: What in a test's code, its fixtures' or the test-module helpers they call, makes it `stack`:
+#: it starts processes or opens Zenoh sessions. `slow`: a whole `armctl up` stack or network
+#: namespaces. Everything else is `unit`. Applied here, so a test module needs no marker.
+STACK_WORDS = ("subprocess", "Popen", "start_module", "armctl_stack", "run_armctl", "zenoh.open",
+               "client_session", "router_session", "realtime(")
+SLOW_WORDS = ("armctl_stack", "two_hosts", "realtime(")
+_NAME = re.compile(r"\b[A-Za-z_]\w*\b")
+
+
+def _words_in(obj, words: tuple[str, ...], seen: dict) -> bool:
+    """Whether the source of `obj`, or of a test-package function or class it names, has one of
+    `words`."""
+    if id(obj) in seen:
+        return seen[id(obj)]
+    seen[id(obj)] = False
+    try:
+        source = inspect.getsource(obj)
+    except (OSError, TypeError):
+        return False
+    module = sys.modules.get(getattr(obj, "__module__", ""), None)
+    found = any(w in source for w in words) or any(
+        _words_in(ref, words, seen) for name in set(_NAME.findall(source))
+        if (ref := getattr(module, name, None)) is not None and (inspect.isfunction(ref) or inspect.isclass(ref))
+        and getattr(ref, "__module__", "").startswith("tests") and ref is not obj)
+    seen[id(obj)] = found
+    return found
+
+
+def _reaches(item, words: tuple[str, ...], seen: dict) -> bool:
+    fixtures = [defs[-1].func for name in item.fixturenames
+                if (defs := item._fixtureinfo.name2fixturedefs.get(name))]
+    return any(_words_in(f, words, seen) for f in [getattr(item, "function", None), *fixtures] if f is not None)
+
+
+def pytest_collection_modifyitems(config, items):
+    stack_seen: dict = {}
+    slow_seen: dict = {}
+    for item in items:
+        if item.get_closest_marker("stack") or _reaches(item, STACK_WORDS, stack_seen):
+            item.add_marker(pytest.mark.stack)
+            if item.get_closest_marker("slow") is None and _reaches(item, SLOW_WORDS, slow_seen):
+                item.add_marker(pytest.mark.slow)
+        elif item.get_closest_marker("unit") is None:
+            item.add_marker(pytest.mark.unit)
 
 
 @pytest.fixture(scope="session")
@@ -62,31 +116,88 @@ def kinematics_service(router, client, small_batch_config, tmp_path_factory):
     assert stop_process(proc) == 0, log.read_text()
 
 
+# ------------------------------------------------------------------ the simulated bridge's rate
 #: The simulated drives run in the bridge's Python process and advance with its SYNCs; motion
-#: tests need the bridge near its 500 Hz. Below this the machine cannot run them (2026-12-16:
-#: the VM ran ~3x slower than on 2026-12-14 and the bridge made 250-450 Hz).
-MIN_SIM_RATE_HZ = float(os.environ.get("ARM_TEST_MIN_SIM_RATE_HZ", "450"))
+#: tests need the bridge near its configured rate (2026-12-16: the VM ran ~3x slower than on
+#: 2026-12-14 and the bridge made 250-450 Hz of 500). On a machine that cannot keep 500 Hz the
+#: stacks run at a lower rate instead of skipping; below even that, the test fails.
+SIM_RATES_HZ = (500.0, 250.0)
+BRIDGE_CONFIG_ENV = "ARM_BRIDGE_CONFIG"   # a bridge.toml overlay for the bridge `armctl up` starts
+MIN_RATE_SHARE = 0.9             # of the configured rate
+_sim = {"rate_hz": float(os.environ.get("ARM_TEST_SIM_RATE_HZ", SIM_RATES_HZ[0])), "config": None}
+
+
+class SlowerRate(Exception):
+    """The bridge cannot keep this rate here: the stacks started from now on run slower; a
+    fixture that catches this starts its stack again."""
+
+
+def sim_rate_hz() -> float:
+    """The cycle rate the tests' simulated bridges are started with."""
+    return _sim["rate_hz"]
+
+
+def bridge_config_file() -> Path | None:
+    """A bridge.toml overlay with the session's rate, None at the packaged rate."""
+    if sim_rate_hz() == SIM_RATES_HZ[0]:
+        return None
+    if _sim["config"] is None or f"{sim_rate_hz()}" not in _sim["config"].read_text():
+        path = Path(tempfile.mkdtemp(prefix="arm-test-")) / "bridge.toml"
+        path.write_text(f"[cycle]\nrate_hz = {sim_rate_hz()}\n")
+        _sim["config"] = path
+    return _sim["config"]
+
+
+def sim_env() -> dict:
+    """Environment for `armctl up --sim`: its bridge at the session's rate."""
+    path = bridge_config_file()
+    return {BRIDGE_CONFIG_ENV: str(path)} if path else {}
+
+
+def armctl_stack(*extra: str, env: dict | None = None, **kwargs):
+    """hybrid_arm.testing's armctl_stack, its simulated bridge at the session's rate."""
+    return testing.armctl_stack(*extra, env={**sim_env(), **(env or {})}, **kwargs)
+
+
+def start_module(module: str, connect: str, *extra: str, **kwargs):
+    """hybrid_arm.testing's start_module; a simulated bridge at the session's rate."""
+    path = bridge_config_file()
+    if module == "services.motor_bridge" and "--sim" in extra and "--bridge-config" not in extra and path:
+        extra = (*extra, "--bridge-config", str(path))
+    return testing.start_module(module, connect, *extra, **kwargs)
 
 
 def require_realtime_sim(session: zenoh.Session, keys: Keys, timeout_s: float = 10.0) -> float:
-    """Skip (loudly, with the measured rate) when the simulated bridge cannot keep its rate on
-    this machine right now; returns the rate otherwise. Waits for two arm/bridge/stats (1 Hz)."""
-    from common.messages import unpack
-    rates: list[float] = []
-    got = threading.Event()
+    """The simulated bridge's rate from two arm/bridge/stats (1 Hz), when it keeps
+    MIN_RATE_SHARE of its configured rate. When it does not: SlowerRate if there is a lower rate
+    to try (the session's stacks use it from now on), else the test fails, loudly, with the
+    measured rate. Never a skip: a slow machine must not pass the motion tests unrun."""
+    with Watcher(session, Topic(keys.bridge_stats, keep=None)) as stats:
+        stats.wait(lambda w: w.count(keys.bridge_stats) >= 2, timeout_s, f"two {keys.bridge_stats}")
+        rate = float(stats.history(keys.bridge_stats)[-1]["rate_hz"])
+    configured = sim_rate_hz()
+    if rate >= MIN_RATE_SHARE * configured:
+        return rate
+    what = (f"MACHINE TOO SLOW: the simulated bridge runs at {rate:.0f} Hz (< {MIN_RATE_SHARE:.0%} of "
+            f"{configured:.0f} Hz); its drives cannot keep real time")
+    lower = [r for r in SIM_RATES_HZ if r < configured]
+    if not lower:
+        pytest.fail(what + f" even at the lowest rate tried ({configured:.0f} Hz)")
+    _sim["rate_hz"] = lower[0]
+    warnings.warn(f"{what}: the stacks started from now on run at {lower[0]:.0f} Hz", stacklevel=2)
+    raise SlowerRate(what)
 
-    def on_stats(sample):
-        rates.append(float(unpack(sample.payload.to_bytes())["rate_hz"]))
-        if len(rates) >= 2:
-            got.set()
 
-    sub = session.declare_subscriber(keys.bridge_stats, on_stats)
-    try:
-        if not got.wait(timeout_s):
-            raise TimeoutError(f"fewer than two {keys.bridge_stats} within {timeout_s} s")
-    finally:
-        sub.undeclare()
-    if rates[-1] < MIN_SIM_RATE_HZ:
-        pytest.skip(f"MACHINE TOO SLOW: the simulated bridge runs at {rates[-1]:.0f} Hz "
-                    f"(< {MIN_SIM_RATE_HZ:.0f} Hz of 500); its drives cannot keep real time")
-    return rates[-1]
+@contextlib.contextmanager
+def realtime(start, keys: Keys, session_of=lambda started: started[0]):
+    """`start()` (a context manager) entered until the simulated bridge it starts keeps its rate,
+    again at the lower rate after a SlowerRate; yields what `start()` yields. `session_of`
+    picks the session to measure from that."""
+    while True:
+        with start() as started:
+            try:
+                require_realtime_sim(session_of(started), keys)
+            except SlowerRate:
+                continue
+            yield started
+            return

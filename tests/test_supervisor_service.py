@@ -3,6 +3,7 @@ services (SIGKILL, and SIGSTOP for a silently lost link), the bridge's own watch
 teleop deadman. `armctl up` restarts a killed service (as compose's on-failure does)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import threading
@@ -20,7 +21,7 @@ from common.messages import ENCODING, Fault, JointState, ModeState, TeleopJog
 from common.session import session_config
 from hybrid_arm import testing
 from hybrid_arm.testing import Watcher
-from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
+from tests.conftest import armctl_stack, realtime, require_realtime_sim, run_armctl
 from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
 
 KEYS = Keys("arm")
@@ -109,16 +110,21 @@ def recover(session, arm: Arm) -> None:
     arm.wait_mode("READY", 5)
 
 
+@contextlib.contextmanager
+def client_on_stack():
+    """`armctl up --sim` and a client session on it: (session, endpoint, armctl up, its lines)."""
+    with armctl_stack() as (ep, proc, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
+        yield session, ep, proc, lines
+
+
 @pytest.fixture(scope="module")
 def stack():
-    with armctl_stack() as (ep, proc, lines):
-        session = zenoh.open(session_config(connect=[ep], mode="client"))
+    with realtime(client_on_stack, KEYS) as (session, ep, proc, lines):
         arm = Arm(session, lines.all)
         WATCHERS[id(session)] = arm
         arm.wait(lambda a: a.mode is not None and a.state is not None, 10, "mode and joint states")
         yield ep, proc, session, arm
         arm.close()
-        session.close()
 
 
 @pytest.fixture()

@@ -2,6 +2,7 @@
 (`armctl move ...`) and from a client session, on the simulated arm."""
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import threading
@@ -21,7 +22,7 @@ from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
 from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix, rot_z
 from hybrid_arm.testing import Watcher
-from tests.conftest import armctl_stack, require_realtime_sim, run_armctl
+from tests.conftest import armctl_stack, realtime, run_armctl
 
 KEYS = Keys("arm")
 # Slow moves on the simulated arm: its drives share the bridge's Python process, and on a
@@ -96,17 +97,21 @@ class Watch(Watcher):
         return final
 
 
+@contextlib.contextmanager
+def client_on_stack():
+    """`armctl up --sim` and a client session on it: (session, endpoint, the stack's lines)."""
+    with armctl_stack() as (ep, _, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
+        yield session, ep, lines
+
+
 @pytest.fixture(scope="module")
 def stack():
-    with armctl_stack() as (ep, proc, lines):
-        session = zenoh.open(session_config(connect=[ep], mode="client"))
-        require_realtime_sim(session, KEYS)
+    with realtime(client_on_stack, KEYS) as (session, ep, lines):
         watch = Watch(session, log_lines=lines.all)
         assert query(session, KEYS.mode_request, {"request": "enable"}, 15.0)["mode"] == "READY"
         watch.wait(lambda w: w.state is not None and list(w.state.drive_state) == [ENABLED] * 6, 10, "enabled drives")
         yield ep, session, watch
         watch.close()
-        session.close()
 
 
 @pytest.fixture(autouse=True)
