@@ -113,3 +113,45 @@ def test_the_physics_is_a_choice_with_axes_the_default():
     with pytest.raises(ConfigError) as err:
         check_physics_kind("bullet", "--physics")
     assert err.value.field == "--physics"
+
+
+def test_simulated_canopen_drives_report_the_twins_torque(request):
+    """The bridge's simulated CiA 402 drives, driven over a virtual CAN bus with SYNC, on the
+    twin: holding the carriages with 3 kg, 0x6077 torque actual carries the statics' load
+    (slider1 pushing in, slider2 out); disabled, the brakes hold the positions."""
+    import uuid
+
+    from services.motor_bridge.sim import SimDrives
+    from services.motor_bridge.sim.twin import attach_twin
+    from tests.test_sim_drive import CONFIG, NODE, Master, enable
+
+    names = ("slider1", "slider2")
+    channel = f"twin-drives-{uuid.uuid4().hex[:8]}"
+    master = Master(channel, [NODE[n] for n in names])
+    drives = SimDrives(CONFIG, interface="virtual", channel=channel, names=names, own_clock=False)
+    shared = attach_twin(drives, dynamics=DYN.with_payload(3.0))
+    request.addfinalizer(master.close)
+    request.addfinalizer(drives.stop)
+    drives.start()
+    counts = {n: round(drives[n].physics.load * CONFIG.axes[n].counts_per_unit) for n in names}
+    for n in names:
+        enable(master, NODE[n], counts[n])
+    for _ in range(500):                                  # 1 s of SYNCs holding the targets
+        tpdo = master.cycle({NODE[n]: (0x0F, counts[n]) for n in names})
+    q = np.array(shared.state.positions[:2])
+    half = (q[1] - q[0] - ARM.e2_m) / 2
+    lift = math.sqrt(ARM.d1_m ** 2 - half ** 2)
+    lifted = ("platform", "link1", "link2", "link3", "link4")
+    mass = sum(DYN.bodies[b].mass_kg for b in lifted) + DYN.bodies["bar"].mass_kg + 3.0
+    load = mass * DYN.gravity_m_s2 * half / (2 * lift)
+    rated = {n: CONFIG.axes[n].rated_torque_nm * DYN.axes[n].motor_rad_per_unit for n in names}
+    band = DYN.axes["slider1"].coulomb + 0.1 * load              # friction may carry some
+    torque = {n: tpdo[NODE[n]][2] / 1000 * rated[n] for n in names}   # per mille of rated -> N
+    assert abs(torque["slider1"] - load) <= band and abs(torque["slider2"] + load) <= band, torque
+    for n in names:
+        assert abs(tpdo[NODE[n]][1] - counts[n]) <= 50              # held within 50 counts
+    held = q.copy()
+    for _ in range(100):                                  # disabled: the brakes take the load
+        master.cycle({NODE[n]: (0x06, counts[n]) for n in names})
+    assert shared.twin.brakes_engaged[:2].all()
+    np.testing.assert_allclose(shared.state.positions[:2], held, atol=1e-4)

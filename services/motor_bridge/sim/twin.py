@@ -187,3 +187,24 @@ class TwinAxis:
         force = self.kv * error + self.integral + p.inertia * a_ff
         self.effort = max(-p.max_force, min(p.max_force, force))
         return self.effort
+
+
+def attach_twin(drives, arm_model_path: str | None = None, dynamics=None) -> SharedTwin:
+    """Put the simulated drives of `drives` (a `SimDrives`, before `start()`) on one twin: each
+    drive's `AxisPhysics` is replaced by a `TwinAxis` with the same parameters, the twin placed
+    where the drives stand (home for axes `drives` does not hold; those stay unpowered on the
+    twin). `dynamics` replaces the model's `[dynamics]` (e.g. another payload). No change to the
+    drives themselves: they read their physics through `drive.physics` every cycle."""
+    from common.config import load_arm_model
+    from hybrid_arm.model.dynamics import load_dynamics
+    from hybrid_arm.model.mjcf import HOME_JOINTS
+
+    arm = load_arm_model(arm_model_path)
+    dyn = dynamics or load_dynamics(arm, arm_model_path)
+    joints = [drives.drives[n].physics.load if n in drives.drives else HOME_JOINTS[k]
+              for k, n in enumerate(JOINT_NAMES)]
+    first = next(iter(drives.drives.values()))
+    shared = SharedTwin(Twin(arm, dyn, joints=joints), first.cycle_s)
+    for name, drive in drives.drives.items():
+        drive.physics = TwinAxis(name, drive.physics.params, drive.cycle_s, shared)
+    return shared
