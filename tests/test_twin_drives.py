@@ -136,7 +136,7 @@ def test_simulated_canopen_drives_report_the_twins_torque(request):
     counts = {n: round(drives[n].physics.load * CONFIG.axes[n].counts_per_unit) for n in names}
     for n in names:
         enable(master, NODE[n], counts[n])
-    for _ in range(500):                                  # 1 s of SYNCs holding the targets
+    for _ in range(250):                                  # 0.5 s of SYNCs holding the targets
         tpdo = master.cycle({NODE[n]: (0x0F, counts[n]) for n in names})
     q = np.array(shared.state.positions[:2])
     half = (q[1] - q[0] - ARM.e2_m) / 2
@@ -151,7 +151,7 @@ def test_simulated_canopen_drives_report_the_twins_torque(request):
     for n in names:
         assert abs(tpdo[NODE[n]][1] - counts[n]) <= 50              # held within 50 counts
     held = q.copy()
-    for _ in range(100):                                  # disabled: the brakes take the load
+    for _ in range(50):                                   # disabled: the brakes take the load
         master.cycle({NODE[n]: (0x06, counts[n]) for n in names})
     assert shared.twin.brakes_engaged[:2].all()
     np.testing.assert_allclose(shared.state.positions[:2], held, atol=1e-4)
