@@ -200,6 +200,35 @@ def test_a_goal_beyond_the_sample_cap_is_too_large_at_once(hostile, client):
         assert err.value.code == "bad_request" and "speed_scale" in err.value.message
 
 
+# ---------------------------------------------------------------------------- issue 18.1: late checks
+def test_a_joint_goal_that_fails_its_late_check_is_refused_as_before_and_streams_nothing_unsafe(hostile, client):
+    """A joint goal from rest streams its first setpoint (its start) before the carriage check
+    along its path; a target 30 mm inside the minimum spacing fails that check afterwards: the
+    reply is the refusal it always was and no setpoint on the way there went out."""
+    keys, arm, _, _ = hostile
+    arm.set_mode("READY")
+    if arm.setpoints:
+        stop_motion(client, keys, arm)
+    with arm.cond:
+        start = arm.q.copy()          # the arm follows the setpoints: it stands where they ended
+    target = start.copy()
+    target[1] = target[0] + KIN.model.min_carriage_spacing_m - 0.03
+    n = len(arm.setpoints)
+    reply = goal_when_ready(client, keys, {"type": "joint", "joints": target.tolist()})
+    assert reply["goal_id"] == "" and reply["reason"] == "carriage_constraints", reply
+    assert reply["message"].startswith("joint goal: the carriages would be"), reply
+    # Then a goal that moves joint4 alone: once its setpoints come, the refused one's are over.
+    turn = start + [0, 0, 0, 0, 0, 0.05]
+    assert goal(client, keys, {"type": "joint", "joints": turn.tolist()})["goal_id"]
+    arm.wait(lambda: abs(arm.setpoints[-1][1].position[5] - start[5]) > 1e-3, 5, "joint4 turning")
+    with arm.cond:
+        after = np.array([sp.position for _, sp in arm.setpoints[n:]])
+    # the carriages never left their start (at most a period into the refused goal's S-curve)
+    assert np.abs(after[:, :2] - start[:2]).max() <= 1e-6
+    assert (after[:, 1] - after[:, 0]).min() >= KIN.model.min_carriage_spacing_m
+    stop_motion(client, keys, arm)
+
+
 # ---------------------------------------------------------------------------- 14. whose mode
 def test_a_strangers_mode_is_not_taken(hostile, client, router):
     """Regression (issue 19.14): a stranger's TELEOP on arm/mode let jogs move the arm while

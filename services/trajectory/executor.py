@@ -29,9 +29,9 @@ from services.trajectory.config import TrajectoryConfig
 from services.trajectory.goals import Goal, GoalBook, new_goal_id
 from services.trajectory.handover import HandoverMixin
 from services.trajectory.inputs import TELEOP, InputStore, Inputs
-from services.trajectory.motions import Motion, SequenceMotion
+from services.trajectory.motions import JointMotion, Motion, SequenceMotion
 from services.trajectory.online import HoldPoseMotion, JogMotion
-from services.trajectory.planner import Planner, Refused
+from services.trajectory.planner import JOINT_GOAL, Planner, Refused
 from services.trajectory.profiles import Limits, State
 
 log = logging.getLogger("trajectory")
@@ -43,6 +43,18 @@ SETTLE_TIME_S = 0.1                 # settled: within tolerance, and moving less
 class Commanded:
     stamp_ns: int
     state: State
+
+
+@dataclass(frozen=True)
+class Provisional:
+    """A joint goal from rest that streams before its late check (`Executor.start_goal`)."""
+
+    goal: MotionGoal
+    motion: JointMotion
+    start: State
+    t0_ns: int
+    now_ns: int
+    previous: tuple[Motion | None, int, int | None]     # motion, its t0, tail: what a refusal restores
 
 
 class Executor(HandoverMixin):
@@ -161,6 +173,49 @@ class Executor(HandoverMixin):
             log.info("refused a %s goal: %s", goal.type, exc)
             return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
         return self._accept(goal.type, motion, t0, now_ns)
+
+    def start_goal(self, goal: MotionGoal, now_ns: int) -> MotionGoalReply | Provisional:
+        """`submit`, except for a joint goal from rest with no goal active: its motion begins
+        after the cheap checks (the first tick then streams its start, where the arm is) and
+        `finish_goal` does the sampled one. Every goal is refused as `submit` refuses it."""
+        if goal.type != "joint" or self.goals.active is not None:
+            return self.submit(goal, now_ns)
+        self._check_ready(now_ns)
+        start, t0 = self._start_state(now_ns)
+        if np.any(start.velocity) or np.any(start.acceleration):
+            return self.submit(goal, now_ns)
+        try:
+            target = self.planner.joint_target(goal.joints)
+            limits = self.limits.scaled(goal.speed_scale)
+            profile = self.planner.joint_profile(start, target, limits, JOINT_GOAL)
+        except Refused as exc:
+            log.info("refused a %s goal: %s", goal.type, exc)
+            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
+        first = profile.at((now_ns + self.lead_ns - t0) / 1e9)   # what the first tick streams: the
+        try:                                                      # start, or a period in (after a tail)
+            self.planner.check_joints(first.position[None], start.position, JOINT_GOAL)
+        except Refused:
+            return self.submit(goal, now_ns)            # checked whole first, as before
+        if not profile.duration > 0:                    # nothing to stream ahead of the check
+            return self.submit(goal, now_ns)
+        started = Provisional(goal, JointMotion(profile), start, t0, now_ns,
+                              (self.motion, self.motion_t0_ns, self.tail_until_ns))
+        self._begin(started.motion, t0)
+        return started
+
+    def finish_goal(self, started: Provisional) -> MotionGoalReply:
+        """The late check of a started goal: accepted as at its start, or refused with what
+        `submit` would have said; the arm, still at its start (only the first setpoint went
+        out), then stays there (the motion before it is put back)."""
+        if self.motion is not started.motion:
+            raise NotReadyError("arm/state/joints", "the stream stopped before the goal was checked")
+        try:
+            self.planner.check_carriages_along(started.motion.profile, started.start.position, JOINT_GOAL)
+        except Refused as exc:
+            log.info("refused a %s goal: %s", started.goal.type, exc)
+            self.motion, self.motion_t0_ns, self.tail_until_ns = started.previous
+            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
+        return self._accept(started.goal.type, started.motion, started.t0_ns, started.now_ns)
 
     def _plan(self, goal: MotionGoal, start: State) -> Motion:
         p = self.planner

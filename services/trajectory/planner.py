@@ -25,6 +25,7 @@ from services.trajectory.profiles import Limits, State
 #: inside the limits, so the check's sampling cannot hide a small excess.
 RETIME_MARGIN = 1.02
 MAX_RETIMES = 4
+JOINT_GOAL = "joint goal"          # how a joint goal's refusals name it
 
 
 class Refused(Exception):
@@ -84,6 +85,14 @@ class Planner:
                                 f"at most {cap} ({cap * self.dt:g} s): a larger speed_scale or a shorter move")
 
     def checked_joint_motion(self, start: State, target: np.ndarray, limits: Limits, what: str) -> JointMotion:
+        profile = self.joint_profile(start, target, limits, what)
+        self.check_carriages_along(profile, start.position, what)
+        return JointMotion(profile)
+
+    def joint_profile(self, start: State, target: np.ndarray, limits: Limits, what: str) -> profiles.Profile:
+        """The S-curve with its cheap checks: ruckig's exact extrema within the joint limits,
+        the sample cap. A stream may start on it before `check_carriages_along` (the late,
+        sampled check) only from rest, where its first setpoint is the start."""
         try:
             profile = profiles.to_position(start, target, limits)
         except profiles.ProfileError as exc:
@@ -91,15 +100,22 @@ class Planner:
         low, high = profile.extrema()
         self.check_joints(np.stack([low, high]), start.position, what, carriages=False)   # rows mix times
         self.check_samples(profile.duration, what)
+        return profile
+
+    def check_carriages_along(self, profile: profiles.Profile, start: np.ndarray, what: str) -> None:
+        """The carriage constraints (and the joint limits) at every cycle of the profile."""
         times = np.arange(0.0, profile.duration + self.dt, self.dt)
-        self.check_joints(profile.positions(times), start.position, what)   # the carriages on the way
-        return JointMotion(profile)
+        self.check_joints(profile.positions(times), start, what)
 
     # ------------------------------------------------------------------ goal types
     def joint(self, start: State, target, speed_scale: float) -> Motion:
+        return self.checked_joint_motion(start, self.joint_target(target), self.limits.scaled(speed_scale),
+                                         JOINT_GOAL)
+
+    def joint_target(self, target) -> np.ndarray:
         target = np.asarray(target, float)
         self.check_joints(target[None], target, "target")
-        return self.checked_joint_motion(start, target, self.limits.scaled(speed_scale), "joint goal")
+        return target
 
     def stop(self, start: State) -> JointMotion:
         """Jerk-limited stop with the full limits; always possible, never refused."""

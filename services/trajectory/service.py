@@ -29,7 +29,7 @@ from common.messages import (ENCODING, BaseOdom, JointState, MotionCancel, Motio
 from common.service import ServiceContext, answer
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
-from services.trajectory.executor import Executor
+from services.trajectory.executor import Executor, Provisional
 from services.trajectory.handover import EXPENSIVE
 from services.trajectory.mode_source import ModeSource
 from services.trajectory.stream import StreamOwner
@@ -64,6 +64,7 @@ class InputArrived:
 class GoalArrived:
     query: zenoh.Query
     goal: MotionGoal
+    arrived_ns: int              # perf_counter_ns in the callback: the first setpoint's latency from it
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,7 @@ class TrajectoryService:
         self._worker = threading.Thread(target=self._plan_goals, name="trajectory-planner", daemon=True)
         self._next_stats = time.monotonic() + STATS_PERIOD_S
         self.planned = 0
+        self.first_setpoint_ns: list[int] = []    # goal callback -> its first setpoint's put, since the stats
 
     def on_ready(self) -> None:
         self._worker.start()
@@ -154,7 +156,7 @@ class TrajectoryService:
             goal = None
         if goal is None:
             answer(query, MotionGoal.from_bytes)      # raises: the error, naming the field
-        elif not self.inbox.post(GoalArrived(query, goal)):
+        elif not self.inbox.post(GoalArrived(query, goal, time.perf_counter_ns())):
             answer(query, self._busy)
 
     def on_cancel_query(self, query: zenoh.Query) -> None:
@@ -170,7 +172,7 @@ class TrajectoryService:
             self._take_joint_state()               # a jog may start a motion from the measured joints
             event.handle(event.message, event.at_ns)
         elif isinstance(event, GoalArrived):
-            self._on_goal(event.query, event.goal)
+            self._on_goal(event)
         elif isinstance(event, CancelArrived):
             answer(event.query, self._cancel)
             event.query.drop()
@@ -202,33 +204,50 @@ class TrajectoryService:
 
     def _publish_stats(self, now_ns: int) -> None:
         if self.pubs.stats is not None:
+            spans, self.first_setpoint_ns = self.first_setpoint_ns, []
             self.pubs.stats.put(pack({"stamp_ns": now_ns, "dropped": self.executor.drops.snapshot(),
-                                      "goals_waiting": self.plans.qsize(), "goals_planned": self.planned}))
+                                      "goals_waiting": self.plans.qsize(), "goals_planned": self.planned,
+                                      "first_setpoint_us": [round(ns / 1e3, 1) for ns in spans]}))
 
     def _log(self, event: str, request: dict, reply: dict, now_ns: int) -> None:
         if self.pubs.log is not None:
             self.pubs.log.put(TrajectoryLog(stamp_ns=now_ns, event=event, request=request, reply=reply).to_bytes())
 
-    def _on_goal(self, query: zenoh.Query, goal: MotionGoal) -> None:
+    def _on_goal(self, event: GoalArrived) -> None:
         """Stop goals, and cheap goals with none waiting for the planner, now; the rest in turn."""
+        query, goal = event.query, event.goal
         if goal.type == "stop" or (goal.type not in EXPENSIVE and self.plans.unfinished_tasks == 0):
-            answer(query, lambda payload: self._submit(goal))
+            answer(query, lambda payload: self._submit(goal, event.arrived_ns))
             query.drop()           # the final reply goes now, not when the object is collected
             return
-        try:
-            self.plans.put_nowait((query, goal, self.executor.cancels))   # a cancel after this voids it
+        try:       # a cancel after this voids it
+            self.plans.put_nowait((query, goal, self.executor.cancels, event.arrived_ns))
         except queue.Full:
             answer(query, self._busy)
             query.drop()
 
-    def _submit(self, goal: MotionGoal) -> bytes:
-        """A goal planned whole on the owner: its first setpoint goes out before the reply."""
+    def _submit(self, goal: MotionGoal, arrived_ns: int) -> bytes:
+        """A goal planned on the owner. Its first setpoint goes out first, before the reply and
+        the log; a joint goal from rest streams it (its start, where the arm is) even before the
+        sampled check along its path, which may still refuse it (executor.start_goal)."""
         self._take_joint_state()
         now = time.time_ns()
-        reply = self.executor.submit(goal, now)
+        started = self.executor.start_goal(goal, now)
+        if isinstance(started, Provisional):
+            self._first_setpoint(self.executor.tick(now), arrived_ns)
+            reply = self.executor.finish_goal(started)
+        else:
+            reply = started
+            if reply.accepted:
+                self._first_setpoint(self.executor.tick(now), arrived_ns)
         self._log("goal", goal.to_dict(), reply.to_dict(), now)
-        self._flush(self.executor.tick(now) if reply.accepted else None)
+        self._flush(None)
         return reply.to_bytes()
+
+    def _first_setpoint(self, setpoint, arrived_ns: int) -> None:
+        if setpoint is not None:
+            self.pubs.cmd.put(setpoint.to_bytes())
+            self.first_setpoint_ns.append(time.perf_counter_ns() - arrived_ns)
 
     def _cancel(self, payload: bytes) -> bytes:
         request = MotionCancel.from_bytes(payload)
@@ -244,10 +263,10 @@ class TrajectoryService:
             item = self.plans.get()
             if item is None:
                 return
-            query, goal, cancels = item
+            query, goal, cancels, arrived_ns = item
             del item
             try:
-                answer(query, lambda payload: self._planned_goal(goal, cancels))
+                answer(query, lambda payload: self._planned_goal(goal, cancels, arrived_ns))
                 query.drop()
             except Exception as exc:     # a reply that cannot go (the querier left): the next goal still can
                 log.warning("could not answer a %s goal: %s: %s", goal.type, type(exc).__name__, exc)
@@ -255,7 +274,7 @@ class TrajectoryService:
             self.planned += 1
             self.plans.task_done()
 
-    def _planned_goal(self, goal: MotionGoal, cancels: int) -> bytes:
+    def _planned_goal(self, goal: MotionGoal, cancels: int, arrived_ns: int) -> bytes:
         """Prepare on the owner, plan here, commit on the owner; prepared again (further
         ahead) when the stream made the plan stale meanwhile."""
         ex = self.executor
@@ -265,7 +284,7 @@ class TrajectoryService:
             started = time.monotonic()
             planned = ex.plan_ticket(ticket)
             took_ns = int((time.monotonic() - started) * 1e9)
-            reply = self._on_owner(lambda: self._commit(goal, ticket, planned))
+            reply = self._on_owner(lambda: self._commit(goal, ticket, planned, arrived_ns))
             if reply is not None:
                 return reply
             handover_ns = max(2 * handover_ns, 3 * took_ns)
@@ -282,14 +301,16 @@ class TrajectoryService:
         self._take_joint_state()
         return self.executor.prepare(goal, time.time_ns(), handover_ns, cancels)
 
-    def _commit(self, goal: MotionGoal, ticket, planned) -> bytes | None:
+    def _commit(self, goal: MotionGoal, ticket, planned, arrived_ns: int) -> bytes | None:
         self._take_joint_state()
         now = time.time_ns()
         reply = self.executor.commit(ticket, planned, now)
         if reply is None:
             return None
+        if reply.accepted:
+            self._first_setpoint(self.executor.tick(now), arrived_ns)     # the first setpoint, now
         self._log("goal", goal.to_dict(), reply.to_dict(), now)
-        self._flush(self.executor.tick(now) if reply.accepted else None)   # the first setpoint, now
+        self._flush(None)
         return reply.to_bytes()
 
 
