@@ -18,7 +18,7 @@ from common.keys import Keys
 from common.messages import ENCODING, JointCommand
 from services.motor_bridge.config import load_bridge_config
 from hybrid_arm.testing import Watcher, minimum_jerk, recover_bridge
-from tests.conftest import REPO, realtime, start_module, stop_process, wait_alive
+from tests.conftest import REPO, realtime, sim_rate_hz, start_module, stop_process, wait_alive
 
 KEYS = Keys()
 OE = "OPERATION ENABLED"
@@ -232,10 +232,14 @@ def test_stale_setpoints_mid_motion_hold_then_quick_stop(client, enabled, model)
     assert moving, "joint1 never moved at the streamed speed"
     held = [s for s in enabled_states[moving[-1]:] if abs(s["velocity"][2]) < AT_REST]
     assert held, "joint1 still moving when the quick stop came: no hold"
-    # Braking from 0.3 rad/s at the joint's acceleration limit: well within 0.05 rad of the last setpoint.
-    assert abs(held[0]["position"][2] - last) < 0.05, (held[0]["position"][2], last)
-    # The hold lasted until the stop threshold, not a quick stop at the first stale cycle.
     stop_cycles = load_bridge_config().cycle.stale_stop_cycles
+    # Stopped well short of where running on at 0.3 rad/s until the quick stop would have taken it,
+    # and held there.
+    run_on = STALE_SPEED * stop_cycles / sim_rate_hz()
+    assert abs(held[0]["position"][2] - last) < run_on / 2, (held[0]["position"][2], last, run_on)
+    spread = np.ptp([s["position"][2] for s in held])
+    assert spread < 2e-3, f"joint1 drifted {spread:.4f} rad while held"
+    # The hold lasted until the stop threshold, not a quick stop at the first stale cycle.
     fault = next(f for f in bridge.faults if f["code"] == "stale_setpoints")
     assert f"no setpoint for {stop_cycles} cycles" in fault["message"], fault
     assert held[-1]["cycle"] - held[0]["cycle"] > stop_cycles / 2, "held for too short a time"
