@@ -155,3 +155,44 @@ def test_simulated_canopen_drives_report_the_twins_torque(request):
         master.cycle({NODE[n]: (0x06, counts[n]) for n in names})
     assert shared.twin.brakes_engaged[:2].all()
     np.testing.assert_allclose(shared.state.positions[:2], held, atol=1e-4)
+
+
+def test_a_carriage_driven_into_the_end_stop_faults_its_drive(request):
+    """Contact is a fault, as a real drive sees it: slider1 commanded (CSP) past the home end of
+    the rail stops at the end stop (the twin reports carriage1 on end_stop_home) while its
+    demand goes on, until the drive's following error window trips: FAULT and EMCY 0x8611."""
+    import uuid
+
+    from services.motor_bridge.protocol import cia402
+    from services.motor_bridge.sim import SimDrives
+    from services.motor_bridge.sim.twin import attach_twin
+    from tests.test_sim_drive import CONFIG, NODE, WAIT_S, Master, enable
+
+    nid, per_m = NODE["slider1"], CONFIG.axes["slider1"].counts_per_unit
+    channel = f"twin-stop-{uuid.uuid4().hex[:8]}"
+    master = Master(channel, [nid])
+    # joint1 at 90 deg (braked, its drive not enabled): the arm points across the rail; pointing
+    # along it, the hanging payload would lie on bar2 at this split (a self-collision).
+    drives = SimDrives(CONFIG, interface="virtual", channel=channel,
+                       names=("slider1", "slider2", "joint1"), own_clock=False,
+                       positions={"slider1": 0.10, "joint1": math.pi / 2})
+    shared = attach_twin(drives)
+    request.addfinalizer(master.close)
+    request.addfinalizer(drives.stop)
+    drives.start()
+    enable(master, nid, round(0.10 * per_m))
+    state, touched, target = None, False, 0.10
+    while state != cia402.FAULT and target > -0.2:
+        target -= 0.0004                                  # 0.2 m/s towards the home end
+        sw = master.cycle({nid: (0x0F, round(target * per_m))})[nid][0]
+        state = cia402.state_from_statusword(sw)
+        touched |= any(set(c.bodies) == {"carriage1", "end_stop_home"}
+                       for c in shared.twin.contacts())
+    assert state == cia402.FAULT and touched
+    assert shared.twin.contacts() and all(set(c.bodies) == {"carriage1", "end_stop_home"}
+                                          for c in shared.twin.contacts())
+    assert shared.state.positions[0] > ARM.carriage_width_m / 2 - 0.005     # the stop held it
+    node = master.nodes[nid]
+    with node.emcy.emcy_received:
+        assert node.emcy.emcy_received.wait_for(
+            lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S)
