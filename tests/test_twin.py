@@ -130,6 +130,10 @@ def test_a_table_under_the_payload_is_a_contact_naming_the_bodies():
     for c in hits:
         assert c.position_m[2] == pytest.approx(0.20, abs=0.005)
         assert 0 <= c.depth_m < 0.005
+    message = hits[0].as_message(123)         # arm/sim/contact, as CONTRACT.md has it
+    assert set(message) == {"stamp_ns", "bodies", "position", "force", "depth"}
+    assert message["stamp_ns"] == 123 and sorted(message["bodies"]) == ["obstacle_table", "payload"]
+    assert len(message["position"]) == 3 and message["force"] == hits[0].force_n
 
 
 def test_a_carriage_driven_into_the_end_stop_is_a_contact():

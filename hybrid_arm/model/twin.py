@@ -35,6 +35,11 @@ class Contact:
     force_n: float        # normal force
     depth_m: float        # penetration, >= 0
 
+    def as_message(self, stamp_ns: int) -> dict:
+        """The contract's `arm/sim/contact` payload (SI: N, m)."""
+        return {"stamp_ns": int(stamp_ns), "bodies": list(self.bodies),
+                "position": list(self.position_m), "force": self.force_n, "depth": self.depth_m}
+
 
 @dataclass(frozen=True)
 class TwinState:
