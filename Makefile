@@ -26,9 +26,10 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -rs
 
-# The pure tests only (marked `unit` by tests/conftest.py: no process, no Zenoh session).
+# The pure tests only (marked `unit` by tests/conftest.py: no process, no Zenoh session), with
+# hypothesis's short "fast" profile: feedback while editing; `make test` runs everything.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not stack"
+	HYPOTHESIS_PROFILE=fast $(BIN)/python -m pytest -q -m "not stack"
 
 # docker-compose.yml on a real Docker engine (started here when none runs; Debian's docker.io,
 # docker-compose and debootstrap installed when missing): tests/compose/compose_up.py.

@@ -22,6 +22,8 @@ from hybrid_arm.testing import (  # noqa: F401 (re-exported: the test modules im
     free_port, raise_priority, router_session, run_armctl, stop_process, wait_alive)
 
 settings.register_profile("ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# `make test-fast`: quick feedback while editing; `make test` and CI search with "ci".
+settings.register_profile("fast", max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
