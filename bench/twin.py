@@ -3,7 +3,8 @@
 * Per cycle: what a bridge cycle with the twin would pay for its physics: six motor torques in
   (a PD hold of a moving target, computed outside the timing), 4 steps at 2 kHz, the state and
   the contacts out. Baseline in the same run: the `axes` physics (six `AxisPhysics.step` of the
-  simulated drives, 8 sub-steps each) for the same cycle.
+  simulated drives, 8 sub-steps each) for the same cycle; and the drives' path on the twin
+  (six `TwinAxis.step`, each drive's loop closed at 2 kHz on one `SharedTwin`).
 * Stepped alone: `Twin.step` (Python glue per step) against `mujoco.mj_step` in a bare loop on
   the same model, and against `mujoco.rollout` (the loop in C), in steps per second (wall and
   this thread's CPU; `rollout` runs in the calling thread with one MjData).
@@ -26,6 +27,7 @@ from hybrid_arm.model.dynamics import load_dynamics
 from hybrid_arm.model.twin import Twin
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.sim.physics import AxisParams, AxisPhysics, Drive
+from services.motor_bridge.sim.twin import SharedTwin, TwinAxis
 
 log = logging.getLogger("bench.twin")
 CYCLE_S = 0.002
@@ -60,16 +62,28 @@ def _twin_cycles(twin: Twin) -> tuple[list[int], int]:
     return samples, cpu, contacts
 
 
-def _axes_cycles() -> list[int]:
+def _params() -> list[AxisParams]:
     config = load_bridge_config()
-    axes = []
-    for name, q in zip(JOINT_NAMES, START):
+    out = []
+    for name in JOINT_NAMES:
         axis, sim = config.axes[name], config.sim.axes[name]
-        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb,
-                            max_force=sim.max_force, bandwidth_hz=sim.position_bandwidth_hz,
-                            backlash=sim.backlash, counts_per_unit=axis.counts_per_unit,
-                            max_velocity=10.0, quick_stop_decel=10.0)
-        axes.append(AxisPhysics(params, CYCLE_S, seed=name, position=q))
+        out.append(AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb,
+                              max_force=sim.max_force, bandwidth_hz=sim.position_bandwidth_hz,
+                              backlash=sim.backlash, counts_per_unit=axis.counts_per_unit,
+                              max_velocity=10.0, quick_stop_decel=10.0))
+    return out
+
+
+def _axes_cycles(twin: Twin | None = None) -> tuple[list[int], list[int]]:
+    """Six drives' physics stepped for one cycle each, as the SYNC handlers step them: the
+    `axes` physics, or (with `twin`) six TwinAxis on one SharedTwin, the drives' own loops
+    closed at 2 kHz on it."""
+    if twin is None:
+        axes = [AxisPhysics(p, CYCLE_S, seed=n, position=q)
+                for p, n, q in zip(_params(), JOINT_NAMES, START)]
+    else:
+        shared = SharedTwin(twin, CYCLE_S)
+        axes = [TwinAxis(n, p, CYCLE_S, shared) for p, n in zip(_params(), JOINT_NAMES)]
     samples, cpu = [], []
     for k in range(1, CYCLES + 1):
         target = _target(k)
@@ -140,6 +154,7 @@ def run() -> dict:
     dyn = load_dynamics(arm)
     twin_samples, twin_cpu, contacts = _twin_cycles(Twin(arm, dyn, joints=START))
     axes_samples, axes_cpu = _axes_cycles()
+    drives_samples, drives_cpu = _axes_cycles(Twin(arm, dyn, joints=START))
     alone = _stepped_alone(arm, dyn)
     twin_med, twin_p99 = stats_us(twin_samples)
     axes_med, axes_p99 = stats_us(axes_samples)
@@ -150,6 +165,10 @@ def run() -> dict:
                   axes_cycle_median_us=axes_med, axes_cycle_p99_us=axes_p99,
                   axes_cycle_cpu_median_us=stats_us(axes_cpu)[0],
                   axes_cycle_cpu_p99_us=stats_us(axes_cpu)[1],
+                  twin_drives_cycle_median_us=stats_us(drives_samples)[0],
+                  twin_drives_cycle_p99_us=stats_us(drives_samples)[1],
+                  twin_drives_cycle_cpu_median_us=stats_us(drives_cpu)[0],
+                  twin_drives_cycle_cpu_p99_us=stats_us(drives_cpu)[1],
                   ratio_median=twin_med / axes_med, ratio_p99=twin_p99 / axes_p99,
                   budget_share_median=twin_med / (CYCLE_S * 1e6),
                   **{f"steps_per_s_{k}": v for k, v in alone.items()})

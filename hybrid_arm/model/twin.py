@@ -213,6 +213,12 @@ class Twin:
         effort = self.axis_map().T @ self.data.qfrc_bias
         return effort / self.model.actuator_gear[self._act, 0]
 
+    def joint_state(self) -> tuple[list[float], list[float]]:
+        """(positions, velocities) of the six joints as lists: the cheap read for a loop that
+        runs every step."""
+        d = self.data
+        return d.qpos[self._qadr].tolist(), d.qvel[self._vadr].tolist()
+
     def site_position(self, name: str = "tool") -> np.ndarray:
         return self.data.site_xpos[self.model.site(name).id].copy()
 

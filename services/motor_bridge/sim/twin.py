@@ -51,14 +51,17 @@ class SharedTwin:
         """Step the twin to `time_s` (whole timesteps), each step with every drive's force."""
         twin, dt = self.twin, self.twin.timestep_s
         forces = np.zeros(6)
+        axes = list(self.axes.items())
         with self.lock:
+            if twin.time_s + dt / 2 >= time_s:
+                return
             while twin.time_s + dt / 2 < time_s:
-                q, v = self.state.positions, self.state.velocities
-                for index, axis in self.axes.items():
+                q, v = twin.joint_state()        # plain floats: the loops are scalar Python
+                for index, axis in axes:
                     forces[index] = axis.control(q[index], v[index], dt)
                 twin.command(forces / self.gear)
                 twin.step()
-                self.state = twin.state()
+            self.state = twin.state()
 
     def set_powered(self, index: int, powered: bool) -> None:
         with self.lock:
