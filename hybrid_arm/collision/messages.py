@@ -6,6 +6,7 @@ An obstacle is in frame A unless `frame` is "world" (then it stays put in the wo
 `arm/base/odom` moves the arm). Sizes are checked against SI bounds: positive, finite, and no
 larger than MAX_SIZE_M (a 1 km box is a typing error, not a greenhouse).
 """
+
 from __future__ import annotations
 
 import math
@@ -20,10 +21,10 @@ SHAPES = ("box", "cylinder", "halfspace")
 FRAMES = ("A", "world")
 OPS = ("get", "put", "remove", "replace")
 ID_MAX_LEN = 64
-MAX_SIZE_M = 100.0          # no side, radius or length beyond this
-MAX_COORD_M = 1000.0        # no centre or point further than this from the origin
-MAX_OBSTACLES = 1000        # a world with more is refused with too_large
-MIN_NORM = 1e-9             # an axis or normal shorter than this has no direction
+MAX_SIZE_M = 100.0  # no side, radius or length beyond this
+MAX_COORD_M = 1000.0  # no centre or point further than this from the origin
+MAX_OBSTACLES = 1000  # a world with more is refused with too_large
+MIN_NORM = 1e-9  # an axis or normal shorter than this has no direction
 
 
 def _spec(check, default=None, required=True):
@@ -38,8 +39,11 @@ def _coords(length: int):
         out = inner(name, value)
         for i, v in enumerate(out):
             if abs(v) > MAX_COORD_M:
-                raise MessageError(f"{name}[{i}]", f"expected |value| <= {MAX_COORD_M:g} m, got {v:g}")
+                raise MessageError(
+                    f"{name}[{i}]", f"expected |value| <= {MAX_COORD_M:g} m, got {v:g}"
+                )
         return out
+
     check.schema = inner.schema
     return check
 
@@ -87,7 +91,9 @@ class BoxObstacle(Message):
         if self.rotation is not None:
             norm = math.sqrt(sum(v * v for v in self.rotation))
             if abs(norm - 1.0) > 1e-6:
-                raise MessageError("rotation", f"expected a unit quaternion [x, y, z, w], norm is {norm:.9g}")
+                raise MessageError(
+                    "rotation", f"expected a unit quaternion [x, y, z, w], norm is {norm:.9g}"
+                )
             object.__setattr__(self, "rotation", tuple(v / norm for v in self.rotation))
 
 
@@ -131,12 +137,16 @@ def obstacle_from_dict(data: Any, prefix: str = "") -> Obstacle:
     if isinstance(data, (BoxObstacle, CylinderObstacle, HalfspaceObstacle)):
         return data
     if not isinstance(data, dict):
-        raise MessageError(prefix.rstrip(".") or "obstacle", f"expected a map, got {type(data).__name__}")
+        raise MessageError(
+            prefix.rstrip(".") or "obstacle", f"expected a map, got {type(data).__name__}"
+        )
     if "shape" not in data:
         raise MessageError(prefix + "shape", f"missing (required: one of {', '.join(SHAPES)})")
     shape = data["shape"]
     if not isinstance(shape, str) or shape not in _BY_SHAPE:
-        raise MessageError(prefix + "shape", f"expected one of {', '.join(SHAPES)}, got {shape!r:.40}")
+        raise MessageError(
+            prefix + "shape", f"expected one of {', '.join(SHAPES)}, got {shape!r:.40}"
+        )
     return _BY_SHAPE[shape].from_dict(data, prefix)
 
 
@@ -150,7 +160,10 @@ def obstacles_from_list(value: Any, name: str = "obstacles") -> tuple[Obstacle, 
     for i, item in enumerate(value):
         obstacle = obstacle_from_dict(item, f"{name}[{i}].")
         if obstacle.id in seen:
-            raise MessageError(f"{name}[{i}].id", f"duplicate id {obstacle.id!r} (also {name}[{seen[obstacle.id]}])")
+            raise MessageError(
+                f"{name}[{i}].id",
+                f"duplicate id {obstacle.id!r} (also {name}[{seen[obstacle.id]}])",
+            )
         seen[obstacle.id] = i
         out.append(obstacle)
     return tuple(out)

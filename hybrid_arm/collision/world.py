@@ -6,6 +6,7 @@ is what makes a put atomic. Obstacles in frame "world" stay put in the world whi
 `arm/base/odom` moves the arm: frame A sits at world x = odom.x, so in frame A they appear
 shifted by -x along the rail (`World.in_frame_a`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,9 +16,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from common.errors import ConfigError, MessageError
-from hybrid_arm.collision.messages import (MAX_OBSTACLES, BoxObstacle, CylinderObstacle, HalfspaceObstacle,
-                                           Obstacle, TooLargeError, WorldReply, WorldRequest,
-                                           obstacles_from_list)
+from hybrid_arm.collision.messages import (
+    MAX_OBSTACLES,
+    BoxObstacle,
+    CylinderObstacle,
+    HalfspaceObstacle,
+    Obstacle,
+    TooLargeError,
+    WorldReply,
+    WorldRequest,
+    obstacles_from_list,
+)
 
 
 @dataclass(frozen=True)
@@ -38,14 +47,18 @@ class World:
         if self.get(obstacle.id) is not None:
             kept = tuple(obstacle if o.id == obstacle.id else o for o in self.obstacles)
         elif len(self.obstacles) >= MAX_OBSTACLES:
-            raise TooLargeError("obstacle", f"the world already holds the maximum of {MAX_OBSTACLES} obstacles")
+            raise TooLargeError(
+                "obstacle", f"the world already holds the maximum of {MAX_OBSTACLES} obstacles"
+            )
         else:
             kept = self.obstacles + (obstacle,)
         return World(kept, self.version + 1)
 
     def remove(self, obstacle_id: str) -> "World":
         if self.get(obstacle_id) is None:
-            raise MessageError("id", f"no obstacle {obstacle_id!r:.80} in the world (ids: {', '.join(self.ids()) or 'none'})"[:400])
+            known = ", ".join(self.ids()) or "none"
+            message = f"no obstacle {obstacle_id!r:.80} in the world (ids: {known:.300})"
+            raise MessageError("id", message)
         return World(tuple(o for o in self.obstacles if o.id != obstacle_id), self.version + 1)
 
     def replace(self, obstacles: tuple[Obstacle, ...]) -> "World":
@@ -82,7 +95,9 @@ def world_from_toml(data: dict, where: str = "world") -> World:
     """A World (version 1) from a world file's tables: `[[obstacles]]`, each an OBSTACLE."""
     unknown = sorted(set(data) - {"obstacles"})
     if unknown:
-        raise ConfigError(f"{where}.{unknown[0]}", "unknown table; a world file holds [[obstacles]] only")
+        raise ConfigError(
+            f"{where}.{unknown[0]}", "unknown table; a world file holds [[obstacles]] only"
+        )
     try:
         obstacles = obstacles_from_list(data.get("obstacles", []))
     except MessageError as exc:
@@ -101,5 +116,12 @@ def load_world_file(path: str | os.PathLike) -> World:
     return world_from_toml(data, str(path))
 
 
-__all__ = ["World", "BoxObstacle", "CylinderObstacle", "HalfspaceObstacle", "shift", "load_world_file",
-           "world_from_toml"]
+__all__ = [
+    "World",
+    "BoxObstacle",
+    "CylinderObstacle",
+    "HalfspaceObstacle",
+    "shift",
+    "load_world_file",
+    "world_from_toml",
+]
