@@ -283,3 +283,77 @@ def test_the_bridges_own_stop_is_latched_and_published(client, bridge):
     settle(bridge, 5)
     assert "fault" not in bridge.state
     assert command(client, "enable")["drive_state"] == [OE] * 6
+
+
+# A stand-in for the trajectory service, in its own process so that it can be killed: its
+# liveliness token, and a slow joint1 move streamed at 100 Hz with setpoints LEAD_S ahead.
+STREAMER = """
+import json, sys, time
+from common.keys import Keys
+from common.messages import ENCODING, JointCommand
+from hybrid_arm.testing.stack import client_session
+endpoint, start, lead_s = sys.argv[1], json.loads(sys.argv[2]), float(sys.argv[3])
+keys = Keys()
+session = client_session(endpoint)
+token = session.liveliness().declare_token(keys.alive("trajectory"))
+pub = session.declare_publisher(keys.cmd_joints, encoding=ENCODING)
+seq, first = 0, None
+next_send = time.monotonic()
+while True:
+    stamp_s = time.time() + lead_s
+    first = stamp_s if first is None else first
+    position = list(start)
+    position[2] += 0.1 * (stamp_s - first)              # joint1 at 0.1 rad/s
+    seq += 1
+    velocity = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]
+    pub.put(JointCommand(stamp_ns=int(stamp_s * 1e9), seq=seq, position=position, velocity=velocity).to_bytes(),
+            encoding=ENCODING)
+    if seq % 10 == 0:
+        print(int(stamp_s * 1e9), flush=True)          # a recent stamp sent (the pipe never fills)
+    next_send += 0.01
+    time.sleep(max(0.0, next_send - time.monotonic()))
+"""
+LEAD_S = 0.8      # within the bridge's SETPOINT_MAX_LEAD_S: the buffer runs this far ahead
+
+
+def test_the_trajectory_lost_mid_stream_quick_stops_the_bridge_itself_at_once(router, client, bridge):
+    """Issue 18 item 2: the trajectory service's token going away while its goal streams
+    quick-stops the drives from the bridge's next cycle, latched with a reason naming the lost
+    service; no supervisor runs here, and the plan the bridge holds still runs LEAD_S ahead, so
+    neither the supervisor's hop nor the stream running out can be what stopped the arm."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+    ensure_enabled(client, bridge)
+    start = bridge.state["position"]
+    proc = subprocess.Popen([sys.executable, "-c", STREAMER, router, json.dumps(start), str(LEAD_S)], cwd=REPO,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        bridge.wait(lambda w: abs(w.state["velocity"][2] - 0.1) < 0.03, 20, what="joint1 following the stream")
+        with bridge.cond:
+            bridge.recorded = []
+        os.kill(proc.pid, signal.SIGKILL)
+        bridge.wait(lambda w: "trajectory_lost" in w.fault_codes(), what="the bridge's own trajectory_lost")
+        stopped = bridge.wait(lambda w: next((s for s in w.recorded if OE not in s["drive_state"]), None),
+                              what="a state with the drives quick-stopped")
+    finally:
+        proc.kill()
+        sent = proc.stdout.read().split()           # up to its end: the last stamp it printed
+        proc.wait()
+        with bridge.cond:
+            bridge.recorded = None
+    newest_ns = int(sent[-1])
+    assert "QUICK STOP ACTIVE" in stopped["drive_state"], stopped
+    assert stopped["fault"] == "trajectory_lost", stopped
+    assert stopped["stamp_ns"] < newest_ns, "stopped only once the buffered plan ran out"
+    fault = next(f for f in bridge.faults if f["code"] == "trajectory_lost")
+    assert "trajectory" in fault["message"] and fault["source"] == "motor_bridge", fault
+    assert not any(f["code"] == "stale_setpoints" for f in bridge.faults)
+    with pytest.raises(RemoteError, match="fault_reset"):
+        command(client, "enable")                  # latched like the bridge's other stops
+    command(client, "fault_reset")
+    assert command(client, "enable")["drive_state"] == [OE] * 6

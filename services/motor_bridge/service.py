@@ -9,7 +9,8 @@ The cycle thread starts once every queryable is declared (the service runner's o
 
 Every command decodes fully (DriveCommand: a possibly empty map; HomeCommand) and anything
 else is refused with `bad_request` before the drives are touched. The bridge's own stops
-(the supervisor's loss) are latched like its other faults, and a latched fault's code goes out
+(the supervisor's loss while enabled, the trajectory service's while its goal streams:
+core/watch.py) are latched like its other faults, and a latched fault's code goes out
 in every `arm/state/joints` (`fault`) until a fault_reset clears it.
 """
 from __future__ import annotations
@@ -26,6 +27,7 @@ from common.service import ServiceContext, answer
 from services.motor_bridge.config import BridgeConfig, load_bridge_config
 from services.motor_bridge.core.controller import BridgeController
 from services.motor_bridge.core.types import CycleOutput, FaultEvent
+from services.motor_bridge.core.watch import WATCHED
 from services.motor_bridge.io.hardware import CanHardware
 from services.motor_bridge.io.homing import home_axes
 from services.motor_bridge.core.follower import SETPOINT_CAPACITY
@@ -84,27 +86,17 @@ def _homing_handler(loop: ControlLoop, model):
     return handle
 
 
-def _supervisor_watch(loop: ControlLoop, on_fault):
-    """Defence in depth: once a supervisor has been seen, its token going away quick-stops the
-    drives here, without waiting for anyone. A bridge that never saw one runs unsupervised
-    (bench and bridge tests); a supervisor that comes back finds the drives stopped."""
+def _liveliness_watch(loop: ControlLoop, service: str):
+    """Defence in depth, and the short way to a stop: a watched service's token going away is
+    handed to the cycle, which quick-stops in its next cycle when the arm needs that service
+    (core/watch.py) without waiting for the supervisor's hop. A bridge that never saw a
+    supervisor runs unsupervised (bench and bridge tests); one that comes back finds the drives
+    stopped and the fault latched."""
     def on_token(sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
-            log.info("supervisor alive")
-            return
-        was_enabled = loop.status.enabled
-        message = ("the supervisor's liveliness token went away; quick stop" if was_enabled
-                   else "the supervisor's liveliness token went away (drives were not enabled)")
-        if not was_enabled:       # an orderly stop of the stack, or a supervisor restarting: nothing to stop
-            log.info("%s", message)
-            return
-        try:
-            # A stop of the bridge's own is latched like its other faults: a supervisor that
-            # comes back finds the fault (arm/state/joints `fault`) and must reset it.
-            loop.request(f"trip:supervisor_lost:{message}")
-        except (TimeoutError, RuntimeError) as exc:     # still say why; the loop's own watchdogs remain
-            log.error("quick stop after the supervisor's loss not taken: %s", exc)
-        on_fault(FaultEvent("supervisor_lost", None, message))
+            log.info("%s alive", service)
+        else:
+            loop.service_lost(service)
     return on_token
 
 
@@ -163,14 +155,14 @@ class BridgePublishers:
         self.stats.put(pack(msg), encoding=ENCODING)
 
 
-def declare_commands(session, keys, loop: ControlLoop, model, on_fault) -> list:
-    """The command queryables and the supervisor's watch."""
+def declare_commands(session, keys, loop: ControlLoop, model) -> list:
+    """The command queryables and the watch of the services the arm needs while it moves."""
     handles = [session.declare_queryable(keys.cmd(what), lambda q, h=_command_handler(loop, what): answer(q, h))
                for what in _DONE]
     homing = _homing_handler(loop, model)
     handles.append(session.declare_queryable(keys.cmd("home"), lambda q: answer(q, homing)))
-    handles.append(session.liveliness().declare_subscriber(keys.alive("supervisor"), _supervisor_watch(loop, on_fault),
-                                                           history=True))
+    handles += [session.liveliness().declare_subscriber(keys.alive(service), _liveliness_watch(loop, service),
+                                                        history=True) for service in WATCHED]
     return handles
 
 
@@ -203,7 +195,7 @@ def start(ctx: ServiceContext) -> list:
     # Closed in reverse: the loop stops before the publishers it uses are undeclared. The loop's
     # on_ready starts the cycle once every queryable below is declared.
     handles += [*pubs.handles, setpoint_sub, loop]
-    handles += declare_commands(session, keys, loop, ctx.model, pubs.on_fault)
+    handles += declare_commands(session, keys, loop, ctx.model)
     if args.sim:
         from services.motor_bridge.sim.sim_control import declare_sim_queryables
         handles += declare_sim_queryables(session, keys, sims)

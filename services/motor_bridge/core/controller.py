@@ -14,6 +14,7 @@ from services.motor_bridge.core.follower import SetpointFollower
 from services.motor_bridge.core.lifecycle import DriveLifecycle
 from services.motor_bridge.core.setpoints import Sample
 from services.motor_bridge.core.types import BusEvent, CycleOutput, FaultEvent, Feedback
+from services.motor_bridge.core.watch import loss_fault
 from services.motor_bridge.protocol import codecs
 
 #: After a late cycle the step bound widens with the time that passed, up to this many
@@ -97,13 +98,19 @@ class BridgeController:
 
     # ---------------------------------------------------------------- one cycle
     def step(self, fb: Feedback, sample: Sample | None, events: list[BusEvent],
-             heartbeat_ages_s: list[float], elapsed_s: float | None = None) -> CycleOutput:
+             heartbeat_ages_s: list[float], elapsed_s: float | None = None,
+             lost_services: tuple[str, ...] | list[str] = ()) -> CycleOutput:
         """One cycle. `elapsed_s` since the previous cycle widens the step bound after a late
-        cycle (up to MAX_STEP_SCALE periods): the setpoints moved on with the clock meanwhile."""
+        cycle (up to MAX_STEP_SCALE periods): the setpoints moved on with the clock meanwhile.
+        `lost_services`: the watched services whose liveliness token went away (core/watch.py)."""
         life, follower = self.lifecycle, self.follower
         self.step_scale = scale = 1.0 if elapsed_s is None else min(max(elapsed_s / self.dt, 1.0), MAX_STEP_SCALE)
         faults: list[FaultEvent] = []
         life.observe(fb, events, heartbeat_ages_s, scale, faults)
+        for service in lost_services:
+            fault = loss_fault(service, life.enabled, life.following and follower.streaming(sample))
+            if fault is not None:
+                life.stop(fault, faults)
         if life.following:
             fault = follower.follow(sample, life.measured, scale)
             if fault is not None:

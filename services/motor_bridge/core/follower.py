@@ -16,7 +16,7 @@ from common.inputs import stamp_problem
 from services.motor_bridge.config import BridgeConfig
 from services.motor_bridge.core.guards import CommandGuard
 from services.motor_bridge.core.pid import SegmentedPid
-from services.motor_bridge.core.setpoints import JerkLimitedHold, Sample, SetpointBuffer
+from services.motor_bridge.core.setpoints import STALE, JerkLimitedHold, Sample, SetpointBuffer
 from services.motor_bridge.core.types import FaultEvent
 from services.motor_bridge.protocol import codecs
 
@@ -96,11 +96,11 @@ class SetpointFollower:
         with self.lock:
             return self.setpoints.sample(now_ns)
 
-    def streaming(self, now_ns: int) -> bool:
-        """A stream is being followed: its newest setpoint is ahead of now or less than a new
-        stream's gap behind it (a goal still streaming, not one that ended at rest)."""
-        newest = self.setpoints.newest_stamp_ns
-        return self.stream_active and newest is not None and now_ns - newest <= NEW_STREAM_GAP_NS
+    @staticmethod
+    def streaming(sample: Sample | None) -> bool:
+        """A goal streams: this cycle's sample lies within the stream, ahead of it, or less than
+        a new stream's gap past its newest setpoint (not a stream that ended a while ago)."""
+        return sample is not None and (sample.status != STALE or sample.stale_ns <= NEW_STREAM_GAP_NS)
 
     def void(self) -> None:
         """Not following (a stop, a fault, homing): a plan from before it is void."""

@@ -59,8 +59,7 @@ class DriveLifecycle(DriveChecks):
             self.homing_axis = None
         elif what.startswith("trip:"):     # trip:<code>:<message>, the bridge's own stop: latched until a reset
             code, _, message = what[len("trip:"):].partition(":")
-            self.homing_axis = None
-            self.trip(FaultEvent(code, None, message), [])
+            self.stop(FaultEvent(code, None, message), [])
         else:
             self._drive_request(what)
 
@@ -97,6 +96,12 @@ class DriveLifecycle(DriveChecks):
         self.target_state = cia402.SWITCH_ON_DISABLED
 
     _trip = trip      # DriveChecks' name for it
+
+    def stop(self, event: FaultEvent, faults: list[FaultEvent]) -> None:
+        """A stop of the bridge's own from outside the drives (a lost service): it also ends a
+        homing run, which never resumes by itself."""
+        self.homing_axis = None
+        self.trip(event, faults)
 
     @property
     def following(self) -> bool:

@@ -20,6 +20,7 @@ than the newest one buffered.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import threading
@@ -104,6 +105,9 @@ class ControlLoop:
         self._requests: list[tuple[str, threading.Event, list]] = []
         self._request_lock = threading.Lock()
         self._jobs: list[tuple[ModeSwitch, threading.Event, list]] = []
+        # Services whose liveliness token went away, appended by Zenoh's thread: a deque's append
+        # and popleft need no lock, so the cycle only checks whether it is empty.
+        self._lost: collections.deque[str] = collections.deque()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bridge-cycle", daemon=True)
         self.cycle = 0
@@ -145,6 +149,11 @@ class ControlLoop:
     def request(self, what: str, timeout_s: float = 1.0) -> None:
         """Hand a request to the cycle thread; raises what the controller raised."""
         self._handover(self._requests, what, timeout_s, f"the control loop did not take {what!r}")
+
+    def service_lost(self, service: str) -> None:
+        """A watched service's token went away: the next cycle decides (core/watch.py). Never
+        blocks (Zenoh's callback thread)."""
+        self._lost.append(service)
 
     def switch_mode(self, axis_index: int, mode, timeout_s: float) -> None:
         """Axis `axis_index`'s mode of operation over SDO, done by the cycle thread (one SDO
@@ -238,6 +247,14 @@ class ControlLoop:
         self.intake_max_s = max(self.intake_max_s, time.thread_time() - cpu0)
         self.intake_max_n = max(self.intake_max_n, n)
 
+    def _take_lost(self) -> list[str]:
+        lost = []
+        while self._lost:
+            lost.append(self._lost.popleft())
+        for service in lost:         # whether it stopped the drives, the fault says (arm/fault)
+            log.info("the %s's liveliness token went away", service)
+        return lost
+
     def _status(self) -> LoopStatus:
         life = self.ctl.lifecycle
         homing = life.homing_axis
@@ -287,7 +304,8 @@ class ControlLoop:
         # starts: a stall inside a cycle (before this point) moves the sample on as far.
         elapsed = None if previous_sample_ns is None else max(now_ns - previous_sample_ns, 0) / 1e9
         ages = [start - seen for seen in self.hw.heartbeat_seen]
-        out = self.ctl.step(feedback, sample, self.hw.drain_events(), ages, elapsed)
+        lost = self._take_lost() if self._lost else ()
+        out = self.ctl.step(feedback, sample, self.hw.drain_events(), ages, elapsed, lost)
         self.hw.write(out.controlwords, out.targets, out.velocity_offsets)
         self.stats.count_frame(pdo_layout.RPDO1_BYTES, self._n_axes)
         self.stats.count_frame(pdo_layout.RPDO2_BYTES, sum(v is not None for v in out.velocity_offsets))
