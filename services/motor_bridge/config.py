@@ -13,6 +13,7 @@ from pathlib import Path
 
 from common.config import JOINT_NAMES, PRISMATIC, load_overlaid_toml
 from common.errors import ConfigError
+from common.fields import flag, integer, number, text, vector
 from services.motor_bridge.commissioning import DriveSettings, drive_settings, homing_method, load_eds, unit_scales
 
 PACKAGE_DIR = Path(__file__).parent      # relative EDS names are looked up here after the cwd
@@ -130,28 +131,23 @@ def sim_quick_stop_deceleration(config: BridgeConfig, name: str) -> float:
                sim_max_velocity(config, name) / SIM_QUICK_STOP_MIN_S)
 
 
+# One set of validators for messages and config files (common/fields.py), naming the field.
+_CHECKS = {(float, False): number(error=ConfigError), (float, True): number(0.0, lo_open=True, error=ConfigError),
+           (int, False): integer(error=ConfigError), (int, True): integer(1, error=ConfigError),
+           (str, False): text(error=ConfigError), (bool, False): flag(error=ConfigError)}
+
+
 def _get(table: dict, key: str, where: str, kind=float, positive=False):
+    """`where.key` of a table: missing, or of the wrong kind or sign, is a ConfigError naming it."""
     if key not in table:
         raise ConfigError(f"{where}.{key}", "missing")
-    v = table[key]
-    if kind is float:
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    elif kind is int:
-        ok = isinstance(v, int) and not isinstance(v, bool)
-    else:
-        ok = isinstance(v, kind)
-    if not ok:
-        raise ConfigError(f"{where}.{key}", f"expected {kind.__name__}, got {v!r}")
-    if positive and v <= 0:
-        raise ConfigError(f"{where}.{key}", f"must be > 0, got {v!r}")
-    return kind(v)
+    if kind is list and not isinstance(table[key], list):
+        raise ConfigError(f"{where}.{key}", f"expected a list, got {type(table[key]).__name__}")
+    return table[key] if kind is list else _CHECKS[kind, positive](f"{where}.{key}", table[key])
 
 
 def _floats(table: dict, key: str, where: str, n: int) -> tuple[float, ...]:
-    v = table.get(key)
-    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-        raise ConfigError(f"{where}.{key}", f"expected a list of {n} numbers")
-    return tuple(float(x) for x in v)
+    return vector(n, error=ConfigError)(f"{where}.{key}", table.get(key))
 
 
 def _axis(name: str, t: dict) -> AxisConfig:
