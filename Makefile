@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: run test test-fast test-compose bench workspace clean
+.PHONY: run test test-fast lint test-compose bench workspace clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,12 @@ test: $(STAMP)
 # hypothesis's short "fast" profile: feedback while editing; `make test` runs everything.
 test-fast: $(STAMP)
 	HYPOTHESIS_PROFILE=fast $(BIN)/python -m pytest -q -m "not stack"
+
+# ruff (lint and format, [tool.ruff]) over the tree, mypy over the pure cores ([tool.mypy]).
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 # docker-compose.yml on a real Docker engine (started here when none runs; Debian's docker.io,
 # docker-compose and debootstrap installed when missing): tests/compose/compose_up.py.

@@ -4,6 +4,7 @@ Each benchmark runs in its own process (`python -m bench.<name> --json ...`), so
 threads and sessions cannot skew the next. The block (machine, one table per benchmark, the
 targets) is ready to paste into bench/RESULTS.md.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,8 +40,19 @@ BENCHMARKS = {
     "replay": "15. Replay at rate max on the session log, against a bare put loop (issue 18)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
-CASES = {name: ("trajectory", ["--case", name]) for name in ("tracking", "target_latency", "peak_speed", "hold_pose")}
-PACKAGES = ("eclipse-zenoh", "numpy", "msgpack", "roboticstoolbox-python", "spatialmath-python", "scipy", "rich")
+CASES = {
+    name: ("trajectory", ["--case", name])
+    for name in ("tracking", "target_latency", "peak_speed", "hold_pose")
+}
+PACKAGES = (
+    "eclipse-zenoh",
+    "numpy",
+    "msgpack",
+    "roboticstoolbox-python",
+    "spatialmath-python",
+    "scipy",
+    "rich",
+)
 ROOT = Path(__file__).resolve().parent.parent
 HEADER = ("metric", "median", "p99", "baseline / ratio / notes", "target", "status")
 log = logging.getLogger("bench")
@@ -52,12 +64,17 @@ def _sh(*cmd: str) -> str:
 
 def machine() -> list[str]:
     with open("/proc/cpuinfo") as f:
-        cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "?")
+        cpu = next(
+            (line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "?"
+        )
     versions = ", ".join(f"{p} {md.version(p)}" for p in PACKAGES)
-    return [f"- date: {_sh('date')}",
-            f"- machine: `{_sh('uname', '-a')}`",
-            f"- CPU: {cpu}; nproc {_sh('nproc')}; load average before the run: {os.getloadavg()[0]:.2f}",
-            f"- Python {platform.python_version()}; {versions}"]
+    return [
+        f"- date: {_sh('date')}",
+        f"- machine: `{_sh('uname', '-a')}`",
+        f"- CPU: {cpu}; nproc {_sh('nproc')}; load average before the run: "
+        f"{os.getloadavg()[0]:.2f}",
+        f"- Python {platform.python_version()}; {versions}",
+    ]
 
 
 def table(rows, header=HEADER) -> list[str]:
@@ -74,17 +91,32 @@ def markdown(env: list[str], results: dict[str, dict], seconds: dict[str, float]
         rows = module.rows(result)
         out += [f"## {BENCHMARKS[name]}", "", f"Took {seconds[name]:.0f} s.", "", *table(rows), ""]
         if profile_rows(result):
-            out += [f"{module.PROFILE_TITLE}, top functions by own time (GC off; cProfile inflates "
-                    "per-call overhead):", "",
-                    *table(profile_rows(result), ("function", "own ms", "cumulative ms", "calls")), ""]
-        targets += [(BENCHMARKS[name].split(".")[0], row[0], row[4], row[5]) for row in rows if row[5]]
-    out += ["## Targets", "", *table([(f"{b}: {m}", t, s) for b, m, t, s in targets], ("benchmark: metric", "target", "status"))]
+            out += [
+                f"{module.PROFILE_TITLE}, top functions by own time (GC off; cProfile inflates "
+                "per-call overhead):",
+                "",
+                *table(profile_rows(result), ("function", "own ms", "cumulative ms", "calls")),
+                "",
+            ]
+        targets += [
+            (BENCHMARKS[name].split(".")[0], row[0], row[4], row[5]) for row in rows if row[5]
+        ]
+    out += [
+        "## Targets",
+        "",
+        *table(
+            [(f"{b}: {m}", t, s) for b, m, t, s in targets],
+            ("benchmark: metric", "target", "status"),
+        ),
+    ]
     return "\n".join(out)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--only", action="append", choices=list(BENCHMARKS), help="run only this one (repeatable)")
+    parser.add_argument(
+        "--only", action="append", choices=list(BENCHMARKS), help="run only this one (repeatable)"
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the raw numbers to FILE")
     args = parser.parse_args()
     setup_logging()
@@ -96,7 +128,11 @@ def main() -> int:
             out = Path(tmp) / f"{name}.json"
             t0 = time.monotonic()
             module, extra = CASES.get(name, (name, []))
-            subprocess.run([sys.executable, "-m", f"bench.{module}", *extra, "--json", str(out)], cwd=ROOT, check=True)
+            subprocess.run(
+                [sys.executable, "-m", f"bench.{module}", *extra, "--json", str(out)],
+                cwd=ROOT,
+                check=True,
+            )
             seconds[name] = time.monotonic() - t0
             results[name] = json.loads(out.read_text())
     if args.json:

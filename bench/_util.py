@@ -1,4 +1,5 @@
 """Shared pieces: pose generation, statistics, progress bars, an independent closed-form FK."""
+
 from __future__ import annotations
 
 import argparse
@@ -7,7 +8,7 @@ import gc
 import json
 import logging
 import pstats
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from rich.console import Console
@@ -23,7 +24,9 @@ console = Console(stderr=True)
 
 
 def setup_logging() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(message)s", handlers=[RichHandler(console=console)])
+    logging.basicConfig(
+        level=logging.INFO, format="%(message)s", handlers=[RichHandler(console=console)]
+    )
 
 
 def cli(run: Callable[[], dict], prog: str) -> None:
@@ -44,8 +47,14 @@ def kinematics() -> ArmKinematics:
 
 def progress() -> Progress:
     """A rich progress bar on stderr that disappears when done."""
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), console=console, transient=True)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    )
 
 
 def stats_us(samples_ns) -> tuple[float, float]:
@@ -103,18 +112,33 @@ def closed_form_fk(model: ArmModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarr
     m = model
     s1, s2, t1, t2, t3, t4 = q.T
     half = (s2 - s1 - m.e2_m) / 2
-    cz = m.h_m + m.e1_m + np.sqrt(m.d1_m ** 2 - half ** 2)
+    cz = m.h_m + m.e1_m + np.sqrt(m.d1_m**2 - half**2)
     cx = m.e3_m + (s1 + s2) / 2
     phi = t1 + t2
-    cp, sp, c3, sn3, c4, sn4 = np.cos(phi), np.sin(phi), np.cos(t3), np.sin(t3), np.cos(t4), np.sin(t4)
+    cp, sp, c3, sn3, c4, sn4 = (
+        np.cos(phi),
+        np.sin(phi),
+        np.cos(t3),
+        np.sin(t3),
+        np.cos(t4),
+        np.sin(t4),
+    )
     reach = m.d3_m + m.d4_m * sn3
-    p = np.stack([cx + m.d2_m * np.cos(t1) + reach * cp,
-                  m.e4_m + m.d2_m * np.sin(t1) + reach * sp,
-                  cz - m.d4_m * c3], axis=1)
-    row0 = np.stack([c3 * c4, -c3 * sn4, sn3], axis=1)       # rows of Rx90 Rz(t3) Rx90 Rz(t4)
+    p = np.stack(
+        [
+            cx + m.d2_m * np.cos(t1) + reach * cp,
+            m.e4_m + m.d2_m * np.sin(t1) + reach * sp,
+            cz - m.d4_m * c3,
+        ],
+        axis=1,
+    )
+    row0 = np.stack([c3 * c4, -c3 * sn4, sn3], axis=1)  # rows of Rx90 Rz(t3) Rx90 Rz(t4)
     row1 = np.stack([-sn4, -c4, np.zeros_like(c4)], axis=1)
     row2 = np.stack([sn3 * c4, -sn3 * sn4, -c3], axis=1)
-    r = np.stack([cp[:, None] * row0 - sp[:, None] * row1, sp[:, None] * row0 + cp[:, None] * row1, row2], axis=1)
+    r = np.stack(
+        [cp[:, None] * row0 - sp[:, None] * row1, sp[:, None] * row0 + cp[:, None] * row1, row2],
+        axis=1,
+    )
     return p, r
 
 
@@ -154,7 +178,9 @@ def met(ok: bool) -> str:
 
 
 # ---------------------------------------------------------------------------- profiles
-def profile_top(fn: Callable[[], object], top: int, calls: int = 1) -> list[tuple[str, float, float, int]]:
+def profile_top(
+    fn: Callable[[], object], top: int, calls: int = 1
+) -> list[tuple[str, float, float, int]]:
     """cProfile of `calls` runs of fn() with the GC off: (function, own ms, cumulative ms, calls),
     the `top` functions by own time, times per run of fn."""
     prof = cProfile.Profile()
@@ -168,7 +194,14 @@ def profile_top(fn: Callable[[], object], top: int, calls: int = 1) -> list[tupl
     rows = []
     for (file, line, func), (_, ncalls, tottime, cumtime, _) in pstats.Stats(prof).stats.items():
         short = file.split("/main/")[-1] if "/main/" in file else file.rsplit("/", 1)[-1]
-        rows.append((f"{short}:{line}({func})", tottime * 1e3 / calls, cumtime * 1e3 / calls, ncalls // calls))
+        rows.append(
+            (
+                f"{short}:{line}({func})",
+                tottime * 1e3 / calls,
+                cumtime * 1e3 / calls,
+                ncalls // calls,
+            )
+        )
     rows.sort(key=lambda r: -r[1])
     return rows[:top]
 
@@ -177,12 +210,27 @@ def profile_entries(top) -> dict[str, float]:
     """Profile rows as result-dict numbers: `profile <function> own_ms|cum_ms|calls`."""
     out = {}
     for name, own, cum, calls in top:
-        out[f"profile {name} own_ms"], out[f"profile {name} cum_ms"], out[f"profile {name} calls"] = own, cum, calls
+        (
+            out[f"profile {name} own_ms"],
+            out[f"profile {name} cum_ms"],
+            out[f"profile {name} calls"],
+        ) = own, cum, calls
     return out
 
 
 def profile_rows(r: dict) -> list[tuple[str, str, str, str]]:
     """(function, own ms, cumulative ms, calls) back from a result dict, for a markdown table."""
-    names = [k[len("profile "):-len(" own_ms")] for k in r if k.startswith("profile ") and k.endswith(" own_ms")]
-    return [(f"`{n}`", f"{r[f'profile {n} own_ms']:.3g}", f"{r[f'profile {n} cum_ms']:.3g}",
-             f"{r[f'profile {n} calls']:.0f}") for n in names]
+    names = [
+        k[len("profile ") : -len(" own_ms")]
+        for k in r
+        if k.startswith("profile ") and k.endswith(" own_ms")
+    ]
+    return [
+        (
+            f"`{n}`",
+            f"{r[f'profile {n} own_ms']:.3g}",
+            f"{r[f'profile {n} cum_ms']:.3g}",
+            f"{r[f'profile {n} calls']:.0f}",
+        )
+        for n in names
+    ]

@@ -1,4 +1,5 @@
 """Shared fixtures: a real Zenoh router on a free loopback port, services as real processes."""
+
 from __future__ import annotations
 
 import contextlib
@@ -18,12 +19,30 @@ from common.config import load_arm_model
 from common.keys import Keys
 from hybrid_arm import testing
 from hybrid_arm.testing import (  # noqa: F401 (re-exported: the test modules import them from here)
-    ARMCTL, REPO, START_TIMEOUT_S, UP_TIMEOUT_S, Lines, Topic, Watcher, client_session, endpoint,
-    free_port, raise_priority, router_session, run_armctl, stop_process, wait_alive)
+    ARMCTL,
+    REPO,
+    START_TIMEOUT_S,
+    UP_TIMEOUT_S,
+    Lines,
+    Topic,
+    Watcher,
+    client_session,
+    endpoint,
+    free_port,
+    raise_priority,
+    router_session,
+    run_armctl,
+    stop_process,
+    wait_alive,
+)
 
-settings.register_profile("ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile(
+    "ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 # `make test-fast`: quick feedback while editing; `make test` and CI search with "ci".
-settings.register_profile("fast", max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile(
+    "fast", max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
@@ -38,8 +57,17 @@ def pytest_configure(config):
 #: What in a test's code, its fixtures' or the test-module helpers they call, makes it `stack`:
 #: it starts processes or opens Zenoh sessions. `slow`: a whole `armctl up` stack or network
 #: namespaces. Everything else is `unit`. Applied here, so a test module needs no marker.
-STACK_WORDS = ("subprocess", "Popen", "start_module", "armctl_stack", "run_armctl", "zenoh.open",
-               "client_session", "router_session", "realtime(")
+STACK_WORDS = (
+    "subprocess",
+    "Popen",
+    "start_module",
+    "armctl_stack",
+    "run_armctl",
+    "zenoh.open",
+    "client_session",
+    "router_session",
+    "realtime(",
+)
 SLOW_WORDS = ("armctl_stack", "two_hosts", "realtime(")
 _NAME = re.compile(r"\b[A-Za-z_]\w*\b")
 
@@ -56,17 +84,28 @@ def _words_in(obj, words: tuple[str, ...], seen: dict) -> bool:
         return False
     module = sys.modules.get(getattr(obj, "__module__", ""), None)
     found = any(w in source for w in words) or any(
-        _words_in(ref, words, seen) for name in set(_NAME.findall(source))
-        if (ref := getattr(module, name, None)) is not None and (inspect.isfunction(ref) or inspect.isclass(ref))
-        and getattr(ref, "__module__", "").startswith("tests") and ref is not obj)
+        _words_in(ref, words, seen)
+        for name in set(_NAME.findall(source))
+        if (ref := getattr(module, name, None)) is not None
+        and (inspect.isfunction(ref) or inspect.isclass(ref))
+        and getattr(ref, "__module__", "").startswith("tests")
+        and ref is not obj
+    )
     seen[id(obj)] = found
     return found
 
 
 def _reaches(item, words: tuple[str, ...], seen: dict) -> bool:
-    fixtures = [defs[-1].func for name in item.fixturenames
-                if (defs := item._fixtureinfo.name2fixturedefs.get(name))]
-    return any(_words_in(f, words, seen) for f in [getattr(item, "function", None), *fixtures] if f is not None)
+    fixtures = [
+        defs[-1].func
+        for name in item.fixturenames
+        if (defs := item._fixtureinfo.name2fixturedefs.get(name))
+    ]
+    return any(
+        _words_in(f, words, seen)
+        for f in [getattr(item, "function", None), *fixtures]
+        if f is not None
+    )
 
 
 def pytest_collection_modifyitems(config, items):
@@ -112,7 +151,9 @@ def small_batch_config(tmp_path_factory):
 def kinematics_service(router, client, small_batch_config, tmp_path_factory):
     """The kinematics service, as its own process, on the shared router (max_batch = 50)."""
     log = tmp_path_factory.mktemp("logs") / "kinematics.log"
-    proc = start_module("services.kinematics", router, "--arm-config", str(small_batch_config), log_path=log)
+    proc = start_module(
+        "services.kinematics", router, "--arm-config", str(small_batch_config), log_path=log
+    )
     wait_alive(client, Keys().alive("kinematics"), proc=proc)
     yield proc
     assert stop_process(proc) == 0, log.read_text()
@@ -124,8 +165,8 @@ def kinematics_service(router, client, small_batch_config, tmp_path_factory):
 #: 2026-12-14 and the bridge made 250-450 Hz of 500). On a machine that cannot keep 500 Hz the
 #: stacks run at a lower rate instead of skipping; below even that, the test fails.
 SIM_RATES_HZ = (500.0, 250.0)
-BRIDGE_CONFIG_ENV = "ARM_BRIDGE_CONFIG"   # a bridge.toml overlay for the bridge `armctl up` starts
-MIN_RATE_SHARE = 0.9             # of the configured rate
+BRIDGE_CONFIG_ENV = "ARM_BRIDGE_CONFIG"  # a bridge.toml overlay for the bridge `armctl up` starts
+MIN_RATE_SHARE = 0.9  # of the configured rate
 _sim = {"rate_hz": float(os.environ.get("ARM_TEST_SIM_RATE_HZ", SIM_RATES_HZ[0])), "config": None}
 
 
@@ -164,7 +205,12 @@ def armctl_stack(*extra: str, env: dict | None = None, **kwargs):
 def start_module(module: str, connect: str, *extra: str, **kwargs):
     """hybrid_arm.testing's start_module; a simulated bridge at the session's rate."""
     path = bridge_config_file()
-    if module == "services.motor_bridge" and "--sim" in extra and "--bridge-config" not in extra and path:
+    if (
+        module == "services.motor_bridge"
+        and "--sim" in extra
+        and "--bridge-config" not in extra
+        and path
+    ):
         extra = (*extra, "--bridge-config", str(path))
     return testing.start_module(module, connect, *extra, **kwargs)
 
@@ -180,8 +226,10 @@ def require_realtime_sim(session: zenoh.Session, keys: Keys, timeout_s: float = 
     configured = sim_rate_hz()
     if rate >= MIN_RATE_SHARE * configured:
         return rate
-    what = (f"MACHINE TOO SLOW: the simulated bridge runs at {rate:.0f} Hz (< {MIN_RATE_SHARE:.0%} of "
-            f"{configured:.0f} Hz); its drives cannot keep real time")
+    what = (
+        f"MACHINE TOO SLOW: the simulated bridge runs at {rate:.0f} Hz (< {MIN_RATE_SHARE:.0%} of "
+        f"{configured:.0f} Hz); its drives cannot keep real time"
+    )
     lower = [r for r in SIM_RATES_HZ if r < configured]
     if not lower:
         pytest.fail(what + f" even at the lowest rate tried ({configured:.0f} Hz)")

@@ -11,6 +11,7 @@ directly in them (it never appears in the machine's own namespace), and the mach
 interfaces, addresses and routes are only read, to pick an unused private /30. On exit,
 even on failure, whatever still runs in the namespaces is killed and both are deleted.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -22,9 +23,9 @@ import os
 import shutil
 import signal
 import subprocess
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
 
 REPO = Path(__file__).resolve().parents[1]
 #: The private range the test hosts get their addresses from: 10.213.<x>.<4k>/30.
@@ -33,12 +34,14 @@ IP_TIMEOUT_S = 10.0
 _counter = itertools.count()
 
 #: Ways to cut the link (see Hosts.link_down).
-CARRIER = "carrier"       # `ip link set DEV down` on the workstation end: both ends lose carrier
-BLACKHOLE = "blackhole"   # both interfaces stay up; every packet between the hosts is dropped
+CARRIER = "carrier"  # `ip link set DEV down` on the workstation end: both ends lose carrier
+BLACKHOLE = "blackhole"  # both interfaces stay up; every packet between the hosts is dropped
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=IP_TIMEOUT_S, check=check)
+    return subprocess.run(
+        ["ip", *args], capture_output=True, text=True, timeout=IP_TIMEOUT_S, check=check
+    )
 
 
 def _used_networks() -> list[ipaddress.IPv4Network]:
@@ -51,7 +54,9 @@ def _used_networks() -> list[ipaddress.IPv4Network]:
         except json.JSONDecodeError:
             continue
         for entry in entries:
-            nets = [f"{a['local']}/{a['prefixlen']}" for a in entry.get("addr_info", ())] or [entry.get("dst", "")]
+            nets = [f"{a['local']}/{a['prefixlen']}" for a in entry.get("addr_info", ())] or [
+                entry.get("dst", "")
+            ]
             for net in nets:
                 if not net or net == "default":
                     continue
@@ -95,7 +100,9 @@ class Hosts:
         kwargs.setdefault("cwd", REPO)
         return subprocess.Popen(netns_command(ns, cmd), **kwargs)
 
-    def run(self, ns: str, cmd: Sequence[str], timeout: float = 60.0, **kwargs) -> subprocess.CompletedProcess:
+    def run(
+        self, ns: str, cmd: Sequence[str], timeout: float = 60.0, **kwargs
+    ) -> subprocess.CompletedProcess:
         """Run `cmd` inside namespace `ns` to its end; output captured as text unless told."""
         kwargs.setdefault("cwd", REPO)
         kwargs.setdefault("capture_output", True)
@@ -152,24 +159,46 @@ def two_hosts(tag: str = "") -> Iterator[Hosts]:
     suffix = f"{tag}{os.getpid()}-{n}"
     net = pick_subnet()
     robot_ip, ws_ip = (str(a) for a in itertools.islice(net.hosts(), 2))
-    hosts = Hosts(robot=f"arm-robot-{suffix}", ws=f"arm-ws-{suffix}", robot_dev="eth-robot", ws_dev="eth-ws",
-                  robot_ip=robot_ip, ws_ip=ws_ip, prefixlen=net.prefixlen)
+    hosts = Hosts(
+        robot=f"arm-robot-{suffix}",
+        ws=f"arm-ws-{suffix}",
+        robot_dev="eth-robot",
+        ws_dev="eth-ws",
+        robot_ip=robot_ip,
+        ws_ip=ws_ip,
+        prefixlen=net.prefixlen,
+    )
     created: list[str] = []
     try:
         for ns in (hosts.robot, hosts.ws):
             _ip("netns", "add", ns)
             created.append(ns)
         # Each end is created in its namespace: the machine's own namespace never sees them.
-        _ip("-n", hosts.robot, "link", "add", hosts.robot_dev, "type", "veth",
-            "peer", "name", hosts.ws_dev, "netns", hosts.ws)
-        for ns, dev, addr in ((hosts.robot, hosts.robot_dev, robot_ip), (hosts.ws, hosts.ws_dev, ws_ip)):
+        _ip(
+            "-n",
+            hosts.robot,
+            "link",
+            "add",
+            hosts.robot_dev,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            hosts.ws_dev,
+            "netns",
+            hosts.ws,
+        )
+        for ns, dev, addr in (
+            (hosts.robot, hosts.robot_dev, robot_ip),
+            (hosts.ws, hosts.ws_dev, ws_ip),
+        ):
             _ip("-n", ns, "link", "set", "lo", "up")
             _ip("-n", ns, "addr", "add", f"{addr}/{net.prefixlen}", "dev", dev)
             _ip("-n", ns, "link", "set", dev, "up")
         yield hosts
     finally:
         for ns in reversed(created):
-            _delete_namespace(ns)       # the veth pair goes with its namespaces
+            _delete_namespace(ns)  # the veth pair goes with its namespaces
 
 
 def namespaces_left(hosts: Hosts) -> list[str]:
@@ -190,12 +219,17 @@ def netns_available() -> str | None:
     if not hasattr(os, "geteuid") or not Path("/proc/self/ns/net").exists():
         return "not Linux (no /proc/self/ns/net)"
     if os.geteuid() != 0:
-        return f"not root (euid {os.geteuid()}); network namespaces need CAP_SYS_ADMIN and CAP_NET_ADMIN"
+        return (
+            f"not root (euid {os.geteuid()}); "
+            "network namespaces need CAP_SYS_ADMIN and CAP_NET_ADMIN"
+        )
     if shutil.which("ip") is None:
         return "no `ip` command (iproute2) on PATH"
     try:
         with two_hosts(tag="probe-") as hosts:
-            out = hosts.run(hosts.ws, ["ip", "-br", "addr", "show", "dev", hosts.ws_dev], timeout=IP_TIMEOUT_S)
+            out = hosts.run(
+                hosts.ws, ["ip", "-br", "addr", "show", "dev", hosts.ws_dev], timeout=IP_TIMEOUT_S
+            )
             if out.returncode != 0 or hosts.ws_ip not in out.stdout:
                 return f"`ip netns exec` does not work: {out.stderr.strip() or out.stdout.strip()}"
         return None

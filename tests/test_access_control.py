@@ -30,6 +30,7 @@ same destination afterwards. On the receiving side only a channel, or one callba
 order: zenoh-python runs each subscriber's callback on a thread of its own, so two subscribers'
 callbacks see samples in any order.
 """
+
 from __future__ import annotations
 
 import json
@@ -53,13 +54,13 @@ DEPLOY = REPO / "deploy" / "zenoh"
 DICTIONARY_PLACEHOLDER = '"/etc/hybrid-arm/zenoh/users.txt"'
 PASSWORD_PLACEHOLDER = 'password: "REPLACE-ME"'
 USERS = {"service": "arm-service", "operator": "arm-operator", "viewer": "arm-viewer"}
-STRANGER = "arm-stranger"          # in the dictionary, in no subject of router.json5
-KEYS = Keys()                       # the shipped files use the root `arm`
+STRANGER = "arm-stranger"  # in the dictionary, in no subject of router.json5
+KEYS = Keys()  # the shipped files use the root `arm`
 START_TIMEOUT_S = 30.0
 REPLY_TIMEOUT_S = 10.0
-REFUSED_WITHIN_S = REPLY_TIMEOUT_S / 2   # a denied query ends at once; a lost one would time out
-REPORT_TIMEOUT_S = 10.0             # arm/bridge/stats comes at 1 Hz
-REPORTS_UNTIL = 5                   # a setpoint is in the next report or the one after
+REFUSED_WITHIN_S = REPLY_TIMEOUT_S / 2  # a denied query ends at once; a lost one would time out
+REPORT_TIMEOUT_S = 10.0  # arm/bridge/stats comes at 1 Hz
+REPORTS_UNTIL = 5  # a setpoint is in the next report or the one after
 
 
 def _replace_once(text: str, old: str, new: str, what: str) -> str:
@@ -75,28 +76,57 @@ class Deployment:
         self.users_file = tmp / "users.txt"
         self.users_file.write_text("".join(f"{u}:{p}\n" for u, p in self.passwords.items()))
         self.router_config = tmp / "router.json5"
-        self.router_config.write_text(_replace_once((DEPLOY / "router.json5").read_text(), DICTIONARY_PLACEHOLDER,
-                                                    json.dumps(str(self.users_file)), "router.json5"))
+        self.router_config.write_text(
+            _replace_once(
+                (DEPLOY / "router.json5").read_text(),
+                DICTIONARY_PLACEHOLDER,
+                json.dumps(str(self.users_file)),
+                "router.json5",
+            )
+        )
         self.client_configs = {}
         for role, user in USERS.items():
-            self.client_configs[role] = self.client_config(role, self.passwords[user], tmp / f"client-{role}.json5")
+            self.client_configs[role] = self.client_config(
+                role, self.passwords[user], tmp / f"client-{role}.json5"
+            )
         self.endpoint = endpoint(free_port())
-        self.proc = subprocess.Popen([sys.executable, "-m", "armctl", "router", "--listen", self.endpoint,
-                                      "--config", str(self.router_config)], cwd=REPO, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "armctl",
+                "router",
+                "--listen",
+                self.endpoint,
+                "--config",
+                str(self.router_config),
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self.lines = Lines(self.proc)
         try:
-            self.lines.wait_for("router on", START_TIMEOUT_S)    # printed once the router listens
+            self.lines.wait_for("router on", START_TIMEOUT_S)  # printed once the router listens
         except (queue.Empty, AssertionError):
             stop_process(self.proc)
-            raise AssertionError(f"armctl router did not start: {''.join(self.lines.all)}") from None
+            raise AssertionError(
+                f"armctl router did not start: {''.join(self.lines.all)}"
+            ) from None
 
     @staticmethod
     def client_config(role: str, password: str, path):
         text = (DEPLOY / f"client-{role}.json5").read_text()
         assert f'user: "{USERS[role]}"' in text, f"client-{role}.json5 logs in as {USERS[role]}"
-        path.write_text(_replace_once(text, PASSWORD_PLACEHOLDER, f"password: {json.dumps(password)}",
-                                      f"client-{role}.json5"))
+        path.write_text(
+            _replace_once(
+                text,
+                PASSWORD_PLACEHOLDER,
+                f"password: {json.dumps(password)}",
+                f"client-{role}.json5",
+            )
+        )
         return path
 
     def config(self, role: str) -> zenoh.Config:
@@ -127,7 +157,9 @@ class StandIns:
 
     def _answer(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
-        self.got[key].append(unpack(query.payload.to_bytes()) if query.payload is not None else None)
+        self.got[key].append(
+            unpack(query.payload.to_bytes()) if query.payload is not None else None
+        )
         query.reply(query.key_expr, pack({"answered": key}), encoding=ENCODING)
 
 
@@ -164,13 +196,25 @@ class BridgeReports(Watcher):
     markers (stale: `stamp`; oversized: `too_large`), so nothing they send can move the arm."""
 
     def __init__(self, session: zenoh.Session):
-        super().__init__(session, Topic(KEYS.bridge_stats, keep=None, decode=lambda payload: dict(
-            unpack(payload).get("dropped_setpoints_by_reason") or {})))
-        self.read = 0               # reports taken so far
+        super().__init__(
+            session,
+            Topic(
+                KEYS.bridge_stats,
+                keep=None,
+                decode=lambda payload: dict(
+                    unpack(payload).get("dropped_setpoints_by_reason") or {}
+                ),
+            ),
+        )
+        self.read = 0  # reports taken so far
 
     def _next(self) -> dict:
         """The next report not taken yet (AssertionError after REPORT_TIMEOUT_S)."""
-        self.wait(lambda w: w.count(KEYS.bridge_stats) > w.read, REPORT_TIMEOUT_S, "the next arm/bridge/stats")
+        self.wait(
+            lambda w: w.count(KEYS.bridge_stats) > w.read,
+            REPORT_TIMEOUT_S,
+            "the next arm/bridge/stats",
+        )
         with self.cond:
             self.read += 1
             return self.history(KEYS.bridge_stats)[self.read - 1]
@@ -193,15 +237,23 @@ class BridgeReports(Watcher):
             seen.append(report)
             if arrived(report):
                 return seen
-        raise AssertionError(f"no arm/bridge/stats showed the setpoint; drops by reason since: {seen}")
+        raise AssertionError(
+            f"no arm/bridge/stats showed the setpoint; drops by reason since: {seen}"
+        )
 
 
 @pytest.fixture(scope="module")
 def bridge(deployment, service, tmp_path_factory):
     """The real motor bridge, simulated drives, logged in with the shipped service configuration."""
     log = tmp_path_factory.mktemp("logs") / "motor_bridge.log"
-    proc = start_module("services.motor_bridge", deployment.endpoint, "--sim",
-                        "--config", str(deployment.client_configs["service"]), log_path=log)
+    proc = start_module(
+        "services.motor_bridge",
+        deployment.endpoint,
+        "--sim",
+        "--config",
+        str(deployment.client_configs["service"]),
+        log_path=log,
+    )
     try:
         wait_alive(service, KEYS.alive("motor_bridge"), proc=proc)
     except (RuntimeError, TimeoutError):
@@ -214,22 +266,33 @@ def bridge(deployment, service, tmp_path_factory):
 
 
 def oversized() -> bytes:
-    """A setpoint the bridge refuses by its size, before decoding it: a marker that moves nothing."""
-    return pack({"stamp_ns": time.time_ns(), "seq": 1, "position": [0.0] * 6, "velocity": [0.0] * 6,
-                 "padding": "x" * 8192})
+    """A setpoint the bridge refuses by its size, before decoding it: a marker that moves "
+    "nothing."""
+    return pack(
+        {
+            "stamp_ns": time.time_ns(),
+            "seq": 1,
+            "position": [0.0] * 6,
+            "velocity": [0.0] * 6,
+            "padding": "x" * 8192,
+        }
+    )
 
 
 def setpoint(lead_s: float) -> bytes:
     """A setpoint stamped `lead_s` from now (negative: in the past, as no planner would)."""
-    return JointCommand(stamp_ns=time.time_ns() + int(lead_s * 1e9), seq=1, position=[0.0] * 6,
-                        velocity=[0.0] * 6).to_bytes()
+    return JointCommand(
+        stamp_ns=time.time_ns() + int(lead_s * 1e9), seq=1, position=[0.0] * 6, velocity=[0.0] * 6
+    ).to_bytes()
 
 
 def ask(session: zenoh.Session, key: str, request=None) -> tuple[list, float]:
     """(replies as ("ok"|"err", payload), seconds until the query completed)."""
     start = time.monotonic()
     out = []
-    for reply in session.get(key, payload=pack(request or {}), encoding=ENCODING, timeout=REPLY_TIMEOUT_S):
+    for reply in session.get(
+        key, payload=pack(request or {}), encoding=ENCODING, timeout=REPLY_TIMEOUT_S
+    ):
         if reply.ok is not None:
             out.append(("ok", unpack(reply.ok.payload.to_bytes())))
         else:
@@ -241,16 +304,20 @@ def ask(session: zenoh.Session, key: str, request=None) -> tuple[list, float]:
 def test_no_credentials_is_refused(deployment):
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(session_config(connect=[deployment.endpoint]))
-    deployment.open("viewer").close()      # the router itself was there to be reached
+    deployment.open("viewer").close()  # the router itself was there to be reached
 
 
 def test_wrong_password_or_unknown_user_is_refused(deployment, tmp_path):
-    wrong = Deployment.client_config("viewer", "not-" + deployment.passwords["arm-viewer"], tmp_path / "wrong.json5")
+    wrong = Deployment.client_config(
+        "viewer", "not-" + deployment.passwords["arm-viewer"], tmp_path / "wrong.json5"
+    )
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(session_config(connect=[deployment.endpoint], config_file=str(wrong)))
     unknown = session_config(connect=[deployment.endpoint])
     unknown.insert_json5("transport/auth/usrpwd/user", json.dumps("arm-nobody"))
-    unknown.insert_json5("transport/auth/usrpwd/password", json.dumps(deployment.passwords["arm-viewer"]))
+    unknown.insert_json5(
+        "transport/auth/usrpwd/password", json.dumps(deployment.passwords["arm-viewer"])
+    )
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(unknown)
     deployment.open("viewer").close()
@@ -260,7 +327,9 @@ def test_a_user_in_no_role_may_do_nothing(deployment, service, stand_ins):
     """Logged in, but not named in any subject: default_permission "deny" for everything."""
     stranger = session_config(connect=[deployment.endpoint])
     stranger.insert_json5("transport/auth/usrpwd/user", json.dumps(STRANGER))
-    stranger.insert_json5("transport/auth/usrpwd/password", json.dumps(deployment.passwords[STRANGER]))
+    stranger.insert_json5(
+        "transport/auth/usrpwd/password", json.dumps(deployment.passwords[STRANGER])
+    )
     with zenoh.open(stranger) as session:
         replies, took = ask(session, KEYS.ik, {"position": [0.3, 0.2, 0.4], "pitch": 0.0})
     assert replies == [] and took < REFUSED_WITHIN_S
@@ -268,12 +337,18 @@ def test_a_user_in_no_role_may_do_nothing(deployment, service, stand_ins):
 
 
 # ------------------------------------------------------------------------------------ viewer
-def test_viewer_asks_kinematics_and_watches_the_services(deployment, service, viewer, bridge, stand_ins):
+def test_viewer_asks_kinematics_and_watches_the_services(
+    deployment, service, viewer, bridge, stand_ins
+):
     for key in (KEYS.ik, KEYS.fk):
         replies, _ = ask(viewer, key, {"joints": [0.0] * 6})
         assert replies == [("ok", {"answered": key})]
-    wait_alive(viewer, KEYS.alive("motor_bridge"))              # liveliness under arm/alive/**
-    alive = [str(r.ok.key_expr) for r in viewer.liveliness().get(KEYS.alive("*"), timeout=REPLY_TIMEOUT_S) if r.ok]
+    wait_alive(viewer, KEYS.alive("motor_bridge"))  # liveliness under arm/alive/**
+    alive = [
+        str(r.ok.key_expr)
+        for r in viewer.liveliness().get(KEYS.alive("*"), timeout=REPLY_TIMEOUT_S)
+        if r.ok
+    ]
     assert KEYS.alive("motor_bridge") in alive
 
 
@@ -281,14 +356,16 @@ def test_viewer_receives_state_mode_and_faults(service, viewer, bridge):
     states: queue.Queue = queue.Queue()
     sub = viewer.declare_subscriber(KEYS.state_all, lambda s: states.put(s.payload.to_bytes()))
     try:
-        state = JointState.from_bytes(states.get(timeout=REPLY_TIMEOUT_S))     # the bridge's, every cycle
+        state = JointState.from_bytes(
+            states.get(timeout=REPLY_TIMEOUT_S)
+        )  # the bridge's, every cycle
     finally:
         sub.undeclare()
     assert len(state.drive_state) == 6
     for key in (KEYS.mode, KEYS.fault):
         got = threading.Event()
         sub = viewer.declare_subscriber(key, lambda s: got.set())
-        try:        # until the router has the subscription: each put is a fresh try, no sleep
+        try:  # until the router has the subscription: each put is a fresh try, no sleep
             deadline = time.monotonic() + REPLY_TIMEOUT_S
             while not got.is_set() and time.monotonic() < deadline:
                 service.put(key, pack({"test": key}), encoding=ENCODING)
@@ -300,7 +377,9 @@ def test_viewer_receives_state_mode_and_faults(service, viewer, bridge):
 
 def test_viewer_setpoint_never_reaches_the_bridge(service, viewer, bridge, stand_ins):
     base = bridge.fresh()
-    viewer.put(KEYS.cmd_joints, setpoint(-2000.0), encoding=ENCODING)     # stale: counted as `stamp` if it came
+    viewer.put(
+        KEYS.cmd_joints, setpoint(-2000.0), encoding=ENCODING
+    )  # stale: counted as `stamp` if it came
     # The viewer's query follows its put on the same link: once it is answered, the router has
     # handled the put, and had it forwarded the put, it would be queued to the bridge ahead of
     # the service's marker below.
@@ -308,13 +387,17 @@ def test_viewer_setpoint_never_reaches_the_bridge(service, viewer, bridge, stand
     assert replies and replies[0][0] == "ok"
     service.put(KEYS.cmd_joints, oversized(), encoding=ENCODING)
     seen = bridge.until(lambda r: r.get("too_large", 0) > base.get("too_large", 0))
-    assert all(r.get("stamp", 0) == base.get("stamp", 0) for r in seen), f"the viewer's setpoint arrived: {seen}"
+    assert all(r.get("stamp", 0) == base.get("stamp", 0) for r in seen), (
+        f"the viewer's setpoint arrived: {seen}"
+    )
 
 
 def test_viewer_queries_that_move_the_arm_are_refused(service, viewer, bridge, stand_ins):
-    for key, request in ((KEYS.motion_goal, {"type": "joint", "joints": [0.0] * 6}),
-                         (KEYS.mode_request, {"request": "enable"}),
-                         (KEYS.cmd("quick_stop"), {})):          # served by the real bridge
+    for key, request in (
+        (KEYS.motion_goal, {"type": "joint", "joints": [0.0] * 6}),
+        (KEYS.mode_request, {"request": "enable"}),
+        (KEYS.cmd("quick_stop"), {}),
+    ):  # served by the real bridge
         replies, took = ask(viewer, key, request)
         assert replies == [], f"{key}: {replies}"
         assert took < REFUSED_WITHIN_S, f"{key}: no reply, but only after {took:.1f} s"
@@ -322,7 +405,8 @@ def test_viewer_queries_that_move_the_arm_are_refused(service, viewer, bridge, s
 
 
 def test_viewer_does_not_see_the_setpoints(service, viewer, bridge):
-    """Subscribing arm/cmd/joints is not the viewer's: the setpoints never come, the faults after them do.
+    """Subscribing arm/cmd/joints is not the viewer's: the setpoints never come, the faults
+    after them do.
 
     Declared in this order, on one link: once the router forwards a fault it has the viewer's
     cmd subscription too, and the setpoint published before each fault would be forwarded ahead
@@ -333,7 +417,7 @@ def test_viewer_does_not_see_the_setpoints(service, viewer, bridge):
     faults = viewer.declare_subscriber(KEYS.fault, lambda s: fault.set())
     try:
         deadline = time.monotonic() + REPLY_TIMEOUT_S
-        while not fault.is_set() and time.monotonic() < deadline:     # until the subscriptions are in
+        while not fault.is_set() and time.monotonic() < deadline:  # until the subscriptions are in
             service.put(KEYS.cmd_joints, setpoint(1.0), encoding=ENCODING)
             service.put(KEYS.fault, pack({"test": "marker"}), encoding=ENCODING)
             fault.wait(0.05)
@@ -345,19 +429,30 @@ def test_viewer_does_not_see_the_setpoints(service, viewer, bridge):
 
 
 @pytest.mark.parametrize("role", ["viewer", "operator"])
-def test_only_services_serve_or_declare_liveliness(deployment, service, viewer, operator, bridge, role, stand_ins):
+def test_only_services_serve_or_declare_liveliness(
+    deployment, service, viewer, operator, bridge, role, stand_ins
+):
     """A person's session cannot pose as a service: its queryable and its token stay unknown."""
     session = {"viewer": viewer, "operator": operator}[role]
-    fake = session.declare_queryable(KEYS.motion_cancel, lambda q: q.reply(q.key_expr, pack({"fake": role})))
+    fake = session.declare_queryable(
+        KEYS.motion_cancel, lambda q: q.reply(q.key_expr, pack({"fake": role}))
+    )
     token = session.liveliness().declare_token(KEYS.alive(f"fake_{role}"))
     try:
-        replies, _ = ask(session, KEYS.ik, {"joints": [0.0] * 6})      # the router has both declarations now
+        replies, _ = ask(
+            session, KEYS.ik, {"joints": [0.0] * 6}
+        )  # the router has both declarations now
         assert replies and replies[0][0] == "ok"
-        replies, _ = ask(service, KEYS.motion_cancel, {})     # no one else serves it here
+        replies, _ = ask(service, KEYS.motion_cancel, {})  # no one else serves it here
         assert replies == [], f"a {role}'s queryable answered: {replies}"
-        alive = [str(r.ok.key_expr) for r in service.liveliness().get(KEYS.alive("*"), timeout=REPLY_TIMEOUT_S)
-                 if r.ok]
-        assert KEYS.alive("motor_bridge") in alive and KEYS.alive(f"fake_{role}") not in alive, alive
+        alive = [
+            str(r.ok.key_expr)
+            for r in service.liveliness().get(KEYS.alive("*"), timeout=REPLY_TIMEOUT_S)
+            if r.ok
+        ]
+        assert KEYS.alive("motor_bridge") in alive and KEYS.alive(f"fake_{role}") not in alive, (
+            alive
+        )
     finally:
         token.undeclare()
         fake.undeclare()
@@ -372,15 +467,21 @@ def test_operator_setpoint_reaches_the_bridge(operator, bridge):
 
 
 def test_operator_queries_get_through(service, operator, bridge, stand_ins):
-    for key, request in ((KEYS.motion_goal, {"type": "joint", "joints": [0.0] * 6}),
-                         (KEYS.mode_request, {"request": "enable"}),
-                         (KEYS.ik, {"position": [0.3, 0.2, 0.4], "pitch": 0.0}),
-                         (KEYS.fk, {"joints": [0.0] * 6})):
+    for key, request in (
+        (KEYS.motion_goal, {"type": "joint", "joints": [0.0] * 6}),
+        (KEYS.mode_request, {"request": "enable"}),
+        (KEYS.ik, {"position": [0.3, 0.2, 0.4], "pitch": 0.0}),
+        (KEYS.fk, {"joints": [0.0] * 6}),
+    ):
         replies, _ = ask(operator, key, request)
         assert replies == [("ok", {"answered": key})], key
         assert stand_ins.got[key][-1] == request
-    replies, _ = ask(operator, KEYS.cmd("quick_stop"), {})      # the real bridge answers (drives stay disabled)
-    assert len(replies) == 1 and replies[0][0] == "ok" and len(replies[0][1]["drive_state"]) == 6, replies
+    replies, _ = ask(
+        operator, KEYS.cmd("quick_stop"), {}
+    )  # the real bridge answers (drives stay disabled)
+    assert len(replies) == 1 and replies[0][0] == "ok" and len(replies[0][1]["drive_state"]) == 6, (
+        replies
+    )
 
 
 def test_operator_reads_everything(service, operator, bridge):
@@ -395,7 +496,7 @@ def test_operator_reads_everything(service, operator, bridge):
     sub = operator.declare_subscriber(KEYS.everything, on_sample)
     try:
         deadline = time.monotonic() + REPLY_TIMEOUT_S
-        while not got.is_set() and time.monotonic() < deadline:     # until the subscription is in
+        while not got.is_set() and time.monotonic() < deadline:  # until the subscription is in
             service.put(KEYS.cmd_joints, setpoint(1.0), encoding=ENCODING)
             got.wait(0.05)
     finally:

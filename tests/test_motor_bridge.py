@@ -1,5 +1,6 @@
 """The motor bridge end to end: its own process, six simulated drives on an in-process virtual
 bus, a real Zenoh router on loopback. Enable -> move -> disable, and every fault path."""
+
 from __future__ import annotations
 
 import contextlib
@@ -7,7 +8,6 @@ import subprocess
 import sys
 import time
 
-import msgpack
 import numpy as np
 import pytest
 import zenoh
@@ -16,13 +16,13 @@ from armctl.client import query
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, JointCommand
-from services.motor_bridge.config import load_bridge_config
 from hybrid_arm.testing import Watcher, minimum_jerk, recover_bridge
+from services.motor_bridge.config import load_bridge_config
 from tests.conftest import REPO, realtime, sim_rate_hz, start_module, stop_process, wait_alive
 
 KEYS = Keys()
 OE = "OPERATION ENABLED"
-SIM_START = np.array([0.40, 0.80, 0.0, 0.0, 0.0, 0.0])   # SimDrives' default positions
+SIM_START = np.array([0.40, 0.80, 0.0, 0.0, 0.0, 0.0])  # SimDrives' default positions
 
 
 class Watch(Watcher):
@@ -67,6 +67,7 @@ class Watch(Watcher):
 @pytest.fixture(scope="module")
 def bridge(router, client, tmp_path_factory):
     """The bridge with simulated drives, its own process, at a rate it keeps here: its Watch."""
+
     @contextlib.contextmanager
     def start():
         log = tmp_path_factory.mktemp("bridge") / "bridge.log"
@@ -122,12 +123,21 @@ def stream_move(client, watch, goal, duration=0.6, lead_s=0.04, rate_hz=100.0):
             t = time.time() - t0 + lead_s
             p, v = minimum_jerk(start, np.asarray(goal), duration, t)
             watch.seq += 1
-            pub.put(JointCommand(stamp_ns=int((t0 + t) * 1e9), seq=watch.seq, position=p.tolist(),
-                                 velocity=v.tolist()).to_bytes(), encoding=ENCODING)
+            pub.put(
+                JointCommand(
+                    stamp_ns=int((t0 + t) * 1e9),
+                    seq=watch.seq,
+                    position=p.tolist(),
+                    velocity=v.tolist(),
+                ).to_bytes(),
+                encoding=ENCODING,
+            )
             if t >= duration:
                 break
             next_send += 1.0 / rate_hz
-            time.sleep(max(0.0, next_send - time.monotonic()))     # the stream's own clock, as armctl move
+            time.sleep(
+                max(0.0, next_send - time.monotonic())
+            )  # the stream's own clock, as armctl move
     finally:
         pub.undeclare()
 
@@ -136,7 +146,7 @@ def test_state_streams_every_cycle_and_enable_never_jumps(client, bridge):
     bridge.wait(lambda w: len(w.cycles) >= 200, what="200 cycles")
     cycles = np.array(bridge.cycles[:200])
     assert np.all(np.diff(cycles) == 1), "a cycle was skipped or repeated"
-    np.testing.assert_allclose(bridge.first_position, SIM_START, atol=1e-4)   # the drives' defaults
+    np.testing.assert_allclose(bridge.first_position, SIM_START, atol=1e-4)  # the drives' defaults
     if bridge.state["drive_state"] != ["SWITCH ON DISABLED"] * 6:
         command(client, "disable")
         n = bridge.states
@@ -146,7 +156,7 @@ def test_state_streams_every_cycle_and_enable_never_jumps(client, bridge):
     assert reply["drive_state"] == [OE] * 6
     n = bridge.states
     bridge.wait(lambda w: w.states > n + 50, what="50 enabled cycles")
-    np.testing.assert_allclose(bridge.state["position"], before, atol=2e-4)   # no jump on enable
+    np.testing.assert_allclose(bridge.state["position"], before, atol=2e-4)  # no jump on enable
 
 
 def test_joint_move_reaches_the_goal_and_disable(client, enabled):
@@ -167,25 +177,33 @@ def test_a_setpoint_past_a_joint_limit_is_a_fault(client, enabled):
     bad = np.array(bridge.state["position"])
     bad[2] = 3.1
     stream_move(client, bridge, bad, duration=2.0)
-    bridge.wait(lambda w: any(c in ("joint_limit", "step_bound") for c in w.fault_codes()), what="a limit fault")
+    bridge.wait(
+        lambda w: any(c in ("joint_limit", "step_bound") for c in w.fault_codes()),
+        what="a limit fault",
+    )
     bridge.wait(lambda w: OE not in w.state["drive_state"], what="quick stop")
     # Commands stopped at the limit (170 deg = 2.967 rad); the quick-stop ramp may coast a little.
     assert bridge.state["position"][2] < 3.0
     with pytest.raises(RemoteError, match="fault_reset"):
         command(client, "enable")
     recover(client, bridge)
-    stream_move(client, bridge, SIM_START, duration=3.0)   # back inside: moving inwards is allowed
+    stream_move(client, bridge, SIM_START, duration=3.0)  # back inside: moving inwards is allowed
     n = bridge.states
     bridge.wait(lambda w: w.states > n + 100, what="settling")
-    np.testing.assert_allclose(bridge.state["position"][2], 0.0, atol=2e-3, err_msg=str(bridge.faults[-3:]))
+    np.testing.assert_allclose(
+        bridge.state["position"][2], 0.0, atol=2e-3, err_msg=str(bridge.faults[-3:])
+    )
 
 
-@pytest.mark.parametrize("inject, payload, code", [
-    ("emcy", {"axis": "joint2", "code": 0x7300}, "emcy"),
-    ("heartbeat", {"axis": "joint3", "lost": True}, "heartbeat_lost"),
-    ("bus_off", {"axis": "slider2", "off": True}, "tpdo_timeout"),
-    ("following_error", {"axis": "joint1"}, "drive_fault"),
-])
+@pytest.mark.parametrize(
+    "inject, payload, code",
+    [
+        ("emcy", {"axis": "joint2", "code": 0x7300}, "emcy"),
+        ("heartbeat", {"axis": "joint3", "lost": True}, "heartbeat_lost"),
+        ("bus_off", {"axis": "slider2", "off": True}, "tpdo_timeout"),
+        ("following_error", {"axis": "joint1"}, "drive_fault"),
+    ],
+)
 def test_injected_faults_stop_the_drives_and_reset_recovers(client, enabled, inject, payload, code):
     bridge = enabled
     query(client, KEYS.sim(inject), payload)
@@ -196,7 +214,7 @@ def test_injected_faults_stop_the_drives_and_reset_recovers(client, enabled, inj
         assert "0x7300" in fault["message"] and "joint2" in fault["message"]
     if inject == "heartbeat":
         query(client, KEYS.sim("heartbeat"), {"axis": "joint3", "lost": False})
-    if inject == "bus_off":     # back on the bus, the drive reports the bus-off it went through
+    if inject == "bus_off":  # back on the bus, the drive reports the bus-off it went through
         query(client, KEYS.sim("bus_off"), {"axis": "slider2", "off": False})
         bridge.wait(lambda w: any("0x8140" in f["message"] for f in w.faults), what="EMCY 0x8140")
     recover(client, bridge)
@@ -216,11 +234,18 @@ def test_stale_setpoints_mid_motion_hold_then_quick_stop(client, enabled, model)
         bridge.recorded = []
     pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING)
     t0 = time.time() + 0.04
-    for k in range(20):                              # moving joint1 at -0.3 rad/s, then silence
+    for k in range(20):  # moving joint1 at -0.3 rad/s, then silence
         bridge.seq += 1
         p = start + [0, 0, -STALE_SPEED * k * 0.01, 0, 0, 0]
-        pub.put(JointCommand(stamp_ns=int((t0 + k * 0.01) * 1e9), seq=bridge.seq, position=p.tolist(),
-                             velocity=[0, 0, -STALE_SPEED, 0, 0, 0]).to_bytes(), encoding=ENCODING)
+        pub.put(
+            JointCommand(
+                stamp_ns=int((t0 + k * 0.01) * 1e9),
+                seq=bridge.seq,
+                position=p.tolist(),
+                velocity=[0, 0, -STALE_SPEED, 0, 0, 0],
+            ).to_bytes(),
+            encoding=ENCODING,
+        )
     pub.undeclare()
     last = p[2]
     bridge.wait(lambda w: "stale_setpoints" in w.fault_codes(), what="stale setpoints")
@@ -230,7 +255,7 @@ def test_stale_setpoints_mid_motion_hold_then_quick_stop(client, enabled, model)
     enabled_states = [s for s in states if s["drive_state"] == [OE] * 6]
     moving = [i for i, s in enumerate(enabled_states) if s["velocity"][2] < -STALE_SPEED / 2]
     assert moving, "joint1 never moved at the streamed speed"
-    held = [s for s in enabled_states[moving[-1]:] if abs(s["velocity"][2]) < AT_REST]
+    held = [s for s in enabled_states[moving[-1] :] if abs(s["velocity"][2]) < AT_REST]
     assert held, "joint1 still moving when the quick stop came: no hold"
     stop_cycles = load_bridge_config().cycle.stale_stop_cycles
     # Stopped well short of where running on at 0.3 rad/s until the quick stop would have taken it,
@@ -249,21 +274,37 @@ def test_stale_setpoints_mid_motion_hold_then_quick_stop(client, enabled, model)
 def test_a_rate_over_the_bus_budget_is_refused_with_the_arithmetic(router, tmp_path):
     cfg = tmp_path / "bridge.toml"
     cfg.write_text("[cycle]\nrate_hz = 700.0\n")
-    out = subprocess.run([sys.executable, "-m", "services.motor_bridge", "--sim", "--connect", router,
-                          "--bridge-config", str(cfg)], cwd=REPO, capture_output=True, text=True, timeout=30)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.motor_bridge",
+            "--sim",
+            "--connect",
+            router,
+            "--bridge-config",
+            str(cfg),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 2
     assert "cycle.rate_hz" in out.stderr and "kbit/s" in out.stderr and "budget" in out.stderr
 
 
 def test_homing_finds_the_switches_then_back_to_cyclic_modes(client, enabled):
     bridge = enabled
-    reply = query(client, KEYS.cmd("home"), {"axes": ["slider1", "slider2", "joint1"]}, timeout_s=60.0)
+    reply = query(
+        client, KEYS.cmd("home"), {"axes": ["slider1", "slider2", "joint1"]}, timeout_s=60.0
+    )
     assert reply["homed"] == ["slider1", "slider2", "joint1"]
     # The switch edges define the positions (0x607C): slider1 at 0.045 m, slider2 at 0.55 m.
     np.testing.assert_allclose(reply["position"][:2], [0.045, 0.55], atol=2e-3)
     assert not bridge.faults
     goal = np.array(bridge.state["position"]) + [0.02, 0.02, 0.1, 0, 0, 0]
-    stream_move(client, bridge, goal)                     # cyclic modes again
+    stream_move(client, bridge, goal)  # cyclic modes again
     n = bridge.states
     bridge.wait(lambda w: w.states > n + 300, what="settling")
     np.testing.assert_allclose(bridge.state["position"][:3], goal[:3], atol=2e-3)
@@ -275,14 +316,19 @@ def test_a_frozen_encoder_trips_the_drive_and_reset_recovers(client, enabled):
     bridge = enabled
     query(client, KEYS.sim("freeze_encoder"), {"axis": "joint4", "frozen": True})
     goal = np.array(bridge.state["position"]) + [0, 0, 0, 0, 0, 0.3]
-    stream_move(client, bridge, goal)          # the motor turns, the reading does not: following error
-    bridge.wait(lambda w: "drive_fault" in w.fault_codes() or "emcy" in w.fault_codes(), what="following error")
+    stream_move(client, bridge, goal)  # the motor turns, the reading does not: following error
+    bridge.wait(
+        lambda w: "drive_fault" in w.fault_codes() or "emcy" in w.fault_codes(),
+        what="following error",
+    )
     bridge.wait(lambda w: OE not in w.state["drive_state"], what="drives stopped")
     fault = next(f for f in bridge.faults if f["code"] in ("drive_fault", "emcy"))
     assert "joint4" in fault["message"], fault
     query(client, KEYS.sim("freeze_encoder"), {"axis": "joint4", "frozen": False})
     recover(client, bridge)
-    assert not any(f["code"] in ("drive_fault", "emcy") and "joint4" not in f["message"] for f in bridge.faults)
+    assert not any(
+        f["code"] in ("drive_fault", "emcy") and "joint4" not in f["message"] for f in bridge.faults
+    )
 
 
 def test_sim_queryables_name_bad_fields(client, bridge):
@@ -298,11 +344,14 @@ def test_can_frames_are_logged_and_a_wrong_identity_refuses_to_start(tmp_path):
 
     from services.motor_bridge.config import load_bridge_config
     from services.motor_bridge.io.hardware import CanHardware
-    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
-    from services.motor_bridge.sim.drives import SimDrives
     from services.motor_bridge.io.startup import StartupError
+    from services.motor_bridge.sim.drives import SimDrives
+    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
+
     config = load_bridge_config()
-    config = dataclasses.replace(config, bus=dataclasses.replace(config.bus, interface="virtual", channel="log-test"))
+    config = dataclasses.replace(
+        config, bus=dataclasses.replace(config.bus, interface="virtual", channel="log-test")
+    )
     with SimDrives(config):
         hw = CanHardware(config, can_log=str(tmp_path / "frames.log"))
         try:
@@ -313,7 +362,7 @@ def test_can_frames_are_logged_and_a_wrong_identity_refuses_to_start(tmp_path):
         finally:
             hw.close()
         text = (tmp_path / "frames.log").read_text()
-        assert " 080#" in text and " 181#" in text and " 201#" in text      # SYNC, a TPDO1, an RPDO1
+        assert " 080#" in text and " 181#" in text and " 201#" in text  # SYNC, a TPDO1, an RPDO1
         wrong = CanHardware(config)
         try:
             with pytest.raises(StartupError, match="identity"):
@@ -328,10 +377,13 @@ def _cycle_config(channel: str, **cycle):
 
     from common.config import load_overlaid_toml
     from services.motor_bridge.config import bridge_config_from_dict
+
     data = load_overlaid_toml("services.motor_bridge", "bridge.toml", None)
     data["cycle"].update(cycle)
     config = bridge_config_from_dict(data)
-    return dataclasses.replace(config, bus=dataclasses.replace(config.bus, interface="virtual", channel=channel))
+    return dataclasses.replace(
+        config, bus=dataclasses.replace(config.bus, interface="virtual", channel=channel)
+    )
 
 
 @contextlib.contextmanager
@@ -342,8 +394,9 @@ def enabled_loop(config):
     from services.motor_bridge.core.controller import BridgeController
     from services.motor_bridge.io.hardware import CanHardware
     from services.motor_bridge.io.loop import ControlLoop
-    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
     from services.motor_bridge.sim.drives import SimDrives
+    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
+
     with SimDrives(config) as sims:
         hw = CanHardware(config)
         ctl = BridgeController(config, load_arm_model(), hw.open(VENDOR_ID, PRODUCT_CODE))
@@ -362,14 +415,20 @@ def test_velocity_offset_feeds_the_csp_drives_and_costs_bus_load():
     """cycle.velocity_offset maps RPDO2 (0x60B1) on the CSP axes: refused at 500 Hz by the
     budget, accepted at 400 Hz, and the drives receive the command velocity."""
     from common.errors import ConfigError
+
     with pytest.raises(ConfigError, match="RPDO2"):
         _cycle_config("offset-test", velocity_offset=True)
     config = _cycle_config("offset-test", velocity_offset=True, rate_hz=400.0)
     with enabled_loop(config) as (sims, ctl, loop):
-        start, v = ctl.measured.copy(), 0.5            # joint1 at 0.5 rad/s
+        start, v = ctl.measured.copy(), 0.5  # joint1 at 0.5 rad/s
         t0 = time.time_ns() + 20_000_000
         for k in range(100):
-            loop.push_setpoint(t0 + k * 2_500_000, k + 1, start + [0, 0, v * k * 0.0025, 0, 0, 0], [0, 0, v, 0, 0, 0])
+            loop.push_setpoint(
+                t0 + k * 2_500_000,
+                k + 1,
+                start + [0, 0, v * k * 0.0025, 0, 0, 0],
+                [0, 0, v, 0, 0, 0],
+            )
         assert loop.wait_until(lambda c: abs(c.command_velocity[2] - v) < 1e-6, 5)
         # The drive latches RPDO2 at the next SYNC, which it handles on its own thread.
         assert loop.wait_until(lambda c: sims["joint1"].values[(0x60B1, 0)] != 0, 2)
@@ -383,18 +442,25 @@ def test_a_mapping_that_reads_back_differently_refuses_to_run():
 
     from services.motor_bridge.config import load_bridge_config
     from services.motor_bridge.io.hardware import CanHardware
-    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
-    from services.motor_bridge.sim.drives import SimDrives
     from services.motor_bridge.io.startup import StartupError
+    from services.motor_bridge.sim.drives import SimDrives
+    from services.motor_bridge.sim.variant import PRODUCT_CODE, VENDOR_ID
+
     config = load_bridge_config()
-    config = dataclasses.replace(config, bus=dataclasses.replace(config.bus, interface="virtual", channel="readback"))
+    config = dataclasses.replace(
+        config, bus=dataclasses.replace(config.bus, interface="virtual", channel="readback")
+    )
     with SimDrives(config) as sims:
         stubborn = sims["joint2"].node
         # Ahead of the emulator's own read callback (canopen asks them in order).
-        stubborn._read_callbacks.insert(0, lambda index, subindex, od: 0x60FF0020 if (index, subindex) == (0x1600, 2) else None)
+        stubborn._read_callbacks.insert(
+            0, lambda index, subindex, od: 0x60FF0020 if (index, subindex) == (0x1600, 2) else None
+        )
         hw = CanHardware(config)
         try:
-            with pytest.raises(StartupError, match=r"joint2 \(node 4\): 0x1600:2 reads back .*0x60FF0020"):
+            with pytest.raises(
+                StartupError, match=r"joint2 \(node 4\): 0x1600:2 reads back .*0x60FF0020"
+            ):
                 hw.open(VENDOR_ID, PRODUCT_CODE)
         finally:
             hw.close()
@@ -404,6 +470,7 @@ def test_velocity_actual_in_a_second_tpdo_when_the_budget_allows():
     """cycle.map_velocity_actual maps TPDO2 (0x606C): refused at 500 Hz, fine at 350 Hz, and
     the measured velocity then comes from the drive."""
     from common.errors import ConfigError
+
     with pytest.raises(ConfigError, match="TPDO2"):
         _cycle_config("tpdo2-test", map_velocity_actual=True)
     config = _cycle_config("tpdo2-test", map_velocity_actual=True, rate_hz=350.0)
@@ -411,7 +478,12 @@ def test_velocity_actual_in_a_second_tpdo_when_the_budget_allows():
         start, v, dt_ns = ctl.measured.copy(), 0.4, int(1e9 / 350)
         t0 = time.time_ns() + 20_000_000
         for k in range(300):
-            loop.push_setpoint(t0 + k * dt_ns, k + 1, start + [0, 0, v * k * dt_ns * 1e-9, 0, 0, 0], [0, 0, v, 0, 0, 0])
+            loop.push_setpoint(
+                t0 + k * dt_ns,
+                k + 1,
+                start + [0, 0, v * k * dt_ns * 1e-9, 0, 0, 0],
+                [0, 0, v, 0, 0, 0],
+            )
         assert loop.wait_until(lambda c: abs(c.measured_velocity[2] - v) < 0.02, 5)
         # Velocity actual arrives in counts/s, so it is quantized to 1 count/s, not to a
         # position step per cycle as the finite difference would be.

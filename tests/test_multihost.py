@@ -14,6 +14,7 @@ the client's session reconnects on its own, the liveliness tokens and joint stat
 
 Skipped, with the reason, where network namespaces cannot be created (not root, no `ip`, ...).
 """
+
 from __future__ import annotations
 
 import json
@@ -52,6 +53,7 @@ STEP_TIMEOUT_S = 20.0
 
 
 # --- the client, run inside the workstation namespace -------------------------------------------
+
 
 def client_main(argv: list[str]) -> int:
     """Connect to the router at argv[0]; print JSON lines (each with `t`, time.monotonic()):
@@ -95,9 +97,15 @@ def client_main(argv: list[str]) -> int:
             else:
                 state["alive"].discard(name)
             left = set(state["alive"])
-            all_up = sample.kind == zenoh.SampleKind.PUT and left >= set(SERVICES) and not state["up"]
+            all_up = (
+                sample.kind == zenoh.SampleKind.PUT and left >= set(SERVICES) and not state["up"]
+            )
             state["up"] = state["up"] or all_up
-        emit("alive" if sample.kind == zenoh.SampleKind.PUT else "gone", service=name, alive=sorted(left))
+        emit(
+            "alive" if sample.kind == zenoh.SampleKind.PUT else "gone",
+            service=name,
+            alive=sorted(left),
+        )
         if all_up:
             emit("all_alive", alive=sorted(left))
         if not left:
@@ -106,13 +114,20 @@ def client_main(argv: list[str]) -> int:
     def on_transport(event) -> None:
         whatami = str(event.transport.whatami).rsplit(".", 1)[-1].lower()
         opened = event.kind == zenoh.SampleKind.PUT
-        emit("transport", kind="open" if opened else "closed", whatami=whatami, zid=str(event.transport.zid))
+        emit(
+            "transport",
+            kind="open" if opened else "closed",
+            whatami=whatami,
+            zid=str(event.transport.zid),
+        )
         if not opened and whatami == "router":
             lost("transport")
 
     def ik() -> None:
         try:
-            replies = list(session.get(keys.ik, payload=pack(POINT_A), encoding=ENCODING, timeout=5.0))
+            replies = list(
+                session.get(keys.ik, payload=pack(POINT_A), encoding=ENCODING, timeout=5.0)
+            )
         except zenoh.ZError as exc:
             emit("ik", error=str(exc))
             return
@@ -160,6 +175,7 @@ def client_main(argv: list[str]) -> int:
 
 # --- the test, in the machine's own namespace -----------------------------------------------------
 
+
 class Client:
     """The client's JSON lines, awaited with timeouts."""
 
@@ -175,8 +191,13 @@ class Client:
     def wait(self, event: str, timeout_s: float, since: float = 0.0, **match) -> dict:
         """The first `event` line printed at or after `since` (client time) whose fields equal
         `match`: one already read, or the next to come within `timeout_s`."""
+
         def matches(msg: dict) -> bool:
-            return msg["event"] == event and msg["t"] >= since and all(msg.get(k) == v for k, v in match.items())
+            return (
+                msg["event"] == event
+                and msg["t"] >= since
+                and all(msg.get(k) == v for k, v in match.items())
+            )
 
         for msg in self.events:
             if matches(msg):
@@ -186,14 +207,18 @@ class Client:
             try:
                 line = self.lines.q.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
-                raise AssertionError(f"no {event} {match or ''} from the client within {timeout_s} s; "
-                                     f"it printed:\n{''.join(self.lines.all)}") from None
+                raise AssertionError(
+                    f"no {event} {match or ''} from the client within {timeout_s} s; "
+                    f"it printed:\n{''.join(self.lines.all)}"
+                ) from None
             if line is None:
-                raise AssertionError(f"the client exited ({self.proc.poll()}) before {event}; "
-                                     f"it printed:\n{''.join(self.lines.all)}")
+                raise AssertionError(
+                    f"the client exited ({self.proc.poll()}) before {event}; "
+                    f"it printed:\n{''.join(self.lines.all)}"
+                )
             self.lines.seen.append(line)
             if not line.startswith("{"):
-                continue              # anything else it prints (warnings) goes to the failure message
+                continue  # anything else it prints (warnings) goes to the failure message
             msg = json.loads(line)
             self.events.append(msg)
             if matches(msg):
@@ -207,19 +232,37 @@ def cut_and_restore(hosts: Hosts, client: Client, how: str) -> dict:
     hosts.link_down(how)
     cut_t1 = time.monotonic()
     lost = client.wait("lost", LOSS_BOUND_S + 5.0, since=cut_t0)
-    gone = client.wait("gone", LOSS_BOUND_S + 5.0, since=cut_t0, alive=[])      # every token's DELETE
+    gone = client.wait("gone", LOSS_BOUND_S + 5.0, since=cut_t0, alive=[])  # every token's DELETE
     stale = client.wait("stale", LOSS_BOUND_S + 5.0, since=cut_t0)
-    closed = [e for e in client.events if e["t"] >= cut_t0 and e["event"] == "transport" and e["kind"] == "closed"]
-    times = {"lost_s": lost["t"] - cut_t0, "via": lost["via"], "tokens_gone_s": gone["t"] - cut_t0,
-             "last_state_s": stale["last_t"] - cut_t0, "cut_cmd_s": cut_t1 - cut_t0}
+    closed = [
+        e
+        for e in client.events
+        if e["t"] >= cut_t0 and e["event"] == "transport" and e["kind"] == "closed"
+    ]
+    times = {
+        "lost_s": lost["t"] - cut_t0,
+        "via": lost["via"],
+        "tokens_gone_s": gone["t"] - cut_t0,
+        "last_state_s": stale["last_t"] - cut_t0,
+        "cut_cmd_s": cut_t1 - cut_t0,
+    }
     if closed:
         times["transport_closed_s"] = closed[0]["t"] - cut_t0
-    print(f"\n{how} cut: the client saw the robot lost after {times['lost_s'] * 1000:.0f} ms (via {lost['via']}; "
-          f"lease {LEASE_MS} ms; the `ip` command took {times['cut_cmd_s'] * 1000:.0f} ms); "
-          f"all {len(SERVICES)} tokens gone after {times['tokens_gone_s'] * 1000:.0f} ms"
-          + (f", transport closed after {times['transport_closed_s'] * 1000:.0f} ms" if closed else "")
-          + f"; last joint state {times['last_state_s'] * 1000:.0f} ms after the cut began")
-    assert times["lost_s"] <= LOSS_BOUND_S, f"{how} cut noticed after {times['lost_s']:.2f} s > {LOSS_BOUND_S} s"
+    print(
+        f"\n{how} cut: the client saw the robot lost after {times['lost_s'] * 1000:.0f} ms (via "
+        f"{lost['via']}; "
+        f"lease {LEASE_MS} ms; the `ip` command took {times['cut_cmd_s'] * 1000:.0f} ms); "
+        f"all {len(SERVICES)} tokens gone after {times['tokens_gone_s'] * 1000:.0f} ms"
+        + (
+            f", transport closed after {times['transport_closed_s'] * 1000:.0f} ms"
+            if closed
+            else ""
+        )
+        + f"; last joint state {times['last_state_s'] * 1000:.0f} ms after the cut began"
+    )
+    assert times["lost_s"] <= LOSS_BOUND_S, (
+        f"{how} cut noticed after {times['lost_s']:.2f} s > {LOSS_BOUND_S} s"
+    )
     assert times["tokens_gone_s"] <= LOSS_BOUND_S, times
     # The joint states stopped at the cut (allowing for those already through, still being read).
     assert stale["last_t"] <= cut_t1 + LEASE_MS / 1000, stale
@@ -229,14 +272,17 @@ def cut_and_restore(hosts: Hosts, client: Client, how: str) -> dict:
     client.wait("transport", RECONNECT_BOUND_S, since=up_t, kind="open", whatami="router")
     client.wait("all_alive", RECONNECT_BOUND_S, since=up_t)
     back = client.wait("joint_state", RECONNECT_BOUND_S, since=up_t)
-    assert back["cycle"] > stale["cycle"], (back, stale)      # new states, not old ones replayed
+    assert back["cycle"] > stale["cycle"], (back, stale)  # new states, not old ones replayed
     times["reconnect_s"] = back["t"] - up_t
     ask_t = time.monotonic()
     client.send("ik")
     again = client.wait("ik", STEP_TIMEOUT_S, since=ask_t)
     assert again.get("solutions", 0) > 0, again
-    print(f"{how} link restored: the client reconnected by itself; tokens, joint states and arm/ik back after "
-          f"{times['reconnect_s']:.1f} s")
+    print(
+        f"{how} link restored: the client reconnected by itself; tokens, joint states and arm/ik "
+        "back after "
+        f"{times['reconnect_s']:.1f} s"
+    )
     return times
 
 
@@ -247,29 +293,60 @@ def test_other_host_reaches_the_stack_and_notices_a_cut_link():
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with two_hosts() as hosts:
         ep = f"tcp/{hosts.robot_ip}:{PORT}"
-        stack = hosts.popen(hosts.robot, [sys.executable, "-m", "armctl", "up", "--sim", "--listen", ep],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        stack = hosts.popen(
+            hosts.robot,
+            [sys.executable, "-m", "armctl", "up", "--sim", "--listen", ep],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
         client_proc = None
         try:
             stack_lines = Lines(stack)
             try:
                 stack_lines.wait_for("stack up", UP_TIMEOUT_S)
             except queue.Empty:
-                raise AssertionError(f"no 'stack up' within {UP_TIMEOUT_S} s:\n{''.join(stack_lines.all)}") from None
+                raise AssertionError(
+                    f"no 'stack up' within {UP_TIMEOUT_S} s:\n{''.join(stack_lines.all)}"
+                ) from None
 
             # A second terminal on the workstation: the CLI across the network.
-            cli = hosts.run(hosts.ws, [sys.executable, "-m", "armctl", "ik", "300", "200", "400", "--pitch", "0",
-                                       "--connect", ep, "--json"], timeout=60, env=env)
+            cli = hosts.run(
+                hosts.ws,
+                [
+                    sys.executable,
+                    "-m",
+                    "armctl",
+                    "ik",
+                    "300",
+                    "200",
+                    "400",
+                    "--pitch",
+                    "0",
+                    "--connect",
+                    ep,
+                    "--json",
+                ],
+                timeout=60,
+                env=env,
+            )
             assert cli.returncode == 0, cli.stdout + cli.stderr
             cli_reply = json.loads(cli.stdout)
             assert cli_reply["solutions"] and cli_reply["reason"] == "", cli_reply
 
-            client_proc = hosts.popen(hosts.ws, [sys.executable, "-m", "tests.test_multihost", ep],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True, env=env)
+            client_proc = hosts.popen(
+                hosts.ws,
+                [sys.executable, "-m", "tests.test_multihost", ep],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                env=env,
+            )
             client = Client(client_proc)
             connected = client.wait("connected", STEP_TIMEOUT_S)
-            assert connected["routers"], connected       # it reached the robot's router, not a peer
+            assert connected["routers"], connected  # it reached the robot's router, not a peer
             ik = client.wait("ik", STEP_TIMEOUT_S)
             assert ik.get("solutions") == len(cli_reply["solutions"]) and ik["reason"] == "", ik
             client.wait("all_alive", STEP_TIMEOUT_S)
@@ -277,13 +354,20 @@ def test_other_host_reaches_the_stack_and_notices_a_cut_link():
             assert isinstance(first["cycle"], int) and len(first["position"]) == 6, first
 
             measured = [cut_and_restore(hosts, client, how) for how in (CARRIER, BLACKHOLE)]
-            print("loss noticed after: " + ", ".join(f"{how} {m['lost_s'] * 1000:.0f} ms"
-                                                      for how, m in zip((CARRIER, BLACKHOLE), measured)))
+            print(
+                "loss noticed after: "
+                + ", ".join(
+                    f"{how} {m['lost_s'] * 1000:.0f} ms"
+                    for how, m in zip((CARRIER, BLACKHOLE), measured)
+                )
+            )
 
             client.send("quit")
             client.wait("bye", STEP_TIMEOUT_S)
             assert client_proc.wait(STEP_TIMEOUT_S) == 0
-            assert stack.poll() is None, "".join(stack_lines.all)   # the stack lived through both cuts
+            assert stack.poll() is None, "".join(
+                stack_lines.all
+            )  # the stack lived through both cuts
         finally:
             if client_proc is not None:
                 stop_process(client_proc)

@@ -1,6 +1,7 @@
 """The supervisor end to end on `armctl up --sim`: modes from a second terminal, ESTOP, lost
 services (SIGKILL, and SIGSTOP for a silently lost link), the bridge's own watchdog, the
 teleop deadman. `armctl up` restarts a killed service (as compose's on-failure does)."""
+
 from __future__ import annotations
 
 import contextlib
@@ -22,7 +23,12 @@ from common.session import session_config
 from hybrid_arm import testing
 from hybrid_arm.testing import Watcher
 from tests.conftest import armctl_stack, realtime, require_realtime_sim, run_armctl
-from tests.test_trajectory_service import A, B, KIN, TOOL   # the paper's tracking line, tool along +y
+from tests.test_trajectory_service import (
+    KIN,
+    TOOL,
+    A,
+    B,
+)  # the paper's tracking line, tool along +y
 
 KEYS = Keys("arm")
 ENABLED = "OPERATION ENABLED"
@@ -36,15 +42,21 @@ class Arm(Watcher):
     """The newest mode, joint state and faults, from a client session."""
 
     def __init__(self, session: zenoh.Session, log_lines: list[str] | None = None):
-        self.log_lines = log_lines if log_lines is not None else []    # the stack's output, for failures
+        self.log_lines = (
+            log_lines if log_lines is not None else []
+        )  # the stack's output, for failures
         self.mode: ModeState | None = None
         self.modes: list[ModeState] = []
         self.state: JointState | None = None
         self.states: list[tuple[float, JointState]] = []
         self.faults: list[Fault] = []
         self.record = False
-        super().__init__(session, (KEYS.mode, ModeState.from_bytes), (KEYS.state_joints, JointState.from_bytes),
-                         (KEYS.fault, Fault.from_bytes))
+        super().__init__(
+            session,
+            (KEYS.mode, ModeState.from_bytes),
+            (KEYS.state_joints, JointState.from_bytes),
+            (KEYS.fault, Fault.from_bytes),
+        )
 
     def on_value(self, key, value):
         if key == KEYS.mode:
@@ -59,14 +71,15 @@ class Arm(Watcher):
 
     def describe(self):
         warnings = [line for line in self.log_lines if " INFO " not in line][-10:]
-        return f"mode {self.mode}, drives {self.state and self.state.drive_state}; stack: {''.join(warnings)}"
+        drives = self.state and self.state.drive_state
+        return f"mode {self.mode}, drives {drives}; stack: {''.join(warnings)}"
 
     def wait_mode(self, mode: str, timeout_s: float = 10.0) -> ModeState:
         self.wait(lambda a: a.mode is not None and a.mode.mode == mode, timeout_s, f"mode {mode}")
         return self.mode
 
 
-WATCHERS: dict[int, "Arm"] = {}     # session id -> its Arm, so a reply's mode is also seen there
+WATCHERS: dict[int, Arm] = {}  # session id -> its Arm, so a reply's mode is also seen there
 
 
 def request(session, what: str, timeout_s: float = 15.0) -> str:
@@ -79,7 +92,9 @@ def request(session, what: str, timeout_s: float = 15.0) -> str:
         lines = arm.log_lines[-15:] if arm is not None else []
         raise AssertionError(f"{exc}; the stack said: {''.join(lines)}") from None
     if arm is not None and mode != "HOMING":
-        arm.wait(lambda a: a.mode is not None and a.mode.mode == mode, 5, f"arm/mode showing {mode}")
+        arm.wait(
+            lambda a: a.mode is not None and a.mode.mode == mode, 5, f"arm/mode showing {mode}"
+        )
     return mode
 
 
@@ -97,7 +112,8 @@ def alive_waiter(session, name: str):
     """An event set when `name`'s token is (re)declared after this call."""
     seen = threading.Event()
     sub = session.liveliness().declare_subscriber(
-        KEYS.alive(name), lambda s: seen.set() if s.kind == zenoh.SampleKind.PUT else None)
+        KEYS.alive(name), lambda s: seen.set() if s.kind == zenoh.SampleKind.PUT else None
+    )
     return seen, sub
 
 
@@ -113,7 +129,10 @@ def recover(session, arm: Arm) -> None:
 @contextlib.contextmanager
 def client_on_stack():
     """`armctl up --sim` and a client session on it: (session, endpoint, armctl up, its lines)."""
-    with armctl_stack() as (ep, proc, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
+    with (
+        armctl_stack() as (ep, proc, lines),
+        zenoh.open(session_config(connect=[ep], mode="client")) as session,
+    ):
         yield session, ep, proc, lines
 
 
@@ -150,7 +169,7 @@ def test_enable_and_home_from_a_second_terminal_bring_the_arm_to_ready(stack):
     ep, proc, session, arm = stack
     out = run_armctl("mode", "-e", ep)
     assert out.returncode == 0 and out.stdout.startswith("mode "), out.stderr
-    if arm.mode.mode == "FAULT":     # e.g. the bridge latched a drive's EMCY while the stack came up
+    if arm.mode.mode == "FAULT":  # e.g. the bridge latched a drive's EMCY while the stack came up
         assert request(session, "reset") == "OFF", arm.mode
     if arm.mode.mode != "OFF":
         request(session, "disable")
@@ -161,7 +180,9 @@ def test_enable_and_home_from_a_second_terminal_bring_the_arm_to_ready(stack):
     assert out.returncode == 0 and "mode READY" in out.stdout, out.stdout + out.stderr
     arm.wait(lambda a: a.state.drive_state == (ENABLED,) * 6, 5, "enabled drives")
     out = run_armctl("mode", "home", "-e", ep, timeout=240)
-    assert out.returncode == 0 and "mode READY" in out.stdout and "homed" in out.stdout, out.stdout + out.stderr
+    assert out.returncode == 0 and "mode READY" in out.stdout and "homed" in out.stdout, (
+        out.stdout + out.stderr
+    )
     assert any(m.mode == "HOMING" for m in arm.modes)
     # The switch edges define the carriages' positions (bridge.toml home_position_m).
     np.testing.assert_allclose(arm.state.position[:2], [0.045, 0.55], atol=2e-3)
@@ -170,8 +191,11 @@ def test_enable_and_home_from_a_second_terminal_bring_the_arm_to_ready(stack):
 def test_estop_from_a_second_client_during_motion_latches_until_release_and_reset(ready):
     ep, proc, session, arm = ready
     q = np.array(arm.state.position)
-    reply = query(session, KEYS.motion_goal, {"type": "joint", "joints": (q + [0.1, 0.1, 0.3, 0, 0, 0]).tolist(),
-                                              "speed_scale": 0.3})
+    reply = query(
+        session,
+        KEYS.motion_goal,
+        {"type": "joint", "joints": (q + [0.1, 0.1, 0.3, 0, 0, 0]).tolist(), "speed_scale": 0.3},
+    )
     assert reply["goal_id"]
     arm.wait_mode("MOVING")
     out = run_armctl("mode", "estop", "-e", ep)
@@ -190,12 +214,19 @@ def test_killing_the_supervisor_stops_the_drives_through_the_bridge(ready):
     ep, proc, session, arm = ready
     arm.wait(lambda a: a.state.drive_state == (ENABLED,) * 6, 5, "enabled drives")
     os.kill(child_pid(proc, "services.supervisor"), signal.SIGKILL)
-    arm.wait(lambda a: any(f.code == "supervisor_lost" and f.source == "motor_bridge" for f in a.faults), 10,
-             "the bridge's supervisor_lost fault")
+    arm.wait(
+        lambda a: any(f.code == "supervisor_lost" and f.source == "motor_bridge" for f in a.faults),
+        10,
+        "the bridge's supervisor_lost fault",
+    )
     arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives stopped by the bridge")
     # armctl up restarts it. The new supervisor starts in FAULT when the bridge holds its
     # supervisor_lost stop latched (JointState.fault), else in OFF (the drives at rest, disabled).
-    arm.wait(lambda a: a.mode.reason.startswith("start-up") and not a.mode.missing, 60, "the restarted supervisor")
+    arm.wait(
+        lambda a: a.mode.reason.startswith("start-up") and not a.mode.missing,
+        60,
+        "the restarted supervisor",
+    )
     expected = "FAULT" if arm.state.fault else "OFF"
     assert arm.mode.mode == expected, (arm.mode, arm.state.fault)
     if expected == "FAULT":
@@ -211,9 +242,15 @@ def test_a_restarted_supervisor_keeps_a_drive_fault_latched(ready):
     query(session, KEYS.sim("emcy"), {"axis": "joint2", "code": 0x2310})
     arm.wait_mode("FAULT")
     os.kill(child_pid(proc, "services.supervisor"), signal.SIGKILL)
-    arm.wait(lambda a: a.mode.reason.startswith("start-up") and not a.mode.missing, 60, "the restarted supervisor")
+    arm.wait(
+        lambda a: a.mode.reason.startswith("start-up") and not a.mode.missing,
+        60,
+        "the restarted supervisor",
+    )
     # Found in the drive's state (FAULT) or in the bridge's latch (JointState.fault: emcy).
-    assert arm.mode.mode == "FAULT" and ("FAULT" in arm.mode.reason or "emcy" in arm.mode.reason), arm.mode
+    assert arm.mode.mode == "FAULT" and ("FAULT" in arm.mode.reason or "emcy" in arm.mode.reason), (
+        arm.mode
+    )
     with pytest.raises(RemoteError) as err:
         request(session, "enable")
     assert err.value.code == "invalid_transition"
@@ -231,7 +268,7 @@ def test_a_stalled_supervisor_faults_naming_its_own_stall(ready):
     os.kill(pid, signal.SIGSTOP)
     try:
         arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the bridge's own quick stop")
-        time.sleep(1.5)                   # the rest of a 2 s stall: the stimulus, not a synchronization
+        time.sleep(1.5)  # the rest of a 2 s stall: the stimulus, not a synchronization
     finally:
         os.kill(pid, signal.SIGCONT)
     mode = arm.wait_mode("FAULT", 10)
@@ -260,32 +297,50 @@ def end_point(q) -> np.ndarray:
     return KIN.fk(np.asarray(q))[0][0]
 
 
-
-
 @pytest.mark.parametrize("service", ["trajectory", "kinematics"])
 def test_killing_a_service_mid_linear_move_faults_quick_stops_and_reset_recovers(ready, service):
     ep, proc, session, arm = ready
     require_realtime_sim(session, KEYS)
-    qa = min(KIN.ik_pose(A, TOOL).joints, key=lambda q: np.linalg.norm(q - np.array(arm.state.position)))
-    to_a = query(session, KEYS.motion_goal, {"type": "joint", "joints": qa.tolist(), "speed_scale": 0.5})
+    qa = min(
+        KIN.ik_pose(A, TOOL).joints, key=lambda q: np.linalg.norm(q - np.array(arm.state.position))
+    )
+    to_a = query(
+        session, KEYS.motion_goal, {"type": "joint", "joints": qa.tolist(), "speed_scale": 0.5}
+    )
     assert to_a["goal_id"], to_a
-    arm.wait(lambda a: a.mode.mode == "READY" and np.allclose(a.state.position, qa, atol=2e-3), 20, "the arm at A")
-    reply = query(session, KEYS.motion_goal, {"type": "linear", "position": B.tolist(), "speed_scale": 0.3})
+    arm.wait(
+        lambda a: a.mode.mode == "READY" and np.allclose(a.state.position, qa, atol=2e-3),
+        20,
+        "the arm at A",
+    )
+    reply = query(
+        session, KEYS.motion_goal, {"type": "linear", "position": B.tolist(), "speed_scale": 0.3}
+    )
     assert reply["goal_id"], reply
-    arm.wait(lambda a: end_point(a.state.position)[0] > A[0] + 0.08, 15, "the end point a third of the way to B")
+    arm.wait(
+        lambda a: end_point(a.state.position)[0] > A[0] + 0.08,
+        15,
+        "the end point a third of the way to B",
+    )
     with arm.cond:
         arm.record, arm.states = True, []
     os.kill(child_pid(proc, f"services.{service}"), signal.SIGKILL)
     mode = arm.wait_mode("FAULT", 5)
     assert f"service_lost: {service}" in mode.reason
     arm.wait(lambda a: ENABLED not in a.state.drive_state, 5, "the drives quick-stopped")
-    arm.wait(lambda a: len(a.states) > 50 and max(map(abs, a.states[-1][1].velocity)) < 1e-3, 10, "standstill")
+    arm.wait(
+        lambda a: len(a.states) > 50 and max(map(abs, a.states[-1][1].velocity)) < 1e-3,
+        10,
+        "standstill",
+    )
     with arm.cond:
         arm.record = False
         states = [s for _, s in arm.states]
     at_kill, at_rest = end_point(states[0].position), end_point(states[-1].position)
     travel = float(np.linalg.norm(at_rest - at_kill))
-    assert travel < STOP_DISTANCE_BOUND_M, f"the end point travelled {travel * 1000:.1f} mm after the kill"
+    assert travel < STOP_DISTANCE_BOUND_M, (
+        f"the end point travelled {travel * 1000:.1f} mm after the kill"
+    )
     assert any(f.source == "supervisor" and f.code == "service_lost" for f in arm.faults)
     recover(session, arm)
 
@@ -299,27 +354,37 @@ def test_teleop_deadman_silence_stops_the_jog(ready):
     try:
         sent = [0.0]
 
-        def moved(a):                                  # jog at 50 Hz, paced by the joint states
+        def moved(a):  # jog at 50 Hz, paced by the joint states
             if time.monotonic() - sent[0] >= 0.02:
                 sent[0] = time.monotonic()
-                jog.put(TeleopJog(stamp_ns=time.time_ns(), frame="joint",
-                                  velocity=[0, 0, 0.3, 0, 0, 0]).to_bytes(), encoding=ENCODING)
+                jog.put(
+                    TeleopJog(
+                        stamp_ns=time.time_ns(), frame="joint", velocity=[0, 0, 0.3, 0, 0, 0]
+                    ).to_bytes(),
+                    encoding=ENCODING,
+                )
             return a.state.position[2] - start > 0.05
-        arm.wait(moved, 10, "joint1 jogging")        # a jog on every joint state until it moves
+
+        arm.wait(moved, 10, "joint1 jogging")  # a jog on every joint state until it moves
         last_jog = sent[0]
         with arm.cond:
             arm.record, arm.states = True, []
-        arm.wait(lambda a: len(a.states) > 20 and abs(a.states[-1][1].velocity[2]) < 1e-3, 5, "the jog stopped")
+        arm.wait(
+            lambda a: len(a.states) > 20 and abs(a.states[-1][1].velocity[2]) < 1e-3,
+            5,
+            "the jog stopped",
+        )
         with arm.cond:
             arm.record = False
             states = list(arm.states)
         # Decelerating from 0.3 rad/s begins within the deadman plus the stream's lead (and
         # 0.1 s for delivery and this process's own scheduling).
         from services.trajectory.config import load_trajectory_config
+
         config = load_trajectory_config()
         peak_at = max(states, key=lambda s: abs(s[1].velocity[2]))[0]
         assert peak_at - last_jog < config.deadman_timeout_s + config.lead_s + 0.1
-        assert arm.mode.mode == "TELEOP"              # silence stops motion; the mode stays
+        assert arm.mode.mode == "TELEOP"  # silence stops motion; the mode stays
     finally:
         jog.undeclare()
     assert request(session, "ready") == "READY"

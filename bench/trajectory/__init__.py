@@ -21,9 +21,36 @@ The modules: harness (the stack, the Recorder, goals and runs), series (recorded
 arrays), tracking, latency, peak_speed, hold_pose (one case each), plots, report (a case's run
 and its table rows).
 """
-from bench.trajectory.harness import (A, B, CASES, KEYS, ROOT, TOOL, Recorder, arm_session, enable_drives,
-                                      recover, sim_stack, stack_warnings)
+
+from bench.trajectory.harness import (
+    CASES,
+    KEYS,
+    ROOT,
+    TOOL,
+    A,
+    B,
+    Recorder,
+    arm_session,
+    enable_drives,
+    recover,
+    sim_stack,
+    stack_warnings,
+)
 from bench.trajectory.report import rows, run
 
-__all__ = ["A", "B", "CASES", "KEYS", "ROOT", "TOOL", "Recorder", "arm_session", "enable_drives", "recover",
-           "rows", "run", "sim_stack", "stack_warnings"]
+__all__ = [
+    "A",
+    "B",
+    "CASES",
+    "KEYS",
+    "ROOT",
+    "TOOL",
+    "Recorder",
+    "arm_session",
+    "enable_drives",
+    "recover",
+    "rows",
+    "run",
+    "sim_stack",
+    "stack_warnings",
+]

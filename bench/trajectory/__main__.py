@@ -1,4 +1,5 @@
 """python -m bench.trajectory --case NAME [--json FILE]: one of benchmarks 6-9."""
+
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,5 @@
 """The stack, the client that records it, goals and their runs: what every case shares."""
+
 from __future__ import annotations
 
 import logging
@@ -13,14 +14,13 @@ import numpy as np
 import zenoh
 
 from armctl.client import query
+from bench.trajectory.series import bridge_numbers
 from common.errors import RemoteError, ServiceUnavailable
 from common.keys import Keys
 from common.messages import Fault, JointState, MotionStatus, unpack
 from common.session import session_config
 from hybrid_arm import testing
 from hybrid_arm.testing import armctl_stack
-
-from bench.trajectory.series import bridge_numbers
 
 log = logging.getLogger(__name__)
 
@@ -31,15 +31,23 @@ ENABLED = "OPERATION ENABLED"
 #: The paper's tracking points; the tool approaches along +y with its x axis up.
 TOOL = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]]).astype(float)
 A, B = np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])
-RAIL_START, RAIL_END, RAIL_SHRINK_M = np.array([0.25, 0.20, 0.40]), np.array([1.0, 0.20, 0.40]), 0.01
-APPROACH_SPEEDS = (0.5, 0.3, 0.3)  # joint goals to a case's start pose: first try, then after a fault
+RAIL_START, RAIL_END, RAIL_SHRINK_M = (
+    np.array([0.25, 0.20, 0.40]),
+    np.array([1.0, 0.20, 0.40]),
+    0.01,
+)
+APPROACH_SPEEDS = (
+    0.5,
+    0.3,
+    0.3,
+)  # joint goals to a case's start pose: first try, then after a fault
 TRACKING_SPEEDS, RETRY_SPEED, MEASURED_RETRIES = (1.0, 0.3), 0.5, 1
 N_LATENCY, ECHO_PER_GOAL, LATENCY_STEP_RAD, LATENCY_SPEED = 50, 4, 0.05, 0.5
 ECHO_KEY = "bench/trajectory/echo"
 ODOM_HZ, BASE_SPEED_M_S, TRANSIENT_S = 50.0, 0.2, 0.3
-MAX_PLOTTED = 3                   # runs in a figure
-MAX_NOTES = 8                     # notes shown in a table (all are in the JSON)
-FIGURE_NOTE = ""                  # a line above every figure (what stack it came from), when set
+MAX_PLOTTED = 3  # runs in a figure
+MAX_NOTES = 8  # notes shown in a table (all are in the JSON)
+FIGURE_NOTE = ""  # a line above every figure (what stack it came from), when set
 UP_TIMEOUT_S, REPLY_TIMEOUT_S, END_MARGIN_S, TAIL_S, IDLE_S = 90.0, 10.0, 10.0, 0.3, 0.2
 ENABLE_RETRY_S, ENABLE_PATIENCE_S = 5.0, 60.0
 PAPER_RMSE_MM, PAPER_LATENCY_MS, TARGET_LATENCY_MS, PAPER_SPEED_M_S = 0.38, 10.0, 1.0, 1.5
@@ -72,11 +80,13 @@ class Recorder:
         self.faults: list[Fault] = []
         self.stats: list[dict] = []
         self.cond = threading.Condition()
-        self.subs = [session.declare_subscriber(KEYS.state_joints, self._raw(self.states)),
-                     session.declare_subscriber(KEYS.cmd_joints, self._raw(self.setpoints)),
-                     session.declare_subscriber(KEYS.motion_status, self._on_status),
-                     session.declare_subscriber(KEYS.fault, self._on_fault),
-                     session.declare_subscriber(KEYS.bridge_stats, self._on_stats)]
+        self.subs = [
+            session.declare_subscriber(KEYS.state_joints, self._raw(self.states)),
+            session.declare_subscriber(KEYS.cmd_joints, self._raw(self.setpoints)),
+            session.declare_subscriber(KEYS.motion_status, self._on_status),
+            session.declare_subscriber(KEYS.fault, self._on_fault),
+            session.declare_subscriber(KEYS.bridge_stats, self._on_stats),
+        ]
 
     @staticmethod
     def _raw(into: list):
@@ -102,7 +112,9 @@ class Recorder:
 
     def final(self, goal_id: str, timeout_s: float) -> MotionStatus | None:
         ends = ("succeeded", "aborted", "cancelled")
-        pick = lambda: next((s for s in self.statuses if s.goal_id == goal_id and s.state in ends), None)
+        pick = lambda: next(
+            (s for s in self.statuses if s.goal_id == goal_id and s.state in ends), None
+        )
         with self.cond:
             self.cond.wait_for(lambda: pick() is not None, timeout_s)
             return pick()
@@ -134,20 +146,37 @@ def _mode(session: zenoh.Session, request: str, notes: list[str]) -> str | None:
         return None
 
 
-def enable_drives(session: zenoh.Session, rec: Recorder, notes: list[str], reset: bool = False,
-                  wait_services: bool = False) -> float:
+def enable_drives(
+    session: zenoh.Session,
+    rec: Recorder,
+    notes: list[str],
+    reset: bool = False,
+    wait_services: bool = False,
+) -> float:
     """Through the supervisor (the trajectory service takes goals only in READY): reset after a
     fault, then enable until six OPERATION ENABLED show on arm/state/joints, asking again every
     ENABLE_RETRY_S (hybrid_arm.testing.recover). Returns how long it took."""
-    took = testing.recover(session, KEYS, reset=reset, wait_services=wait_services, timeout_s=ENABLE_PATIENCE_S,
-                           retry_s=ENABLE_RETRY_S, notes=notes)
+    took = testing.recover(
+        session,
+        KEYS,
+        reset=reset,
+        wait_services=wait_services,
+        timeout_s=ENABLE_PATIENCE_S,
+        retry_s=ENABLE_RETRY_S,
+        notes=notes,
+    )
     if took > 1.0:
-        notes.append(f"{'reset + ' if reset else ''}enable took {took:.1f} s until all six drives were OPERATION ENABLED")
+        notes.append(
+            f"{'reset + ' if reset else ''}enable took {took:.1f} s until all six drives were "
+            "OPERATION ENABLED"
+        )
     log.info("drives enabled in %.2f s", took)
     return took
 
 
-def recover(session: zenoh.Session, rec: Recorder, notes: list[str], wait_services: bool = False) -> None:
+def recover(
+    session: zenoh.Session, rec: Recorder, notes: list[str], wait_services: bool = False
+) -> None:
     """After a fault: (every required service alive again,) reset, then enable (the drives come
     back where they stand)."""
     enable_drives(session, rec, notes, reset=True, wait_services=wait_services)
@@ -161,7 +190,10 @@ def all_faults(rec: Recorder) -> list[str]:
 def arm_session(notes: list[str]):
     """A stack, a client session on it with a Recorder, the drives enabled: (session, rec, the
     stack's output lines, its endpoint)."""
-    with sim_stack() as (ep, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
+    with (
+        sim_stack() as (ep, lines),
+        zenoh.open(session_config(connect=[ep], mode="client")) as session,
+    ):
         rec = Recorder(session)
         try:
             enable_drives(session, rec, notes)
@@ -186,18 +218,23 @@ def giving_up(out: dict):
 
 
 def stack_summary(rec: Recorder, lines: list[str]) -> dict:
-    return {**bridge_numbers(rec), "stack_log": stack_warnings(lines), "loadavg": os.getloadavg()[0],
-            "all_faults": all_faults(rec)}
+    return {
+        **bridge_numbers(rec),
+        "stack_log": stack_warnings(lines),
+        "loadavg": os.getloadavg()[0],
+        "all_faults": all_faults(rec),
+    }
 
 
 # ---------------------------------------------------------------------------- goals
 @dataclass
 class Run:
     """One goal: request, reply, final status, and where its samples are in the Recorder."""
+
     request: dict
     reply: dict
     status: MotionStatus | None
-    sent_ns: int                 # wall clock just before the query
+    sent_ns: int  # wall clock just before the query
     states: slice
     setpoints: slice
     faults: list
@@ -221,7 +258,9 @@ class Run:
         return text
 
 
-def run_goal(session: zenoh.Session, rec: Recorder, request: dict, margin_s: float = END_MARGIN_S) -> Run:
+def run_goal(
+    session: zenoh.Session, rec: Recorder, request: dict, margin_s: float = END_MARGIN_S
+) -> Run:
     """Send a goal, wait for its end (and the stream's tail), keep what was recorded meanwhile."""
     i_state, i_cmd, i_fault = len(rec.states), len(rec.setpoints), len(rec.faults)
     sent = time.time_ns()
@@ -231,10 +270,24 @@ def run_goal(session: zenoh.Session, rec: Recorder, request: dict, margin_s: flo
         status = rec.final(reply["goal_id"], (reply.get("duration") or 0.0) + margin_s)
         time.sleep(TAIL_S)
     else:
-        log.warning("%s goal refused: %s: %s", request["type"], reply.get("reason"), reply.get("message"))
-    run = Run(request, reply, status, sent, slice(i_state, len(rec.states)), slice(i_cmd, len(rec.setpoints)),
-              rec.faults[i_fault:])
-    log.info("%s goal (speed_scale %s): %s", request["type"], request.get("speed_scale", "-"), run.outcome())
+        log.warning(
+            "%s goal refused: %s: %s", request["type"], reply.get("reason"), reply.get("message")
+        )
+    run = Run(
+        request,
+        reply,
+        status,
+        sent,
+        slice(i_state, len(rec.states)),
+        slice(i_cmd, len(rec.setpoints)),
+        rec.faults[i_fault:],
+    )
+    log.info(
+        "%s goal (speed_scale %s): %s",
+        request["type"],
+        request.get("speed_scale", "-"),
+        run.outcome(),
+    )
     return run
 
 
@@ -242,7 +295,11 @@ def go_to(session: zenoh.Session, rec: Recorder, q: np.ndarray, notes: list[str]
     """A joint goal to q (APPROACH_SPEEDS: after a failure, a fault, reset, enable and try slower).
     False when the arm did not get there (noted)."""
     for speed_scale in APPROACH_SPEEDS:
-        run = run_goal(session, rec, {"type": "joint", "joints": [float(v) for v in q], "speed_scale": speed_scale})
+        run = run_goal(
+            session,
+            rec,
+            {"type": "joint", "joints": [float(v) for v in q], "speed_scale": speed_scale},
+        )
         if run.ok:
             return True
         notes.append(f"joint goal to the start pose (speed_scale {speed_scale:g}): {run.outcome()}")
@@ -253,11 +310,15 @@ def go_to(session: zenoh.Session, rec: Recorder, q: np.ndarray, notes: list[str]
 
 
 def short_outcome(run: Run) -> str:
-    """"succeeded", or the state and the first fault's code, for a figure's legend."""
+    """ "succeeded", or the state and the first fault's code, for a figure's legend."""
     if run.ok:
         return "succeeded"
     state = run.status.state if run.status else "no status"
-    return f"{state}, {run.faults[0].code}" if run.faults else f"{state} ({run.status.reason if run.status else ''})"
+    return (
+        f"{state}, {run.faults[0].code}"
+        if run.faults
+        else f"{state} ({run.status.reason if run.status else ''})"
+    )
 
 
 def to_plot(series: dict[str, dict]) -> dict[str, dict]:
@@ -272,8 +333,17 @@ def faulted(run: Run) -> bool:
     return run.accepted and not run.ok
 
 
-def measured_runs(session: zenoh.Session, rec: Recorder, q_start: np.ndarray, request_at, speeds, analyse,
-                  notes: list[str], runs: dict, series: dict) -> None:
+def measured_runs(
+    session: zenoh.Session,
+    rec: Recorder,
+    q_start: np.ndarray,
+    request_at,
+    speeds,
+    analyse,
+    notes: list[str],
+    runs: dict,
+    series: dict,
+) -> None:
     """Each speed_scale in turn, from q_start: the goal request_at(s), then analyse(run) ->
     (numbers, series). A run that faults is kept and noted, the drives reset and enabled, and it
     is tried once more at the same speed; a faulted 1.0 also adds RETRY_SPEED. Fills runs
@@ -283,21 +353,37 @@ def measured_runs(session: zenoh.Session, rec: Recorder, q_start: np.ndarray, re
         s, attempt = queue.pop(0)
         label = f"{s:g}" if attempt == 1 else f"{s:g} (retry {attempt - 1})"
         if not go_to(session, rec, q_start, notes):
-            runs[label] = {"speed_scale": s, "outcome": "not run: the start pose was not reached", "faulted": True}
+            runs[label] = {
+                "speed_scale": s,
+                "outcome": "not run: the start pose was not reached",
+                "faulted": True,
+            }
             break
         run = run_goal(session, rec, request_at(s))
-        numbers = {"speed_scale": s, "attempt": attempt, "outcome": run.outcome(), "faulted": faulted(run)}
-        if run.accepted and run.setpoints.stop - run.setpoints.start > 10 and run.states.stop - run.states.start > 10:
+        numbers = {
+            "speed_scale": s,
+            "attempt": attempt,
+            "outcome": run.outcome(),
+            "faulted": faulted(run),
+        }
+        if (
+            run.accepted
+            and run.setpoints.stop - run.setpoints.start > 10
+            and run.states.stop - run.states.start > 10
+        ):
             try:
                 extra, ser = analyse(run)
-            except (ValueError, IndexError, ZeroDivisionError) as exc:      # a run cut short by a fault
+            except (ValueError, IndexError, ZeroDivisionError) as exc:  # a run cut short by a fault
                 extra, ser = {"analysis_error": repr(exc)}, None
             numbers.update(extra)
             if ser is not None:
                 series[label] = {**ser, "ok": run.ok, "short": short_outcome(run)}
         runs[label] = numbers
         if faulted(run):
-            notes.append(f"{run.request['type']} goal at speed_scale {s:g} (attempt {attempt}): {run.outcome()}")
+            notes.append(
+                f"{run.request['type']} goal at speed_scale {s:g} (attempt {attempt}): "
+                f"{run.outcome()}"
+            )
             recover(session, rec, notes)
             if attempt < 1 + MEASURED_RETRIES:
                 queue.insert(0, (s, attempt + 1))

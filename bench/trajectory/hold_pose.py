@@ -1,4 +1,5 @@
 """Benchmark 9: the end point held in the world while the base moves at 0.2 m/s."""
+
 from __future__ import annotations
 
 import logging
@@ -9,14 +10,30 @@ import numpy as np
 import zenoh
 
 from bench._util import kinematics
+from bench.trajectory.harness import (
+    BASE_SPEED_M_S,
+    KEYS,
+    MEASURED_RETRIES,
+    ODOM_HZ,
+    TOOL,
+    TRANSIENT_S,
+    B,
+    Recorder,
+    Run,
+    arm_session,
+    giving_up,
+    go_to,
+    recover,
+    run_goal,
+    stack_summary,
+)
+from bench.trajectory.plots import plot_hold
+from bench.trajectory.series import between, distribution, setpoint_series, state_series
 from common.messages import ENCODING, BaseOdom
 from services.trajectory.config import load_trajectory_config
 
-from bench.trajectory.harness import B, BASE_SPEED_M_S, KEYS, MEASURED_RETRIES, ODOM_HZ, Recorder, Run, TOOL, TRANSIENT_S, arm_session, giving_up, go_to, recover, run_goal, stack_summary
-from bench.trajectory.plots import plot_hold
-from bench.trajectory.series import between, distribution, setpoint_series, state_series
-
 log = logging.getLogger(__name__)
+
 
 # ---------------------------------------------------------------------------- 9. hold_pose
 class Base:
@@ -34,9 +51,11 @@ class Base:
     def _run(self) -> None:
         while not self.stop_event.wait(1.0 / ODOM_HZ):
             now = time.time_ns()
-            self.pub.put(BaseOdom(stamp_ns=now, x=float(self.x_at(now / 1e9)), vx=BASE_SPEED_M_S).to_bytes())
+            self.pub.put(
+                BaseOdom(stamp_ns=now, x=float(self.x_at(now / 1e9)), vx=BASE_SPEED_M_S).to_bytes()
+            )
 
-    def __enter__(self) -> "Base":
+    def __enter__(self) -> Base:
         self.thread.start()
         return self
 
@@ -57,7 +76,7 @@ def analyse_hold(kin, rec: Recorder, run: Run, base: Base) -> tuple[dict, dict]:
     the first setpoint (the hold's reference: its start pose and the base there)."""
     lead = load_trajectory_config().lead_s
     cmd = setpoint_series(rec, run.setpoints)
-    t_first, t_end = cmd["t"][0], run.status.stamp_ns / 1e9 + lead       # hold setpoints up to the abort
+    t_first, t_end = cmd["t"][0], run.status.stamp_ns / 1e9 + lead  # hold setpoints up to the abort
     hold = between(cmd, t_first, t_end)
     meas = between(state_series(rec, run.states), t_first, t_end)
     world = lambda t, q: kin.fk(q)[0] + np.outer(base.x_at(t), [1.0, 0.0, 0.0])
@@ -65,24 +84,44 @@ def analyse_hold(kin, rec: Recorder, run: Run, base: Base) -> tuple[dict, dict]:
     err = np.linalg.norm(world(meas["t"], meas["q"]) - ref, axis=1)
     err_cmd = np.linalg.norm(world(hold["t"], hold["q"]) - ref, axis=1)
     late, late_cmd = meas["t"] - t_first > TRANSIENT_S, hold["t"] - t_first > TRANSIENT_S
-    lefts = [s.hold_time_left_s for s in rec.statuses if s.goal_id == run.reply["goal_id"] and s.hold_time_left_s]
-    out = {"hold_s": float(t_end - t_first), "states": float(len(meas["t"])),
-           "transient_max_mm": float(err[~late].max() * 1e3) if (~late).any() else float("nan"),
-           **distribution(err[late], "err"), **distribution(err_cmd[late_cmd], "cmd_err"),
-           "time_left_first_s": float(lefts[0]) if lefts else float("nan"),
-           "slider1_start_m": float(cmd["q"][0, 0]), "slider1_end_m": float(meas["q"][-1, 0]) if len(meas["t"]) else float("nan")}
+    lefts = [
+        s.hold_time_left_s
+        for s in rec.statuses
+        if s.goal_id == run.reply["goal_id"] and s.hold_time_left_s
+    ]
+    out = {
+        "hold_s": float(t_end - t_first),
+        "states": float(len(meas["t"])),
+        "transient_max_mm": float(err[~late].max() * 1e3) if (~late).any() else float("nan"),
+        **distribution(err[late], "err"),
+        **distribution(err_cmd[late_cmd], "cmd_err"),
+        "time_left_first_s": float(lefts[0]) if lefts else float("nan"),
+        "slider1_start_m": float(cmd["q"][0, 0]),
+        "slider1_end_m": float(meas["q"][-1, 0]) if len(meas["t"]) else float("nan"),
+    }
     return out, {"t0": t_first, "cmd": hold, "meas": meas, "err": err}
 
 
-def _hold_once(session: zenoh.Session, rec: Recorder, kin, qb: np.ndarray, notes: list[str]) -> tuple[dict, dict | None]:
+def _hold_once(
+    session: zenoh.Session, rec: Recorder, kin, qb: np.ndarray, notes: list[str]
+) -> tuple[dict, dict | None]:
     """To the B pose, the base moving, hold_pose until it ends: (numbers, series or None)."""
     if not go_to(session, rec, qb, notes):
-        return {"outcome": "not run: the B pose was not reached", "state": "", "reason": "", "faults": []}, None
+        return {
+            "outcome": "not run: the B pose was not reached",
+            "state": "",
+            "reason": "",
+            "faults": [],
+        }, None
     with Base(session) as base:
-        time.sleep(0.2)                  # odometry flowing before the goal
+        time.sleep(0.2)  # odometry flowing before the goal
         run = run_goal(session, rec, {"type": "hold_pose"}, margin_s=30.0)
-    out = {"outcome": run.outcome(), "state": run.status.state if run.status else "",
-           "reason": run.status.reason if run.status else "", "faults": [f"{f.code}: {f.message}" for f in run.faults]}
+    out = {
+        "outcome": run.outcome(),
+        "state": run.status.state if run.status else "",
+        "reason": run.status.reason if run.status else "",
+        "faults": [f"{f.code}: {f.message}" for f in run.faults],
+    }
     series = None
     if run.accepted and run.status is not None and run.setpoints.stop - run.setpoints.start > 10:
         numbers, series = analyse_hold(kin, rec, run, base)

@@ -1,38 +1,42 @@
 """Recorded streams as arrays, and the geometry and statistics the cases compute from them."""
+
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import logging
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from common.messages import JointCommand, JointState
-
 
 if TYPE_CHECKING:
     from bench.trajectory.harness import Recorder
 
 log = logging.getLogger(__name__)
 
-SMOOTH = 5                        # samples in the moving average of measured speeds
+SMOOTH = 5  # samples in the moving average of measured speeds
+
 
 # ---------------------------------------------------------------------------- series and geometry
 def state_series(rec: Recorder, window: slice) -> dict[str, np.ndarray]:
     msgs = [JointState.from_bytes(p) for _, p in rec.states[window]]
-    return {"t": np.array([m.stamp_ns for m in msgs], dtype=float) / 1e9,
-            "q": np.array([m.position for m in msgs], dtype=float).reshape(-1, 6),
-            "qd": np.array([m.velocity for m in msgs], dtype=float).reshape(-1, 6)}
+    return {
+        "t": np.array([m.stamp_ns for m in msgs], dtype=float) / 1e9,
+        "q": np.array([m.position for m in msgs], dtype=float).reshape(-1, 6),
+        "qd": np.array([m.velocity for m in msgs], dtype=float).reshape(-1, 6),
+    }
 
 
 def setpoint_series(rec: Recorder, window: slice) -> dict[str, np.ndarray]:
     raw = rec.setpoints[window]
     msgs = [JointCommand.from_bytes(p) for _, p in raw]
-    return {"t": np.array([m.stamp_ns for m in msgs], dtype=float) / 1e9,
-            "seq": np.array([m.seq for m in msgs], dtype=np.int64),
-            "q": np.array([m.position for m in msgs], dtype=float).reshape(-1, 6),
-            "qd": np.array([m.velocity for m in msgs], dtype=float).reshape(-1, 6),
-            "arrival_ns": np.array([a for a, _ in raw], dtype=np.int64)}
+    return {
+        "t": np.array([m.stamp_ns for m in msgs], dtype=float) / 1e9,
+        "seq": np.array([m.seq for m in msgs], dtype=np.int64),
+        "q": np.array([m.position for m in msgs], dtype=float).reshape(-1, 6),
+        "qd": np.array([m.velocity for m in msgs], dtype=float).reshape(-1, 6),
+        "arrival_ns": np.array([a for a, _ in raw], dtype=np.int64),
+    }
 
 
 def between(series: dict, t0: float, t1: float) -> dict:
@@ -66,7 +70,7 @@ def joint_speed(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(v) < SMOOTH:
         return tm, v
     smooth = np.stack([moving_average(v[:, j]) for j in range(v.shape[1])], axis=1)
-    return tm[SMOOTH // 2: SMOOTH // 2 + len(smooth)], smooth
+    return tm[SMOOTH // 2 : SMOOTH // 2 + len(smooth)], smooth
 
 
 def moving_average(x: np.ndarray, n: int = SMOOTH) -> np.ndarray:
@@ -78,15 +82,25 @@ def distribution(x_m: np.ndarray, prefix: str) -> dict[str, float]:
     mm = np.asarray(x_m, float) * 1e3
     if not len(mm):
         return {f"{prefix}_{k}": float("nan") for k in ("rms_mm", "p50_mm", "p99_mm", "max_mm")}
-    return {f"{prefix}_rms_mm": float(np.sqrt(np.mean(mm ** 2))), f"{prefix}_p50_mm": float(np.median(mm)),
-            f"{prefix}_p99_mm": float(np.percentile(mm, 99)), f"{prefix}_max_mm": float(mm.max())}
+    return {
+        f"{prefix}_rms_mm": float(np.sqrt(np.mean(mm**2))),
+        f"{prefix}_p50_mm": float(np.median(mm)),
+        f"{prefix}_p99_mm": float(np.percentile(mm, 99)),
+        f"{prefix}_max_mm": float(mm.max()),
+    }
 
 
 def bridge_numbers(rec: Recorder) -> dict[str, float]:
     """The bridge's own 1 s reports over the case: cycle rate and overruns."""
     rates = [s["rate_hz"] for s in rec.stats] or [float("nan")]
     overruns = [s["overruns"] for s in rec.stats] or [0]
-    return {"bridge_rate_hz_p50": float(np.median(rates)), "bridge_rate_hz_min": float(np.min(rates)),
-            "bridge_rate_hz_max": float(np.max(rates)), "bridge_reports": float(len(rec.stats)),
-            "bridge_overruns": float(overruns[-1] - overruns[0]),
-            "bridge_period_max_ms": float(max((s["period_max_us"] for s in rec.stats), default=float("nan")) / 1e3)}
+    return {
+        "bridge_rate_hz_p50": float(np.median(rates)),
+        "bridge_rate_hz_min": float(np.min(rates)),
+        "bridge_rate_hz_max": float(np.max(rates)),
+        "bridge_reports": float(len(rec.stats)),
+        "bridge_overruns": float(overruns[-1] - overruns[0]),
+        "bridge_period_max_ms": float(
+            max((s["period_max_us"] for s in rec.stats), default=float("nan")) / 1e3
+        ),
+    }

@@ -1,6 +1,7 @@
 """Processes for stack tests and benchmarks: a router on a free loopback port, single services
 as `python -m <module>`, `armctl up --sim` as a user runs it, liveliness tokens to wait on,
 and an orderly stop. No pytest here: the benchmarks use it too."""
+
 from __future__ import annotations
 
 import contextlib
@@ -23,8 +24,8 @@ log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 ARMCTL = [sys.executable, "-m", "armctl"]
-START_TIMEOUT_S = 30.0          # a single service's liveliness token
-UP_TIMEOUT_S = 60.0             # `armctl up --sim` until it prints "stack up"
+START_TIMEOUT_S = 30.0  # a single service's liveliness token
+UP_TIMEOUT_S = 60.0  # `armctl up --sim` until it prints "stack up"
 STOP_TIMEOUT_S = 10.0
 
 
@@ -66,8 +67,12 @@ def client_session(ep: str) -> zenoh.Session:
     return zenoh.open(session_config(connect=[ep], mode="client"))
 
 
-def wait_alive(session: zenoh.Session, key: str, timeout_s: float = START_TIMEOUT_S,
-               proc: subprocess.Popen | None = None) -> None:
+def wait_alive(
+    session: zenoh.Session,
+    key: str,
+    timeout_s: float = START_TIMEOUT_S,
+    proc: subprocess.Popen | None = None,
+) -> None:
     """Block until the liveliness token `key` is seen (fail fast if `proc` exits)."""
     seen = threading.Event()
 
@@ -81,20 +86,27 @@ def wait_alive(session: zenoh.Session, key: str, timeout_s: float = START_TIMEOU
         while not seen.wait(0.25):
             waited += 0.25
             if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"{proc.args} exited with {proc.returncode} before {key} was alive")
+                raise RuntimeError(
+                    f"{proc.args!r} exited with {proc.returncode} before {key} was alive"
+                )
             if waited >= timeout_s:
                 raise TimeoutError(f"no liveliness token {key} within {timeout_s} s")
     finally:
         sub.undeclare()
 
 
-def start_module(module: str, connect: str, *extra: str, log_path: Path | None = None,
-                 env: dict | None = None) -> subprocess.Popen:
+def start_module(
+    module: str, connect: str, *extra: str, log_path: Path | None = None, env: dict | None = None
+) -> subprocess.Popen:
     """`python -m module --connect connect extra...` from the repository, output to `log_path`."""
     out: IO | int = open(log_path, "wb") if log_path else subprocess.DEVNULL  # noqa: SIM115 (the child's)
-    return subprocess.Popen([sys.executable, "-m", module, "--connect", connect, *extra],
-                            cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                            env=dict(os.environ, **(env or {})))
+    return subprocess.Popen(
+        [sys.executable, "-m", module, "--connect", connect, *extra],
+        cwd=REPO,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        env=dict(os.environ, **(env or {})),
+    )
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> int:
@@ -110,7 +122,9 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> i
 
 
 def run_armctl(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([*ARMCTL, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [*ARMCTL, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
 
 
 class Lines:
@@ -119,8 +133,10 @@ class Lines:
     def __init__(self, proc: subprocess.Popen):
         self.q: queue.Queue = queue.Queue()
         self.seen: list[str] = []
-        self.all: list[str] = []          # every line so far, read or not (for failure messages)
-        threading.Thread(target=self._pump, args=(proc.stdout,), name="child-output", daemon=True).start()
+        self.all: list[str] = []  # every line so far, read or not (for failure messages)
+        threading.Thread(
+            target=self._pump, args=(proc.stdout,), name="child-output", daemon=True
+        ).start()
 
     def _pump(self, stream: IO[str]) -> None:
         for line in stream:
@@ -141,23 +157,31 @@ class Lines:
 
 
 @contextlib.contextmanager
-def armctl_stack(*extra: str, env: dict | None = None, up_timeout_s: float = UP_TIMEOUT_S
-                 ) -> Iterator[tuple[str, subprocess.Popen, Lines]]:
+def armctl_stack(
+    *extra: str, env: dict | None = None, up_timeout_s: float = UP_TIMEOUT_S
+) -> Iterator[tuple[str, subprocess.Popen, Lines]]:
     """`armctl up --sim` on a free port, as a user would run it: yields (endpoint, proc, lines).
     `extra`: more arguments of `armctl up` (e.g. "--record", DIR). StackError with its output
     when it does not come up within `up_timeout_s`."""
     ep = endpoint(free_port())
-    proc = subprocess.Popen([*ARMCTL, "up", "--sim", "--listen", ep, *extra], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})))
+    proc = subprocess.Popen(
+        [*ARMCTL, "up", "--sim", "--listen", ep, *extra],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+    )
     lines = Lines(proc)
     try:
         try:
             lines.wait_for("stack up", up_timeout_s)
         except (queue.Empty, AssertionError):
             tail = "".join(lines.all[-20:])
-            raise StackError(f"armctl up --sim did not come up within {up_timeout_s:g} s:\n{tail}") from None
+            raise StackError(
+                f"armctl up --sim did not come up within {up_timeout_s:g} s:\n{tail}"
+            ) from None
         log.info("stack up on %s", ep)
         yield ep, proc, lines
     finally:
-        stop_process(proc, 30.0)       # SIGTERM: the services stop in order
+        stop_process(proc, 30.0)  # SIGTERM: the services stop in order

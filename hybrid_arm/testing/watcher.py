@@ -1,6 +1,7 @@
 """The subscribe-and-wait watcher every stack test and benchmark needs: subscribe to some keys,
 keep the newest value of each (and, if asked, their history), wait for a predicate on them
 with a timeout that names what was awaited and what was last seen."""
+
 from __future__ import annotations
 
 import collections
@@ -52,8 +53,11 @@ class Watcher:
         self._latest: dict[str, Any] = {}
         self._counts: dict[str, int] = dict.fromkeys(self.topics, 0)
         self._history: dict[str, collections.deque] = {
-            key: collections.deque(maxlen=t.keep) for key, t in self.topics.items() if t.keep != 0}
-        self.subs = [session.declare_subscriber(key, self._callback(t)) for key, t in self.topics.items()]
+            key: collections.deque(maxlen=t.keep) for key, t in self.topics.items() if t.keep != 0
+        }
+        self.subs = [
+            session.declare_subscriber(key, self._callback(t)) for key, t in self.topics.items()
+        ]
 
     def _callback(self, topic: Topic) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -65,6 +69,7 @@ class Watcher:
                     self._history[topic.key].append(value)
                 self.on_value(topic.key, value)
                 self.cond.notify_all()
+
         return on_sample
 
     def on_value(self, key: str, value: Any) -> None:
@@ -94,19 +99,25 @@ class Watcher:
                 if key in self._history:
                     self._history[key].clear()
 
-    def wait(self, predicate: Callable[[Any], Any], timeout_s: float = 10.0, what: str = "condition") -> Any:
+    def wait(
+        self, predicate: Callable[[Any], Any], timeout_s: float = 10.0, what: str = "condition"
+    ) -> Any:
         """Block until `predicate(self)` is true; returns its value. AssertionError on timeout."""
         with self.cond:
             result = self.cond.wait_for(lambda: predicate(self), timeout_s)
             if not result:
-                raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}; {self.describe()}")
+                raise AssertionError(
+                    f"timed out after {timeout_s:g} s waiting for {what}; {self.describe()}"
+                )
             return result
 
     def describe(self) -> str:
         """What the watcher last saw, for a failure message (called under the lock)."""
         if not self._latest:
             return f"nothing received on {', '.join(self.topics)}"
-        return "last: " + "; ".join(f"{key} = {_short(value)}" for key, value in self._latest.items())
+        return "last: " + "; ".join(
+            f"{key} = {_short(value)}" for key, value in self._latest.items()
+        )
 
     def close(self) -> None:
         for sub in self.subs:
