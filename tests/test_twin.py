@@ -44,6 +44,10 @@ def test_a_disabled_arm_with_brakes_holds():
     np.testing.assert_allclose(s.velocities[:4], 0.0, atol=1e-6)
     twin.advance(0.8)                                       # and it does not creep
     np.testing.assert_allclose(twin.state().positions[:4], s.positions[:4], atol=1e-7)
+    moved = start + np.array([0.05, -0.05, 0.2, 0.2, 0.2, 0.0])
+    twin.place(moved)                                       # placed elsewhere: held there
+    twin.advance(1.0)
+    np.testing.assert_allclose(twin.state().positions[:4], moved[:4], atol=5e-5)
 
 
 def test_a_brake_slips_when_the_load_exceeds_its_holding_torque():

@@ -79,7 +79,8 @@ class Twin:
 
     # ------------------------------------------------------------ setting up
     def place(self, joints, velocities=None) -> None:
-        """Put the arm at `joints` (6,), the linkage closed there, at rest unless `velocities`."""
+        """Put the arm at `joints` (6,), the linkage closed there, at rest unless `velocities`;
+        gripping brakes grip it there."""
         q = np.asarray(joints, dtype=float)
         d = self.data
         d.qpos[self._qadr] = q
@@ -88,6 +89,9 @@ class Twin:
         d.qvel[:] = 0.0
         if velocities is not None:
             self._set_velocities(q, np.asarray(velocities, dtype=float))
+        for i, eq in self._brake_eq.items():
+            if d.eq_active[eq]:
+                self._grip(i, eq)
         mujoco.mj_forward(self.model, d)
 
     def _set_velocities(self, q, v) -> None:
