@@ -404,6 +404,10 @@ def reading(out: dict, path: Path) -> None:
         k = sum(1 for _ in read_log(path, ordered=ordered))
         wall = time.perf_counter() - t
         out[f"read_{'ordered' if ordered else 'file_order'}"] = {"messages": k, "wall_s": wall}
+    from hybrid_arm.tools.mcap_batch import read_ordered
+    t = time.perf_counter()
+    k = sum(len(batch) for batch in read_ordered(path))
+    out["read_batch"] = {"messages": k, "wall_s": time.perf_counter() - t}
 
 
 def replay_cli() -> list[str] | None:
@@ -433,7 +437,9 @@ def core_plan(path: Path):
 def replay_core_alone(out: dict, path: Path) -> None:
     """hybrid_arm.tools.replay.run at rate max into a CountingSink: the core and the reading, no network."""
     from hybrid_arm.tools.replay import CountingSink, run as replay_run
-    stats = replay_run(core_plan(path), lambda: read_log(path), CountingSink())
+    from hybrid_arm.tools.replay_log import inspect_log, recorded
+    info = inspect_log(path)
+    stats = replay_run(core_plan(path), lambda: recorded(info, None), CountingSink())
     out["replay_core"] = {"published": stats.published, "replayed_s": stats.replayed_s, "wall_s": stats.wall_s}
 
 
@@ -653,9 +659,12 @@ def _replay_rows(r: dict) -> list[tuple[str, ...]]:
         rows.append(_info("  the replay core alone (hybrid_arm.tools.replay.run, rate max, a counting sink)",
                           f"{core['replayed_s'] / core['wall_s']:.1f}x", f"{fmt(core['published'] / core['wall_s'])} "
                           f"messages/s: reading and planning, no network"))
-    for key, what in (("read_ordered", "read_log, log-time order (what a replay reads)"),
+    for key, what in (("read_batch", "mcap_batch.read_ordered, log-time order (what a replay reads)"),
+                      ("read_ordered", "  read_log, log-time order (mcap's reader: what a replay read before)"),
                       ("read_file_order", "  read_log, file order")):
-        x = r[key]
+        x = r.get(key)
+        if x is None:
+            continue
         rows.append(_info(what, f"{fmt(x['messages'] / x['wall_s'])}/s",
                           f"{x['messages']:,} messages in {x['wall_s']:.2f} s: {span / x['wall_s']:.0f}x real time"))
     return rows
