@@ -22,7 +22,7 @@ from common.messages import ENCODING, Fault, JointState, ModeState, TeleopJog
 from common.session import session_config
 from hybrid_arm import testing
 from hybrid_arm.testing import Watcher
-from tests.conftest import armctl_stack, realtime, require_realtime_sim, run_armctl
+from tests.conftest import armctl_stack, realtime, run_armctl
 from tests.test_trajectory_service import (
     KIN,
     TOOL,
@@ -300,7 +300,6 @@ def end_point(q) -> np.ndarray:
 @pytest.mark.parametrize("service", ["trajectory", "kinematics"])
 def test_killing_a_service_mid_linear_move_faults_quick_stops_and_reset_recovers(ready, service):
     ep, proc, session, arm = ready
-    require_realtime_sim(session, KEYS)
     qa = min(
         KIN.ik_pose(A, TOOL).joints, key=lambda q: np.linalg.norm(q - np.array(arm.state.position))
     )
@@ -347,7 +346,6 @@ def test_killing_a_service_mid_linear_move_faults_quick_stops_and_reset_recovers
 
 def test_teleop_deadman_silence_stops_the_jog(ready):
     ep, proc, session, arm = ready
-    require_realtime_sim(session, KEYS)
     assert request(session, "teleop") == "TELEOP"
     jog = session.declare_publisher(KEYS.teleop_jog, encoding=ENCODING)
     start = arm.state.position[2]
