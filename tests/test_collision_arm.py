@@ -14,7 +14,15 @@ from hybrid_arm.collision.checker import ArmChecker, ObstacleArrays
 from hybrid_arm.collision.geometry import BODIES, SELF_PAIRS, collision_geometry_from_dict
 from hybrid_arm.collision.messages import obstacle_from_dict
 from hybrid_arm.kinematics.core import ArmKinematics
-from tests.test_collision_distance import fcl_capsule, quat_matrix, rot_to
+from tests.test_collision_distance import (
+    along,
+    box_point_distance,
+    cylinder_point_distance,
+    fcl_capsule,
+    quat_matrix,
+    refined_min,
+    rot_to,
+)
 
 fcl = pytest.importorskip("fcl")
 MODEL = load_arm_model()
@@ -92,6 +100,19 @@ OBSTACLES = (
 )
 
 
+def dense_distance(p0, p1, ob):
+    """The segment's distance to a box or cylinder by the independent dense search."""
+    center = np.array(ob.center)
+    if ob.shape == "box":
+        rot = np.eye(3) if ob.rotation is None else quat_matrix(ob.rotation)
+        half = np.array(ob.size) / 2
+        return refined_min(lambda t: box_point_distance(along(p0, p1)(t), center, rot, half))
+    axis, radius, half_length = np.array(ob.axis), ob.radius, ob.length / 2
+    return refined_min(
+        lambda t: cylinder_point_distance(along(p0, p1)(t), center, axis, radius, half_length)
+    )
+
+
 @settings(max_examples=40)
 @given(joints())
 def test_distances_to_a_world_match_fcl_body_by_body(q):
@@ -120,9 +141,8 @@ def test_distances_to_a_world_match_fcl_body_by_body(q):
             ref = fcl.distance(
                 fcl_capsule(a[k], b[k], r), other, fcl.DistanceRequest(), fcl.DistanceResult()
             )
-            assert (
-                -1e-9 <= ref - got[k, col] <= 2e-3
-            )  # fcl's GJK: an upper bound (test_collision_distance)
+            assert ref >= got[k, col] - 1e-9  # fcl's GJK: an upper bound (test_collision_distance)
+            assert got[k, col] == pytest.approx(dense_distance(a[k], b[k], ob) - r, abs=1e-9)
         floor = OBSTACLES[2]
         n = np.array(floor.normal)
         assert got[k, 2] == pytest.approx(

@@ -4,10 +4,9 @@ independent dense search, on random shapes (hypothesis).
 What python-fcl 0.7 gives as a reference (measured, docs/world.md): capsule-capsule is its
 closed form, exact: compared to 1e-9 m. Capsule-box and capsule-cylinder go through GJK with a
 tolerance python-fcl does not expose: its answers are upper bounds (distances between real
-points), median 2e-8 m above the truth but up to 7.4e-4 m (a thin pipe, a fat capsule). So
-there the checks are: never above fcl's, within FCL_GJK_SLACK_M of it, and equal to 1e-9 m
-to a dense search refined by golden section (written here, sharing no code). fcl's signed
-distances inside boxes are wrong (it said +0.1 m for a capsule 0.05 m deep) and its
+points), median 2e-8 m above the truth but up to 1.2 cm (a bar 0.9 m from a thin post). So
+there the checks are: never above fcl's, and equal to 1e-9 m to a dense search refined by
+golden section (written here, sharing no code). fcl's signed distances inside boxes are wrong (it said +0.1 m for a capsule 0.05 m deep) and its
 half-space distance crashes the process, so penetration and half-spaces are checked against
 their definitions only.
 """
@@ -24,7 +23,6 @@ from hybrid_arm.collision import distance as D
 
 fcl = pytest.importorskip("fcl")
 
-FCL_GJK_SLACK_M = 2e-3
 EXACT_M = 1e-9
 coord = st.floats(-1.0, 1.0, allow_nan=False)
 point = st.tuples(coord, coord, coord).map(np.array)
@@ -140,7 +138,7 @@ def test_capsule_box_against_fcl_and_a_dense_search(p0, p1, r, center, half, q):
             fcl_capsule(p0, p1, r),
             fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rot, center)),
         )
-        assert -EXACT_M <= ref - (mine - r) <= FCL_GJK_SLACK_M
+        assert ref - (mine - r) >= -EXACT_M  # GJK's answer: a real distance, never below
 
 
 @settings(max_examples=100)
@@ -162,7 +160,7 @@ def test_capsule_cylinder_against_fcl_and_a_dense_search(
                 fcl.Cylinder(radius, 2 * half_length), fcl.Transform(rot_to(axis), center)
             ),
         )
-        assert -EXACT_M <= ref - (mine - r) <= FCL_GJK_SLACK_M
+        assert ref - (mine - r) >= -EXACT_M  # GJK's answer: a real distance, never below
 
 
 @given(point, point, point, unit)

@@ -83,7 +83,7 @@ def segment_box(p0, p1, center, rotation, half) -> np.ndarray:
 
     lo, hi = np.zeros(u0.shape[1:]), np.ones(u0.shape[1:])
     s_lo, s_hi = slope(lo), slope(hi)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for sign in (1.0, -1.0):
             for i in range(3):
                 k = (sign * half[i] - u0[i]) / d[i]
@@ -115,7 +115,7 @@ def _segment_meets_box(u0, d, half) -> np.ndarray:
     """Whether the segment meets the box (slab clipping, the box's frame): decided apart from
     the distance, whose minimum on a crossing segment may round to a face's 1e-17."""
     enter, leave = np.zeros(u0.shape[1:]), np.ones(u0.shape[1:])
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for i in range(3):
             t1, t2 = (-half[i] - u0[i]) / d[i], (half[i] - u0[i]) / d[i]
             flat = d[i] == 0
