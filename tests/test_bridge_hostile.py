@@ -40,7 +40,7 @@ def bridge(router, client, tmp_path_factory):
     watch.wait(lambda w: w.states > 5, what="joint states")
     try:
         require_realtime_sim(client, KEYS)
-    except BaseException:          # too slow here (conftest's SlowerRate, or a failure): no bridge left running
+    except BaseException:          # SlowerRate or a failure: no bridge left running
         watch.close()
         stop_process(proc)
         raise
