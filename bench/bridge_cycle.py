@@ -20,6 +20,7 @@ import numpy as np
 
 from bench._util import cli, fmt, met, progress
 from common.config import load_arm_model
+from common.realtime import request_fifo
 from services.motor_bridge.protocol import busload, pdo_layout
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.core.controller import BridgeController
@@ -53,11 +54,13 @@ def _timing(starts: np.ndarray, overrun: np.ndarray, period: float) -> dict:
             "overruns": float(overrun.sum()), "overrun_share": float(overrun.mean())}
 
 
-def bare_loop(seconds: float, period: float) -> dict:
-    """Only the loop's clock: sleep to each deadline (Event.wait, then spin the last SPIN_S)."""
+def bare_loop(seconds: float, period: float, priority: int = 0) -> dict:
+    """Only the loop's clock: sleep to each deadline (Event.wait, then spin the last SPIN_S);
+    at the cycle thread's SCHED_FIFO `priority` when given (and permitted)."""
     starts, late, stop = [], [], threading.Event()
 
     def run():
+        request_fifo(priority, "the bare timing loop")
         end = (next_start := time.monotonic()) + seconds
         while next_start < end:
             start = time.monotonic()
@@ -78,9 +81,10 @@ def bare_loop(seconds: float, period: float) -> dict:
 class _Probe:
     """Times in the cycle thread, by wrapping the loop's stats.record, step, write, read (see PHASES)."""
 
-    def __init__(self):
+    def __init__(self, sample=None):
         self.recording, self.faults, self.reports, self.rows, self.cpu, self._cur = False, [], [], [], [], []
         self._read = None
+        self.sample, self.samples = sample, []     # sample(): one more number per recorded cycle
 
     def attach(self, loop: ControlLoop) -> None:
         record, step, write, read = loop.stats.record, loop.ctl.step, loop.hw.write, loop.hw.read
@@ -108,6 +112,8 @@ class _Probe:
         if self.recording and len(self._cur) == 5 and self._read is not None:
             self.rows.append((*self._cur, *self._read, time.monotonic()))
             self.cpu.append(time.thread_time())
+            if self.sample is not None:
+                self.samples.append(self.sample())
 
     def on_stats(self, report) -> None:
         if self.recording:
@@ -126,9 +132,10 @@ def _stream(loop: ControlLoop, q0: np.ndarray, stop: threading.Event) -> None:
         stop.wait(max(0.0, next_t - time.monotonic()))
 
 
-def measure(config, seconds: float) -> tuple[_Probe, float, float]:
+def measure(config, seconds: float, probe: _Probe | None = None) -> tuple[_Probe, float, float]:
     """Enable, stream, record `seconds` of cycles: (probe, process CPU seconds, wall seconds)."""
-    sims, hw, probe, stop = SimDrives(config), CanHardware(config), _Probe(), threading.Event()
+    sims, hw, stop = SimDrives(config), CanHardware(config), threading.Event()
+    probe = probe or _Probe()
     sims.start()
     try:
         ctl = BridgeController(config, load_arm_model(), hw.open(VENDOR_ID, PRODUCT_CODE))
