@@ -6,9 +6,9 @@ closed form, exact: compared to 1e-9 m. Capsule-box and capsule-cylinder go thro
 tolerance python-fcl does not expose: its answers are upper bounds (distances between real
 points), median 2e-8 m above the truth but up to 1.2 cm (a bar 0.9 m from a thin post). So
 there the checks are: never above fcl's, and equal to 1e-9 m to a dense search refined by
-golden section (written here, sharing no code). fcl's signed distances inside boxes are wrong (it said +0.1 m for a capsule 0.05 m deep) and its
-half-space distance crashes the process, so penetration and half-spaces are checked against
-their definitions only.
+golden section (written here, sharing no code). fcl's signed distances inside boxes are
+wrong (it said +0.1 m for a capsule 0.05 m deep) and its half-space distance crashes the
+process, so penetration and half-spaces are checked against their definitions only.
 """
 
 from __future__ import annotations

@@ -25,6 +25,7 @@ from common.config import JOINT_NAMES, ArmModel
 from hybrid_arm.collision import distance as dist
 from hybrid_arm.collision.geometry import BODIES, RAIL, SELF_PAIRS, ArmGeometry, CollisionGeometry
 from hybrid_arm.collision.messages import BoxObstacle, CylinderObstacle, HalfspaceObstacle, Obstacle
+from hybrid_arm.collision.world import World
 from hybrid_arm.kinematics.rotations import quat_to_matrix
 
 #: Pairs (configurations x bodies x obstacles) per numpy pass. Temporaries stay under glibc's
@@ -112,15 +113,10 @@ class ArmChecker:
         self.lever_arms = lever_arms(model)
         self.max_acceleration = np.array([model.joints[n].max_acceleration for n in JOINT_NAMES])
 
-    def obstacle_distances(
-        self, joints: np.ndarray, obstacles: ObstacleArrays | tuple
-    ) -> np.ndarray:
-        """(N, len(BODIES), M) signed distance of each body to each obstacle."""
-        obs = (
-            obstacles
-            if isinstance(obstacles, ObstacleArrays)
-            else ObstacleArrays.of(tuple(obstacles))
-        )
+    def obstacle_distances(self, joints: np.ndarray, obstacles) -> np.ndarray:
+        """(N, len(BODIES), M) signed distance of each body to each obstacle (a World at base
+        displacement 0, a tuple of obstacles in frame A, or ObstacleArrays)."""
+        obs = as_arrays(obstacles)
         q = np.atleast_2d(np.asarray(joints, dtype=float))
         out = np.empty((len(q), len(BODIES), len(obs.ids)))
         chunk = max(1, PAIRS_PER_PASS // (len(BODIES) * max(1, len(obs.ids))))
@@ -195,18 +191,19 @@ class ArmChecker:
         margin_m: float | None = None,
         self_margin_m: float | None = None,
         resolution_m: float | None = None,
+        base_x_m: float = 0.0,
     ) -> Collision | None:
-        """The first sample (or chord point) of the path closer than a margin, or None."""
+        """The first sample (or chord point) of the path closer than a margin, or None.
+
+        `obstacles`: a World (its world-frame obstacles at base displacement `base_x_m`), a tuple
+        of obstacles in frame A, or ObstacleArrays. Samples are dt_s apart.
+        """
         margin = self.geometry.margin_m if margin_m is None else margin_m
         self_margin = self.geometry.self_margin_m if self_margin_m is None else self_margin_m
         resolution = min(margin, self_margin) if resolution_m is None else resolution_m
         if resolution <= 0:
             raise ValueError("resolution_m: must be > 0 (set a positive margin or resolution)")
-        obs = (
-            obstacles
-            if isinstance(obstacles, ObstacleArrays)
-            else ObstacleArrays.of(tuple(obstacles))
-        )
+        obs = as_arrays(obstacles, base_x_m)
         q, times, owner = densify(
             np.atleast_2d(np.asarray(q_samples, dtype=float)), dt_s, self.sweep, resolution
         )
@@ -240,6 +237,28 @@ class ArmChecker:
             return k, BODIES[body], obs.ids[j], float(d_obs[k, body, j]), False
         p = int(np.argmin(d_self[k]))
         return k, SELF_PAIRS[p][1], SELF_PAIRS[p][0], float(d_self[k, p]), True
+
+
+def as_arrays(obstacles, base_x_m: float = 0.0) -> ObstacleArrays:
+    """ObstacleArrays of a World (in frame A at base displacement base_x_m) or of obstacles."""
+    if isinstance(obstacles, ObstacleArrays):
+        return obstacles
+    if isinstance(obstacles, World):
+        return ObstacleArrays.of(obstacles.in_frame_a(base_x_m))
+    return ObstacleArrays.of(tuple(obstacles))
+
+
+def check_path(
+    checker: ArmChecker,
+    world,
+    q_samples: np.ndarray,
+    dt_s: float,
+    margin_m: float | None = None,
+    base_x_m: float = 0.0,
+) -> Collision | None:
+    """None when the sampled path keeps the margins to the world and to itself, else the first
+    Collision (body, obstacle, sample, time, clearance): `ArmChecker.check_path`."""
+    return checker.check_path(world, q_samples, dt_s, margin_m, base_x_m=base_x_m)
 
 
 def densify(q: np.ndarray, dt_s: float, sweep, resolution_m: float):
