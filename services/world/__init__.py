@@ -1,0 +1,1 @@
+"""The world service (issue 16): arm/world and arm/world/state."""
