@@ -4,7 +4,10 @@ of `DriveLifecycle`, pure like it: statuswords and events in, decisions and Faul
 """
 from __future__ import annotations
 
-from services.motor_bridge.core.types import BusEvent, FaultEvent  # noqa: F401 (FaultEvent re-exported)
+import numpy as np
+
+from services.motor_bridge.config import AxisConfig, BridgeConfig
+from services.motor_bridge.core.types import BusEvent, FaultEvent
 from services.motor_bridge.protocol import cia402, codecs
 
 #: Homing: the drive must show the run in progress (statusword bits 13/12/10 = 0/0/0) within
@@ -20,9 +23,26 @@ ENABLE_STALL_S = 0.5
 
 
 class DriveChecks:
-    """Needs the controller's axes, names, dt, config, statuswords, states, measured,
-    homing_axis, homing_cycles, homing_seen, homing_progress, enable_cycles, reconfiguring,
-    target_state, fault, and its _trip."""
+    """A mixin of DriveLifecycle, which holds this state (declared here for the type checker)."""
+
+    config: BridgeConfig
+    axes: list[AxisConfig]
+    names: list[str]
+    dt: float
+    statuswords: list[int]
+    states: list[str]
+    measured: np.ndarray
+    homing_axis: int | None
+    homing_cycles: int
+    homing_seen: list[str]
+    homing_progress: bool
+    enable_cycles: list[int]
+    reconfiguring: set[str]
+    target_state: str
+    fault: FaultEvent | None
+
+    def _trip(self, event: FaultEvent, faults: list[FaultEvent]) -> None:
+        raise NotImplementedError      # DriveLifecycle.trip
 
     def homed(self, i: int) -> bool | None:
         """Axis i's homing outcome from its statusword: True attained, False error (or never
@@ -96,7 +116,7 @@ class DriveChecks:
             faults.append(FaultEvent("drive_reconfigured", ev.axis, ev.message, "info"))
             return
         if ev.kind == "rebooted":
-            self.reconfiguring.add(ev.axis)
+            self.reconfiguring.add(ev.axis or "")      # a reboot always names its axis
             self._trip(FaultEvent("drive_rebooted", ev.axis, ev.message), faults)
             return
         event = FaultEvent(ev.kind, ev.axis, f"{ev.axis or 'bus'}: {ev.message} (0x{ev.code:04X})")

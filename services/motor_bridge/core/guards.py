@@ -132,6 +132,8 @@ class CommandGuard:
 
     def stop_spacing(self, commanded: Sequence[float], previous: Sequence[float], step_scale: float = 1.0) -> float:
         """The carriage spacing a quick stop tripped after `commanded` would end at (m)."""
+        if self.period_s is None or self.quick_stop_decel is None:
+            raise ValueError("stop_spacing: needs the guard's period_s and quick_stop_decel")
         dt = self.period_s * step_scale
         shift = []
         for k, decel in enumerate(self.quick_stop_decel):

@@ -150,8 +150,9 @@ class DriveLifecycle(DriveChecks):
                 continue
             self.missed[i] = 0
             position = codecs.counts_to_position(axis, fb.position[i])
-            if fb.velocity[i] is not None:
-                self.measured_velocity[i] = codecs.counts_to_velocity(axis, fb.velocity[i])
+            velocity = fb.velocity[i]
+            if velocity is not None:
+                self.measured_velocity[i] = codecs.counts_to_velocity(axis, velocity)
             else:
                 # Over the time that really passed: after a late cycle the drive moved on meanwhile.
                 self.measured_velocity[i] = (position - self.measured[i]) / (self.dt * step_scale)

@@ -156,6 +156,8 @@ def next_state(state: str, controlword: int, previous_controlword: int) -> str:
     cmd = command_of(controlword)
     if cmd is Command.DISABLE_VOLTAGE:
         return SWITCH_ON_DISABLED
+    if cmd is None:            # no command of the table: the state stays
+        return state
     if state == SWITCH_ON_DISABLED:
         return READY_TO_SWITCH_ON if cmd is Command.SHUTDOWN else state
     if state == READY_TO_SWITCH_ON:
