@@ -205,3 +205,16 @@ def test_bad_collision_geometry_names_the_field(table, field):
 def test_the_margin_is_configurable():
     geo = collision_geometry_from_dict({"margin_m": 0.05, "tool_radius_m": 0.04}, MODEL)
     assert geo.margin_m == 0.05 and geo.tool_radius_m == 0.04 and geo.bar_radius_m == 0.015
+
+
+def test_the_collision_table_of_an_arm_model_file_overrides_the_defaults(tmp_path):
+    from hybrid_arm.collision.world import load_collision_geometry
+
+    assert load_collision_geometry(MODEL) == CHECKER.geometry  # no [collision] table: defaults
+    path = tmp_path / "arm.toml"
+    path.write_text("[collision]\nmargin_m = 0.03\n")
+    assert load_collision_geometry(MODEL, path).margin_m == 0.03
+    path.write_text("[collision]\nmargin_m = -1\n")
+    with pytest.raises(ConfigError) as err:
+        load_collision_geometry(MODEL, path)
+    assert err.value.field == "collision.margin_m"

@@ -116,6 +116,16 @@ def load_world_file(path: str | os.PathLike) -> World:
     return world_from_toml(data, str(path))
 
 
+def load_collision_geometry(model, path: str | os.PathLike | None = None):
+    """The arm's collision geometry: the defaults, overridden by the `[collision]` table of the
+    arm model file at `path` (or $ARM_MODEL_CONFIG), as the arm model itself is read."""
+    from common.config import ENV_VAR, load_overlaid_toml
+    from hybrid_arm.collision.geometry import collision_geometry_from_dict
+
+    data = load_overlaid_toml("common", "arm_model.toml", path or os.environ.get(ENV_VAR))
+    return collision_geometry_from_dict(data.get("collision", {}), model)
+
+
 __all__ = [
     "World",
     "BoxObstacle",
@@ -124,4 +134,5 @@ __all__ = [
     "shift",
     "load_world_file",
     "world_from_toml",
+    "load_collision_geometry",
 ]
