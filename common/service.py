@@ -196,8 +196,23 @@ def run_service(name: str, args: argparse.Namespace, make: MakeFn) -> int:
     if opened is None:
         return 2
     model, keys, session = opened
-    with session, ExitStack() as stack:
-        ctx = ServiceContext(name, session, keys, model, args)
+    try:
+        code = _serve(ServiceContext(name, session, keys, model, args), make)
+    finally:
+        # close(), not `with session`: the exit of a `with` needs the session to itself and fails
+        # ("Already borrowed") while another thread is still inside a call on it (a quick stop
+        # retried with a 5 s timeout); close() ends such a call.
+        session.close()
+    if code:
+        return code
+    log.info("%s stopped", name)
+    return 0
+
+
+def _serve(ctx: ServiceContext, make: MakeFn) -> int:
+    """Declare, announce, wait for SIGINT/SIGTERM, undo everything in reverse order."""
+    name, session, keys = ctx.name, ctx.session, ctx.keys
+    with ExitStack() as stack:
         try:
             service = make(ctx)
             stack.callback(service.close)
@@ -215,7 +230,6 @@ def run_service(name: str, args: argparse.Namespace, make: MakeFn) -> int:
         log.info("%s ready (root %s)", name, keys.root)
         wait_for_stop_signal()
         log.info("%s stopping", name)
-    log.info("%s stopped", name)
     return 0
 
 

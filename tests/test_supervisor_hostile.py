@@ -372,9 +372,6 @@ def test_arm_mode_carries_the_supervisor_s_session_as_its_source(net):
         sub.undeclare()
 
 
-@pytest.mark.xfail(strict=False, reason="known limit (docs/supervisor.md): when the router's token losses reach "
-                   "the supervisor before its link's own loss is visible, a router restart still reads "
-                   "service_lost; seen in 2 of 7 clean runs, open in the session note")
 def test_a_router_restart_is_the_supervisor_s_lost_link_not_a_lost_service(net):
     """The router goes away and comes back: every token goes with the supervisor's own link.
     FAULT (its commands could not reach the bridge meanwhile), named link_lost."""

@@ -303,6 +303,28 @@ def test_a_loss_of_its_own_session_faults_without_blaming_the_service(mode):
     assert change.actions == (QUICK_STOP, CANCEL_GOAL)
 
 
+def test_a_service_lost_that_was_its_own_link_is_renamed_and_stops_nothing_more():
+    m = machine_in("READY")
+    lost = m.on_service("trajectory", False, 5)
+    assert m.reason == "service_lost: trajectory" and lost.actions
+    since = m.since_ns
+    change = m.on_own_link_closed("link_lost: its own link closed", 6)
+    assert change is not None and change.actions == ()            # the stop went with the first
+    assert m.mode == "FAULT" and m.reason == "link_lost: its own link closed" and m.since_ns == since
+    assert "trajectory" in m.missing                              # until its token is back
+    assert m.on_own_link_closed("link_lost: again", 7) is None     # renamed once
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_only_a_service_lost_fault_is_renamed_for_a_closed_link(mode):
+    m = machine_in(mode)
+    before = (m.mode, m.reason)
+    assert m.on_own_link_closed("link_lost: x", 5) is None and (m.mode, m.reason) == before
+    m = machine_in("READY")
+    m.on_fault("trajectory", "tracking", "lost the path", "error", 5)
+    assert m.on_own_link_closed("link_lost: x", 6) is None and "tracking" in m.reason
+
+
 def test_a_huge_fault_message_is_quoted_short_in_the_reason():
     m = machine_in("READY")
     m.on_fault("x" * 10**6, "c", "m" * 10**6, "error", 1)

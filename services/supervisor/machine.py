@@ -52,6 +52,7 @@ assert set(TRANSITIONS) == set(MODES) and all(set(t) <= set(REQUESTS) for t in T
 ENABLED_MODES = ("READY", "MOVING", "TELEOP", "HOLD_POSE", "HOMING")
 #: Modes that a goal of the trajectory service shows as.
 GOAL_MODE = {"hold_pose": "HOLD_POSE"}      # any other goal type: MOVING
+SERVICE_LOST = "service_lost: "      # the reason's prefix when a required service's token went
 #: Characters of another service's text (a fault's message, the bridge's latched code) that a
 #: reason quotes: arm/mode goes out every second and into every log.
 QUOTE_CHARS = 300
@@ -177,13 +178,21 @@ class ModeMachine:
             self.missing.discard(name)
             return None
         self.missing.add(name)
-        return self._fault(f"service_lost: {name}", now_ns)
+        return self._fault(f"{SERVICE_LOST}{name}", now_ns)
 
     def on_own_loss(self, name: str, cause: str, now_ns: int) -> Change | None:
         """A required service's token went away because the supervisor itself lost its session
         (it stalled, or its own link closed): FAULT naming that cause, not the service."""
         self.missing.add(name)
         return self._fault(cause, now_ns)
+
+    def on_own_link_closed(self, cause: str, now_ns: int) -> Change | None:
+        """The supervisor's own link closed just after a token loss that it blamed on the service
+        (a router going away can send the tokens' losses before it closes the link): the same
+        FAULT, its stop already sent, now named for its cause. Any other mode or cause: None."""
+        if self.mode != "FAULT" or not self.reason.startswith(SERVICE_LOST):
+            return None
+        return self._set("FAULT", cause, now_ns)
 
     def on_start(self, drive_states: tuple[str, ...] | None, bridge_fault: str | None,
                  now_ns: int) -> Change | None:

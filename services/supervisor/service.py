@@ -34,8 +34,8 @@ from services.supervisor.config import SupervisorConfig, load_supervisor_config
 from services.supervisor.machine import (CANCEL_GOAL, DISABLE, ENABLE, FAULT_RESET, HOME, QUICK_STOP, Change,
                                          DrivesChanged, FaultSeen, Finished, FirstState, GoalSeen,
                                          InvalidTransition, MachineEvent, ModeMachine, OwnLoss, Pending,
-                                         ServiceSeen, apply)
-from services.supervisor.watch import LinkWatch, StallWatch, own_cause
+                                         SERVICE_LOST, ServiceSeen, apply)
+from services.supervisor.watch import LINK_LOST, LinkWatch, StallWatch, own_cause
 
 log = logging.getLogger("supervisor")
 NAME = "supervisor"
@@ -68,6 +68,19 @@ class ActionsDone:
 
 
 @dataclass(frozen=True)
+class TokenChanged:
+    """A required service's token came or went; `at_s` when it was seen (monotonic clock)."""
+    seen: ServiceSeen
+    at_s: float
+
+
+@dataclass(frozen=True)
+class LinkClosed:
+    """The supervisor's own link to a router closed at `at_s` (monotonic clock)."""
+    at_s: float
+
+
+@dataclass(frozen=True)
 class PublishFault:
     """A dropped_inputs warning from a callback: published by the owner."""
     fault: Fault
@@ -94,6 +107,7 @@ class Supervisor:
         self._first_seen = threading.Event()
         self._started = False                        # the start-up check is done
         self._mode_sn = 0                            # arm/mode's source sequence number
+        self._blamed_at: float | None = None         # when the token that a service_lost blames went
         self._stack = ExitStack()
 
     @classmethod
@@ -107,7 +121,8 @@ class Supervisor:
         """Everything the supervisor declares; the actor (which publishes) starts in on_ready,
         after the service's own liveliness token: events queue up until then."""
         self.session, self.keys = session, keys
-        self.link = LinkWatch(routers=lambda: len(list(session.info.routers_zid())))
+        self.link = LinkWatch(routers=lambda: len(list(session.info.routers_zid())),
+                              on_closed=lambda at_s: self.actor.post(LinkClosed(at_s)))
         s, stack = session, self._stack
         self.mode_pub = own(stack, s.declare_publisher(keys.mode, encoding=ENCODING))
         self.fault_pub = own(stack, s.declare_publisher(keys.fault, encoding=ENCODING))
@@ -167,8 +182,10 @@ class Supervisor:
             if self._started:
                 return False
             self._started = True
-        if isinstance(event, ServiceSeen):
-            return self._token(event)
+        if isinstance(event, TokenChanged):
+            return self._token(event.seen, event.at_s)
+        if isinstance(event, LinkClosed):
+            return self._link_closed(event.at_s)
         return self._machine_event(event)
 
     def _machine_event(self, event: MachineEvent) -> bool:
@@ -177,15 +194,36 @@ class Supervisor:
             published |= self._apply(change, event=fault_code)
         return published
 
-    def _token(self, event: ServiceSeen) -> bool:
-        if not event.alive:
+    def _token(self, seen: ServiceSeen, at_s: float) -> bool:
+        event: MachineEvent = seen
+        if not seen.alive:
             cause = own_cause(self.stall, self.link)
             if cause is not None:            # not the service's doing: do not blame it
-                log.warning("%s's token went away with the supervisor's own session: %s", event.name, cause[0])
-                event = OwnLoss(event.name, *cause)
+                log.warning("%s's token went away with the supervisor's own session: %s", seen.name, cause[0])
+                event = OwnLoss(seen.name, *cause)
+        faulted = self.machine.mode == "FAULT"
         if not self._machine_event(event):
             self.publish_mode()          # `missing` changed: say so at once
+        if not faulted and event is seen and self.machine.reason.startswith(SERVICE_LOST):
+            self._blamed_at = at_s       # this loss is the FAULT's cause
         return True
+
+    def _link_closed(self, at_s: float) -> bool:
+        """A router going away may send the services' token losses before it closes the link:
+        a service_lost whose token went within the grace before the link closed was the
+        supervisor's own loss (docs/supervisor.md, "Its own stalls")."""
+        blamed_at, self._blamed_at = self._blamed_at, None
+        if blamed_at is None or abs(at_s - blamed_at) > self.link.grace_s:
+            return False
+        lost_reason = self.machine.reason
+        change = self.machine.on_own_link_closed(": ".join(LINK_LOST), now_ns())
+        if change is None:
+            return False
+        log.warning("%s was the supervisor's own link: its link closed %.3f s after", lost_reason, at_s - blamed_at)
+        self.fault_pub.put(Fault(stamp_ns=now_ns(), source=NAME, code=LINK_LOST[0], severity="warning",
+                                 message=f"{lost_reason} was the supervisor's own link: {change.reason}").to_bytes(),
+                           encoding=ENCODING)
+        return self._apply(change)
 
     def _finish(self, finished: Finished, query: zenoh.Query | None) -> bool:
         pending, error = finished.pending, finished.error
@@ -314,7 +352,7 @@ class Supervisor:
         if name in self.config.required_services:
             alive = sample.kind == zenoh.SampleKind.PUT
             log.info("service %s %s", name, "alive" if alive else "LOST")
-            self.actor.post(ServiceSeen(name, alive))
+            self.actor.post(TokenChanged(ServiceSeen(name, alive), time.monotonic()))
 
     def on_fault(self, sample: zenoh.Sample) -> None:
         fault = self.drops.decode(self.keys.fault, Fault.from_bytes, sample.payload.to_bytes(), self._window)

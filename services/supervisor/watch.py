@@ -77,8 +77,9 @@ class LinkWatch:
     `routers()` (the session's routers now) is asked too; it is already empty then."""
 
     def __init__(self, grace_s: float = GRACE_S, clock: Callable[[], float] = time.monotonic,
-                 routers: Callable[[], int] | None = None):
+                 routers: Callable[[], int] | None = None, on_closed: Callable[[float], None] | None = None):
         self.grace_s, self.clock, self.count_routers = grace_s, clock, routers
+        self.on_closed = on_closed           # called (from the callback) with the time of a close
         self.routers: set[str] = set()
         self.closed_at = float("-inf")
         self.seen_router = False
@@ -98,6 +99,8 @@ class LinkWatch:
                 self.routers.discard(zid)
                 self.closed_at = self.clock()
         log.info("link to router %s %s", zid[:8], "up" if up else "CLOSED")
+        if not up and self.on_closed is not None:
+            self.on_closed(self.closed_at)
 
     def recent_loss(self) -> bool:
         """Call from the worker, not from a Zenoh callback (it may ask the session)."""
@@ -109,6 +112,9 @@ class LinkWatch:
         return self.count_routers is not None and self.count_routers() == 0
 
 
+LINK_LOST = ("link_lost", "the supervisor's own link to the router closed; the services' tokens went with it")
+
+
 def own_cause(stall: StallWatch, link: LinkWatch) -> tuple[str, str] | None:
     """(fault code, detail) when a token loss now is the supervisor's own doing, else None."""
     stalled_s = stall.recent()
@@ -116,5 +122,5 @@ def own_cause(stall: StallWatch, link: LinkWatch) -> tuple[str, str] | None:
         return ("supervisor_stalled", f"the supervisor did not run for {stalled_s:.2f} s (session lease "
                 f"{LEASE_MS / 1000:g} s) and lost its session; the services' tokens went with it")
     if link.recent_loss():
-        return ("link_lost", "the supervisor's own link to the router closed; the services' tokens went with it")
+        return LINK_LOST
     return None
