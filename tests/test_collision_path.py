@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from common.config import load_arm_model
-from hybrid_arm.collision.checker import ArmChecker, check_path, densify
+from hybrid_arm.collision.checker import ArmChecker, check_path, default_resolution, densify
 from hybrid_arm.collision.messages import obstacle_from_dict
 from hybrid_arm.collision.world import World
 from hybrid_arm.kinematics.core import ArmKinematics
@@ -131,8 +131,18 @@ def test_samples_at_the_bound_stand_for_the_whole_path(path, where):
     hit = CHECKER.check_path((post,), q(t_coarse), dt, margin, self_margin)
     d_obs = CHECKER.obstacle_distances(q(t_fine), (post,)).min()
     d_self = CHECKER.self_distances(q(t_fine)).min()
-    floor_obs, floor_self = CHECKER.guaranteed_clearance(margin, self_margin, self_margin, dt)
+    resolution = default_resolution(margin, self_margin)
+    floor_obs, floor_self = CHECKER.guaranteed_clearance(margin, self_margin, resolution, dt)
     if hit is None:
         assert d_obs >= floor_obs - 1e-12 and d_self >= floor_self - 1e-12
     if d_obs < 0 or d_self < 0:  # a real contact somewhere: the check must have said so
         assert hit is not None
+
+
+def test_at_the_streaming_rate_the_defaults_leave_no_contact_between_samples():
+    geo = CHECKER.geometry
+    resolution = default_resolution(geo.margin_m, geo.self_margin_m)
+    floor_obs, floor_self = CHECKER.guaranteed_clearance(
+        geo.margin_m, geo.self_margin_m, resolution, DT
+    )
+    assert floor_obs > geo.margin_m / 2 and floor_self > geo.self_margin_m / 2 - 1e-4

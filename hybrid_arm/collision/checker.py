@@ -9,9 +9,10 @@ Why samples are enough (docs/world.md): every point of the arm's capsule cores m
 sum_i lever_i |dq_i| for a joint step dq (`lever_arms`, from the linkage's steepest slope and
 the wrist's reach), and a jerk-limited path with accelerations |q''_i| <= A_i strays at most
 A_i dt^2 / 8 from the straight joint-space chord between samples dt apart. `check_path` cuts
-each chord into steps of at most `resolution_m` of sweep, so along the true path the clearance
-to an obstacle is at least the checked one minus resolution_m / 2 + deviation, and between two
-bodies minus resolution_m + 2 deviation (both move) (`guaranteed_clearance`).
+each chord into steps of at most `resolution_m` of sweep (default: half the smaller margin),
+so along the true path the clearance to an obstacle is at least the checked one minus
+(resolution_m / 2 + deviation), and between two bodies minus (resolution_m + 2 deviation), as
+both move (`guaranteed_clearance`).
 """
 
 from __future__ import annotations
@@ -200,7 +201,9 @@ class ArmChecker:
         """
         margin = self.geometry.margin_m if margin_m is None else margin_m
         self_margin = self.geometry.self_margin_m if self_margin_m is None else self_margin_m
-        resolution = min(margin, self_margin) if resolution_m is None else resolution_m
+        resolution = (
+            default_resolution(margin, self_margin) if resolution_m is None else resolution_m
+        )
         if resolution <= 0:
             raise ValueError("resolution_m: must be > 0 (set a positive margin or resolution)")
         obs = as_arrays(obstacles, base_x_m)
@@ -237,6 +240,12 @@ class ArmChecker:
             return k, BODIES[body], obs.ids[j], float(d_obs[k, body, j]), False
         p = int(np.argmin(d_self[k]))
         return k, SELF_PAIRS[p][1], SELF_PAIRS[p][0], float(d_self[k, p]), True
+
+
+def default_resolution(margin_m: float, self_margin_m: float) -> float:
+    """Half the smaller margin: what is checked then leaves at least half of each margin clear
+    along the whole path (less the chord's stray, 0.02 mm at 500 Hz)."""
+    return min(margin_m, self_margin_m) / 2
 
 
 def as_arrays(obstacles, base_x_m: float = 0.0) -> ObstacleArrays:
