@@ -29,6 +29,7 @@ from common.mcaplog import (
 from common.messages import ENCODING, Fault, JointCommand, JointState, MotionStatus, RecorderStats
 from common.schemas import json_schema, schema_for
 from common.session import session_config
+from hybrid_arm import testing
 from hybrid_arm.testing import Topic, Watcher
 from services.recorder.counter import MessageCounter
 from tests.conftest import armctl_stack, start_module, stop_process, wait_alive
@@ -113,7 +114,8 @@ def test_every_message_is_accounted_for_and_sigterm_finishes_the_file(stack, tmp
     stats = Stats(session)
     proc, log = start_recorder(ep, session, tmp_path / "logs", tmp_path)
     # Setpoints as well as states: a joint move through the supervisor.
-    assert query(session, KEYS.mode_request, {"request": "enable"}, 15.0)["mode"] == "READY"
+    # (through a reset when the stack came up in FAULT, e.g. a drive's EMCY latched at start-up)
+    testing.recover(session, KEYS, reset=False)
     reply = query(
         session,
         KEYS.motion_goal,
