@@ -39,7 +39,9 @@ BENCHMARKS = {
     "bridge_flood": "14. Bridge cycle under a flood of malformed setpoints (issue 19)",
     "replay": "15. Replay at rate max on the session log, against a bare put loop (issue 18)",
     "death_to_stop": "16. A service's death -> quick stop by the bridge itself (issue 18)",
-    "bridge_load": "17. Bridge cycle under two CPU hogs, its own work without the drives' (issue 18)",
+    "bridge_load": (
+        "17. Bridge cycle under two CPU hogs, its own work without the drives' (issue 18)"
+    ),
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {
