@@ -146,3 +146,17 @@ def test_at_the_streaming_rate_the_defaults_leave_no_contact_between_samples():
         geo.margin_m, geo.self_margin_m, resolution, DT
     )
     assert floor_obs > geo.margin_m / 2 and floor_self > geo.self_margin_m / 2 - 1e-4
+
+
+def test_free_and_nearest_for_many_configurations_and_one():
+    low = HOME + [0.0, 0.25, 0, 0, 0, 0]
+    q = np.array([HOME + [0.9, 0.9, 0, 0, 0, 0], low + [0.8, 0.8, 0, 0, 0, 0], HOME, low])
+    mask = CHECKER.free(q, (TABLE,))
+    assert mask.tolist() == [False, True, True, True]  # only the full height under the table
+    assert CHECKER.free(q[:1], ()).tolist() == [True]
+    folded = HOME + [0, 0, 0, 0, -np.pi / 2, 0]
+    assert CHECKER.free(folded[None], ()).tolist() == [False]  # itself
+    near = CHECKER.nearest(q[0], World((TABLE,), 1))
+    assert near.obstacle == "table" and near.clearance_m < CHECKER.geometry.margin_m
+    assert near.clearance_m == pytest.approx(CHECKER.obstacle_distances(q[0], (TABLE,)).min())
+    assert CHECKER.nearest(HOME, ()) is None

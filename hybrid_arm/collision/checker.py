@@ -221,6 +221,34 @@ class ArmChecker:
                 )
         return None
 
+    def free(
+        self,
+        joints: np.ndarray,
+        obstacles,
+        margin_m: float | None = None,
+        self_margin_m: float | None = None,
+    ) -> np.ndarray:
+        """(N,) whether each configuration keeps both margins: what a planner asks of its
+        candidates (IK solutions, waypoints), many at once."""
+        margin = self.geometry.margin_m if margin_m is None else margin_m
+        self_margin = self.geometry.self_margin_m if self_margin_m is None else self_margin_m
+        obs = as_arrays(obstacles)
+        ok = (self.self_distances(joints) >= self_margin).all(axis=1)
+        if obs.ids:
+            ok &= (self.obstacle_distances(joints, obs) >= margin).all(axis=(1, 2))
+        return ok
+
+    def nearest(self, joint: np.ndarray, obstacles) -> Collision | None:
+        """The smallest clearance of one configuration to the world (body, obstacle id,
+        clearance; index 0, time 0), None in an empty world: for a status line, or to tell
+        that the world puts the arm's current pose in collision."""
+        obs = as_arrays(obstacles)
+        if not obs.ids:
+            return None
+        d = self.obstacle_distances(np.atleast_2d(joint)[:1], obs)[0]
+        body, j = np.unravel_index(np.argmin(d), d.shape)
+        return Collision(BODIES[body], obs.ids[j], 0, 0.0, float(d[body, j]))
+
     def _first_hit(self, q, obs, margin, self_margin):
         """(row, body, obstacle or body, clearance, self) of the first row below a margin."""
         d_obs = (
