@@ -2,6 +2,7 @@
 virtual bus: the hardware interface, the controller and the control loop as the service runs
 them, the drives as `[sim.axes.<axis>.drive]` variations of the standard simulated drive.
 Frames a tool would send (an NMT reset, an EMCY) go out on the same bus from a bus of our own."""
+
 from __future__ import annotations
 
 import contextlib
@@ -16,14 +17,14 @@ import numpy as np
 import pytest
 
 from common.config import load_arm_model, load_overlaid_toml
-from services.motor_bridge.protocol import cia402
 from services.motor_bridge.config import bridge_config_from_dict
 from services.motor_bridge.core.controller import BridgeController
 from services.motor_bridge.io.hardware import CanHardware
 from services.motor_bridge.io.loop import ControlLoop
+from services.motor_bridge.io.startup import StartupError
+from services.motor_bridge.protocol import cia402
 from services.motor_bridge.sim.drives import SimDrives
 from services.motor_bridge.sim.variant import variants_from_dict
-from services.motor_bridge.io.startup import StartupError
 
 OE, SOD, QSA = cia402.OPERATION_ENABLED, cia402.SWITCH_ON_DISABLED, cia402.QUICK_STOP_ACTIVE
 CHANNELS = itertools.count()
@@ -48,9 +49,12 @@ def setup(axes: dict | None = None, drives: dict | None = None, cycle: dict | No
     # Drives in this process share its GIL: the bridge's deadlines for them are the ones the
     # service takes with --sim (bridge.toml [sim]), on a machine other tests load too.
     sim = config.sim
-    relaxed = dataclasses.replace(config.cycle, tpdo_missed_limit=max(config.cycle.tpdo_missed_limit, sim.tpdo_missed_limit),
-                                  heartbeat_timeout_ms=max(config.cycle.heartbeat_timeout_ms, sim.heartbeat_timeout_ms),
-                                  stale_hold_cycles=max(config.cycle.stale_hold_cycles, sim.stale_hold_cycles))
+    relaxed = dataclasses.replace(
+        config.cycle,
+        tpdo_missed_limit=max(config.cycle.tpdo_missed_limit, sim.tpdo_missed_limit),
+        heartbeat_timeout_ms=max(config.cycle.heartbeat_timeout_ms, sim.heartbeat_timeout_ms),
+        stale_hold_cycles=max(config.cycle.stale_hold_cycles, sim.stale_hold_cycles),
+    )
     return dataclasses.replace(config, bus=bus, cycle=relaxed), variants_from_dict(data)
 
 
@@ -64,7 +68,9 @@ class Stack:
 
     def wait(self, predicate, timeout_s=5.0, what="condition"):
         assert self.loop.wait_until(predicate, timeout_s), (
-            f"timed out waiting for {what}: states {self.ctl.states}, faults {[f.code for f in self.faults]}")
+            f"timed out waiting for {what}: states {self.ctl.states}, faults "
+            f"{[f.code for f in self.faults]}"
+        )
 
     def enable(self):
         self.loop.request("enable")
@@ -77,7 +83,8 @@ class Stack:
 
 
 #: The drives' threads run as drives on controllers of their own would: SCHED_FIFO above the
-#: machine's other work, below the bridge's cycle (20), where permitted (tests/test_bridge_remote.py).
+# : machine's other work, below the bridge's cycle (20), where permitted
+# (tests/test_bridge_remote.py).
 DRIVE_PRIORITY = 10
 
 
@@ -85,9 +92,11 @@ def _drives_realtime(before: set[int]) -> None:
     for thread in threading.enumerate():
         if thread.ident not in before and thread.native_id:
             try:
-                os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(DRIVE_PRIORITY))
+                os.sched_setscheduler(
+                    thread.native_id, os.SCHED_FIFO, os.sched_param(DRIVE_PRIORITY)
+                )
             except (PermissionError, OSError):
-                return                # normal scheduling: the tests then depend on the machine's load
+                return  # normal scheduling: the tests then depend on the machine's load
 
 
 @contextlib.contextmanager
@@ -132,15 +141,26 @@ def move_carriage(s: Stack, velocity_m_s: float, duration_s: float, ramp_s: floa
 
 # ---------------------------------------------------------------- identity
 def test_a_drive_of_another_vendor_is_accepted_and_an_expected_identity_enforced():
-    config, variants = setup(drives={"joint1": {"vendor_id": 0xACE, "product_code": 0x402402, "name": "ACE Servo"}})
+    config, variants = setup(
+        drives={"joint1": {"vendor_id": 0xACE, "product_code": 0x402402, "name": "ACE Servo"}}
+    )
     with stack(config, variants, enable=False) as s:
         joint1 = s.hw.startups[2]
-        assert joint1.identity[1] == 0xACE and joint1.identity[2] == 0x402402 and joint1.name == "ACE Servo"
-    config, variants = setup(axes={"joint1": {"identity": {"vendor_id": 0x5E1, "product_code": 0x402}}},
-                             drives={"joint1": {"vendor_id": 0xACE}})
+        assert (
+            joint1.identity[1] == 0xACE
+            and joint1.identity[2] == 0x402402
+            and joint1.name == "ACE Servo"
+        )
+    config, variants = setup(
+        axes={"joint1": {"identity": {"vendor_id": 0x5E1, "product_code": 0x402}}},
+        drives={"joint1": {"vendor_id": 0xACE}},
+    )
     with SimDrives(config, variants=variants) as sims:
         hw = CanHardware(config)
-        with pytest.raises(StartupError, match=r"joint1 \(node 3\): identity 0x1018 reads vendor 0xACE.*expected vendor 0x5E1"):
+        with pytest.raises(
+            StartupError,
+            match=r"joint1 \(node 3\): identity 0x1018 reads vendor 0xACE.*expected vendor 0x5E1",
+        ):
             hw.open()
         # A failed start leaves nothing running: the drives brought up before are pre-operational.
         assert [sims[n].nmt_state for n in ("slider1", "slider2")] == ["PRE-OPERATIONAL"] * 2
@@ -155,16 +175,23 @@ def test_start_up_against_drives_configured_unlike_ours():
     config, variants = setup(drives=ace)
     with SimDrives(config, variants=variants):
         hw = CanHardware(config)
-        with pytest.raises(StartupError, match=r"slider1 \(node 1\): 0x60A8 reads .*axes.slider1.position_unit"):
+        with pytest.raises(
+            StartupError, match=r"slider1 \(node 1\): 0x60A8 reads .*axes.slider1.position_unit"
+        ):
             hw.open()
-    units = {n: {"position_unit": p, "velocity_unit": v, "quick_stop_option": 6} for n, (p, v) in ACE_UNITS.items()}
+    units = {
+        n: {"position_unit": p, "velocity_unit": v, "quick_stop_option": 6}
+        for n, (p, v) in ACE_UNITS.items()
+    }
     config, variants = setup(axes=units, drives=ace)
     seen: set[int] = set()
     with stack(config, variants, positions={"joint1": 0.3}) as s:
         np.testing.assert_allclose(s.ctl.measured[:3], [0.40, 0.80, 0.3], atol=1e-5)
         for drive in s.sims:
             for comm in (0x1402, 0x1403, 0x1802, 0x1803):
-                assert drive.values[(comm, 1)] & 0x8000_0000, f"{drive.name} 0x{comm:04X} still valid"
+                assert drive.values[(comm, 1)] & 0x8000_0000, (
+                    f"{drive.name} 0x{comm:04X} still valid"
+                )
             assert drive.values[(cia402.QUICK_STOP_OPTION, 0)] == 6
         # What reaches the bridge's own network: TPDO3/4 of every node, and TPDO1 of one.
         for cob in (0x181, *(base + d.node_id for base in (0x380, 0x480) for d in s.sims)):
@@ -174,19 +201,28 @@ def test_start_up_against_drives_configured_unlike_ours():
         start = s.ctl.measured.copy()
         goal = start + [0, 0, 0.2, 0, 0, 0]
         t0, dt_ns = time.time_ns() + 20_000_000, int(s.ctl.dt * 1e9)
-        steps = 250                                      # 1 s, then 1 s at rest: a stall still ends at rest
+        steps = 250  # 1 s, then 1 s at rest: a stall still ends at rest
         for k in range(2 * steps):
             p = start + (goal - start) * min(k / steps, 1.0)
-            s.loop.push_setpoint(t0 + k * dt_ns, k + 1, p, (goal - start) / (steps * s.ctl.dt) * (k < steps))
+            s.loop.push_setpoint(
+                t0 + k * dt_ns, k + 1, p, (goal - start) / (steps * s.ctl.dt) * (k < steps)
+            )
         s.wait(lambda c: abs(c.measured[2] - goal[2]) < 1e-3, what="joint1 at its goal")
-        assert s.sims["joint1"].physics.measured_position == pytest.approx(goal[2], abs=2e-3)     # the drive's own idea, in rad
+        assert s.sims["joint1"].physics.measured_position == pytest.approx(
+            goal[2], abs=2e-3
+        )  # the drive's own idea, in rad
     assert seen == {0x181}, "PDO3/PDO4 frames on the bus"
 
 
 def test_a_drive_that_knows_only_homing_37_refuses_35_naming_the_object():
-    config, variants = setup(axes={"joint2": {"homing_method": 35}}, drives={"joint2": {"homing_methods": [37]}})
+    config, variants = setup(
+        axes={"joint2": {"homing_method": 35}}, drives={"joint2": {"homing_methods": [37]}}
+    )
     with SimDrives(config, variants=variants):
-        with pytest.raises(StartupError, match=r"joint2 \(node 4\): writing 0x6098:0 \(homing method\) = 0x23 \(35\)"):
+        with pytest.raises(
+            StartupError,
+            match=r"joint2 \(node 4\): writing 0x6098:0 \(homing method\) = 0x23 \(35\)",
+        ):
             CanHardware(config).open()
 
 
@@ -219,12 +255,22 @@ def test_a_drive_that_reboots_is_reconfigured_and_rejoins_at_the_next_fault_rese
     config, variants = setup()
     with stack(config, variants) as s:
         joint2 = s.sims["joint2"]
-        with tool_bus(config) as bus:         # a power cycle, as far as the bus can tell: NMT reset node
-            bus.send(can.Message(arbitration_id=0, data=[0x81, joint2.node_id], is_extended_id=False))
-        s.wait(lambda c: c.fault is not None and c.fault.code == "drive_rebooted", what="the reboot noticed")
+        with tool_bus(config) as bus:  # a power cycle, as far as the bus can tell: NMT reset node
+            bus.send(
+                can.Message(arbitration_id=0, data=[0x81, joint2.node_id], is_extended_id=False)
+            )
+        s.wait(
+            lambda c: c.fault is not None and c.fault.code == "drive_rebooted",
+            what="the reboot noticed",
+        )
         s.wait(lambda c: not c.reconfiguring, what="re-configured")
-        assert joint2.values[(cia402.CONSUMER_HEARTBEAT, 1)] == config.cycle.master_node_id << 16 | 1000
-        s.wait(lambda c: joint2.nmt_state == "OPERATIONAL", what="NMT start")    # the drive takes it in its own thread
+        assert (
+            joint2.values[(cia402.CONSUMER_HEARTBEAT, 1)]
+            == config.cycle.master_node_id << 16 | 1000
+        )
+        s.wait(
+            lambda c: joint2.nmt_state == "OPERATIONAL", what="NMT start"
+        )  # the drive takes it in its own thread
         s.recover()
         assert s.ctl.states == [OE] * 6
         assert "drive_reconfigured" in [f.code for f in s.faults]
@@ -236,7 +282,7 @@ def test_homing_waits_for_a_drive_that_switches_modes_late():
     config, variants = setup(drives={"joint1": {"mode_switch_lag_ms": 60}})
     with stack(config, variants, positions={"joint1": 0.1}) as s:
         startup = s.hw.startups[2]
-        startup.set_mode(cia402.Mode.HOMING)        # what the service's homing handler does, in order
+        startup.set_mode(cia402.Mode.HOMING)  # what the service's homing handler does, in order
         s.loop.request("home:2")
         try:
             s.wait(lambda c: c.homed(2) is not None, what="homing outcome")
@@ -251,8 +297,14 @@ def test_homing_waits_for_a_drive_that_switches_modes_late():
 def test_an_emcy_warning_from_a_drive_does_not_stop_the_arm():
     config, variants = setup()
     with stack(config, variants) as s:
-        with tool_bus(config) as bus:         # joint3 reports CAN error passive, and carries on
-            bus.send(can.Message(arbitration_id=0x85, data=[0x20, 0x81, 0x11, 0, 0, 0, 0, 0], is_extended_id=False))
+        with tool_bus(config) as bus:  # joint3 reports CAN error passive, and carries on
+            bus.send(
+                can.Message(
+                    arbitration_id=0x85,
+                    data=[0x20, 0x81, 0x11, 0, 0, 0, 0, 0],
+                    is_extended_id=False,
+                )
+            )
         s.wait(lambda c: any(f.code == "emcy" for f in s.faults), what="the EMCY")
         n = s.loop.cycle
         s.wait(lambda c: s.loop.cycle > n + 20, what="some cycles")
@@ -275,19 +327,32 @@ def test_an_enable_without_dc_link_says_so():
 def test_commissioning_writes_set_a_drives_factor_group_before_the_units_are_checked():
     """The ace drive counts micrometres; three writes from its manual make it count encoder
     increments (feed = increments per pulley turn), which the packaged config expects."""
-    feed = [[0x608F, 1, "u32", 16384], [0x608F, 2, "u32", 1], [0x6091, 1, "u32", 1], [0x6091, 2, "u32", 1],
-            [0x6092, 1, "u32", 16384], [0x6092, 2, "u32", 1]]
-    config, variants = setup(axes={"slider1": {"commissioning": feed}}, drives={"slider1": {"preset": "ace"}})
+    feed = [
+        [0x608F, 1, "u32", 16384],
+        [0x608F, 2, "u32", 1],
+        [0x6091, 1, "u32", 1],
+        [0x6091, 2, "u32", 1],
+        [0x6092, 1, "u32", 16384],
+        [0x6092, 2, "u32", 1],
+    ]
+    config, variants = setup(
+        axes={"slider1": {"commissioning": feed}}, drives={"slider1": {"preset": "ace"}}
+    )
     with stack(config, variants, enable=False) as s:
         assert s.sims["slider1"].values[(0x6092, 1)] == 16384
         assert s.ctl.measured[0] == pytest.approx(0.40, abs=1e-5)
 
 
 def test_an_axis_naming_the_eds_of_one_drive_refuses_another():
-    config, variants = setup(axes={"joint1": {"eds": "sim/hybrid_arm_drive.eds"}},
-                             drives={"joint1": {"vendor_id": 0xACE}})
+    config, variants = setup(
+        axes={"joint1": {"eds": "sim/hybrid_arm_drive.eds"}},
+        drives={"joint1": {"vendor_id": 0xACE}},
+    )
     with SimDrives(config, variants=variants):
-        with pytest.raises(StartupError, match=r"joint1 \(node 3\): identity 0x1018 reads vendor 0xACE.*expected vendor 0x5E1"):
+        with pytest.raises(
+            StartupError,
+            match=r"joint1 \(node 3\): identity 0x1018 reads vendor 0xACE.*expected vendor 0x5E1",
+        ):
             CanHardware(config).open()
 
 

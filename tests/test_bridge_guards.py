@@ -1,4 +1,5 @@
 """Guards on commanded positions: each violation is reported (never clamped), clean passes."""
+
 import math
 
 import pytest
@@ -26,7 +27,9 @@ def moved(**changes):
 def test_clean_pass(guard):
     assert guard.check(HOME) is None
     assert guard.check(HOME, previous=HOME) is None
-    assert guard.check(moved(slider1=0.404, joint4=1.024), previous=HOME) is None   # exactly at max_step
+    assert (
+        guard.check(moved(slider1=0.404, joint4=1.024), previous=HOME) is None
+    )  # exactly at max_step
 
 
 def test_joint_limits_with_a_tiny_tolerance(guard, model):
@@ -63,8 +66,16 @@ def test_linkage_flat(guard, model):
     assert "maximum carriage spacing" in v.message
 
 
-@pytest.mark.parametrize("name, step", [("slider1", 0.0041), ("slider2", -0.0041), ("joint1", 0.0121),
-                                        ("joint3", -0.0161), ("joint4", 0.0241)])
+@pytest.mark.parametrize(
+    "name, step",
+    [
+        ("slider1", 0.0041),
+        ("slider2", -0.0041),
+        ("joint1", 0.0121),
+        ("joint3", -0.0161),
+        ("joint4", 0.0241),
+    ],
+)
 def test_step_bound(guard, name, step):
     axis = load_bridge_config().axes[name]
     previous = HOME
@@ -73,7 +84,7 @@ def test_step_bound(guard, name, step):
     assert (v.code, v.joint, v.bound) == ("step_bound", name, axis.max_step)
     assert v.value == pytest.approx(step)
     assert name in v.message and "max_step" in v.message
-    assert guard.check(q) is None            # no previous command: no step bound
+    assert guard.check(q) is None  # no previous command: no step bound
 
 
 def test_not_finite_is_a_violation(guard):
@@ -85,7 +96,7 @@ def test_not_clamped_first_violation_wins(guard, model):
     q = moved(slider1=0.0, joint1=10.0)
     v = guard.check(q, previous=HOME)
     assert v.joint == "slider1"
-    assert q == moved(slider1=0.0, joint1=10.0)       # the command is left as it was
+    assert q == moved(slider1=0.0, joint1=10.0)  # the command is left as it was
     with pytest.raises(ValueError, match="6 values"):
         guard.check(HOME[:5])
 
@@ -94,20 +105,22 @@ def test_outside_a_limit_holding_or_returning_is_allowed_but_not_going_further()
     from common.config import load_arm_model
     from services.motor_bridge.config import load_bridge_config
     from services.motor_bridge.core.guards import CommandGuard
+
     guard = CommandGuard.from_config(load_arm_model(), load_bridge_config())
-    past = [0.3, 0.8, 2.975, 0, 0, 0]          # joint1 coasted past 170 deg in a quick stop
-    assert guard.check(past, past) is None                                   # hold there
-    assert guard.check([0.3, 0.8, 2.970, 0, 0, 0], past) is None             # come back
+    past = [0.3, 0.8, 2.975, 0, 0, 0]  # joint1 coasted past 170 deg in a quick stop
+    assert guard.check(past, past) is None  # hold there
+    assert guard.check([0.3, 0.8, 2.970, 0, 0, 0], past) is None  # come back
     v = guard.check([0.3, 0.8, 2.980, 0, 0, 0], past)
-    assert v is not None and v.code == "joint_limit"                         # not further out
+    assert v is not None and v.code == "joint_limit"  # not further out
 
 
 def test_the_step_bound_widens_after_a_late_cycle():
     from common.config import load_arm_model
     from services.motor_bridge.config import load_bridge_config
     from services.motor_bridge.core.guards import CommandGuard
+
     guard = CommandGuard.from_config(load_arm_model(), load_bridge_config())
-    before, after = [0.3, 0.8, 0.0, 0, 0, 0], [0.3, 0.8, 0.02, 0, 0, 0]     # joint1 bound 0.012 rad
+    before, after = [0.3, 0.8, 0.0, 0, 0, 0], [0.3, 0.8, 0.02, 0, 0, 0]  # joint1 bound 0.012 rad
     assert guard.check(after, before).code == "step_bound"
     assert guard.check(after, before, step_scale=2.0) is None
 
@@ -131,24 +144,28 @@ def test_carriage_gap_trips_early_enough_for_a_quick_stop(guard, model, v):
     """Item 1 (issue 19): a quick stop from the commanded speed, after the trip reaches the
     drive, must end at or above the minimum spacing; it used to trip only at the minimum."""
     from services.motor_bridge.core.guards import REACTION_CYCLES, quick_stop_decelerations
+
     violation, last_sent = _closing_stream(guard, v)
     assert violation.code == "carriage_gap" and "braking margin" in violation.message, violation
     decel = quick_stop_decelerations(load_bridge_config())[0]
     stop_m = v * REACTION_CYCLES * guard.period_s + v * v / (2 * decel)
     assert last_sent - stop_m >= model.min_carriage_spacing_m - 1e-6
-    assert last_sent - stop_m < model.min_carriage_spacing_m + v * guard.period_s + 1e-6    # not far too early
+    assert (
+        last_sent - stop_m < model.min_carriage_spacing_m + v * guard.period_s + 1e-6
+    )  # not far too early
 
 
 def test_a_jerk_limited_stop_exactly_at_the_minimum_spacing_never_trips(guard, model):
     """The trajectory plans to the minimum spacing within the carriage's limits (5 m/s^2,
     50 m/s^3): the braking margin must not refuse a plan that brakes in time."""
     from services.motor_bridge.core.setpoints import JerkLimitedHold
+
     joint = model.joints["slider1"]
     for v in (1.5, 0.3, 0.02):
         stop = JerkLimitedHold([0.0], [v], [0.0], joint.max_acceleration, joint.max_jerk)
         end = stop.at(stop.duration).position[0]
         slider2 = 0.9
-        offset = slider2 - model.min_carriage_spacing_m - end       # slider1 ends exactly at the minimum
+        offset = slider2 - model.min_carriage_spacing_m - end  # slider1 ends exactly at the minimum
         previous = None
         for k in range(int(stop.duration / guard.period_s) + 3):
             q = [offset + stop.at(k * guard.period_s).position[0], slider2, 0.0, 0.0, 0.0, 0.0]
@@ -158,13 +175,13 @@ def test_a_jerk_limited_stop_exactly_at_the_minimum_spacing_never_trips(guard, m
 
 def test_the_braking_margin_looks_at_both_carriages_and_the_flat_linkage(guard, model):
     dt = guard.period_s
-    previous = [0.50, 0.66, 0, 0, 0, 0]                      # 160 mm apart
-    one = [0.50 + 1.2 * dt, 0.66, 0, 0, 0, 0]                # one at 1.2 m/s: stops 34 mm later
+    previous = [0.50, 0.66, 0, 0, 0, 0]  # 160 mm apart
+    one = [0.50 + 1.2 * dt, 0.66, 0, 0, 0, 0]  # one at 1.2 m/s: stops 34 mm later
     assert guard.check(one, previous) is None
-    both = [0.50 + 1.2 * dt, 0.66 - 1.2 * dt, 0, 0, 0, 0]    # each at 1.2 m/s towards the other
+    both = [0.50 + 1.2 * dt, 0.66 - 1.2 * dt, 0, 0, 0, 0]  # each at 1.2 m/s towards the other
     v = guard.check(both, previous)
     assert v is not None and v.code == "carriage_gap" and v.value < model.min_carriage_spacing_m
-    same_way = [0.50 + 1.2 * dt, 0.66 + 1.2 * dt, 0, 0, 0, 0]    # moving together: the gap holds
+    same_way = [0.50 + 1.2 * dt, 0.66 + 1.2 * dt, 0, 0, 0, 0]  # moving together: the gap holds
     assert guard.check(same_way, previous) is None
     wide = model.max_carriage_spacing_m - 0.02
     previous = [0.30, 0.30 + wide, 0, 0, 0, 0]

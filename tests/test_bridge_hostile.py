@@ -1,6 +1,7 @@
 """Hostile input on the motor bridge (issue 19): its own process with simulated drives, a real
 Zenoh router on loopback. Drive commands on garbage, setpoints from the future, floods and
 oversized payloads, setpoints past a limit, and the latch of the bridge's own stop."""
+
 from __future__ import annotations
 
 import threading
@@ -21,7 +22,7 @@ from tests.test_motor_bridge import OE, Watch
 KEYS = Keys()
 OFF = "SWITCH ON DISABLED"
 GARBAGE = {
-    "random bytes": bytes.fromhex("c1f3a0ffd9e87b02"),          # 0xc1 is never used in msgpack
+    "random bytes": bytes.fromhex("c1f3a0ffd9e87b02"),  # 0xc1 is never used in msgpack
     "truncated msgpack": msgpack.packb({"axes": ["slider1", "slider2"]})[:-3],
     "an int": msgpack.packb(5),
     "a 1000-deep list": b"\x91" * 1000 + b"\x90",
@@ -40,7 +41,7 @@ def bridge(router, client, tmp_path_factory):
     watch.wait(lambda w: w.states > 5, what="joint states")
     try:
         require_realtime_sim(client, KEYS)
-    except BaseException:          # SlowerRate or a failure: no bridge left running
+    except BaseException:  # SlowerRate or a failure: no bridge left running
         watch.close()
         stop_process(proc)
         raise
@@ -94,8 +95,12 @@ class Stream:
 
     def put(self, stamp_ns: int, position, velocity=(0.0,) * 6, seq: int | None = None):
         self.seq = self.seq + 1 if seq is None else seq
-        self.pub.put(JointCommand(stamp_ns=stamp_ns, seq=self.seq, position=list(position),
-                                  velocity=list(velocity)).to_bytes(), encoding=ENCODING)
+        self.pub.put(
+            JointCommand(
+                stamp_ns=stamp_ns, seq=self.seq, position=list(position), velocity=list(velocity)
+            ).to_bytes(),
+            encoding=ENCODING,
+        )
 
     def ramp(self, start, goal, duration_s=0.4, lead_s=0.1, rate_hz=100.0):
         """A smooth move (1 - cos), every setpoint published at once, stamped from `lead_s`
@@ -151,7 +156,7 @@ def test_drive_commands_on_garbage_are_refused_and_change_nothing(client, bridge
         assert reply["error"] == "bad_request" and "payload" in reply["message"], (name, reply)
     settle(bridge)
     assert bridge.state["drive_state"] == [OFF] * 6
-    if what == "enable":                                 # an empty map still works
+    if what == "enable":  # an empty map still works
         ensure_enabled(client, bridge)
     else:
         assert command(client, what)["drive_state"]
@@ -180,15 +185,30 @@ def test_a_setpoint_from_the_future_does_not_block_the_stream(client, bridge):
     try:
         here = np.array(bridge.state["position"])
         stream.put(time.time_ns() + 3600 * 10**9, here)
-        stream.pub.put(msgpack.packb({"stamp_ns": 2**64 - 1, "seq": stream.seq + 1, "position": here.tolist(),
-                                      "velocity": [0.0] * 6}), encoding=ENCODING)
+        stream.pub.put(
+            msgpack.packb(
+                {
+                    "stamp_ns": 2**64 - 1,
+                    "seq": stream.seq + 1,
+                    "position": here.tolist(),
+                    "velocity": [0.0] * 6,
+                }
+            ),
+            encoding=ENCODING,
+        )
         goal = here + [0, 0, 0, 0, 0, 0.1]
         stream.ramp(here, goal)
-        bridge.wait(lambda w: abs(w.state["position"][5] - goal[5]) < 3e-3, 5.0, what="joint4 at the goal")
+        bridge.wait(
+            lambda w: abs(w.state["position"][5] - goal[5]) < 3e-3, 5.0, what="joint4 at the goal"
+        )
         last = stats.wait(lambda s: s.get("dropped_setpoints_by_reason", {}).get("stamp", 0) >= 1)
-        assert last["dropped_setpoints_by_reason"]["malformed"] >= 1          # 2^64 - 1 is not an int64
-        bridge.wait(lambda w: any(f["code"] == "dropped_inputs" and KEYS.cmd_joints in f["message"]
-                                  for f in w.faults), what="a dropped_inputs warning")
+        assert last["dropped_setpoints_by_reason"]["malformed"] >= 1  # 2^64 - 1 is not an int64
+        bridge.wait(
+            lambda w: any(
+                f["code"] == "dropped_inputs" and KEYS.cmd_joints in f["message"] for f in w.faults
+            ),
+            what="a dropped_inputs warning",
+        )
         assert "fault" not in bridge.state
     finally:
         stream.close()
@@ -197,7 +217,7 @@ def test_a_setpoint_from_the_future_does_not_block_the_stream(client, bridge):
 
 def test_a_setpoint_past_a_limit_is_dropped_on_arrival_and_nothing_moves(client, bridge):
     """Item 19: joint1 moved 4 mrad towards an out-of-limit setpoint before the guard tripped."""
-    command(client, "disable")             # a disable voids whatever an earlier test left buffered
+    command(client, "disable")  # a disable voids whatever an earlier test left buffered
     ensure_enabled(client, bridge)
     stats, stream = Stats(client), Stream(client)
     try:
@@ -205,14 +225,14 @@ def test_a_setpoint_past_a_limit_is_dropped_on_arrival_and_nothing_moves(client,
         here = np.array(bridge.state["position"])
         t0 = time.time_ns() + 60_000_000
         beyond, squeezed = here.copy(), here.copy()
-        beyond[2] = 3.1                                   # joint1's limit is 2.967 rad
-        squeezed[1] = squeezed[0] + 0.05                  # carriages 50 mm apart (minimum 100 mm)
+        beyond[2] = 3.1  # joint1's limit is 2.967 rad
+        squeezed[1] = squeezed[0] + 0.05  # carriages 50 mm apart (minimum 100 mm)
         positions = []
         stream.put(t0, here)
         # Within one stream (< 0.2 s apart): the interpolation starts slowly towards each.
         for k, bad in enumerate((beyond, squeezed)):
             stream.put(t0 + (k + 1) * 150_000_000, bad)
-        for k in range(150):                              # then watch joint1 and the carriages for 0.3 s
+        for _ in range(150):  # then watch joint1 and the carriages for 0.3 s
             bridge.wait(lambda w, n=bridge.states: w.states > n, what="a cycle")
             positions.append(bridge.state["position"])
         moved = np.abs(np.array(positions) - here).max(axis=0)
@@ -233,31 +253,52 @@ def test_a_flood_of_bad_setpoints_does_not_stall_the_cycle(client, bridge):
     ensure_enabled(client, bridge)
     stats = Stats(client)
     # BLOCK: every payload reaches the bridge's session (by default a full queue drops them here).
-    pub = client.declare_publisher(KEYS.cmd_joints, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK)
+    pub = client.declare_publisher(
+        KEYS.cmd_joints, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
+    )
     try:
         before = bridge.log.read_text().count("\n")
-        by_reason = stats.wait(lambda s: "dropped_setpoints_by_reason" in s)["dropped_setpoints_by_reason"]
-        big = msgpack.packb([0.0] * (10 * 2**20 // 9))                            # ~10 MB
-        for attempt in range(5):      # a loaded router may still drop one that large on its way
+        by_reason = stats.wait(lambda s: "dropped_setpoints_by_reason" in s)[
+            "dropped_setpoints_by_reason"
+        ]
+        big = msgpack.packb([0.0] * (10 * 2**20 // 9))  # ~10 MB
+        for attempt in range(5):  # a loaded router may still drop one that large on its way
             pub.put(big, encoding=ENCODING)
             try:
-                stats.wait(lambda s: s["dropped_setpoints_by_reason"]["too_large"] > by_reason["too_large"], 3.0)
+                stats.wait(
+                    lambda s: (
+                        s["dropped_setpoints_by_reason"]["too_large"] > by_reason["too_large"]
+                    ),
+                    3.0,
+                )
                 break
             except AssertionError:
                 if attempt == 4:
                     raise
-        bad = msgpack.packb({"stamp_ns": time.time_ns(), "seq": "x", "position": [0] * 6, "velocity": [0] * 6})
+        bad = msgpack.packb(
+            {"stamp_ns": time.time_ns(), "seq": "x", "position": [0] * 6, "velocity": [0] * 6}
+        )
         for k in range(5000):
             pub.put(bad if k % 2 else b"\xc1" * 40, encoding=ENCODING)
-        last = stats.wait(lambda s: s["dropped_setpoints_by_reason"]["malformed"] >= by_reason["malformed"] + 500, 10.0)
+        last = stats.wait(
+            lambda s: s["dropped_setpoints_by_reason"]["malformed"] >= by_reason["malformed"] + 500,
+            10.0,
+        )
         # What the flood costs a cycle, as the bridge measures it: at most 32 setpoints and
         # about the 0.3 ms budget (it had decoded the whole inbox: 94 ms). The periods are not
         # asserted here: on a loaded 2-core machine quiet seconds stall as long.
         after = stats.wait(lambda s: s["stamp_ns"] > last["stamp_ns"])
-        assert max(last["setpoints_per_cycle_max"], after["setpoints_per_cycle_max"]) <= 32, (last, after)
-        assert max(last["setpoint_intake_cpu_max_us"], after["setpoint_intake_cpu_max_us"]) < 2000, (last, after)
+        assert max(last["setpoints_per_cycle_max"], after["setpoints_per_cycle_max"]) <= 32, (
+            last,
+            after,
+        )
+        assert (
+            max(last["setpoint_intake_cpu_max_us"], after["setpoint_intake_cpu_max_us"]) < 2000
+        ), (last, after)
         new_lines = bridge.log.read_text().splitlines()[before:]
-        assert len([line for line in new_lines if "dropped" in line or "bad setpoint" in line]) <= 5, new_lines[-5:]
+        assert (
+            len([line for line in new_lines if "dropped" in line or "bad setpoint" in line]) <= 5
+        ), new_lines[-5:]
         assert bridge.state["drive_state"] == [OE] * 6
     finally:
         pub.undeclare()
@@ -274,7 +315,9 @@ def test_the_bridges_own_stop_is_latched_and_published(client, bridge):
     token.undeclare()
     bridge.wait(lambda w: "supervisor_lost" in w.fault_codes(), what="supervisor_lost")
     bridge.wait(lambda w: OE not in w.state["drive_state"], what="the quick stop")
-    bridge.wait(lambda w: w.state.get("fault") == "supervisor_lost", what="the latched code in the state")
+    bridge.wait(
+        lambda w: w.state.get("fault") == "supervisor_lost", what="the latched code in the state"
+    )
     with pytest.raises(RemoteError, match="fault_reset"):
         command(client, "enable")
     settle(bridge)
@@ -306,17 +349,20 @@ while True:
     position[2] += 0.1 * (stamp_s - first)              # joint1 at 0.1 rad/s
     seq += 1
     velocity = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]
-    pub.put(JointCommand(stamp_ns=int(stamp_s * 1e9), seq=seq, position=position, velocity=velocity).to_bytes(),
-            encoding=ENCODING)
+    command = JointCommand(stamp_ns=int(stamp_s * 1e9), seq=seq, position=position,
+                           velocity=velocity)
+    pub.put(command.to_bytes(), encoding=ENCODING)
     if seq % 10 == 0:
         print(int(stamp_s * 1e9), flush=True)          # a recent stamp sent (the pipe never fills)
     next_send += 0.01
     time.sleep(max(0.0, next_send - time.monotonic()))
 """
-LEAD_S = 0.8      # within the bridge's SETPOINT_MAX_LEAD_S: the buffer runs this far ahead
+LEAD_S = 0.8  # within the bridge's SETPOINT_MAX_LEAD_S: the buffer runs this far ahead
 
 
-def test_the_trajectory_lost_mid_stream_quick_stops_the_bridge_itself_at_once(router, client, bridge):
+def test_the_trajectory_lost_mid_stream_quick_stops_the_bridge_itself_at_once(
+    router, client, bridge
+):
     """Issue 18 item 2: the trajectory service's token going away while its goal streams
     quick-stops the drives from the bridge's next cycle, latched with a reason naming the lost
     service; no supervisor runs here, and the plan the bridge holds still runs LEAD_S ahead, so
@@ -328,21 +374,34 @@ def test_the_trajectory_lost_mid_stream_quick_stops_the_bridge_itself_at_once(ro
     import sys
 
     from tests.conftest import REPO
+
     ensure_enabled(client, bridge)
     start = bridge.state["position"]
-    proc = subprocess.Popen([sys.executable, "-c", STREAMER, router, json.dumps(start), str(LEAD_S)], cwd=REPO,
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", STREAMER, router, json.dumps(start), str(LEAD_S)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
-        bridge.wait(lambda w: abs(w.state["velocity"][2] - 0.1) < 0.03, 20, what="joint1 following the stream")
+        bridge.wait(
+            lambda w: abs(w.state["velocity"][2] - 0.1) < 0.03,
+            20,
+            what="joint1 following the stream",
+        )
         with bridge.cond:
             bridge.recorded = []
         os.kill(proc.pid, signal.SIGKILL)
-        bridge.wait(lambda w: "trajectory_lost" in w.fault_codes(), what="the bridge's own trajectory_lost")
-        stopped = bridge.wait(lambda w: next((s for s in w.recorded if OE not in s["drive_state"]), None),
-                              what="a state with the drives quick-stopped")
+        bridge.wait(
+            lambda w: "trajectory_lost" in w.fault_codes(), what="the bridge's own trajectory_lost"
+        )
+        stopped = bridge.wait(
+            lambda w: next((s for s in w.recorded if OE not in s["drive_state"]), None),
+            what="a state with the drives quick-stopped",
+        )
     finally:
         proc.kill()
-        sent = proc.stdout.read().split()           # up to its end: the last stamp it printed
+        sent = proc.stdout.read().split()  # up to its end: the last stamp it printed
         proc.wait()
         with bridge.cond:
             bridge.recorded = None
@@ -354,6 +413,6 @@ def test_the_trajectory_lost_mid_stream_quick_stops_the_bridge_itself_at_once(ro
     assert "trajectory" in fault["message"] and fault["source"] == "motor_bridge", fault
     assert not any(f["code"] == "stale_setpoints" for f in bridge.faults)
     with pytest.raises(RemoteError, match="fault_reset"):
-        command(client, "enable")                  # latched like the bridge's other stops
+        command(client, "enable")  # latched like the bridge's other stops
     command(client, "fault_reset")
     assert command(client, "enable")["drive_state"] == [OE] * 6

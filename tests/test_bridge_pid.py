@@ -1,4 +1,5 @@
 """The segmented PID: gains per range, bumpless switching, anti-windup, closed loop."""
+
 import math
 
 import pytest
@@ -8,7 +9,7 @@ from hypothesis import strategies as st
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.core.pid import SegmentedPid
 
-DT = 0.002          # 500 Hz
+DT = 0.002  # 500 Hz
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +21,20 @@ def make(slider, max_velocity=1.5, **kw):
     return SegmentedPid.from_axis(slider, max_velocity, **kw)
 
 
-@pytest.mark.parametrize("error, k", [(0.004, 0), (0.010, 0), (-0.010, 0), (0.0101, 1), (-0.3, 1),
-                                      (0.5, 1), (0.7, 2), (-1.2, 2), (1.5, 2)])
+@pytest.mark.parametrize(
+    "error, k",
+    [
+        (0.004, 0),
+        (0.010, 0),
+        (-0.010, 0),
+        (0.0101, 1),
+        (-0.3, 1),
+        (0.5, 1),
+        (0.7, 2),
+        (-1.2, 2),
+        (1.5, 2),
+    ],
+)
 def test_each_range_picks_its_gains(slider, error, k):
     pid = make(slider, max_velocity=100.0)
     out = pid.update(error, 0.0, 0.0, 0.2, DT)
@@ -44,7 +57,7 @@ def test_no_derivative_kick_on_a_target_step(slider):
     pid = make(slider, max_velocity=100.0)
     pid.update(0.300, 0.0, 0.300, 0.0, DT)
     before = pid.last
-    pid.update(0.305, 0.0, 0.300, 0.0, DT)      # target jumps 5 mm, the carriage has not moved
+    pid.update(0.305, 0.0, 0.300, 0.0, DT)  # target jumps 5 mm, the carriage has not moved
     assert pid.last.d == before.d == 0.0
     assert pid.last.output == pytest.approx(slider.pid_kp[0] * 0.005 + pid.last.i)
 
@@ -52,7 +65,7 @@ def test_no_derivative_kick_on_a_target_step(slider):
 def test_velocity_from_positions_without_tpdo2(slider):
     pid = make(slider, max_velocity=100.0)
     pid.update(0.3, 0.0, 0.3, None, DT)
-    pid.update(0.3, 0.0, 0.3 + 0.1 * DT, None, DT)     # moving at 0.1 m/s
+    pid.update(0.3, 0.0, 0.3 + 0.1 * DT, None, DT)  # moving at 0.1 m/s
     assert pid.last.d == pytest.approx(-slider.pid_kd[0] * 0.1)
 
 
@@ -82,15 +95,19 @@ def test_range_switch_is_bumpless(slider, boundary):
 
 def test_bump_fades_to_the_new_gains(slider):
     pid = make(slider, max_velocity=100.0, blend_s=0.05)
-    pid.update(1.0, 0.0, 1.0 - 0.6, 0.0, DT)         # range 2
-    pid.update(1.0, 0.0, 1.0 - 0.4, 0.0, DT)         # range 1: bump takes the P step
-    assert abs(pid.last.bump) == pytest.approx(abs(slider.pid_kp[2] - slider.pid_kp[1]) * 0.4, rel=0.05)
-    for _ in range(round(0.5 / DT)):                 # ten time constants
+    pid.update(1.0, 0.0, 1.0 - 0.6, 0.0, DT)  # range 2
+    pid.update(1.0, 0.0, 1.0 - 0.4, 0.0, DT)  # range 1: bump takes the P step
+    assert abs(pid.last.bump) == pytest.approx(
+        abs(slider.pid_kp[2] - slider.pid_kp[1]) * 0.4, rel=0.05
+    )
+    for _ in range(round(0.5 / DT)):  # ten time constants
         pid.update(1.0, 0.0, 1.0 - 0.4, 0.0, DT)
     assert abs(pid.last.bump) < 1e-4 * 0.8
 
 
-def simulate(pid, target, x, seconds, bias=0.0, tau=1 / (2 * math.pi * 30), max_plant_velocity=math.inf):
+def simulate(
+    pid, target, x, seconds, bias=0.0, tau=1 / (2 * math.pi * 30), max_plant_velocity=math.inf
+):
     """A carriage under a CSV drive: the velocity loop follows the command with a first-order
     lag (30 Hz) and a constant velocity error `bias` (friction droop)."""
     v, xs = 0.0, []
@@ -105,12 +122,12 @@ def simulate(pid, target, x, seconds, bias=0.0, tau=1 / (2 * math.pi * 30), max_
 
 def test_closed_loop_converges_without_steady_state_error(slider):
     pid = make(slider)
-    bias = -0.005                       # P alone would leave 0.005 / kp = 0.6 mm
+    bias = -0.005  # P alone would leave 0.005 / kp = 0.6 mm
     xs, v = simulate(pid, 0.8, 0.1, 30.0, bias=bias)
     assert abs(xs[-1] - 0.8) < 1e-5
     assert abs(xs[-1] - 0.8) < 0.02 * abs(bias) / slider.pid_kp[0]
-    assert max(xs) < 0.8 + 0.002        # a 0.7 m move, at most 2 mm overshoot
-    assert abs(v + bias) < 1e-4         # standing still
+    assert max(xs) < 0.8 + 0.002  # a 0.7 m move, at most 2 mm overshoot
+    assert abs(v + bias) < 1e-4  # standing still
 
 
 def test_anti_windup_bounds_the_overshoot():
@@ -126,7 +143,9 @@ def test_anti_windup_bounds_the_overshoot():
 
 @given(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-3.0, 3.0))
 def test_output_never_exceeds_max_velocity(target, actual, ff, v):
-    pid = SegmentedPid([0.01, 0.5, 1.212], [8, 6, 4], [2, 0.5, 0], [0.05, 0.02, 0], max_velocity=1.5)
+    pid = SegmentedPid(
+        [0.01, 0.5, 1.212], [8, 6, 4], [2, 0.5, 0], [0.05, 0.02, 0], max_velocity=1.5
+    )
     for _ in range(3):
         assert abs(pid.update(target, ff, actual, v, DT)) <= 1.5
     assert abs(pid.last.i) <= 1.5

@@ -3,6 +3,7 @@
 Every test has its own python-can `virtual` channel. The tests produce SYNC themselves and wait
 for the drives' TPDOs (or EMCY, heartbeat, SDO replies) with timeouts; nothing sleeps.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -14,8 +15,8 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 
-from services.motor_bridge.protocol import cia402
 from services.motor_bridge.config import load_bridge_config
+from services.motor_bridge.protocol import cia402
 from services.motor_bridge.protocol.pdo_layout import PDO_INVALID, TPDO1, layout_for, mapping_entry
 from services.motor_bridge.sim import AxisPhysics, Drive, SimDrives
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
@@ -27,7 +28,12 @@ NODE = {name: axis.node_id for name, axis in CONFIG.axes.items()}
 CPU = {name: axis.counts_per_unit for name, axis in CONFIG.axes.items()}
 WAIT_S = 2.0
 
-SOD, RTSO, SO, OE = 0x0250, 0x0231, 0x0233, 0x0237        # + bit 9 remote, bit 4 DC link; OE adds mode bits
+SOD, RTSO, SO, OE = (
+    0x0250,
+    0x0231,
+    0x0233,
+    0x0237,
+)  # + bit 9 remote, bit 4 DC link; OE adds mode bits
 
 
 class Master:
@@ -35,7 +41,7 @@ class Master:
 
     def __init__(self, channel: str, node_ids: list[int]):
         self.network = canopen.Network()
-        self.network.NOTIFIER_CYCLE = 0.05       # a quick disconnect
+        self.network.NOTIFIER_CYCLE = 0.05  # a quick disconnect
         self.network.connect(interface="virtual", channel=channel)
         self.nodes = {}
         self.heartbeats: dict[int, list[tuple[float, int]]] = {n: [] for n in node_ids}
@@ -65,18 +71,24 @@ class Master:
     def nmt(self, command: int, nid: int) -> None:
         self.network.send_message(0, bytes([command, nid]))
 
-    def cycle(self, commands: dict[int, tuple[int, int]], expect_tpdo: bool = True) -> dict[int, tuple[int, int, int]]:
+    def cycle(
+        self, commands: dict[int, tuple[int, int]], expect_tpdo: bool = True
+    ) -> dict[int, tuple[int, int, int]]:
         """RPDO1 (controlword, target) per node, SYNC, then wait for every node's TPDO1."""
         with self._cond:
             self._tpdo.clear()
         for nid, (cw, target) in commands.items():
             self.network.send_message(0x200 + nid, struct.pack("<Hi", cw, target))
         self.network.sync.transmit()
-        got = self.wait_for(lambda: all(n in self._tpdo for n in commands), WAIT_S if expect_tpdo else 0.1)
+        got = self.wait_for(
+            lambda: all(n in self._tpdo for n in commands), WAIT_S if expect_tpdo else 0.1
+        )
         assert got == expect_tpdo, f"TPDO1 from {sorted(self._tpdo)} of {sorted(commands)}"
         return {n: struct.unpack("<Hih", self._tpdo[n]) for n in commands} if got else {}
 
-    def map_pdo(self, nid: int, comm: int, mapping: int, cob_id: int, entries: tuple[int, ...]) -> None:
+    def map_pdo(
+        self, nid: int, comm: int, mapping: int, cob_id: int, entries: tuple[int, ...]
+    ) -> None:
         """The CiA 301 order, raw SDO: invalidate, clear, entries, count, validate."""
         sdo = self.nodes[nid].sdo
         sdo.download(comm, 1, struct.pack("<I", cob_id | PDO_INVALID))
@@ -103,7 +115,9 @@ def bench(request):
         kwargs.setdefault("own_clock", False)
         channel = f"sim-drive-{request.node.name}-{uuid.uuid4().hex[:8]}"
         master = Master(channel, [NODE[n] for n in names])
-        drives = SimDrives(CONFIG, interface="virtual", channel=channel, names=tuple(names), **kwargs)
+        drives = SimDrives(
+            CONFIG, interface="virtual", channel=channel, names=tuple(names), **kwargs
+        )
         made.append((drives, master))
         drives.start()
         return drives, master
@@ -133,25 +147,31 @@ def use_csv(master: Master, nid: int) -> None:
 def test_identity_and_device_type_upload_as_bytes(bench):
     drives, master = bench(["joint2"])
     sdo = master.nodes[NODE["joint2"]].sdo
-    assert sdo.upload(0x1000, 0) == bytes([0x92, 0x01, 0x02, 0x00])     # CiA 402 servo drive
+    assert sdo.upload(0x1000, 0) == bytes([0x92, 0x01, 0x02, 0x00])  # CiA 402 servo drive
     assert sdo.upload(0x1018, 1) == struct.pack("<I", VENDOR_ID)
     assert sdo.upload(0x1018, 2) == struct.pack("<I", PRODUCT_CODE)
     assert sdo.upload(0x1018, 3) == struct.pack("<I", REVISION)
-    assert sdo.upload(0x1018, 4) == bytes([NODE["joint2"], 0, 0, 0])   # serial = node id
-    assert sdo[0x1400][1].raw == 0x200 + NODE["joint2"] and sdo[0x1801][1].raw == PDO_INVALID | 0x280 + NODE["joint2"]
+    assert sdo.upload(0x1018, 4) == bytes([NODE["joint2"], 0, 0, 0])  # serial = node id
+    assert (
+        sdo[0x1400][1].raw == 0x200 + NODE["joint2"]
+        and sdo[0x1801][1].raw == PDO_INVALID | 0x280 + NODE["joint2"]
+    )
     with pytest.raises(canopen.SdoAbortedError):
-        sdo.download(0x1018, 1, b"\0\0\0\0")                               # read-only
+        sdo.download(0x1018, 1, b"\0\0\0\0")  # read-only
 
 
-@pytest.mark.parametrize("entry, table", [
-    (mapping_entry(0x6040, 0, 16), bytes([0x10, 0x00, 0x40, 0x60])),
-    (mapping_entry(0x607A, 0, 32), bytes([0x20, 0x00, 0x7A, 0x60])),
-    (mapping_entry(0x60FF, 0, 32), bytes([0x20, 0x00, 0xFF, 0x60])),
-    (mapping_entry(0x6041, 0, 16), bytes([0x10, 0x00, 0x41, 0x60])),
-    (mapping_entry(0x6064, 0, 32), bytes([0x20, 0x00, 0x64, 0x60])),
-    (mapping_entry(0x6077, 0, 16), bytes([0x10, 0x00, 0x77, 0x60])),
-    (mapping_entry(0x6099, 2, 32), bytes([0x20, 0x02, 0x99, 0x60])),
-])
+@pytest.mark.parametrize(
+    "entry, table",
+    [
+        (mapping_entry(0x6040, 0, 16), bytes([0x10, 0x00, 0x40, 0x60])),
+        (mapping_entry(0x607A, 0, 32), bytes([0x20, 0x00, 0x7A, 0x60])),
+        (mapping_entry(0x60FF, 0, 32), bytes([0x20, 0x00, 0xFF, 0x60])),
+        (mapping_entry(0x6041, 0, 16), bytes([0x10, 0x00, 0x41, 0x60])),
+        (mapping_entry(0x6064, 0, 32), bytes([0x20, 0x00, 0x64, 0x60])),
+        (mapping_entry(0x6077, 0, 16), bytes([0x10, 0x00, 0x77, 0x60])),
+        (mapping_entry(0x6099, 2, 32), bytes([0x20, 0x02, 0x99, 0x60])),
+    ],
+)
 def test_mapping_entry_bytes(entry, table):
     assert struct.pack("<I", entry) == table
 
@@ -159,7 +179,10 @@ def test_mapping_entry_bytes(entry, table):
 def test_bridge_pdo_data():
     csp, csv = layout_for(3, "csp", map_velocity_actual=True).mapped, layout_for(1, "csv").mapped
     assert [(p.comm_index, p.cob_id, p.transmission_type, p.size_bytes) for p in csp] == [
-        (0x1400, 0x203, 1, 6), (0x1800, 0x183, 1, 8), (0x1801, 0x283, 1, 4)]
+        (0x1400, 0x203, 1, 6),
+        (0x1800, 0x183, 1, 8),
+        (0x1801, 0x283, 1, 4),
+    ]
     assert csp[0].entries == (0x60400010, 0x607A0020) and csv[0].entries == (0x60400010, 0x60FF0020)
     assert TPDO1 == (0x60410010, 0x60640020, 0x60770010) and len(csv) == 2
 
@@ -171,11 +194,13 @@ def test_the_simulated_drive_serves_the_bridge_layout_by_default(node_id):
     od = drive_object_dictionary(node_id)
     lay = layout_for(node_id, "csp")
     for pdo in (lay.rpdo1, lay.tpdo1):
-        assert od[pdo.comm_index][1].default == pdo.cob_id                 # valid: bit 31 clear
+        assert od[pdo.comm_index][1].default == pdo.cob_id  # valid: bit 31 clear
         assert od[pdo.comm_index][2].default == pdo.transmission_type == 1
         assert od[pdo.map_index][0].default == len(pdo.entries)
-        assert tuple(od[pdo.map_index][k + 1].default for k in range(len(pdo.entries))) == pdo.entries
-    assert od[0x1801][1].default == PDO_INVALID | 0x280 + node_id       # TPDO2: until the bridge maps it
+        assert (
+            tuple(od[pdo.map_index][k + 1].default for k in range(len(pdo.entries))) == pdo.entries
+        )
+    assert od[0x1801][1].default == PDO_INVALID | 0x280 + node_id  # TPDO2: until the bridge maps it
 
 
 def test_mapping_written_over_sdo_is_checked_and_used(bench):
@@ -183,25 +208,37 @@ def test_mapping_written_over_sdo_is_checked_and_used(bench):
     nid, sdo = NODE["joint1"], master.nodes[NODE["joint1"]].sdo
     aborts = {}
     for label, (index, sub, data) in {
-            "entry while valid": (0x1A00, 1, struct.pack("<I", 0x60410010)),
-            "COB-ID change while valid": (0x1800, 1, struct.pack("<I", 0x190 + nid))}.items():
+        "entry while valid": (0x1A00, 1, struct.pack("<I", 0x60410010)),
+        "COB-ID change while valid": (0x1800, 1, struct.pack("<I", 0x190 + nid)),
+    }.items():
         with pytest.raises(canopen.SdoAbortedError) as err:
             sdo.download(index, sub, data)
         aborts[label] = err.value.code
     sdo.download(0x1800, 1, struct.pack("<I", PDO_INVALID | 0x180 + nid))
     sdo.download(0x1A00, 0, b"\x00")
-    for label, entry in {"not mappable": 0x60650020, "wrong length": 0x60410020, "no object": 0x20000010}.items():
+    for label, entry in {
+        "not mappable": 0x60650020,
+        "wrong length": 0x60410020,
+        "no object": 0x20000010,
+    }.items():
         with pytest.raises(canopen.SdoAbortedError) as err:
             sdo.download(0x1A00, 1, struct.pack("<I", entry))
         aborts[label] = err.value.code
-    assert aborts == {"entry while valid": 0x08000022, "COB-ID change while valid": 0x06090030,
-                      "not mappable": 0x06040041, "wrong length": 0x06040043, "no object": 0x06020000}
+    assert aborts == {
+        "entry while valid": 0x08000022,
+        "COB-ID change while valid": 0x06090030,
+        "not mappable": 0x06040041,
+        "wrong length": 0x06040043,
+        "no object": 0x06020000,
+    }
     # A new layout (torque, statusword) on another COB-ID: the TPDO follows it.
     master.map_pdo(nid, 0x1800, 0x1A00, 0x190 + nid, (0x60770010, 0x60410010))
     assert sdo.upload(0x1A00, 2) == bytes([0x10, 0x00, 0x41, 0x60])
     seen = threading.Event()
     frames = []
-    master.network.subscribe(0x190 + nid, lambda cob, data, ts: (frames.append(bytes(data)), seen.set()))
+    master.network.subscribe(
+        0x190 + nid, lambda cob, data, ts: (frames.append(bytes(data)), seen.set())
+    )
     master.nmt(0x01, nid)
     master.network.send_message(0x200 + nid, struct.pack("<Hi", 0x06, 0))
     master.network.sync.transmit()
@@ -213,7 +250,9 @@ def test_canopen_pdo_read_and_save_on_remote_and_local_nodes(bench):
     drives, master = bench(["joint3"])
     nid, remote, local = NODE["joint3"], master.nodes[NODE["joint3"]], drives["joint3"].node
     local.tpdo.read()
-    assert [v.index for v in local.tpdo[1]] == [0x6041, 0x6064, 0x6077] and local.tpdo[1].cob_id == 0x180 + nid
+    assert [v.index for v in local.tpdo[1]] == [0x6041, 0x6064, 0x6077] and local.tpdo[
+        1
+    ].cob_id == 0x180 + nid
     remote.tpdo.read()
     remote.tpdo[2].clear()
     remote.tpdo[2].add_variable(0x606C)
@@ -231,25 +270,32 @@ def test_boot_up_nmt_states_and_reset(bench):
     drives, master = bench(["joint1"])
     nid, sdo = NODE["joint1"], master.nodes[NODE["joint1"]].sdo
     assert master.wait_for(lambda: master.heartbeats[nid][:1] and master.heartbeats[nid][0][1] == 0)
-    master.cycle({nid: (0x06, 0)}, expect_tpdo=False)            # PRE-OPERATIONAL: no PDOs
+    master.cycle({nid: (0x06, 0)}, expect_tpdo=False)  # PRE-OPERATIONAL: no PDOs
     master.nmt(0x01, nid)
     assert master.cycle({nid: (0x06, 0)})[nid][0] == RTSO
-    master.nmt(0x02, nid)                                          # STOPPED: no SDO either
+    master.nmt(0x02, nid)  # STOPPED: no SDO either
     with pytest.raises(canopen.SdoCommunicationError):
         sdo.upload(0x1000, 0)
-    master.nmt(0x82, nid)                                          # reset communication
+    master.nmt(0x82, nid)  # reset communication
     assert master.wait_for(lambda: sum(1 for _, s in master.heartbeats[nid] if s == 0) == 2)
     assert drives["joint1"].nmt_state == "PRE-OPERATIONAL" and sdo[0x1017].raw == 0
 
 
-STATE_TABLE = [   # controlword -> statusword & 0x0277 (no mode bits), from SWITCH ON DISABLED
-    (0x0F, SOD),          # enable operation is not a transition out of SWITCH ON DISABLED
-    (0x06, RTSO), (0x07, SO), (0x0F, OE), (0x07, SO), (0x0F, OE),
-    (0x06, RTSO),         # 8: shutdown from OPERATION ENABLED
-    (0x0F, OE),           # 3+4 in one step
-    (0x00, SOD),          # 9: disable voltage
-    (0x06, RTSO), (0x02, SOD),   # 7: quick stop from READY TO SWITCH ON
-    (0x80, SOD), (0x06, RTSO), (0x0B, SOD),    # bit 2 low is quick stop, whatever bit 3 says
+STATE_TABLE = [  # controlword -> statusword & 0x0277 (no mode bits), from SWITCH ON DISABLED
+    (0x0F, SOD),  # enable operation is not a transition out of SWITCH ON DISABLED
+    (0x06, RTSO),
+    (0x07, SO),
+    (0x0F, OE),
+    (0x07, SO),
+    (0x0F, OE),
+    (0x06, RTSO),  # 8: shutdown from OPERATION ENABLED
+    (0x0F, OE),  # 3+4 in one step
+    (0x00, SOD),  # 9: disable voltage
+    (0x06, RTSO),
+    (0x02, SOD),  # 7: quick stop from READY TO SWITCH ON
+    (0x80, SOD),
+    (0x06, RTSO),
+    (0x0B, SOD),  # bit 2 low is quick stop, whatever bit 3 says
 ]
 
 
@@ -260,7 +306,7 @@ def test_state_machine_statuswords(bench):
     for cw, expected in STATE_TABLE:
         sw = master.cycle({nid: (cw, 0)})[nid][0]
         assert sw & 0x0277 == expected, f"cw 0x{cw:04X}: statusword 0x{sw:04X}"
-        if expected == OE:   # CSP: the drive follows (12); bit 10 is reserved in CSP/CSV
+        if expected == OE:  # CSP: the drive follows (12); bit 10 is reserved in CSP/CSV
             assert sw == OE | cia402.SW_MODE_12
 
 
@@ -269,7 +315,7 @@ def test_canopen_base_node_402_as_master(bench):
     drives, master = bench(["joint1"])
     nid = NODE["joint1"]
     node = BaseNode402(nid, drive_object_dictionary(nid))
-    master.network.add_node(node)          # replaces the plain RemoteNode
+    master.network.add_node(node)  # replaces the plain RemoteNode
     node.nmt.state = "PRE-OPERATIONAL"
     node.rpdo.read()
     node.tpdo.read()
@@ -278,7 +324,7 @@ def test_canopen_base_node_402_as_master(bench):
     node.tpdo[2].add_variable(0x606C)
     node.tpdo[2].trans_type, node.tpdo[2].enabled = 1, True
     node.tpdo.save()
-    node.setup_402_state_machine()         # reads every map back through SDO
+    node.setup_402_state_machine()  # reads every map back through SDO
     assert [v.index for v in node.rpdo[1]] == [0x6040, 0x607A]
     assert [v.index for v in node.tpdo[2]] == [0x6061, 0x606C]
     node.nmt.state = "OPERATIONAL"
@@ -287,7 +333,7 @@ def test_canopen_base_node_402_as_master(bench):
     stop, tpdo = threading.Event(), threading.Condition()
     master.network.subscribe(0x180 + nid, lambda *a: _notify(tpdo))
 
-    def pump():                             # the bridge's cycle, in lockstep with the drive
+    def pump():  # the bridge's cycle, in lockstep with the drive
         while not stop.is_set():
             if node.state == "OPERATION ENABLED":
                 node.rpdo[1]["Target position"].raw = next(ramp)
@@ -305,7 +351,10 @@ def test_canopen_base_node_402_as_master(bench):
         assert node.op_mode == "CYCLIC SYNCHRONOUS POSITION"
         with tpdo:
             assert tpdo.wait_for(lambda: abs(node.tpdo_values[0x6064] - 12000) < 50, 10.0)
-        assert node.statusword & cia402.SW_MODE_12 and abs(drives["joint1"].physics.load * CPU["joint1"] - 12000) < 50
+        assert (
+            node.statusword & cia402.SW_MODE_12
+            and abs(drives["joint1"].physics.load * CPU["joint1"] - 12000) < 50
+        )
         node.state = "SWITCH ON DISABLED"
     finally:
         stop.set()
@@ -324,14 +373,18 @@ def test_csv_enable_move_disable_coasts(bench):
     nid, cpu = NODE["slider1"], CPU["slider1"]
     use_csv(master, nid)
     start = enable(master, nid)[1]
-    v_counts = round(0.2 * cpu)                                 # 0.2 m/s
+    v_counts = round(0.2 * cpu)  # 0.2 m/s
     for _ in range(250):
         sw, pos, torque = master.cycle({nid: (0x0F, v_counts)})[nid]
-    assert sw & cia402.SW_MODE_12 and not sw & cia402.SW_TARGET_REACHED and abs((pos - start) / cpu - 0.2 * 0.5) < 0.01
+    assert (
+        sw & cia402.SW_MODE_12
+        and not sw & cia402.SW_TARGET_REACHED
+        and abs((pos - start) / cpu - 0.2 * 0.5) < 0.01
+    )
     assert torque > 0 and abs(master.nodes[nid].sdo[0x606C].raw - v_counts) < 0.02 * v_counts
-    trace = [master.cycle({nid: (0x07, v_counts)})[nid] for _ in range(200)]   # disable operation
-    assert trace[0][0] & 0x0277 == SO and all(t[2] == 0 for t in trace[2:])   # unpowered
-    assert trace[-1][1] == trace[-2][1] and trace[-1][1] > pos                # coasted to a stop
+    trace = [master.cycle({nid: (0x07, v_counts)})[nid] for _ in range(200)]  # disable operation
+    assert trace[0][0] & 0x0277 == SO and all(t[2] == 0 for t in trace[2:])  # unpowered
+    assert trace[-1][1] == trace[-2][1] and trace[-1][1] > pos  # coasted to a stop
 
 
 def test_quick_stop_decelerates_then_switch_on_disabled(bench):
@@ -350,7 +403,7 @@ def test_quick_stop_decelerates_then_switch_on_disabled(bench):
         if states[-1] == cia402.SWITCH_ON_DISABLED:
             break
     assert states[0] == cia402.QUICK_STOP_ACTIVE and states[-1] == cia402.SWITCH_ON_DISABLED
-    assert all(b >= a - 500 for a, b in zip(sdo_velocity, sdo_velocity[1:]))   # monotonic towards 0
+    assert all(b >= a - 500 for a, b in zip(sdo_velocity, sdo_velocity[1:]))  # monotonic towards 0
     assert abs(sdo_velocity[-1]) < 0.01 * cpu and len(states) > 5
 
 
@@ -359,7 +412,7 @@ def test_following_error_fault_emcy_and_reset(bench):
     nid, node = NODE["joint2"], master.nodes[NODE["joint2"]]
     enable(master, nid)
     window = node.sdo[0x6065].raw
-    sw = master.cycle({nid: (0x0F, window * 3)})[nid][0]        # a jump the loop cannot follow
+    sw = master.cycle({nid: (0x0F, window * 3)})[nid][0]  # a jump the loop cannot follow
     states = [cia402.state_from_statusword(sw)]
     while states[-1] != cia402.FAULT and len(states) < 50:
         sw = master.cycle({nid: (0x0F, window * 3)})[nid][0]
@@ -367,10 +420,18 @@ def test_following_error_fault_emcy_and_reset(bench):
     assert cia402.FAULT_REACTION_ACTIVE in states and states[-1] == cia402.FAULT
     assert sw & cia402.SW_MODE_13
     with node.emcy.emcy_received:
-        assert node.emcy.emcy_received.wait_for(lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S)
-    assert node.emcy.active[0].register & 0x01 and node.sdo[0x603F].raw == 0x8611 and node.sdo[0x1001].raw
+        assert node.emcy.emcy_received.wait_for(
+            lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S
+        )
+    assert (
+        node.emcy.active[0].register & 0x01
+        and node.sdo[0x603F].raw == 0x8611
+        and node.sdo[0x1001].raw
+    )
     pos = master.cycle({nid: (0x00, 0)})[nid][1]
-    assert master.cycle({nid: (0x80, pos)})[nid][0] & 0x0277 == SOD     # fault reset: rising edge of bit 7
+    assert (
+        master.cycle({nid: (0x80, pos)})[nid][0] & 0x0277 == SOD
+    )  # fault reset: rising edge of bit 7
     with node.emcy.emcy_received:
         assert node.emcy.emcy_received.wait_for(lambda: node.emcy.log[-1].code == 0, WAIT_S)
     assert node.emcy.active == [] and node.sdo[0x603F].raw == 0
@@ -387,19 +448,19 @@ def test_homing_on_the_limit_switch(bench, name, method, start):
     nid, cpu, sdo = NODE[name], CPU[name], master.nodes[NODE[name]].sdo
     switch = CONFIG.sim.axes[name].home_switch
     sdo[0x6098].raw = method
-    sdo[0x6099][1].raw = round(0.3 * cpu)          # switch search 0.3 m/s
-    sdo[0x6099][2].raw = round(0.005 * cpu)        # zero search 5 mm/s
+    sdo[0x6099][1].raw = round(0.3 * cpu)  # switch search 0.3 m/s
+    sdo[0x6099][2].raw = round(0.005 * cpu)  # zero search 5 mm/s
     sdo[0x609A].raw = round(10.0 * cpu)
-    sdo[0x607C].raw = round(switch * cpu)          # home offset: the switch edge in rail counts
+    sdo[0x607C].raw = round(switch * cpu)  # home offset: the switch edge in rail counts
     sdo[0x6060].raw = int(cia402.Mode.HOMING)
     enable(master, nid)
     sw = master.cycle({nid: (0x1F, 0)})[nid][0]
-    assert sw & 0x3400 == 0                         # homing in progress
+    assert sw & 0x3400 == 0  # homing in progress
     for _ in range(3000):
         sw, pos, _ = master.cycle({nid: (0x1F, 0)})[nid]
         if sw & 0x3400 != 0:
             break
-    assert sw & 0x3400 == 0x1400, f"homing status 0x{sw:04X}"   # attained + target reached
+    assert sw & 0x3400 == 0x1400, f"homing status 0x{sw:04X}"  # attained + target reached
     load = drives[name].physics.load
     assert abs(load - switch) < 0.002 and abs(pos - load * cpu) < 0.0002 * cpu
     assert master.nodes[nid].sdo[0x6061].raw == cia402.Mode.HOMING
@@ -410,7 +471,7 @@ def test_homing_on_the_current_position(bench):
     nid, sdo = NODE["joint1"], master.nodes[NODE["joint1"]].sdo
     sdo[0x6098].raw, sdo[0x607C].raw, sdo[0x6060].raw = 35, -1234, int(cia402.Mode.HOMING)
     with pytest.raises(canopen.SdoAbortedError):
-        sdo[0x6098].raw = 3                         # a method this drive does not have
+        sdo[0x6098].raw = 3  # a method this drive does not have
     enable(master, nid)
     results = [master.cycle({nid: (0x1F, 0)})[nid] for _ in range(5)]
     assert results[-1][0] & 0x3400 == 0x1400 and results[-1][1] == -1234
@@ -455,7 +516,9 @@ def test_frozen_encoder_and_bus_off(bench):
     sw = master.cycle({nid: (0x0F, v)})[nid][0]
     node = master.nodes[nid]
     with node.emcy.emcy_received:
-        assert node.emcy.emcy_received.wait_for(lambda: [e.code for e in node.emcy.active] == [0x8140], WAIT_S)
+        assert node.emcy.emcy_received.wait_for(
+            lambda: [e.code for e in node.emcy.active] == [0x8140], WAIT_S
+        )
     assert cia402.state_from_statusword(sw) in (cia402.FAULT_REACTION_ACTIVE, cia402.FAULT)
 
 
@@ -467,7 +530,9 @@ def _trace(bench, seed_positions) -> list[int]:
         master.cycle({NODE["joint3"]: (cw, 0), NODE["slider2"]: (cw, 0)})
     trace = []
     for k in range(300):
-        r = master.cycle({NODE["joint3"]: (0x0F, 40 * k), NODE["slider2"]: (0x0F, 30000 if k < 150 else -20000)})
+        r = master.cycle(
+            {NODE["joint3"]: (0x0F, 40 * k), NODE["slider2"]: (0x0F, 30000 if k < 150 else -20000)}
+        )
         trace += [r[NODE["joint3"]][1], r[NODE["joint3"]][2], r[NODE["slider2"]][1]]
     return trace
 
@@ -478,10 +543,13 @@ def test_same_seed_same_trace(bench):
 
 def test_physics_is_seeded_and_pure():
     def run(seed):
-        physics = AxisPhysics(axis_params(CONFIG, "slider1"), CONFIG.cycle.period_s, seed=seed, position=0.5)
+        physics = AxisPhysics(
+            axis_params(CONFIG, "slider1"), CONFIG.cycle.period_s, seed=seed, position=0.5
+        )
         out = []
         for k in range(400):
             physics.step(Drive.VELOCITY if k < 200 else Drive.BRAKE, 0.3)
             out.append((physics.encoder_counts, physics.effort))
         return out
+
     assert run(7) == run(7) and run(7) != run(8)

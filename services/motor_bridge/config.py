@@ -3,6 +3,7 @@
 Loaded like the arm model: the packaged defaults overlaid with `--bridge-config FILE`.
 Every problem is a ConfigError naming the dotted field.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,9 +15,15 @@ from pathlib import Path
 from common.config import JOINT_NAMES, PRISMATIC, load_overlaid_toml
 from common.errors import ConfigError
 from common.fields import flag, integer, number, text, vector
-from services.motor_bridge.commissioning import DriveSettings, drive_settings, homing_method, load_eds, unit_scales
+from services.motor_bridge.commissioning import (
+    DriveSettings,
+    drive_settings,
+    homing_method,
+    load_eds,
+    unit_scales,
+)
 
-PACKAGE_DIR = Path(__file__).parent      # relative EDS names are looked up here after the cwd
+PACKAGE_DIR = Path(__file__).parent  # relative EDS names are looked up here after the cwd
 
 MODES = ("csp", "csv")
 EMCY_REACTIONS = ("quick_stop", "disable", "none")
@@ -64,20 +71,20 @@ class AxisConfig:
     mode: str
     counts_per_unit: float
     rated_torque_nm: float
-    max_step: float                  # m or rad per cycle
+    max_step: float  # m or rad per cycle
     homing_method: int
-    home_position: float             # m or rad: the position 0x607C sets at the home switch
-    homing_speed: float              # m/s or rad/s, switch search; zero search is a tenth
+    home_position: float  # m or rad: the position 0x607C sets at the home switch
+    homing_speed: float  # m/s or rad/s, switch search; zero search is a tenth
     pid_ranges: tuple[float, ...] = ()
     pid_kp: tuple[float, ...] = ()
     pid_ki: tuple[float, ...] = ()
     pid_kd: tuple[float, ...] = ()
-    following_error: float = 0.0     # m: CSV axes, |command - measured| beyond this is a fault
+    following_error: float = 0.0  # m: CSV axes, |command - measured| beyond this is a fault
     encoder_counts_per_rev: int = 0
-    position_per_unit: float = 0.0   # drive position units per m or rad (0: counts_per_unit)
-    velocity_per_unit: float = 0.0   # drive velocity units per m/s or rad/s (0: counts_per_unit)
+    position_per_unit: float = 0.0  # drive position units per m or rad (0: counts_per_unit)
+    velocity_per_unit: float = 0.0  # drive velocity units per m/s or rad/s (0: counts_per_unit)
     drive: DriveSettings = DriveSettings()
-    quick_stop_deceleration: float | None = None    # m/s^2 or rad/s^2, written to 0x6085 when given
+    quick_stop_deceleration: float | None = None  # m/s^2 or rad/s^2, written to 0x6085 when given
 
 
 @dataclass(frozen=True)
@@ -101,14 +108,14 @@ class SimConfig:
     heartbeat_timeout_ms: int
     stale_hold_cycles: int
     axes: dict[str, SimAxisConfig]
-    drive_watchdog_ms: int = 1000    # 0x1016 for drives in the bridge's own process (see bridge.toml)
+    drive_watchdog_ms: int = 1000  # 0x1016 for drives in the bridge's own process (see bridge.toml)
 
 
 @dataclass(frozen=True)
 class BridgeConfig:
     bus: BusConfig
     cycle: CycleConfig
-    axes: dict[str, AxisConfig]      # in joint order
+    axes: dict[str, AxisConfig]  # in joint order
     sim: SimConfig
 
 
@@ -127,14 +134,21 @@ def sim_max_velocity(config: BridgeConfig, name: str) -> float:
 def sim_quick_stop_deceleration(config: BridgeConfig, name: str) -> float:
     """What a simulated drive brakes with on a quick stop (m/s^2 or rad/s^2)."""
     sim = config.sim.axes[name]
-    return min(SIM_QUICK_STOP_SHARE * sim.max_force / sim.inertia,
-               sim_max_velocity(config, name) / SIM_QUICK_STOP_MIN_S)
+    return min(
+        SIM_QUICK_STOP_SHARE * sim.max_force / sim.inertia,
+        sim_max_velocity(config, name) / SIM_QUICK_STOP_MIN_S,
+    )
 
 
 # One set of validators for messages and config files (common/fields.py), naming the field.
-_CHECKS = {(float, False): number(error=ConfigError), (float, True): number(0.0, lo_open=True, error=ConfigError),
-           (int, False): integer(error=ConfigError), (int, True): integer(1, error=ConfigError),
-           (str, False): text(error=ConfigError), (bool, False): flag(error=ConfigError)}
+_CHECKS = {
+    (float, False): number(error=ConfigError),
+    (float, True): number(0.0, lo_open=True, error=ConfigError),
+    (int, False): integer(error=ConfigError),
+    (int, True): integer(1, error=ConfigError),
+    (str, False): text(error=ConfigError),
+    (bool, False): flag(error=ConfigError),
+}
 
 
 def _get(table: dict, key: str, where: str, kind=float, positive=False):
@@ -159,7 +173,9 @@ def _axis(name: str, t: dict) -> AxisConfig:
     counts = counts_per_rev * _get(t, "gear_ratio", where, positive=True)
     prismatic = name in PRISMATIC
     if prismatic:
-        counts /= _get(t, "belt_pitch_m", where, positive=True) * _get(t, "pulley_teeth", where, int, positive=True)
+        counts /= _get(t, "belt_pitch_m", where, positive=True) * _get(
+            t, "pulley_teeth", where, int, positive=True
+        )
     else:
         counts /= 2 * math.pi
     node_id = _get(t, "node_id", where, int)
@@ -167,23 +183,43 @@ def _axis(name: str, t: dict) -> AxisConfig:
         raise ConfigError(f"{where}.node_id", f"expected 1..127, got {node_id}")
     pid = {}
     if mode == "csv":
-        ranges = _get(t, "pid_ranges_m", where, list) and _floats(t, "pid_ranges_m", where, len(t["pid_ranges_m"]))
+        ranges = _get(t, "pid_ranges_m", where, list) and _floats(
+            t, "pid_ranges_m", where, len(t["pid_ranges_m"])
+        )
         if list(ranges) != sorted(ranges) or ranges[0] <= 0:
             raise ConfigError(f"{where}.pid_ranges_m", "expected increasing positive upper bounds")
-        pid = dict(pid_ranges=ranges, **{k: _floats(t, k, where, len(ranges)) for k in ("pid_kp", "pid_ki", "pid_kd")},
-                   following_error=_get(t, "following_error_m", where, positive=True))
+        pid = dict(
+            pid_ranges=ranges,
+            **{k: _floats(t, k, where, len(ranges)) for k in ("pid_kp", "pid_ki", "pid_kd")},
+            following_error=_get(t, "following_error_m", where, positive=True),
+        )
     drive = drive_settings(t, where, prismatic, PACKAGE_DIR)
-    position_scale, velocity_scale = unit_scales(drive, "prismatic" if prismatic else "revolute", counts, counts_per_rev)
-    return AxisConfig(name=name, node_id=node_id, mode=mode, counts_per_unit=counts,
-                      rated_torque_nm=_get(t, "rated_torque_nm", where, positive=True),
-                      max_step=_get(t, "max_step_m" if prismatic else "max_step_rad", where, positive=True),
-                      homing_method=homing_method(t, where),
-                      home_position=_get(t, "home_position_m" if prismatic else "home_position_rad", where),
-                      homing_speed=_get(t, "homing_speed_m_s" if prismatic else "homing_speed_rad_s", where, positive=True),
-                      encoder_counts_per_rev=counts_per_rev, position_per_unit=position_scale,
-                      velocity_per_unit=velocity_scale, drive=drive, **pid,
-                      quick_stop_deceleration=_optional_positive(
-                          t, "quick_stop_deceleration_m_s2" if prismatic else "quick_stop_deceleration_rad_s2", where))
+    position_scale, velocity_scale = unit_scales(
+        drive, "prismatic" if prismatic else "revolute", counts, counts_per_rev
+    )
+    return AxisConfig(
+        name=name,
+        node_id=node_id,
+        mode=mode,
+        counts_per_unit=counts,
+        rated_torque_nm=_get(t, "rated_torque_nm", where, positive=True),
+        max_step=_get(t, "max_step_m" if prismatic else "max_step_rad", where, positive=True),
+        homing_method=homing_method(t, where),
+        home_position=_get(t, "home_position_m" if prismatic else "home_position_rad", where),
+        homing_speed=_get(
+            t, "homing_speed_m_s" if prismatic else "homing_speed_rad_s", where, positive=True
+        ),
+        encoder_counts_per_rev=counts_per_rev,
+        position_per_unit=position_scale,
+        velocity_per_unit=velocity_scale,
+        drive=drive,
+        **pid,
+        quick_stop_deceleration=_optional_positive(
+            t,
+            "quick_stop_deceleration_m_s2" if prismatic else "quick_stop_deceleration_rad_s2",
+            where,
+        ),
+    )
 
 
 def _optional_positive(table: dict, key: str, where: str) -> float | None:
@@ -192,31 +228,49 @@ def _optional_positive(table: dict, key: str, where: str) -> float | None:
 
 def _watchdog(c: dict, cycle: CycleConfig) -> CycleConfig:
     """The master heartbeat, the drives' watch of it and the EMCY warning class."""
-    w = {k: _get(c, k, "cycle", int, positive=True) for k in ("master_node_id", "master_heartbeat_ms",
-                                                               "drive_watchdog_ms") if k in c}
+    w = {
+        k: _get(c, k, "cycle", int, positive=True)
+        for k in ("master_node_id", "master_heartbeat_ms", "drive_watchdog_ms")
+        if k in c
+    }
     warnings = c.get("emcy_warning_codes", list(cycle.emcy_warning_codes))
-    if not isinstance(warnings, list) or not all(isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 0xFFFF
-                                                 for x in warnings):
-        raise ConfigError("cycle.emcy_warning_codes", f"expected a list of EMCY codes 0x0001..0xFFFF, got {warnings!r}")
+    if not isinstance(warnings, list) or not all(
+        isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 0xFFFF for x in warnings
+    ):
+        raise ConfigError(
+            "cycle.emcy_warning_codes",
+            f"expected a list of EMCY codes 0x0001..0xFFFF, got {warnings!r}",
+        )
     reaction = c.get("emcy_warning_reaction", cycle.emcy_warning_reaction)
     if reaction not in EMCY_REACTIONS:
-        raise ConfigError("cycle.emcy_warning_reaction", f"expected one of {', '.join(EMCY_REACTIONS)}, got {reaction!r}")
-    cycle = dataclasses.replace(cycle, **w, emcy_warning_codes=tuple(warnings), emcy_warning_reaction=reaction)
+        raise ConfigError(
+            "cycle.emcy_warning_reaction",
+            f"expected one of {', '.join(EMCY_REACTIONS)}, got {reaction!r}",
+        )
+    cycle = dataclasses.replace(
+        cycle, **w, emcy_warning_codes=tuple(warnings), emcy_warning_reaction=reaction
+    )
     if not 1 <= cycle.master_node_id <= 127:
         raise ConfigError("cycle.master_node_id", f"expected 1..127, got {cycle.master_node_id}")
     if cycle.drive_watchdog_ms < 2 * cycle.master_heartbeat_ms:
-        raise ConfigError("cycle.drive_watchdog_ms", f"must be at least twice cycle.master_heartbeat_ms "
-                          f"({cycle.master_heartbeat_ms} ms), got {cycle.drive_watchdog_ms}")
+        raise ConfigError(
+            "cycle.drive_watchdog_ms",
+            f"must be at least twice cycle.master_heartbeat_ms "
+            f"({cycle.master_heartbeat_ms} ms), got {cycle.drive_watchdog_ms}",
+        )
     return cycle
 
 
 def _check_eds(axes: dict[str, AxisConfig], cycle: CycleConfig) -> dict[str, AxisConfig]:
     """Axes that name an EDS: it must parse and hold every object the start-up touches."""
     from services.motor_bridge.protocol.drive_objects import required_objects
+
     out = {}
     for name, axis in axes.items():
         if axis.drive.eds:
-            drive = load_eds(axis.drive, axis.node_id, f"axes.{name}", required_objects(axis, cycle))
+            drive = load_eds(
+                axis.drive, axis.node_id, f"axes.{name}", required_objects(axis, cycle)
+            )
             axis = dataclasses.replace(axis, drive=drive)
         out[name] = axis
     return out
@@ -224,9 +278,12 @@ def _check_eds(axes: dict[str, AxisConfig], cycle: CycleConfig) -> dict[str, Axi
 
 def bridge_config_from_dict(data: dict) -> BridgeConfig:
     b, c = data.get("bus", {}), data.get("cycle", {})
-    bus = BusConfig(interface=_get(b, "interface", "bus", str), channel=_get(b, "channel", "bus", str),
-                    bitrate=_get(b, "bitrate", "bus", int, positive=True),
-                    load_budget=_get(b, "load_budget", "bus", positive=True))
+    bus = BusConfig(
+        interface=_get(b, "interface", "bus", str),
+        channel=_get(b, "channel", "bus", str),
+        bitrate=_get(b, "bitrate", "bus", int, positive=True),
+        load_budget=_get(b, "load_budget", "bus", positive=True),
+    )
     cycle = CycleConfig(
         rate_hz=_get(c, "rate_hz", "cycle", positive=True),
         tpdo_missed_limit=_get(c, "tpdo_missed_limit", "cycle", int, positive=True),
@@ -238,7 +295,8 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
         stats_period_s=_get(c, "stats_period_s", "cycle", positive=True),
         emcy_reaction=_get(c, "emcy_reaction", "cycle", str),
         map_velocity_actual=_get(c, "map_velocity_actual", "cycle", bool),
-        velocity_offset=_get(c, "velocity_offset", "cycle", bool))
+        velocity_offset=_get(c, "velocity_offset", "cycle", bool),
+    )
     if cycle.emcy_reaction not in EMCY_REACTIONS:
         raise ConfigError("cycle.emcy_reaction", f"expected one of {', '.join(EMCY_REACTIONS)}")
     cycle = _watchdog(c, cycle)
@@ -249,36 +307,53 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
     axes_t = data.get("axes", {})
     for name in axes_t:
         if name not in JOINT_NAMES:
-            raise ConfigError(f"axes.{name}", f"unknown axis; expected one of {', '.join(JOINT_NAMES)}")
+            raise ConfigError(
+                f"axes.{name}", f"unknown axis; expected one of {', '.join(JOINT_NAMES)}"
+            )
     axes = {n: _axis(n, axes_t.get(n, {})) for n in JOINT_NAMES}
     ids = [a.node_id for a in axes.values()]
     if len(set(ids)) != len(ids):
         raise ConfigError("axes.node_id", f"node ids must differ, got {ids}")
     if cycle.master_node_id in ids:
-        raise ConfigError("cycle.master_node_id", f"{cycle.master_node_id} is a drive's node id ({ids})")
+        raise ConfigError(
+            "cycle.master_node_id", f"{cycle.master_node_id} is a drive's node id ({ids})"
+        )
     axes = _check_eds(axes, cycle)
     s = data.get("sim", {})
     sim_axes = {}
     for n in JOINT_NAMES:
         t, where = s.get("axes", {}).get(n, {}), f"sim.axes.{n}"
-        sim_axes[n] = SimAxisConfig(**{k: _get(t, k, where, positive=k not in ("backlash", "home_switch", "coulomb"))
-                                       for k in SimAxisConfig.__dataclass_fields__})
-    sim = SimConfig(seed=_get(s, "seed", "sim", int), transport_delay_cycles=_get(s, "transport_delay_cycles", "sim", int),
-                    tpdo_missed_limit=_get(s, "tpdo_missed_limit", "sim", int, positive=True),
-                    heartbeat_timeout_ms=_get(s, "heartbeat_timeout_ms", "sim", int, positive=True),
-                    stale_hold_cycles=_get(s, "stale_hold_cycles", "sim", int, positive=True), axes=sim_axes,
-                    drive_watchdog_ms=_get(s, "drive_watchdog_ms", "sim", int, positive=True)
-                    if "drive_watchdog_ms" in s else 1000)
+        sim_axes[n] = SimAxisConfig(
+            **{
+                k: _get(t, k, where, positive=k not in ("backlash", "home_switch", "coulomb"))
+                for k in SimAxisConfig.__dataclass_fields__
+            }
+        )
+    sim = SimConfig(
+        seed=_get(s, "seed", "sim", int),
+        transport_delay_cycles=_get(s, "transport_delay_cycles", "sim", int),
+        tpdo_missed_limit=_get(s, "tpdo_missed_limit", "sim", int, positive=True),
+        heartbeat_timeout_ms=_get(s, "heartbeat_timeout_ms", "sim", int, positive=True),
+        stale_hold_cycles=_get(s, "stale_hold_cycles", "sim", int, positive=True),
+        axes=sim_axes,
+        drive_watchdog_ms=_get(s, "drive_watchdog_ms", "sim", int, positive=True)
+        if "drive_watchdog_ms" in s
+        else 1000,
+    )
     config = BridgeConfig(bus=bus, cycle=cycle, axes=axes, sim=sim)
-    from services.motor_bridge.protocol.busload import check_bus_load   # the arithmetic lives there
+    from services.motor_bridge.protocol.busload import check_bus_load  # the arithmetic lives there
+
     check_bus_load(config)
     return config
 
 
-ENV_VAR = "ARM_BRIDGE_CONFIG"      # an overlay for a bridge started by `armctl up` (as the other services')
+ENV_VAR = (
+    "ARM_BRIDGE_CONFIG"  # an overlay for a bridge started by `armctl up` (as the other services')
+)
 
 
 def load_bridge_config(path: str | Path | None = None) -> BridgeConfig:
     """The packaged bridge.toml, overlaid with `path` or $ARM_BRIDGE_CONFIG when given."""
-    return bridge_config_from_dict(load_overlaid_toml("services.motor_bridge", "bridge.toml",
-                                                      path or os.environ.get(ENV_VAR)))
+    return bridge_config_from_dict(
+        load_overlaid_toml("services.motor_bridge", "bridge.toml", path or os.environ.get(ENV_VAR))
+    )

@@ -1,2 +1,2 @@
-"""The bridge's pure core: its data types, the drive lifecycle, the setpoint follower, guards, PID, stats.
+"""The bridge's pure core: data types, drive lifecycle, setpoint follower, guards, PID, stats.
 No bus, no clock, no network; nothing here imports can or canopen."""

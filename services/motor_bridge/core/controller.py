@@ -6,6 +6,7 @@ follows, and the lifecycle's controlwords go out with the follower's targets.
     follower.follow(sample) if lifecycle.following else follower.track(measured)
     lifecycle.controlwords(), follower.targets(...)
 """
+
 from __future__ import annotations
 
 from common.config import ArmModel
@@ -27,7 +28,11 @@ class BridgeController:
         self.config, self.model = config, model
         self.lifecycle = DriveLifecycle(config, initial_counts)
         self.follower = SetpointFollower(config, model, self.lifecycle.measured)
-        self.axes, self.names, self.dt = self.lifecycle.axes, self.lifecycle.names, self.lifecycle.dt
+        self.axes, self.names, self.dt = (
+            self.lifecycle.axes,
+            self.lifecycle.names,
+            self.lifecycle.dt,
+        )
         self.guard = self.follower.guard
         self.step_scale = 1.0
 
@@ -97,14 +102,22 @@ class BridgeController:
         return self.lifecycle.enable_blocker()
 
     # ---------------------------------------------------------------- one cycle
-    def step(self, fb: Feedback, sample: Sample | None, events: list[BusEvent],
-             heartbeat_ages_s: list[float], elapsed_s: float | None = None,
-             lost_services: tuple[str, ...] | list[str] = ()) -> CycleOutput:
+    def step(
+        self,
+        fb: Feedback,
+        sample: Sample | None,
+        events: list[BusEvent],
+        heartbeat_ages_s: list[float],
+        elapsed_s: float | None = None,
+        lost_services: tuple[str, ...] | list[str] = (),
+    ) -> CycleOutput:
         """One cycle. `elapsed_s` since the previous cycle widens the step bound after a late
         cycle (up to MAX_STEP_SCALE periods): the setpoints moved on with the clock meanwhile.
         `lost_services`: the watched services whose liveliness token went away (core/watch.py)."""
         life, follower = self.lifecycle, self.follower
-        self.step_scale = scale = 1.0 if elapsed_s is None else min(max(elapsed_s / self.dt, 1.0), MAX_STEP_SCALE)
+        self.step_scale = scale = (
+            1.0 if elapsed_s is None else min(max(elapsed_s / self.dt, 1.0), MAX_STEP_SCALE)
+        )
         faults: list[FaultEvent] = []
         life.observe(fb, events, heartbeat_ages_s, scale, faults)
         for service in lost_services:
@@ -120,8 +133,14 @@ class BridgeController:
         following = life.following
         if not following:
             follower.void()
-        return CycleOutput(life.controlwords(),
-                           follower.targets(following, life.measured, life.measured_velocity, fb.velocity, scale),
-                           follower.velocity_offsets(), life.measured.tolist(), life.measured_velocity.tolist(),
-                           [codecs.per_mille_to_torque(a, t) for a, t in zip(self.axes, fb.torque)],
-                           list(life.states), faults, life.fault)
+        return CycleOutput(
+            life.controlwords(),
+            follower.targets(following, life.measured, life.measured_velocity, fb.velocity, scale),
+            follower.velocity_offsets(),
+            life.measured.tolist(),
+            life.measured_velocity.tolist(),
+            [codecs.per_mille_to_torque(a, t) for a, t in zip(self.axes, fb.torque)],
+            list(life.states),
+            faults,
+            life.fault,
+        )

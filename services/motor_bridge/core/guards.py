@@ -12,11 +12,12 @@ ends at is the commanded spacing plus both carriages' stopping displacements. Th
 speeds are the commanded steps over the time between samples, not the setpoints' own velocity
 field, which a sender may get wrong.
 """
+
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from common.config import JOINT_NAMES, PRISMATIC
 from services.motor_bridge.config import sim_quick_stop_deceleration
@@ -40,9 +41,9 @@ BRAKING_SLACK = 2.0
 @dataclass(frozen=True)
 class Violation:
     code: str
-    joint: str          # for the spacing checks: slider2, whose offset from slider1 is bounded
-    value: float        # the offending value (position, spacing or step), SI
-    bound: float        # the bound it broke
+    joint: str  # for the spacing checks: slider2, whose offset from slider1 is bounded
+    value: float  # the offending value (position, spacing or step), SI
+    bound: float  # the bound it broke
     message: str
 
 
@@ -51,7 +52,8 @@ def _unit(name: str) -> str:
 
 
 def _not_further_out(value: float, previous: float, lo: float, hi: float) -> bool:
-    """True when `previous` was already outside [lo, hi] and `value` is no further out on that side."""
+    """True when `previous` was already outside [lo, hi] and `value` is no further out on that
+    side."""
     if previous > hi:
         return value <= previous
     if previous < lo:
@@ -63,8 +65,14 @@ class CommandGuard:
     """`max_step` per axis in joint order (m or rad per cycle); `tolerance` forgives
     rounding at a bound (1e-9 m or rad, the kinematics' exactness)."""
 
-    def __init__(self, model, max_step: Sequence[float], tolerance: float = 1e-9, period_s: float | None = None,
-                 quick_stop_decel: Sequence[float] | None = None):
+    def __init__(
+        self,
+        model,
+        max_step: Sequence[float],
+        tolerance: float = 1e-9,
+        period_s: float | None = None,
+        quick_stop_decel: Sequence[float] | None = None,
+    ):
         """With `period_s` and `quick_stop_decel` (m/s^2 of slider1, slider2) the braking
         margin is checked too."""
         if len(max_step) != len(JOINT_NAMES):
@@ -75,29 +83,46 @@ class CommandGuard:
         self.max_step = tuple(float(s) for s in max_step)
         self.tolerance = float(tolerance)
         self.period_s = period_s
-        self.quick_stop_decel = None if quick_stop_decel is None else tuple(float(a) for a in quick_stop_decel)
-        if self.quick_stop_decel is not None and (len(self.quick_stop_decel) != 2 or min(self.quick_stop_decel) <= 0):
+        self.quick_stop_decel = (
+            None if quick_stop_decel is None else tuple(float(a) for a in quick_stop_decel)
+        )
+        if self.quick_stop_decel is not None and (
+            len(self.quick_stop_decel) != 2 or min(self.quick_stop_decel) <= 0
+        ):
             raise ValueError(f"quick_stop_decel: expected two values > 0, got {quick_stop_decel}")
         self.reaction_s = REACTION_CYCLES * period_s if period_s else 0.0
         jerk = max(model.joints[n].max_jerk for n in JOINT_NAMES[:2])
-        self.braking_slack = BRAKING_SLACK * self.reaction_s ** 3 * jerk
+        self.braking_slack = BRAKING_SLACK * self.reaction_s**3 * jerk
 
     @classmethod
-    def from_config(cls, model, bridge_config, tolerance: float = 1e-9) -> "CommandGuard":
-        return cls(model, [bridge_config.axes[n].max_step for n in JOINT_NAMES], tolerance,
-                   bridge_config.cycle.period_s, quick_stop_decelerations(bridge_config))
+    def from_config(cls, model, bridge_config, tolerance: float = 1e-9) -> CommandGuard:
+        return cls(
+            model,
+            [bridge_config.axes[n].max_step for n in JOINT_NAMES],
+            tolerance,
+            bridge_config.cycle.period_s,
+            quick_stop_decelerations(bridge_config),
+        )
 
-    def check(self, commanded: Sequence[float], previous: Sequence[float] | None = None,
-              step_scale: float = 1.0) -> Violation | None:
+    def check(
+        self,
+        commanded: Sequence[float],
+        previous: Sequence[float] | None = None,
+        step_scale: float = 1.0,
+    ) -> Violation | None:
         """The first violation of `commanded` (SI, joint order), or None when it may be sent.
         Without `previous` (the first command after enable) the step bound and the braking
         margin are skipped."""
         violation = self.check_bounds(commanded, previous)
         if violation is None and previous is not None:
-            violation = self._braking(commanded, previous, step_scale) or self._steps(commanded, previous, step_scale)
+            violation = self._braking(commanded, previous, step_scale) or self._steps(
+                commanded, previous, step_scale
+            )
         return violation
 
-    def check_bounds(self, commanded: Sequence[float], reference: Sequence[float] | None = None) -> Violation | None:
+    def check_bounds(
+        self, commanded: Sequence[float], reference: Sequence[float] | None = None
+    ) -> Violation | None:
         """Finite values, joint limits and the spacing bounds only (a setpoint on arrival).
         Outside a bound, a value no further out than `reference`'s is allowed (a way back)."""
         if len(commanded) != len(JOINT_NAMES):
@@ -105,32 +130,53 @@ class CommandGuard:
         tol, previous = self.tolerance, reference
         for name, q in zip(JOINT_NAMES, commanded):
             if not math.isfinite(q):
-                return Violation(NOT_FINITE, name, q, math.nan, f"{name}: commanded {q!r} is not finite")
+                return Violation(
+                    NOT_FINITE, name, q, math.nan, f"{name}: commanded {q!r} is not finite"
+                )
         for k, (name, q, lo, hi) in enumerate(zip(JOINT_NAMES, commanded, self.lower, self.upper)):
             if previous is not None and _not_further_out(q, previous[k], lo - tol, hi + tol):
-                continue      # outside (a quick stop coasted past the limit): holding or returning is allowed
+                # outside (a quick stop coasted past the limit): holding or returning is allowed
+                continue
             if q < lo - tol or q > hi + tol:
                 bound = lo if q < lo else hi
                 side = "below the minimum" if q < lo else "above the maximum"
-                return Violation(JOINT_LIMIT, name, q, bound,
-                                 f"{name}: commanded {q:.6g} {_unit(name)} is {side} {bound:.6g} {_unit(name)}")
+                return Violation(
+                    JOINT_LIMIT,
+                    name,
+                    q,
+                    bound,
+                    f"{name}: commanded {q:.6g} {_unit(name)} is {side} {bound:.6g} {_unit(name)}",
+                )
         spacing = commanded[1] - commanded[0]
         previous_spacing = None if previous is None else previous[1] - previous[0]
-        if previous_spacing is not None and _not_further_out(spacing, previous_spacing, self.min_spacing - tol,
-                                                             self.max_spacing + tol):
+        if previous_spacing is not None and _not_further_out(
+            spacing, previous_spacing, self.min_spacing - tol, self.max_spacing + tol
+        ):
             pass
         elif spacing < self.min_spacing - tol:
             why = "slider2 is behind slider1" if spacing < 0 else "carriages too close"
-            return Violation(CARRIAGE_GAP, "slider2", spacing, self.min_spacing,
-                             f"slider2 - slider1 = {spacing:.6g} m is below the minimum carriage spacing "
-                             f"{self.min_spacing:.6g} m ({why})")
+            return Violation(
+                CARRIAGE_GAP,
+                "slider2",
+                spacing,
+                self.min_spacing,
+                f"slider2 - slider1 = {spacing:.6g} m is below the minimum carriage spacing "
+                f"{self.min_spacing:.6g} m ({why})",
+            )
         elif spacing > self.max_spacing + tol:
-            return Violation(LINKAGE_FLAT, "slider2", spacing, self.max_spacing,
-                             f"slider2 - slider1 = {spacing:.6g} m is above the maximum carriage spacing "
-                             f"{self.max_spacing:.6g} m (the linkage would be flatter than allowed)")
+            return Violation(
+                LINKAGE_FLAT,
+                "slider2",
+                spacing,
+                self.max_spacing,
+                f"slider2 - slider1 = {spacing:.6g} m is above the maximum carriage spacing "
+                f"{self.max_spacing:.6g} m (the linkage would be flatter than allowed)",
+            )
         return None
 
-    def stop_spacing(self, commanded: Sequence[float], previous: Sequence[float], step_scale: float = 1.0) -> float:
+    def stop_spacing(
+        self, commanded: Sequence[float], previous: Sequence[float], step_scale: float = 1.0
+    ) -> float:
         """The carriage spacing a quick stop tripped after `commanded` would end at (m)."""
         if self.period_s is None or self.quick_stop_decel is None:
             raise ValueError("stop_spacing: needs the guard's period_s and quick_stop_decel")
@@ -149,15 +195,29 @@ class CommandGuard:
         closing_speed = (previous_spacing - spacing) / (self.period_s * step_scale)
         slack = self.braking_slack + self.tolerance
         if spacing < previous_spacing and end < self.min_spacing - slack:
-            return Violation(CARRIAGE_GAP, "slider2", end, self.min_spacing,
-                             f"slider2 - slider1 = {spacing:.6g} m closing at {closing_speed:.3g} m/s: a quick stop "
-                             f"would end at {end:.6g} m, below the minimum carriage spacing {self.min_spacing:.6g} m "
-                             f"(braking margin)")
+            return Violation(
+                CARRIAGE_GAP,
+                "slider2",
+                end,
+                self.min_spacing,
+                f"slider2 - slider1 = {spacing:.6g} m closing at {closing_speed:.3g} m/s: a quick "
+                "stop "
+                f"would end at {end:.6g} m, below the minimum carriage spacing "
+                f"{self.min_spacing:.6g} m "
+                f"(braking margin)",
+            )
         if spacing > previous_spacing and end > self.max_spacing + slack:
-            return Violation(LINKAGE_FLAT, "slider2", end, self.max_spacing,
-                             f"slider2 - slider1 = {spacing:.6g} m opening at {-closing_speed:.3g} m/s: a quick stop "
-                             f"would end at {end:.6g} m, above the maximum carriage spacing {self.max_spacing:.6g} m "
-                             f"(braking margin)")
+            return Violation(
+                LINKAGE_FLAT,
+                "slider2",
+                end,
+                self.max_spacing,
+                f"slider2 - slider1 = {spacing:.6g} m opening at {-closing_speed:.3g} m/s: a quick "
+                "stop "
+                f"would end at {end:.6g} m, above the maximum carriage spacing "
+                f"{self.max_spacing:.6g} m "
+                f"(braking margin)",
+            )
         return None
 
     def _steps(self, commanded, previous, step_scale: float) -> Violation | None:
@@ -166,9 +226,14 @@ class CommandGuard:
             bound *= step_scale
             step = q - q0
             if abs(step) > bound + tol:
-                return Violation(STEP_BOUND, name, step, bound,
-                                 f"{name}: commanded step {step:.6g} {_unit(name)} in one cycle exceeds "
-                                 f"max_step {bound:.6g} {_unit(name)}")
+                return Violation(
+                    STEP_BOUND,
+                    name,
+                    step,
+                    bound,
+                    f"{name}: commanded step {step:.6g} {_unit(name)} in one cycle exceeds "
+                    f"max_step {bound:.6g} {_unit(name)}",
+                )
         return None
 
 
@@ -184,6 +249,8 @@ def quick_stop_decelerations(bridge_config) -> tuple[float, float]:
     for name in JOINT_NAMES[:2]:
         decel = getattr(bridge_config.axes[name], "quick_stop_deceleration", None)
         if decel is None:
-            decel = sim_quick_stop_deceleration(bridge_config, name)     # the simulated drive's own value
+            decel = sim_quick_stop_deceleration(
+                bridge_config, name
+            )  # the simulated drive's own value
         out.append(float(decel))
     return out[0], out[1]

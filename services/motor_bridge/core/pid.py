@@ -14,11 +14,12 @@ The distance to go |target - actual| picks a range (upper bounds `ranges`, confi
   offset as large as the P term near the target, which only ki could remove (slowly, or
   never where ki = 0).
 """
+
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 
 @dataclass(frozen=True)
@@ -36,14 +37,26 @@ class PidTerms:
 
 
 class SegmentedPid:
-    def __init__(self, ranges: Sequence[float], kp: Sequence[float], ki: Sequence[float], kd: Sequence[float],
-                 max_velocity: float, max_integral: float | None = None, blend_s: float = 0.05):
+    def __init__(
+        self,
+        ranges: Sequence[float],
+        kp: Sequence[float],
+        ki: Sequence[float],
+        kd: Sequence[float],
+        max_velocity: float,
+        max_integral: float | None = None,
+        blend_s: float = 0.05,
+    ):
         n = len(ranges)
         if n == 0 or not all(len(g) == n for g in (kp, ki, kd)):
-            raise ValueError(f"ranges, kp, ki, kd: expected equal non-zero lengths, got "
-                             f"{len(ranges)}, {len(kp)}, {len(ki)}, {len(kd)}")
+            raise ValueError(
+                f"ranges, kp, ki, kd: expected equal non-zero lengths, got "
+                f"{len(ranges)}, {len(kp)}, {len(ki)}, {len(kd)}"
+            )
         if ranges[0] <= 0 or any(b <= a for a, b in zip(ranges, ranges[1:])):
-            raise ValueError(f"ranges: expected increasing positive upper bounds, got {list(ranges)}")
+            raise ValueError(
+                f"ranges: expected increasing positive upper bounds, got {list(ranges)}"
+            )
         if min(*kp, *ki, *kd) < 0:
             raise ValueError("kp, ki, kd: gains must be >= 0")
         if not max_velocity > 0 or not blend_s > 0:
@@ -56,7 +69,7 @@ class SegmentedPid:
         self.reset()
 
     @classmethod
-    def from_axis(cls, axis, max_velocity: float, **kwargs) -> "SegmentedPid":
+    def from_axis(cls, axis, max_velocity: float, **kwargs) -> SegmentedPid:
         """From an AxisConfig in CSV mode (pid_ranges, pid_kp, pid_ki, pid_kd)."""
         return cls(axis.pid_ranges, axis.pid_kp, axis.pid_ki, axis.pid_kd, max_velocity, **kwargs)
 
@@ -76,8 +89,14 @@ class SegmentedPid:
                 return i
         return len(self.ranges) - 1
 
-    def update(self, target_position: float, target_velocity: float, actual_position: float,
-               actual_velocity: float | None, dt: float) -> float:
+    def update(
+        self,
+        target_position: float,
+        target_velocity: float,
+        actual_position: float,
+        actual_velocity: float | None,
+        dt: float,
+    ) -> float:
         """The velocity command (m/s). Without `actual_velocity` (TPDO2 not mapped) the
         measured velocity is the difference of the positions over `dt`."""
         if not dt > 0:
@@ -92,7 +111,9 @@ class SegmentedPid:
         if self._range is not None and k != self._range:
             # Bumpless: hand the step of the P and D terms over to B.
             j = self._range
-            self._bump += (self.kp[j] - self.kp[k]) * error - (self.kd[j] - self.kd[k]) * actual_velocity
+            self._bump += (self.kp[j] - self.kp[k]) * error - (
+                self.kd[j] - self.kd[k]
+            ) * actual_velocity
         self._range = k
 
         p = self.kp[k] * error
@@ -105,6 +126,14 @@ class SegmentedPid:
             self._integral = max(-self.max_integral, min(self.max_integral, self._integral))
             unclamped = target_velocity + p + self._integral + d + self._bump
         output = max(-self.max_velocity, min(self.max_velocity, unclamped))
-        self.last = PidTerms(k, target_velocity, p, self._integral, d, self._bump, output,
-                             saturated=output != unclamped)
+        self.last = PidTerms(
+            k,
+            target_velocity,
+            p,
+            self._integral,
+            d,
+            self._bump,
+            output,
+            saturated=output != unclamped,
+        )
         return output

@@ -2,17 +2,18 @@
 
 `arm/cmd/joints` setpoints carry `stamp_ns`, the time the arm should be there. Each cycle
 samples the buffer at its own time: cubic Hermite (common/interp.py, the one implementation)
-between the two bracketing setpoints (positions and velocities), the first setpoint held while the stream is still ahead, and
-`stale` with the age past the newest once it has run out; the caller then stops with
-`JerkLimitedHold`.
+between the two bracketing setpoints (positions and velocities), the first setpoint held while
+the stream is still ahead, and `stale` with the age past the newest once it has run out; the
+caller then stops with `JerkLimitedHold`.
 """
+
 from __future__ import annotations
 
 import bisect
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -23,10 +24,10 @@ OK, AHEAD, STALE = "ok", "ahead", "stale"
 
 @dataclass(frozen=True)
 class Sample:
-    position: np.ndarray       # m or rad, joint order
-    velocity: np.ndarray       # zero unless status is ok (a hold)
-    status: str                # ok | ahead | stale
-    stale_ns: int = 0          # how long now is past the newest setpoint (stale only)
+    position: np.ndarray  # m or rad, joint order
+    velocity: np.ndarray  # zero unless status is ok (a hold)
+    status: str  # ok | ahead | stale
+    stale_ns: int = 0  # how long now is past the newest setpoint (stale only)
 
 
 class SetpointBuffer:
@@ -58,13 +59,18 @@ class SetpointBuffer:
         self._points.clear()
         self._seq = None
 
-    def push(self, stamp_ns: int, seq: int, position: Sequence[float], velocity: Sequence[float]) -> bool:
+    def push(
+        self, stamp_ns: int, seq: int, position: Sequence[float], velocity: Sequence[float]
+    ) -> bool:
         """Add one setpoint; False when it was dropped as out of order or duplicate."""
         if self._seq is not None and (seq <= self._seq or stamp_ns <= self._stamps[-1]):
             return False
         p, v = np.array(position, dtype=float), np.array(velocity, dtype=float)
         if p.shape != (self.n_joints,) or v.shape != (self.n_joints,):
-            raise ValueError(f"position, velocity: expected {self.n_joints} values each, got {p.shape}, {v.shape}")
+            raise ValueError(
+                f"position, velocity: expected {self.n_joints} values each, got {p.shape}, "
+                f"{v.shape}"
+            )
         self._seq = seq
         self._stamps.append(int(stamp_ns))
         self._points.append((p, v))
@@ -95,7 +101,7 @@ class HoldState:
     position: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
-    done: bool                 # every joint stands still
+    done: bool  # every joint stands still
 
 
 def _stop_plan(v: float, a: float, a_max: float, j_max: float) -> tuple[tuple[float, float], ...]:
@@ -121,15 +127,21 @@ class JerkLimitedHold:
     acceleration), within per-joint max_acceleration and max_jerk; stepped by `dt`.
     An initial |acceleration| above max_acceleration (a noisy estimate) is clipped."""
 
-    def __init__(self, current_position, current_velocity, current_acceleration,
-                 max_acceleration, max_jerk):
+    def __init__(
+        self, current_position, current_velocity, current_acceleration, max_acceleration, max_jerk
+    ):
         self._p0 = np.array(current_position, dtype=float)
         self._v0 = np.array(current_velocity, dtype=float)
-        a_max, j_max = np.broadcast_to(max_acceleration, self._p0.shape), np.broadcast_to(max_jerk, self._p0.shape)
+        a_max, j_max = (
+            np.broadcast_to(max_acceleration, self._p0.shape),
+            np.broadcast_to(max_jerk, self._p0.shape),
+        )
         if np.any(a_max <= 0) or np.any(j_max <= 0):
             raise ValueError("max_acceleration, max_jerk: must be > 0")
         self._a0 = np.clip(np.array(current_acceleration, dtype=float), -a_max, a_max)
-        self._plans = [_stop_plan(v, a, am, jm) for v, a, am, jm in zip(self._v0, self._a0, a_max, j_max)]
+        self._plans = [
+            _stop_plan(v, a, am, jm) for v, a, am, jm in zip(self._v0, self._a0, a_max, j_max)
+        ]
         self._ends = [sum(d for _, d in plan) for plan in self._plans]
         self.duration = max(self._ends, default=0.0)
         self.elapsed = 0.0
@@ -142,12 +154,12 @@ class JerkLimitedHold:
             pk, vk, ak, left = self._p0[k], self._v0[k], self._a0[k], max(t, 0.0)
             for jerk, duration in plan:
                 h = min(left, duration)
-                pk += vk * h + ak * h * h / 2 + jerk * h ** 3 / 6
+                pk += vk * h + ak * h * h / 2 + jerk * h**3 / 6
                 vk += ak * h + jerk * h * h / 2
                 ak += jerk * h
                 left -= h
             if t >= self._ends[k]:
-                vk, ak = 0.0, 0.0       # at or past the end: exactly still (no rounding drift)
+                vk, ak = 0.0, 0.0  # at or past the end: exactly still (no rounding drift)
             p[k], v[k], a[k] = pk, vk, ak
         return HoldState(p, v, a, done=bool(t >= self.duration))
 

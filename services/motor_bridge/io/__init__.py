@@ -1,1 +1,2 @@
-"""The bridge's I/O: the CAN hardware, the drives' start-up over SDO, the cycle thread that owns both."""
+"""The bridge's I/O: the CAN hardware, the drives' start-up over SDO, the cycle thread owning
+both."""

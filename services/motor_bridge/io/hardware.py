@@ -13,6 +13,7 @@ directly; the decisions are the controller's, except two that must not wait for 
 Between the two, should the process die, each drive watches the master's heartbeat (0x1016)
 and stops by itself per 0x6007.
 """
+
 from __future__ import annotations
 
 import logging
@@ -34,7 +35,7 @@ log = logging.getLogger("motor_bridge.hardware")
 #: Buses whose drives live in this process (python-can's virtual bus, the sim-inline bus): they
 #: stop with it, and share its GIL, so their 0x1016 watch is sim.drive_watchdog_ms, not the cycle's.
 IN_PROCESS_INTERFACES = ("virtual", "sim-inline")
-STOP_TIMEOUT_S = 2.0              # close(): quick stop, then disable, within this
+STOP_TIMEOUT_S = 2.0  # close(): quick stop, then disable, within this
 
 
 class _ErrorFrames(can.Listener):
@@ -43,7 +44,14 @@ class _ErrorFrames(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame:
-            self.sink(BusEvent("bus_error", None, msg.arbitration_id, f"CAN error frame 0x{msg.arbitration_id:X} {msg.data.hex()}"))
+            self.sink(
+                BusEvent(
+                    "bus_error",
+                    None,
+                    msg.arbitration_id,
+                    f"CAN error frame 0x{msg.arbitration_id:X} {msg.data.hex()}",
+                )
+            )
 
 
 class CanHardware:
@@ -56,11 +64,11 @@ class CanHardware:
         n = len(self.axes)
         self._fb = Feedback([0] * n, [0] * n, [0] * n, [None] * n, [False] * n)
         self._pending = 0
-        self.heartbeat_seen = [0.0] * n        # monotonic time of each drive's last heartbeat
+        self.heartbeat_seen = [0.0] * n  # monotonic time of each drive's last heartbeat
         self._can_log = can_log
         self._logger = None
         self.startups: list[DriveStartup] = []
-        self.paused = [False] * n               # re-configuring after a reboot: no RPDOs to it
+        self.paused = [False] * n  # re-configuring after a reboot: no RPDOs to it
         self._reconfig: list[threading.Thread | None] = [None] * n
         self._last_heartbeat_sent = 0.0
         self._last_targets: list[int] = [0] * n
@@ -74,9 +82,12 @@ class CanHardware:
         bus = self.config.bus
         try:
             self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
-        except (OSError, can.CanError) as exc:     # no SocketCAN, no adapter, the interface down
-            raise ArmError(f"cannot open CAN {bus.interface} channel {bus.channel}: {exc}; is the interface up? "
-                           f"(docs/deployment.md)") from exc
+        except (OSError, can.CanError) as exc:  # no SocketCAN, no adapter, the interface down
+            raise ArmError(
+                f"cannot open CAN {bus.interface} channel {bus.channel}: {exc}; is the interface "
+                "up? "
+                f"(docs/deployment.md)"
+            ) from exc
         self.network.notifier.add_listener(_ErrorFrames(self._event))
         self._receiver_priority(self.config.cycle.realtime_priority)
         if self._can_log:
@@ -87,13 +98,21 @@ class CanHardware:
             # cycle thread, for the TPDOs that answer its SYNC) rather than wake the notifier.
             listeners = self.network.notifier.listeners
             self.network.bus.deliver = lambda msg: [listener(msg) for listener in listeners]
-        watchdog = self.config.sim.drive_watchdog_ms if bus.interface in IN_PROCESS_INTERFACES else None
+        watchdog = (
+            self.config.sim.drive_watchdog_ms if bus.interface in IN_PROCESS_INTERFACES else None
+        )
         positions = []
         self._opened = True
         try:
             for i, axis in enumerate(self.axes):
-                startup = DriveStartup(self.network, axis, self.config.cycle, vendor_id, product_code,
-                                       drive_watchdog_ms=watchdog)
+                startup = DriveStartup(
+                    self.network,
+                    axis,
+                    self.config.cycle,
+                    vendor_id,
+                    product_code,
+                    drive_watchdog_ms=watchdog,
+                )
                 self.startups.append(startup)
                 positions.append(startup.run())
                 self._last_targets[i] = positions[-1] if axis.mode == "csp" else 0
@@ -120,7 +139,10 @@ class CanHardware:
                 try:
                     os.sched_setscheduler(reader.native_id, os.SCHED_FIFO, os.sched_param(priority))
                 except (PermissionError, OSError) as exc:
-                    log.info("the CAN receive thread keeps normal scheduling (SCHED_FIFO refused: %s)", exc)
+                    log.info(
+                        "the CAN receive thread keeps normal scheduling (SCHED_FIFO refused: %s)",
+                        exc,
+                    )
                     return
                 log.info("the CAN receive thread runs SCHED_FIFO priority %d", priority)
 
@@ -133,7 +155,9 @@ class CanHardware:
         try:
             if self._opened and not self._stopped and self.network.bus is not None:
                 self.safe_stop()
-        except Exception as exc:       # never keep the process from closing; the drives' own watch remains
+        except (
+            Exception
+        ) as exc:  # never keep the process from closing; the drives' own watch remains
             log.error("safe stop incomplete: %s", exc)
         finally:
             try:
@@ -148,7 +172,7 @@ class CanHardware:
         thread that owns the bus: close() after the loop's last cycle, or the loop itself."""
         self._stopped = True
         n, period = len(self.axes), self.config.cycle.period_s
-        fb = self.read(time.monotonic() + period)        # the last cycle's answers
+        fb = self.read(time.monotonic() + period)  # the last cycle's answers
         deadline = time.monotonic() + timeout_s
         pending, silent = set(range(n)), [0] * n
         while pending and time.monotonic() < deadline:
@@ -158,12 +182,20 @@ class CanHardware:
                 cw, done = stop_controlword(fb.statusword[i])
                 cws.append(cw)
                 silent[i] = 0 if fb.received[i] else silent[i] + 1
-                if (done and fb.received[i]) or silent[i] > self.config.cycle.tpdo_missed_limit or self.paused[i]:
+                if (
+                    (done and fb.received[i])
+                    or silent[i] > self.config.cycle.tpdo_missed_limit
+                    or self.paused[i]
+                ):
                     pending.discard(i)
             self.write(cws, list(self._last_targets))
             fb = self.read(time.monotonic() + period)
         if pending:
-            log.error("safe stop: %s not disabled within %.1f s", ", ".join(self.axes[i].name for i in pending), timeout_s)
+            log.error(
+                "safe stop: %s not disabled within %.1f s",
+                ", ".join(self.axes[i].name for i in pending),
+                timeout_s,
+            )
         for axis in self.axes:
             self._send_frame(codecs.encode_nmt(codecs.NmtCommand.PRE_OPERATIONAL, axis.node_id))
         log.info("drives stopped, disabled and pre-operational")
@@ -195,7 +227,11 @@ class CanHardware:
         now = time.monotonic()
         if now - self._last_heartbeat_sent >= self.config.cycle.master_heartbeat_ms / 1000.0:
             self._last_heartbeat_sent = now
-            self._send_frame(codecs.encode_heartbeat(self.config.cycle.master_node_id, codecs.NmtState.OPERATIONAL))
+            self._send_frame(
+                codecs.encode_heartbeat(
+                    self.config.cycle.master_node_id, codecs.NmtState.OPERATIONAL
+                )
+            )
 
     def _send_frame(self, frame: codecs.Frame) -> None:
         self._send(frame.can_id, frame.data)
@@ -203,7 +239,11 @@ class CanHardware:
     def _send(self, can_id: int, data: bytes) -> None:
         self.network.send_message(can_id, data)
         if self._logger is not None:
-            self._logger(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, timestamp=time.time()))
+            self._logger(
+                can.Message(
+                    arbitration_id=can_id, data=data, is_extended_id=False, timestamp=time.time()
+                )
+            )
 
     def read(self, deadline: float) -> Feedback:
         """Wait until every TPDO1 of this SYNC arrived or the monotonic deadline passed."""
@@ -214,14 +254,21 @@ class CanHardware:
                     break
                 self._lock.wait(left)
             fb = self._fb
-            return Feedback(list(fb.statusword), list(fb.position), list(fb.torque), list(fb.velocity), list(fb.received))
+            return Feedback(
+                list(fb.statusword),
+                list(fb.position),
+                list(fb.torque),
+                list(fb.velocity),
+                list(fb.received),
+            )
 
     def drain_events(self) -> list[BusEvent]:
         with self._lock:
             events, self._events = self._events, []
         return events
 
-    # ---- callbacks: the notifier thread, or with the sim-inline bus the sending thread (cycle, heartbeats, SDO)
+    # ---- callbacks: the notifier thread, or with the sim-inline bus the sending thread (cycle,
+    # heartbeats, SDO)
     def _event(self, event: BusEvent) -> None:
         with self._lock:
             self._events.append(event)
@@ -235,18 +282,24 @@ class CanHardware:
                 return
             with self._lock:
                 fb = self._fb
-                fb.statusword[i], fb.position[i], fb.torque[i] = pdo.statusword, pdo.position_actual, pdo.torque_actual
+                fb.statusword[i], fb.position[i], fb.torque[i] = (
+                    pdo.statusword,
+                    pdo.position_actual,
+                    pdo.torque_actual,
+                )
                 if not fb.received[i]:
                     fb.received[i] = True
                     self._pending -= 1
                     if self._pending <= 0:
                         self._lock.notify_all()
+
         return on_frame
 
     def _on_tpdo2(self, i: int):
         def on_frame(can_id, data, timestamp):
             with self._lock:
                 self._fb.velocity[i] = codecs.decode_tpdo2(bytes(data))
+
         return on_frame
 
     def _on_heartbeat(self, i: int):
@@ -254,6 +307,7 @@ class CanHardware:
             self.heartbeat_seen[i] = time.monotonic()
             if codecs.is_boot_up(data):
                 self._rebooted(i)
+
         return on_frame
 
     # ---------------------------------------------------------------- a drive that rebooted
@@ -261,12 +315,26 @@ class CanHardware:
         """Boot-up from a configured drive: it came back with its defaults, PRE-OPERATIONAL."""
         axis = self.axes[i]
         worker = self._reconfig[i]
-        if self._closed or self._stopped or i >= len(self.startups) or (worker is not None and worker.is_alive()):
+        if (
+            self._closed
+            or self._stopped
+            or i >= len(self.startups)
+            or (worker is not None and worker.is_alive())
+        ):
             return
         self.paused[i] = True
-        self._event(BusEvent("rebooted", axis.name, 0, f"{axis.name} (node {axis.node_id}) rebooted (boot-up "
-                             f"message): re-configuring; fault_reset once it is back"))
-        worker = threading.Thread(target=self._reconfigure, args=(i,), name=f"reconfigure-{axis.name}", daemon=True)
+        self._event(
+            BusEvent(
+                "rebooted",
+                axis.name,
+                0,
+                f"{axis.name} (node {axis.node_id}) rebooted (boot-up "
+                f"message): re-configuring; fault_reset once it is back",
+            )
+        )
+        worker = threading.Thread(
+            target=self._reconfigure, args=(i,), name=f"reconfigure-{axis.name}", daemon=True
+        )
         self._reconfig[i] = worker
         worker.start()
 
@@ -275,13 +343,26 @@ class CanHardware:
         try:
             position = self.startups[i].run()
         except StartupError as exc:
-            self._event(BusEvent("reconfigure_failed", axis.name, 0, f"re-configuring after a reboot failed: {exc}"))
-            return                         # stays paused: its TPDOs stay missing, the fault latched
+            self._event(
+                BusEvent(
+                    "reconfigure_failed",
+                    axis.name,
+                    0,
+                    f"re-configuring after a reboot failed: {exc}",
+                )
+            )
+            return  # stays paused: its TPDOs stay missing, the fault latched
         self._last_targets[i] = position if axis.mode == "csp" else 0
         self.heartbeat_seen[i] = time.monotonic()
         self.paused[i] = False
-        self._event(BusEvent("reconfigured", axis.name, 0, f"{axis.name} (node {axis.node_id}) re-configured "
-                             f"after its reboot"))
+        self._event(
+            BusEvent(
+                "reconfigured",
+                axis.name,
+                0,
+                f"{axis.name} (node {axis.node_id}) re-configured after its reboot",
+            )
+        )
 
     def _on_emcy(self, name: str):
         def on_frame(can_id, data, timestamp):
@@ -290,6 +371,7 @@ class CanHardware:
             except ValueError:
                 return
             self._event(BusEvent("emcy", name, emcy.error_code, emcy.description))
+
         return on_frame
 
 
@@ -306,4 +388,7 @@ def stop_controlword(statusword: int) -> tuple[int, bool]:
         return int(cia402.Command.DISABLE_VOLTAGE if stopped else cia402.Command.QUICK_STOP), False
     if state in (cia402.FAULT, cia402.FAULT_REACTION_ACTIVE):
         return 0, state == cia402.FAULT
-    return int(cia402.Command.DISABLE_VOLTAGE), state in (cia402.SWITCH_ON_DISABLED, cia402.NOT_READY)
+    return int(cia402.Command.DISABLE_VOLTAGE), state in (
+        cia402.SWITCH_ON_DISABLED,
+        cia402.NOT_READY,
+    )

@@ -2,6 +2,7 @@
 outcome from the statusword, then back to CSP/CSV. Every SDO (the mode switches) is carried
 out by the cycle thread on request (ControlLoop.switch_mode); this only asks and waits.
 """
+
 from __future__ import annotations
 
 from common.errors import MessageError
@@ -11,7 +12,7 @@ from services.motor_bridge.protocol import cia402
 
 HOMING_TIMEOUT_S = 30.0
 HOMING_ORDER = ("slider1", "slider2", "joint1", "joint2", "joint3", "joint4")
-MODE_SWITCH_TIMEOUT_S = 1.0           # 0x6061 must show a new 0x6060 within this
+MODE_SWITCH_TIMEOUT_S = 1.0  # 0x6061 must show a new 0x6060 within this
 
 
 def home_axes(loop: ControlLoop, model, axes: list[str] | None) -> list[str]:
@@ -35,9 +36,12 @@ def _check_spacing(loop: ControlLoop, model, i: int) -> None:
     other = loop.status.measured[1 - i]
     spacing = other - axis.home_position if i == 0 else axis.home_position - other
     if not model.min_carriage_spacing_m <= spacing <= model.max_carriage_spacing_m:
-        raise MessageError("axes", f"homing {axis.name} to {axis.home_position:g} m would make the carriage "
-                           f"spacing {spacing:.3f} m (allowed {model.min_carriage_spacing_m:g}.."
-                           f"{model.max_carriage_spacing_m:.3f} m); move the other carriage first")
+        raise MessageError(
+            "axes",
+            f"homing {axis.name} to {axis.home_position:g} m would make the carriage "
+            f"spacing {spacing:.3f} m (allowed {model.min_carriage_spacing_m:g}.."
+            f"{model.max_carriage_spacing_m:.3f} m); move the other carriage first",
+        )
 
 
 def _home_one(loop: ControlLoop, model, i: int) -> None:
@@ -46,7 +50,9 @@ def _home_one(loop: ControlLoop, model, i: int) -> None:
     _check_spacing(loop, model, i)
     status = loop.status
     if not status.all_enabled or status.fault is not None:
-        raise MessageError("request", "homing needs every drive OPERATION ENABLED and no latched fault")
+        raise MessageError(
+            "request", "homing needs every drive OPERATION ENABLED and no latched fault"
+        )
     # The mode first: the drive starts homing on the rising edge of controlword bit 4,
     # which the controller sends one cycle after the request.
     _switch(loop, i, cia402.Mode.HOMING)
@@ -56,15 +62,22 @@ def _home_one(loop: ControlLoop, model, i: int) -> None:
         _switch(loop, i, run_mode)
         raise MessageError("request", str(exc)) from None
     try:
-        if not loop.wait_for(lambda s: s.homed is not None or s.fault is not None or s.homing_axis != i,
-                             HOMING_TIMEOUT_S):
-            raise MessageError("axes", f"{name}: homing did not finish within {HOMING_TIMEOUT_S:g} s")
+        if not loop.wait_for(
+            lambda s: s.homed is not None or s.fault is not None or s.homing_axis != i,
+            HOMING_TIMEOUT_S,
+        ):
+            raise MessageError(
+                "axes", f"{name}: homing did not finish within {HOMING_TIMEOUT_S:g} s"
+            )
         status = loop.status
         if status.homing_axis != i:
             raise MessageError("axes", f"{name}: homing interrupted (a stop, disable or reset)")
         if status.homed is not True:
-            raise MessageError("axes", f"{name}: homing failed ({loop.homing_report(i)}; "
-                               f"fault {status.fault.code if status.fault else 'none'})")
+            raise MessageError(
+                "axes",
+                f"{name}: homing failed ({loop.homing_report(i)}; "
+                f"fault {status.fault.code if status.fault else 'none'})",
+            )
     finally:
         try:
             _switch(loop, i, run_mode)

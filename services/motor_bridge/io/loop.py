@@ -14,10 +14,11 @@ SETPOINT_BUDGET_S of the cycle, are taken from the inbox per cycle (the rest wai
 bounded ring); a payload over MAX_SETPOINT_BYTES is refused before it is decoded; a setpoint
 is dropped, counted per reason and reported through a rate-limited `dropped_inputs` warning
 when it does not decode, is stamped outside [now - SETPOINT_MAX_AGE_S, now +
-SETPOINT_MAX_LEAD_S] on the bridge's clock (core/follower.py), lies outside the joint limits or carriage
-constraints, steps faster than the step bound from the setpoint before it, or is not later
-than the newest one buffered.
+SETPOINT_MAX_LEAD_S] on the bridge's clock (core/follower.py), lies outside the joint limits
+or carriage constraints, steps faster than the step bound from the setpoint before it, or is
+not later than the newest one buffered.
 """
+
 from __future__ import annotations
 
 import collections
@@ -25,9 +26,9 @@ import dataclasses
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from itertools import islice
-from typing import Callable, Iterable
 
 from common.errors import MessageError
 from common.inputs import DropCounter
@@ -41,8 +42,8 @@ from services.motor_bridge.io.mode_switch import ModeSwitch
 from services.motor_bridge.protocol import pdo_layout
 
 log = logging.getLogger("motor_bridge.loop")
-CLOSE_TIMEOUT_S = 10.0    # the last cycle, then the safe stop (hardware.STOP_TIMEOUT_S at most)
-SPIN_S = 0.0003     # the last stretch before a deadline is spun, not slept, to cut wake-up jitter
+CLOSE_TIMEOUT_S = 10.0  # the last cycle, then the safe stop (hardware.STOP_TIMEOUT_S at most)
+SPIN_S = 0.0003  # the last stretch before a deadline is spun, not slept, to cut wake-up jitter
 #: Setpoints decoded per cycle: ~10 us each, so a flood adds at most ~0.3 ms to a 2 ms cycle;
 #: a stream sends one or two per cycle, and a backlog after a stall drains in a few cycles.
 MAX_SETPOINTS_PER_CYCLE = 32
@@ -54,8 +55,8 @@ SETPOINT_BUDGET_S = 0.0003
 #: at 100 Hz sends 5 a cycle, and a budget spent on a preemption (a loaded machine) must not let
 #: the backlog grow until every setpoint is stale when it is read.
 MIN_SETPOINTS_PER_CYCLE = 8
-MAX_SETPOINT_BYTES = 4096           # a setpoint is ~150 bytes; anything far larger is refused undecoded
-SETPOINTS_KEY = "cmd/joints"        # how drops are named when no key is given
+MAX_SETPOINT_BYTES = 4096  # a setpoint is ~150 bytes; anything far larger is refused undecoded
+SETPOINTS_KEY = "cmd/joints"  # how drops are named when no key is given
 #: First bytes of a msgpack map (fixmap, map 16, map 32): anything else is refused undecoded.
 MAP_HEADERS = frozenset(range(0x80, 0x90)) | {0xDE, 0xDF}
 DROP_REASONS = ("too_large", "malformed", "stamp", "limits", "step", "order")
@@ -71,19 +72,24 @@ class LoopStatus:
     fault: FaultEvent | None
     fault_cleared: bool
     all_enabled: bool
-    enabled: bool                    # any drive enabled, or asked to be: the arm may move
+    enabled: bool  # any drive enabled, or asked to be: the arm may move
     measured: tuple[float, ...]
     homing_axis: int | None
-    homed: bool | None               # the homing axis' outcome (None: running, or no homing)
+    homed: bool | None  # the homing axis' outcome (None: running, or no homing)
 
 
 class ControlLoop:
-    def __init__(self, hardware: CanHardware, controller: BridgeController,
-                 on_state: Callable[[int, int, CycleOutput], None],
-                 on_fault: Callable[[FaultEvent], None],
-                 on_stats: Callable[[StatsReport], None],
-                 setpoint_inbox: Callable[[], Iterable] | None = None,
-                 drops: DropCounter | None = None, setpoints_key: str = SETPOINTS_KEY):
+    def __init__(
+        self,
+        hardware: CanHardware,
+        controller: BridgeController,
+        on_state: Callable[[int, int, CycleOutput], None],
+        on_fault: Callable[[FaultEvent], None],
+        on_stats: Callable[[StatsReport], None],
+        setpoint_inbox: Callable[[], Iterable] | None = None,
+        drops: DropCounter | None = None,
+        setpoints_key: str = SETPOINTS_KEY,
+    ):
         self.hw, self.ctl = hardware, controller
         self.axes = controller.axes
         # Drained by the cycle thread itself: raw `arm/cmd/joints` payloads (bytes, or anything
@@ -93,15 +99,18 @@ class ControlLoop:
         self.setpoint_inbox = setpoint_inbox
         self.drops = drops or DropCounter("motor_bridge")
         self.setpoints_key = setpoints_key
-        self.dropped = dict.fromkeys(DROP_REASONS, 0)     # setpoints dropped since start, per reason
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)  # setpoints dropped since start, per reason
         self.on_state, self.on_fault, self.on_stats = on_state, on_fault, on_stats
         cfg = controller.config
         self.period = cfg.cycle.period_s
         self.realtime_priority = cfg.cycle.realtime_priority
         self.stats = CycleStats.from_config(cfg)
         self.setpoints = controller.follower.setpoints
-        self.min_lead_ns = NO_LEAD        # the smallest (stamp - arrival) since the last stats
-        self.intake_max_s, self.intake_max_n = 0.0, 0     # the costliest inbox intake since the last stats
+        self.min_lead_ns = NO_LEAD  # the smallest (stamp - arrival) since the last stats
+        self.intake_max_s, self.intake_max_n = (
+            0.0,
+            0,
+        )  # the costliest inbox intake since the last stats
         self._requests: list[tuple[str, threading.Event, list]] = []
         self._request_lock = threading.Lock()
         self._jobs: list[tuple[ModeSwitch, threading.Event, list]] = []
@@ -112,7 +121,7 @@ class ControlLoop:
         self._thread = threading.Thread(target=self._run, name="bridge-cycle", daemon=True)
         self.cycle = 0
         self.status = self._status()
-        self.changed = threading.Condition()      # notified after every cycle (for waiters)
+        self.changed = threading.Condition()  # notified after every cycle (for waiters)
         self._n_axes = len(controller.axes)
 
     # ---------------------------------------------------------------- from other threads
@@ -121,7 +130,9 @@ class ControlLoop:
         now_ns = time.time_ns()
         refused = self.ctl.follower.push(stamp_ns, seq, position, velocity, now_ns)
         if refused is None or refused[0] in ("step", "order"):
-            self.min_lead_ns = min(self.min_lead_ns, stamp_ns - now_ns)     # how close to late they come
+            self.min_lead_ns = min(
+                self.min_lead_ns, stamp_ns - now_ns
+            )  # how close to late they come
         if refused is not None:
             return self.drop_setpoint(*refused)
         return True
@@ -136,7 +147,9 @@ class ControlLoop:
         """One raw arm/cmd/joints payload: size first, then decode, then push_setpoint."""
         size = len(payload)
         if size > MAX_SETPOINT_BYTES:
-            return self.drop_setpoint("too_large", f"payload: {size} bytes (at most {MAX_SETPOINT_BYTES})")
+            return self.drop_setpoint(
+                "too_large", f"payload: {size} bytes (at most {MAX_SETPOINT_BYTES})"
+            )
         raw = bytes(payload)
         if not raw or raw[0] not in MAP_HEADERS:
             return self.drop_setpoint("malformed", "payload: expected a msgpack map")
@@ -159,7 +172,9 @@ class ControlLoop:
         """Axis `axis_index`'s mode of operation over SDO, done by the cycle thread (one SDO
         transfer a cycle, between its SYNCs); raises StartupError when the drive does not follow."""
         job = ModeSwitch(self.hw.startups[axis_index], mode, timeout_s)
-        self._handover(self._jobs, job, timeout_s + 1.0, f"the mode switch of axis {axis_index} did not end")
+        self._handover(
+            self._jobs, job, timeout_s + 1.0, f"the mode switch of axis {axis_index} did not end"
+        )
 
     def _handover(self, queue: list, item, timeout_s: float, late: str) -> None:
         done, result = threading.Event(), []
@@ -198,7 +213,7 @@ class ControlLoop:
     def start(self) -> None:
         self._thread.start()
 
-    on_ready = start      # the service runner's hook: the cycle starts once the service is declared
+    on_ready = start  # the service runner's hook: the cycle starts once the service is declared
 
     def close(self) -> None:
         self._stop.set()
@@ -211,10 +226,10 @@ class ControlLoop:
         released once this cycle's status shows them (LoopStatus)."""
         with self._request_lock:
             pending, self._requests = self._requests, []
-        for what, done, result in pending:
+        for what, _done, result in pending:
             try:
                 self.ctl.request(what)
-            except Exception as exc:      # handed back to the caller's thread
+            except Exception as exc:  # handed back to the caller's thread
                 result.append(exc)
         return [done for _, done, _ in pending]
 
@@ -226,7 +241,7 @@ class ControlLoop:
             job, done, result = entry
             try:
                 finished = job.step(time.monotonic())
-            except Exception as exc:      # handed back to the caller's thread
+            except Exception as exc:  # handed back to the caller's thread
                 result.append(exc)
                 finished = True
             if finished:
@@ -235,14 +250,15 @@ class ControlLoop:
                 done.set()
 
     def _intake(self) -> None:
-        """This cycle's setpoints from the inbox, within MAX_SETPOINTS_PER_CYCLE and SETPOINT_BUDGET_S."""
+        """This cycle's setpoints from the inbox, within MAX_SETPOINTS_PER_CYCLE and
+        SETPOINT_BUDGET_S."""
         t0, cpu0 = time.monotonic(), time.thread_time()
         n = 0
         for payload in islice(self.setpoint_inbox(), MAX_SETPOINTS_PER_CYCLE):
             n += 1
             self.take_setpoint(payload)
             if n >= MIN_SETPOINTS_PER_CYCLE and time.monotonic() - t0 > SETPOINT_BUDGET_S:
-                break            # the rest wait in the inbox's ring
+                break  # the rest wait in the inbox's ring
         # The cost in CPU time: on a loaded machine the thread may be preempted in the middle.
         self.intake_max_s = max(self.intake_max_s, time.thread_time() - cpu0)
         self.intake_max_n = max(self.intake_max_n, n)
@@ -251,15 +267,24 @@ class ControlLoop:
         lost = []
         while self._lost:
             lost.append(self._lost.popleft())
-        for service in lost:         # whether it stopped the drives, the fault says (arm/fault)
+        for service in lost:  # whether it stopped the drives, the fault says (arm/fault)
             log.info("the %s's liveliness token went away", service)
         return lost
 
     def _status(self) -> LoopStatus:
         life = self.ctl.lifecycle
         homing = life.homing_axis
-        return LoopStatus(self.cycle, tuple(life.states), life.fault, life.fault_cleared, life.all_enabled,
-                          life.enabled, tuple(life.measured.tolist()), homing, None if homing is None else life.homed(homing))
+        return LoopStatus(
+            self.cycle,
+            tuple(life.states),
+            life.fault,
+            life.fault_cleared,
+            life.all_enabled,
+            life.enabled,
+            tuple(life.measured.tolist()),
+            homing,
+            None if homing is None else life.homed(homing),
+        )
 
     def _run(self) -> None:
         request_fifo(self.realtime_priority, "the cycle thread")
@@ -268,14 +293,16 @@ class ControlLoop:
         previous_sample_ns = None
         while not self._stop.is_set():
             start = time.monotonic()
-            previous_sample_ns = self._cycle(start, start - next_start > self.period, previous_sample_ns)
+            previous_sample_ns = self._cycle(
+                start, start - next_start > self.period, previous_sample_ns
+            )
             if self._jobs:
                 self._run_jobs()
             if start - last_stats >= self.ctl.config.cycle.stats_period_s:
                 last_stats = start
                 self._report_stats()
             next_start += self.period
-            if next_start < time.monotonic():            # late: skip ahead rather than burst
+            if next_start < time.monotonic():  # late: skip ahead rather than burst
                 next_start = time.monotonic()
             self._sleep_until(next_start)
         # The last act of the bus's owner: the drives stopped, disabled and pre-operational at
@@ -284,7 +311,7 @@ class ControlLoop:
         if safe_stop is not None:
             try:
                 safe_stop()
-            except Exception as exc:        # the drives' own watch of the bridge remains
+            except Exception as exc:  # the drives' own watch of the bridge remains
                 log.error("safe stop incomplete: %s", exc)
 
     def _cycle(self, start: float, overrun: bool, previous_sample_ns: int | None) -> int:
@@ -308,7 +335,9 @@ class ControlLoop:
         out = self.ctl.step(feedback, sample, self.hw.drain_events(), ages, elapsed, lost)
         self.hw.write(out.controlwords, out.targets, out.velocity_offsets)
         self.stats.count_frame(pdo_layout.RPDO1_BYTES, self._n_axes)
-        self.stats.count_frame(pdo_layout.RPDO2_BYTES, sum(v is not None for v in out.velocity_offsets))
+        self.stats.count_frame(
+            pdo_layout.RPDO2_BYTES, sum(v is not None for v in out.velocity_offsets)
+        )
         self.stats.count_frame(pdo_layout.SYNC_BYTES)
         self.cycle += 1
         for fault in out.faults:
@@ -324,9 +353,12 @@ class ControlLoop:
     def _report_stats(self) -> None:
         self.drops.flush()
         lead_ns, self.min_lead_ns = self.min_lead_ns, NO_LEAD
-        report = dataclasses.replace(self.stats.report(), setpoints_per_cycle_max=self.intake_max_n,
-                                     setpoint_intake_cpu_max_us=self.intake_max_s * 1e6,
-                                     setpoint_lead_min_ms=lead_ns / 1e6 if lead_ns < NO_LEAD else None)
+        report = dataclasses.replace(
+            self.stats.report(),
+            setpoints_per_cycle_max=self.intake_max_n,
+            setpoint_intake_cpu_max_us=self.intake_max_s * 1e6,
+            setpoint_lead_min_ms=lead_ns / 1e6 if lead_ns < NO_LEAD else None,
+        )
         self.intake_max_s, self.intake_max_n = 0.0, 0
         self.on_stats(report)
 
@@ -335,4 +367,4 @@ class ControlLoop:
         if left > SPIN_S:
             self._stop.wait(left - SPIN_S)
         while time.monotonic() < t:
-            time.sleep(0)        # spin, but hand the GIL to the drives' and the network's threads
+            time.sleep(0)  # spin, but hand the GIL to the drives' and the network's threads

@@ -5,11 +5,12 @@ cycle thread, which owns the bus, carries the switch out between its SYNCs: firs
 written and read back, then 0x6061 polled until the drive shows the mode, each step one or two
 SDO transfers in one cycle's slack, so the cycle never waits a whole switch.
 """
+
 from __future__ import annotations
 
 import time
 
-MODE_POLL_S = 0.005       # 0x6061 asked at most this often
+MODE_POLL_S = 0.005  # 0x6061 asked at most this often
 
 
 class ModeSwitch:

@@ -9,6 +9,7 @@ Raw SDO transfers (index, subindex, bytes) through canopen's SdoClient, so the m
 EDS (an axis' EDS only names the objects); every value written is read back and a mismatch
 refuses to run, naming the object and the value.
 """
+
 from __future__ import annotations
 
 import logging
@@ -26,8 +27,8 @@ from services.motor_bridge.protocol.pdo_layout import PDO_INVALID, NmtCommand, P
 
 log = logging.getLogger("motor_bridge.startup")
 
-ABSENT = (0x06020000, 0x06090011)     # SDO aborts: object / subindex does not exist
-MODE_SWITCH_TIMEOUT_S = 1.0           # 0x6061 must show a new 0x6060 within this
+ABSENT = (0x06020000, 0x06090011)  # SDO aborts: object / subindex does not exist
+MODE_SWITCH_TIMEOUT_S = 1.0  # 0x6061 must show a new 0x6060 within this
 MODE_POLL_S = 0.005
 
 
@@ -42,12 +43,19 @@ def _scale(value: float, per_unit: float) -> int:
 class DriveStartup:
     """Runs the start-up sequence of one drive through an SdoClient."""
 
-    def __init__(self, network: canopen.Network, axis: AxisConfig, cycle: CycleConfig,
-                 vendor_id: int | None = None, product_code: int | None = None, sdo_timeout_s: float = 0.5,
-                 drive_watchdog_ms: int | None = None):
+    def __init__(
+        self,
+        network: canopen.Network,
+        axis: AxisConfig,
+        cycle: CycleConfig,
+        vendor_id: int | None = None,
+        product_code: int | None = None,
+        sdo_timeout_s: float = 0.5,
+        drive_watchdog_ms: int | None = None,
+    ):
         self.network, self.axis, self.cycle = network, axis, cycle
         self.expected = dict(axis.drive.expected_identity)
-        if vendor_id is not None:            # a caller's override of the configured identity
+        if vendor_id is not None:  # a caller's override of the configured identity
             self.expected[1] = vendor_id
         if product_code is not None:
             self.expected[2] = product_code
@@ -72,15 +80,19 @@ class DriveStartup:
         try:
             return self.node.sdo.upload(index, sub)
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-            raise StartupError(f"{self.who}: reading {self._obj(index, sub)} failed: {exc}") from exc
+            raise StartupError(
+                f"{self.who}: reading {self._obj(index, sub)} failed: {exc}"
+            ) from exc
 
     def _read(self, index: int, sub: int, fmt: str) -> int:
         data = self._upload(index, sub)
         try:
-            return struct.unpack(fmt, data[:struct.calcsize(fmt)])[0]
+            return struct.unpack(fmt, data[: struct.calcsize(fmt)])[0]
         except struct.error:
-            raise StartupError(f"{self.who}: {self._obj(index, sub)} answered {data.hex()}, "
-                               f"expected {struct.calcsize(fmt)} bytes") from None
+            raise StartupError(
+                f"{self.who}: {self._obj(index, sub)} answered {data.hex()}, "
+                f"expected {struct.calcsize(fmt)} bytes"
+            ) from None
 
     def _read_optional(self, index: int, sub: int, fmt: str) -> int | None:
         """None when the drive does not have the object."""
@@ -95,15 +107,19 @@ class DriveStartup:
         try:
             self.node.sdo.download(index, sub, struct.pack(fmt, value))
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-            raise StartupError(f"{self.who}: writing {self._obj(index, sub)} = 0x{value & 0xFFFFFFFF:X} ({value}) "
-                               f"failed: {exc}") from exc
+            raise StartupError(
+                f"{self.who}: writing {self._obj(index, sub)} = 0x{value & 0xFFFFFFFF:X} ({value}) "
+                f"failed: {exc}"
+            ) from exc
 
     def _write_checked(self, index: int, sub: int, fmt: str, value: int) -> None:
         self._write(index, sub, fmt, value)
         back = self._read(index, sub, fmt)
         if back != value:
-            raise StartupError(f"{self.who}: {self._obj(index, sub)} reads back 0x{back & 0xFFFFFFFF:X} ({back}), "
-                               f"wrote 0x{value & 0xFFFFFFFF:X} ({value}); refusing to run on a mismatch")
+            raise StartupError(
+                f"{self.who}: {self._obj(index, sub)} reads back 0x{back & 0xFFFFFFFF:X} ({back}), "
+                f"wrote 0x{value & 0xFFFFFFFF:X} ({value}); refusing to run on a mismatch"
+            )
 
     def _map_pdo(self, pdo: PdoSpec) -> None:
         """Disable, rewrite the mapping, re-enable: the order CiA 301 requires."""
@@ -130,7 +146,7 @@ class DriveStartup:
         self.request_mode(mode)
         deadline = time.monotonic() + timeout_s
         while not self.shows_mode(mode, time.monotonic() >= deadline, timeout_s):
-            time.sleep(MODE_POLL_S)       # polling the drive's object: it has no event for this
+            time.sleep(MODE_POLL_S)  # polling the drive's object: it has no event for this
 
     def request_mode(self, mode: cia402.Mode) -> None:
         """0x6060 written and read back (two SDO transfers)."""
@@ -140,8 +156,10 @@ class DriveStartup:
         """Whether 0x6061 shows `mode` (one SDO transfer); StartupError if not and `late`."""
         shown = self._read(cia402.MODES_DISPLAY, 0, "<b")
         if shown != int(mode) and late:
-            raise StartupError(f"{self.who}: 0x6061 (modes of operation display) still {shown} "
-                               f"{timeout_s:g} s after 0x6060 = {int(mode)}")
+            raise StartupError(
+                f"{self.who}: 0x6061 (modes of operation display) still {shown} "
+                f"{timeout_s:g} s after 0x6060 = {int(mode)}"
+            )
         return shown == int(mode)
 
     @property
@@ -157,14 +175,23 @@ class DriveStartup:
                 return self._read(cia402.DEVICE_TYPE, 0, "<I")
             except StartupError:
                 if time.monotonic() >= deadline:
-                    raise StartupError(f"{self.who}: no SDO answer within {boot_timeout_s:g} s; "
-                                       f"is the drive powered and on the bus?") from None
+                    raise StartupError(
+                        f"{self.who}: no SDO answer within {boot_timeout_s:g} s; "
+                        f"is the drive powered and on the bus?"
+                    ) from None
 
     def _identify(self) -> None:
         """0x1018 (and 0x1008) logged; the configured identity, where given, enforced."""
-        self.identity = {sub: v for sub in (1, 2, 3, 4)
-                         if (v := self._read(cia402.IDENTITY, 1, "<I") if sub == 1
-                             else self._read_optional(cia402.IDENTITY, sub, "<I")) is not None}
+        self.identity = {
+            sub: v
+            for sub in (1, 2, 3, 4)
+            if (
+                v := self._read(cia402.IDENTITY, 1, "<I")
+                if sub == 1
+                else self._read_optional(cia402.IDENTITY, sub, "<I")
+            )
+            is not None
+        }
         try:
             self.name = self.node.sdo.upload(cia402.DEVICE_NAME, 0).decode("latin-1").rstrip("\0 ")
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
@@ -175,27 +202,39 @@ class DriveStartup:
         wrong = {k: v for k, v in self.expected.items() if self.identity.get(k) != v}
         if wrong:
             expected = ", ".join(f"{fields[k]} 0x{v:X}" for k, v in self.expected.items())
-            raise StartupError(f"{self.who}: identity 0x1018 reads {seen}, expected {expected} "
-                               f"(axes.{self.axis.name}.identity)")
+            raise StartupError(
+                f"{self.who}: identity 0x1018 reads {seen}, expected {expected} "
+                f"(axes.{self.axis.name}.identity)"
+            )
 
     def _check_units(self) -> None:
         for index, velocity in ((cia402.SI_UNIT_POSITION, False), (cia402.SI_UNIT_VELOCITY, True)):
             code = self._read_optional(index, 0, "<I")
             if code is None:
                 continue
-            problem = unit_mismatch(self.axis.drive, f"axes.{self.axis.name}", index, code, velocity)
+            problem = unit_mismatch(
+                self.axis.drive, f"axes.{self.axis.name}", index, code, velocity
+            )
             if problem:
                 raise StartupError(f"{self.who}: {problem}")
 
     def _options(self) -> None:
         d, a = self.axis.drive, self.axis
         self._write_checked(cia402.QUICK_STOP_OPTION, 0, "<h", d.quick_stop_option)
-        if a.quick_stop_deceleration is not None:     # the carriages' braking margin counts on it
+        if a.quick_stop_deceleration is not None:  # the carriages' braking margin counts on it
             vel = a.velocity_per_unit or a.counts_per_unit
-            self._write_checked(cia402.QUICK_STOP_DECELERATION, 0, "<I", _scale(a.quick_stop_deceleration, vel))
+            self._write_checked(
+                cia402.QUICK_STOP_DECELERATION, 0, "<I", _scale(a.quick_stop_deceleration, vel)
+            )
         self._write_checked(cia402.ABORT_CONNECTION, 0, "<h", d.abort_connection_option)
-        if d.interpolation_period and self._read_optional(cia402.INTERPOLATION_PERIOD, 1, "<B") is None:
-            log.warning("%s: no 0x60C2 (interpolation period): the drive must take the period from SYNC", self.who)
+        if (
+            d.interpolation_period
+            and self._read_optional(cia402.INTERPOLATION_PERIOD, 1, "<B") is None
+        ):
+            log.warning(
+                "%s: no 0x60C2 (interpolation period): the drive must take the period from SYNC",
+                self.who,
+            )
         elif d.interpolation_period:
             value, exponent = interpolation_period(self.cycle.period_s)
             self._write_checked(cia402.INTERPOLATION_PERIOD, 1, "<B", value)
@@ -203,7 +242,10 @@ class DriveStartup:
 
     def _homing(self) -> None:
         a = self.axis
-        pos, vel = a.position_per_unit or a.counts_per_unit, a.velocity_per_unit or a.counts_per_unit
+        pos, vel = (
+            a.position_per_unit or a.counts_per_unit,
+            a.velocity_per_unit or a.counts_per_unit,
+        )
         self._write_checked(cia402.HOMING_METHOD, 0, "<b", a.homing_method)
         self._write_checked(cia402.HOME_OFFSET, 0, "<i", _scale(a.home_position, pos))
         self._write_checked(cia402.HOMING_SPEEDS, 1, "<I", _scale(a.homing_speed, vel))
@@ -213,7 +255,7 @@ class DriveStartup:
         """Ours to watch theirs (0x1017), theirs to watch ours (0x1016 sub 1)."""
         self._write_checked(cia402.HEARTBEAT_TIME, 0, "<H", self.cycle.heartbeat_producer_ms)
         watch = self.cycle.master_node_id << 16 | self.drive_watchdog_ms
-        self._write(cia402.CONSUMER_HEARTBEAT, 1, "<I", 0)      # CiA 301: change an entry through 0
+        self._write(cia402.CONSUMER_HEARTBEAT, 1, "<I", 0)  # CiA 301: change an entry through 0
         self._write_checked(cia402.CONSUMER_HEARTBEAT, 1, "<I", watch)
 
     def _nmt(self, command: NmtCommand) -> None:
@@ -224,15 +266,17 @@ class DriveStartup:
         """The whole sequence; returns the actual position in drive units."""
         device_type = self._first_contact(boot_timeout_s)
         if device_type & 0xFFFF != cia402.PROFILE_402:
-            raise StartupError(f"{self.who}: 0x1000 (device type) reads 0x{device_type:08X}: profile "
-                               f"{device_type & 0xFFFF}, not a CiA 402 drive")
+            raise StartupError(
+                f"{self.who}: 0x1000 (device type) reads 0x{device_type:08X}: profile "
+                f"{device_type & 0xFFFF}, not a CiA 402 drive"
+            )
         self._identify()
         for w in self.axis.drive.commissioning:
             self._write_checked(w.index, w.subindex, w.fmt, w.value)
         self._check_units()
         for pdo in self.layout.mapped:
             self._map_pdo(pdo)
-        for comm in self.layout.disabled_comms:      # PDO3/PDO4, and the second PDOs when unused
+        for comm in self.layout.disabled_comms:  # PDO3/PDO4, and the second PDOs when unused
             self._disable_pdo(comm)
         self.set_mode(self.run_mode)
         self._options()

@@ -1,1 +1,2 @@
-"""The CANopen and CiA 402 protocol: words, frames, the one PDO layout, the bus-load arithmetic. Pure."""
+"""The CANopen and CiA 402 protocol: words, frames, the one PDO layout, the bus-load
+arithmetic. Pure."""

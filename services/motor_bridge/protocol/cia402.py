@@ -3,6 +3,7 @@
 Pure: object indices, statusword decoding, controlword commands and the drive-side state
 machine's transition function. No I/O.
 """
+
 from __future__ import annotations
 
 from enum import IntEnum
@@ -15,11 +16,11 @@ ERROR_REGISTER = 0x1001
 DEVICE_NAME = 0x1008
 CONSUMER_HEARTBEAT = 0x1016  # sub 1..n: master node id << 16 | time in ms
 HEARTBEAT_TIME = 0x1017
-ABORT_CONNECTION = 0x6007    # what a drive does when it loses the master (0x1016 timeout, bus-off)
+ABORT_CONNECTION = 0x6007  # what a drive does when it loses the master (0x1016 timeout, bus-off)
 INTERPOLATION_PERIOD = 0x60C2  # sub 1 value, sub 2 exponent (s = value * 10^exponent)
 SI_UNIT_POSITION = 0x60A8
 SI_UNIT_VELOCITY = 0x60A9
-IDENTITY = 0x1018            # sub 1 vendor, 2 product, 3 revision, 4 serial
+IDENTITY = 0x1018  # sub 1 vendor, 2 product, 3 revision, 4 serial
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
 QUICK_STOP_OPTION = 0x605A
@@ -32,23 +33,23 @@ TORQUE_ACTUAL = 0x6077
 TARGET_POSITION = 0x607A
 HOME_OFFSET = 0x607C
 HOMING_METHOD = 0x6098
-HOMING_SPEEDS = 0x6099       # sub 1 switch search, 2 zero search (counts/s)
+HOMING_SPEEDS = 0x6099  # sub 1 switch search, 2 zero search (counts/s)
 HOMING_ACCELERATION = 0x609A
 VELOCITY_OFFSET = 0x60B1
-QUICK_STOP_DECELERATION = 0x6085    # acceleration units (velocity units per second)
+QUICK_STOP_DECELERATION = 0x6085  # acceleration units (velocity units per second)
 TARGET_VELOCITY = 0x60FF
 ERROR_CODE = 0x603F
 
-DEVICE_TYPE_SERVO = 0x00020192   # CiA 402, servo drive
-PROFILE_402 = 0x0192             # the low 16 bits of 0x1000 of every CiA 402 device
+DEVICE_TYPE_SERVO = 0x00020192  # CiA 402, servo drive
+PROFILE_402 = 0x0192  # the low 16 bits of 0x1000 of every CiA 402 device
 
 
 class Mode(IntEnum):
     """Modes of operation (0x6060) this stack uses."""
 
     HOMING = 6
-    CSP = 8      # cyclic synchronous position
-    CSV = 9      # cyclic synchronous velocity
+    CSP = 8  # cyclic synchronous position
+    CSV = 9  # cyclic synchronous velocity
 
 
 class Command(IntEnum):
@@ -71,12 +72,20 @@ NOT_READY = "NOT READY TO SWITCH ON"
 SWITCH_ON_DISABLED = "SWITCH ON DISABLED"
 READY_TO_SWITCH_ON = "READY TO SWITCH ON"
 SWITCHED_ON = "SWITCHED ON"
-OPERATION_ENABLED = messages.OPERATION_ENABLED      # the contract's one spelling
+OPERATION_ENABLED = messages.OPERATION_ENABLED  # the contract's one spelling
 QUICK_STOP_ACTIVE = "QUICK STOP ACTIVE"
 FAULT_REACTION_ACTIVE = "FAULT REACTION ACTIVE"
 FAULT = "FAULT"
-STATES = (NOT_READY, SWITCH_ON_DISABLED, READY_TO_SWITCH_ON, SWITCHED_ON, OPERATION_ENABLED,
-          QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE, FAULT)
+STATES = (
+    NOT_READY,
+    SWITCH_ON_DISABLED,
+    READY_TO_SWITCH_ON,
+    SWITCHED_ON,
+    OPERATION_ENABLED,
+    QUICK_STOP_ACTIVE,
+    FAULT_REACTION_ACTIVE,
+    FAULT,
+)
 
 # (mask, value) per state, in the order of the standard's table.
 _STATUS_PATTERNS = (
@@ -100,13 +109,13 @@ _STATUS_BITS = {
     FAULT: 0x0008,
 }
 SW_VOLTAGE_ENABLED = 0x0010
-SW_QUICK_STOP = 0x0020           # 1 = NOT in quick stop
+SW_QUICK_STOP = 0x0020  # 1 = NOT in quick stop
 SW_WARNING = 0x0080
 SW_REMOTE = 0x0200
 SW_TARGET_REACHED = 0x0400
 SW_INTERNAL_LIMIT = 0x0800
-SW_MODE_12 = 0x1000              # homing attained / CSP-CSV: drive follows the target
-SW_MODE_13 = 0x2000              # homing error / CSP: following error
+SW_MODE_12 = 0x1000  # homing attained / CSP-CSV: drive follows the target
+SW_MODE_13 = 0x2000  # homing error / CSP: following error
 
 
 def state_from_statusword(statusword: int) -> str:
@@ -119,7 +128,13 @@ def state_from_statusword(statusword: int) -> str:
 def statusword_for(state: str, extra: int = 0) -> int:
     """The statusword a drive in `state` reports; `extra` ORs in bits 4, 7, 9-13."""
     bits = _STATUS_BITS[state]
-    if state not in (QUICK_STOP_ACTIVE, SWITCH_ON_DISABLED, NOT_READY, FAULT, FAULT_REACTION_ACTIVE):
+    if state not in (
+        QUICK_STOP_ACTIVE,
+        SWITCH_ON_DISABLED,
+        NOT_READY,
+        FAULT,
+        FAULT_REACTION_ACTIVE,
+    ):
         bits |= SW_QUICK_STOP
     if state in (READY_TO_SWITCH_ON, SWITCHED_ON, OPERATION_ENABLED, QUICK_STOP_ACTIVE):
         bits |= SW_VOLTAGE_ENABLED
@@ -156,7 +171,7 @@ def next_state(state: str, controlword: int, previous_controlword: int) -> str:
     cmd = command_of(controlword)
     if cmd is Command.DISABLE_VOLTAGE:
         return SWITCH_ON_DISABLED
-    if cmd is None:            # no command of the table: the state stays
+    if cmd is None:  # no command of the table: the state stays
         return state
     if state == SWITCH_ON_DISABLED:
         return READY_TO_SWITCH_ON if cmd is Command.SHUTDOWN else state
@@ -165,17 +180,23 @@ def next_state(state: str, controlword: int, previous_controlword: int) -> str:
             return SWITCH_ON_DISABLED
         if cmd is Command.SWITCH_ON:
             return SWITCHED_ON
-        if cmd is Command.ENABLE_OPERATION:      # 3 then 4 in one step, as drives allow
+        if cmd is Command.ENABLE_OPERATION:  # 3 then 4 in one step, as drives allow
             return OPERATION_ENABLED
         return state
     if state == SWITCHED_ON:
-        return {Command.QUICK_STOP: SWITCH_ON_DISABLED, Command.SHUTDOWN: READY_TO_SWITCH_ON,
-                Command.ENABLE_OPERATION: OPERATION_ENABLED}.get(cmd, state)
+        return {
+            Command.QUICK_STOP: SWITCH_ON_DISABLED,
+            Command.SHUTDOWN: READY_TO_SWITCH_ON,
+            Command.ENABLE_OPERATION: OPERATION_ENABLED,
+        }.get(cmd, state)
     if state == OPERATION_ENABLED:
-        return {Command.QUICK_STOP: QUICK_STOP_ACTIVE, Command.SHUTDOWN: READY_TO_SWITCH_ON,
-                Command.DISABLE_OPERATION: SWITCHED_ON}.get(cmd, state)
+        return {
+            Command.QUICK_STOP: QUICK_STOP_ACTIVE,
+            Command.SHUTDOWN: READY_TO_SWITCH_ON,
+            Command.DISABLE_OPERATION: SWITCHED_ON,
+        }.get(cmd, state)
     if state == QUICK_STOP_ACTIVE:
-        return state   # leaves only by disable voltage (above) or when the stop completes
+        return state  # leaves only by disable voltage (above) or when the stop completes
     return state
 
 
@@ -188,5 +209,9 @@ def controlword_towards(state: str, target: str) -> int | None:
         return None if state in (FAULT, FAULT_REACTION_ACTIVE) else int(Command.DISABLE_VOLTAGE)
     if state in (FAULT, FAULT_REACTION_ACTIVE, NOT_READY):
         return None
-    return {SWITCH_ON_DISABLED: Command.SHUTDOWN, READY_TO_SWITCH_ON: Command.SWITCH_ON,
-            SWITCHED_ON: Command.ENABLE_OPERATION, QUICK_STOP_ACTIVE: Command.DISABLE_VOLTAGE}[state].value
+    return {
+        SWITCH_ON_DISABLED: Command.SHUTDOWN,
+        READY_TO_SWITCH_ON: Command.SWITCH_ON,
+        SWITCHED_ON: Command.ENABLE_OPERATION,
+        QUICK_STOP_ACTIVE: Command.DISABLE_VOLTAGE,
+    }[state].value

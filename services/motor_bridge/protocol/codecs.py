@@ -5,6 +5,7 @@ TPDO2 and EMCY in. COB-IDs and sizes come from protocol/pdo_layout.py. Multi-byt
 little-endian, as CANopen sends them. Values that do not fit their field raise ValueError
 naming the field.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,15 +15,19 @@ from dataclasses import dataclass
 from services.motor_bridge.protocol import pdo_layout as pdo
 from services.motor_bridge.protocol.pdo_layout import NmtCommand, NmtState  # noqa: F401 (re-exported)
 
-_RPDO1 = struct.Struct("<Hi")      # controlword, target position (CSP) or target velocity (CSV)
-_RPDO2 = struct.Struct("<i")       # velocity offset
-_TPDO1 = struct.Struct("<Hih")     # statusword, position actual, torque actual (per mille)
-_TPDO2 = struct.Struct("<i")       # velocity actual
-_NMT = struct.Struct("<BB")        # command specifier, node id (0 = all)
+_RPDO1 = struct.Struct("<Hi")  # controlword, target position (CSP) or target velocity (CSV)
+_RPDO2 = struct.Struct("<i")  # velocity offset
+_TPDO1 = struct.Struct("<Hih")  # statusword, position actual, torque actual (per mille)
+_TPDO2 = struct.Struct("<i")  # velocity actual
+_NMT = struct.Struct("<BB")  # command specifier, node id (0 = all)
 _HEARTBEAT = struct.Struct("<B")
-_EMCY = struct.Struct("<HB5s")     # error code, error register, manufacturer bytes
+_EMCY = struct.Struct("<HB5s")  # error code, error register, manufacturer bytes
 assert (_RPDO1.size, _RPDO2.size, _TPDO1.size, _TPDO2.size) == (
-    pdo.RPDO1_BYTES, pdo.RPDO2_BYTES, pdo.TPDO1_BYTES, pdo.TPDO2_BYTES), "codecs follow pdo_layout"
+    pdo.RPDO1_BYTES,
+    pdo.RPDO2_BYTES,
+    pdo.TPDO1_BYTES,
+    pdo.TPDO2_BYTES,
+), "codecs follow pdo_layout"
 
 I16 = (-(1 << 15), (1 << 15) - 1)
 I32 = (-(1 << 31), (1 << 31) - 1)
@@ -30,7 +35,7 @@ I32 = (-(1 << 31), (1 << 31) - 1)
 
 @dataclass(frozen=True)
 class Frame:
-    can_id: int          # 11-bit COB-ID
+    can_id: int  # 11-bit COB-ID
     data: bytes
 
 
@@ -43,7 +48,7 @@ def _node(node_id: int) -> int:
 def _pack(s: struct.Struct, fields: str, *values) -> bytes:
     try:
         return s.pack(*values)
-    except struct.error as exc:      # name the fields: struct's message does not
+    except struct.error as exc:  # name the fields: struct's message does not
         raise ValueError(f"{fields}: {values} do not fit ({exc})") from None
 
 
@@ -57,12 +62,14 @@ def _unpack(s: struct.Struct, what: str, data: bytes) -> tuple:
 @dataclass(frozen=True)
 class Tpdo1:
     statusword: int
-    position_actual: int     # counts
-    torque_actual: int       # per mille of rated torque
+    position_actual: int  # counts
+    torque_actual: int  # per mille of rated torque
 
 
 def encode_rpdo1(node_id: int, controlword: int, target: int) -> Frame:
-    return Frame(pdo.RPDO1_BASE + _node(node_id), _pack(_RPDO1, "controlword, target", controlword, target))
+    return Frame(
+        pdo.RPDO1_BASE + _node(node_id), _pack(_RPDO1, "controlword, target", controlword, target)
+    )
 
 
 def encode_rpdo2(node_id: int, velocity_offset: int) -> Frame:
@@ -100,20 +107,36 @@ def is_boot_up(data: bytes) -> bool:
 
 # ---------------------------------------------------------------- EMCY
 EMCY_DESCRIPTIONS = {
-    0x0000: "error reset or no error", 0x1000: "generic error", 0x2310: "continuous over-current",
-    0x3210: "DC link over-voltage", 0x3220: "DC link under-voltage", 0x4310: "drive temperature too high",
-    0x5530: "EEPROM / data storage error", 0x7300: "sensor (encoder) error",
-    0x8110: "CAN overrun (objects lost)", 0x8120: "CAN in error passive mode",
-    0x8130: "heartbeat or life guard error", 0x8140: "recovered from bus-off",
-    0x8611: "following error", 0x8612: "reference limit",
+    0x0000: "error reset or no error",
+    0x1000: "generic error",
+    0x2310: "continuous over-current",
+    0x3210: "DC link over-voltage",
+    0x3220: "DC link under-voltage",
+    0x4310: "drive temperature too high",
+    0x5530: "EEPROM / data storage error",
+    0x7300: "sensor (encoder) error",
+    0x8110: "CAN overrun (objects lost)",
+    0x8120: "CAN in error passive mode",
+    0x8130: "heartbeat or life guard error",
+    0x8140: "recovered from bus-off",
+    0x8611: "following error",
+    0x8612: "reference limit",
 }
 # Fallbacks by error class (CiA 301 table 21), most specific prefix first.
-_EMCY_CLASSES = ((0xFF00, 0xFF00, "manufacturer specific"), (0xF000, 0xF000, "additional functions"),
-                 (0xF000, 0x1000, "generic error"), (0xF000, 0x2000, "current"), (0xF000, 0x3000, "voltage"),
-                 (0xF000, 0x4000, "temperature"), (0xF000, 0x5000, "device hardware"),
-                 (0xF000, 0x6000, "device software"), (0xF000, 0x7000, "additional modules"),
-                 (0xFF00, 0x8600, "positioning controller"), (0xF000, 0x8000, "monitoring / communication"),
-                 (0xF000, 0x9000, "external error"))
+_EMCY_CLASSES = (
+    (0xFF00, 0xFF00, "manufacturer specific"),
+    (0xF000, 0xF000, "additional functions"),
+    (0xF000, 0x1000, "generic error"),
+    (0xF000, 0x2000, "current"),
+    (0xF000, 0x3000, "voltage"),
+    (0xF000, 0x4000, "temperature"),
+    (0xF000, 0x5000, "device hardware"),
+    (0xF000, 0x6000, "device software"),
+    (0xF000, 0x7000, "additional modules"),
+    (0xFF00, 0x8600, "positioning controller"),
+    (0xF000, 0x8000, "monitoring / communication"),
+    (0xF000, 0x9000, "external error"),
+)
 
 
 @dataclass(frozen=True)
@@ -177,5 +200,6 @@ def counts_to_velocity(axis, counts_per_s: int) -> float:
 
 
 def per_mille_to_torque(axis, per_mille: int, factor: float = 1.0) -> float:
-    """Torque actual (per mille of rated) -> N m at the motor, times `factor` (e.g. N at the belt)."""
+    """Torque actual (per mille of rated) -> N m at the motor, times `factor` (e.g. N at the
+    belt)."""
     return per_mille * axis.rated_torque_nm / 1000.0 * factor

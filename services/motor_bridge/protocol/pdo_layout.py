@@ -8,6 +8,7 @@ mapping here and all of them follow. Pure, no I/O.
 COB-IDs are CiA 301's pre-defined connection set (base + node id). All bridge PDOs are
 synchronous: transmission type 1 (a TPDO on every SYNC, an RPDO applied at the next SYNC).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,9 +28,9 @@ TPDO3_BASE, RPDO3_BASE, TPDO4_BASE, RPDO4_BASE = 0x380, 0x400, 0x480, 0x500
 HEARTBEAT_BASE = 0x700
 FUNCTION_MASK, NODE_MASK = 0x780, 0x07F
 
-PDO_INVALID = 1 << 31            # COB-ID bit 31: the PDO does not exist
-SYNC_TRANSMISSION = 1            # TPDO on every SYNC; RPDO applied at the next SYNC
-MAX_MAPPED = 8                   # mapping entries per PDO (sub 1..8)
+PDO_INVALID = 1 << 31  # COB-ID bit 31: the PDO does not exist
+SYNC_TRANSMISSION = 1  # TPDO on every SYNC; RPDO applied at the next SYNC
+MAX_MAPPED = 8  # mapping entries per PDO (sub 1..8)
 
 # Communication / mapping parameter objects of PDO n (n = 1..4).
 RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP = 0x1400, 0x1600, 0x1800, 0x1A00
@@ -55,8 +56,10 @@ class NmtState(IntEnum):
 def mapping_entry(index: int, subindex: int, bits: int) -> int:
     """A PDO mapping entry (0x16xx/0x1Axx sub 1..8): index << 16 | subindex << 8 | bits."""
     if not (0 <= index <= 0xFFFF and 0 <= subindex <= 0xFF and 1 <= bits <= 64):
-        raise ValueError(f"mapping entry: index 0..0xFFFF, subindex 0..0xFF, bits 1..64; got "
-                         f"({index:#x}, {subindex}, {bits})")
+        raise ValueError(
+            f"mapping entry: index 0..0xFFFF, subindex 0..0xFF, bits 1..64; got "
+            f"({index:#x}, {subindex}, {bits})"
+        )
     return index << 16 | subindex << 8 | bits
 
 
@@ -84,9 +87,9 @@ VELOCITY_ACTUAL_ENTRY = mapping_entry(cia402.VELOCITY_ACTUAL, 0, 32)
 
 RPDO1_CSP = (CONTROLWORD_ENTRY, TARGET_POSITION_ENTRY)
 RPDO1_CSV = (CONTROLWORD_ENTRY, TARGET_VELOCITY_ENTRY)
-RPDO2 = (VELOCITY_OFFSET_ENTRY,)           # CSP axes, only with cycle.velocity_offset
+RPDO2 = (VELOCITY_OFFSET_ENTRY,)  # CSP axes, only with cycle.velocity_offset
 TPDO1 = (STATUSWORD_ENTRY, POSITION_ACTUAL_ENTRY, TORQUE_ACTUAL_ENTRY)
-TPDO2 = (VELOCITY_ACTUAL_ENTRY,)           # only with cycle.map_velocity_actual
+TPDO2 = (VELOCITY_ACTUAL_ENTRY,)  # only with cycle.map_velocity_actual
 
 
 def size_bytes(entries: tuple[int, ...]) -> int:
@@ -134,21 +137,30 @@ class PdoLayout:
     @property
     def disabled_comms(self) -> tuple[int, ...]:
         """Communication objects to make invalid: the second PDOs when unused, PDO3/PDO4."""
-        unused = [comm for comm, spec in ((RPDO_COMM + 1, self.rpdo2), (TPDO_COMM + 1, self.tpdo2))
-                  if spec is None]
+        unused = [
+            comm
+            for comm, spec in ((RPDO_COMM + 1, self.rpdo2), (TPDO_COMM + 1, self.tpdo2))
+            if spec is None
+        ]
         return (*unused, *UNUSED_PDO_COMMS)
 
 
-def layout_for(node_id: int, mode: str, velocity_offset: bool = False,
-               map_velocity_actual: bool = False) -> PdoLayout:
+def layout_for(
+    node_id: int, mode: str, velocity_offset: bool = False, map_velocity_actual: bool = False
+) -> PdoLayout:
     """The layout of one drive: `mode` "csp" or "csv"; RPDO2 (velocity offset) on CSP axes with
     cycle.velocity_offset; TPDO2 (velocity actual) with cycle.map_velocity_actual."""
     offset = velocity_offset and mode == "csp"
     return PdoLayout(
-        rpdo1=PdoSpec(RPDO_COMM, RPDO_MAP, RPDO1_BASE + node_id, RPDO1_CSV if mode == "csv" else RPDO1_CSP),
+        rpdo1=PdoSpec(
+            RPDO_COMM, RPDO_MAP, RPDO1_BASE + node_id, RPDO1_CSV if mode == "csv" else RPDO1_CSP
+        ),
         rpdo2=PdoSpec(RPDO_COMM + 1, RPDO_MAP + 1, RPDO2_BASE + node_id, RPDO2) if offset else None,
         tpdo1=PdoSpec(TPDO_COMM, TPDO_MAP, TPDO1_BASE + node_id, TPDO1),
-        tpdo2=PdoSpec(TPDO_COMM + 1, TPDO_MAP + 1, TPDO2_BASE + node_id, TPDO2) if map_velocity_actual else None)
+        tpdo2=PdoSpec(TPDO_COMM + 1, TPDO_MAP + 1, TPDO2_BASE + node_id, TPDO2)
+        if map_velocity_actual
+        else None,
+    )
 
 
 def axis_layout(axis, cycle) -> PdoLayout:

@@ -9,12 +9,13 @@ it wakes about once per heartbeat period, so the cost per SYNC cycle does not ch
 `DriveClock` is the thread; `ClockedNode` (a base of `CanopenSlave`) what it does at each
 deadline; `EventTpdos` and `HeartbeatConsumer` the bookkeeping, with no thread and no I/O.
 """
+
 from __future__ import annotations
 
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from services.motor_bridge.protocol.pdo_layout import HEARTBEAT_BASE
 from services.motor_bridge.sim.pdo import PdoChannel
@@ -24,10 +25,10 @@ log = logging.getLogger("motor_bridge.sim.slave")
 #: No SYNC this long: the drive's own clock steps the physics (a master that stalls for less
 #: is caught up by the next SYNC, which integrates the time that passed).
 OWN_CLOCK_AFTER_S = 0.05
-OWN_TICK_S = 0.005           # own-clock step while the drive is powered or the axis moves
-IDLE_TICK_S = 0.05           # ... and while it stands unpowered (nothing changes)
-EMCY_HEARTBEAT = 0x8130      # CiA 301: life guard error or heartbeat error
-EMCY_RPDO_TIMEOUT = 0x8250   # CiA 301: RPDO timeout
+OWN_TICK_S = 0.005  # own-clock step while the drive is powered or the axis moves
+IDLE_TICK_S = 0.05  # ... and while it stands unpowered (nothing changes)
+EMCY_HEARTBEAT = 0x8130  # CiA 301: life guard error or heartbeat error
+EMCY_RPDO_TIMEOUT = 0x8250  # CiA 301: RPDO timeout
 #: A SYNC later than this many periods integrates only this many (a paused process). A real
 #: load keeps moving through a stall of the master's process; with a short cap, the sim lost
 #: the stall's time and trailed its command by velocity x stall (a following-error fault on a
@@ -43,11 +44,13 @@ class DriveClock:
         self._wake = threading.Event()
         self._closed = False
         self._thread: threading.Thread | None = None
-        self._scheduled: float | None = None      # the deadline the thread sleeps towards
+        self._scheduled: float | None = None  # the deadline the thread sleeps towards
 
     def start(self) -> None:
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name=f"{self.name}-clock", daemon=True)
+            self._thread = threading.Thread(
+                target=self._run, name=f"{self.name}-clock", daemon=True
+            )
             self._thread.start()
         self._wake.set()
 
@@ -69,7 +72,7 @@ class DriveClock:
 
     def _run(self) -> None:
         while not self._closed:
-            self._scheduled = None                  # a wake_by meanwhile pokes
+            self._scheduled = None  # a wake_by meanwhile pokes
             due = self._scheduled = self.tick(time.monotonic())
             if self._closed:
                 return
@@ -84,7 +87,7 @@ class EventTpdos:
     def __init__(self, send: Callable[[int, bytes], None]):
         self.send = send
         self.channels: list[PdoChannel] = []
-        self._last: dict[int, tuple[float, bytes]] = {}     # COB-ID -> (sent at, payload)
+        self._last: dict[int, tuple[float, bytes]] = {}  # COB-ID -> (sent at, payload)
         self._pending: dict[int, bytes] = {}
 
     def configure(self, channels: list[PdoChannel]) -> None:
@@ -99,7 +102,7 @@ class EventTpdos:
 
     def update(self, values: dict, now: float) -> float | None:
         """Send what is due; returns the next deadline."""
-        due, now = None, max(now, time.monotonic())     # `now` may be stale after waiting for the lock
+        due, now = None, max(now, time.monotonic())  # `now` may be stale after waiting for the lock
         for ch in self.channels:
             payload = ch.codec.pack(*[values[k] for k in ch.keys])
             last = self._last.get(ch.cob_id)
@@ -110,7 +113,9 @@ class EventTpdos:
                 else:
                     self._pending.pop(ch.cob_id, None)
                     self.send(ch.cob_id, payload)
-                    now = time.monotonic()          # after the frame left: the inhibit time counts from here
+                    now = (
+                        time.monotonic()
+                    )  # after the frame left: the inhibit time counts from here
                     self._last[ch.cob_id] = (now, payload)
                     next_at = now + ch.event_s if ch.event_s else None
             else:
@@ -125,7 +130,7 @@ class HeartbeatConsumer:
     received from that node and a heartbeat event is raised once per loss (CiA 301)."""
 
     def __init__(self):
-        self.entries: dict[int, float] = {}          # producer node id -> timeout s
+        self.entries: dict[int, float] = {}  # producer node id -> timeout s
         self.last_seen: dict[int, float] = {}
         self.lost: set[int] = set()
 
@@ -135,7 +140,11 @@ class HeartbeatConsumer:
             node, ms = (word >> 16) & 0xFF, word & 0xFFFF
             if node and ms:
                 entries[node] = ms / 1000.0
-        self.last_seen = {n: t for n, t in self.last_seen.items() if n in entries and entries[n] == self.entries.get(n)}
+        self.last_seen = {
+            n: t
+            for n, t in self.last_seen.items()
+            if n in entries and entries[n] == self.entries.get(n)
+        }
         self.lost &= set(self.last_seen)
         self.entries = entries
 
@@ -172,8 +181,13 @@ class ClockedNode:
     def _tick(self, now: float) -> float | None:
         """The clock thread: do what is due, return the next deadline."""
         with self._lock:
-            dues = [self._heartbeat_tick(now), self._watchdogs(now), self._own_clock(now),
-                    self._device_timers(now), self._events(now)]
+            dues = [
+                self._heartbeat_tick(now),
+                self._watchdogs(now),
+                self._own_clock(now),
+                self._device_timers(now),
+                self._events(now),
+            ]
         dues = [d for d in dues if d is not None]
         return min(dues) if dues else None
 
@@ -194,14 +208,16 @@ class ClockedNode:
         cycles = int((now - self._stepped_to) / self.cycle_s)
         if cycles >= 1:
             self.sync_cycles = min(MAX_CATCH_UP_CYCLES, cycles)
-            self._stepped_to = now if cycles > MAX_CATCH_UP_CYCLES else self._stepped_to + cycles * self.cycle_s
+            self._stepped_to = (
+                now if cycles > MAX_CATCH_UP_CYCLES else self._stepped_to + cycles * self.cycle_s
+            )
             self._cycle(None)
 
     def _watchdogs(self, now: float) -> float | None:
         dues = []
         lost, due = self.consumer.expired(now)
         if lost:
-            self._catch_up(now)      # the axis moved on until now; the reaction starts from here
+            self._catch_up(now)  # the axis moved on until now; the reaction starts from here
         for node in lost:
             log.info("%s: heartbeat of node %d lost", self.name, node)
             self._communication_lost(EMCY_HEARTBEAT, f"the heartbeat of node {node}")
@@ -239,7 +255,7 @@ class ClockedNode:
     def _start_heartbeat(self, period_ms: int) -> None:
         resumed = not self._heartbeat_period
         self._heartbeat_period = period_ms / 1000.0
-        if resumed:             # the first one at once
+        if resumed:  # the first one at once
             self._heartbeat_next = time.monotonic()
         self.clock.poke()
 
@@ -252,9 +268,10 @@ class ClockedNode:
             return None
         if now >= self._heartbeat_next:
             if not self._silent and self.network is not None:
-                self.network.send_message(HEARTBEAT_BASE + self.node_id, bytes([self.node.nmt._state]))
+                self.network.send_message(
+                    HEARTBEAT_BASE + self.node_id, bytes([self.node.nmt._state])
+                )
             self._heartbeat_next += period
-            if self._heartbeat_next <= now:        # late (a starved thread): no burst to catch up
+            if self._heartbeat_next <= now:  # late (a starved thread): no burst to catch up
                 self._heartbeat_next = now + period
         return self._heartbeat_next
-

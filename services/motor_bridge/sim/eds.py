@@ -8,6 +8,7 @@ power-up values, not the objects, except `reboot_on_request`'s manufacturer obje
 COB-IDs and the serial number are `$NODEID+...`, so one file serves every node id; canopen's
 own `import_eds(path, node_id)` reads it back.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,13 +23,22 @@ from canopen.objectdictionary.eds import export_eds
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
 
 EDS_PATH = Path(__file__).with_name("hybrid_arm_drive.eds")
-_NODE = 1                         # any: node-dependent values are written relative to $NODEID
+_NODE = 1  # any: node-dependent values are written relative to $NODEID
 # Fixed, so the file only changes when the dictionary does.
-FILE_INFO = {"FileName": EDS_PATH.name, "FileVersion": 1, "FileRevision": 1, "EdsVersion": "4.0",
-             "Description": "hybrid-arm simulated CiA 402 servo drive (generated: python -m "
-                            "services.motor_bridge.sim.eds)",
-             "CreationDate": "12-17-2026", "CreationTime": "12:00PM", "CreatedBy": "hybrid-arm project",
-             "ModificationDate": "12-17-2026", "ModificationTime": "12:00PM", "ModifiedBy": "hybrid-arm project"}
+FILE_INFO = {
+    "FileName": EDS_PATH.name,
+    "FileVersion": 1,
+    "FileRevision": 1,
+    "EdsVersion": "4.0",
+    "Description": "hybrid-arm simulated CiA 402 servo drive (generated: python -m "
+    "services.motor_bridge.sim.eds)",
+    "CreationDate": "12-17-2026",
+    "CreationTime": "12:00PM",
+    "CreatedBy": "hybrid-arm project",
+    "ModificationDate": "12-17-2026",
+    "ModificationTime": "12:00PM",
+    "ModifiedBy": "hybrid-arm project",
+}
 
 
 def _members(od: ObjectDictionary):
@@ -46,7 +56,7 @@ def _raw(var: ODVariable) -> str | None:
         return value
     if getattr(var, "relative", False):
         return f"$NODEID+0x{value - _NODE:X}"
-    return str(value) if value < 0 else f"0x{value:X}"     # canopen's import reads "-3", not "0x-3"
+    return str(value) if value < 0 else f"0x{value:X}"  # canopen's import reads "-3", not "0x-3"
 
 
 def eds_text() -> str:
@@ -59,13 +69,18 @@ def eds_text() -> str:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.motor_bridge.sim.eds", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m services.motor_bridge.sim.eds", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--check", action="store_true", help="only compare with the shipped file")
     args = parser.parse_args()
     text = eds_text()
     if args.check:
         stale = not EDS_PATH.exists() or EDS_PATH.read_text() != text
-        print(f"{EDS_PATH.name}: {'stale: run python -m services.motor_bridge.sim.eds' if stale else 'up to date'}")
+        print(
+            f"{EDS_PATH.name}: "
+            f"{'stale: run python -m services.motor_bridge.sim.eds' if stale else 'up to date'}"
+        )
         return 1 if stale else 0
     EDS_PATH.write_text(text)
     print(f"wrote {EDS_PATH.name}")

@@ -4,13 +4,14 @@ Methods 17/18: run towards the negative/positive limit switch at the switch-sear
 off it at the zero-search speed, and take the switch edge as home. Methods 35/37: the current
 position is home. Speeds in joint units per second; the drive converts from counts.
 """
+
 from __future__ import annotations
 
 from enum import Enum
 
 from services.motor_bridge.protocol import cia402
 
-LIMIT_SWITCH_METHODS = {17: -1, 18: +1}      # method -> search direction
+LIMIT_SWITCH_METHODS = {17: -1, 18: +1}  # method -> search direction
 CURRENT_POSITION_METHODS = (35, 37)
 SUPPORTED_METHODS = frozenset((*LIMIT_SWITCH_METHODS, *CURRENT_POSITION_METHODS))
 
@@ -37,13 +38,19 @@ class Homing:
         self._switch_speed = self._zero_speed = self._accel = 0.0
         self._home_pending = False
 
-    def start(self, method: int, switch_speed: float, zero_speed: float, acceleration: float,
-              velocity: float) -> None:
+    def start(
+        self,
+        method: int,
+        switch_speed: float,
+        zero_speed: float,
+        acceleration: float,
+        velocity: float,
+    ) -> None:
         self.method, self.elapsed, self.velocity = method, 0.0, velocity
         self._switch_speed, self._zero_speed, self._accel = switch_speed, zero_speed, acceleration
         self._home_pending = method in CURRENT_POSITION_METHODS
         if self._home_pending:
-            self.phase = Phase.STOP       # home is set on the first step
+            self.phase = Phase.STOP  # home is set on the first step
         elif method in LIMIT_SWITCH_METHODS:
             self.phase = Phase.SEARCH
         else:
@@ -60,7 +67,9 @@ class Homing:
     def _ramp(self, goal: float) -> None:
         step = self._accel * self.cycle_s
         delta = goal - self.velocity
-        self.velocity = goal if abs(delta) <= step else self.velocity + (step if delta > 0 else -step)
+        self.velocity = (
+            goal if abs(delta) <= step else self.velocity + (step if delta > 0 else -step)
+        )
 
     def step(self, switch_active: bool, stopped: bool) -> tuple[float, bool]:
         home_now = False
@@ -75,7 +84,7 @@ class Homing:
                 self._ramp(direction * self._switch_speed)
         if self.phase == Phase.LEAVE:
             if not switch_active and (self.velocity * direction) < 0:
-                self.phase, home_now = Phase.STOP, True          # the switch edge
+                self.phase, home_now = Phase.STOP, True  # the switch edge
             else:
                 self._ramp(-direction * self._zero_speed)
         elif self.phase == Phase.STOP:

@@ -9,34 +9,37 @@ Buses without a callback (the bridge's, read by canopen's Notifier) queue as usu
 
 Frames are real `can.Message`s with CANopen payloads; nothing is skipped or summarized.
 """
+
 from __future__ import annotations
 
 import logging
 import queue
 import threading
 import time
-from typing import Callable
-
+from collections.abc import Callable
 
 import can
 
 log = logging.getLogger("motor_bridge.sim.bus")
 INTERFACE = "sim-inline"
-_channels: dict[str, list["InlineBus"]] = {}
+_channels: dict[str, list[InlineBus]] = {}
 _channels_lock = threading.Lock()
 
 
 def register() -> None:
     """Make `can.Bus(interface="sim-inline", channel=...)` work in this process."""
     import can.util
+
     can.interfaces.BACKENDS.setdefault(INTERFACE, (__name__, "InlineBus"))
-    for module in (can.interfaces, can.util):     # can.util keeps its own copy of the set
+    for module in (can.interfaces, can.util):  # can.util keeps its own copy of the set
         if INTERFACE not in module.VALID_INTERFACES:
             module.VALID_INTERFACES = frozenset(module.VALID_INTERFACES | {INTERFACE})
 
 
 class InlineBus(can.BusABC):
-    def __init__(self, channel: str = "sim", deliver: Callable[[can.Message], None] | None = None, **kwargs):
+    def __init__(
+        self, channel: str = "sim", deliver: Callable[[can.Message], None] | None = None, **kwargs
+    ):
         super().__init__(channel=channel, **kwargs)
         self.channel_info = f"sim-inline {channel}"
         self.deliver = deliver
@@ -49,19 +52,26 @@ class InlineBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             raise can.CanOperationError("the bus is shut down")
-        msg = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                          is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
-                          dlc=msg.dlc, data=bytes(msg.data), channel=self._channel)
+        msg = can.Message(
+            timestamp=time.time(),
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame,
+            dlc=msg.dlc,
+            data=bytes(msg.data),
+            channel=self._channel,
+        )
         with _channels_lock:
             peers = [b for b in _channels.get(self._channel, ()) if b is not self]
         for peer in peers:
             if peer.deliver is not None:
                 try:
-                    peer.deliver(msg)       # the device handles it now, in this thread
-                except Exception:           # a device's bug must not break the sender's cycle
+                    peer.deliver(msg)  # the device handles it now, in this thread
+                except Exception:  # a device's bug must not break the sender's cycle
                     log.exception("simulated device failed on frame 0x%03X", msg.arbitration_id)
             else:
-                peer._queue.put(msg)        # immutable fields are never changed: one copy suffices
+                peer._queue.put(msg)  # immutable fields are never changed: one copy suffices
 
     def _recv_internal(self, timeout: float | None):
         try:

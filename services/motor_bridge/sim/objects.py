@@ -4,18 +4,25 @@ canopen's LocalNode stores raw bytes; the drive needs numbers every cycle, so th
 here decoded (`values[(index, subindex)]`) and the LocalNode's read/write callbacks serve and
 update them. Writes to the PDO parameters are checked and rebuild the PDO channels.
 """
+
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 import canopen
 from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
 from services.motor_bridge.protocol.pdo_layout import MAX_MAPPED, PDO_INVALID
-from services.motor_bridge.sim.pdo import (ABORT_DEVICE_STATE, ABORT_VALUE_RANGE, PdoChannel,
-                                           build_channel, check_entry, check_mapping_count)
+from services.motor_bridge.sim.pdo import (
+    ABORT_DEVICE_STATE,
+    ABORT_VALUE_RANGE,
+    PdoChannel,
+    build_channel,
+    check_entry,
+    check_mapping_count,
+)
 
 log = logging.getLogger("motor_bridge.sim.objects")
 
@@ -33,13 +40,18 @@ def _is_mapping(index: int) -> bool:
 class DriveObjects:
     """Decoded OD values, SDO hooks and the PDO channels the master configured."""
 
-    def __init__(self, node: canopen.LocalNode, allowed: dict[Key, frozenset[int]],
-                 on_written: Callable[[int, int, int], None], on_pdos_changed: Callable[[], None],
-                 on_check: Callable[[int, int, int], None] | None = None):
+    def __init__(
+        self,
+        node: canopen.LocalNode,
+        allowed: dict[Key, frozenset[int]],
+        on_written: Callable[[int, int, int], None],
+        on_pdos_changed: Callable[[], None],
+        on_check: Callable[[int, int, int], None] | None = None,
+    ):
         self.od = node.object_dictionary
         self.allowed = allowed
         self.on_written, self.on_pdos_changed = on_written, on_pdos_changed
-        self.on_check = on_check            # raises SdoAbortedError to refuse a value
+        self.on_check = on_check  # raises SdoAbortedError to refuse a value
         self.values: dict[Key, int] = {}
         self.defaults: dict[Key, int] = {}
         for index in self.od:
@@ -48,7 +60,7 @@ class DriveObjects:
             for var in members:
                 self.defaults[(index, var.subindex)] = var.default or 0
         self.values.update(self.defaults)
-        self.rpdos: dict[int, PdoChannel] = {}     # by COB-ID
+        self.rpdos: dict[int, PdoChannel] = {}  # by COB-ID
         self.tpdos: list[PdoChannel] = []
         self.rebuild_pdos()
         node.add_read_callback(self._on_read)
@@ -87,26 +99,33 @@ class DriveObjects:
             if sub == 1:
                 old = self.values[(index, 1)]
                 if not old & PDO_INVALID and not value & PDO_INVALID and (old ^ value) & 0x7FF:
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)     # COB-ID changed while valid
+                    raise SdoAbortedError(ABORT_VALUE_RANGE)  # COB-ID changed while valid
                 mapping = index + 0x200
                 count = self.values[(mapping, 0)]
-                build_channel(self.od, value, self.values[(index, 2)],
-                              [self.values[(mapping, s)] for s in range(1, count + 1)], receive)
+                build_channel(
+                    self.od,
+                    value,
+                    self.values[(index, 2)],
+                    [self.values[(mapping, s)] for s in range(1, count + 1)],
+                    receive,
+                )
             elif sub == 2 and 241 <= value <= 253:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)         # reserved, and RTR-only (not supported)
+                raise SdoAbortedError(ABORT_VALUE_RANGE)  # reserved, and RTR-only (not supported)
             elif sub == 3 and not self.values[(index, 1)] & PDO_INVALID:
-                raise SdoAbortedError(ABORT_DEVICE_STATE)        # inhibit time only while invalid
+                raise SdoAbortedError(ABORT_DEVICE_STATE)  # inhibit time only while invalid
             return
         comm = index - 0x200
         if not self.values[(comm, 1)] & PDO_INVALID:
-            raise SdoAbortedError(ABORT_DEVICE_STATE)            # mapping of a valid PDO
+            raise SdoAbortedError(ABORT_DEVICE_STATE)  # mapping of a valid PDO
         if sub == 0:
             if value > MAX_MAPPED:
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
-            check_mapping_count(self.od, [self.values[(index, s)] for s in range(1, value + 1)], receive)
+            check_mapping_count(
+                self.od, [self.values[(index, s)] for s in range(1, value + 1)], receive
+            )
         else:
             if self.values[(index, 0)] != 0:
-                raise SdoAbortedError(ABORT_DEVICE_STATE)        # entries change only while count is 0
+                raise SdoAbortedError(ABORT_DEVICE_STATE)  # entries change only while count is 0
             check_entry(self.od, value, receive)
 
     # ------------------------------------------------------------ PDO channels
@@ -114,10 +133,16 @@ class DriveObjects:
         mapping = comm + 0x200
         count = self.values[(mapping, 0)]
         try:
-            return build_channel(self.od, self.values[(comm, 1)], self.values[(comm, 2)],
-                                 [self.values[(mapping, s)] for s in range(1, count + 1)], comm < 0x1800,
-                                 self.values.get((comm, 3), 0), self.values.get((comm, 5), 0))
-        except SdoAbortedError as exc:       # only reachable through defaults or resets
+            return build_channel(
+                self.od,
+                self.values[(comm, 1)],
+                self.values[(comm, 2)],
+                [self.values[(mapping, s)] for s in range(1, count + 1)],
+                comm < 0x1800,
+                self.values.get((comm, 3), 0),
+                self.values.get((comm, 5), 0),
+            )
+        except SdoAbortedError as exc:  # only reachable through defaults or resets
             log.warning("PDO 0x%04X not usable: %s", comm, exc)
             return None
 

@@ -4,6 +4,7 @@ Each channel precomputes one `struct.Struct` for its mapping so the per-SYNC wor
 pack or unpack. Mapping writes are checked the way CiA 301 asks (objects exist, are mappable,
 lengths match, at most 64 bits, mapping only changed while the PDO is invalid).
 """
+
 from __future__ import annotations
 
 import struct
@@ -22,9 +23,15 @@ ABORT_INCOMPATIBLE = 0x0604_0043
 ABORT_VALUE_RANGE = 0x0609_0030
 ABORT_DEVICE_STATE = 0x0800_0022
 
-_FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
-            (32, False): "I", (32, True): "i"}
-_SIGNED = {0x02, 0x03, 0x04}     # INTEGER8/16/32
+_FORMATS = {
+    (8, False): "B",
+    (8, True): "b",
+    (16, False): "H",
+    (16, True): "h",
+    (32, False): "I",
+    (32, True): "i",
+}
+_SIGNED = {0x02, 0x03, 0x04}  # INTEGER8/16/32
 
 
 @dataclass(frozen=True)
@@ -35,8 +42,8 @@ class PdoChannel:
     transmission_type: int
     keys: tuple[tuple[int, int], ...]
     codec: struct.Struct
-    inhibit_s: float = 0.0          # TPDO: no two frames closer than this (0x18xx:3, 100 us units)
-    event_s: float = 0.0            # TPDO: a frame at least this often; RPDO: its deadline (xx:5, ms)
+    inhibit_s: float = 0.0  # TPDO: no two frames closer than this (0x18xx:3, 100 us units)
+    event_s: float = 0.0  # TPDO: a frame at least this often; RPDO: its deadline (xx:5, ms)
 
     @property
     def synchronous(self) -> bool:
@@ -44,7 +51,8 @@ class PdoChannel:
 
     @property
     def event_driven(self) -> bool:
-        """Sent on change (and by the event timer): 254 manufacturer-specific, 255 profile-specific."""
+        """Sent on change (and by the event timer): 254 manufacturer-specific, 255
+        profile-specific."""
         return self.transmission_type >= 254
 
 
@@ -71,8 +79,15 @@ def check_entry(od: ObjectDictionary, entry: int, receive: bool) -> None:
         raise SdoAbortedError(ABORT_INCOMPATIBLE)
 
 
-def build_channel(od: ObjectDictionary, cob_word: int, transmission_type: int, entries: list[int],
-                  receive: bool, inhibit_100us: int = 0, event_ms: int = 0) -> PdoChannel | None:
+def build_channel(
+    od: ObjectDictionary,
+    cob_word: int,
+    transmission_type: int,
+    entries: list[int],
+    receive: bool,
+    inhibit_100us: int = 0,
+    event_ms: int = 0,
+) -> PdoChannel | None:
     """The channel for a communication/mapping pair, or None while the PDO is invalid or empty."""
     if cob_word & PDO_INVALID or not entries:
         return None
@@ -88,8 +103,14 @@ def build_channel(od: ObjectDictionary, cob_word: int, transmission_type: int, e
         bits_total += bits
     if bits_total > 64:
         raise SdoAbortedError(ABORT_PDO_TOO_LONG)
-    return PdoChannel(cob_id=cob_word & 0x7FF, transmission_type=transmission_type, keys=tuple(keys),
-                      codec=struct.Struct(fmt), inhibit_s=inhibit_100us * 1e-4, event_s=event_ms * 1e-3)
+    return PdoChannel(
+        cob_id=cob_word & 0x7FF,
+        transmission_type=transmission_type,
+        keys=tuple(keys),
+        codec=struct.Struct(fmt),
+        inhibit_s=inhibit_100us * 1e-4,
+        event_s=event_ms * 1e-3,
+    )
 
 
 def check_mapping_count(od: ObjectDictionary, entries: list[int], receive: bool) -> None:

@@ -7,6 +7,7 @@ Each takes `{"axis": NAME, ...}` and replies `{"axis": NAME, "state": CiA 402 st
   arm/sim/following_error {}              trip a following error
   arm/sim/bus_off {"off": bool}           the drive goes silent on the bus (off: false recovers)
 """
+
 from __future__ import annotations
 
 from common.config import JOINT_NAMES
@@ -35,13 +36,18 @@ def declare_sim_queryables(session, keys, sims) -> list:
             drive = sims[a["axis"]]
             apply(drive, a)
             return pack({"axis": a["axis"], "state": drive.state})
+
         return lambda q: answer(q, handle)
 
     table = {
-        "emcy": action({"code": integer(0, 0xFFFF)}, lambda d, a: d.inject_emcy(a["code"])),   # 16-bit EMCY codes
+        "emcy": action(
+            {"code": integer(0, 0xFFFF)}, lambda d, a: d.inject_emcy(a["code"])
+        ),  # 16-bit EMCY codes
         "heartbeat": action({"lost": boolean}, lambda d, a: d.lose_heartbeat(a["lost"])),
         "freeze_encoder": action({"frozen": boolean}, lambda d, a: d.freeze_encoder(a["frozen"])),
         "following_error": action({}, lambda d, a: d.inject_following_error()),
-        "bus_off": action({"off": boolean}, lambda d, a: d.bus_off(True) if a["off"] else d.recover()),
+        "bus_off": action(
+            {"off": boolean}, lambda d, a: d.bus_off(True) if a["off"] else d.recover()
+        ),
     }
     return [session.declare_queryable(keys.sim(name), handler) for name, handler in table.items()]

@@ -8,6 +8,7 @@ OPERATIONAL; leaving OPERATIONAL for PRE-OPERATIONAL changes nothing in the driv
 the resets are a communication loss (0x6007 decides). The drive's own clock (`clock.py`)
 passes time with or without SYNC.
 """
+
 from __future__ import annotations
 
 import logging
@@ -19,21 +20,36 @@ from canopen.sdo import SdoAbortedError
 
 from services.motor_bridge.protocol import cia402
 from services.motor_bridge.protocol.pdo_layout import HEARTBEAT_BASE, PDO_INVALID, NmtCommand
-from services.motor_bridge.sim.clock import MAX_CATCH_UP_CYCLES, ClockedNode, DriveClock, EventTpdos, HeartbeatConsumer
-from services.motor_bridge.sim.dictionary import (CONSUMER_HEARTBEAT, CONSUMER_HEARTBEAT_ENTRIES, EMCY_COB_ID_OBJECT,
-                                                  SYNC_COB_ID_OBJECT)
+from services.motor_bridge.sim.clock import (
+    MAX_CATCH_UP_CYCLES,
+    ClockedNode,
+    DriveClock,
+    EventTpdos,
+    HeartbeatConsumer,
+)
+from services.motor_bridge.sim.dictionary import (
+    CONSUMER_HEARTBEAT,
+    CONSUMER_HEARTBEAT_ENTRIES,
+    EMCY_COB_ID_OBJECT,
+    SYNC_COB_ID_OBJECT,
+)
 from services.motor_bridge.sim.objects import DriveObjects, Key
 from services.motor_bridge.sim.pdo import ABORT_INCOMPATIBLE, ABORT_VALUE_RANGE
 
 log = logging.getLogger("motor_bridge.sim.slave")
 
 
-
 class CanopenSlave(ClockedNode):
     """A LocalNode with gated reception; subclasses implement `_cycle` and the hooks below."""
 
-    def __init__(self, node_id: int, od: canopen.ObjectDictionary, allowed: dict[Key, frozenset[int]],
-                 name: str = "", cycle_s: float = 0.002):
+    def __init__(
+        self,
+        node_id: int,
+        od: canopen.ObjectDictionary,
+        allowed: dict[Key, frozenset[int]],
+        name: str = "",
+        cycle_s: float = 0.002,
+    ):
         self.name = name or f"node{node_id}"
         self.cycle_s = cycle_s
         self.node = canopen.LocalNode(node_id, od)
@@ -41,14 +57,14 @@ class CanopenSlave(ClockedNode):
         self._lock = threading.RLock()
         self._rpdo_cobs: set[int] = set()
         self.sync_count = 0
-        self.realtime = False          # True: a late SYNC integrates the time that really passed
-        self.own_clock = True          # False: time passes only at SYNC (bit-exact lockstep tests)
+        self.realtime = False  # True: a late SYNC integrates the time that really passed
+        self.own_clock = True  # False: time passes only at SYNC (bit-exact lockstep tests)
         # Seconds without SYNC while OPERATIONAL after which the simulator takes the master as
         # gone and quick-stops (not a CiA object: the sim's option --sync-watchdog-ms). None: never.
         self.sync_watchdog_s: float | None = None
-        self.sync_cycles = 1           # periods the current step stands for
+        self.sync_cycles = 1  # periods the current step stands for
         self._last_sync: float | None = None
-        self._stepped_to: float | None = None      # monotonic time the physics has reached
+        self._stepped_to: float | None = None  # monotonic time the physics has reached
         self._sync_lost_at: float | None = None
         self.error_register = 0
         self._bus_off = self._heartbeat_lost = False
@@ -64,10 +80,12 @@ class CanopenSlave(ClockedNode):
         self._heartbeat_period = 0.0
         self._heartbeat_next = 0.0
         self.clock = DriveClock(self.name, self._tick)
-        self.objects = DriveObjects(self.node, allowed, self._written, self._on_pdos_changed, self._check_write)
+        self.objects = DriveObjects(
+            self.node, allowed, self._written, self._on_pdos_changed, self._check_write
+        )
         self.values = self.objects.values
         self._on_pdos_changed()
-        self.node.nmt.start_heartbeat = self._start_heartbeat     # canopen calls these itself, too
+        self.node.nmt.start_heartbeat = self._start_heartbeat  # canopen calls these itself, too
         self.node.nmt.stop_heartbeat = self._stop_heartbeat
 
     # ------------------------------------------------------------ hooks for the device
@@ -92,7 +110,8 @@ class CanopenSlave(ClockedNode):
         """NMT reset node or power-up: the device's own state back to power-up."""
 
     def _device_timers(self, now: float) -> float | None:
-        """The device's own deadlines (mode switch lag, ...): act on what is due, return the next."""
+        """The device's own deadlines (mode switch lag, ...): act on what is due, return the
+        next."""
         return None
 
     @property
@@ -133,16 +152,19 @@ class CanopenSlave(ClockedNode):
             if self.network is None:
                 return
             net, nid = self.network, self.node_id
-            subscribed = ((0x600 + nid, self._on_sdo), (0, self._on_nmt),
-                          *(((self._sync_cob, self._on_sync),) if self._sync_cob is not None else ()),
-                          *((c, self._on_rpdo) for c in self._rpdo_cobs),
-                          *((c, self._on_consumer_heartbeat) for c in self._consumer_cobs))
+            subscribed = (
+                (0x600 + nid, self._on_sdo),
+                (0, self._on_nmt),
+                *(((self._sync_cob, self._on_sync),) if self._sync_cob is not None else ()),
+                *((c, self._on_rpdo) for c in self._rpdo_cobs),
+                *((c, self._on_consumer_heartbeat) for c in self._consumer_cobs),
+            )
             for cob, callback in subscribed:
                 net.unsubscribe(cob, callback)
             self._rpdo_cobs.clear()
             self._consumer_cobs.clear()
             self.network = None
-            net.subscribe(0x600 + nid, self.node.sdo.on_request)   # what remove_network takes off
+            net.subscribe(0x600 + nid, self.node.sdo.on_request)  # what remove_network takes off
             net.subscribe(0, self.node.nmt.on_command)
             del net[nid]
 
@@ -159,7 +181,7 @@ class CanopenSlave(ClockedNode):
 
     def _on_pdos_changed(self) -> None:
         if not hasattr(self, "objects"):
-            return                                  # DriveObjects' first build; attach() follows
+            return  # DriveObjects' first build; attach() follows
         self.event_tpdos.configure(self.objects.tpdos)
         if self.network is None:
             return
@@ -180,11 +202,15 @@ class CanopenSlave(ClockedNode):
         self.consumer.configure(self._consumer_words())
         if self.network is not None:
             want = {HEARTBEAT_BASE + n for n in self.consumer.entries}
-            self._consumer_cobs = self._resubscribe(self._consumer_cobs, want, self._on_consumer_heartbeat)
+            self._consumer_cobs = self._resubscribe(
+                self._consumer_cobs, want, self._on_consumer_heartbeat
+            )
         self.clock.poke()
 
     def _consumer_words(self) -> list[int]:
-        return [self.values[(CONSUMER_HEARTBEAT, k)] for k in range(1, CONSUMER_HEARTBEAT_ENTRIES + 1)]
+        return [
+            self.values[(CONSUMER_HEARTBEAT, k)] for k in range(1, CONSUMER_HEARTBEAT_ENTRIES + 1)
+        ]
 
     @property
     def _silent(self) -> bool:
@@ -199,14 +225,14 @@ class CanopenSlave(ClockedNode):
 
     def _check_write(self, index: int, subindex: int, value: int) -> None:
         if index == SYNC_COB_ID_OBJECT and value & ~0x7FF:
-            raise SdoAbortedError(ABORT_VALUE_RANGE)           # a SYNC consumer only, 11-bit ids
+            raise SdoAbortedError(ABORT_VALUE_RANGE)  # a SYNC consumer only, 11-bit ids
         if index == EMCY_COB_ID_OBJECT and value & ~(PDO_INVALID | 0x7FF):
             raise SdoAbortedError(ABORT_VALUE_RANGE)
         if index == CONSUMER_HEARTBEAT and subindex > 0:
             words = self._consumer_words()
             words[subindex - 1] = value
             if not HeartbeatConsumer.check_entries(words):
-                raise SdoAbortedError(ABORT_INCOMPATIBLE)       # one producer in two entries
+                raise SdoAbortedError(ABORT_INCOMPATIBLE)  # one producer in two entries
         self._check_object(index, subindex, value)
 
     def _written(self, index: int, subindex: int, value: int) -> None:
@@ -233,7 +259,7 @@ class CanopenSlave(ClockedNode):
             if now == "STOPPED" and was != "STOPPED":
                 self._communication_lost(0, "NMT stopped")
             if now == "OPERATIONAL" and was != now:
-                self._rpdo_seen.clear()               # RPDO deadlines start with the first RPDO
+                self._rpdo_seen.clear()  # RPDO deadlines start with the first RPDO
                 self._rpdo_late.clear()
             self.clock.poke()
 
@@ -261,7 +287,11 @@ class CanopenSlave(ClockedNode):
         """EMCY with the current error register (or `register`); held back while bus-off."""
         if self._bus_off:
             self._emcy_backlog.append(code)
-        elif self.network is not None and self._emcy_cob is not None and self.node.nmt.state != "STOPPED":
+        elif (
+            self.network is not None
+            and self._emcy_cob is not None
+            and self.node.nmt.state != "STOPPED"
+        ):
             self.node.emcy.cob_id = self._emcy_cob
             self.node.emcy.send(code, self.error_register if register is None else register)
 
@@ -277,9 +307,9 @@ class CanopenSlave(ClockedNode):
         with self._lock:
             if channel.event_s:
                 self._rpdo_seen[can_id] = time.monotonic()
-                self._rpdo_late.discard(can_id)     # back in time: the deadline watches again
+                self._rpdo_late.discard(can_id)  # back in time: the deadline watches again
             if channel.synchronous:
-                self._pending.update(decoded)       # applied at the next SYNC
+                self._pending.update(decoded)  # applied at the next SYNC
             else:
                 self._apply_rpdo(decoded)
                 self._events(time.monotonic())
@@ -287,7 +317,7 @@ class CanopenSlave(ClockedNode):
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
             if self.network is None:
-                return                              # stopped while this frame was on its way
+                return  # stopped while this frame was on its way
             self.sync_count += 1
             now = time.monotonic()
             if self.realtime and self._stepped_to is not None:
@@ -298,7 +328,7 @@ class CanopenSlave(ClockedNode):
                 self.sync_cycles = 1
             self._last_sync = self._stepped_to = now
             if self._bus_off or self.node.nmt.state != "OPERATIONAL":
-                self._cycle(None)                   # time passes; nothing is sent or applied
+                self._cycle(None)  # time passes; nothing is sent or applied
                 return
             latched, self._pending = self._pending, {}
             self._cycle(latched)
@@ -309,10 +339,10 @@ class CanopenSlave(ClockedNode):
         for ch in self.objects.tpdos:
             tt = ch.transmission_type
             if tt > 240 or (tt > 1 and n % tt):
-                continue                            # event-driven ones go out on change
+                continue  # event-driven ones go out on change
             payload = ch.codec.pack(*[v[k] for k in ch.keys])
             if tt == 0 and self._sync_sent.get(ch.cob_id) == payload:
-                continue                            # acyclic synchronous: at SYNC, when changed
+                continue  # acyclic synchronous: at SYNC, when changed
             self._sync_sent[ch.cob_id] = payload
             send(ch.cob_id, payload)
         if self.event_tpdos.channels:
@@ -360,4 +390,3 @@ class CanopenSlave(ClockedNode):
             self._stop_heartbeat()
         else:
             self._start_heartbeat(period)
-

@@ -5,15 +5,31 @@ per shaft revolution / feed per shaft revolution); velocity in position units pe
 acceleration per second squared (CiA 402 ed. 4, factor group). The simulated mechanism stays
 the same; only the scale of every position, velocity and acceleration object changes.
 """
+
 from __future__ import annotations
 
-from services.motor_bridge.sim.dictionary import (ERROR_HISTORY, ERROR_HISTORY_DEPTH, FEED_CONSTANT, GEAR_RATIO,
-                                                  POSITION_ENCODER_RESOLUTION, SI_UNIT_POSITION, SI_UNIT_VELOCITY)
+from services.motor_bridge.sim.dictionary import (
+    ERROR_HISTORY,
+    ERROR_HISTORY_DEPTH,
+    FEED_CONSTANT,
+    GEAR_RATIO,
+    POSITION_ENCODER_RESOLUTION,
+    SI_UNIT_POSITION,
+    SI_UNIT_VELOCITY,
+)
 
 FACTOR_OBJECTS = (POSITION_ENCODER_RESOLUTION, GEAR_RATIO, FEED_CONSTANT)
 ABORT_VALUE_TOO_LOW = 0x0609_0032
-__all__ = ["FACTOR_OBJECTS", "ABORT_VALUE_TOO_LOW", "SI_UNIT_POSITION", "SI_UNIT_VELOCITY", "user_per_unit",
-           "si_codes", "push_history", "clear_history"]
+__all__ = [
+    "FACTOR_OBJECTS",
+    "ABORT_VALUE_TOO_LOW",
+    "SI_UNIT_POSITION",
+    "SI_UNIT_VELOCITY",
+    "user_per_unit",
+    "si_codes",
+    "push_history",
+    "clear_history",
+]
 
 
 def increments_per_user_unit(values: dict) -> float:

@@ -18,6 +18,7 @@ configured unlike ours without a second simulator. Selected per axis in the brid
 
 Bad values are a ConfigError naming `sim.axes.<axis>.drive.<field>`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -40,7 +41,7 @@ SOFTWARE_VERSION = "1.1"
 UNITS = ("counts", "factor_group")
 ALL_HOMING_METHODS = (17, 18, 35, 37)
 QUICK_STOP_OPTIONS = range(0, 9)
-ENCODER_COUNTS_PER_REV = 16384      # the simulated motors' encoders
+ENCODER_COUNTS_PER_REV = 16384  # the simulated motors' encoders
 
 # 0x60A8/0x60A9 (CiA 402 SI unit objects): prefix << 24 | unit << 16 | denominator << 8.
 SI_METRE, SI_SECOND, SI_DEGREE, SI_INCREMENT = 0x01, 0x03, 0x41, 0xB5
@@ -72,8 +73,16 @@ STANDARD = DriveVariant()
 #: The drive of issue 12's test: someone else's drive, configured unlike ours.
 PRESETS = {
     "standard": {},
-    "ace": dict(vendor_id=0xACE, product_code=0x402402, revision=0x0002_0003, name="ACE Servo 402",
-                units="factor_group", pdo34_valid=True, mode_switch_lag_ms=60.0, quick_stop_option=6),
+    "ace": dict(
+        vendor_id=0xACE,
+        product_code=0x402402,
+        revision=0x0002_0003,
+        name="ACE Servo 402",
+        units="factor_group",
+        pdo34_valid=True,
+        mode_switch_lag_ms=60.0,
+        quick_stop_option=6,
+    ),
 }
 
 
@@ -82,9 +91,9 @@ class FactorGroup:
     """0x608F position encoder resolution, 0x6091 gear ratio, 0x6092 feed constant, each a pair
     (numerator, denominator); and the SI unit codes 0x60A8/0x60A9 they stand for."""
 
-    encoder: tuple[int, int]        # increments, motor revolutions
-    gear: tuple[int, int]           # motor revolutions, shaft revolutions
-    feed: tuple[int, int]           # feed (user units), shaft revolutions
+    encoder: tuple[int, int]  # increments, motor revolutions
+    gear: tuple[int, int]  # motor revolutions, shaft revolutions
+    feed: tuple[int, int]  # feed (user units), shaft revolutions
     si_position: int
     si_velocity: int
 
@@ -97,22 +106,38 @@ class FactorGroup:
 def factor_group(variant: DriveVariant, name: str, counts_per_unit: float) -> FactorGroup:
     """The power-up factor group: raw increments, or micrometres / millidegrees."""
     if variant.units == "counts":
-        return FactorGroup((1, 1), (1, 1), (1, 1), si_unit(0, SI_INCREMENT), si_unit(0, SI_INCREMENT, SI_SECOND))
+        return FactorGroup(
+            (1, 1), (1, 1), (1, 1), si_unit(0, SI_INCREMENT), si_unit(0, SI_INCREMENT, SI_SECOND)
+        )
     motor_revs_per_unit = counts_per_unit / ENCODER_COUNTS_PER_REV
-    if name in PRISMATIC:            # user unit 1 um; the "shaft" is the pulley, gear 1:1
+    if name in PRISMATIC:  # user unit 1 um; the "shaft" is the pulley, gear 1:1
         feed = round(1e6 / motor_revs_per_unit)
-        return FactorGroup((ENCODER_COUNTS_PER_REV, 1), (1, 1), (feed, 1),
-                           si_unit(-6, SI_METRE), si_unit(-6, SI_METRE, SI_SECOND))
-    gear = Fraction(motor_revs_per_unit * 2 * math.pi).limit_denominator(1000)   # motor revs per joint rev
-    return FactorGroup((ENCODER_COUNTS_PER_REV, 1), (gear.numerator, gear.denominator), (360_000, 1),
-                       si_unit(-3, SI_DEGREE), si_unit(-3, SI_DEGREE, SI_SECOND))
+        return FactorGroup(
+            (ENCODER_COUNTS_PER_REV, 1),
+            (1, 1),
+            (feed, 1),
+            si_unit(-6, SI_METRE),
+            si_unit(-6, SI_METRE, SI_SECOND),
+        )
+    gear = Fraction(motor_revs_per_unit * 2 * math.pi).limit_denominator(
+        1000
+    )  # motor revs per joint rev
+    return FactorGroup(
+        (ENCODER_COUNTS_PER_REV, 1),
+        (gear.numerator, gear.denominator),
+        (360_000, 1),
+        si_unit(-3, SI_DEGREE),
+        si_unit(-3, SI_DEGREE, SI_SECOND),
+    )
 
 
 # ------------------------------------------------------------------ configuration
 def _field(where: str, key: str, value, kind):
     ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
     if not ok:
-        raise ConfigError(f"{where}.{key}", f"expected {getattr(kind, '__name__', kind)}, got {value!r}")
+        raise ConfigError(
+            f"{where}.{key}", f"expected {getattr(kind, '__name__', kind)}, got {value!r}"
+        )
     return value
 
 
@@ -126,7 +151,9 @@ def variant_from_dict(table: dict, where: str) -> DriveVariant:
         if key == "preset":
             continue
         if key not in fields:
-            raise ConfigError(f"{where}.{key}", f"unknown; expected one of preset, {', '.join(fields)}")
+            raise ConfigError(
+                f"{where}.{key}", f"unknown; expected one of preset, {', '.join(fields)}"
+            )
         values[key] = _check(where, key, value)
     return DriveVariant(**values)
 
@@ -134,7 +161,9 @@ def variant_from_dict(table: dict, where: str) -> DriveVariant:
 def _preset(table: dict, where: str) -> str:
     preset = table.get("preset", "standard")
     if preset not in PRESETS:
-        raise ConfigError(f"{where}.preset", f"expected one of {', '.join(PRESETS)}, got {preset!r}")
+        raise ConfigError(
+            f"{where}.preset", f"expected one of {', '.join(PRESETS)}, got {preset!r}"
+        )
     return preset
 
 
@@ -148,7 +177,9 @@ def _check(where: str, key: str, value):
         return _field(where, key, value, str)
     if key == "units":
         if value not in UNITS:
-            raise ConfigError(f"{where}.units", f"expected one of {', '.join(UNITS)}, got {value!r}")
+            raise ConfigError(
+                f"{where}.units", f"expected one of {', '.join(UNITS)}, got {value!r}"
+            )
         return value
     if key in ("pdo34_valid", "reboot_on_request"):
         return _field(where, key, value, bool)
@@ -161,18 +192,23 @@ def _check(where: str, key: str, value):
         if _field(where, key, value, int) not in QUICK_STOP_OPTIONS:
             raise ConfigError(f"{where}.{key}", f"expected 0..8, got {value}")
         return value
-    methods = _field(where, key, value, list)          # homing_methods
+    methods = _field(where, key, value, list)  # homing_methods
     if not methods or any(m not in ALL_HOMING_METHODS or isinstance(m, bool) for m in methods):
-        raise ConfigError(f"{where}.{key}", f"expected a non-empty list of {ALL_HOMING_METHODS}, got {value!r}")
+        raise ConfigError(
+            f"{where}.{key}", f"expected a non-empty list of {ALL_HOMING_METHODS}, got {value!r}"
+        )
     return tuple(methods)
 
 
 def variants_from_dict(data: dict) -> dict[str, DriveVariant]:
     """Every axis's variant from the bridge TOML's tables (the standard drive where none)."""
     axes = data.get("sim", {}).get("axes", {})
-    return {name: variant_from_dict(axes[name]["drive"], f"sim.axes.{name}.drive")
-            if isinstance(axes.get(name), dict) and "drive" in axes[name] else STANDARD
-            for name in JOINT_NAMES}
+    return {
+        name: variant_from_dict(axes[name]["drive"], f"sim.axes.{name}.drive")
+        if isinstance(axes.get(name), dict) and "drive" in axes[name]
+        else STANDARD
+        for name in JOINT_NAMES
+    }
 
 
 def load_variants(path: str | Path | None = None) -> dict[str, DriveVariant]:
