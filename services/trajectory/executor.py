@@ -153,7 +153,9 @@ class Executor(HandoverMixin):
         """Where a new motion starts, and when (setpoint time, ns)."""
         if self.motion is not None and self.last is not None:
             return self.last.state, self.last.stamp_ns
-        measured = np.array(self.inputs.joint_state.position)
+        js = self.inputs.joint_state
+        assert js is not None              # the gates (_check_drives) came first
+        measured = np.array(js.position)
         start = measured
         if self.last is not None and np.all(np.abs(self.last.state.position - measured) <= self.config.resume_tolerance_m):
             start = self.last.state.position
@@ -229,10 +231,10 @@ class Executor(HandoverMixin):
             # (ruckig would otherwise brake within the smaller limits, far past everything).
             stop = p.stop(start)
             return SequenceMotion([stop, p.joint(State.at_rest(stop.end_position), goal.joints, goal.speed_scale)])
-        stop = p.stop(start) if moving else None
-        rest = start.position if stop is None else stop.end_position
+        brake: JointMotion | None = p.stop(start) if moving else None
+        rest = start.position if brake is None else brake.end_position
         motion = self._rest_plan(goal, rest)
-        return motion if stop is None else SequenceMotion([stop, motion])
+        return motion if brake is None else SequenceMotion([brake, motion])
 
     def _rest_plan(self, goal: MotionGoal, rest: np.ndarray) -> Motion:
         """A goal other than joint and stop, from rest at `rest`."""
@@ -242,6 +244,7 @@ class Executor(HandoverMixin):
         if goal.type == "reorient":
             return p.reorient(rest, goal.orientation, goal.speed_scale)
         if goal.type == "duck":
+            assert goal.under_height is not None and goal.travel is not None      # MotionGoal checks
             return p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
         if self.inputs.odom_at(self.inputs.joint_state_ns + self.lead_ns) is None:      # hold_pose
             raise Refused("no_odometry", f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s")
@@ -273,10 +276,10 @@ class Executor(HandoverMixin):
         self._finish(active, "cancelled", "cancelled", now_ns)
         if stop is None:
             self.motion = None            # cancelled before its first setpoint: nothing moved
-        elif self.motion is not None:
+        elif self.motion is not None and self.last is not None:
             self._begin(stop, self.last.stamp_ns)
         return MotionCancelReply(goal_id=active.goal_id, state="cancelled",
-                                 stop_duration=stop.duration if stop is not None else 0.0)
+                                 stop_duration=stop.duration or 0.0 if stop is not None else 0.0)
 
     # ------------------------------------------------------------------ the stream
     def tick(self, now_ns: int) -> JointCommand | None:
@@ -336,8 +339,9 @@ class Executor(HandoverMixin):
         if goal is not None:
             if goal.ended_ns is None:
                 goal.ended_ns = now_ns
-            end = self.motion.end_position
+            end = self.motion.end_position if self.motion is not None else None
             js = inputs.joint_state
+            assert js is not None                  # _monitor stopped the stream without one
             error = np.abs(np.array(js.position) - end) if end is not None else np.zeros(6)
             # at rest too: an axis passing through its target while it overshoots is not settled
             still = np.all(np.abs(np.array(js.velocity)) <= self._tol / SETTLE_TIME_S)

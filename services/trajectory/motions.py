@@ -32,7 +32,7 @@ class Sample:
 class Motion:
     duration: float | None = None
 
-    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
+    def sample(self, t: float, inputs: "Inputs") -> Sample:
         return Sample(self.state_at(t))
 
     def state_at(self, t: float) -> State:
@@ -84,7 +84,7 @@ class SequenceMotion(Motion):
     def _index(self, t: float) -> int:
         return max(int(np.searchsorted(self.starts, t, side="right")) - 1, 0)
 
-    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
+    def sample(self, t: float, inputs: "Inputs") -> Sample:
         i = self._index(t)
         return self.parts[i].sample(t - self.starts[i], inputs)
 
@@ -107,7 +107,7 @@ class Window(Motion):
     def __init__(self, motion: Motion, offset: float, duration: float):
         self.motion, self.offset, self.duration = motion, offset, duration
 
-    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
+    def sample(self, t: float, inputs: "Inputs") -> Sample:
         return self.motion.sample(self.offset + t, inputs)
 
     def state_at(self, t: float) -> State:
@@ -163,7 +163,7 @@ class CartesianMotion(Motion):
     def __init__(self, kin: ArmKinematics, path: CartesianPath, u_profile: Profile, branch: int,
                  end_joints: np.ndarray, table: tuple[float, np.ndarray, np.ndarray] | None = None):
         self.kin, self.path, self.u_profile, self.branch = kin, path, u_profile, branch
-        self.duration = u_profile.duration
+        self.duration: float = u_profile.duration
         self._end = np.asarray(end_joints, float)
         self._last: tuple[float, np.ndarray] | None = None
         self._table = table
@@ -187,7 +187,7 @@ class CartesianMotion(Motion):
         dt = min(t, 1e-3)
         return State(q, qd, (qd - self.joints_at(t - dt)[1]) / dt)
 
-    def sample(self, t: float, inputs: "Inputs | None") -> Sample:
+    def sample(self, t: float, inputs: "Inputs") -> Sample:
         q, qd = self.joints_at(t)
         # The acceleration only seeds a preempting profile: a difference of velocities will do.
         if self._last is not None and t > self._last[0]:

@@ -149,6 +149,7 @@ class TrajectoryService:
 
     def on_goal_query(self, query: zenoh.Query) -> None:
         """A bad request is answered here (it needs no state), every other goal by the owner."""
+        arrived_ns = time.perf_counter_ns()
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             goal = MotionGoal.from_bytes(payload) if payload else None
@@ -156,7 +157,7 @@ class TrajectoryService:
             goal = None
         if goal is None:
             answer(query, MotionGoal.from_bytes)      # raises: the error, naming the field
-        elif not self.inbox.post(GoalArrived(query, goal, time.perf_counter_ns())):
+        elif not self.inbox.post(GoalArrived(query, goal, arrived_ns)):
             answer(query, self._busy)
 
     def on_cancel_query(self, query: zenoh.Query) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from common.actor import Call, Inbox, run_call
 from common.realtime import request_fifo
