@@ -25,32 +25,23 @@ rho = d3 + d4 sin(theta3), the end point is
       P = C + d2 (cos theta1, sin theta1, 0) + rho (cos phi, sin phi, 0) + (0, 0, -d4 cos theta3)
 and the approach axis is (sin theta3 cos phi, sin theta3 sin phi, -cos theta3).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from common.config import ArmModel
-from hybrid_arm.kinematics.results import EDGE_TOL, SINGULAR_SIN3, IKResult
-from hybrid_arm.kinematics.rotations import rot_x, rot_z
+from hybrid_arm.kinematics import differential
+from hybrid_arm.kinematics.results import (
+    EDGE_TOL,
+    SINGULAR_SIN3,
+    IKResult,
+    ranked,
+    reason_codes,
+)
+from hybrid_arm.kinematics.rotations import dh_link, rot_x, rot_z, wrap_once
 
 _RX90 = rot_x(np.pi / 2)
-
-
-def _dh(alpha: float, a: float, theta: np.ndarray, d: float) -> np.ndarray:
-    """Modified-DH link transforms Rx(alpha) Tx(a) Rz(theta) Tz(d), shape (N, 4, 4)."""
-    ct, st = np.cos(theta), np.sin(theta)
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    t = np.zeros(theta.shape + (4, 4))
-    t[:, 0, 0], t[:, 0, 1], t[:, 0, 3] = ct, -st, a
-    t[:, 1, 0], t[:, 1, 1], t[:, 1, 2], t[:, 1, 3] = st * ca, ct * ca, -sa, -sa * d
-    t[:, 2, 0], t[:, 2, 1], t[:, 2, 2], t[:, 2, 3] = st * sa, ct * sa, ca, ca * d
-    t[:, 3, 3] = 1.0
-    return t
-
-
-def _wrap_once(a: np.ndarray) -> np.ndarray:
-    """Wrap a difference of two angles in (-pi, pi], which lies in (-2 pi, 2 pi], into (-pi, pi]."""
-    return a - (2 * np.pi) * (a > np.pi) + (2 * np.pi) * (a <= -np.pi)
 
 
 def _roll(cos_phi, sin_phi, c3, s3, x_tool):
@@ -73,7 +64,12 @@ class ArmKinematics:
         self.lower = np.array(lower)
         self.upper = np.array(upper)
         m = model
-        self.dh_table = ((0.0, 0.0, 0.0), (0.0, m.d2_m, 0.0), (np.pi / 2, m.d3_m, 0.0), (np.pi / 2, 0.0, m.d4_m))
+        self.dh_table = (
+            (0.0, 0.0, 0.0),
+            (0.0, m.d2_m, 0.0),
+            (np.pi / 2, m.d3_m, 0.0),
+            (np.pi / 2, 0.0, m.d4_m),
+        )
 
     # ------------------------------------------------------------------ parallel part
     def platform(self, slider1: np.ndarray, slider2: np.ndarray) -> np.ndarray:
@@ -81,7 +77,7 @@ class ArmKinematics:
         m = self.model
         half = (slider2 - slider1 - m.e2_m) / 2
         with np.errstate(invalid="ignore"):
-            z = m.h_m + m.e1_m + np.sqrt(m.d1_m ** 2 - half ** 2)
+            z = m.h_m + m.e1_m + np.sqrt(m.d1_m**2 - half**2)
         return np.stack([m.e3_m + (slider1 + slider2) / 2, np.full_like(z, m.e4_m), z], axis=-1)
 
     def linkage_closes(self, joints: np.ndarray) -> np.ndarray:
@@ -99,7 +95,7 @@ class ArmKinematics:
         t[:, 3, 3] = 1.0
         out = [t]
         for k, (alpha, a, d) in enumerate(self.dh_table):
-            t = t @ _dh(alpha, a, q[:, 2 + k], d)
+            t = t @ dh_link(alpha, a, q[:, 2 + k], d)
             out.append(t)
         return out
 
@@ -147,20 +143,34 @@ class ArmKinematics:
         approach = r[:, :, 2]
         horiz = np.hypot(approach[:, 0], approach[:, 1])
         singular = horiz < SINGULAR_SIN3
-        if not singular.any():       # the common case: no copies of the inputs
+        if not singular.any():  # the common case: no copies of the inputs
             return self._finish([self._wrist_branches(p, r, np.arange(n))], n, seed, max_solutions)
         regular = np.flatnonzero(~singular)
         parts = [self._wrist_branches(p[regular], r[regular], regular)]
         sing = np.flatnonzero(singular)
         if len(sing):
             c3 = np.clip(-approach[sing, 2], -1.0, 1.0)
-            steps = np.broadcast_to(np.asarray(self.model.default_step_m if step is None else step, dtype=float), (n,))
-            parts.append(self._family(p[sing], np.sign(c3), np.zeros(len(sing)), r[sing], False,
-                                      np.zeros(len(sing)), steps[sing], sing))
+            steps = np.broadcast_to(
+                np.asarray(self.model.default_step_m if step is None else step, dtype=float), (n,)
+            )
+            parts.append(
+                self._family(
+                    p[sing],
+                    np.sign(c3),
+                    np.zeros(len(sing)),
+                    r[sing],
+                    False,
+                    np.zeros(len(sing)),
+                    steps[sing],
+                    sing,
+                )
+            )
         return self._finish(parts, n, seed, max_solutions)
 
-    def ik_pitch(self, position, pitch, roll=0.0, step=None, seed=None, max_solutions=None) -> IKResult:
-        """The paper's mode: end point position (N, 3), approach pitch (N,), tool roll (N,); yaw free.
+    def ik_pitch(
+        self, position, pitch, roll=0.0, step=None, seed=None, max_solutions=None
+    ) -> IKResult:
+        """The paper's mode: end point (N, 3), approach pitch (N,), tool roll (N,); yaw free.
 
         `pitch` is the elevation of the approach axis above the horizontal plane (positive up,
         within [-pi/2, pi/2]); `roll` turns the tool about its approach axis, 0 meaning the tool
@@ -172,11 +182,13 @@ class ArmKinematics:
         n = len(p)
         pitch = np.broadcast_to(np.asarray(pitch, dtype=float), (n,))
         roll = np.broadcast_to(np.asarray(roll, dtype=float), (n,))
-        step = np.broadcast_to(np.asarray(self.model.default_step_m if step is None else step, dtype=float), (n,))
+        step = np.broadcast_to(
+            np.asarray(self.model.default_step_m if step is None else step, dtype=float), (n,)
+        )
         r0 = _RX90 @ rot_z(np.pi / 2 + pitch) @ _RX90 @ rot_z(roll)
         c3 = -np.sin(pitch)
         s3 = np.cos(pitch)
-        both = s3 > SINGULAR_SIN3    # at pitch = +-pi/2 the two joint-3 branches coincide
+        both = s3 > SINGULAR_SIN3  # at pitch = +-pi/2 the two joint-3 branches coincide
         idx = np.arange(n)
         rows = np.concatenate([idx, idx[both]])
         s3_rows = np.concatenate([s3, -s3[both]])
@@ -208,7 +220,7 @@ class ArmKinematics:
         ax, ay, az = r[:, 0, 2], r[:, 1, 2], r[:, 2, 2]
         horiz = np.hypot(ax, ay)
         t = np.array([1.0, -1.0])
-        s3 = np.multiply.outer(horiz, t)                           # (N, 2)
+        s3 = np.multiply.outer(horiz, t)  # (N, 2)
         c3 = -az[:, None]
         cos_phi = np.multiply.outer(ax / horiz, t)
         sin_phi = np.multiply.outer(ay / horiz, t)
@@ -223,8 +235,8 @@ class ArmKinematics:
         # The split depends on the wrist branch only (C_z), not on the elbow.
         lift = p[:, 2:3] + m.d4_m * c3 - m.h_m - m.e1_m
         ok = reach_ok & (lift > 0) & (lift <= m.d1_m + EDGE_TOL)
-        half_span = m.e2_m / 2 + np.sqrt(np.maximum(m.d1_m ** 2 - lift * lift, 0.0))
-        mid0 = p[:, 0:1] - rho * cos_phi - m.e3_m                  # C_x - e3 without the d2 term
+        half_span = m.e2_m / 2 + np.sqrt(np.maximum(m.d1_m**2 - lift * lift, 0.0))
+        mid0 = p[:, 0:1] - rho * cos_phi - m.e3_m  # C_x - e3 without the d2 term
         qt = np.empty((6, n, 2, 2))
         for k, elbow in enumerate((1.0, -1.0)):
             theta1 = np.arctan2(u, elbow * cos1)
@@ -232,7 +244,7 @@ class ArmKinematics:
             qt[0, :, :, k] = mid - half_span
             qt[1, :, :, k] = mid + half_span
             qt[2, :, :, k] = theta1
-            qt[3, :, :, k] = _wrap_once(phi - theta1)
+            qt[3, :, :, k] = wrap_once(phi - theta1)
             qt[4, :, :, k] = theta3
             qt[5, :, :, k] = theta4
         ok4 = np.repeat(ok.reshape(-1), 2)
@@ -245,17 +257,21 @@ class ArmKinematics:
         rho = m.d3_m + m.d4_m * s3
         vert = p[:, 2] + m.d4_m * c3 - m.h_m - m.e1_m
         lift_ok = (vert > 0) & (vert <= m.d1_m + EDGE_TOL)
-        half = np.sqrt(np.maximum(m.d1_m ** 2 - vert ** 2, 0.0))
+        half = np.sqrt(np.maximum(m.d1_m**2 - vert**2, 0.0))
         dy = p[:, 1] - m.e4_m
-        w2 = (m.d2_m + np.abs(rho)) ** 2 - dy ** 2
+        w2 = (m.d2_m + np.abs(rho)) ** 2 - dy**2
         geo_ok = lift_ok & (w2 >= 0)
         w = np.sqrt(np.maximum(w2, 0.0))
-        offset = m.e3_m + m.e2_m / 2 + half            # C_x - slider1
+        offset = m.e3_m + m.e2_m / 2 + half  # C_x - slider1
         lo = p[:, 0] - w - offset
         hi = p[:, 0] + w - offset
         lim1, lim2 = self.model.joints["slider1"], self.model.joints["slider2"]
-        lo_lim = np.maximum(lo, np.maximum(lim1.min_position, lim2.min_position - m.e2_m - 2 * half))
-        hi_lim = np.minimum(hi, np.minimum(lim1.max_position, lim2.max_position - m.e2_m - 2 * half))
+        lo_lim = np.maximum(
+            lo, np.maximum(lim1.min_position, lim2.min_position - m.e2_m - 2 * half)
+        )
+        hi_lim = np.minimum(
+            hi, np.minimum(lim1.max_position, lim2.max_position - m.e2_m - 2 * half)
+        )
         k_lo = np.ceil(lo_lim / step - 1e-9)
         k_hi = np.floor(hi_lim / step + 1e-9)
         counts = np.where(geo_ok, np.maximum(k_hi - k_lo + 1, 0), 0).astype(np.int64)
@@ -271,7 +287,7 @@ class ArmKinematics:
         out = np.where(full, 4, 0).astype(np.int64)
         with np.errstate(invalid="ignore"):
             q = np.asarray(orientation, dtype=float).reshape(n, 4)
-            az = 1 - 2 * (q[:, 0] ** 2 + q[:, 1] ** 2)           # the approach axis' z
+            az = 1 - 2 * (q[:, 0] ** 2 + q[:, 1] ** 2)  # the approach axis' z
             horiz = np.sqrt(np.maximum(1 - az * az, 0.0))
         sing = np.flatnonzero(full & (horiz < SINGULAR_SIN3))
         if len(sing):
@@ -281,7 +297,9 @@ class ArmKinematics:
         if len(paper):
             c3, s3 = -np.sin(pitch[paper]), np.cos(pitch[paper])
             counts = self._grid(p[paper], c3, s3, step[paper])[-1]
-            counts += np.where(s3 > SINGULAR_SIN3, self._grid(p[paper], c3, -s3, step[paper])[-1], 0)
+            counts += np.where(
+                s3 > SINGULAR_SIN3, self._grid(p[paper], c3, -s3, step[paper])[-1], 0
+            )
             out[paper] = 2 * counts
         return out
 
@@ -303,7 +321,7 @@ class ArmKinematics:
         rho_r, half_r = rho[row], half[row]
         dx = p[row, 0] - (s1 + offset[row])
         dy_r = dy[row]
-        c2 = (dx * dx + dy_r * dy_r - m.d2_m ** 2 - rho_r ** 2) / (2 * m.d2_m * rho_r)
+        c2 = (dx * dx + dy_r * dy_r - m.d2_m**2 - rho_r**2) / (2 * m.d2_m * rho_r)
         ok = np.abs(c2) <= 1.0 + EDGE_TOL
         c2 = np.clip(c2, -1.0, 1.0)
         s2 = s1 + m.e2_m + 2 * half_r
@@ -316,7 +334,7 @@ class ArmKinematics:
         for elbow in (1.0, -1.0):
             sin2 = elbow * np.sqrt(1.0 - c2 * c2)
             theta2 = np.arctan2(sin2, c2)
-            theta1 = _wrap_once(np.arctan2(dy_r, dx) - np.arctan2(rho_r * sin2, m.d2_m + rho_r * c2))
+            theta1 = wrap_once(np.arctan2(dy_r, dx) - np.arctan2(rho_r * sin2, m.d2_m + rho_r * c2))
             phi = theta1 + theta2
             if yaw_free:
                 theta4 = theta4_row[row]
@@ -325,7 +343,12 @@ class ArmKinematics:
             cand.append(np.stack([s1, s2, theta1, theta2, theta3_r, theta4]))
             owners.append(pose_idx[row])
             oks.append(ok)
-        return np.concatenate(cand, axis=1), np.concatenate(owners), np.concatenate(oks), limited_out
+        return (
+            np.concatenate(cand, axis=1),
+            np.concatenate(owners),
+            np.concatenate(oks),
+            limited_out,
+        )
 
     def _finish(self, parts, n, seed, max_solutions) -> IKResult:
         """Filter candidates by the constraints, sort by seed distance, cap per pose, explain.
@@ -335,61 +358,26 @@ class ArmKinematics:
         if len(parts) == 1:
             qt, owner, geo, limited_out = parts[0]
         else:
-            qt, owner, geo, limited_out = (np.concatenate([c[0] for c in parts], axis=1),
-                                           *(np.concatenate([c[k] for c in parts]) for k in (1, 2, 3)))
+            qt, owner, geo, limited_out = (
+                np.concatenate([c[0] for c in parts], axis=1),
+                *(np.concatenate([c[k] for c in parts]) for k in (1, 2, 3)),
+            )
         limits_ok, carriage_ok = self._masks(qt)
         limits_ok &= geo
         valid = limits_ok & carriage_ok
 
-        n_geo = np.bincount(owner[geo], minlength=n) + np.bincount(limited_out, minlength=n)
-        n_lim = np.bincount(owner[limits_ok], minlength=n)
-        n_valid = np.bincount(owner[valid], minlength=n)
-        codes = np.where(n_valid > 0, 0, np.where(n_geo == 0, 1, np.where(n_lim == 0, 2, 3))).astype(np.int8)
-
+        codes = reason_codes(owner, geo, limits_ok, valid, limited_out, n)
         qt, owner = qt[:, valid], owner[valid]
-        for row, lo, hi in zip(qt, self.lower, self.upper):     # the EDGE_TOL slack, clipped away
+        for row, lo, hi in zip(qt, self.lower, self.upper):  # the EDGE_TOL slack, clipped away
             np.clip(row, lo, hi, out=row)
-        if seed is not None:
-            seeds = np.broadcast_to(np.asarray(seed, dtype=float), (n, 6))
-            dist = np.linalg.norm(qt.T - seeds[owner], axis=1)
-            dist = np.where(np.isnan(dist), 0.0, dist)   # a NaN seed row means "no seed"
-            order = np.lexsort((dist, owner))
-        elif len(owner) > 1 and np.any(owner[1:] < owner[:-1]):
-            order = np.argsort(owner, kind="stable")
-        else:
-            order = None
-        if order is not None:
-            qt, owner = qt[:, order], owner[order]
-        if max_solutions is not None:
-            cap = np.broadcast_to(np.asarray(max_solutions), (n,))
-            first = np.searchsorted(owner, np.arange(n))
-            keep = np.arange(len(owner)) - first[owner] < cap[owner]
-            qt, owner = qt[:, keep], owner[keep]
+        qt, owner = ranked(qt, owner, n, seed, max_solutions)
         return IKResult(joints=qt.T, pose_index=owner, reason_codes=codes)
 
     # ------------------------------------------------------------------ differential
     def jacobian(self, joints: np.ndarray) -> np.ndarray:
-        """Geometric Jacobian (N, 6, 6) of the tool: rows [v of P; omega], columns in joint order."""
-        q = np.atleast_2d(np.asarray(joints, dtype=float))
-        frames = self.frames(q)
-        p_end = frames[-1][:, :3, 3]
-        jac = np.zeros((len(q), 6, 6))
-        m = self.model
-        half = (q[:, 1] - q[:, 0] - m.e2_m) / 2
-        lift = np.sqrt(m.d1_m ** 2 - half ** 2)
-        jac[:, 0, 0] = jac[:, 0, 1] = 0.5
-        jac[:, 2, 0] = half / (2 * lift)      # slider1 forward narrows the split: C rises
-        jac[:, 2, 1] = -half / (2 * lift)
-        for k in range(4):
-            t = frames[k + 1]
-            axis, origin = t[:, :3, 2], t[:, :3, 3]
-            jac[:, :3, 2 + k] = np.cross(axis, p_end - origin)
-            jac[:, 3:, 2 + k] = axis
-        return jac
+        """Geometric Jacobian (N, 6, 6) of the tool (hybrid_arm/kinematics/differential.py)."""
+        return differential.jacobian(self, joints)
 
     def manipulability(self, joints: np.ndarray) -> np.ndarray:
-        """Yoshikawa's measure sqrt(det(J J^T)) = |det J| (N,); 0 at a singularity.
-
-        The Jacobian mixes m and rad, so compare values of this arm only, not across arms.
-        """
-        return np.abs(np.linalg.det(self.jacobian(joints)))
+        """Yoshikawa's measure |det J| (N,); 0 at a singularity (differential.py)."""
+        return differential.manipulability(self, joints)

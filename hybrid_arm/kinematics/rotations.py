@@ -1,10 +1,11 @@
 """Rotation helpers, vectorized over a leading batch axis. Quaternions are [x, y, z, w]."""
+
 from __future__ import annotations
 
 import numpy as np
 
 
-def rot_z(angle: np.ndarray) -> np.ndarray:
+def rot_z(angle: np.ndarray | float) -> np.ndarray:
     """Rotations about z, shape (..., 3, 3)."""
     c, s = np.cos(angle), np.sin(angle)
     out = np.zeros(np.shape(angle) + (3, 3))
@@ -14,7 +15,7 @@ def rot_z(angle: np.ndarray) -> np.ndarray:
     return out
 
 
-def rot_x(angle: np.ndarray) -> np.ndarray:
+def rot_x(angle: np.ndarray | float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     out = np.zeros(np.shape(angle) + (3, 3))
     out[..., 0, 0] = 1.0
@@ -64,21 +65,48 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     q = np.empty(m.shape[:-2] + (4,))
     # w largest
     s = np.sqrt(np.maximum(1.0 + trace, 0.0)) * 2
-    qw = np.stack([(m[..., 2, 1] - m[..., 1, 2]) / np.where(s == 0, 1, s),
-                   (m[..., 0, 2] - m[..., 2, 0]) / np.where(s == 0, 1, s),
-                   (m[..., 1, 0] - m[..., 0, 1]) / np.where(s == 0, 1, s), s / 4], axis=-1)
+    qw = np.stack(
+        [
+            (m[..., 2, 1] - m[..., 1, 2]) / np.where(s == 0, 1, s),
+            (m[..., 0, 2] - m[..., 2, 0]) / np.where(s == 0, 1, s),
+            (m[..., 1, 0] - m[..., 0, 1]) / np.where(s == 0, 1, s),
+            s / 4,
+        ],
+        axis=-1,
+    )
     s = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 0.0)) * 2
     s_ = np.where(s == 0, 1, s)
-    qx = np.stack([s / 4, (m[..., 0, 1] + m[..., 1, 0]) / s_, (m[..., 0, 2] + m[..., 2, 0]) / s_,
-                   (m[..., 2, 1] - m[..., 1, 2]) / s_], axis=-1)
+    qx = np.stack(
+        [
+            s / 4,
+            (m[..., 0, 1] + m[..., 1, 0]) / s_,
+            (m[..., 0, 2] + m[..., 2, 0]) / s_,
+            (m[..., 2, 1] - m[..., 1, 2]) / s_,
+        ],
+        axis=-1,
+    )
     s = np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 0.0)) * 2
     s_ = np.where(s == 0, 1, s)
-    qy = np.stack([(m[..., 0, 1] + m[..., 1, 0]) / s_, s / 4, (m[..., 1, 2] + m[..., 2, 1]) / s_,
-                   (m[..., 0, 2] - m[..., 2, 0]) / s_], axis=-1)
+    qy = np.stack(
+        [
+            (m[..., 0, 1] + m[..., 1, 0]) / s_,
+            s / 4,
+            (m[..., 1, 2] + m[..., 2, 1]) / s_,
+            (m[..., 0, 2] - m[..., 2, 0]) / s_,
+        ],
+        axis=-1,
+    )
     s = np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 0.0)) * 2
     s_ = np.where(s == 0, 1, s)
-    qz = np.stack([(m[..., 0, 2] + m[..., 2, 0]) / s_, (m[..., 1, 2] + m[..., 2, 1]) / s_, s / 4,
-                   (m[..., 1, 0] - m[..., 0, 1]) / s_], axis=-1)
+    qz = np.stack(
+        [
+            (m[..., 0, 2] + m[..., 2, 0]) / s_,
+            (m[..., 1, 2] + m[..., 2, 1]) / s_,
+            s / 4,
+            (m[..., 1, 0] - m[..., 0, 1]) / s_,
+        ],
+        axis=-1,
+    )
     q = np.choose(pick[..., None], [qw, qx, qy, qz])
     q = q * np.where(q[..., 3:4] < 0, -1.0, 1.0)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -108,3 +136,20 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped into (-pi, pi]."""
     w = np.remainder(np.asarray(a) + np.pi, 2 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)
+
+
+def dh_link(alpha: float, a: float, theta: np.ndarray, d: float) -> np.ndarray:
+    """Modified-DH link transforms Rx(alpha) Tx(a) Rz(theta) Tz(d), shape (N, 4, 4)."""
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    t = np.zeros(theta.shape + (4, 4))
+    t[:, 0, 0], t[:, 0, 1], t[:, 0, 3] = ct, -st, a
+    t[:, 1, 0], t[:, 1, 1], t[:, 1, 2], t[:, 1, 3] = st * ca, ct * ca, -sa, -sa * d
+    t[:, 2, 0], t[:, 2, 1], t[:, 2, 2], t[:, 2, 3] = st * sa, ct * sa, ca, ca * d
+    t[:, 3, 3] = 1.0
+    return t
+
+
+def wrap_once(a: np.ndarray) -> np.ndarray:
+    """Wrap a difference of two angles in (-pi, pi], which lies in (-2 pi, 2 pi], into (-pi, pi]."""
+    return a - (2 * np.pi) * (a > np.pi) + (2 * np.pi) * (a <= -np.pi)

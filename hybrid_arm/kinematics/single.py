@@ -5,6 +5,7 @@ per-call overhead (~100 calls, ~150 us) would dominate the reply time.
 tests/test_ik_single.py checks that it returns the same solutions, in the same order, with
 the same reasons as the vectorized core.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,8 @@ def solve_full_pose(model: ArmModel, lower, upper, position, quat, seed=None, ma
     x, y, z, w = quat
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    ax, ay, az = 2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)   # approach
-    tx, ty, tz = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w), 2 * (x * z - y * w)   # tool x
+    ax, ay, az = 2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)  # approach
+    tx, ty, tz = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w), 2 * (x * z - y * w)  # tool x
     horiz = math.hypot(ax, ay)
     if horiz < SINGULAR_SIN3:
         return None
@@ -51,7 +52,7 @@ def solve_full_pose(model: ArmModel, lower, upper, position, quat, seed=None, ma
             continue
         u = min(max(u, -1.0), 1.0)
         cos1 = math.sqrt(1.0 - u * u)
-        half_span = m.e2_m / 2 + math.sqrt(max(m.d1_m ** 2 - lift * lift, 0.0))
+        half_span = m.e2_m / 2 + math.sqrt(max(m.d1_m**2 - lift * lift, 0.0))
         mid0 = px - rho * cos_phi - m.e3_m
         for elbow in (1.0, -1.0):
             theta1 = math.atan2(u, elbow * cos1)

@@ -19,6 +19,7 @@ Metrics (all SI; see `workspace_metrics`):
 * maximum vertical cross-section: the largest area of occupied voxels in one vertical slice
   one voxel thick, over the xz-slices (fixed y) and the yz-slices (fixed x): count * voxel_m^2.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -34,7 +35,7 @@ DEFAULT_CHUNK = 100_000
 UR3_D = (0.1519, 0.0, 0.0, 0.11235, 0.08535, 0.0819)
 UR3_A = (0.0, -0.24365, -0.21325, 0.0, 0.0, 0.0)
 UR3_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
-UR3_JOINT_LIMIT_RAD = 2 * np.pi   # every joint +-360 deg
+UR3_JOINT_LIMIT_RAD = 2 * np.pi  # every joint +-360 deg
 
 # ABB IRB 360-1/800 working range, modelled as a solid upright cylinder below the robot.
 # Diameter 800 mm: ABB's working diameter for this variant (the "/800"; the family spans
@@ -79,11 +80,13 @@ class WorkspaceMetrics:
     volume_m3: float
     max_horizontal_radius_m: float
     max_vertical_cross_section_m2: float
-    lower_m: tuple[float, float, float]   # min x, y, z
-    upper_m: tuple[float, float, float]   # max x, y, z
+    lower_m: tuple[float, float, float]  # min x, y, z
+    upper_m: tuple[float, float, float]  # max x, y, z
 
     def as_row(self) -> TableRow:
-        return TableRow(self.max_horizontal_radius_m, self.max_vertical_cross_section_m2, self.volume_m3)
+        return TableRow(
+            self.max_horizontal_radius_m, self.max_vertical_cross_section_m2, self.volume_m3
+        )
 
 
 # ---------------------------------------------------------------------- sampling
@@ -107,14 +110,17 @@ def sample_hybrid_joints(kin: ArmKinematics, n: int, rng: np.random.Generator) -
     while len(sliders) < n:
         draw = rng.uniform(kin.lower[:2], kin.upper[:2], size=(3 * (n - len(sliders)) + 16, 2))
         spacing = draw[:, 1] - draw[:, 0]
-        ok = (spacing >= kin.model.min_carriage_spacing_m) & (spacing <= kin.model.max_carriage_spacing_m)
+        ok = (spacing >= kin.model.min_carriage_spacing_m) & (
+            spacing <= kin.model.max_carriage_spacing_m
+        )
         sliders = np.concatenate([sliders, draw[ok]])
     revolute = rng.uniform(kin.lower[2:], kin.upper[2:], size=(n, 4))
     return np.concatenate([sliders[:n], revolute], axis=1)
 
 
-def hybrid_point_chunks(kin: ArmKinematics, n: int, rng: np.random.Generator,
-                        chunk: int = DEFAULT_CHUNK) -> Iterator[np.ndarray]:
+def hybrid_point_chunks(
+    kin: ArmKinematics, n: int, rng: np.random.Generator, chunk: int = DEFAULT_CHUNK
+) -> Iterator[np.ndarray]:
     """End points P of n uniform joint samples of the hybrid arm, in chunks (frame A, m)."""
     for size in chunk_sizes(n, chunk):
         positions, _ = kin.fk(sample_hybrid_joints(kin, size, rng))
@@ -142,13 +148,19 @@ def ur3_flange_positions(joints: np.ndarray) -> np.ndarray:
     return t[:, :3, 3]
 
 
-def ur3_point_chunks(n: int, rng: np.random.Generator, chunk: int = DEFAULT_CHUNK) -> Iterator[np.ndarray]:
+def ur3_point_chunks(
+    n: int, rng: np.random.Generator, chunk: int = DEFAULT_CHUNK
+) -> Iterator[np.ndarray]:
     """UR3 flange points of n joint samples uniform in +-360 deg, in chunks (m)."""
     for size in chunk_sizes(n, chunk):
-        yield ur3_flange_positions(rng.uniform(-UR3_JOINT_LIMIT_RAD, UR3_JOINT_LIMIT_RAD, size=(size, 6)))
+        yield ur3_flange_positions(
+            rng.uniform(-UR3_JOINT_LIMIT_RAD, UR3_JOINT_LIMIT_RAD, size=(size, 6))
+        )
 
 
-def irb360_point_chunks(n: int, rng: np.random.Generator, chunk: int = DEFAULT_CHUNK) -> Iterator[np.ndarray]:
+def irb360_point_chunks(
+    n: int, rng: np.random.Generator, chunk: int = DEFAULT_CHUNK
+) -> Iterator[np.ndarray]:
     """Points uniform in the IRB 360-1/800 working cylinder, in chunks (m).
 
     Axis = world z; top face at z = 0 (where the working range begins below the base),
@@ -178,7 +190,7 @@ def occupied_voxels(points: np.ndarray, voxel_m: float) -> np.ndarray:
 
 def voxel_volume(points: np.ndarray, voxel_m: float) -> float:
     """Occupied voxel count times voxel_m^3 (m^3)."""
-    return len(occupied_voxels(points, voxel_m)) * voxel_m ** 3
+    return len(occupied_voxels(points, voxel_m)) * voxel_m**3
 
 
 def _largest_slice_count(voxels: np.ndarray, axis: int) -> int:
@@ -189,9 +201,9 @@ def _largest_slice_count(voxels: np.ndarray, axis: int) -> int:
 
 
 def max_vertical_cross_section(points: np.ndarray, voxel_m: float) -> float:
-    """Largest occupied area (m^2) of one-voxel-thick xz-slices (fixed y) and yz-slices (fixed x)."""
+    """Largest occupied area (m^2) of one-voxel-thick xz- (fixed y) and yz-slices (fixed x)."""
     voxels = occupied_voxels(points, voxel_m)
-    return max(_largest_slice_count(voxels, 0), _largest_slice_count(voxels, 1)) * voxel_m ** 2
+    return max(_largest_slice_count(voxels, 0), _largest_slice_count(voxels, 1)) * voxel_m**2
 
 
 def max_horizontal_radius(points: np.ndarray, rail_y: float | None = None) -> float:
@@ -207,7 +219,9 @@ def max_horizontal_radius(points: np.ndarray, rail_y: float | None = None) -> fl
     return float(np.abs(p[:, 1] - rail_y).max())
 
 
-def workspace_metrics(points: np.ndarray, voxel_m: float, rail_y: float | None = None) -> WorkspaceMetrics:
+def workspace_metrics(
+    points: np.ndarray, voxel_m: float, rail_y: float | None = None
+) -> WorkspaceMetrics:
     """All of Table II's measures, and the envelope, of one point cloud (N, 3) in m."""
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or not len(p):
@@ -217,9 +231,13 @@ def workspace_metrics(points: np.ndarray, voxel_m: float, rail_y: float | None =
     return WorkspaceMetrics(
         n_points=len(p),
         voxel_m=voxel_m,
-        volume_m3=len(voxels) * voxel_m ** 3,
+        volume_m3=len(voxels) * voxel_m**3,
         max_horizontal_radius_m=max_horizontal_radius(p, rail_y),
-        max_vertical_cross_section_m2=slice_count * voxel_m ** 2,
-        lower_m=tuple(float(v) for v in p.min(axis=0)),
-        upper_m=tuple(float(v) for v in p.max(axis=0)),
+        max_vertical_cross_section_m2=slice_count * voxel_m**2,
+        lower_m=_point(p.min(axis=0)),
+        upper_m=_point(p.max(axis=0)),
     )
+
+
+def _point(v: np.ndarray) -> tuple[float, float, float]:
+    return float(v[0]), float(v[1]), float(v[2])
