@@ -276,14 +276,16 @@ def _check_eds(axes: dict[str, AxisConfig], cycle: CycleConfig) -> dict[str, Axi
     return out
 
 
-def bridge_config_from_dict(data: dict) -> BridgeConfig:
-    b, c = data.get("bus", {}), data.get("cycle", {})
-    bus = BusConfig(
+def _bus(b: dict) -> BusConfig:
+    return BusConfig(
         interface=_get(b, "interface", "bus", str),
         channel=_get(b, "channel", "bus", str),
         bitrate=_get(b, "bitrate", "bus", int, positive=True),
         load_budget=_get(b, "load_budget", "bus", positive=True),
     )
+
+
+def _cycle(c: dict) -> CycleConfig:
     cycle = CycleConfig(
         rate_hz=_get(c, "rate_hz", "cycle", positive=True),
         tpdo_missed_limit=_get(c, "tpdo_missed_limit", "cycle", int, positive=True),
@@ -304,7 +306,10 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
         raise ConfigError("cycle.stale_stop_cycles", "must exceed stale_hold_cycles")
     if cycle.heartbeat_timeout_ms <= cycle.heartbeat_producer_ms:
         raise ConfigError("cycle.heartbeat_timeout_ms", "must exceed heartbeat_producer_ms")
-    axes_t = data.get("axes", {})
+    return cycle
+
+
+def _axes(axes_t: dict, cycle: CycleConfig) -> dict[str, AxisConfig]:
     for name in axes_t:
         if name not in JOINT_NAMES:
             raise ConfigError(
@@ -318,8 +323,10 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
         raise ConfigError(
             "cycle.master_node_id", f"{cycle.master_node_id} is a drive's node id ({ids})"
         )
-    axes = _check_eds(axes, cycle)
-    s = data.get("sim", {})
+    return _check_eds(axes, cycle)
+
+
+def _sim(s: dict) -> SimConfig:
     sim_axes = {}
     for n in JOINT_NAMES:
         t, where = s.get("axes", {}).get(n, {}), f"sim.axes.{n}"
@@ -329,7 +336,7 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
                 for k in SimAxisConfig.__dataclass_fields__
             }
         )
-    sim = SimConfig(
+    return SimConfig(
         seed=_get(s, "seed", "sim", int),
         transport_delay_cycles=_get(s, "transport_delay_cycles", "sim", int),
         tpdo_missed_limit=_get(s, "tpdo_missed_limit", "sim", int, positive=True),
@@ -340,7 +347,12 @@ def bridge_config_from_dict(data: dict) -> BridgeConfig:
         if "drive_watchdog_ms" in s
         else 1000,
     )
-    config = BridgeConfig(bus=bus, cycle=cycle, axes=axes, sim=sim)
+
+
+def bridge_config_from_dict(data: dict) -> BridgeConfig:
+    bus, cycle = _bus(data.get("bus", {})), _cycle(data.get("cycle", {}))  # checked in this order
+    axes = _axes(data.get("axes", {}), cycle)
+    config = BridgeConfig(bus=bus, cycle=cycle, axes=axes, sim=_sim(data.get("sim", {})))
     from services.motor_bridge.protocol.busload import check_bus_load  # the arithmetic lives there
 
     check_bus_load(config)
