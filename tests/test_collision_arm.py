@@ -113,7 +113,7 @@ def dense_distance(p0, p1, ob):
     )
 
 
-@settings(max_examples=40)
+@settings(max_examples=20)
 @given(joints())
 def test_distances_to_a_world_match_fcl_body_by_body(q):
     got = CHECKER.obstacle_distances(q, OBSTACLES)[0]

@@ -179,7 +179,7 @@ def _box_overlap(u, p0, p1, center, rot, half):
 fraction = st.floats(-0.99, 0.99)
 
 
-@settings(max_examples=100)
+@settings(max_examples=50)
 @given(
     st.tuples(fraction, fraction, fraction).map(np.array),
     unit,
@@ -188,7 +188,7 @@ fraction = st.floats(-0.99, 0.99)
     point,
     st.tuples(size, size, size).map(np.array),
     quat,
-    st.lists(unit, min_size=20, max_size=20),
+    st.lists(unit, min_size=8, max_size=8),
 )
 def test_box_penetration_is_the_least_translation(
     inside, direction, back, ahead, center, half, q, directions

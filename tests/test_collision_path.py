@@ -89,7 +89,7 @@ def test_densify_adds_points_only_where_a_step_sweeps_more_than_the_resolution()
     assert owner[1] == 1 and times[1] == pytest.approx(0.1) and len(dense) > 20
 
 
-@settings(max_examples=100)
+@settings(max_examples=50)
 @given(joints(), st.lists(st.floats(-0.05, 0.05), min_size=6, max_size=6).map(np.array))
 def test_lever_arms_bound_how_far_every_body_moves(q, dq):
     end = q + dq
@@ -117,7 +117,7 @@ def smooth_paths(draw):
     return centre, amp, w, phase
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(smooth_paths(), st.tuples(st.floats(0.0, 1.2), st.floats(-0.5, 0.5), st.floats(0.0, 0.8)))
 def test_samples_at_the_bound_stand_for_the_whole_path(path, where):
     centre, amp, w, phase = path

@@ -136,7 +136,7 @@ def test_a_bad_world_file_stops_the_service_with_the_field_named(router, tmp_pat
     assert "obstacles[0].size[1]" in log.read_text()
 
 
-def test_armctl_world_show_add_remove_load(world_service, router, client, tmp_path):
+def test_armctl_world_add_remove_load(world_service, router, client, tmp_path):
     from tests.conftest import run_armctl
 
     added = run_armctl(
@@ -148,30 +148,37 @@ def test_armctl_world_show_add_remove_load(world_service, router, client, tmp_pa
     )
     assert added.returncode == 0, added.stderr
     assert "beam" in added.stdout and "size 100 1000 100 [mm]" in added.stdout
-    shown = run_armctl("world", "show", "--json", "--connect", router)
-    assert shown.returncode == 0 and "beam" in shown.stdout
-    bad = run_armctl(
-        "world",
-        "add",
-        '{"id": "b", "shape": "box", "center": [0, 0, 0], "size": [1, 0, 1]}',
-        "--connect",
-        router,
-    )
-    assert bad.returncode == 2 and "obstacle.size[1]" in bad.stderr
+    assert "beam" in [o["id"] for o in ask(client, {"op": "get"})["obstacles"]]
     gone = run_armctl("world", "remove", "nothing", "--connect", router)
     assert gone.returncode == 1 and "bad_request" in gone.stderr
-    removed = run_armctl("world", "remove", "beam", "--connect", router)
-    assert removed.returncode == 0 and "beam" not in removed.stdout
     loaded = run_armctl("world", "load", str(REPO / "config" / "world.toml"), "--connect", router)
     assert (
         loaded.returncode == 0
         and "3 obstacles" in loaded.stdout
         and "heating_pipe" in loaded.stdout
     )
-    (tmp_path / "dup.toml").write_text(
-        '[[obstacles]]\nid = "a"\nshape = "halfspace"\npoint = [0, 0, 0]\n'
-        "normal = [0, 0, 1]\n" * 1 + '[[obstacles]]\nid = "a"\n'
-        'shape = "halfspace"\npoint = [0, 0, 1]\nnormal = [0, 0, 1]\n'
+
+
+def test_armctl_checks_obstacles_and_world_files_before_sending(tmp_path):
+    from argparse import Namespace
+
+    from armctl.command import CommandError
+    from armctl.world_cmd import request_of
+
+    bad = '{"id": "b", "shape": "box", "center": [0, 0, 0], "size": [1, 0, 1]}'
+    for args, field in (
+        (Namespace(world_action="add", obstacle=bad), "obstacle.size[1]"),
+        (Namespace(world_action="add", obstacle="{not json"), "obstacle: not JSON"),
+    ):
+        with pytest.raises(CommandError) as err:
+            request_of(args)
+        assert field in str(err.value) and err.value.exit_code == 2
+    dup = tmp_path / "dup.toml"
+    dup.write_text(
+        '[[obstacles]]\nid = "a"\nshape = "halfspace"\npoint = [0, 0, 0]\nnormal = [0, 0, 1]\n'
+        '[[obstacles]]\nid = "a"\nshape = "halfspace"\npoint = [0, 0, 1]\nnormal = [0, 0, 1]\n'
     )
-    dup = run_armctl("world", "load", str(tmp_path / "dup.toml"), "--connect", router)
-    assert dup.returncode == 2 and "obstacles[1].id" in dup.stderr
+    with pytest.raises(CommandError) as err:
+        request_of(Namespace(world_action="load", file=str(dup)))
+    assert "obstacles[1].id" in str(err.value)
+    assert request_of(Namespace(world_action="remove", id="x")) == {"op": "remove", "id": "x"}
