@@ -67,6 +67,7 @@ Q_A = np.array([0.3, 0.6, 0.3, -0.5, 1.2, 0.1])
 Q_B = Q_A + [0, 0, 0.2, 0, 0, 0]
 IDLE_S = 0.25                # no setpoint for this long: the stream's tail is over, the arm at rest
 REPLY_TIMEOUT_S = 10.0
+ANSWER_WAIT_S = 3.0          # no reply by then: the query was not routed (counted, sent again)
 CONFIG = "[supervisor]\nrequired = false\ncheck_source = false\n"
 
 
@@ -120,7 +121,7 @@ class Client:
         self.setpoints: list[tuple[int, int]] = []        # (perf_counter_ns at arrival, seq)
         self.spans_us: list[float] = []
         self.not_ready = 0                                 # goals sent again: the arm's state was late
-        self.unanswered = 0                                # echo queries that got no reply at all
+        self.unanswered = 0                                # queries that got no reply at all
         self.put_echoes: list[int] = []
         self.subs = [session.declare_subscriber(self.keys.cmd_joints, self._on_setpoint),
                      session.declare_subscriber(f"{PUT_ECHO_KEY}/out", self._on_put_echo),
@@ -143,9 +144,8 @@ class Client:
         """query sent -> the sample the echo put before its reply, at this client."""
         with self.cond:
             n = len(self.put_echoes)
-        t0 = time.perf_counter_ns()
         try:
-            self.get(PUT_ECHO_KEY, request)
+            t0, _, _ = self.ask(PUT_ECHO_KEY, request)
         except TimeoutError:
             self.unanswered += 1
             return self.put_echo_ns(request)
@@ -162,23 +162,33 @@ class Client:
             if not self.cond.wait_for(predicate, timeout_s):
                 raise TimeoutError(f"no {what} within {timeout_s} s")
 
-    def get(self, key: str, request: dict) -> dict:
-        replies = self.session.get(key, payload=pack(request), timeout=REPLY_TIMEOUT_S)
-        for reply in replies:
-            if reply.ok is None:
-                err = unpack(reply.err.payload.to_bytes())
-                raise (NotReady if err.get("error") == "not_ready" else RuntimeError)(f"{key}: {err}")
-            return unpack(reply.ok.payload.to_bytes())
-        raise TimeoutError(f"{key}: no reply")
+    def ask(self, key: str, request: dict) -> tuple[int, dict, int]:
+        """(sent, reply, its arrival), perf_counter_ns. The reply comes to a callback while this
+        thread waits on a condition: a blocking get here held this process's other callbacks
+        (the setpoint's arrival) back until the reply came."""
+        box: list = []
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            arrived = time.perf_counter_ns()
+            with self.cond:
+                box.append((arrived, reply))
+                self.cond.notify_all()
+        sent = time.perf_counter_ns()
+        self.session.get(key, on_reply, payload=pack(request), timeout=REPLY_TIMEOUT_S)
+        self.wait(lambda: box, ANSWER_WAIT_S, f"reply on {key}")
+        arrived, reply = box[0]
+        if reply.ok is None:
+            err = unpack(reply.err.payload.to_bytes())
+            raise (NotReady if err.get("error") == "not_ready" else RuntimeError)(f"{key}: {err}")
+        return sent, unpack(reply.ok.payload.to_bytes()), arrived
 
     def echo_ns(self, request: dict) -> int:
-        t0 = time.perf_counter_ns()
         try:
-            self.get(ECHO_KEY, request)
+            sent, _, arrived = self.ask(ECHO_KEY, request)
         except TimeoutError:          # no reply at all (seen rarely under load): counted, asked again
             self.unanswered += 1
             return self.echo_ns(request)
-        return time.perf_counter_ns() - t0
+        return arrived - sent
 
     def wait_idle(self) -> None:
         """Until no setpoint came for IDLE_S (polled on the arrivals, which are the events)."""
@@ -196,12 +206,14 @@ class Client:
         with self.cond:
             last_seq = self.setpoints[-1][1] if self.setpoints else -1
             n = len(self.setpoints)
-        t0 = time.perf_counter_ns()
         try:
-            reply = self.get(self.keys.motion_goal, request)
+            t0, reply, _ = self.ask(self.keys.motion_goal, request)
         except NotReady:
             self.not_ready += 1       # the scripted arm starved past state_timeout_s: again
             time.sleep(0.02)
+            return self.goal_ns(request)
+        except TimeoutError:          # no reply at all: not routed (a session's link went and came
+            self.unanswered += 1      # back under load, its lease is short): sent again
             return self.goal_ns(request)
         if not reply.get("goal_id"):
             raise RuntimeError(f"goal refused: {reply}")
@@ -293,7 +305,7 @@ def _measure(client: Client, n_joint: int, n_linear: int) -> dict:
     out["joint_e2e_minus_echo_p50_ms"] = out["joint_e2e_ms"]["p50"] - out["echo_ms"]["p50"]
     out["in_process_spans"] = len(client.spans_us) - 1
     out["goals_sent_again_not_ready"] = client.not_ready
-    out["echoes_unanswered"] = client.unanswered
+    out["queries_unanswered"] = client.unanswered
     return out
 
 

@@ -16,13 +16,18 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from common.messages import MotionGoal, MotionGoalReply
-from services.trajectory.motions import Motion, SequenceMotion, Window
+from services.trajectory.motions import JointMotion, Motion, SequenceMotion, Window
 from services.trajectory.planner import Refused
-from services.trajectory.profiles import State
+from services.trajectory.profiles import Limits, State
+
+if TYPE_CHECKING:
+    from services.trajectory.executor import Commanded
+    from services.trajectory.planner import Planner
 
 log = logging.getLogger("trajectory")
 EXPENSIVE = ("linear", "reorient", "duck")
@@ -40,13 +45,30 @@ class Ticket:
 
 @dataclass
 class Planned:
-    stop: Motion | None          # from a moving start: the stop before the rest part
+    stop: JointMotion | None     # from a moving start: the stop before the rest part
     part: Motion | None
     refused: MotionGoalReply | None = None
 
 
 class HandoverMixin:
-    """Executor methods for planning off the lock; see the module's doc."""
+    """Executor methods for planning off the stream's owner; see the module's doc."""
+
+    if TYPE_CHECKING:        # what the Executor provides
+        generation: int
+        cancels: int
+        motion_t0_ns: int
+        lead_ns: int
+        last: Commanded | None
+        planner: Planner
+        limits: Limits
+
+        @property
+        def motion(self) -> Motion | None: ...
+        def _check_ready(self, now_ns: int) -> None: ...
+        def _start_state(self, now_ns: int) -> tuple[State, int]: ...
+        def _rest_plan(self, goal: MotionGoal, rest: np.ndarray) -> Motion: ...
+        def submit(self, goal: MotionGoal, now_ns: int) -> MotionGoalReply: ...
+        def _accept(self, goal_type: str, motion: Motion, t0_ns: int, now_ns: int) -> MotionGoalReply: ...
 
     def prepare(self, goal: MotionGoal, now_ns: int, handover_ns: int, cancels: int) -> Ticket:
         if goal.type not in EXPENSIVE:
@@ -87,19 +109,23 @@ class HandoverMixin:
         if ticket.generation != self.generation:
             return None
         self._check_ready(now_ns)
-        kind = ticket.goal.type
+        kind, part = ticket.goal.type, planned.part
+        assert part is not None                 # planned (not refused) from a start
         if ticket.handover_ns is None and not ticket.online:          # from rest
-            return self._accept(kind, planned.part, now_ns + self.lead_ns, now_ns)
+            return self._accept(kind, part, now_ns + self.lead_ns, now_ns)
+        assert self.motion is not None          # the same generation as at the prepare: moving
         if not ticket.online:
+            assert ticket.handover_ns is not None
             if self.last is None or self.last.stamp_ns >= ticket.handover_ns:
                 return None
             offset = (self.last.stamp_ns - self.motion_t0_ns) / 1e9
             window = Window(self.motion, offset, (ticket.handover_ns - self.last.stamp_ns) / 1e9)
-            parts = [p for p in (window, planned.stop, planned.part) if p is not None]
+            parts = [p for p in (window, planned.stop, part) if p is not None]
             return self._accept(kind, SequenceMotion(parts), self.last.stamp_ns, now_ns)
+        assert self.last is not None
         target = ticket.start.position if planned.stop is None else planned.stop.end_position
         try:
             approach = self.planner.checked_joint_motion(self.last.state, target, self.limits, "the way to its start")
         except Refused as exc:
             return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
-        return self._accept(kind, SequenceMotion([approach, planned.part]), self.last.stamp_ns, now_ns)
+        return self._accept(kind, SequenceMotion([approach, part]), self.last.stamp_ns, now_ns)

@@ -11,6 +11,7 @@ react to them every cycle and have no duration.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -75,8 +76,8 @@ class JointMotion(Motion):
 class SequenceMotion(Motion):
     """Motions one after another, each starting where (and as) the previous one ended."""
 
-    def __init__(self, parts: list[Motion]):
-        self.parts = [p for p in parts if p.duration is None or p.duration > 0] or parts[-1:]
+    def __init__(self, parts: Sequence[Motion]):
+        self.parts = [p for p in parts if p.duration is None or p.duration > 0] or list(parts[-1:])
         self.starts = np.concatenate([[0.0], np.cumsum([p.duration for p in self.parts[:-1]])])
         last = self.parts[-1].duration
         self.duration = None if last is None else float(self.starts[-1] + last)
