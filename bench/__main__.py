@@ -42,6 +42,7 @@ BENCHMARKS = {
     "bridge_load": (
         "17. Bridge cycle under two CPU hogs, its own work without the drives' (issue 18)"
     ),
+    "collision": "18. Collision checks against python-fcl (issue 16)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {
