@@ -1,1 +1,4 @@
-"""armctl: the one command line for people (start the stack, ask for IK/FK, analyse the workspace)."""
+"""armctl: the one command line for people.
+
+It starts the stack, asks for IK/FK and analyses the workspace.
+"""

@@ -4,6 +4,7 @@ bridge.toml's [bus]), short SDO transfers, and the broadcast probe that makes a 
 Nothing here changes a drive's state: the only frames sent are SDO requests (uploads, and the
 downloads `sdo write` asks for). No NMT command, no PDO, no SYNC.
 """
+
 from __future__ import annotations
 
 import logging
@@ -23,8 +24,8 @@ log = logging.getLogger("armctl.can")
 SDO_TX, SDO_RX, HEARTBEAT = 0x600, 0x580, 0x700
 UPLOAD_REQUEST = 0x40
 ABORT = 0x80
-SEND_RETRIES = 50          # a full socketcan tx queue (txqueuelen 10 on can0) refuses a frame...
-SEND_RETRY_S = 0.002       # ... until the controller has sent one; 127 probes need a few waits
+SEND_RETRIES = 50  # a full socketcan tx queue (txqueuelen 10 on can0) refuses a frame...
+SEND_RETRY_S = 0.002  # ... until the controller has sent one; 127 probes need a few waits
 
 
 class BusError(ArmError):
@@ -41,10 +42,14 @@ class BusArgs:
 def bus_args(args) -> BusArgs:
     """--interface/--channel/--bitrate, each defaulting to bridge.toml's [bus] (overlaid with
     --bridge-config). Only that table is read, so a bus tool works beside a half-written config."""
-    bus = load_overlaid_toml("services.motor_bridge", "bridge.toml", getattr(args, "bridge_config", None)).get("bus", {})
-    return BusArgs(interface=args.interface or bus.get("interface", "socketcan"),
-                   channel=args.channel or bus.get("channel", "can0"),
-                   bitrate=args.bitrate or bus.get("bitrate"))
+    bus = load_overlaid_toml(
+        "services.motor_bridge", "bridge.toml", getattr(args, "bridge_config", None)
+    ).get("bus", {})
+    return BusArgs(
+        interface=args.interface or bus.get("interface", "socketcan"),
+        channel=args.channel or bus.get("channel", "can0"),
+        bitrate=args.bitrate or bus.get("bitrate"),
+    )
 
 
 def open_bus(where: BusArgs) -> can.BusABC:
@@ -55,7 +60,9 @@ def open_bus(where: BusArgs) -> can.BusABC:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         hint = " (is it up? see `ip link show`)" if where.interface == "socketcan" else ""
-        raise BusError(f"cannot open the CAN bus {where.interface}/{where.channel}{hint}: {exc}") from None
+        raise BusError(
+            f"cannot open the CAN bus {where.interface}/{where.channel}{hint}: {exc}"
+        ) from None
 
 
 def send(bus: can.BusABC, can_id: int, data: bytes) -> None:
@@ -65,8 +72,10 @@ def send(bus: can.BusABC, can_id: int, data: bytes) -> None:
             bus.send(msg)
             return
         except can.CanOperationError:
-            time.sleep(SEND_RETRY_S)     # the tx queue drains at the bus's own pace
-    raise BusError(f"cannot send 0x{can_id:03X}: the bus refuses frames (no other node acknowledging?)")
+            time.sleep(SEND_RETRY_S)  # the tx queue drains at the bus's own pace
+    raise BusError(
+        f"cannot send 0x{can_id:03X}: the bus refuses frames (no other node acknowledging?)"
+    )
 
 
 class Master:
@@ -75,7 +84,7 @@ class Master:
     def __init__(self, bus: can.BusABC, sdo_timeout_s: float):
         self.bus = bus
         self.network = canopen.Network(bus)
-        self.network.connect()          # with a bus given, connect only starts the notifier
+        self.network.connect()  # with a bus given, connect only starts the notifier
         self.sdo_timeout_s = sdo_timeout_s
         self._nodes: dict[int, canopen.RemoteNode] = {}
 
@@ -84,7 +93,7 @@ class Master:
             node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
             self.network.add_node(node)
             node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
-            node.sdo.MAX_RETRIES = 1          # one attempt (canopen counts attempts; 0 would retry forever)
+            node.sdo.MAX_RETRIES = 1  # one attempt (canopen counts attempts; 0 would retry forever)
             self._nodes[node_id] = node
         return self._nodes[node_id]
 
@@ -99,7 +108,7 @@ class Master:
         self.network.notifier.add_listener(listener)
 
     def close(self) -> None:
-        self.network.disconnect()     # stops the notifier and shuts the bus down
+        self.network.disconnect()  # stops the notifier and shuts the bus down
 
     def __enter__(self) -> Master:
         return self
@@ -125,7 +134,11 @@ class _Probe(can.Listener):
         if nid not in self.nodes:
             return
         with self.lock:
-            if base == SDO_RX and nid not in self.answers and bytes(msg.data[1:4]) == b"\x00\x10\x00":
+            if (
+                base == SDO_RX
+                and nid not in self.answers
+                and bytes(msg.data[1:4]) == b"\x00\x10\x00"
+            ):
                 self.answers[nid] = bytes(msg.data)
                 if len(self.answers) == len(self.nodes):
                     self.all_answered.set()
@@ -133,7 +146,9 @@ class _Probe(can.Listener):
                 self.heartbeats[nid] = msg.data[0]
 
 
-def probe(master: Master, nodes: list[int], window_s: float) -> tuple[dict[int, int | None], dict[int, int]]:
+def probe(
+    master: Master, nodes: list[int], window_s: float
+) -> tuple[dict[int, int | None], dict[int, int]]:
     """Ask every node for 0x1000 at once and wait `window_s` after the last request: the
     device type of each node that answered (None when it answered with an abort), and the NMT
     state byte of any heartbeat heard meanwhile."""
@@ -142,7 +157,7 @@ def probe(master: Master, nodes: list[int], window_s: float) -> tuple[dict[int, 
     request = bytes([UPLOAD_REQUEST, 0x00, 0x10, 0x00, 0, 0, 0, 0])
     for nid in nodes:
         send(master.bus, SDO_TX + nid, request)
-    listener.all_answered.wait(window_s)        # answers arrive on the notifier's thread
+    listener.all_answered.wait(window_s)  # answers arrive on the notifier's thread
     master.network.notifier.remove_listener(listener)
     with listener.lock:
         found = {nid: _device_type(data) for nid, data in sorted(listener.answers.items())}
@@ -152,6 +167,6 @@ def probe(master: Master, nodes: list[int], window_s: float) -> tuple[dict[int, 
 def _device_type(data: bytes) -> int | None:
     if len(data) < 8 or data[0] & 0xE0 == ABORT:
         return None
-    if data[0] & 0xE3 == 0x43 or data[0] & 0xE3 == 0x42:      # expedited (size given or not)
+    if data[0] & 0xE3 == 0x43 or data[0] & 0xE3 == 0x42:  # expedited (size given or not)
         return struct.unpack_from("<I", data, 4)[0]
     return None

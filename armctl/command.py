@@ -1,11 +1,12 @@
 """What every armctl command module shares: the error that ends a command with an exit code,
 and `lazy`, so that building the parser (every `armctl ...`, `--help` and the containers'
 health checks among them) imports no command's body."""
+
 from __future__ import annotations
 
 import argparse
 import importlib
-from typing import Callable
+from collections.abc import Callable
 
 from common.errors import ArmError
 
@@ -23,7 +24,9 @@ class CommandError(ArmError):
 
 def lazy(module: str, function: str) -> Run:
     """A `run` that imports `module` only when the command runs, then calls its `function`."""
+
     def run(args: argparse.Namespace) -> int:
         return getattr(importlib.import_module(module), function)(args)
+
     run.__qualname__ = f"lazy({module}.{function})"
     return run

@@ -1,13 +1,14 @@
 """`armctl foxglove`: a live Foxglove WebSocket server (foxglove-sdk) showing the arm in 3D.
 
 It subscribes to the arm's keys over Zenoh and republishes them with Foxglove's built-in
-schemas (channels: hybrid_arm/tools/foxglove_export.py). Zenoh callbacks only keep the newest payload
-of each key (faults are queued: none may be lost); one loop at `--rate` Hz decodes the newest
-and publishes it, so the 500 Hz joint state costs one decode per frame drawn.
+schemas (channels: hybrid_arm/tools/foxglove_export.py). Zenoh callbacks only keep the newest
+payload of each key (faults are queued: none may be lost); one loop at `--rate` Hz decodes the
+newest and publishes it, so the 500 Hz joint state costs one decode per frame drawn.
 
 Loopback only by default: the server has no authentication, and anyone who can reach it sees
 the arm's state live. `--host 0.0.0.0` exposes it deliberately (see docs/recording.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,10 +38,10 @@ class Newest:
     """The newest payload of one key and whether it has been taken yet."""
 
     def __init__(self):
-        self._item = None          # (payload bytes, arrival ns); replaced whole, so no lock is needed
+        self._item = None  # (payload bytes, arrival ns); replaced whole, so no lock is needed
         self._taken = None
 
-    def on_sample(self, sample) -> None:       # a Zenoh thread: no decoding here
+    def on_sample(self, sample) -> None:  # a Zenoh thread: no decoding here
         self._item = (sample.payload.to_bytes(), time.time_ns())
 
     def take(self):
@@ -55,14 +56,18 @@ class LiveFeed:
     """Zenoh subscriptions to the keys the channels draw."""
 
     def __init__(self, session, keys: Keys):
-        self.newest = {"state/joints": (Newest(), JointState, ArmChannels.joint_state),
-                       "cmd/joints": (Newest(), JointCommand, ArmChannels.command),
-                       "state/tool": (Newest(), ToolState, ArmChannels.tool_state),
-                       "mode": (Newest(), ModeState, ArmChannels.mode_state)}
-        self.faults: collections.deque = collections.deque()      # append/popleft are thread-safe
+        self.newest = {
+            "state/joints": (Newest(), JointState, ArmChannels.joint_state),
+            "cmd/joints": (Newest(), JointCommand, ArmChannels.command),
+            "state/tool": (Newest(), ToolState, ArmChannels.tool_state),
+            "mode": (Newest(), ModeState, ArmChannels.mode_state),
+        }
+        self.faults: collections.deque = collections.deque()  # append/popleft are thread-safe
         self.bad = collections.Counter()
-        self.subs = [session.declare_subscriber(f"{keys.root}/{name}", slot.on_sample)
-                     for name, (slot, _, _) in self.newest.items()]
+        self.subs = [
+            session.declare_subscriber(f"{keys.root}/{name}", slot.on_sample)
+            for name, (slot, _, _) in self.newest.items()
+        ]
         self.subs.append(session.declare_subscriber(keys.fault, self._on_fault))
 
     def _on_fault(self, sample) -> None:
@@ -82,7 +87,7 @@ class LiveFeed:
         payload, arrived_ns = item
         try:
             message = cls.from_bytes(payload)
-        except Exception as exc:       # MessageError, or anything a hostile payload provokes
+        except Exception as exc:  # MessageError, or anything a hostile payload provokes
             self.bad[name] += 1
             log.debug("%s: bad payload skipped: %s", name, exc)
             return
@@ -106,11 +111,18 @@ class SceneOnSubscribe(ServerListener):
 
 def _start_server(args, context, listener):
     try:
-        return foxglove.start_server(name="hybrid-arm", host=args.host, port=args.port, context=context,
-                                     server_listener=listener)
-    except (RuntimeError, OSError, ValueError) as exc:     # the SDK raises RuntimeError("...bind...")
-        raise ArmError(f"cannot serve Foxglove on {args.host}:{args.port}: {exc} "
-                       "(another `armctl foxglove`? pick one with --port)") from None
+        return foxglove.start_server(
+            name="hybrid-arm",
+            host=args.host,
+            port=args.port,
+            context=context,
+            server_listener=listener,
+        )
+    except (RuntimeError, OSError, ValueError) as exc:  # the SDK raises RuntimeError("...bind...")
+        raise ArmError(
+            f"cannot serve Foxglove on {args.host}:{args.port}: {exc} "
+            "(another `armctl foxglove`? pick one with --port)"
+        ) from None
 
 
 def run_foxglove(args: argparse.Namespace) -> int:
@@ -119,12 +131,16 @@ def run_foxglove(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ArmError(str(exc)) from None
     if not args.rate > 0:
-        raise ArmError(f"--rate: expected a positive number of updates per second, got {args.rate:g}")
+        raise ArmError(
+            f"--rate: expected a positive number of updates per second, got {args.rate:g}"
+        )
     if not 0 <= args.port <= 65535:
         raise ArmError(f"--port: expected 0..65535, got {args.port}")
     kin = ArmKinematics(load_arm_model())
     context, listener = foxglove.Context(), SceneOnSubscribe()
-    server = _start_server(args, context, listener)       # first: a taken port fails before any Zenoh wait
+    server = _start_server(
+        args, context, listener
+    )  # first: a taken port fails before any Zenoh wait
     try:
         with session_for(args) as session:
             # The loop is the throttle (newest sample per tick), so the channels take every call.
@@ -142,12 +158,20 @@ def run_foxglove(args: argparse.Namespace) -> int:
 def _serve(args, server, feed: LiveFeed, channels: ArmChannels) -> int:
     url = f"ws://{args.host}:{server.port}"
     if args.host not in LOOPBACK:
-        log.warning("serving on %s: anyone who can reach this host sees the arm's state (no authentication)",
-                    args.host)
-    print(f"Foxglove: open {url} (Open connection > Foxglove WebSocket), or {server.app_url()}", flush=True)
+        log.warning(
+            "serving on %s: anyone who can reach this host sees the arm's state (no "
+            "authentication)",
+            args.host,
+        )
+    print(
+        f"Foxglove: open {url} (Open connection > Foxglove WebSocket), or {server.app_url()}",
+        flush=True,
+    )
     print(f"showing {feed_keys(feed)}; Ctrl-C stops", flush=True)
     stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())   # a supervisor's stop is as clean as Ctrl-C
+    previous = signal.signal(
+        signal.SIGTERM, lambda *_: stop.set()
+    )  # a supervisor's stop is as clean as Ctrl-C
     period = 1.0 / args.rate
     try:
         while not stop.wait(period):

@@ -6,6 +6,7 @@ A token says the process is up, not that it works: the recorder keeps its token 
 writer could be stuck, so its check also waits for a fresh `arm/recorder/stats`, which only its
 writer thread publishes, after it has written and flushed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,19 +16,26 @@ import time
 
 from common.errors import MessageError
 from common.keys import Keys
-from common.session import add_session_args
 from common.messages import RecorderStats
+from common.session import add_session_args
 
 #: service -> (the key of its heartbeat, the message it must decode as).
 HEARTBEATS = {"recorder": (lambda keys: keys.recorder_stats, RecorderStats)}
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("health", help="is SERVICE alive (its arm/alive/SERVICE token; the recorder: writing)? "
-                                      "exit 0 yes, 1 no")
+    p = sub.add_parser(
+        "health",
+        help="is SERVICE alive (its arm/alive/SERVICE token; the recorder: writing)? "
+        "exit 0 yes, 1 no",
+    )
     add_session_args(p)
-    p.add_argument("service", help="a service name, e.g. motor_bridge, or 'router' for the router alone")
-    p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="how long to look (default 3 s)")
+    p.add_argument(
+        "service", help="a service name, e.g. motor_bridge, or 'router' for the router alone"
+    )
+    p.add_argument(
+        "--timeout", type=float, default=3.0, metavar="S", help="how long to look (default 3 s)"
+    )
     p.set_defaults(run=run_health)
 
 
@@ -50,9 +58,10 @@ def _wait_heartbeat(session, key: str, message_type, timeout_s: float) -> bool:
 
 def run_health(args: argparse.Namespace) -> int:
     from armctl.connect import session_for
+
     deadline = time.monotonic() + args.timeout
     with session_for(args) as session:
-        if args.service == "router":          # reaching it was the check
+        if args.service == "router":  # reaching it was the check
             print("router reachable")
             return 0
         keys = Keys(args.root)
@@ -71,8 +80,12 @@ def run_health(args: argparse.Namespace) -> int:
         if beat is not None:
             beat_key = beat[0](keys)
             if not _wait_heartbeat(session, beat_key, beat[1], deadline - time.monotonic()):
-                print(f"{args.service} alive but NOT working: no {beat_key} within {args.timeout:g} s "
-                      f"(stats are published only by a writer that writes)", file=sys.stderr)
+                print(
+                    f"{args.service} alive but NOT working: no {beat_key} within {args.timeout:g} "
+                    "s "
+                    f"(stats are published only by a writer that writes)",
+                    file=sys.stderr,
+                )
                 return 1
     print(f"{args.service} alive ({key})")
     return 0

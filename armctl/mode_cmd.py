@@ -3,6 +3,7 @@
 `home` answers HOMING at once; armctl then follows arm/mode until READY (or FAULT), since
 homing every axis can take a minute. Built on hybrid_arm.client's Arm, like every program.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,11 +18,18 @@ HOMING_WAIT_S = 180.0
 
 
 def add_parser(sub) -> None:
-    mode = sub.add_parser("mode", help="show the mode, or request enable, disable, home, teleop, ready, "
-                                       "reset, estop or release")
+    mode = sub.add_parser(
+        "mode",
+        help="show the mode, or request enable, disable, home, teleop, ready, "
+        "reset, estop or release",
+    )
     add_session_args(mode)
-    mode.add_argument("request", nargs="?", choices=REQUESTS, help="the request (none: show the mode)")
-    mode.add_argument("--timeout", type=float, default=10.0, metavar="S", help="for the reply (default 10 s)")
+    mode.add_argument(
+        "request", nargs="?", choices=REQUESTS, help="the request (none: show the mode)"
+    )
+    mode.add_argument(
+        "--timeout", type=float, default=10.0, metavar="S", help="for the reply (default 10 s)"
+    )
     mode.add_argument("--json", action="store_true")
     mode.set_defaults(run=run_mode)
 
@@ -37,12 +45,17 @@ def _show(mode: ModeState, as_json: bool) -> None:
 def run_mode(args: argparse.Namespace) -> int:
     from armctl.connect import open_arm
     from hybrid_arm.client import RequestError, Unavailable
+
     with open_arm(args, timeout_s=args.timeout) as arm:
         if args.request is None:
             try:
                 mode = arm.wait_mode(lambda m: True, args.timeout)
             except Unavailable:
-                print(f"armctl: no {arm.keys.mode} within {args.timeout:g} s; is the supervisor running?", file=sys.stderr)
+                print(
+                    f"armctl: no {arm.keys.mode} within {args.timeout:g} s; is the supervisor "
+                    "running?",
+                    file=sys.stderr,
+                )
                 return 2
             _show(mode, args.json)
             return 0
@@ -53,7 +66,10 @@ def run_mode(args: argparse.Namespace) -> int:
                 final = arm.wait_mode(lambda m: m.mode != "HOMING", HOMING_WAIT_S).mode
             mode = arm.wait_mode(lambda m: m.mode == final, 2.0)
         except Unavailable:
-            print(f"armctl: nothing answered on {arm.keys.mode_request}; is the supervisor running?", file=sys.stderr)
+            print(
+                f"armctl: nothing answered on {arm.keys.mode_request}; is the supervisor running?",
+                file=sys.stderr,
+            )
             return 2
         except RequestError as exc:
             print(f"armctl: {args.request} refused: {exc.code}: {exc.message}", file=sys.stderr)
@@ -64,6 +80,14 @@ def run_mode(args: argparse.Namespace) -> int:
             _show(mode, args.json)
         else:
             print(json.dumps({"mode": final}) if args.json else f"mode {final}")
-        expected = {"home": "READY", "enable": "READY", "reset": "OFF", "estop": "ESTOP", "release": "FAULT",
-                    "disable": "OFF", "teleop": "TELEOP", "ready": "READY"}[args.request]
+        expected = {
+            "home": "READY",
+            "enable": "READY",
+            "reset": "OFF",
+            "estop": "ESTOP",
+            "release": "FAULT",
+            "disable": "OFF",
+            "teleop": "TELEOP",
+            "ready": "READY",
+        }[args.request]
         return 0 if final == expected or (args.request == "disable" and final == "FAULT") else 1

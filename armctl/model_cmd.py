@@ -1,6 +1,7 @@
 """`armctl model export --mjcf FILE | --urdf FILE`: the arm's model for MuJoCo, Foxglove, RViz,
 generated from the arm model TOML (geometry and `[dynamics]`). The parser imports nothing heavy;
 the body imports MuJoCo when it runs."""
+
 from __future__ import annotations
 
 import argparse
@@ -10,23 +11,29 @@ log = logging.getLogger("armctl.model")
 
 
 def add_parser(sub) -> None:
-    model = sub.add_parser("model",
-                           help="the arm's model (MJCF for MuJoCo, URDF for Foxglove and RViz)")
+    model = sub.add_parser(
+        "model", help="the arm's model (MJCF for MuJoCo, URDF for Foxglove and RViz)"
+    )
     msub = model.add_subparsers(dest="model_command", required=True)
     export = msub.add_parser("export", help="write the arm's MJCF or URDF")
     which = export.add_mutually_exclusive_group(required=True)
     which.add_argument("--mjcf", metavar="FILE", help="MuJoCo's MJCF (loads in MuJoCo's viewer)")
-    which.add_argument("--urdf", metavar="FILE",
-                       help="URDF (the linkage's loop left open, see the file)")
+    which.add_argument(
+        "--urdf", metavar="FILE", help="URDF (the linkage's loop left open, see the file)"
+    )
     add_model_args(export)
     export.set_defaults(run=run_export)
 
 
 def add_model_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--arm-model", metavar="FILE",
-                        help="arm model TOML over the packaged one (default: $ARM_MODEL_CONFIG)")
-    parser.add_argument("--payload", type=float, metavar="KG",
-                        help="payload mass (default: [dynamics].payload_kg)")
+    parser.add_argument(
+        "--arm-model",
+        metavar="FILE",
+        help="arm model TOML over the packaged one (default: $ARM_MODEL_CONFIG)",
+    )
+    parser.add_argument(
+        "--payload", type=float, metavar="KG", help="payload mass (default: [dynamics].payload_kg)"
+    )
 
 
 def load_models(args: argparse.Namespace):
@@ -60,7 +67,7 @@ def run_export(args: argparse.Namespace) -> int:
 
     arm, dyn = load_models(args)
     mjcf = build_mjcf(arm, dyn)
-    model = compile_model(mjcf)          # a model MuJoCo refuses is never written
+    model = compile_model(mjcf)  # a model MuJoCo refuses is never written
     if args.mjcf:
         _write(args.mjcf, mjcf.xml, "--mjcf")
         print(args.mjcf)

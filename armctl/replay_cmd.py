@@ -4,6 +4,7 @@ The timing and filtering are `hybrid_arm.tools.replay` (no I/O), the file and th
 `hybrid_arm.tools.replay_log`; this module checks the options, warns about command keys, draws
 the progress bar and prints the summary.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,24 +24,45 @@ PACED_SWITCH_INTERVAL_S = 0.001
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="publish an MCAP log back onto Zenoh with its original timing",
-                       description="Publish the messages of an MCAP log (as `armctl up --record` writes it) on "
-                                   "their recorded keys with their recorded spacing; recorded liveliness "
-                                   "(AliveEvent channels) comes back as liveliness tokens.")
+    p = sub.add_parser(
+        "replay",
+        help="publish an MCAP log back onto Zenoh with its original timing",
+        description="Publish the messages of an MCAP log (as `armctl up --record` writes it) on "
+        "their recorded keys with their recorded spacing; recorded liveliness "
+        "(AliveEvent channels) comes back as liveliness tokens.",
+    )
     add_session_args(p)
     p.add_argument("file", metavar="FILE", help="the MCAP log")
-    p.add_argument("--rate", default="1", metavar="R",
-                   help="speed as a multiple of real time, > 0, or 'max' for as fast as possible (default 1)")
+    p.add_argument(
+        "--rate",
+        default="1",
+        metavar="R",
+        help="speed as a multiple of real time, > 0, or 'max' for as fast as possible (default 1)",
+    )
     p.add_argument("--loop", action="store_true", help="replay again and again until Ctrl-C")
-    p.add_argument("-t", "--topics", action="append", metavar="GLOB",
-                   help="only keys matching this key-expression glob ('*' one chunk, '**' any number), "
-                        "repeatable (default: every key)")
+    p.add_argument(
+        "-t",
+        "--topics",
+        action="append",
+        metavar="GLOB",
+        help="only keys matching this key-expression glob ('*' one chunk, '**' any number), "
+        "repeatable (default: every key)",
+    )
     p.add_argument("--start", metavar="S", help="start S seconds after the log's start (default 0)")
-    p.add_argument("--end", metavar="S", help="stop S seconds after the log's start (default: its end)")
-    p.add_argument("--remap", action="append", metavar="OLD=NEW",
-                   help="publish keys under the prefix OLD under NEW instead, e.g. arm=replay/arm; repeatable")
-    p.add_argument("--restamp", action="store_true",
-                   help="move each payload's stamp_ns to the time it is replayed at (default: as recorded)")
+    p.add_argument(
+        "--end", metavar="S", help="stop S seconds after the log's start (default: its end)"
+    )
+    p.add_argument(
+        "--remap",
+        action="append",
+        metavar="OLD=NEW",
+        help="publish keys under the prefix OLD under NEW instead, e.g. arm=replay/arm; repeatable",
+    )
+    p.add_argument(
+        "--restamp",
+        action="store_true",
+        help="move each payload's stamp_ns to the time it is replayed at (default: as recorded)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=lazy("armctl.replay_cmd", "run_replay"))
 
@@ -49,17 +71,29 @@ def add_parser(sub) -> None:
 class _Progress:
     def __init__(self, plan: ReplayPlan, loop: bool):
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
         self.total, self.loop = plan.duration_s, loop
-        self.progress = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 TextColumn("{task.fields[text]}"), TimeElapsedColumn(), transient=False)
-        self.task = self.progress.add_task("replay", total=max(self.total, 1e-9), text=self._text(0.0))
+        self.progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.fields[text]}"),
+            TimeElapsedColumn(),
+            transient=False,
+        )
+        self.task = self.progress.add_task(
+            "replay", total=max(self.total, 1e-9), text=self._text(0.0)
+        )
 
     def _text(self, offset: float) -> str:
         return f"{offset:.1f} / {self.total:.1f} s"
 
     def __call__(self, offset: float, pass_index: int) -> None:
-        self.progress.update(self.task, completed=offset, text=self._text(offset),
-                             description=f"replay (pass {pass_index + 1})" if self.loop else "replay")
+        self.progress.update(
+            self.task,
+            completed=offset,
+            text=self._text(offset),
+            description=f"replay (pass {pass_index + 1})" if self.loop else "replay",
+        )
 
     def __enter__(self):
         self.progress.start()
@@ -76,8 +110,10 @@ def _raise_interrupt(*_):
 def summary_line(stats: ReplayStats, options: ReplayOptions) -> str:
     rate = "max" if math.isinf(options.rate) else f"{options.rate:g}"
     speed = "inf" if math.isinf(stats.speed) else f"{stats.speed:.2f}"
-    text = (f"published {stats.published} messages and {stats.liveliness} liveliness changes in "
-            f"{stats.wall_s:.2f} s: {stats.replayed_s:.2f} s of log, {speed}x real time (--rate {rate})")
+    text = (
+        f"published {stats.published} messages and {stats.liveliness} liveliness changes in "
+        f"{stats.wall_s:.2f} s: {stats.replayed_s:.2f} s of log, {speed}x real time (--rate {rate})"
+    )
     if options.loop:
         text += f", {stats.passes} full pass{'es' * (stats.passes != 1)}"
     if not math.isinf(options.rate):
@@ -92,18 +128,25 @@ def summary_line(stats: ReplayStats, options: ReplayOptions) -> str:
 def run_replay(args: argparse.Namespace) -> int:
     from hybrid_arm.tools.replay import OptionError, ReplayStats, make_options
     from hybrid_arm.tools.replay_log import LogFileError, command_keys, inspect_log, plan_for
+
     try:
-        options = make_options(args.rate, args.start, args.end, args.topics, args.remap, args.loop, args.restamp)
+        options = make_options(
+            args.rate, args.start, args.end, args.topics, args.remap, args.loop, args.restamp
+        )
         info = inspect_log(args.file)
-        plan_for(info, options)                 # the window and the filter, before any connection
+        plan_for(info, options)  # the window and the filter, before any connection
     except (OptionError, LogFileError) as exc:
         print(f"armctl replay: {exc}", file=sys.stderr)
         return 2
     commands = command_keys(info, options)
     if commands:
-        print(f"armctl replay: warning: replaying {', '.join(commands)}: a motor bridge on this network acts "
-              f"on these (setpoints, drive commands); --remap or --topics keeps them off the live keys",
-              file=sys.stderr)
+        print(
+            f"armctl replay: warning: replaying {', '.join(commands)}: a motor bridge on this "
+            "network acts "
+            "on these (setpoints, drive commands); --remap or --topics keeps them off the live "
+            "keys",
+            file=sys.stderr,
+        )
     stats = ReplayStats()
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     if not math.isinf(options.rate):
@@ -128,13 +171,16 @@ def _publish(args, info, options, stats) -> int:
 
     from armctl.connect import session_for
     from hybrid_arm.tools.replay_log import plan_for, replay_file
+
     show = not args.quiet and sys.stdout.isatty()
     with session_for(args) as session:
         try:
             if show:
                 plan, _ = plan_for(info, options)
                 with _Progress(plan, options.loop) as bar:
-                    replay_file(session, info.path, options, on_progress=bar, stats=stats, info=info)
+                    replay_file(
+                        session, info.path, options, on_progress=bar, stats=stats, info=info
+                    )
             else:
                 replay_file(session, info.path, options, stats=stats, info=info)
         except KeyboardInterrupt:

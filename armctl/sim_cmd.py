@@ -1,4 +1,5 @@
 """`armctl sim render`: a PNG of the physics twin at a pose, rendered offscreen (headless)."""
+
 from __future__ import annotations
 
 import argparse
@@ -9,19 +10,30 @@ from armctl.model_cmd import add_model_args
 def add_parser(sub) -> None:
     sim = sub.add_parser("sim", help="the MuJoCo physics twin")
     ssub = sim.add_subparsers(dest="sim_command", required=True)
-    render = ssub.add_parser("render",
-                             help="render the twin into a PNG (offscreen, no display needed)")
-    render.add_argument("--out", default="twin.png", metavar="FILE.png",
-                        help="where the PNG goes (default twin.png)")
-    render.add_argument("--joints", type=float, nargs=6,
-                        metavar=("S1_M", "S2_M", "J1_RAD", "J2_RAD", "J3_RAD", "J4_RAD"),
-                        help="the pose: carriages in m, joints in rad (default: the home pose)")
+    render = ssub.add_parser(
+        "render", help="render the twin into a PNG (offscreen, no display needed)"
+    )
+    render.add_argument(
+        "--out",
+        default="twin.png",
+        metavar="FILE.png",
+        help="where the PNG goes (default twin.png)",
+    )
+    render.add_argument(
+        "--joints",
+        type=float,
+        nargs=6,
+        metavar=("S1_M", "S2_M", "J1_RAD", "J2_RAD", "J3_RAD", "J4_RAD"),
+        help="the pose: carriages in m, joints in rad (default: the home pose)",
+    )
     render.add_argument("--width", type=int, default=640, help="pixels (default 640)")
     render.add_argument("--height", type=int, default=480, help="pixels (default 480)")
-    render.add_argument("--camera", default="overview",
-                        help="the model's camera (default overview)")
-    render.add_argument("--world", metavar="FILE",
-                        help="obstacles from a world file (config/world.toml)")
+    render.add_argument(
+        "--camera", default="overview", help="the model's camera (default overview)"
+    )
+    render.add_argument(
+        "--world", metavar="FILE", help="obstacles from a world file (config/world.toml)"
+    )
     add_model_args(render)
     render.set_defaults(run=run_render)
 
@@ -29,7 +41,7 @@ def add_parser(sub) -> None:
 def run_render(args: argparse.Namespace) -> int:
     from hybrid_arm.model.render import ensure_headless_gl
 
-    ensure_headless_gl()                  # before MuJoCo is imported
+    ensure_headless_gl()  # before MuJoCo is imported
     import numpy as np
 
     from armctl.model_cmd import load_models
@@ -49,6 +61,7 @@ def run_render(args: argparse.Namespace) -> int:
     obstacles = ()
     if args.world:
         from hybrid_arm.model.world import world_obstacles
+
         obstacles = world_obstacles(args.world)
     twin = Twin(arm, dyn, obstacles, joints=joints)
     if args.camera not in [twin.model.camera(i).name for i in range(twin.model.ncam)]:

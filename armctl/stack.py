@@ -1,4 +1,5 @@
 """The services of the stack, in start order: the one list `armctl up` (and compose) run."""
+
 from __future__ import annotations
 
 import sys
@@ -9,11 +10,17 @@ from dataclasses import dataclass
 class ServiceSpec:
     name: str
     module: str
-    sim_flag: bool = False   # takes --sim (simulated drives)
-    out_flag: bool = False   # takes --out DIR (where it writes)
+    sim_flag: bool = False  # takes --sim (simulated drives)
+    out_flag: bool = False  # takes --out DIR (where it writes)
 
-    def command(self, connect: str, root: str, sim: bool, python: str = sys.executable,
-                out_dir: str | None = None) -> list[str]:
+    def command(
+        self,
+        connect: str,
+        root: str,
+        sim: bool,
+        python: str = sys.executable,
+        out_dir: str | None = None,
+    ) -> list[str]:
         cmd = [python, "-m", self.module, "--connect", connect, "--root", root]
         if sim and self.sim_flag:
             cmd.append("--sim")

@@ -1,4 +1,5 @@
 """The human units of armctl's command lines (mm and degrees) to the contract's SI."""
+
 from __future__ import annotations
 
 import math
@@ -12,6 +13,7 @@ def joints_from_human(values) -> list[float]:
 def quat_from_rpy_deg(rpy) -> list[float]:
     """A fixed-axis roll, pitch, yaw in degrees as a unit quaternion [x, y, z, w]."""
     from hybrid_arm.kinematics.rotations import matrix_to_quat, rpy_to_matrix
+
     r, p, y = (math.radians(v) for v in rpy)
     return matrix_to_quat(rpy_to_matrix(r, p, y)).tolist()
 
@@ -21,6 +23,7 @@ def unit_quat(values) -> list[float]:
     import numpy as np
 
     from common.errors import ArmError
+
     q = np.array(values, dtype=float)
     if not np.linalg.norm(q) > 0:
         raise ArmError("--quat: expected a non-zero quaternion")

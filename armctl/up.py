@@ -4,6 +4,7 @@ Prints when every service's liveliness token has been seen; SIGINT/SIGTERM stops
 in reverse order, then the router. A service that fails is restarted, as compose's
 `restart: on-failure` does, unless it fails RESTART_LIMIT times within RESTART_WINDOW_S.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -21,7 +22,7 @@ from common.keys import Keys
 from common.session import DEFAULT_CONNECT, local_endpoint, session_config
 
 log = logging.getLogger("armctl.up")
-DEFAULT_LISTEN = DEFAULT_CONNECT        # the router listens where clients connect by default
+DEFAULT_LISTEN = DEFAULT_CONNECT  # the router listens where clients connect by default
 STOP_GRACE_S = 5.0
 
 
@@ -32,7 +33,7 @@ class AliveSet:
         self.keys = keys
         self.alive: set[str] = set()
         self.changed = threading.Condition()
-        self.stopping = False   # tokens vanish on an orderly stop; only warn otherwise
+        self.stopping = False  # tokens vanish on an orderly stop; only warn otherwise
 
     def __call__(self, sample: zenoh.Sample) -> None:
         name = self.keys.service_of(sample.key_expr)
@@ -52,11 +53,13 @@ class AliveSet:
                 left = deadline - time.monotonic()
                 if left <= 0 or abort():
                     return False
-                self.changed.wait(min(left, 0.2))   # short waits so a dead child is noticed
+                self.changed.wait(min(left, 0.2))  # short waits so a dead child is noticed
         return True
 
 
-RESTART_LIMIT = int(os.environ.get("ARM_UP_RESTART_LIMIT", "5"))     # the fault benchmark kills more often
+RESTART_LIMIT = int(
+    os.environ.get("ARM_UP_RESTART_LIMIT", "5")
+)  # the fault benchmark kills more often
 RESTART_WINDOW_S = 60.0
 
 
@@ -85,7 +88,7 @@ def _raise_priority() -> None:
     try:
         os.setpriority(os.PRIO_PROCESS, 0, SERVICE_NICE)
     except OSError:
-        pass                 # not permitted: normal priority
+        pass  # not permitted: normal priority
 
 
 def _service_preexec() -> None:
@@ -98,7 +101,7 @@ def _die_with_parent() -> None:
     (Linux prctl PR_SET_PDEATHSIG; elsewhere the orderly stop is all there is)."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)       # 1 = PR_SET_PDEATHSIG
+        libc.prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
 
@@ -113,8 +116,11 @@ class ChildProcesses:
         self.procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
 
     def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
-        return subprocess.Popen(spec.command(self.connect, self.root, self.sim, out_dir=self.record_dir),
-                                env=self.env, preexec_fn=_service_preexec)
+        return subprocess.Popen(
+            spec.command(self.connect, self.root, self.sim, out_dir=self.record_dir),
+            env=self.env,
+            preexec_fn=_service_preexec,
+        )
 
     def start(self, spec: ServiceSpec) -> None:
         self.procs.append((spec, self._spawn(spec)))
@@ -129,11 +135,18 @@ class ChildProcesses:
             if proc.poll() is None or proc.returncode == 0:
                 continue
             if not policy.allow(spec.name):
-                log.error("%s failed %d times within %.0f s; stopping the stack", spec.name,
-                          RESTART_LIMIT, RESTART_WINDOW_S)
+                log.error(
+                    "%s failed %d times within %.0f s; stopping the stack",
+                    spec.name,
+                    RESTART_LIMIT,
+                    RESTART_WINDOW_S,
+                )
                 return False
-            log.warning("%s exited (code %s); restarting it, as compose's restart: on-failure would",
-                        spec.name, proc.returncode)
+            log.warning(
+                "%s exited (code %s); restarting it, as compose's restart: on-failure would",
+                spec.name,
+                proc.returncode,
+            )
             self.procs[i] = (spec, self._spawn(spec))
         return True
 
@@ -145,7 +158,9 @@ class ChildProcesses:
                 try:
                     proc.wait(STOP_GRACE_S)
                 except subprocess.TimeoutExpired:
-                    log.warning("%s did not stop within %.0f s; killing it", spec.name, STOP_GRACE_S)
+                    log.warning(
+                        "%s did not stop within %.0f s; killing it", spec.name, STOP_GRACE_S
+                    )
                     proc.kill()
                     proc.wait()
             log.info("%s stopped (exit %s)", spec.name, proc.returncode)
@@ -160,11 +175,12 @@ class ChildProcesses:
 def run_router(listen: list[str] | None, config_file: str | None = None) -> int:
     """A router-mode session and nothing else, until SIGINT/SIGTERM."""
     from common.service import wait_for_stop_signal
+
     listen = listen or [DEFAULT_LISTEN]
-    _raise_priority()        # every setpoint passes through the router: it is in the control path
+    _raise_priority()  # every setpoint passes through the router: it is in the control path
     try:
         router = zenoh.open(session_config(listen=listen, mode="router", config_file=config_file))
-    except zenoh.ZError as exc:     # a port in use, a missing certificate, a bad config
+    except zenoh.ZError as exc:  # a port in use, a missing certificate, a bad config
         log.error("cannot start the router on %s: %s", ", ".join(listen), exc)
         return 2
     with router:
@@ -173,29 +189,44 @@ def run_router(listen: list[str] | None, config_file: str | None = None) -> int:
     return 0
 
 
-def run_up(listen: list[str] | None, root: str, sim: bool, config_file: str | None = None,
-           start_timeout_s: float = 60.0, services: tuple[ServiceSpec, ...] | None = None,
-           ready: threading.Event | None = None, record_dir: str | None = None) -> int:
+def run_up(
+    listen: list[str] | None,
+    root: str,
+    sim: bool,
+    config_file: str | None = None,
+    start_timeout_s: float = 60.0,
+    services: tuple[ServiceSpec, ...] | None = None,
+    ready: threading.Event | None = None,
+    record_dir: str | None = None,
+) -> int:
     listen = listen or [DEFAULT_LISTEN]
     services = services if services is not None else stack_services(record_dir is not None)
     keys = Keys(root)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     children = ChildProcesses(local_endpoint(listen[0]), keys.root, sim, record_dir)
-    _raise_priority()        # before the router's threads start: they inherit it
+    _raise_priority()  # before the router's threads start: they inherit it
     try:
-        with zenoh.open(session_config(listen=listen, mode="router", config_file=config_file)) as router:
+        with zenoh.open(
+            session_config(listen=listen, mode="router", config_file=config_file)
+        ) as router:
             alive = AliveSet(keys)
             watcher = router.liveliness().declare_subscriber(keys.alive("*"), alive, history=True)
             for spec in services:
                 children.start(spec)
             names = {s.name for s in services}
-            if not alive.wait_for(names, start_timeout_s, abort=lambda: stop.is_set() or children.any_exited()):
+            if not alive.wait_for(
+                names, start_timeout_s, abort=lambda: stop.is_set() or children.any_exited()
+            ):
                 log.error("not up: no liveliness from %s", ", ".join(sorted(names - alive.alive)))
                 children.stop_all()
                 return 1
-            print(f"stack up: {', '.join(s.name for s in services)} alive; router on {', '.join(listen)}"
-                  f"{' (simulated drives)' if sim else ''}. Ctrl-C stops it.", flush=True)
+            print(
+                f"stack up: {', '.join(s.name for s in services)} alive; router on "
+                f"{', '.join(listen)}"
+                f"{' (simulated drives)' if sim else ''}. Ctrl-C stops it.",
+                flush=True,
+            )
             if ready is not None:
                 ready.set()
             restarts = RestartPolicy()

@@ -1,4 +1,5 @@
 """`armctl up`: the router and every service of the stack on this machine (armctl/up.py)."""
+
 from __future__ import annotations
 
 import argparse
@@ -9,14 +10,24 @@ from common.session import DEFAULT_CONNECT
 def add_parser(sub) -> None:
     up = sub.add_parser("up", help="start the router and every service on this machine")
     up.add_argument("--sim", action="store_true", help="use simulated drives")
-    up.add_argument("-l", "--listen", action="append", metavar="ENDPOINT",
-                    help=f"router endpoint, repeatable (default {DEFAULT_CONNECT})")
-    up.add_argument("-c", "--config", metavar="FILE.json5", help="Zenoh configuration of the router")
+    up.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"router endpoint, repeatable (default {DEFAULT_CONNECT})",
+    )
+    up.add_argument(
+        "-c", "--config", metavar="FILE.json5", help="Zenoh configuration of the router"
+    )
     up.add_argument("--root", default="arm")
-    up.add_argument("--record", metavar="DIR", help="also run the recorder, writing MCAP files into DIR")
+    up.add_argument(
+        "--record", metavar="DIR", help="also run the recorder, writing MCAP files into DIR"
+    )
     up.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from armctl.up import run_up
+
     return run_up(args.listen, args.root, args.sim, args.config, record_dir=args.record)

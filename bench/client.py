@@ -6,6 +6,7 @@ vs the raw query: the whole path but the motion), a state read (`Arm.joints()` f
 decoding the newest sample a raw subscriber kept), and 10k-pose `ik_batch` with numpy in and out
 vs the raw batch with lists. Medians and p99; the ratio client / raw.
 """
+
 from __future__ import annotations
 
 import logging
@@ -29,8 +30,14 @@ N_BATCH = 10_000
 TARGET_RATIO = 1.1
 POSE = {"position": [0.3, 0.2, 0.4], "pitch": 0.0, "max_solutions": 4}
 GOAL = {"type": "joint", "joints": [0.3, 0.5, 0.0, 0.0, 0.0, 0.0], "speed_scale": 0.5}
-STATE = JointState(stamp_ns=time.time_ns(), cycle=1, position=(0.3, 0.5, 0, 0, 0, 0), velocity=(0.0,) * 6,
-                   effort=(0.0,) * 6, drive_state=("SWITCH ON DISABLED",) * 6).to_bytes()
+STATE = JointState(
+    stamp_ns=time.time_ns(),
+    cycle=1,
+    position=(0.3, 0.5, 0, 0, 0, 0),
+    velocity=(0.0,) * 6,
+    effort=(0.0,) * 6,
+    drive_state=("SWITCH ON DISABLED",) * 6,
+).to_bytes()
 
 
 def _raw_get(session: zenoh.Session, key: str, request) -> object:
@@ -60,7 +67,10 @@ def _pairs(name: str, raw, client, repeats: int) -> dict:
     out = {}
     for kind, t in times.items():
         a = np.asarray(t, dtype=float) / 1e3
-        out[f"{kind}_p50_us"], out[f"{kind}_p99_us"] = float(np.median(a)), float(np.percentile(a, 99))
+        out[f"{kind}_p50_us"], out[f"{kind}_p99_us"] = (
+            float(np.median(a)),
+            float(np.percentile(a, 99)),
+        )
     out["ratio_p50"] = out["client_p50_us"] / out["raw_p50_us"]
     out["ratio_p99"] = out["client_p99_us"] / out["raw_p99_us"]
     return out
@@ -70,28 +80,56 @@ def run() -> dict:
     kin = kinematics()
     _, p, r = full_poses(kin, N_BATCH, seed=12)
     quats = matrix_to_quat(r)
-    raw_batch = {"poses": [{"position": a, "orientation": b} for a, b in zip(p.tolist(), quats.tolist())]}
+    raw_batch = {
+        "poses": [{"position": a, "orientation": b} for a, b in zip(p.tolist(), quats.tolist())]
+    }
     with running_stack() as stack:
-        trajectory = subprocess.Popen([sys.executable, "-m", "services.trajectory", "--connect", stack.endpoint,
-                                       "--log-level", "WARNING"], cwd=ROOT)
+        trajectory = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "services.trajectory",
+                "--connect",
+                stack.endpoint,
+                "--log-level",
+                "WARNING",
+            ],
+            cwd=ROOT,
+        )
         try:
             arm = Arm(stack.session)
             deadline = time.monotonic() + 30
             while "trajectory" not in arm.alive and time.monotonic() < deadline:
-                time.sleep(0.1)          # a bench's start-up poll, not a measurement
+                time.sleep(0.1)  # a bench's start-up poll, not a measurement
             publisher = stack.session.declare_publisher(KEYS.state_joints)
             newest: list[bytes] = []
-            stack.session.declare_subscriber(KEYS.state_joints, lambda s: newest.append(s.payload.to_bytes()))
+            stack.session.declare_subscriber(
+                KEYS.state_joints, lambda s: newest.append(s.payload.to_bytes())
+            )
             publisher.put(STATE)
             arm.joints(timeout_s=5.0)
             results = {
-                "ik": _pairs("ik", lambda: _raw_get(stack.session, KEYS.ik, POSE),
-                             lambda: arm.ik(POSE["position"], pitch=0.0, max_solutions=4), REPEATS),
-                "goal": _pairs("goal submit", lambda: _raw_get(stack.session, KEYS.motion_goal, GOAL),
-                               lambda: _goal(arm), REPEATS // 2),
-                "state": _pairs("state read", lambda: JointState.from_bytes(newest[-1]), arm.joints, REPEATS),
-                "batch": _pairs("10k batch", lambda: _raw_get(stack.session, KEYS.ik, raw_batch),
-                                lambda: arm.ik_batch(p, quats), BATCH_REPEATS),
+                "ik": _pairs(
+                    "ik",
+                    lambda: _raw_get(stack.session, KEYS.ik, POSE),
+                    lambda: arm.ik(POSE["position"], pitch=0.0, max_solutions=4),
+                    REPEATS,
+                ),
+                "goal": _pairs(
+                    "goal submit",
+                    lambda: _raw_get(stack.session, KEYS.motion_goal, GOAL),
+                    lambda: _goal(arm),
+                    REPEATS // 2,
+                ),
+                "state": _pairs(
+                    "state read", lambda: JointState.from_bytes(newest[-1]), arm.joints, REPEATS
+                ),
+                "batch": _pairs(
+                    "10k batch",
+                    lambda: _raw_get(stack.session, KEYS.ik, raw_batch),
+                    lambda: arm.ik_batch(p, quats),
+                    BATCH_REPEATS,
+                ),
             }
             arm.close()
         finally:
@@ -108,17 +146,36 @@ PROFILE_TITLE = ""
 
 def rows(r: dict) -> list[tuple[str, str, str, str, str, str]]:
     out = []
-    for name, label in (("ik", "`Arm.ik` one pose"), ("goal", "`Arm.move_joint` submit (refused in OFF)"),
-                        ("state", "`Arm.joints()` latest state"), ("batch", "`Arm.ik_batch` 10k poses, numpy")):
+    for name, label in (
+        ("ik", "`Arm.ik` one pose"),
+        ("goal", "`Arm.move_joint` submit (refused in OFF)"),
+        ("state", "`Arm.joints()` latest state"),
+        ("batch", "`Arm.ik_batch` 10k poses, numpy"),
+    ):
         x = r[name]
-        out.append((label + " (us)", fmt(x["client_p50_us"]), fmt(x["client_p99_us"]),
-                    f"raw {fmt(x['raw_p50_us'])} / {fmt(x['raw_p99_us'])}; ratio {x['ratio_p50']:.2f} / "
-                    f"{x['ratio_p99']:.2f}", f"<= {TARGET_RATIO}x raw",
-                    met(x["ratio_p50"] <= TARGET_RATIO and x["ratio_p99"] <= TARGET_RATIO)))
+        out.append(
+            (
+                label + " (us)",
+                fmt(x["client_p50_us"]),
+                fmt(x["client_p99_us"]),
+                f"raw {fmt(x['raw_p50_us'])} / {fmt(x['raw_p99_us'])}; ratio {x['ratio_p50']:.2f} "
+                "/ "
+                f"{x['ratio_p99']:.2f}",
+                f"<= {TARGET_RATIO}x raw",
+                met(x["ratio_p50"] <= TARGET_RATIO and x["ratio_p99"] <= TARGET_RATIO),
+            )
+        )
     b = r["batch"]
-    out.append(("`Arm.ik_batch` poses/s", f"{b['client_poses_per_s']:,.0f}", "",
-                f"raw {b['raw_poses_per_s']:,.0f}/s (153k/s measured 2026-12-16)", ">= raw",
-                met(b["client_poses_per_s"] >= 0.95 * b["raw_poses_per_s"])))
+    out.append(
+        (
+            "`Arm.ik_batch` poses/s",
+            f"{b['client_poses_per_s']:,.0f}",
+            "",
+            f"raw {b['raw_poses_per_s']:,.0f}/s (153k/s measured 2026-12-16)",
+            ">= raw",
+            met(b["client_poses_per_s"] >= 0.95 * b["raw_poses_per_s"]),
+        )
+    )
     return out
 
 

@@ -11,6 +11,7 @@
 
 `python -m bench.twin [--json FILE]`.
 """
+
 from __future__ import annotations
 
 import logging
@@ -67,10 +68,19 @@ def _params() -> list[AxisParams]:
     out = []
     for name in JOINT_NAMES:
         axis, sim = config.axes[name], config.sim.axes[name]
-        out.append(AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb,
-                              max_force=sim.max_force, bandwidth_hz=sim.position_bandwidth_hz,
-                              backlash=sim.backlash, counts_per_unit=axis.counts_per_unit,
-                              max_velocity=10.0, quick_stop_decel=10.0))
+        out.append(
+            AxisParams(
+                inertia=sim.inertia,
+                viscous=sim.viscous,
+                coulomb=sim.coulomb,
+                max_force=sim.max_force,
+                bandwidth_hz=sim.position_bandwidth_hz,
+                backlash=sim.backlash,
+                counts_per_unit=axis.counts_per_unit,
+                max_velocity=10.0,
+                quick_stop_decel=10.0,
+            )
+        )
     return out
 
 
@@ -79,8 +89,10 @@ def _axes_cycles(twin: Twin | None = None) -> tuple[list[int], list[int]]:
     `axes` physics, or (with `twin`) six TwinAxis on one SharedTwin, the drives' own loops
     closed at 2 kHz on it."""
     if twin is None:
-        axes = [AxisPhysics(p, CYCLE_S, seed=n, position=q)
-                for p, n, q in zip(_params(), JOINT_NAMES, START)]
+        axes = [
+            AxisPhysics(p, CYCLE_S, seed=n, position=q)
+            for p, n, q in zip(_params(), JOINT_NAMES, START)
+        ]
     else:
         shared = SharedTwin(twin, CYCLE_S)
         axes = [TwinAxis(n, p, CYCLE_S, shared) for p, n in zip(_params(), JOINT_NAMES)]
@@ -118,8 +130,12 @@ def _stepped_alone(arm, dyn) -> dict:
     def bare(n):
         for _ in range(n):
             mujoco.mj_step(model, data)
-    ways = dict(twin_step=twin.step, mj_step_loop=bare,
-                rollout=lambda n: rollout.rollout(model, data, state0[None], control))
+
+    ways = dict(
+        twin_step=twin.step,
+        mj_step_loop=bare,
+        rollout=lambda n: rollout.rollout(model, data, state0[None], control),
+    )
     rates = {}
     for name, fn in ways.items():
         runs = []
@@ -128,10 +144,13 @@ def _stepped_alone(arm, dyn) -> dict:
             twin.command(hold)
             runs.append(_steps_per_s(fn, STEPS))
         rates[name] = np.median(runs, axis=0)
-    braked = Twin(arm, dyn, joints=START)              # disabled: the brakes' slip check
+    braked = Twin(arm, dyn, joints=START)  # disabled: the brakes' slip check
     rates["twin_step_braked"] = _steps_per_s(braked.step, STEPS)
-    return {f"{k}{suffix}": float(v[i]) for k, v in rates.items()
-            for i, suffix in ((0, ""), (1, "_cpu"))}
+    return {
+        f"{k}{suffix}": float(v[i])
+        for k, v in rates.items()
+        for i, suffix in ((0, ""), (1, "_cpu"))
+    }
 
 
 def _holding_torques(twin: Twin) -> np.ndarray:
@@ -158,20 +177,27 @@ def run() -> dict:
     alone = _stepped_alone(arm, dyn)
     twin_med, twin_p99 = stats_us(twin_samples)
     axes_med, axes_p99 = stats_us(axes_samples)
-    result = dict(cycles=CYCLES, twin_cycle_median_us=twin_med, twin_cycle_p99_us=twin_p99,
-                  twin_cycle_max_us=max(twin_samples) / 1e3, contacts_seen=contacts,
-                  twin_cycle_cpu_median_us=stats_us(twin_cpu)[0],
-                  twin_cycle_cpu_p99_us=stats_us(twin_cpu)[1],
-                  axes_cycle_median_us=axes_med, axes_cycle_p99_us=axes_p99,
-                  axes_cycle_cpu_median_us=stats_us(axes_cpu)[0],
-                  axes_cycle_cpu_p99_us=stats_us(axes_cpu)[1],
-                  twin_drives_cycle_median_us=stats_us(drives_samples)[0],
-                  twin_drives_cycle_p99_us=stats_us(drives_samples)[1],
-                  twin_drives_cycle_cpu_median_us=stats_us(drives_cpu)[0],
-                  twin_drives_cycle_cpu_p99_us=stats_us(drives_cpu)[1],
-                  ratio_median=twin_med / axes_med, ratio_p99=twin_p99 / axes_p99,
-                  budget_share_median=twin_med / (CYCLE_S * 1e6),
-                  **{f"steps_per_s_{k}": v for k, v in alone.items()})
+    result = dict(
+        cycles=CYCLES,
+        twin_cycle_median_us=twin_med,
+        twin_cycle_p99_us=twin_p99,
+        twin_cycle_max_us=max(twin_samples) / 1e3,
+        contacts_seen=contacts,
+        twin_cycle_cpu_median_us=stats_us(twin_cpu)[0],
+        twin_cycle_cpu_p99_us=stats_us(twin_cpu)[1],
+        axes_cycle_median_us=axes_med,
+        axes_cycle_p99_us=axes_p99,
+        axes_cycle_cpu_median_us=stats_us(axes_cpu)[0],
+        axes_cycle_cpu_p99_us=stats_us(axes_cpu)[1],
+        twin_drives_cycle_median_us=stats_us(drives_samples)[0],
+        twin_drives_cycle_p99_us=stats_us(drives_samples)[1],
+        twin_drives_cycle_cpu_median_us=stats_us(drives_cpu)[0],
+        twin_drives_cycle_cpu_p99_us=stats_us(drives_cpu)[1],
+        ratio_median=twin_med / axes_med,
+        ratio_p99=twin_p99 / axes_p99,
+        budget_share_median=twin_med / (CYCLE_S * 1e6),
+        **{f"steps_per_s_{k}": v for k, v in alone.items()},
+    )
     for key, value in result.items():
         log.info("%s = %s", key, f"{value:,.3f}" if isinstance(value, float) else value)
     return result

@@ -15,6 +15,7 @@ brakes' constraint softness (~10 um), which says nothing about the real arm's de
 
 `python -m bench.twin_statics [--json FILE]`.
 """
+
 from __future__ import annotations
 
 import logging
@@ -52,6 +53,7 @@ def _map(twin: Twin, arm, rated):
 
 def _plot(spacing, pitch, ratio) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -59,8 +61,9 @@ def _plot(spacing, pitch, ratio) -> None:
     extent = (spacing[0] * 1e3, spacing[-1] * 1e3, 0, 90)
     top = max(1.2, float(ratio.max()))
     for k, ax in enumerate(axes.flat):
-        image = ax.imshow(ratio[k], origin="lower", aspect="auto", extent=extent, vmin=0, vmax=top,
-                          cmap="magma")
+        image = ax.imshow(
+            ratio[k], origin="lower", aspect="auto", extent=extent, vmin=0, vmax=top, cmap="magma"
+        )
         if ratio[k].max() >= 1.0:
             ax.contour(spacing * 1e3, np.degrees(pitch), ratio[k], levels=[1.0], colors="cyan")
         ax.set_title(f"{JOINT_NAMES[k]}: max {ratio[k].max():.2f} x rated")
@@ -69,8 +72,10 @@ def _plot(spacing, pitch, ratio) -> None:
         if k % 3 == 0:
             ax.set_ylabel("joint 3 pitch (deg): 0 down, 90 out")
     fig.colorbar(image, ax=axes, label="|static motor torque| / rated (cyan line: 1)")
-    fig.suptitle(f"Torque to hold the arm with {PAYLOAD_KG:g} kg (twin statics; joints 1, 2, 4 "
-                 "at 0; a wider spacing lowers the platform)")
+    fig.suptitle(
+        f"Torque to hold the arm with {PAYLOAD_KG:g} kg (twin statics; joints 1, 2, 4 "
+        "at 0; a wider spacing lowers the platform)"
+    )
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(FIGURE, dpi=100)
     plt.close(fig)

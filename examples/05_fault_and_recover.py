@@ -3,7 +3,9 @@ supervisor's FAULT, then reset, enable and home again.
 
     python examples/05_fault_and_recover.py --connect tcp/127.0.0.1:7447
 """
+
 from _connect import parse
+
 from hybrid_arm.client import Arm
 
 
@@ -11,7 +13,9 @@ def main(connect: str, root: str) -> None:
     with Arm.connect(connect, root=root) as arm:
         arm.enable()
         with arm.faults() as faults:
-            arm.sim("emcy", axis="joint3", code=0x2310)  # "continuous over-current" in the simulator
+            arm.sim(
+                "emcy", axis="joint3", code=0x2310
+            )  # "continuous over-current" in the simulator
             fault = next(f for f in faults if f.severity in ("error", "fatal"))
         print(f"fault from {fault.source}: {fault.code}: {fault.message}")
         print("mode:", arm.wait_mode(lambda m: m.mode == "FAULT", timeout_s=5.0).mode)

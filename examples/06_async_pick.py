@@ -1,12 +1,13 @@
 """The pick of 03, with asyncio: the moves awaited, the tool's height printed as it moves.
 
-    python examples/06_async_pick.py --connect tcp/127.0.0.1:7447
+python examples/06_async_pick.py --connect tcp/127.0.0.1:7447
 """
+
 import asyncio
 
 import numpy as np
-
 from _connect import parse
+
 from hybrid_arm.client import AsyncArm
 
 FRUIT = [0.45, 0.20, 0.35]

@@ -1,4 +1,5 @@
 """armctl end to end: `armctl up` brings the stack up and down; ik/fk talk to it; clear failures."""
+
 import json
 import signal
 
@@ -8,6 +9,7 @@ import zenoh
 from common.keys import Keys
 from common.session import session_config
 from tests.conftest import armctl_stack, endpoint, free_port, require_realtime_sim, run_armctl
+
 
 @pytest.fixture(scope="module")
 def stack():
@@ -28,9 +30,15 @@ def test_ik_through_the_stack_prints_solutions(stack):
 
 def test_ik_full_orientation_flags_and_fk(stack):
     ep = stack[0]
-    fk = json.loads(run_armctl("fk", "256", "542", "-91.16", "109.21", "-37.36", "170.9", "--json", "-e", ep).stdout)
+    fk = json.loads(
+        run_armctl(
+            "fk", "256", "542", "-91.16", "109.21", "-37.36", "170.9", "--json", "-e", ep
+        ).stdout
+    )
     x, y, z = (v * 1000 for v in fk["position"])
-    out = run_armctl("ik", f"{x}", f"{y}", f"{z}", "--quat", *map(str, fk["orientation"]), "--json", "-e", ep)
+    out = run_armctl(
+        "ik", f"{x}", f"{y}", f"{z}", "--quat", *map(str, fk["orientation"]), "--json", "-e", ep
+    )
     assert len(json.loads(out.stdout)["solutions"]) >= 1
     human = run_armctl("fk", "256", "542", "-91.16", "109.21", "-37.36", "170.9", "-e", ep)
     assert "position [mm]" in human.stdout and "within limits: yes" in human.stdout
@@ -61,11 +69,20 @@ def test_armctl_enables_the_simulated_drives_and_moves_a_joint(stack):
         require_realtime_sim(session, Keys("arm"))
     out = run_armctl("mode", "enable", "-e", ep)
     assert out.returncode == 0 and "mode READY" in out.stdout, out.stdout + out.stderr
-    out = run_armctl("move", "joint", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.3", "-e", ep)
+    out = run_armctl(
+        "move", "joint", "420", "820", "10", "-10", "20", "5", "--speed-scale", "0.3", "-e", ep
+    )
     assert out.returncode == 0, out.stderr
     import re
-    now = dict((name, float(v)) for name, v in re.findall(r"(\w+) (-?[0-9.]+) (?:mm|deg)", out.stdout))
-    assert abs(now["slider1"] - 420) < 1.0 and abs(now["joint1"] - 10) < 0.1 and abs(now["joint3"] - 20) < 0.1, out.stdout
+
+    now = dict(
+        (name, float(v)) for name, v in re.findall(r"(\w+) (-?[0-9.]+) (?:mm|deg)", out.stdout)
+    )
+    assert (
+        abs(now["slider1"] - 420) < 1.0
+        and abs(now["joint1"] - 10) < 0.1
+        and abs(now["joint3"] - 20) < 0.1
+    ), out.stdout
     out = run_armctl("mode", "disable", "-e", ep)
     assert out.returncode == 0 and "mode OFF" in out.stdout, out.stdout + out.stderr
 

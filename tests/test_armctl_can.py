@@ -1,6 +1,7 @@
 """`armctl can ...` against the simulated drives on a real python-can bus shared between
 processes (a python-can-remote server on 127.0.0.1): the drives run in this process, the tool
 in its own, and every exchange is real CANopen frames."""
+
 from __future__ import annotations
 
 import json
@@ -19,15 +20,32 @@ from services.motor_bridge.sim.variant import PRESETS, DriveVariant
 from tests.conftest import ARMCTL, REPO, free_port, stop_process
 from tests.test_bridge_remote import wait_for_port
 
-OTHER_DRIVE = DriveVariant(vendor_id=0xACE, product_code=0x402402, revision=0x20003, name="ACE Servo 402")
+OTHER_DRIVE = DriveVariant(
+    vendor_id=0xACE, product_code=0x402402, revision=0x20003, name="ACE Servo 402"
+)
 LINE_TIMEOUT_S = 30.0
 
 
 def can_server():
     port = free_port()
-    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"bus{port}",
-                               "-H", "127.0.0.1", "-p", str(port)], cwd=REPO,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "can_remote",
+            "-i",
+            "virtual",
+            "-c",
+            f"bus{port}",
+            "-H",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     wait_for_port(port, server)
     return server, f"127.0.0.1:{port}"
 
@@ -44,7 +62,9 @@ def channel():
 @pytest.fixture(scope="module")
 def sims(channel):
     """The six simulated drives; joint4 is someone else's drive (its own identity and name)."""
-    with SimDrives(interface="remote", channel=channel, realtime=True, variants={"joint4": OTHER_DRIVE}) as drives:
+    with SimDrives(
+        interface="remote", channel=channel, realtime=True, variants={"joint4": OTHER_DRIVE}
+    ) as drives:
         yield drives
 
 
@@ -54,7 +74,7 @@ def bus_flags(channel: str) -> list[str]:
 
 def armctl_can(channel: str, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
     sub = list(args)
-    where = 2 if sub[0] == "sdo" else 1          # the bus flags belong to the leaf command
+    where = 2 if sub[0] == "sdo" else 1  # the bus flags belong to the leaf command
     cmd = [*ARMCTL, "can", *sub[:where], *bus_flags(channel), *sub[where:]]
     return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
@@ -66,6 +86,7 @@ def armctl_can_here(channel: str, *args: str) -> subprocess.CompletedProcess:
     import io
 
     from armctl.cli import build_parser, main
+
     sub = list(args)
     where = 2 if sub[0] == "sdo" else 1
     argv = ["can", *sub[:where], *bus_flags(channel), *sub[where:]]
@@ -116,7 +137,9 @@ def assert_read_only(frames: list[can.Message]) -> None:
         assert cob not in (0x000, 0x080), f"{cob:#x}: NMT or SYNC sent"
         assert not (0x200 <= cob < 0x580 and cob & 0x80 == 0), f"{cob:#x}: an RPDO sent"
         if 0x600 < cob < 0x680:
-            assert msg.data[0] & 0xE0 in (0x40, 0x60, 0x80), f"{cob:#x} {msg.data.hex()}: not an upload"
+            assert msg.data[0] & 0xE0 in (0x40, 0x60, 0x80), (
+                f"{cob:#x} {msg.data.hex()}: not an upload"
+            )
 
 
 # ------------------------------------------------------------------ scan
@@ -132,9 +155,14 @@ def test_scan_finds_the_six_nodes_with_their_identities_and_only_reads(channel, 
     for drive, node in zip(sims, report["nodes"]):
         assert node["device_type"] & 0xFFFF == 402
         for sub, key in enumerate(("vendor_id", "product_code", "revision", "serial"), start=1):
-            assert node[key] == int.from_bytes(local(drive, 0x1018, sub), "little"), (drive.name, key)
+            assert node[key] == int.from_bytes(local(drive, 0x1018, sub), "little"), (
+                drive.name,
+                key,
+            )
         assert node["name"] == local(drive, 0x1008, 0).decode()
-    assert report["nodes"][5]["vendor_id"] == 0xACE and report["nodes"][5]["name"] == "ACE Servo 402"
+    assert (
+        report["nodes"][5]["vendor_id"] == 0xACE and report["nodes"][5]["name"] == "ACE Servo 402"
+    )
     # 127 ids one after the other with the start-up's 0.5 s SDO timeout would take over a minute
     assert report["probed"] == 127 and report["scan_s"] < 10.0
     assert_read_only(frames.frames)
@@ -146,10 +174,17 @@ def test_sdo_write_then_read_round_trips_through_the_drive(channel, sims):
     drive = sims["joint3"]
     before = local(drive, 0x607C, 0)
     try:
-        done = armctl_can_here(channel, "sdo", "write", "5", "607c", "-12345", "--type", "i32", "--json")
+        done = armctl_can_here(
+            channel, "sdo", "write", "5", "607c", "-12345", "--type", "i32", "--json"
+        )
         assert done.returncode == 0, done.stderr
-        assert json.loads(done.stdout)["reads_back"] == (-12345).to_bytes(4, "little", signed=True).hex()
-        assert int.from_bytes(local(drive, 0x607C, 0), "little", signed=True) == -12345   # the drive has it
+        assert (
+            json.loads(done.stdout)["reads_back"]
+            == (-12345).to_bytes(4, "little", signed=True).hex()
+        )
+        assert (
+            int.from_bytes(local(drive, 0x607C, 0), "little", signed=True) == -12345
+        )  # the drive has it
         done = armctl_can_here(channel, "sdo", "read", "5", "0x607C:0", "--type", "i32", "--json")
         assert done.returncode == 0, done.stderr
         assert json.loads(done.stdout)["value"] == -12345
@@ -165,31 +200,47 @@ def test_sdo_refusals_and_silence_exit_1_naming_the_object(channel, sims):
     done = armctl_can_here(channel, "sdo", "write", "3", "1000", "1", "--type", "u32")
     assert done.returncode == 1 and "read only" in done.stderr.lower()
     done = armctl_can_here(channel, "sdo", "read", "42", "1000", "--timeout", "200")
-    assert done.returncode == 1 and "node 42" in done.stderr and "no valid answer within 200 ms" in done.stderr
+    assert (
+        done.returncode == 1
+        and "node 42" in done.stderr
+        and "no valid answer within 200 ms" in done.stderr
+    )
 
 
-@pytest.mark.parametrize("args, argument", [
-    (["sdo", "read", "0", "1000"], "NODE"),
-    (["sdo", "read", "128", "1000"], "NODE"),
-    (["sdo", "read", "three", "1000"], "NODE"),
-    (["sdo", "read", "3", "60zz"], "INDEX[:SUB]"),
-    (["sdo", "read", "3", "12345"], "INDEX[:SUB]"),
-    (["sdo", "read", "3", "1018:100"], "INDEX[:SUB]"),
-    (["sdo", "write", "3", "1017", "256", "--type", "u8"], "VALUE"),
-    (["sdo", "write", "3", "1017", "-1", "--type", "u16"], "VALUE"),
-    (["sdo", "write", "3", "1017", "abc", "--type", "i16"], "VALUE"),
-    (["sdo", "write", "3", "1017", "0g", "--type", "hex"], "VALUE"),
-    (["sdo", "read", "3", "1000", "--timeout", "0"], "--timeout"),
-    (["scan", "--nodes", "0-5"], "--nodes"),
-    (["monitor", "--duration", "-1"], "--duration"),
-    (["record", "out.txt"], "FILE"),
-    (["record", "out.asc", "--count", "0"], "--count"),
-    (["check", "--axes", "elbow"], "--axes"),
-])
+@pytest.mark.parametrize(
+    "args, argument",
+    [
+        (["sdo", "read", "0", "1000"], "NODE"),
+        (["sdo", "read", "128", "1000"], "NODE"),
+        (["sdo", "read", "three", "1000"], "NODE"),
+        (["sdo", "read", "3", "60zz"], "INDEX[:SUB]"),
+        (["sdo", "read", "3", "12345"], "INDEX[:SUB]"),
+        (["sdo", "read", "3", "1018:100"], "INDEX[:SUB]"),
+        (["sdo", "write", "3", "1017", "256", "--type", "u8"], "VALUE"),
+        (["sdo", "write", "3", "1017", "-1", "--type", "u16"], "VALUE"),
+        (["sdo", "write", "3", "1017", "abc", "--type", "i16"], "VALUE"),
+        (["sdo", "write", "3", "1017", "0g", "--type", "hex"], "VALUE"),
+        (["sdo", "read", "3", "1000", "--timeout", "0"], "--timeout"),
+        (["scan", "--nodes", "0-5"], "--nodes"),
+        (["monitor", "--duration", "-1"], "--duration"),
+        (["record", "out.txt"], "FILE"),
+        (["record", "out.asc", "--count", "0"], "--count"),
+        (["check", "--axes", "elbow"], "--axes"),
+    ],
+)
 def test_bad_input_is_one_line_naming_the_argument_exit_2(args, argument, capsys):
     from armctl.cli import build_parser, main
-    where = 2 if args[0] == "sdo" else 1          # never reaches a bus: checked before one is opened
-    argv = ["can", *args[:where], "--interface", "remote", "--channel", "127.0.0.1:9", *args[where:]]
+
+    where = 2 if args[0] == "sdo" else 1  # never reaches a bus: checked before one is opened
+    argv = [
+        "can",
+        *args[:where],
+        "--interface",
+        "remote",
+        "--channel",
+        "127.0.0.1:9",
+        *args[where:],
+    ]
     assert main(build_parser().parse_args(argv)) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f": {argument}: " in err, err
@@ -198,12 +249,21 @@ def test_bad_input_is_one_line_naming_the_argument_exit_2(args, argument, capsys
 def test_bad_input_from_the_shell_has_no_traceback(channel):
     done = armctl_can(channel, "sdo", "write", "3", "1017", "70000", "--type", "u16")
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [
-        "armctl can sdo write: VALUE: 70000 does not fit u16 (0..65535)"]
+        "armctl can sdo write: VALUE: 70000 does not fit u16 (0..65535)"
+    ]
 
 
 def test_a_bus_that_cannot_be_opened_is_one_line_exit_2(capsys):
     from armctl.cli import build_parser, main
-    argv = ["can", "scan", "--interface", "remote", "--channel", f"127.0.0.1:{free_port()}"]   # nothing listens
+
+    argv = [
+        "can",
+        "scan",
+        "--interface",
+        "remote",
+        "--channel",
+        f"127.0.0.1:{free_port()}",
+    ]  # nothing listens
     assert main(build_parser().parse_args(argv)) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "cannot open the CAN bus remote/" in err, err
@@ -250,17 +310,34 @@ class Stream:
 
 
 def spawn_can(channel: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([*ARMCTL, "can", args[0], *bus_flags(channel), *args[1:]], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**__import__("os").environ, "PYTHONUNBUFFERED": "1"})
+    return subprocess.Popen(
+        [*ARMCTL, "can", args[0], *bus_flags(channel), *args[1:]],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**__import__("os").environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def sent_frames() -> list[can.Message]:
-    out = [can.Message(arbitration_id=0x700 + n, data=[0x7F], is_extended_id=False) for n in range(1, 4)]
-    out += [can.Message(arbitration_id=0x183, data=bytes(range(i, i + 8)), is_extended_id=False) for i in range(20)]
-    out += [can.Message(arbitration_id=0x1ABCDE0 + i, data=bytes([i] * (i % 9)), is_extended_id=True)
-            for i in range(9)]
-    out.append(can.Message(arbitration_id=0x83, data=bytes.fromhex("1023 05 0000000000"), is_extended_id=False))
+    out = [
+        can.Message(arbitration_id=0x700 + n, data=[0x7F], is_extended_id=False)
+        for n in range(1, 4)
+    ]
+    out += [
+        can.Message(arbitration_id=0x183, data=bytes(range(i, i + 8)), is_extended_id=False)
+        for i in range(20)
+    ]
+    out += [
+        can.Message(arbitration_id=0x1ABCDE0 + i, data=bytes([i] * (i % 9)), is_extended_id=True)
+        for i in range(9)
+    ]
+    out.append(
+        can.Message(
+            arbitration_id=0x83, data=bytes.fromhex("1023 05 0000000000"), is_extended_id=False
+        )
+    )
     return out
 
 
@@ -268,21 +345,33 @@ def sent_frames() -> list[can.Message]:
 def test_record_writes_a_file_python_can_reads_back(quiet_channel, tmp_path, suffix):
     path = tmp_path / f"bus{suffix}"
     frames = sent_frames()
-    proc = spawn_can(quiet_channel, "record", str(path), "--count", str(len(frames)), "--duration", "60", "--json")
+    proc = spawn_can(
+        quiet_channel,
+        "record",
+        str(path),
+        "--count",
+        str(len(frames)),
+        "--duration",
+        "60",
+        "--json",
+    )
     try:
-        Stream(proc.stderr).until(lambda line: line.startswith("recording"), "the recorder to listen")
+        Stream(proc.stderr).until(
+            lambda line: line.startswith("recording"), "the recorder to listen"
+        )
         with can.Bus(interface="remote", channel=quiet_channel) as bus:
             for msg in frames:
                 bus.send(msg)
-        out, _ = proc.communicate(timeout=LINE_TIMEOUT_S)      # it stops by itself after --count frames
+        out, _ = proc.communicate(timeout=LINE_TIMEOUT_S)  # it stops by itself after --count frames
     finally:
         stop_process(proc)
     assert proc.returncode == 0
     assert json.loads(out)["frames"] == len(frames)
     reader = can.BLFReader(str(path)) if suffix == ".blf" else can.LogReader(str(path))
     back = list(reader)
-    assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in back] == \
-           [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in frames]
+    assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in back] == [
+        (m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in frames
+    ]
     stamps = [m.timestamp for m in back]
     assert stamps == sorted(stamps)
 
@@ -300,7 +389,12 @@ def test_check_reports_ok_on_the_simulated_drives_and_only_reads(channel, sims):
     assert [a["axis"] for a in result["axes"]] == [d.name for d in sims]
     for axis in result["axes"]:
         levels = {f["object"]: f["level"] for f in axis["findings"]}
-        assert axis["ok"] and levels["0x1000"] == "ok" and levels["0x1018"] == "ok" and levels["0x6502"] == "ok"
+        assert (
+            axis["ok"]
+            and levels["0x1000"] == "ok"
+            and levels["0x1018"] == "ok"
+            and levels["0x6502"] == "ok"
+        )
         assert "block" not in levels.values()
     assert_read_only(frames.frames)
     assert all(d.nmt_state == "PRE-OPERATIONAL" for d in sims)
@@ -308,9 +402,13 @@ def test_check_reports_ok_on_the_simulated_drives_and_only_reads(channel, sims):
 
 def test_check_names_the_blockers_of_a_misconfigured_bridge(channel, sims, tmp_path):
     cfg = tmp_path / "bridge.toml"
-    cfg.write_text("[axes.joint1]\nnode_id = 42\n"                       # nothing answers there
-                   "[axes.joint4.identity]\nvendor_id = 0x5E1\nproduct_code = 0x402\n")   # not this drive's
-    done = armctl_can_here(channel, "check", "--bridge-config", str(cfg), "--json", "--timeout", "200")
+    cfg.write_text(
+        "[axes.joint1]\nnode_id = 42\n"  # nothing answers there
+        "[axes.joint4.identity]\nvendor_id = 0x5E1\nproduct_code = 0x402\n"
+    )  # not this drive's
+    done = armctl_can_here(
+        channel, "check", "--bridge-config", str(cfg), "--json", "--timeout", "200"
+    )
     assert done.returncode == 1, done.stdout + done.stderr
     result = json.loads(done.stdout)
     axes = {a["axis"]: a for a in result["axes"]}
@@ -319,10 +417,19 @@ def test_check_names_the_blockers_of_a_misconfigured_bridge(channel, sims, tmp_p
     (j1,) = [f for f in axes["joint1"]["findings"] if f["level"] == "block"]
     assert j1["object"] == "0x1000" and "node 42 answers nothing" in j1["message"]
     (j4,) = [f for f in axes["joint4"]["findings"] if f["level"] == "block"]
-    assert j4["object"] == "0x1018" and "vendor 0xACE, expected 0x5E1" in j4["message"] \
+    assert (
+        j4["object"] == "0x1018"
+        and "vendor 0xACE, expected 0x5E1" in j4["message"]
         and "product 0x402402, expected 0x402" in j4["message"]
-    human = armctl_can_here(channel, "check", "--bridge-config", str(cfg), "--axes", "joint4", "--timeout", "200")
-    assert human.returncode == 1 and "joint4 (node 6): BLOCKED" in human.stdout and "identity differs" in human.stdout
+    )
+    human = armctl_can_here(
+        channel, "check", "--bridge-config", str(cfg), "--axes", "joint4", "--timeout", "200"
+    )
+    assert (
+        human.returncode == 1
+        and "joint4 (node 6): BLOCKED" in human.stdout
+        and "identity differs" in human.stdout
+    )
 
 
 def test_check_refuses_a_bad_bridge_config_naming_the_field(channel, tmp_path):
@@ -337,7 +444,9 @@ def test_check_reads_the_units_of_a_drive_configured_unlike_ours(quiet_channel, 
     """A drive speaking 0.001 deg by its factor group: blocked while bridge.toml says counts,
     ready once the axis names the drive's units (as the bridge's start-up decides)."""
     ace = DriveVariant(**PRESETS["ace"])
-    with SimDrives(interface="remote", channel=quiet_channel, names=("joint1",), variants={"joint1": ace}):
+    with SimDrives(
+        interface="remote", channel=quiet_channel, names=("joint1",), variants={"joint1": ace}
+    ):
         done = armctl_can_here(quiet_channel, "check", "--axes", "joint1", "--json")
         assert done.returncode == 1, done.stdout + done.stderr
         (axis,) = json.loads(done.stdout)["axes"]
@@ -346,22 +455,28 @@ def test_check_reads_the_units_of_a_drive_configured_unlike_ours(quiet_channel, 
         assert "axes.joint1.position_unit is 'counts'" in blocks["0x60A8"]
         cfg = tmp_path / "bridge.toml"
         cfg.write_text('[axes.joint1]\nposition_unit = "0.001deg"\nvelocity_unit = "0.001deg/s"\n')
-        done = armctl_can_here(quiet_channel, "check", "--axes", "joint1", "--bridge-config", str(cfg), "--json")
+        done = armctl_can_here(
+            quiet_channel, "check", "--axes", "joint1", "--bridge-config", str(cfg), "--json"
+        )
         assert done.returncode == 0, done.stdout + done.stderr
         (axis,) = json.loads(done.stdout)["axes"]
         assert axis["ok"] and {f["object"]: f["level"] for f in axis["findings"]}["0x60A8"] == "ok"
 
 
-# ------------------------------------------------------------------ monitor (last: it faults a drive)
+# ------------------------------------------------------------------ monitor (last: it faults a
+# drive)
 def test_monitor_shows_heartbeats_and_an_injected_emcy_live(channel, sims):
     from armctl.can_bus import Master
-    heartbeat = lambda ms: ms.to_bytes(2, "little")      # noqa: E731  0x1017, u16
+
+    heartbeat = lambda ms: ms.to_bytes(2, "little")  # noqa: E731  0x1017, u16
     with Master(can.Bus(interface="remote", channel=channel), 1.0) as master:
         heard = Heard(channel, {0x703, 0x704})
         try:
-            for node in (3, 4):                          # heartbeats are off at power-up
+            for node in (3, 4):  # heartbeats are off at power-up
                 master.download(node, 0x1017, 0, heartbeat(50))
-            assert heard.all.wait(LINE_TIMEOUT_S), f"the drives produce no heartbeat; heard {heard.ids}"
+            assert heard.all.wait(LINE_TIMEOUT_S), (
+                f"the drives produce no heartbeat; heard {heard.ids}"
+            )
         finally:
             heard.close()
         proc = spawn_can(channel, "monitor", "--json", "--nodes", "1-6")
@@ -370,20 +485,28 @@ def test_monitor_shows_heartbeats_and_an_injected_emcy_live(channel, sims):
             for node in (3, 4):
                 seen = json.loads(out.until(event("heartbeat", node), f"node {node}'s heartbeat"))
                 assert seen["state"] == "PRE-OPERATIONAL"
-            sims["joint1"].inject_emcy(0x2310)           # the simulator's fault injection
+            sims["joint1"].inject_emcy(0x2310)  # the simulator's fault injection
             emcy = json.loads(out.until(event("emcy", 3), "the EMCY"))
-            assert emcy["code"] == 0x2310 and emcy["text"] == "continuous over-current" and emcy["class"] == "error"
+            assert (
+                emcy["code"] == 0x2310
+                and emcy["text"] == "continuous over-current"
+                and emcy["class"] == "error"
+            )
             assert {"generic", "current"} <= set(emcy["register_bits"])
-            proc.send_signal(signal.SIGINT)              # Ctrl-C: the summary still comes
-            summary = json.loads(out.until(lambda line: json.loads(line)["event"] == "summary", "the summary"))
+            proc.send_signal(signal.SIGINT)  # Ctrl-C: the summary still comes
+            summary = json.loads(
+                out.until(lambda line: json.loads(line)["event"] == "summary", "the summary")
+            )
             assert proc.wait(timeout=LINE_TIMEOUT_S) == 0
         finally:
             stop_process(proc)
             for node in (3, 4):
                 master.download(node, 0x1017, 0, heartbeat(0))
     nodes = {n["node"]: n for n in summary["nodes"]}
-    assert set(nodes) == {3, 4} and nodes[3]["emcys"] >= 1 and nodes[3]["last_emcy"]["code"] == 0x2310
-    assert nodes[4]["emcys"] == 0, summary              # the live events above showed the NMT states
+    assert (
+        set(nodes) == {3, 4} and nodes[3]["emcys"] >= 1 and nodes[3]["last_emcy"]["code"] == 0x2310
+    )
+    assert nodes[4]["emcys"] == 0, summary  # the live events above showed the NMT states
     # 50 ms written; a loaded host only stretches it. A second process on the python-can-remote bus
     # now and then hears only the first heartbeat (docs/can_bringup.md): then no period is shown,
     # never a wrong one (BusWatch's period itself is tested on its own, in process).
@@ -393,24 +516,34 @@ def test_monitor_shows_heartbeats_and_an_injected_emcy_live(channel, sims):
 def test_monitor_core_reports_a_silent_node_once_and_its_reboot():
     """BusWatch, the monitor's pure core, on real frames with chosen reception times."""
     from armctl.can_monitor import BusWatch
+
     watch = BusWatch(frozenset({4}))
-    hb = lambda state: can.Message(arbitration_id=0x704, data=[state], is_extended_id=False)   # noqa: E731
+    hb = lambda state: can.Message(arbitration_id=0x704, data=[state], is_extended_id=False)  # noqa: E731
     events = [e for i in range(10) for e in watch.frame(hb(0x7F), i * 0.05)]
     assert [e["event"] for e in events] == ["heartbeat"]
-    assert watch.silence(0.70) == []                    # 0.25 s late: under the 0.3 s floor
+    assert watch.silence(0.70) == []  # 0.25 s late: under the 0.3 s floor
     (lost,) = watch.silence(0.80)
     assert lost["event"] == "heartbeat_lost" and lost["silent_s"] == pytest.approx(0.35)
-    assert watch.silence(0.90) == []                    # once
+    assert watch.silence(0.90) == []  # once
     assert [e["event"] for e in watch.frame(hb(0x00), 1.0)] == ["bootup"]
     (back,) = watch.frame(hb(0x7F), 1.05)
     assert back["state"] == "PRE-OPERATIONAL"
-    assert watch.frame(can.Message(arbitration_id=0x705, data=[5], is_extended_id=False), 1.1) == []   # not watched
+    assert (
+        watch.frame(can.Message(arbitration_id=0x705, data=[5], is_extended_id=False), 1.1) == []
+    )  # not watched
     (nmt,) = watch.frame(can.Message(arbitration_id=0, data=[0x01, 0], is_extended_id=False), 1.2)
     assert nmt["command"] == "start" and nmt["node"] == "all"
     warned = BusWatch(frozenset({4}), warning_codes=frozenset({0x8120}))
-    emcy = lambda code: can.Message(arbitration_id=0x84, data=code.to_bytes(2, "little") + bytes([0x11, 0, 0, 0, 0, 0]),   # noqa: E731
-                                    is_extended_id=False)
-    assert [e["class"] for c in (0x8120, 0x8611, 0) for e in warned.frame(emcy(c), 2.0)] == ["warning", "error", "reset"]
+    emcy = lambda code: can.Message(
+        arbitration_id=0x84,
+        data=code.to_bytes(2, "little") + bytes([0x11, 0, 0, 0, 0, 0]),  # noqa: E731
+        is_extended_id=False,
+    )
+    assert [e["class"] for c in (0x8120, 0x8611, 0) for e in warned.frame(emcy(c), 2.0)] == [
+        "warning",
+        "error",
+        "reset",
+    ]
     assert warned.seen[4].last_emcy["text"] == "error reset or no error"
 
 
@@ -418,16 +551,18 @@ def event(kind: str, node: int):
     def match(line: str) -> bool:
         e = json.loads(line)
         return e["event"] == kind and e.get("node") == node
+
     return match
 
 
 def test_the_monitors_heartbeat_period_from_frames_in_process():
     """BusWatch alone: heartbeats every 50 ms give a 50 ms period, a boot-up starts it again."""
     from armctl.can_monitor import BusWatch
+
     watch = BusWatch(frozenset({3}))
-    frame = lambda state: can.Message(arbitration_id=0x703, data=[state], is_extended_id=False)   # noqa: E731
+    frame = lambda state: can.Message(arbitration_id=0x703, data=[state], is_extended_id=False)  # noqa: E731
     for k in range(5):
         watch.frame(frame(0x7F), 10.0 + 0.05 * k)
     assert watch.seen[3].period_s == pytest.approx(0.05)
-    watch.frame(frame(0x00), 11.0)                       # boot-up
+    watch.frame(frame(0x00), 11.0)  # boot-up
     assert watch.seen[3].period_s is None

@@ -1,6 +1,7 @@
 """armctl's command table (armctl/cli.py): every command from one list of modules, each setting its
 own `run`; bodies imported only when a command runs; a command's error is one line and its exit
 code. Pure: no router, no stack."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,14 +15,51 @@ from armctl.command import CommandError, lazy
 from tests.conftest import REPO
 
 #: The command lines other hosts and people rely on (docs, CONTRACT.md, compose's health checks).
-COMMANDS = {"up", "router", "ik", "fk", "drives", "move", "cancel", "mode", "status", "log", "replay",
-            "foxglove", "health", "certs", "can", "workspace"}
-LINES = [["up", "--sim"], ["router", "-l", "tcp/127.0.0.1:7448"], ["ik", "500", "0", "300", "--pitch", "0"],
-         ["fk", "0", "0", "0", "0", "0", "0"], ["drives", "enable"], ["move", "joint", "0", "0", "0", "0", "0", "0"],
-         ["cancel"], ["mode", "enable"], ["status", "--once"], ["log", "info", "x.mcap"],
-         ["replay", "x.mcap", "--rate", "max"], ["foxglove"], ["health", "router"], ["certs", "init", "--out", "d"],
-         ["can", "scan"], ["workspace", "--samples", "10"]]
-HEAVY = ("numpy", "mcap", "rich", "hybrid_arm.client", "hybrid_arm.kinematics", "foxglove", "matplotlib")
+COMMANDS = {
+    "up",
+    "router",
+    "ik",
+    "fk",
+    "drives",
+    "move",
+    "cancel",
+    "mode",
+    "status",
+    "log",
+    "replay",
+    "foxglove",
+    "health",
+    "certs",
+    "can",
+    "workspace",
+}
+LINES = [
+    ["up", "--sim"],
+    ["router", "-l", "tcp/127.0.0.1:7448"],
+    ["ik", "500", "0", "300", "--pitch", "0"],
+    ["fk", "0", "0", "0", "0", "0", "0"],
+    ["drives", "enable"],
+    ["move", "joint", "0", "0", "0", "0", "0", "0"],
+    ["cancel"],
+    ["mode", "enable"],
+    ["status", "--once"],
+    ["log", "info", "x.mcap"],
+    ["replay", "x.mcap", "--rate", "max"],
+    ["foxglove"],
+    ["health", "router"],
+    ["certs", "init", "--out", "d"],
+    ["can", "scan"],
+    ["workspace", "--samples", "10"],
+]
+HEAVY = (
+    "numpy",
+    "mcap",
+    "rich",
+    "hybrid_arm.client",
+    "hybrid_arm.kinematics",
+    "foxglove",
+    "matplotlib",
+)
 
 
 def _commands(parser: argparse.ArgumentParser) -> set[str]:
@@ -36,7 +74,9 @@ def test_every_command_comes_from_the_table_and_sets_its_run():
         assert callable(parser.parse_args(line).run), line
 
 
-def test_a_listed_module_not_installed_yet_is_skipped_but_a_broken_one_is_not(monkeypatch, tmp_path):
+def test_a_listed_module_not_installed_yet_is_skipped_but_a_broken_one_is_not(
+    monkeypatch, tmp_path
+):
     monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + ("armctl.no_such_cmd",))
     assert COMMANDS <= _commands(cli.build_parser())
     (tmp_path / "broken_cmd.py").write_text("import no_such_dependency_anywhere\n")
@@ -47,9 +87,13 @@ def test_a_listed_module_not_installed_yet_is_skipped_but_a_broken_one_is_not(mo
 
 
 def test_building_the_parser_imports_no_command_body():
-    probe = ("import sys, armctl.cli; armctl.cli.build_parser(); "
-             f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=60)
+    probe = (
+        "import sys, armctl.cli; armctl.cli.build_parser(); "
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 
@@ -59,7 +103,10 @@ def test_a_commands_error_is_one_line_with_its_exit_code(capsys):
         raise CommandError("arm/fk refused the request: bad_request: joints: expected 6 numbers", 1)
 
     assert cli.main(argparse.Namespace(run=refused)) == 1
-    assert capsys.readouterr().err == "armctl: arm/fk refused the request: bad_request: joints: expected 6 numbers\n"
+    assert (
+        capsys.readouterr().err
+        == "armctl: arm/fk refused the request: bad_request: joints: expected 6 numbers\n"
+    )
 
 
 def test_lazy_imports_the_body_only_when_the_command_runs():

@@ -1,4 +1,8 @@
-"""armctl status against scripted publishers on the shared test router (each test under its own root)."""
+"""armctl status against scripted publishers on the shared test router.
+
+Each test runs under its own root.
+"""
+
 from __future__ import annotations
 
 import contextlib
@@ -20,23 +24,59 @@ from tests.conftest import ARMCTL, REPO, endpoint, free_port, run_armctl, stop_p
 
 POSITION = [0.1234, 0.5, math.radians(45), math.radians(-30), math.radians(10), math.radians(90)]
 DRIVES = ["OPERATION ENABLED"] * 5 + ["FAULT"]
-QUAT = [0.0, 0.0, math.sin(math.pi / 8), math.cos(math.pi / 8)]   # 45 deg about z
-STATS = {"stamp_ns": 1, "rate_hz": 499.5, "period_p50_us": 2000.0, "period_p99_us": 2150.0,
-         "period_max_us": 2600.0, "overruns": 3, "bus_load": 0.42}
+QUAT = [0.0, 0.0, math.sin(math.pi / 8), math.cos(math.pi / 8)]  # 45 deg about z
+STATS = {
+    "stamp_ns": 1,
+    "rate_hz": 499.5,
+    "period_p50_us": 2000.0,
+    "period_p99_us": 2150.0,
+    "period_max_us": 2600.0,
+    "overruns": 3,
+    "bus_load": 0.42,
+}
 
 
 def good_messages(keys: Keys) -> list[tuple[str, bytes]]:
     """One of each, event-driven keys first, so they are in once the periodic ones are."""
     now = time.time_ns()
     return [
-        (keys.fault, Fault(stamp_ns=now, source="motor_bridge", code="following_error",
-                           message="joint4 [error] 12 mm", severity="error").to_bytes()),
-        (keys.motion_status, MotionStatus(stamp_ns=now, goal_id="g-7", type="joint", state="active",
-                                          progress=0.25, reason="").to_bytes()),
-        (keys.mode, ModeState(stamp_ns=now, mode="MOVING", since_ns=now - 2_000_000_000, reason="goal g-7").to_bytes()),
-        (keys.state_joints, JointState(stamp_ns=now, cycle=42, position=POSITION, velocity=[0.0] * 6,
-                                       effort=[0.0] * 6, drive_state=DRIVES).to_bytes()),
-        (keys.state_tool, ToolState(stamp_ns=now, position=[0.3, 0.2, 0.4], orientation=QUAT).to_bytes()),
+        (
+            keys.fault,
+            Fault(
+                stamp_ns=now,
+                source="motor_bridge",
+                code="following_error",
+                message="joint4 [error] 12 mm",
+                severity="error",
+            ).to_bytes(),
+        ),
+        (
+            keys.motion_status,
+            MotionStatus(
+                stamp_ns=now, goal_id="g-7", type="joint", state="active", progress=0.25, reason=""
+            ).to_bytes(),
+        ),
+        (
+            keys.mode,
+            ModeState(
+                stamp_ns=now, mode="MOVING", since_ns=now - 2_000_000_000, reason="goal g-7"
+            ).to_bytes(),
+        ),
+        (
+            keys.state_joints,
+            JointState(
+                stamp_ns=now,
+                cycle=42,
+                position=POSITION,
+                velocity=[0.0] * 6,
+                effort=[0.0] * 6,
+                drive_state=DRIVES,
+            ).to_bytes(),
+        ),
+        (
+            keys.state_tool,
+            ToolState(stamp_ns=now, position=[0.3, 0.2, 0.4], orientation=QUAT).to_bytes(),
+        ),
         (keys.bridge_stats, pack(STATS)),
     ]
 
@@ -74,7 +114,7 @@ def test_once_json_has_the_latest_values(router, client):
     assert snap["root"] == root
     assert snap["mode"]["mode"] == "MOVING" and snap["mode"]["reason"] == "goal g-7"
     assert snap["state/joints"]["drive_state"] == DRIVES
-    assert snap["state/joints"]["position"] == POSITION          # SI, as on the wire
+    assert snap["state/joints"]["position"] == POSITION  # SI, as on the wire
     assert snap["state/tool"]["position"] == [0.3, 0.2, 0.4]
     assert snap["motion/status"]["goal_id"] == "g-7" and snap["motion/status"]["progress"] == 0.25
     assert snap["fault"] and snap["fault"][-1]["code"] == "following_error"
@@ -90,9 +130,26 @@ def test_once_text_shows_labelled_human_units(router, client):
         out = status(router, root)
     assert out.returncode == 0, out.stderr
     text = out.stdout
-    for expected in ("MOVING", "goal g-7", "slider1", "123.400 mm", "500.000 mm", "joint1", "45.000 deg",
-                     "-30.000 deg", "OPERATION ENABLED", "FAULT", "x 300.000 mm", "yaw 45.00 deg",
-                     "25 %", "following_error", "joint4 [error] 12 mm", "499.5 Hz", "2150 us", "42.0%"):
+    for expected in (
+        "MOVING",
+        "goal g-7",
+        "slider1",
+        "123.400 mm",
+        "500.000 mm",
+        "joint1",
+        "45.000 deg",
+        "-30.000 deg",
+        "OPERATION ENABLED",
+        "FAULT",
+        "x 300.000 mm",
+        "yaw 45.00 deg",
+        "25 %",
+        "following_error",
+        "joint4 [error] 12 mm",
+        "499.5 Hz",
+        "2150 us",
+        "42.0%",
+    ):
         assert expected in text, f"{expected!r} not in\n{text}"
     assert "s ago" in text
 
@@ -100,7 +157,9 @@ def test_once_text_shows_labelled_human_units(router, client):
 def test_router_without_publishers_exits_2_with_a_clear_message(router):
     out = status(router, "statustest/silent/arm", "--timeout", "1")
     assert out.returncode == 2
-    assert "nothing arrived under statustest/silent/arm/" in out.stderr and "within 1 s" in out.stderr
+    assert (
+        "nothing arrived under statustest/silent/arm/" in out.stderr and "within 1 s" in out.stderr
+    )
 
 
 def test_no_router_exits_2():
@@ -116,8 +175,11 @@ def test_bad_payloads_are_skipped_and_counted(router, client):
         now = time.time_ns()
         return [
             (keys.fault, b"\xc1 not msgpack"),
-            (keys.state_tool, msgpack.packb({"stamp_ns": now, "position": [0.1, 0.2]})),   # wrong shape
-            (keys.state_joints, msgpack.packb([1, 2, 3])),                                 # not a map
+            (
+                keys.state_tool,
+                msgpack.packb({"stamp_ns": now, "position": [0.1, 0.2]}),
+            ),  # wrong shape
+            (keys.state_joints, msgpack.packb([1, 2, 3])),  # not a map
             (keys.bridge_stats, msgpack.packb("busy")),
             (keys.mode, ModeState(stamp_ns=now, mode="READY", since_ns=now).to_bytes()),
         ]
@@ -131,21 +193,33 @@ def test_bad_payloads_are_skipped_and_counted(router, client):
     for name in ("state/tool", "state/joints", "bridge/stats", "fault"):
         assert snap[name] is None and snap["bad_payloads"][name] >= 1, name
     assert text.returncode == 0, text.stderr
-    assert "READY" in text.stdout and "no data" in text.stdout and "bad payloads skipped" in text.stdout
+    assert (
+        "READY" in text.stdout
+        and "no data" in text.stdout
+        and "bad payloads skipped" in text.stdout
+    )
 
 
 def test_live_view_renders_and_exits_0_on_ctrl_c(router, client):
     root = "statustest/live/arm"
-    master, slave = pty.openpty()      # a terminal, so Live draws as it would for a person
+    master, slave = pty.openpty()  # a terminal, so Live draws as it would for a person
     env = dict(os.environ, COLUMNS="120", LINES="60", TERM="xterm")
     with publishing(client, lambda: good_messages(Keys(root))):
-        proc = subprocess.Popen([*ARMCTL, "status", "-e", router, "--root", root], cwd=REPO, env=env,
-                                stdin=slave, stdout=slave, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(
+            [*ARMCTL, "status", "-e", router, "--root", root],
+            cwd=REPO,
+            env=env,
+            stdin=slave,
+            stdout=slave,
+            stderr=subprocess.PIPE,
+        )
         os.close(slave)
         try:
             seen, deadline = b"", time.monotonic() + 60
             while b"123.400 mm" not in seen:
-                assert time.monotonic() < deadline and proc.poll() is None, seen.decode(errors="replace")
+                assert time.monotonic() < deadline and proc.poll() is None, seen.decode(
+                    errors="replace"
+                )
                 if select.select([master], [], [], 0.5)[0]:
                     seen += os.read(master, 65536)
             proc.send_signal(signal.SIGINT)

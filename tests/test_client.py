@@ -1,5 +1,6 @@
 """The client library (hybrid_arm.client) against `armctl up --sim`: the whole contract through
 `Arm`, typed errors, arguments checked before sending, version check, a stack that goes away."""
+
 from __future__ import annotations
 
 import asyncio
@@ -15,8 +16,19 @@ import zenoh
 
 from common.messages import ServiceInfo
 from common.session import session_config
-from hybrid_arm.client import (ArgumentError, Arm, AsyncArm, ClientClosed, Disconnected, GoalLost, GoalRefused, IncompatibleStack,
-                               InvalidTransition, NotReady, Unavailable)
+from hybrid_arm.client import (
+    ArgumentError,
+    Arm,
+    AsyncArm,
+    ClientClosed,
+    Disconnected,
+    GoalLost,
+    GoalRefused,
+    IncompatibleStack,
+    InvalidTransition,
+    NotReady,
+    Unavailable,
+)
 from tests.conftest import armctl_stack, endpoint, free_port
 
 pytestmark = pytest.mark.timeout(240)
@@ -45,7 +57,9 @@ def test_connect_checks_the_contract_and_lists_the_services(arm):
 def test_an_incompatible_stack_is_refused_with_what_it_speaks():
     ep = endpoint(free_port())
     with zenoh.open(session_config(listen=[ep], mode="router")) as router:
-        reply = ServiceInfo(service="kinematics", version="9.0", contract=99, arm_model="x").to_bytes()
+        reply = ServiceInfo(
+            service="kinematics", version="9.0", contract=99, arm_model="x"
+        ).to_bytes()
         router.declare_queryable("future/arm/info", lambda q: q.reply(q.key_expr, reply))
         with pytest.raises(IncompatibleStack, match="kinematics 9.0 speaks 99"):
             Arm.connect(ep, root="future/arm", timeout_s=2.0)
@@ -55,7 +69,9 @@ def test_an_incompatible_stack_is_refused_with_what_it_speaks():
 
 def test_ik_and_fk_invert_each_other_with_numpy_in_and_out(arm):
     result = arm.ik(A, pitch=0.0, max_solutions=5)
-    assert result.solutions.shape[1] == 6 and 1 <= len(result.solutions) <= 5 and result.reason == ""
+    assert (
+        result.solutions.shape[1] == 6 and 1 <= len(result.solutions) <= 5 and result.reason == ""
+    )
     poses = arm.fk(result.solutions)
     for pose in poses:
         np.testing.assert_allclose(pose.position, A, atol=1e-9)
@@ -74,15 +90,18 @@ def test_ik_batch_takes_arrays_and_keeps_the_order(arm):
         np.testing.assert_allclose(arm.fk(result.solutions[0]).position, p, atol=1e-9)
 
 
-@pytest.mark.parametrize("call, field", [
-    (lambda a: a.fk([0.0] * 5), "joints"),
-    (lambda a: a.ik(A, [0.0, 0.0, 0.5, 0.5]), "orientation"),
-    (lambda a: a.ik([0.3, float("nan"), 0.4], pitch=0.0), "position"),
-    (lambda a: a.ik(A), "orientation"),
-    (lambda a: a.move_joint([0.3, 0.5, 0, 0, 0, 0], speed_scale=2.0), "speed_scale"),
-    (lambda a: a.jog([0.0] * 6, frame="world"), "frame"),
-    (lambda a: a.ik_batch([A, B], [[0, 0, 0, 1]]), "orientations"),
-])
+@pytest.mark.parametrize(
+    "call, field",
+    [
+        (lambda a: a.fk([0.0] * 5), "joints"),
+        (lambda a: a.ik(A, [0.0, 0.0, 0.5, 0.5]), "orientation"),
+        (lambda a: a.ik([0.3, float("nan"), 0.4], pitch=0.0), "position"),
+        (lambda a: a.ik(A), "orientation"),
+        (lambda a: a.move_joint([0.3, 0.5, 0, 0, 0, 0], speed_scale=2.0), "speed_scale"),
+        (lambda a: a.jog([0.0] * 6, frame="world"), "frame"),
+        (lambda a: a.ik_batch([A, B], [[0, 0, 0, 1]]), "orientations"),
+    ],
+)
 def test_bad_arguments_are_refused_before_sending_with_the_field(arm, call, field):
     with pytest.raises(ArgumentError) as err:
         call(arm)
@@ -104,10 +123,12 @@ def test_enable_home_move_and_stream(arm):
         target = arm.ik(A, pitch=0.0, seed=arm.joints().position).solutions[0]
         goal = arm.move_joint(target, speed_scale=0.5)
         assert goal.succeeded and goal.done and goal.status.progress == 1.0
-        np.testing.assert_allclose(arm.joints().position, target, atol=5e-3)   # settled, as the service judges
+        np.testing.assert_allclose(
+            arm.joints().position, target, atol=5e-3
+        )  # settled, as the service judges
         for _ in range(50):
             fast.get(timeout=5.0)
-        assert slow.dropped >= 40 and slow.received >= 50       # bounded, counted
+        assert slow.dropped >= 40 and slow.received >= 50  # bounded, counted
     line = arm.move_linear(B, speed_scale=0.5, asynchronous=True)
     statuses = list(line.statuses(timeout=10.0))
     assert statuses[-1].state == "succeeded" and line.succeeded
@@ -126,29 +147,39 @@ def _first(stream, predicate, timeout_s: float):
 
 def test_reorient_duck_stop_cancel_and_the_jogger(arm):
     """After the moves above: the rest of the motion calls, and teleop with the deadman refresh."""
-    arm.wait_mode(lambda m: m.mode == "READY", 5.0)      # the supervisor follows a goal's end a moment later
+    arm.wait_mode(
+        lambda m: m.mode == "READY", 5.0
+    )  # the supervisor follows a goal's end a moment later
     start = arm.tool()
     tilted = arm.fk(arm.joints().position + np.array([0, 0, 0, 0, 0.15, 0])).orientation
     turn = arm.reorient(tilted, speed_scale=0.5)
     assert turn.succeeded
-    np.testing.assert_allclose(arm.tool().position, start.position, atol=3e-3)      # the end point stays
+    np.testing.assert_allclose(
+        arm.tool().position, start.position, atol=3e-3
+    )  # the end point stays
     family = arm.ik(A, pitch=0.0).solutions
-    arm.move_joint(family[np.argsort(family[:, 0])[len(family) // 2]], speed_scale=0.5)   # rail to spare
+    arm.move_joint(
+        family[np.argsort(family[:, 0])[len(family) // 2]], speed_scale=0.5
+    )  # rail to spare
     duck = arm.duck(0.30, -0.02, speed_scale=0.5, asynchronous=True)
     seen = []
     duck.on_status(seen.append)
     assert duck.cancel().state == "cancelled" and duck.wait(10.0).state == "cancelled"
-    assert seen and seen[-1].state == "cancelled"              # the callback saw the end
+    assert seen and seen[-1].state == "cancelled"  # the callback saw the end
     assert arm.stop().done
     arm.wait_mode(lambda m: m.mode == "READY", 5.0)
     assert arm.teleop() == "TELEOP"
     before = arm.joints().position[5]
     with arm.stream_joints(maxsize=10) as states:
         with arm.jogging("joint") as jog:
-            jog.velocity = np.array([0, 0, 0, 0, 0, 0.3])     # joint4 at 0.3 rad/s, refreshed every 50 ms
+            jog.velocity = np.array(
+                [0, 0, 0, 0, 0, 0.3]
+            )  # joint4 at 0.3 rad/s, refreshed every 50 ms
             moved = _first(states, lambda q: q.position[5] - before > 0.1, 5.0)
-        assert moved, "the jog did not last past the 0.25 s deadman"      # 0.1 rad takes 0.33 s
-        assert _first(states, lambda q: abs(q.velocity[5]) < 0.01, 3.0), "the jog did not stop on exit"
+        assert moved, "the jog did not last past the 0.25 s deadman"  # 0.1 rad takes 0.33 s
+        assert _first(states, lambda q: abs(q.velocity[5]) < 0.01, 3.0), (
+            "the jog did not stop on exit"
+        )
     assert arm.ready() == "READY"
 
 
@@ -158,6 +189,7 @@ def test_the_async_arm_runs_the_same_calls(stack):
             assert (await arm.ik(A, pitch=0.0)).solutions.size
             goal = await arm.move_linear(A, speed_scale=0.5)
             return goal.status.state, (await arm.joints()).position
+
     state, _ = asyncio.run(pick())
     assert state == "succeeded"
 
@@ -174,8 +206,14 @@ def test_a_goal_whose_service_dies_raises_goal_lost_at_once(arm, stack):
     ep = stack[0]
     goal = arm.move_joint([0.30, 0.50, 1.0, -1.0, 0.5, 1.0], speed_scale=0.05, asynchronous=True)
     assert goal.duration > 5.0
-    pid = int(subprocess.run(["pgrep", "-f", f"services.trajectory --connect {ep}"], capture_output=True,
-                             text=True, check=True).stdout.split()[0])
+    pid = int(
+        subprocess.run(
+            ["pgrep", "-f", f"services.trajectory --connect {ep}"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()[0]
+    )
     os.kill(pid, signal.SIGKILL)
     with pytest.raises(GoalLost, match="trajectory service went away"):
         goal.wait(timeout=goal.duration)
@@ -207,7 +245,7 @@ def test_a_router_that_goes_away_is_noticed_within_the_lease_and_the_client_reco
         noticed_s = time.monotonic() - t0
         with pytest.raises(Disconnected, match="no router"):
             arm.ik(A, pitch=0.0)
-        assert noticed_s < 2.0, noticed_s          # lease 400 ms (common/session.py), with slack for load
+        assert noticed_s < 2.0, noticed_s  # lease 400 ms (common/session.py), with slack for load
         router = zenoh.open(session_config(listen=[ep], mode="router"))
         assert _until(lambda: arm.connected and arm.info(), 15.0), "the client did not reconnect"
         assert arm.info()[0].service == "kinematics"

@@ -1,4 +1,5 @@
 """Every script in examples/ runs against the simulated stack, as a newcomer would run it."""
+
 from __future__ import annotations
 
 import csv
@@ -26,13 +27,20 @@ STACK_LINES: list = []
 
 def _stack_faults() -> str:
     """The stack's warnings and errors so far, for a failure message."""
-    return "".join(line for line in STACK_LINES[0].all if " WARNING " in line or " ERROR " in line)[-3000:]
+    return "".join(line for line in STACK_LINES[0].all if " WARNING " in line or " ERROR " in line)[
+        -3000:
+    ]
 
 
 def run(example: str, ep: str, *extra: str) -> str:
-    done = subprocess.run([sys.executable, str(EXAMPLES / example), "--connect", ep, *extra], cwd=REPO,
-                          capture_output=True, text=True, timeout=180,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))     # this tree, installed or not
+    done = subprocess.run(
+        [sys.executable, str(EXAMPLES / example), "--connect", ep, *extra],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+    )  # this tree, installed or not
     assert done.returncode == 0, done.stdout + done.stderr + "\nthe stack said:\n" + _stack_faults()
     return done.stdout
 
@@ -63,6 +71,6 @@ def test_the_pick_streams_its_joints_to_csv(stack, tmp_path):
     out = run("03_pick_sequence.py", stack, "--csv", str(path))
     assert "0 dropped" in out, out
     rows = list(csv.reader(path.open()))
-    assert rows[0][0] == "stamp_ns" and len(rows) > 500      # a few seconds at 500 Hz
+    assert rows[0][0] == "stamp_ns" and len(rows) > 500  # a few seconds at 500 Hz
     stamps = [int(r[0]) for r in rows[1:]]
     assert stamps == sorted(stamps)

@@ -1,5 +1,6 @@
 """Foxglove: the scene's frame tree against the kinematics, the MCAP export read back with the
 `mcap` reader, and `armctl foxglove` as a real process behind a real WebSocket client."""
+
 from __future__ import annotations
 
 import json
@@ -17,22 +18,29 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from hybrid_arm.tools import foxglove_scene as scene
-from hybrid_arm.tools.foxglove_export import TOPICS, ExportError, export_log
 from common.config import load_arm_model
 from common.mcaplog import LogWriter
 from common.messages import Fault, JointCommand, JointState, ModeState, ToolState
 from common.schemas import message_type, schema_for
 from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.tools import foxglove_scene as scene
+from hybrid_arm.tools.foxglove_export import TOPICS, ExportError, export_log
 from tests.conftest import ARMCTL, REPO, Lines, free_port, stop_process
 
 KIN = ArmKinematics(load_arm_model())
 MODEL = KIN.model
-SDK_SUBPROTOCOL = "foxglove.sdk.v1"     # foxglove-sdk 0.30 refuses foxglove.websocket.v1 (HTTP 400)
-EXPECTED_SCHEMAS = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate",
-                    "/tf_cmd": "foxglove.FrameTransforms", "/scene_cmd": "foxglove.SceneUpdate",
-                    "/joint_states": "foxglove.JointStates", "/joints": "arm.JointState",
-                    "/tool_pose": "foxglove.PoseInFrame", "/mode": "foxglove.Log", "/faults": "foxglove.Log"}
+SDK_SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk 0.30 refuses foxglove.websocket.v1 (HTTP 400)
+EXPECTED_SCHEMAS = {
+    "/tf": "foxglove.FrameTransforms",
+    "/scene": "foxglove.SceneUpdate",
+    "/tf_cmd": "foxglove.FrameTransforms",
+    "/scene_cmd": "foxglove.SceneUpdate",
+    "/joint_states": "foxglove.JointStates",
+    "/joints": "arm.JointState",
+    "/tool_pose": "foxglove.PoseInFrame",
+    "/mode": "foxglove.Log",
+    "/faults": "foxglove.Log",
+}
 ALL_FRAMES = {scene.FRAME_A, *scene.CARRIAGES, *scene.LINKAGES, scene.PLATFORM, *scene.SERIAL}
 
 
@@ -43,7 +51,7 @@ def joints_within_limits(draw):
     s1 = draw(st.floats(lo[0], hi[0]))
     spacing = draw(st.floats(MODEL.min_carriage_spacing_m, MODEL.max_carriage_spacing_m))
     s2 = min(s1 + spacing, hi[1])
-    s1 = s2 - spacing                      # keep the spacing; both carriages on the rail
+    s1 = s2 - spacing  # keep the spacing; both carriages on the rail
     revolute = [draw(st.floats(lo[i], hi[i])) for i in range(2, 6)]
     return np.array([s1, s2, *revolute])
 
@@ -62,7 +70,9 @@ def test_composed_link_transforms_are_the_kinematics_fk(q):
     position, rotation = KIN.fk(q)
     np.testing.assert_allclose(world[scene.TOOL][:3, 3], position[0], atol=1e-9)
     np.testing.assert_allclose(world[scene.TOOL][:3, :3], rotation[0], atol=1e-9)
-    for frame, expected in zip((scene.PLATFORM, *scene.SERIAL), KIN.frames(q)):   # DH frames {0}..{4}
+    for frame, expected in zip(
+        (scene.PLATFORM, *scene.SERIAL), KIN.frames(q)
+    ):  # DH frames {0}..{4}
         np.testing.assert_allclose(world[frame], expected[0], atol=1e-9)
     for link in links:
         assert abs(np.linalg.norm(link.rotation) - 1.0) < 1e-12
@@ -76,11 +86,15 @@ def test_bodies_sit_where_the_mechanism_is(q):
     for name, slider in zip(scene.CARRIAGES, q[:2]):
         box = bodies[name].shapes[0]
         centre = world_point(world, bodies[name].frame, box.position)
-        np.testing.assert_allclose(centre, [slider, 0.0, MODEL.h_m / 2], atol=1e-12)    # at slider1/2 along x
+        np.testing.assert_allclose(
+            centre, [slider, 0.0, MODEL.h_m / 2], atol=1e-12
+        )  # at slider1/2 along x
     # Each linkage bar runs from its carriage's pivot to its upper gear axis (e2 apart, e1 below C).
     c = world[scene.PLATFORM][:3, 3]
     for name, slider, side in zip(scene.LINKAGES, q[:2], (-1, 1)):
-        bottom, top = (world_point(world, name, p) for p in scene.cylinder_ends(bodies[name].shapes[0]))
+        bottom, top = (
+            world_point(world, name, p) for p in scene.cylinder_ends(bodies[name].shapes[0])
+        )
         np.testing.assert_allclose(bottom, [slider, 0.0, MODEL.h_m], atol=1e-9)
         gear = [c[0] - MODEL.e3_m + side * MODEL.e2_m / 2, 0.0, c[2] - MODEL.e1_m]
         np.testing.assert_allclose(top, gear, atol=1e-9)
@@ -133,7 +147,7 @@ def _fields(buf: bytes) -> dict[int, list]:
             value, i = struct.unpack_from("<d", buf, i)[0], i + 8
         elif wire == 2:
             n, i = _varint(buf, i)
-            value, i = buf[i:i + n], i + n
+            value, i = buf[i : i + n], i + n
         elif wire == 5:
             value, i = struct.unpack_from("<f", buf, i)[0], i + 4
         else:
@@ -154,8 +168,8 @@ def decode_frame_transforms(data: bytes) -> dict[str, tuple[str, list[float]]]:
 
 # ---------------------------------------------------------------------------- the export
 T0 = 1_800_000_000_000_000_000
-CYCLE_NS = 2_000_000                  # 500 Hz
-STATES = 500                          # 1 s of joint states
+CYCLE_NS = 2_000_000  # 500 Hz
+STATES = 500  # 1 s of joint states
 
 
 def joints_at(k: int) -> tuple:
@@ -173,24 +187,58 @@ def write_log(path, with_joints: bool = True, close: bool = True) -> LogWriter:
     for k in range(STATES):
         t = T0 + k * CYCLE_NS
         if with_joints:
-            _write(w, "arm/state/joints", JointState(stamp_ns=t, cycle=k, position=joints_at(k), velocity=(0.0,) * 6,
-                                                     effort=(0.1,) * 6, drive_state=("OPERATION ENABLED",) * 6), t + 1000)
-        if k < 100:                   # setpoints for the first 0.2 s only: the ghost comes and goes
-            _write(w, "arm/cmd/joints", JointCommand(stamp_ns=t + 3 * CYCLE_NS, seq=k, position=joints_at(k + 3),
-                                                     velocity=(0.0,) * 6), t + 2000)
-        if k % 250 == 0:              # the supervisor's 1 Hz repeat and one change
+            _write(
+                w,
+                "arm/state/joints",
+                JointState(
+                    stamp_ns=t,
+                    cycle=k,
+                    position=joints_at(k),
+                    velocity=(0.0,) * 6,
+                    effort=(0.1,) * 6,
+                    drive_state=("OPERATION ENABLED",) * 6,
+                ),
+                t + 1000,
+            )
+        if k < 100:  # setpoints for the first 0.2 s only: the ghost comes and goes
+            _write(
+                w,
+                "arm/cmd/joints",
+                JointCommand(
+                    stamp_ns=t + 3 * CYCLE_NS, seq=k, position=joints_at(k + 3), velocity=(0.0,) * 6
+                ),
+                t + 2000,
+            )
+        if k % 250 == 0:  # the supervisor's 1 Hz repeat and one change
             mode = "OFF" if k == 0 else "READY"
             _write(w, "arm/mode", ModeState(stamp_ns=t, mode=mode, since_ns=t), t + 3000)
         if k == 100:
-            _write(w, "arm/mode", ModeState(stamp_ns=t, mode="OFF", since_ns=T0), t + 3000)   # a repeat: no new line
+            _write(
+                w, "arm/mode", ModeState(stamp_ns=t, mode="OFF", since_ns=T0), t + 3000
+            )  # a repeat: no new line
         if k in (200, 400):
-            _write(w, "arm/fault", Fault(stamp_ns=t, source="motor_bridge", code="following_error",
-                                         message="joint2 behind by 0.2 rad", severity="error"), t + 4000)
-    _write(w, "arm/state/tool", ToolState(stamp_ns=T0, position=(0.3, 0.2, 0.4), orientation=(0, 0, 0, 1)), T0 + 5000)
+            _write(
+                w,
+                "arm/fault",
+                Fault(
+                    stamp_ns=t,
+                    source="motor_bridge",
+                    code="following_error",
+                    message="joint2 behind by 0.2 rad",
+                    severity="error",
+                ),
+                t + 4000,
+            )
+    _write(
+        w,
+        "arm/state/tool",
+        ToolState(stamp_ns=T0, position=(0.3, 0.2, 0.4), orientation=(0, 0, 0, 1)),
+        T0 + 5000,
+    )
     if close:
         w.close()
     else:
-        w.flush()                     # as if killed now: complete chunks, no summary
+        w.flush()  # as if killed now: complete chunks, no summary
     return w
 
 
@@ -216,10 +264,10 @@ def test_export_writes_foxglove_schemas(tmp_path):
     assert {t: s[0] for t, s in schemas.items()} == EXPECTED_SCHEMAS
     assert schemas["/tf"][1:] == ("protobuf", "protobuf")
     assert schemas["/joints"][1:] == ("jsonschema", "json")
-    assert counts["/joints"] == STATES                        # every joint state kept for plots
-    assert counts["/tf"] == counts["/joint_states"] == STATES * CYCLE_NS // 20_000_000   # 50 Hz
+    assert counts["/joints"] == STATES  # every joint state kept for plots
+    assert counts["/tf"] == counts["/joint_states"] == STATES * CYCLE_NS // 20_000_000  # 50 Hz
     assert counts["/tf_cmd"] == 100 * CYCLE_NS // 20_000_000
-    assert counts["/mode"] == 2                                # OFF, READY: repeats are not new lines
+    assert counts["/mode"] == 2  # OFF, READY: repeats are not new lines
     assert counts["/faults"] == 2
     assert counts["/tool_pose"] == 1
     assert counts["/scene"] >= 1
@@ -227,7 +275,9 @@ def test_export_writes_foxglove_schemas(tmp_path):
     ghost = [_fields(m.data) for m in messages["/scene_cmd"]]
     assert 2 in ghost[0] and 1 not in ghost[0]
     assert 1 in ghost[-1] and 2 not in ghost[-1] and len(ghost) >= 2
-    entities = {_fields(e)[3][0].decode() for e in _fields(messages["/scene"][0].data)[2]}   # SceneEntity.id
+    entities = {
+        _fields(e)[3][0].decode() for e in _fields(messages["/scene"][0].data)[2]
+    }  # SceneEntity.id
     assert entities >= {"rail", *scene.CARRIAGES, *scene.LINKAGES, scene.PLATFORM, *scene.SERIAL}
     assert summary["messages"] == counts and summary["root"] == "arm" and summary["source_complete"]
     # The first transforms are those of the first joint state, stamped with the log's times.
@@ -256,7 +306,7 @@ def test_export_refuses_a_log_without_joint_states(tmp_path):
     write_log(src, with_joints=False)
     with pytest.raises(ExportError, match="no joint states"):
         export_log(str(src), str(dst))
-    assert list(tmp_path.iterdir()) == [src]                   # no partial output left behind
+    assert list(tmp_path.iterdir()) == [src]  # no partial output left behind
     (tmp_path / "notes.txt").write_text("not a log")
     with pytest.raises(ExportError, match="not an MCAP file"):
         export_log(str(tmp_path / "notes.txt"), str(dst))
@@ -270,8 +320,14 @@ WAIT_S = 15.0
 
 
 def start_foxglove(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([*ARMCTL, "foxglove", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    return subprocess.Popen(
+        [*ARMCTL, "foxglove", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
 
 
 def recv_json_until(ws, done, deadline: float) -> dict:
@@ -289,12 +345,15 @@ def recv_json_until(ws, done, deadline: float) -> dict:
 
 def test_live_server_advertises_and_streams_transforms(router, client):
     from websockets.sync.client import connect
+
     proc = start_foxglove("--connect", router, "--port", "0")
     lines = Lines(proc)
     try:
         port = int(URL.search(lines.wait_for("ws://127.0.0.1:", WAIT_S)).group(1))
         deadline = time.monotonic() + WAIT_S
-        with connect(f"ws://127.0.0.1:{port}", subprotocols=[SDK_SUBPROTOCOL], open_timeout=WAIT_S) as ws:
+        with connect(
+            f"ws://127.0.0.1:{port}", subprotocols=[SDK_SUBPROTOCOL], open_timeout=WAIT_S
+        ) as ws:
             assert ws.subprotocol == SDK_SUBPROTOCOL
             info = recv_json_until(ws, lambda m: m["op"] == "serverInfo", deadline)
             assert info["name"] == "hybrid-arm"
@@ -304,15 +363,30 @@ def test_live_server_advertises_and_streams_transforms(router, client):
                 if m["op"] == "advertise":
                     channels.update({c["topic"]: c for c in m["channels"]})
                 return set(channels) >= set(TOPICS)
+
             recv_json_until(ws, advertised_all, deadline)
             assert {t: c["schemaName"] for t, c in channels.items()} == EXPECTED_SCHEMAS
             assert channels["/tf"]["encoding"] == "protobuf"
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 11, "channelId": channels["/tf"]["id"]}]}))
-            state = JointState(stamp_ns=time.time_ns(), cycle=1, position=(0.25, 0.55, 0.1, -0.3, 1.0, 0.0),
-                               velocity=(0.0,) * 6, effort=(0.0,) * 6, drive_state=("OPERATION ENABLED",) * 6)
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [{"id": 11, "channelId": channels["/tf"]["id"]}],
+                    }
+                )
+            )
+            state = JointState(
+                stamp_ns=time.time_ns(),
+                cycle=1,
+                position=(0.25, 0.55, 0.1, -0.3, 1.0, 0.0),
+                velocity=(0.0,) * 6,
+                effort=(0.0,) * 6,
+                drive_state=("OPERATION ENABLED",) * 6,
+            )
             frames = None
             while frames is None:
-                # The server's Zenoh subscriber may not be matched yet: publish until a frame arrives.
+                # The server's Zenoh subscriber may not be matched yet: publish until a frame
+                # arrives.
                 client.put("arm/state/joints", state.to_bytes())
                 if time.monotonic() > deadline:
                     raise TimeoutError("no /tf message after publishing joint states")
@@ -322,7 +396,7 @@ def test_live_server_advertises_and_streams_transforms(router, client):
                     continue
                 if isinstance(frame, bytes):
                     opcode, subscription, _log_time = struct.unpack_from("<BIQ", frame)
-                    assert (opcode, subscription) == (1, 11)          # MessageData on our subscription
+                    assert (opcode, subscription) == (1, 11)  # MessageData on our subscription
                     frames = decode_frame_transforms(frame[13:])
         assert frames["carriage1"] == ("A", [pytest.approx(0.25), 0.0, 0.0])
         assert frames["tool"][0] == "link3"
@@ -336,14 +410,24 @@ def test_live_server_refuses_a_taken_port():
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        r = subprocess.run([*ARMCTL, "foxglove", "--port", str(taken.getsockname()[1])], cwd=REPO,
-                           capture_output=True, text=True, timeout=WAIT_S)
+        r = subprocess.run(
+            [*ARMCTL, "foxglove", "--port", str(taken.getsockname()[1])],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=WAIT_S,
+        )
     assert r.returncode == 2
     assert "cannot serve Foxglove" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_live_server_reports_an_unreachable_router():
-    r = subprocess.run([*ARMCTL, "foxglove", "--port", "0", "--connect", f"tcp/127.0.0.1:{free_port()}"],
-                       cwd=REPO, capture_output=True, text=True, timeout=WAIT_S)
+    r = subprocess.run(
+        [*ARMCTL, "foxglove", "--port", "0", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
+    )
     assert r.returncode == 2
     assert "cannot reach a Zenoh router" in r.stderr and "Traceback" not in r.stderr

@@ -1,5 +1,6 @@
 """`armctl log info|recover|plot|export-foxglove` on real MCAP files written with LogWriter from
 real messages: a short straight-line move, the measured joints following the setpoints."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -16,13 +17,13 @@ from common.schemas import schema_for
 from tests.conftest import run_armctl
 
 T0_NS = 1_700_000_000_000_000_000
-PERIOD_NS = 2_000_000                  # the bridge's 500 Hz
-LEAD_NS = 10_000_000                   # setpoints are stamped for when the arm should be there
-LAG_S = 0.004                          # the measured joints trail the plan
+PERIOD_NS = 2_000_000  # the bridge's 500 Hz
+LEAD_NS = 10_000_000  # setpoints are stamped for when the arm should be there
+LAG_S = 0.004  # the measured joints trail the plan
 MOVE_S = 0.8
-TRAVEL_M = 0.1                         # both carriages together: the end point moves along x
-START = np.array([0.1518, 0.7423, *np.radians([-156.8, -113.2, 90.0, 0.0])])   # the paper's point A
-MODE_EVERY = 100                       # cycles between arm/mode messages (5 Hz)
+TRAVEL_M = 0.1  # both carriages together: the end point moves along x
+START = np.array([0.1518, 0.7423, *np.radians([-156.8, -113.2, 90.0, 0.0])])  # the paper's point A
+MODE_EVERY = 100  # cycles between arm/mode messages (5 Hz)
 
 
 def planned(t_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -36,8 +37,10 @@ def planned(t_s: float) -> tuple[np.ndarray, np.ndarray]:
 class Written:
     root: str
     metadata: dict
-    messages: list = field(default_factory=list)     # (topic, log_time_ns, publish_time_ns, data, sequence)
-    offsets: list = field(default_factory=list)      # bytes written at each flush
+    messages: list = field(
+        default_factory=list
+    )  # (topic, log_time_ns, publish_time_ns, data, sequence)
+    offsets: list = field(default_factory=list)  # bytes written at each flush
 
     def counts(self, upto: int | None = None) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -46,15 +49,22 @@ class Written:
         return out
 
 
-def write_move(path: Path, cycles: int = 500, root: str = "arm", flush_every: int | None = None,
-               joints: bool = True) -> Written:
+def write_move(
+    path: Path,
+    cycles: int = 500,
+    root: str = "arm",
+    flush_every: int | None = None,
+    joints: bool = True,
+) -> Written:
     metadata = {"recorder": {"root": root, "host": "test"}, "arm_model": {"d1_m": "0.393"}}
     done = Written(root, metadata)
     writer = LogWriter(path, metadata)
 
     def put(key: str, message, log_time_ns: int, sequence: int = 0) -> None:
         name = type(message).__name__
-        writer.write(key, name, schema_for(name), message.to_bytes(), log_time_ns, message.stamp_ns, sequence)
+        writer.write(
+            key, name, schema_for(name), message.to_bytes(), log_time_ns, message.stamp_ns, sequence
+        )
         done.messages.append((key, log_time_ns, message.stamp_ns, message.to_bytes(), sequence))
 
     alive = AliveEvent(stamp_ns=T0_NS, key=f"{root}/alive/kinematics", alive=True)
@@ -63,12 +73,31 @@ def write_move(path: Path, cycles: int = 500, root: str = "arm", flush_every: in
         now_ns = T0_NS + k * PERIOD_NS
         if joints:
             position, velocity = planned((now_ns + LEAD_NS - T0_NS) / 1e9)
-            put(f"{root}/cmd/joints", JointCommand(stamp_ns=now_ns + LEAD_NS, seq=k, position=tuple(position),
-                                                   velocity=tuple(velocity)), now_ns, k)
+            put(
+                f"{root}/cmd/joints",
+                JointCommand(
+                    stamp_ns=now_ns + LEAD_NS,
+                    seq=k,
+                    position=tuple(position),
+                    velocity=tuple(velocity),
+                ),
+                now_ns,
+                k,
+            )
             position, velocity = planned(k * PERIOD_NS / 1e9 - LAG_S)
-            put(f"{root}/state/joints", JointState(stamp_ns=now_ns, cycle=k, position=tuple(position),
-                                                   velocity=tuple(velocity), effort=(0.0,) * 6,
-                                                   drive_state=("OPERATION ENABLED",) * 6), now_ns, k)
+            put(
+                f"{root}/state/joints",
+                JointState(
+                    stamp_ns=now_ns,
+                    cycle=k,
+                    position=tuple(position),
+                    velocity=tuple(velocity),
+                    effort=(0.0,) * 6,
+                    drive_state=("OPERATION ENABLED",) * 6,
+                ),
+                now_ns,
+                k,
+            )
         if k % MODE_EVERY == 0:
             put(f"{root}/mode", ModeState(stamp_ns=now_ns, mode="MOVING", since_ns=T0_NS), now_ns)
         if flush_every and (k + 1) % flush_every == 0:
@@ -82,7 +111,7 @@ def cut_inside_last_chunk(full: Path, cut: Path, written: Written) -> int:
     """Copy `full` up to the middle of the bytes its last flush wrote (a writer killed while
     writing its last chunk); returns how many messages the complete chunks before it hold."""
     (kept, start), (_, end) = written.offsets[-2], written.offsets[-1]
-    cut.write_bytes(full.read_bytes()[:start + (end - start) // 2])
+    cut.write_bytes(full.read_bytes()[: start + (end - start) // 2])
     return kept
 
 
@@ -136,7 +165,9 @@ def test_cut_off_log_is_reported_and_recovered_with_its_complete_chunks(tmp_path
     for topic, count in written.counts(kept).items():
         assert topic in done.stdout and f"{count:,} messages kept" in done.stdout
     assert is_complete(fixed) and not is_complete(cut)
-    recovered = [(m.topic, m.log_time_ns, m.publish_time_ns, m.data, m.sequence) for m in read_log(fixed)]
+    recovered = [
+        (m.topic, m.log_time_ns, m.publish_time_ns, m.data, m.sequence) for m in read_log(fixed)
+    ]
     assert sorted(recovered) == sorted(written.messages[:kept])
     assert read_schemas(fixed) == read_schemas(full)
     assert read_metadata(fixed) == written.metadata
@@ -164,19 +195,20 @@ def _colour_fraction(img: np.ndarray, rgb: tuple[float, float, float]) -> float:
 
 def test_plot_of_a_cut_off_log_under_another_root_writes_a_png_next_to_it(tmp_path):
     from matplotlib.image import imread
+
     full, cut = tmp_path / "full.mcap", tmp_path / "cut.mcap"
     written = write_move(full, root="robot7/arm", flush_every=250)
     cut_inside_last_chunk(full, cut, written)
-    done = run_armctl("log", "plot", str(cut))        # the root comes from the recorder's metadata
+    done = run_armctl("log", "plot", str(cut))  # the root comes from the recorder's metadata
     assert done.returncode == 0, done.stderr
     png = tmp_path / "cut.png"
     assert "cut.png" in done.stdout and "cut off" in done.stdout
     assert 30_000 < png.stat().st_size < 5_000_000
     img = imread(png)
     assert img.shape[0] >= 800 and img.shape[1] >= 1000
-    assert np.mean(img[..., :3] < 0.9) > 0.02                      # not a blank page
-    assert _colour_fraction(img, (0.12, 0.47, 0.71)) > 1e-3        # measured lines (C0)
-    assert _colour_fraction(img, (1.0, 0.50, 0.05)) > 2e-4         # commanded lines (C1)
+    assert np.mean(img[..., :3] < 0.9) > 0.02  # not a blank page
+    assert _colour_fraction(img, (0.12, 0.47, 0.71)) > 1e-3  # measured lines (C0)
+    assert _colour_fraction(img, (1.0, 0.50, 0.05)) > 2e-4  # commanded lines (C1)
 
 
 def test_plot_names_the_missing_channel(tmp_path):
@@ -184,7 +216,11 @@ def test_plot_names_the_missing_channel(tmp_path):
     write_move(path, cycles=200, joints=False)
     done = run_armctl("log", "plot", str(path), "--out", str(tmp_path / "x.png"))
     assert done.returncode == 2
-    assert "arm/state/joints" in done.stderr and "idle.mcap" in done.stderr and "Traceback" not in done.stderr
+    assert (
+        "arm/state/joints" in done.stderr
+        and "idle.mcap" in done.stderr
+        and "Traceback" not in done.stderr
+    )
     assert not (tmp_path / "x.png").exists()
 
 
@@ -194,14 +230,20 @@ def test_a_missing_file_is_a_one_line_error(tmp_path, command):
     args = [str(tmp_path / a) if a == "OUT" else a for a in command[1:]]
     done = run_armctl("log", command[0], str(missing), *args)
     assert done.returncode == 2
-    assert "nope.mcap" in done.stderr and "no such file" in done.stderr and "Traceback" not in done.stderr
+    assert (
+        "nope.mcap" in done.stderr
+        and "no such file" in done.stderr
+        and "Traceback" not in done.stderr
+    )
 
 
 def test_a_file_that_is_not_mcap_is_refused(tmp_path):
     text = tmp_path / "notes.mcap"
     text.write_text("not a log\n")
     done = run_armctl("log", "info", str(text))
-    assert done.returncode == 2 and "notes.mcap" in done.stderr and "not an MCAP file" in done.stderr
+    assert (
+        done.returncode == 2 and "notes.mcap" in done.stderr and "not an MCAP file" in done.stderr
+    )
     done = run_armctl("log", "info", str(tmp_path))
     assert done.returncode == 2 and str(tmp_path) in done.stderr and "not a file" in done.stderr
 

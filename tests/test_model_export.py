@@ -1,5 +1,6 @@
 """`armctl model export` and `armctl sim render` (issue 15): the MJCF loads in MuJoCo, the URDF
 is the same arm (joints, limits, kinematics), and a PNG is rendered headless."""
+
 from __future__ import annotations
 
 import argparse
@@ -72,9 +73,13 @@ def test_the_urdf_has_the_models_joints_and_limits(urdf):
 def _rot(axis, angle):
     x, y, z = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     c, s, k = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
-    return np.array([[c + x * x * k, x * y * k - z * s, x * z * k + y * s],
-                     [y * x * k + z * s, c + y * y * k, y * z * k - x * s],
-                     [z * x * k - y * s, z * y * k + x * s, c + z * z * k]])
+    return np.array(
+        [
+            [c + x * x * k, x * y * k - z * s, x * z * k + y * s],
+            [y * x * k + z * s, c + y * y * k, y * z * k - x * s],
+            [z * x * k - y * s, z * y * k + x * s, c + z * z * k],
+        ]
+    )
 
 
 def _urdf_tool(urdf, values: dict) -> np.ndarray:
@@ -103,8 +108,13 @@ def _urdf_tool(urdf, values: dict) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.floats(0.10, 0.80), st.floats(-2.9, 2.9), st.floats(-2.7, 2.7), st.floats(-2.9, 2.9),
-       st.floats(-3.1, 3.1))
+@given(
+    st.floats(0.10, 0.80),
+    st.floats(-2.9, 2.9),
+    st.floats(-2.7, 2.7),
+    st.floats(-2.9, 2.9),
+    st.floats(-3.1, 3.1),
+)
 def test_the_urdf_is_the_same_arm_as_the_kinematics(urdf, spacing, j1, j2, j3, j4):
     q = np.array([0.2, 0.2 + spacing, j1, j2, j3, j4])
     beta = linkage_angle(ARM, q[0], q[1])
@@ -123,8 +133,19 @@ def test_bad_input_names_the_option(tmp_path):
         _run("model", "export", "--urdf", str(tmp_path / "no" / "such" / "dir.urdf"))
     assert err.value.field == "--urdf"
     with pytest.raises(ConfigError) as err:
-        _run("sim", "render", "--out", str(tmp_path / "x.png"),
-             "--joints", "0.5", "0.52", "0", "0", "0", "0")
+        _run(
+            "sim",
+            "render",
+            "--out",
+            str(tmp_path / "x.png"),
+            "--joints",
+            "0.5",
+            "0.52",
+            "0",
+            "0",
+            "0",
+            "0",
+        )
     assert err.value.field == "--joints"
 
 
@@ -141,12 +162,37 @@ sys.exit(args.run(args))
 def test_render_writes_a_png_headless(tmp_path):
     """In a fresh process (MuJoCo picks its GL backend on import), without a display."""
     out = tmp_path / "twin.png"
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("DISPLAY", "MUJOCO_GL", "WAYLAND_DISPLAY")}
-    done = subprocess.run([sys.executable, "-c", RENDER, "sim", "render", "--out", str(out),
-                           "--width", "320", "--world", str(WORLD),
-                           "--height", "240", "--joints", "0.3", "0.8", "0.6", "-0.4", "0.9", "0"],
-                          env=env, capture_output=True, text=True, timeout=90)
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL", "WAYLAND_DISPLAY")
+    }
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            RENDER,
+            "sim",
+            "render",
+            "--out",
+            str(out),
+            "--width",
+            "320",
+            "--world",
+            str(WORLD),
+            "--height",
+            "240",
+            "--joints",
+            "0.3",
+            "0.8",
+            "0.6",
+            "-0.4",
+            "0.9",
+            "0",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     assert done.returncode == 0, done.stderr
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000

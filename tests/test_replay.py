@@ -1,6 +1,7 @@
 """armctl replay: the pure core (globs, remap, window, due times, pacing on a fake clock) and the
 command as a real process against the shared test router, on real MCAP logs, received by a
 real subscriber (each test under its own key root)."""
+
 from __future__ import annotations
 
 import math
@@ -13,35 +14,64 @@ import time
 import msgpack
 import pytest
 import zenoh
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from hybrid_arm.tools.replay import (ALIVE, GONE, PUT, Clock, CountingSink, OptionError, Remapper, ReplayOptions, ReplayPlan,
-                           canonical_glob, check_key, glob_match, make_options, parse_rate, parse_remap, restamp, run)
-from hybrid_arm.tools.mcap_batch import read_ordered
-from hybrid_arm.tools.replay_log import LogFileError, LogInfo, command_keys, inspect_log, recorded, replay_file
 from common.mcaplog import LogMessage, LogWriter, read_log
 from common.session import session_config
+from hybrid_arm.tools.mcap_batch import read_ordered
+from hybrid_arm.tools.replay import (
+    ALIVE,
+    GONE,
+    PUT,
+    Clock,
+    CountingSink,
+    OptionError,
+    Remapper,
+    ReplayOptions,
+    ReplayPlan,
+    canonical_glob,
+    check_key,
+    glob_match,
+    make_options,
+    parse_rate,
+    parse_remap,
+    restamp,
+    run,
+)
+from hybrid_arm.tools.replay_log import (
+    LogFileError,
+    LogInfo,
+    command_keys,
+    inspect_log,
+    recorded,
+    replay_file,
+)
 from tests.conftest import ARMCTL, REPO, endpoint, free_port, run_armctl, stop_process
 
 BASE_NS = 1_700_000_000_000_000_000
 MS = 1_000_000
-JOINTS_PERIOD_NS = 10 * MS            # 100 Hz for 2 s: offsets 0.00 .. 1.99 s
+JOINTS_PERIOD_NS = 10 * MS  # 100 Hz for 2 s: offsets 0.00 .. 1.99 s
 JOINTS_N = 200
-MODE_PERIOD_NS = 100 * MS             # 10 Hz: offsets 0.0 .. 1.9 s
+MODE_PERIOD_NS = 100 * MS  # 10 Hz: offsets 0.0 .. 1.9 s
 MODE_N = 20
-ALIVE_EVENTS = ((0, "trajectory", True), (250, "kinematics", True), (1500, "trajectory", False))   # ms, name, alive
+ALIVE_EVENTS = (
+    (0, "trajectory", True),
+    (250, "kinematics", True),
+    (1500, "trajectory", False),
+)  # ms, name, alive
 LOG_SPAN_S = (JOINTS_N - 1) * JOINTS_PERIOD_NS / 1e9
 
 # Tolerances of the timing checks. This is a shared 2-core machine (the test process, the
 # router's threads, the replay process and other people's jobs): one message can be tens of ms
 # late when the scheduler looks away, so no single gap is checked. A systematic error (a wrong
 # rate, drift that accumulates) shows in the overall span and the median gap, which are.
-SPAN_REL_TOL = 0.05        # the span first..last arrival vs the log's span / rate: 5 % ...
-SPAN_ABS_TOL_S = 0.050     # ... + 50 ms (one late last message, the router's hop)
-MEDIAN_REL_TOL = 0.25      # the median inter-arrival gap vs the log's gap / rate: 25 % ...
-MEDIAN_ABS_TOL_S = 0.001   # ... + 1 ms (at rate 10 the 100 Hz gap is 1 ms; wake-up jitter ~0.1 ms)
-EVENT_ABS_TOL_S = 0.100    # a liveliness change vs the first put: its own path through the router
-WAIT_S = 30.0              # every wait on the network (generous: a loaded machine starts Python slowly)
+SPAN_REL_TOL = 0.05  # the span first..last arrival vs the log's span / rate: 5 % ...
+SPAN_ABS_TOL_S = 0.050  # ... + 50 ms (one late last message, the router's hop)
+MEDIAN_REL_TOL = 0.25  # the median inter-arrival gap vs the log's gap / rate: 25 % ...
+MEDIAN_ABS_TOL_S = 0.001  # ... + 1 ms (at rate 10 the 100 Hz gap is 1 ms; wake-up jitter ~0.1 ms)
+EVENT_ABS_TOL_S = 0.100  # a liveliness change vs the first put: its own path through the router
+WAIT_S = 30.0  # every wait on the network (generous: a loaded machine starts Python slowly)
 
 
 # ---------------------------------------------------------------------------- logs
@@ -50,15 +80,31 @@ def log_records(root: str) -> list[tuple[int, str, str, bytes]]:
     out = []
     for i in range(JOINTS_N):
         t = BASE_NS + i * JOINTS_PERIOD_NS
-        out.append((t, f"{root}/state/joints", "JointState",
-                    msgpack.packb({"stamp_ns": t, "cycle": i, "position": [0.1 * i] * 6})))
+        out.append(
+            (
+                t,
+                f"{root}/state/joints",
+                "JointState",
+                msgpack.packb({"stamp_ns": t, "cycle": i, "position": [0.1 * i] * 6}),
+            )
+        )
     for i in range(MODE_N):
         t = BASE_NS + i * MODE_PERIOD_NS
-        out.append((t, f"{root}/mode", "ModeState",
-                    msgpack.packb({"stamp_ns": t, "mode": "READY", "since_ns": BASE_NS, "reason": "", "i": i})))
+        out.append(
+            (
+                t,
+                f"{root}/mode",
+                "ModeState",
+                msgpack.packb(
+                    {"stamp_ns": t, "mode": "READY", "since_ns": BASE_NS, "reason": "", "i": i}
+                ),
+            )
+        )
     for ms, name, alive in ALIVE_EVENTS:
         t, key = BASE_NS + ms * MS, f"{root}/alive/{name}"
-        out.append((t, key, "AliveEvent", msgpack.packb({"stamp_ns": t, "key": key, "alive": alive})))
+        out.append(
+            (t, key, "AliveEvent", msgpack.packb({"stamp_ns": t, "key": key, "alive": alive}))
+        )
     return sorted(out)
 
 
@@ -69,7 +115,7 @@ def write_log(path, root: str, close: bool = True):
     if close:
         writer.close()
     else:
-        writer.flush()          # a killed writer: complete chunks, no summary
+        writer.flush()  # a killed writer: complete chunks, no summary
     return path
 
 
@@ -95,10 +141,15 @@ def test_a_bad_glob_is_one_line_naming_the_option_and_a_good_one_is_canonical(te
         options = make_options(topics=[text])
     except OptionError as exc:
         assert exc.option == "--topics" and repr(text) in str(exc)
-        assert ".rs:" not in str(exc) and "\n" not in str(exc)       # Zenoh's why, not where in its source
+        assert ".rs:" not in str(exc) and "\n" not in str(
+            exc
+        )  # Zenoh's why, not where in its source
         return
     assert options.topics == (str(zenoh.KeyExpr.autocanonize(text)),)
-    assert check_key("--topics", text, wildcards=True) == text and canonical_glob(text) == options.topics[0]
+    assert (
+        check_key("--topics", text, wildcards=True) == text
+        and canonical_glob(text) == options.topics[0]
+    )
 
 
 def test_glob_examples():
@@ -109,7 +160,7 @@ def test_glob_examples():
     assert not glob_match("arm/*", "arm")
     assert glob_match("arm/alive/$*tory", "arm/alive/trajectory")
     assert not glob_match("**", "@admin/x")
-    assert not glob_match("**", "arm//x")                   # a recorded topic that is no key expression
+    assert not glob_match("**", "arm//x")  # a recorded topic that is no key expression
     assert make_options(topics=["**/**/joints", "a/$*$*b"]).topics == ("**/joints", "a/$*b")
     for bad in ("arm/st*", "arm//x", "/arm", "arm/", "a?b", "a$b"):
         with pytest.raises(OptionError, match=r"^--topics: "):
@@ -117,22 +168,24 @@ def test_glob_examples():
 
 
 # ---------------------------------------------------------------------------- remap
-KEYS = st.lists(st.sampled_from(["arm", "armx", "state", "joints", "replay", "robot7"]), min_size=1, max_size=4)
+KEYS = st.lists(
+    st.sampled_from(["arm", "armx", "state", "joints", "replay", "robot7"]), min_size=1, max_size=4
+)
 
 
 @given(KEYS, KEYS, KEYS)
 def test_remap_replaces_a_whole_chunk_prefix(old, new, key):
     o, n, k = "/".join(old), "/".join(new), "/".join(key)
     out = Remapper([(o, n)])(k)
-    if key[:len(old)] == old:
-        assert out == "/".join(new + key[len(old):])
+    if key[: len(old)] == old:
+        assert out == "/".join(new + key[len(old) :])
     else:
         assert out == k
 
 
 def test_remap_examples_and_errors():
     remap = Remapper([parse_remap("arm=replay/arm"), parse_remap("arm/state=s")])
-    assert remap("arm/state/joints") == "s/joints"             # the longest prefix wins
+    assert remap("arm/state/joints") == "s/joints"  # the longest prefix wins
     assert remap("arm/mode") == "replay/arm/mode"
     assert remap("arm") == "replay/arm"
     assert remap("armx/mode") == "armx/mode"
@@ -146,11 +199,16 @@ def test_remap_examples_and_errors():
 
 # ---------------------------------------------------------------------------- options
 def test_option_errors_name_the_option():
-    for kwargs, text in [({"rate": "0"}, "--rate: must be > 0"), ({"rate": "-2"}, "--rate: must be > 0"),
-                         ({"rate": "nan"}, "--rate: must be > 0"), ({"rate": "fast"}, "--rate: expected a number"),
-                         ({"start": "-1"}, "--start: must be"), ({"end": "x"}, "--end: expected seconds"),
-                         ({"start": "1", "end": "0.5"}, "--end: must be after --start"),
-                         ({"end": "inf"}, "--end: must be a finite")]:
+    for kwargs, text in [
+        ({"rate": "0"}, "--rate: must be > 0"),
+        ({"rate": "-2"}, "--rate: must be > 0"),
+        ({"rate": "nan"}, "--rate: must be > 0"),
+        ({"rate": "fast"}, "--rate: expected a number"),
+        ({"start": "-1"}, "--start: must be"),
+        ({"end": "x"}, "--end: expected seconds"),
+        ({"start": "1", "end": "0.5"}, "--end: must be after --start"),
+        ({"end": "inf"}, "--end: must be a finite"),
+    ]:
         with pytest.raises(OptionError) as err:
             make_options(**kwargs)
         assert str(err.value).startswith(text), (kwargs, str(err.value))
@@ -159,20 +217,30 @@ def test_option_errors_name_the_option():
 
 
 # ---------------------------------------------------------------------------- the plan
-@given(st.lists(st.integers(0, 5_000), min_size=1, max_size=60).map(sorted),
-       st.integers(0, 5_000), st.integers(1, 5_000), st.sampled_from([0.25, 1.0, 3.0, 10.0]))
+@given(
+    st.lists(st.integers(0, 5_000), min_size=1, max_size=60).map(sorted),
+    st.integers(0, 5_000),
+    st.integers(1, 5_000),
+    st.sampled_from([0.25, 1.0, 3.0, 10.0]),
+)
 def test_window_and_due_times(offsets_ms, start_ms, length_ms, rate):
-    msgs = [LogMessage("arm/x", "X", BASE_NS + ms * MS, 0, msgpack.packb({"i": i})) for i, ms in enumerate(offsets_ms)]
+    msgs = [
+        LogMessage("arm/x", "X", BASE_NS + ms * MS, 0, msgpack.packb({"i": i}))
+        for i, ms in enumerate(offsets_ms)
+    ]
     end_ms = start_ms + length_ms
     opts = ReplayOptions(rate=rate, start_s=start_ms / 1e3, end_s=end_ms / 1e3)
     plan = ReplayPlan(opts, BASE_NS + offsets_ms[0] * MS, BASE_NS + offsets_ms[-1] * MS)
     first = offsets_ms[0]
-    expected = [(m.data, (ms - first - start_ms) / 1e3 / rate) for m, ms in zip(msgs, offsets_ms)
-                if start_ms <= ms - first <= end_ms]
+    expected = [
+        (m.data, (ms - first - start_ms) / 1e3 / rate)
+        for m, ms in zip(msgs, offsets_ms)
+        if start_ms <= ms - first <= end_ms
+    ]
     got = [(d.payload, d.due_s) for d in plan.schedule(msgs)]
     assert [p for p, _ in got] == [p for p, _ in expected]
     assert all(math.isclose(a, b, abs_tol=1e-9) for (_, a), (_, b) in zip(got, expected))
-    assert all(b >= a for (_, a), (_, b) in zip(got, got[1:]))      # never earlier than the one before
+    assert all(b >= a for (_, a), (_, b) in zip(got, got[1:]))  # never earlier than the one before
 
 
 def test_rate_max_makes_every_item_due_at_once_and_keeps_the_order():
@@ -185,23 +253,40 @@ def test_rate_max_makes_every_item_due_at_once_and_keeps_the_order():
 
 def test_topic_filter_remap_and_liveliness_items():
     opts = make_options(topics=["arm/state/*", "arm/alive/**"], remaps=["arm=replay/arm"])
-    plan = ReplayPlan(opts, BASE_NS, BASE_NS + int(LOG_SPAN_S * 1e9), ["arm/alive/trajectory", "arm/alive/kinematics"])
+    plan = ReplayPlan(
+        opts,
+        BASE_NS,
+        BASE_NS + int(LOG_SPAN_S * 1e9),
+        ["arm/alive/trajectory", "arm/alive/kinematics"],
+    )
     dues = list(plan.schedule(messages_of("arm")))
     puts = [d for d in dues if d.kind == PUT]
     assert len(puts) == JOINTS_N and {d.key for d in puts} == {"replay/arm/state/joints"}
     tokens = [(d.key, d.kind, round(d.due_s, 3)) for d in dues if d.kind != PUT]
     # the state at the window's start first (trajectory alive at 0 s), then the recorded changes
-    assert tokens == [("replay/arm/alive/trajectory", ALIVE, 0.0), ("replay/arm/alive/kinematics", GONE, 0.0),
-                      ("replay/arm/alive/kinematics", ALIVE, 0.25), ("replay/arm/alive/trajectory", GONE, 1.5)]
+    assert tokens == [
+        ("replay/arm/alive/trajectory", ALIVE, 0.0),
+        ("replay/arm/alive/kinematics", GONE, 0.0),
+        ("replay/arm/alive/kinematics", ALIVE, 0.25),
+        ("replay/arm/alive/trajectory", GONE, 1.5),
+    ]
 
 
 def test_a_window_starts_with_the_tokens_alive_at_its_start():
     opts = make_options(start="1", end="1.6", rate="2")
-    plan = ReplayPlan(opts, BASE_NS, BASE_NS + int(LOG_SPAN_S * 1e9), ["arm/alive/trajectory", "arm/alive/kinematics"])
+    plan = ReplayPlan(
+        opts,
+        BASE_NS,
+        BASE_NS + int(LOG_SPAN_S * 1e9),
+        ["arm/alive/trajectory", "arm/alive/kinematics"],
+    )
     dues = list(plan.schedule(messages_of("arm")))
     tokens = [(d.key, d.kind, d.due_s) for d in dues if d.kind != PUT]
-    assert tokens == [("arm/alive/trajectory", ALIVE, 0.0), ("arm/alive/kinematics", ALIVE, 0.0),
-                      ("arm/alive/trajectory", GONE, 0.25)]
+    assert tokens == [
+        ("arm/alive/trajectory", ALIVE, 0.0),
+        ("arm/alive/kinematics", ALIVE, 0.0),
+        ("arm/alive/trajectory", GONE, 0.25),
+    ]
     joints = [msgpack.unpackb(d.payload)["cycle"] for d in dues if d.key == "arm/state/joints"]
     assert joints == list(range(100, 161)) and plan.duration_s == pytest.approx(0.6)
     with pytest.raises(OptionError, match=r"^--start: 5 s is past the log's end \(1.990 s\)"):
@@ -211,11 +296,17 @@ def test_a_window_starts_with_the_tokens_alive_at_its_start():
 def test_restamp_moves_only_an_integer_stamp_ns():
     payload = msgpack.packb({"stamp_ns": 100, "cycle": 3, "position": [1.0]})
     assert msgpack.unpackb(restamp(payload, 50)) == {"stamp_ns": 150, "cycle": 3, "position": [1.0]}
-    for other in (msgpack.packb([1, 2]), msgpack.packb({"stamp_ns": 1.5}), msgpack.packb({"x": 1}), b"\xc1"):
+    for other in (
+        msgpack.packb([1, 2]),
+        msgpack.packb({"stamp_ns": 1.5}),
+        msgpack.packb({"x": 1}),
+        b"\xc1",
+    ):
         assert restamp(other, 50) == other
 
 
-# ---------------------------------------------------------------------------- pacing on a fake clock
+# ---------------------------------------------------------------------------- pacing on a fake
+# clock
 class FakeClock:
     """Monotonic time that moves only when slept on; every sleep overshoots by `oversleep`."""
 
@@ -242,29 +333,46 @@ class TimedSink(CountingSink):
 
 @pytest.mark.parametrize("rate", [1.0, 10.0])
 def test_pacing_uses_absolute_due_times_so_oversleeping_does_not_accumulate(rate):
-    clock = FakeClock(oversleep=0.002)          # every wake-up 2 ms late
+    clock = FakeClock(oversleep=0.002)  # every wake-up 2 ms late
     sink = TimedSink(clock)
-    plan = ReplayPlan(ReplayOptions(rate=rate, topics=("arm/state/joints",)), BASE_NS,
-                      BASE_NS + int(LOG_SPAN_S * 1e9))
+    plan = ReplayPlan(
+        ReplayOptions(rate=rate, topics=("arm/state/joints",)),
+        BASE_NS,
+        BASE_NS + int(LOG_SPAN_S * 1e9),
+    )
     t0 = clock.now
     stats = run(plan, lambda: messages_of("arm"), sink, clock=Clock(clock, clock.sleep, lambda: 0))
     errors = [t - t0 - i * 0.01 / rate for i, t in enumerate(sink.times)]
-    assert len(errors) == JOINTS_N and max(errors) <= 0.002 + 1e-9      # one oversleep, not 199 of them
+    assert len(errors) == JOINTS_N and max(errors) <= 0.002 + 1e-9  # one oversleep, not 199 of them
     assert stats.published == JOINTS_N and stats.late_max_s == pytest.approx(0.002)
-    assert stats.replayed_s == pytest.approx(LOG_SPAN_S) and stats.speed == pytest.approx(rate, rel=0.02)
+    assert stats.replayed_s == pytest.approx(LOG_SPAN_S) and stats.speed == pytest.approx(
+        rate, rel=0.02
+    )
 
 
 def test_loop_passes_are_periodic_and_tokens_follow_the_window_start():
     clock = FakeClock()
     sink = TimedSink(clock)
     opts = make_options(rate="10", end="1", loop=True, topics=["arm/mode", "arm/alive/*"])
-    plan = ReplayPlan(opts, BASE_NS, BASE_NS + int(LOG_SPAN_S * 1e9), ["arm/alive/trajectory", "arm/alive/kinematics"])
-    stats = run(plan, lambda: messages_of("arm"), sink, clock=Clock(clock, clock.sleep), max_passes=3)
+    plan = ReplayPlan(
+        opts,
+        BASE_NS,
+        BASE_NS + int(LOG_SPAN_S * 1e9),
+        ["arm/alive/trajectory", "arm/alive/kinematics"],
+    )
+    stats = run(
+        plan, lambda: messages_of("arm"), sink, clock=Clock(clock, clock.sleep), max_passes=3
+    )
     assert stats.passes == 3 and stats.published == 3 * 11
     firsts = sink.times[::11]
-    assert [round(t - firsts[0], 9) for t in firsts] == [0.0, 0.1, 0.2]     # period = 1 s window / rate 10
+    assert [round(t - firsts[0], 9) for t in firsts] == [
+        0.0,
+        0.1,
+        0.2,
+    ]  # period = 1 s window / rate 10
     assert sink.tokens == {"arm/alive/trajectory", "arm/alive/kinematics"}
-    # trajectory (alive from 0 s) stays declared across passes; kinematics (alive from 0.25 s) goes at each
+    # trajectory (alive from 0 s) stays declared across passes; kinematics (alive from 0.25 s) goes
+    # at each
     # new pass's start and comes back at 0.25 s
     assert stats.liveliness == 2 + 2 * 2
     assert stats.replayed_s == pytest.approx(3.0)
@@ -278,13 +386,19 @@ def test_rate_max_never_sleeps_and_restamps_to_now():
         def put(self, key, payload):
             got.append(msgpack.unpackb(payload)["stamp_ns"])
 
-    plan = ReplayPlan(make_options(rate="max", restamp=True, topics=["arm/mode"]), BASE_NS,
-                      BASE_NS + int(LOG_SPAN_S * 1e9))
-    stats = run(plan, lambda: messages_of("arm"), Sink(), clock=Clock(clock, clock.sleep, lambda: 42))
+    plan = ReplayPlan(
+        make_options(rate="max", restamp=True, topics=["arm/mode"]),
+        BASE_NS,
+        BASE_NS + int(LOG_SPAN_S * 1e9),
+    )
+    stats = run(
+        plan, lambda: messages_of("arm"), Sink(), clock=Clock(clock, clock.sleep, lambda: 42)
+    )
     assert clock.sleeps == 0 and stats.published == MODE_N and got == [42] * MODE_N
 
 
-# ---------------------------------------------------------------------------- the fast reader's order
+# ---------------------------------------------------------------------------- the fast reader's
+# order
 def _fields(messages):
     return [(m.topic, m.schema_name, m.log_time_ns, m.data) for m in messages]
 
@@ -292,17 +406,27 @@ def _fields(messages):
 TOPICS = ("arm/state/joints", "arm/cmd/joints", "arm/mode", "arm/alive/trajectory")
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.lists(st.tuples(st.sampled_from(TOPICS), st.integers(0, 40)), min_size=1, max_size=120),
-       st.sampled_from([60, 200, 1 << 20]), st.sampled_from([None, ["arm/mode"], ["arm/cmd/joints", "arm/mode"]]))
-def test_the_batch_reader_gives_mcaps_own_log_time_order_and_filter(tmp_path, records, chunk_size, topics):
-    """Messages written out of log-time order, with equal times inside and across overlapping chunks:
-    read_ordered yields exactly what mcap's ordered reader (common.mcaplog.read_log) yields."""
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.lists(st.tuples(st.sampled_from(TOPICS), st.integers(0, 40)), min_size=1, max_size=120),
+    st.sampled_from([60, 200, 1 << 20]),
+    st.sampled_from([None, ["arm/mode"], ["arm/cmd/joints", "arm/mode"]]),
+)
+def test_the_batch_reader_gives_mcaps_own_log_time_order_and_filter(
+    tmp_path, records, chunk_size, topics
+):
+    """Messages written out of log-time order, with equal times inside and across overlapping
+    chunks: read_ordered yields exactly what mcap's ordered reader (common.mcaplog.read_log)
+    yields."""
     path = tmp_path / f"order_{chunk_size}.mcap"
     writer = LogWriter(path, chunk_size=chunk_size)
     for i, (topic, t) in enumerate(records):
         schema = "AliveEvent" if "alive" in topic else "Msg"
-        writer.write(topic, schema, {"type": "object"}, msgpack.packb({"i": i}), BASE_NS + t * 1_000_000)
+        writer.write(
+            topic, schema, {"type": "object"}, msgpack.packb({"i": i}), BASE_NS + t * 1_000_000
+        )
     writer.close()
     expected = _fields(read_log(path, topics=topics))
     assert _fields(m for batch in read_ordered(path, topics) for m in batch) == expected
@@ -315,14 +439,19 @@ def test_a_replay_reads_the_session_log_in_the_order_and_with_the_filter_it_had(
     for topics in (None, ["arm/state/joints", "arm/alive/trajectory"]):
         assert _fields(recorded(info, topics)) == _fields(read_log(session_log, topics=topics))
     killed = inspect_log(write_log(tmp_path / "killed.mcap", "arm", close=False))
-    assert _fields(recorded(killed, None)) == _fields(read_log(killed.path))      # file order, as before
+    assert _fields(recorded(killed, None)) == _fields(
+        read_log(killed.path)
+    )  # file order, as before
 
 
 def test_a_killed_writers_file_is_inspected_and_scheduled(tmp_path):
     path = write_log(tmp_path / "killed.mcap", "arm", close=False)
     info = inspect_log(path)
     assert not info.complete and info.messages == JOINTS_N + MODE_N + len(ALIVE_EVENTS)
-    assert info.start_ns == BASE_NS and info.alive_topics == ["arm/alive/trajectory", "arm/alive/kinematics"]
+    assert info.start_ns == BASE_NS and info.alive_topics == [
+        "arm/alive/trajectory",
+        "arm/alive/kinematics",
+    ]
     (tmp_path / "empty.mcap").write_bytes(b"")
     with pytest.raises(LogFileError, match="empty.mcap: not an MCAP file"):
         inspect_log(tmp_path / "empty.mcap")
@@ -341,11 +470,18 @@ class Receiver:
         self.changed = threading.Condition()
         # liveliness first: both go to the router over one link, in order, so a put that comes
         # through the sample subscriber shows the router has the liveliness subscriber too
-        self.subs = [session.liveliness().declare_subscriber(f"{root}/**", self._on_token, history=True),
-                     session.declare_subscriber(f"{root}/**", self._on_sample)]
+        self.subs = [
+            session.liveliness().declare_subscriber(f"{root}/**", self._on_token, history=True),
+            session.declare_subscriber(f"{root}/**", self._on_sample),
+        ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        item = (time.monotonic(), str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+        item = (
+            time.monotonic(),
+            str(sample.key_expr),
+            sample.payload.to_bytes(),
+            str(sample.encoding),
+        )
         with self.changed:
             self.samples.append(item)
             self.changed.notify_all()
@@ -367,7 +503,9 @@ class Receiver:
             probe.put(self.probe_key, b"probe")
         token = probe.liveliness().declare_token(self.probe_key)
         try:
-            assert self.wait(lambda: any(k == self.probe_key for _, k, _ in self.tokens)), "no probe token"
+            assert self.wait(lambda: any(k == self.probe_key for _, k, _ in self.tokens)), (
+                "no probe token"
+            )
         finally:
             token.undeclare()
         assert self.wait(lambda: (self.probe_key, "gone") in [(k, c) for _, k, c in self.tokens])
@@ -413,37 +551,55 @@ def replay(path, router, *opts, timeout=60):
     return out
 
 
-def check_timing(arrivals: list[float], log_gap_s: float, log_span_s: float, rate: float, what: str) -> dict:
+def check_timing(
+    arrivals: list[float], log_gap_s: float, log_span_s: float, rate: float, what: str
+) -> dict:
     gaps = [b - a for a, b in zip(arrivals, arrivals[1:])]
     median, span = statistics.median(gaps), arrivals[-1] - arrivals[0]
     want_gap, want_span = log_gap_s / rate, log_span_s / rate
-    measured = {"what": what, "rate": rate, "median_gap_ms": median * 1e3, "want_gap_ms": want_gap * 1e3,
-                "span_s": span, "want_span_s": want_span, "max_gap_ms": max(gaps) * 1e3}
+    measured = {
+        "what": what,
+        "rate": rate,
+        "median_gap_ms": median * 1e3,
+        "want_gap_ms": want_gap * 1e3,
+        "span_s": span,
+        "want_span_s": want_span,
+        "max_gap_ms": max(gaps) * 1e3,
+    }
     print(measured)
     assert abs(median - want_gap) <= MEDIAN_REL_TOL * want_gap + MEDIAN_ABS_TOL_S, measured
     assert abs(span - want_span) <= SPAN_REL_TOL * want_span + SPAN_ABS_TOL_S, measured
     return measured
 
 
-def test_replay_at_rate_1_delivers_every_message_with_its_timing_and_liveliness(tmp_path, router, receive):
+def test_replay_at_rate_1_delivers_every_message_with_its_timing_and_liveliness(
+    tmp_path, router, receive
+):
     root = "replaytest/rate1/arm"
     path = write_log(tmp_path / "log.mcap", root)
     rx = receive(root)
     out = replay(path, router)
     records = log_records(root)
     puts = [(k, d) for _, k, s, d in records if s != "AliveEvent"]
-    assert rx.wait(lambda: len(rx.samples) >= len(puts)), f"{len(rx.samples)} of {len(puts)} arrived"
-    for key in (f"{root}/state/joints", f"{root}/mode"):        # every message, same payload, in order
+    assert rx.wait(lambda: len(rx.samples) >= len(puts)), (
+        f"{len(rx.samples)} of {len(puts)} arrived"
+    )
+    for key in (f"{root}/state/joints", f"{root}/mode"):  # every message, same payload, in order
         assert [d for _, k, d, _ in rx.puts(key)] == [d for k, d in puts if k == key]
     assert len(rx.puts()) == len(puts)
     assert {enc for _, _, _, enc in rx.puts()} == {"application/msgpack"}
     joints = [t for t, *_ in rx.puts(f"{root}/state/joints")]
     mode = [t for t, *_ in rx.puts(f"{root}/mode")]
     check_timing(joints, JOINTS_PERIOD_NS / 1e9, LOG_SPAN_S, 1.0, "100 Hz, rate 1")
-    check_timing(mode, MODE_PERIOD_NS / 1e9, (MODE_N - 1) * MODE_PERIOD_NS / 1e9, 1.0, "10 Hz, rate 1")
-    # liveliness: trajectory alive at 0 s, gone at 1.5 s; kinematics alive at 0.25 s, gone when the replay ends
+    check_timing(
+        mode, MODE_PERIOD_NS / 1e9, (MODE_N - 1) * MODE_PERIOD_NS / 1e9, 1.0, "10 Hz, rate 1"
+    )
+    # liveliness: trajectory alive at 0 s, gone at 1.5 s; kinematics alive at 0.25 s, gone when the
+    # replay ends
     traj, kin = f"{root}/alive/trajectory", f"{root}/alive/kinematics"
-    assert rx.wait(lambda: [(k, c) for _, k, c in rx.tokens if k == kin] == [(kin, "alive"), (kin, "gone")])
+    assert rx.wait(
+        lambda: [(k, c) for _, k, c in rx.tokens if k == kin] == [(kin, "alive"), (kin, "gone")]
+    )
     events = {(k, c): t - joints[0] for t, k, c in rx.tokens}
     assert [(k, c) for _, k, c in rx.tokens if k == traj] == [(traj, "alive"), (traj, "gone")]
     assert abs(events[(traj, "alive")]) <= EVENT_ABS_TOL_S, events
@@ -463,7 +619,9 @@ def test_replay_at_rate_10_is_ten_times_faster(tmp_path, router, receive):
     joints = [t for t, *_ in rx.puts(f"{root}/state/joints")]
     mode = [t for t, *_ in rx.puts(f"{root}/mode")]
     check_timing(joints, JOINTS_PERIOD_NS / 1e9, LOG_SPAN_S, 10.0, "100 Hz, rate 10")
-    check_timing(mode, MODE_PERIOD_NS / 1e9, (MODE_N - 1) * MODE_PERIOD_NS / 1e9, 10.0, "10 Hz, rate 10")
+    check_timing(
+        mode, MODE_PERIOD_NS / 1e9, (MODE_N - 1) * MODE_PERIOD_NS / 1e9, 10.0, "10 Hz, rate 10"
+    )
     assert "(--rate 10)" in out.stdout
 
 
@@ -472,17 +630,30 @@ def test_topic_filter_and_remap(tmp_path, router, receive):
     root, new = f"{top}/arm", f"{top}/replay/arm"
     path = write_log(tmp_path / "log.mcap", root)
     rx = receive(top)
-    replay(path, router, "--rate", "10", "--topics", f"{root}/state/*", "--topics", f"{root}/alive/**",
-           "--remap", f"{root}={new}")
+    replay(
+        path,
+        router,
+        "--rate",
+        "10",
+        "--topics",
+        f"{root}/state/*",
+        "--topics",
+        f"{root}/alive/**",
+        "--remap",
+        f"{root}={new}",
+    )
     assert rx.wait(lambda: len(rx.samples) >= JOINTS_N)
     # the log's last message is a joint state: everything published before it has arrived too
     assert {k for _, k, _, _ in rx.puts()} == {f"{new}/state/joints"}
-    assert [d for _, _, d, _ in rx.puts()] == [d for _, k, s, d in log_records(root) if k == f"{root}/state/joints"]
+    assert [d for _, _, d, _ in rx.puts()] == [
+        d for _, k, s, d in log_records(root) if k == f"{root}/state/joints"
+    ]
     kin = f"{new}/alive/kinematics"
     assert rx.wait(lambda: (kin, "gone") in [(k, c) for _, k, c in rx.tokens])
     assert {k for _, k, _ in rx.tokens} == {f"{new}/alive/trajectory", kin}
-    assert not any(k.startswith(root + "/") for _, k, _, _ in rx.puts()) and \
-        not any(k.startswith(root + "/") for _, k, _ in rx.tokens)
+    assert not any(k.startswith(root + "/") for _, k, _, _ in rx.puts()) and not any(
+        k.startswith(root + "/") for _, k, _ in rx.tokens
+    )
 
 
 def test_start_end_window_with_restamp(tmp_path, router, receive):
@@ -492,30 +663,54 @@ def test_start_end_window_with_restamp(tmp_path, router, receive):
     before_ns = time.time_ns()
     replay(path, router, "--start", "0.5", "--end", "1.0", "--rate", "10", "--restamp")
     after_ns = time.time_ns()
-    n = 51 + 6                        # joints at 0.50 .. 1.00 s, mode at 0.5 .. 1.0 s (both ends included)
+    n = 51 + 6  # joints at 0.50 .. 1.00 s, mode at 0.5 .. 1.0 s (both ends included)
     assert rx.wait(lambda: len(rx.samples) >= n)
     joints = [msgpack.unpackb(d) for _, _, d, _ in rx.puts(f"{root}/state/joints")]
     modes = [msgpack.unpackb(d) for _, _, d, _ in rx.puts(f"{root}/mode")]
-    assert [j["cycle"] for j in joints] == list(range(50, 101)) and [m["i"] for m in modes] == list(range(5, 11))
+    assert [j["cycle"] for j in joints] == list(range(50, 101)) and [m["i"] for m in modes] == list(
+        range(5, 11)
+    )
     assert len(rx.puts()) == n
     # restamped: now, not the recorded 2023 stamps; the rest of the payload as recorded
     assert all(before_ns <= j["stamp_ns"] <= after_ns for j in joints + modes)
     assert all(m["since_ns"] == BASE_NS for m in modes) and joints[0]["position"] == [5.0] * 6
-    # both tokens were alive at 0.5 s: they are declared at the window's start, undeclared at the end
+    # both tokens were alive at 0.5 s: they are declared at the window's start, undeclared at the
+    # end
     for name in ("trajectory", "kinematics"):
         key = f"{root}/alive/{name}"
-        assert rx.wait(lambda: [c for _, k, c in rx.tokens if k == key] == ["alive", "gone"]), rx.tokens
+        assert rx.wait(lambda: [c for _, k, c in rx.tokens if k == key] == ["alive", "gone"]), (
+            rx.tokens
+        )
 
 
 def test_loop_until_ctrl_c(tmp_path, router, receive):
     root = "replaytest/loop/arm"
     path = write_log(tmp_path / "log.mcap", root)
     rx = receive(root)
-    proc = subprocess.Popen([*ARMCTL, "replay", str(path), "-e", router, "--loop", "--rate", "10", "--end", "0.3",
-                             "--topics", f"{root}/mode"], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            *ARMCTL,
+            "replay",
+            str(path),
+            "-e",
+            router,
+            "--loop",
+            "--rate",
+            "10",
+            "--end",
+            "0.3",
+            "--topics",
+            f"{root}/mode",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        assert rx.wait(lambda: len(rx.samples) >= 12 or proc.poll() is not None), "fewer than 3 passes"
+        assert rx.wait(lambda: len(rx.samples) >= 12 or proc.poll() is not None), (
+            "fewer than 3 passes"
+        )
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=WAIT_S)
@@ -524,7 +719,7 @@ def test_loop_until_ctrl_c(tmp_path, router, receive):
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr and "full passes" in stdout and "(interrupted)" in stdout
     seen = [msgpack.unpackb(d)["i"] for _, _, d, _ in rx.puts()]
-    assert seen[:12] == [0, 1, 2, 3] * 3             # mode at 0.0, 0.1, 0.2, 0.3 s, again and again
+    assert seen[:12] == [0, 1, 2, 3] * 3  # mode at 0.0, 0.1, 0.2, 0.3 s, again and again
 
 
 def test_replay_file_as_fast_as_possible(tmp_path, probe, receive):
@@ -534,44 +729,60 @@ def test_replay_file_as_fast_as_possible(tmp_path, probe, receive):
     rx = receive(root)
     stats = replay_file(probe, path, ReplayOptions(rate=math.inf))
     n = JOINTS_N + MODE_N
-    assert stats.published == n and stats.passes == 1 and stats.replayed_s == pytest.approx(LOG_SPAN_S)
-    assert stats.speed > 1.0, stats       # far above in practice; only "not paced" is asserted
+    assert (
+        stats.published == n and stats.passes == 1 and stats.replayed_s == pytest.approx(LOG_SPAN_S)
+    )
+    assert stats.speed > 1.0, stats  # far above in practice; only "not paced" is asserted
     print({"rate max speed x real time": round(stats.speed, 1), "wall_s": round(stats.wall_s, 4)})
     assert rx.wait(lambda: len(rx.samples) >= n)
-    assert [d for _, _, d, _ in rx.puts()] == [d for _, _, s, d in log_records(root) if s != "AliveEvent"]
+    assert [d for _, _, d, _ in rx.puts()] == [
+        d for _, _, s, d in log_records(root) if s != "AliveEvent"
+    ]
 
 
-# ---------------------------------------------------------------------------- bad options, bad files
+# ---------------------------------------------------------------------------- bad options, bad
+# files
 @pytest.fixture(scope="module")
 def small_log(tmp_path_factory):
     return write_log(tmp_path_factory.mktemp("replay") / "log.mcap", "replaytest/bad/arm")
 
 
-@pytest.mark.parametrize("opts, text", [
-    (["--rate", "0"], "--rate: must be > 0"),
-    (["--rate", "quick"], "--rate: expected a number > 0 or 'max'"),
-    (["--remap", "arm"], "--remap: expected OLD=NEW"),
-    (["--remap", "arm/**=x"], "--remap: "),
-    (["--topics", "arm/st*"], "--topics: "),
-    (["--topics", "nothing/**"], "--topics: no key of"),
-    (["--start", "-1"], "--start: must be"),
-    (["--start", "1", "--end", "0.5"], "--end: must be after --start"),
-    (["--start", "5"], "--start: 5 s is past the log's end"),
-])
+@pytest.mark.parametrize(
+    "opts, text",
+    [
+        (["--rate", "0"], "--rate: must be > 0"),
+        (["--rate", "quick"], "--rate: expected a number > 0 or 'max'"),
+        (["--remap", "arm"], "--remap: expected OLD=NEW"),
+        (["--remap", "arm/**=x"], "--remap: "),
+        (["--topics", "arm/st*"], "--topics: "),
+        (["--topics", "nothing/**"], "--topics: no key of"),
+        (["--start", "-1"], "--start: must be"),
+        (["--start", "1", "--end", "0.5"], "--end: must be after --start"),
+        (["--start", "5"], "--start: 5 s is past the log's end"),
+    ],
+)
 def test_bad_options_exit_2_naming_the_option(small_log, capsys, opts, text):
     from armctl.cli import build_parser, main
-    port = free_port()            # nothing listens: options are checked before connecting
-    assert main(build_parser().parse_args(["replay", str(small_log), "-e", endpoint(port), *opts])) == 2
+
+    port = free_port()  # nothing listens: options are checked before connecting
+    assert (
+        main(build_parser().parse_args(["replay", str(small_log), "-e", endpoint(port), *opts]))
+        == 2
+    )
     assert f"armctl replay: {text}" in capsys.readouterr().err
 
 
 def test_bad_files_and_no_router_exit_2_naming_them(tmp_path, small_log, capsys):
     from armctl.cli import build_parser, main
+
     ep = endpoint(free_port())
     not_mcap = tmp_path / "notes.txt"
     not_mcap.write_text("hello")
-    for path, text in [(tmp_path / "missing.mcap", "missing.mcap: no such file"),
-                       (not_mcap, "notes.txt: not an MCAP file"), (tmp_path, "is a directory")]:
+    for path, text in [
+        (tmp_path / "missing.mcap", "missing.mcap: no such file"),
+        (not_mcap, "notes.txt: not an MCAP file"),
+        (tmp_path, "is a directory"),
+    ]:
         assert main(build_parser().parse_args(["replay", str(path), "-e", ep])) == 2
         assert text in capsys.readouterr().err
     assert main(build_parser().parse_args(["replay", str(small_log), "-e", ep])) == 2
@@ -579,8 +790,18 @@ def test_bad_files_and_no_router_exit_2_naming_them(tmp_path, small_log, capsys)
 
 
 def test_command_keys_replayed_unchanged_are_named_for_the_warning(tmp_path):
-    info = LogInfo(tmp_path / "x.mcap", BASE_NS, BASE_NS + 10**9, 3, True,
-                   {"arm/cmd/joints": "JointCommand", "arm/state/joints": "JointState", "arm/alive/x": "AliveEvent"})
+    info = LogInfo(
+        tmp_path / "x.mcap",
+        BASE_NS,
+        BASE_NS + 10**9,
+        3,
+        True,
+        {
+            "arm/cmd/joints": "JointCommand",
+            "arm/state/joints": "JointState",
+            "arm/alive/x": "AliveEvent",
+        },
+    )
     assert command_keys(info, make_options()) == ["arm/cmd/joints"]
     assert command_keys(info, make_options(remaps=["arm=replay/arm"])) == []
     assert command_keys(info, make_options(topics=["arm/state/**"])) == []

@@ -1,5 +1,6 @@
 """The simulated drives' loops closed on the twin (issue 15): six `TwinAxis` on one shared twin,
 stepped cycle by cycle the way the drives' SYNC handlers step them."""
+
 from __future__ import annotations
 
 import math
@@ -26,12 +27,17 @@ def _axes(payload_kg: float = 3.0):
     axes = []
     for name in JOINT_NAMES:
         axis, sim = config.axes[name], config.sim.axes[name]
-        params = AxisParams(inertia=sim.inertia, viscous=sim.viscous, coulomb=sim.coulomb,
-                            max_force=sim.max_force,
-                            bandwidth_hz=sim.position_bandwidth_hz, backlash=sim.backlash,
-                            counts_per_unit=axis.counts_per_unit,
-                            max_velocity=2.5 * axis.max_step / CYCLE_S,
-                            quick_stop_decel=20.0)
+        params = AxisParams(
+            inertia=sim.inertia,
+            viscous=sim.viscous,
+            coulomb=sim.coulomb,
+            max_force=sim.max_force,
+            bandwidth_hz=sim.position_bandwidth_hz,
+            backlash=sim.backlash,
+            counts_per_unit=axis.counts_per_unit,
+            max_velocity=2.5 * axis.max_step / CYCLE_S,
+            quick_stop_decel=20.0,
+        )
         axes.append(TwinAxis(name, params, CYCLE_S, shared))
     return shared, axes
 
@@ -62,15 +68,15 @@ def test_the_drives_track_a_move_with_3_kg_on_the_twin():
     settled = _run(axes, Drive.POSITION, np.repeat(goal[None], 250, axis=0))
     assert (during[:2] < 5e-4).all() and (during[2:] < 2e-3).all(), during
     q = np.array([a.load for a in axes])
-    np.testing.assert_allclose(q, goal, atol=1e-5)        # under gravity, through the linkage
+    np.testing.assert_allclose(q, goal, atol=1e-5)  # under gravity, through the linkage
     assert settled[:2].max() < 5e-4
     # The carriages hold the arm's weight: opposite efforts, as statics says (within friction).
     half = (goal[1] - goal[0] - ARM.e2_m) / 2
-    lift = math.sqrt(ARM.d1_m ** 2 - half ** 2)
+    lift = math.sqrt(ARM.d1_m**2 - half**2)
     lifted = ("platform", "link1", "link2", "link3", "link4")
     mass = sum(DYN.bodies[b].mass_kg for b in lifted) + DYN.bodies["bar"].mass_kg + 3.0
     load = mass * DYN.gravity_m_s2 * half / (2 * lift)
-    band = DYN.axes["slider1"].coulomb + 0.1 * load     # the joint friction may carry part of it
+    band = DYN.axes["slider1"].coulomb + 0.1 * load  # the joint friction may carry part of it
     assert abs(axes[0].effort - load) <= band and abs(axes[1].effort + load) <= band
 
 
@@ -80,14 +86,14 @@ def test_disabled_drives_leave_the_arm_on_its_brakes():
     held = np.array([a.load for a in axes])
     _run(axes, Drive.OFF, np.zeros((250, 6)))
     assert shared.twin.brakes_engaged[:5].all()
-    np.testing.assert_allclose([a.load for a in axes][:5], held[:5], atol=2e-4)   # the brakes' give
+    np.testing.assert_allclose([a.load for a in axes][:5], held[:5], atol=2e-4)  # the brakes' give
     assert all(a.effort == 0.0 for a in axes)
 
 
 def test_a_quick_stop_ramps_a_moving_carriage_to_rest():
     shared, axes = _axes(0.0)
     goal = START + np.array([0.2, 0.2, 0, 0, 0, 0])
-    _run(axes, Drive.POSITION, _move(START, goal, 0.6)[:150])   # mid-move, ~0.5 m/s
+    _run(axes, Drive.POSITION, _move(START, goal, 0.6)[:150])  # mid-move, ~0.5 m/s
     assert abs(axes[0].velocity) > 0.2
     for _ in range(200):
         for axis in axes:
@@ -99,12 +105,26 @@ def test_a_quick_stop_ramps_a_moving_carriage_to_rest():
 
 def test_the_physics_is_a_choice_with_axes_the_default():
     from common.errors import ConfigError
-    from services.motor_bridge.sim.physics import (DEFAULT_PHYSICS, AxisPhysics, check_physics_kind,
-                                                   make_axis_physics, shared_twin)
+    from services.motor_bridge.sim.physics import (
+        DEFAULT_PHYSICS,
+        AxisPhysics,
+        check_physics_kind,
+        make_axis_physics,
+        shared_twin,
+    )
 
     assert DEFAULT_PHYSICS == "axes"
-    params = AxisParams(inertia=4.0, viscous=20.0, coulomb=4.0, max_force=300.0, bandwidth_hz=30.0,
-                        backlash=0.0, counts_per_unit=1e5, max_velocity=2.0, quick_stop_decel=20.0)
+    params = AxisParams(
+        inertia=4.0,
+        viscous=20.0,
+        coulomb=4.0,
+        max_force=300.0,
+        bandwidth_hz=30.0,
+        backlash=0.0,
+        counts_per_unit=1e5,
+        max_velocity=2.0,
+        quick_stop_decel=20.0,
+    )
     axes = make_axis_physics("axes", "slider1", params, CYCLE_S, position=0.4)
     assert isinstance(axes, AxisPhysics)
     shared = shared_twin(CYCLE_S, START)
@@ -136,22 +156,22 @@ def test_simulated_canopen_drives_report_the_twins_torque(request):
     counts = {n: round(drives[n].physics.load * CONFIG.axes[n].counts_per_unit) for n in names}
     for n in names:
         enable(master, NODE[n], counts[n])
-    for _ in range(250):                                  # 0.5 s of SYNCs holding the targets
+    for _ in range(250):  # 0.5 s of SYNCs holding the targets
         tpdo = master.cycle({NODE[n]: (0x0F, counts[n]) for n in names})
     q = np.array(shared.state.positions[:2])
     half = (q[1] - q[0] - ARM.e2_m) / 2
-    lift = math.sqrt(ARM.d1_m ** 2 - half ** 2)
+    lift = math.sqrt(ARM.d1_m**2 - half**2)
     lifted = ("platform", "link1", "link2", "link3", "link4")
     mass = sum(DYN.bodies[b].mass_kg for b in lifted) + DYN.bodies["bar"].mass_kg + 3.0
     load = mass * DYN.gravity_m_s2 * half / (2 * lift)
     rated = {n: CONFIG.axes[n].rated_torque_nm * DYN.axes[n].motor_rad_per_unit for n in names}
-    band = DYN.axes["slider1"].coulomb + 0.1 * load              # friction may carry some
-    torque = {n: tpdo[NODE[n]][2] / 1000 * rated[n] for n in names}   # per mille of rated -> N
+    band = DYN.axes["slider1"].coulomb + 0.1 * load  # friction may carry some
+    torque = {n: tpdo[NODE[n]][2] / 1000 * rated[n] for n in names}  # per mille of rated -> N
     assert abs(torque["slider1"] - load) <= band and abs(torque["slider2"] + load) <= band, torque
     for n in names:
-        assert abs(tpdo[NODE[n]][1] - counts[n]) <= 50              # held within 50 counts
+        assert abs(tpdo[NODE[n]][1] - counts[n]) <= 50  # held within 50 counts
     held = q.copy()
-    for _ in range(50):                                   # disabled: the brakes take the load
+    for _ in range(50):  # disabled: the brakes take the load
         master.cycle({NODE[n]: (0x06, counts[n]) for n in names})
     assert shared.twin.brakes_engaged[:2].all()
     np.testing.assert_allclose(shared.state.positions[:2], held, atol=1e-4)
@@ -173,9 +193,14 @@ def test_a_carriage_driven_into_the_end_stop_faults_its_drive(request):
     master = Master(channel, [nid])
     # joint1 at 90 deg (braked, its drive not enabled): the arm points across the rail; pointing
     # along it, the hanging payload would lie on bar2 at this split (a self-collision).
-    drives = SimDrives(CONFIG, interface="virtual", channel=channel,
-                       names=("slider1", "slider2", "joint1"), own_clock=False,
-                       positions={"slider1": 0.10, "joint1": math.pi / 2})
+    drives = SimDrives(
+        CONFIG,
+        interface="virtual",
+        channel=channel,
+        names=("slider1", "slider2", "joint1"),
+        own_clock=False,
+        positions={"slider1": 0.10, "joint1": math.pi / 2},
+    )
     shared = attach_twin(drives)
     request.addfinalizer(master.close)
     request.addfinalizer(drives.stop)
@@ -183,16 +208,19 @@ def test_a_carriage_driven_into_the_end_stop_faults_its_drive(request):
     enable(master, nid, round(0.10 * per_m))
     state, touched, target = None, False, 0.10
     while state != cia402.FAULT and target > -0.2:
-        target -= 0.0004                                  # 0.2 m/s towards the home end
+        target -= 0.0004  # 0.2 m/s towards the home end
         sw = master.cycle({nid: (0x0F, round(target * per_m))})[nid][0]
         state = cia402.state_from_statusword(sw)
-        touched |= any(set(c.bodies) == {"carriage1", "end_stop_home"}
-                       for c in shared.twin.contacts())
+        touched |= any(
+            set(c.bodies) == {"carriage1", "end_stop_home"} for c in shared.twin.contacts()
+        )
     assert state == cia402.FAULT and touched
-    assert shared.twin.contacts() and all(set(c.bodies) == {"carriage1", "end_stop_home"}
-                                          for c in shared.twin.contacts())
-    assert shared.state.positions[0] > ARM.carriage_width_m / 2 - 0.005     # the stop held it
+    assert shared.twin.contacts() and all(
+        set(c.bodies) == {"carriage1", "end_stop_home"} for c in shared.twin.contacts()
+    )
+    assert shared.state.positions[0] > ARM.carriage_width_m / 2 - 0.005  # the stop held it
     node = master.nodes[nid]
     with node.emcy.emcy_received:
         assert node.emcy.emcy_received.wait_for(
-            lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S)
+            lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S
+        )

@@ -1,10 +1,12 @@
 """`AsyncArm`: the same calls as `Arm`, awaited. Each blocking call runs in a worker thread (the
 Zenoh session is thread-safe); a goal's statuses are an async iterator."""
+
 from __future__ import annotations
 
 import asyncio
 import functools
-from typing import Any, AsyncIterator
+from collections.abc import AsyncIterator
+from typing import Any
 
 from common.messages import MotionCancelReply, MotionStatus
 from hybrid_arm.client.arm import Arm
@@ -44,10 +46,10 @@ class AsyncArm:
         self.arm = arm
 
     @classmethod
-    async def connect(cls, endpoint: str | None = None, **kwargs) -> "AsyncArm":
+    async def connect(cls, endpoint: str | None = None, **kwargs) -> AsyncArm:
         return cls(await asyncio.to_thread(functools.partial(Arm.connect, endpoint, **kwargs)))
 
-    async def __aenter__(self) -> "AsyncArm":
+    async def __aenter__(self) -> AsyncArm:
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -61,17 +63,32 @@ class AsyncArm:
 
     def __getattr__(self, name: str) -> Any:
         attr = getattr(self.arm, name)
-        if not callable(attr) or name in ("jogging", "stream_joints", "stream_tool", "faults", "jog", "base_odom"):
-            return attr           # properties, and the calls that never block
+        if not callable(attr) or name in (
+            "jogging",
+            "stream_joints",
+            "stream_tool",
+            "faults",
+            "jog",
+            "base_odom",
+        ):
+            return attr  # properties, and the calls that never block
         if name in _MOVES:
-            async def move(*args, asynchronous: bool = False, timeout_s: float | None = None, **kwargs) -> AsyncGoal:
-                goal = AsyncGoal(await asyncio.to_thread(
-                    functools.partial(attr, *args, asynchronous=True, **kwargs)))
+
+            async def move(
+                *args, asynchronous: bool = False, timeout_s: float | None = None, **kwargs
+            ) -> AsyncGoal:
+                goal = AsyncGoal(
+                    await asyncio.to_thread(
+                        functools.partial(attr, *args, asynchronous=True, **kwargs)
+                    )
+                )
                 if not asynchronous:
                     await goal.wait(timeout_s)
                 return goal
+
             return move
 
         async def call(*args, **kwargs):
             return await asyncio.to_thread(functools.partial(attr, *args, **kwargs))
+
         return call

@@ -1,5 +1,6 @@
 """The client's exceptions: one per contract error code under one base, plus the ways a call can
 fail without an answer (nothing answered, the router went away, the client was closed)."""
+
 from __future__ import annotations
 
 from common.errors import ArmError, RemoteError, ServiceUnavailable
@@ -89,8 +90,19 @@ class ArgumentError(ArmClientError, ValueError):
         self.field, self.message = field, message
 
 
-BY_CODE: dict[str, type[RequestError]] = {cls.code: cls for cls in (
-    BadRequest, TooLarge, NotReady, InvalidTransition, Busy, Collision, NoPath, Internal)}
+BY_CODE: dict[str, type[RequestError]] = {
+    cls.code: cls
+    for cls in (
+        BadRequest,
+        TooLarge,
+        NotReady,
+        InvalidTransition,
+        Busy,
+        Collision,
+        NoPath,
+        Internal,
+    )
+}
 
 
 def _field_of(message: str) -> str | None:

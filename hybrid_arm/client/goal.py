@@ -1,12 +1,13 @@
 """A goal handle: what `Arm.move_*` return. Statuses arrive on arm/motion/status and are routed
 here by goal id; `wait` blocks until the goal ends, its timeout passes, or the trajectory
 service goes away (GoalLost), never longer."""
+
 from __future__ import annotations
 
 import threading
 import time
 from collections import deque
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 from common.messages import MotionCancelReply, MotionStatus
 from hybrid_arm.client.errors import GoalLost
@@ -18,14 +19,20 @@ class Goal:
     """One accepted goal. `status` is the latest MotionStatus (None before the first),
     `done` is True once it is terminal; `duration` is the planned duration (None: open-ended)."""
 
-    def __init__(self, goal_id: str, goal_type: str, duration: float | None, cancel: Callable[[str], MotionCancelReply]):
+    def __init__(
+        self,
+        goal_id: str,
+        goal_type: str,
+        duration: float | None,
+        cancel: Callable[[str], MotionCancelReply],
+    ):
         self.goal_id, self.type, self.duration = goal_id, goal_type, duration
         self._cancel = cancel
         self._changed = threading.Condition()
         self._history: deque[MotionStatus] = deque(maxlen=1000)
         self._callbacks: list[Callable[[MotionStatus], None]] = []
         self.status: MotionStatus | None = None
-        self.lost: str | None = None       # why the goal's end can no longer be known
+        self.lost: str | None = None  # why the goal's end can no longer be known
 
     # ------------------------------------------------------------ fed by the Arm
     def _feed(self, status: MotionStatus) -> None:
@@ -71,8 +78,10 @@ class Goal:
                     raise GoalLost(f"goal {self.goal_id}: {self.lost}")
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
-                    raise TimeoutError(f"goal {self.goal_id} not finished within {timeout:g} s "
-                                       f"(last state {self.status.state if self.status else 'none'})")
+                    raise TimeoutError(
+                        f"goal {self.goal_id} not finished within {timeout:g} s "
+                        f"(last state {self.status.state if self.status else 'none'})"
+                    )
                 self._changed.wait(left)
             return self.status
 

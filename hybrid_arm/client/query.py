@@ -1,5 +1,6 @@
 """The one query of armctl and the client: a request to a queryable, its decoded reply, the
 contract's errors as exceptions."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -12,7 +13,9 @@ from hybrid_arm.client import errors
 DEFAULT_TIMEOUT_S = 5.0
 
 
-def query(session: zenoh.Session, key: str, request: Any, timeout_s: float = DEFAULT_TIMEOUT_S) -> Any:
+def query(
+    session: zenoh.Session, key: str, request: Any, timeout_s: float = DEFAULT_TIMEOUT_S
+) -> Any:
     """One request (msgpack of `request`, or bytes as they are) to the queryable on `key`; its
     decoded reply. Raises the contract's error as an exception (errors.py) and Unavailable when
     nothing answers. The one query of armctl and the client."""

@@ -1,12 +1,14 @@
 """Streams of published state for a client: a bounded queue that drops the oldest sample when
 the reader falls behind, and counts what it dropped (a 500 Hz joint stream must never grow a
 client's memory or stall its network thread)."""
+
 from __future__ import annotations
 
 import threading
 import time
 from collections import deque
-from typing import Callable, Generic, Iterator, TypeVar
+from collections.abc import Callable, Iterator
+from typing import Generic, TypeVar
 
 T = TypeVar("T")
 
@@ -37,7 +39,10 @@ class Stream(Generic[T]):
             self._changed.notify()
 
     def get(self, timeout: float | None = None) -> T:
-        """The next sample; TimeoutError when none comes within `timeout` s, StopIteration once closed."""
+        """The next sample.
+
+        TimeoutError when none comes within `timeout` s, StopIteration once closed.
+        """
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._changed:
             while not self._queue:
@@ -65,7 +70,7 @@ class Stream(Generic[T]):
             self._undeclare()
             self._undeclare = None
 
-    def __enter__(self) -> "Stream[T]":
+    def __enter__(self) -> Stream[T]:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -4,6 +4,7 @@ Read from the same TOML as the geometry (`common/arm_model.toml`, overlaid by a 
 $ARM_MODEL_CONFIG) and validated on load: every problem is a `ConfigError` naming the dotted
 field. Pure: no MuJoCo here.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,13 +36,13 @@ class AxisDynamics:
     name: str
     prismatic: bool
     gear_ratio: float
-    lead_m: float                 # belt travel per pulley turn (carriages); 0 for joints
+    lead_m: float  # belt travel per pulley turn (carriages); 0 for joints
     rotor_inertia_kg_m2: float
     rated_torque_nm: float
     peak_torque_nm: float
-    viscous: float                # N s/m or N m s/rad at the joint
-    coulomb: float                # N or N m at the joint
-    brake: bool                   # a holding brake, engaged while the drive is disabled
+    viscous: float  # N s/m or N m s/rad at the joint
+    coulomb: float  # N or N m at the joint
+    brake: bool  # a holding brake, engaged while the drive is disabled
     brake_torque_nm: float
 
     @property
@@ -52,7 +53,7 @@ class AxisDynamics:
     @property
     def armature(self) -> float:
         """The rotor's inertia reflected to the joint (kg or kg m^2)."""
-        return self.rotor_inertia_kg_m2 * self.motor_rad_per_unit ** 2
+        return self.rotor_inertia_kg_m2 * self.motor_rad_per_unit**2
 
     @property
     def peak_effort(self) -> float:
@@ -74,8 +75,11 @@ class Dynamics:
     bodies: dict[str, BodyDynamics] = field(default_factory=dict)
     axes: dict[str, AxisDynamics] = field(default_factory=dict)
 
-    def with_payload(self, kg: float, offset_m: tuple[float, float, float] | None = None,
-                     ) -> Dynamics:
+    def with_payload(
+        self,
+        kg: float,
+        offset_m: tuple[float, float, float] | None = None,
+    ) -> Dynamics:
         return replace(self, payload_kg=kg, payload_offset_m=offset_m or self.payload_offset_m)
 
     def without_friction(self) -> Dynamics:
@@ -87,8 +91,9 @@ class Dynamics:
         return replace(self, axes={n: replace(a, brake=False) for n, a in self.axes.items()})
 
 
-def _number(table: dict, key: str, where: str, *, positive: bool = False,
-            minimum: float | None = None) -> float:
+def _number(
+    table: dict, key: str, where: str, *, positive: bool = False, minimum: float | None = None
+) -> float:
     path = f"{where}.{key}"
     if key not in table:
         raise ConfigError(path, "missing")
@@ -112,21 +117,27 @@ def _table(data: dict, key: str, where: str) -> dict:
 def _body(name: str, table: dict) -> BodyDynamics:
     where = f"dynamics.bodies.{name}"
     sizes = BODY_SIZES.get(name, ("radius_m",))
-    return BodyDynamics(mass_kg=_number(table, "mass_kg", where, positive=True),
-                        **{k: _number(table, k, where, positive=True) for k in sizes})
+    return BodyDynamics(
+        mass_kg=_number(table, "mass_kg", where, positive=True),
+        **{k: _number(table, k, where, positive=True) for k in sizes},
+    )
 
 
 def _axis(name: str, table: dict) -> AxisDynamics:
     where = f"dynamics.axes.{name}"
     prismatic = name in PRISMATIC
-    friction_keys = (("viscous_n_s_m", "coulomb_n") if prismatic
-                     else ("viscous_nm_s_rad", "coulomb_nm"))
+    friction_keys = (
+        ("viscous_n_s_m", "coulomb_n") if prismatic else ("viscous_nm_s_rad", "coulomb_nm")
+    )
     brake = table.get("brake")
     if not isinstance(brake, bool):
-        raise ConfigError(f"{where}.brake",
-                          "missing" if brake is None else f"expected true or false, got {brake!r}")
+        raise ConfigError(
+            f"{where}.brake",
+            "missing" if brake is None else f"expected true or false, got {brake!r}",
+        )
     axis = AxisDynamics(
-        name=name, prismatic=prismatic,
+        name=name,
+        prismatic=prismatic,
         gear_ratio=_number(table, "gear_ratio", where, positive=True),
         lead_m=_number(table, "lead_m", where, positive=True) if prismatic else 0.0,
         rotor_inertia_kg_m2=_number(table, "rotor_inertia_kg_m2", where, minimum=0.0),
@@ -135,7 +146,8 @@ def _axis(name: str, table: dict) -> AxisDynamics:
         viscous=_number(table, friction_keys[0], where, minimum=0.0),
         coulomb=_number(table, friction_keys[1], where, minimum=0.0),
         brake=brake,
-        brake_torque_nm=_number(table, "brake_torque_nm", where, positive=brake, minimum=0.0))
+        brake_torque_nm=_number(table, "brake_torque_nm", where, positive=brake, minimum=0.0),
+    )
     if axis.peak_torque_nm < axis.rated_torque_nm:
         raise ConfigError(f"{where}.peak_torque_nm", "must be >= rated_torque_nm")
     return axis
@@ -147,17 +159,24 @@ def dynamics_from_dict(data: dict) -> Dynamics:
         raise ConfigError("dynamics", "missing")
     w = "dynamics"
     offset = data.get("payload_offset_m")
-    if (not isinstance(offset, list) or len(offset) != 3
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                       for v in offset)):
-        raise ConfigError(f"{w}.payload_offset_m",
-                          f"expected 3 finite numbers (m, tool frame), got {offset!r}")
+    if (
+        not isinstance(offset, list)
+        or len(offset) != 3
+        or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in offset
+        )
+    ):
+        raise ConfigError(
+            f"{w}.payload_offset_m", f"expected 3 finite numbers (m, tool frame), got {offset!r}"
+        )
     bodies_t, axes_t = _table(data, "bodies", w), _table(data, "axes", w)
     for group, names, table in (("bodies", BODY_NAMES, bodies_t), ("axes", JOINT_NAMES, axes_t)):
         for name in table:
             if name not in names:
-                raise ConfigError(f"{w}.{group}.{name}",
-                                  f"unknown; expected one of {', '.join(names)}")
+                raise ConfigError(
+                    f"{w}.{group}.{name}", f"unknown; expected one of {', '.join(names)}"
+                )
     dyn = Dynamics(
         gravity_m_s2=_number(data, "gravity_m_s2", w, minimum=0.0),
         timestep_s=_number(data, "timestep_s", w, positive=True),
@@ -169,7 +188,8 @@ def dynamics_from_dict(data: dict) -> Dynamics:
         end_stop_length_m=_number(data, "end_stop_length_m", w, positive=True),
         equality_time_constant_s=_number(data, "equality_time_constant_s", w, positive=True),
         bodies={n: _body(n, _table(bodies_t, n, f"{w}.bodies")) for n in BODY_NAMES},
-        axes={n: _axis(n, _table(axes_t, n, f"{w}.axes")) for n in JOINT_NAMES})
+        axes={n: _axis(n, _table(axes_t, n, f"{w}.axes")) for n in JOINT_NAMES},
+    )
     return dyn
 
 
@@ -180,23 +200,29 @@ def check_dynamics(arm: ArmModel, dyn: Dynamics) -> None:
     if dyn.timestep_s > 0.0005 + 1e-12:
         raise ConfigError("dynamics.timestep_s", "must be <= 0.0005 (the twin steps at >= 2 kHz)")
     if dyn.equality_time_constant_s < 2 * dyn.timestep_s:
-        raise ConfigError("dynamics.equality_time_constant_s",
-                          "must be >= 2 timesteps (MuJoCo's stability limit)")
+        raise ConfigError(
+            "dynamics.equality_time_constant_s", "must be >= 2 timesteps (MuJoCo's stability limit)"
+        )
     if dyn.floor_below_rail_m <= dyn.rail_section_m:
         raise ConfigError("dynamics.floor_below_rail_m", "the floor must lie below the rail beam")
     load = worst_carriage_load_n(arm, dyn)
     for name in PRISMATIC:
         axis = dyn.axes[name]
         if axis.peak_effort < load:
-            raise ConfigError("dynamics.payload_kg",
-                              f"{name}'s motor cannot hold the arm at its flattest linkage: "
-                              f"{load:.0f} N needed, {axis.peak_effort:.0f} N peak")
+            raise ConfigError(
+                "dynamics.payload_kg",
+                f"{name}'s motor cannot hold the arm at its flattest linkage: "
+                f"{load:.0f} N needed, {axis.peak_effort:.0f} N peak",
+            )
         if axis.brake and axis.brake_torque_nm * axis.motor_rad_per_unit < load:
             raise ConfigError(f"dynamics.axes.{name}.brake_torque_nm", f"cannot hold {load:.0f} N")
     pitch = worst_pitch_torque_nm(arm, dyn)
     if dyn.axes["joint3"].peak_effort < pitch:
-        raise ConfigError("dynamics.payload_kg", f"joint3's motor cannot hold the payload level: "
-                          f"{pitch:.1f} N m needed, {dyn.axes['joint3'].peak_effort:.1f} N m peak")
+        raise ConfigError(
+            "dynamics.payload_kg",
+            f"joint3's motor cannot hold the payload level: "
+            f"{pitch:.1f} N m needed, {dyn.axes['joint3'].peak_effort:.1f} N m peak",
+        )
 
 
 def mass_above_carriages_kg(dyn: Dynamics) -> float:
@@ -209,7 +235,7 @@ def worst_carriage_load_n(arm: ArmModel, dyn: Dynamics) -> float:
     """Horizontal force each carriage must hold at the flattest linkage (virtual work: point C
     rises half / (2 lift) per metre of one carriage; each bar's centre half as much)."""
     half = (arm.max_carriage_spacing_m - arm.e2_m) / 2
-    lift = math.sqrt(arm.d1_m ** 2 - half ** 2)
+    lift = math.sqrt(arm.d1_m**2 - half**2)
     mass = mass_above_carriages_kg(dyn) + dyn.bodies["bar"].mass_kg
     return mass * dyn.gravity_m_s2 * half / (2 * lift)
 

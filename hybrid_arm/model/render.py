@@ -5,6 +5,7 @@ sets EGL (Mesa's, from Debian's libegl1-mesa) unless the caller chose one, so it
 before anything imports mujoco. (OSMesa with the PyOpenGL that mujoco installs here fails to
 make its context current; EGL works without a display.)
 """
+
 from __future__ import annotations
 
 import os
@@ -32,8 +33,12 @@ def png_bytes(pixels) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
 
     header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6))
-            + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(raw, 6))
+        + chunk(b"IEND", b"")
+    )
 
 
 def render_png(twin, path, *, width: int = 640, height: int = 480, camera: str = "overview") -> int:

@@ -8,6 +8,7 @@ friction torque up to the brake's holding torque); without one it moves freely. 
 (between the arm and anything, itself included) are reported with bodies, point, force, depth.
 No I/O: publishing contacts is the caller's business.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -32,29 +33,35 @@ class Contact:
 
     bodies: tuple[str, str]
     position_m: tuple[float, float, float]
-    force_n: float        # normal force
-    depth_m: float        # penetration, >= 0
+    force_n: float  # normal force
+    depth_m: float  # penetration, >= 0
 
     def as_message(self, stamp_ns: int) -> dict:
         """The contract's `arm/sim/contact` payload (SI: N, m)."""
-        return {"stamp_ns": int(stamp_ns), "bodies": list(self.bodies),
-                "position": list(self.position_m), "force": self.force_n, "depth": self.depth_m}
+        return {
+            "stamp_ns": int(stamp_ns),
+            "bodies": list(self.bodies),
+            "position": list(self.position_m),
+            "force": self.force_n,
+            "depth": self.depth_m,
+        }
 
 
 @dataclass(frozen=True)
 class TwinState:
     time_s: float
-    positions: np.ndarray          # (6,) m or rad, joint order
-    velocities: np.ndarray         # (6,) m/s or rad/s
-    efforts: np.ndarray            # (6,) N or N m the motors put on the joints
-    motor_torques_nm: np.ndarray   # (6,) N m at the motor shafts, after the peak limit
+    positions: np.ndarray  # (6,) m or rad, joint order
+    velocities: np.ndarray  # (6,) m/s or rad/s
+    efforts: np.ndarray  # (6,) N or N m the motors put on the joints
+    motor_torques_nm: np.ndarray  # (6,) N m at the motor shafts, after the peak limit
 
 
 class Twin:
     """One arm in MuJoCo. Not thread-safe: one owner steps it."""
 
-    def __init__(self, arm: ArmModel, dyn: Dynamics, obstacles: tuple[Obstacle, ...] = (),
-                 joints=HOME_JOINTS):
+    def __init__(
+        self, arm: ArmModel, dyn: Dynamics, obstacles: tuple[Obstacle, ...] = (), joints=HOME_JOINTS
+    ):
         self.arm, self.dyn = arm, dyn
         self.model = compile_model(build_mjcf(arm, dyn, obstacles))
         self.data = mujoco.MjData(self.model)
@@ -69,8 +76,9 @@ class Twin:
         self._has_brake = np.array([a.brake for a in axes])
         self._free_friction = np.array([a.coulomb for a in axes])
         self._brake_friction = np.array([a.brake_torque_nm * a.motor_rad_per_unit for a in axes])
-        self._brake_eq = {i: m.equality(f"brake_{n}").id
-                          for i, n in enumerate(JOINT_NAMES) if axes[i].brake}
+        self._brake_eq = {
+            i: m.equality(f"brake_{n}").id for i, n in enumerate(JOINT_NAMES) if axes[i].brake
+        }
         self._torques = np.zeros(6)
         self.enabled = np.zeros(6, dtype=bool)
         self._world_body = 0
@@ -99,8 +107,8 @@ class Twin:
         d = self.data
         d.qvel[self._vadr] = v
         half = (q[1] - q[0] - self.arm.e2_m) / 2
-        lift = np.sqrt(self.arm.d1_m ** 2 - half ** 2)
-        beta_rate = (v[1] - v[0]) / 2 / lift          # d/dt atan2(half, lift) = half' / lift
+        lift = np.sqrt(self.arm.d1_m**2 - half**2)
+        beta_rate = (v[1] - v[0]) / 2 / lift  # d/dt atan2(half, lift) = half' / lift
         dofs = [self.model.joint(n).dofadr[0] for n in ("bar1", "platform", "bar2")]
         d.qvel[dofs] = (beta_rate, -beta_rate, -beta_rate)
 
@@ -124,7 +132,7 @@ class Twin:
         self.model.dof_frictionloss[self._vadr] = friction
 
     def _grip(self, i: int, eq: int) -> None:
-        adr = self._qadr[i]      # MuJoCo's joint equality is relative to the reference pose qpos0
+        adr = self._qadr[i]  # MuJoCo's joint equality is relative to the reference pose qpos0
         self.model.eq_data[eq, 0] = self.data.qpos[adr] - self.model.qpos0[adr]
         self.data.eq_active[eq] = 1
 
@@ -132,12 +140,12 @@ class Twin:
         """A gripping brake whose load exceeds its holding torque lets go (and drags at that
         torque); a slipping one grips again once the joint has stopped."""
         d = self.data
-        rows = d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+        rows = d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
         for i, eq in self._brake_eq.items():
             if self.enabled[i]:
                 continue
             if d.eq_active[eq]:
-                force = d.efc_force[:d.nefc][rows & (d.efc_id[:d.nefc] == eq)]
+                force = d.efc_force[: d.nefc][rows & (d.efc_id[: d.nefc] == eq)]
                 if force.size and abs(force[0]) > self._brake_friction[i]:
                     d.eq_active[eq] = 0
             elif abs(d.qvel[self._vadr[i]]) < BRAKE_GRIP_SPEED:
@@ -178,10 +186,13 @@ class Twin:
 
     def state(self) -> TwinState:
         d = self.data
-        return TwinState(time_s=float(d.time), positions=d.qpos[self._qadr].copy(),
-                         velocities=d.qvel[self._vadr].copy(),
-                         efforts=d.qfrc_actuator[self._vadr].copy(),
-                         motor_torques_nm=self._torques.copy())
+        return TwinState(
+            time_s=float(d.time),
+            positions=d.qpos[self._qadr].copy(),
+            velocities=d.qvel[self._vadr].copy(),
+            efforts=d.qfrc_actuator[self._vadr].copy(),
+            motor_torques_nm=self._torques.copy(),
+        )
 
     # ------------------------------------------------------------ the six axes' view
     def axis_map(self) -> np.ndarray:
@@ -191,7 +202,7 @@ class Twin:
         m, arm = self.model, self.arm
         q = self.data.qpos[self._qadr]
         half = (q[1] - q[0] - arm.e2_m) / 2
-        rate = 1 / (2 * np.sqrt(arm.d1_m ** 2 - half ** 2))
+        rate = 1 / (2 * np.sqrt(arm.d1_m**2 - half**2))
         out = np.zeros((m.nv, 6))
         out[self._vadr, np.arange(6)] = 1.0
         for name, sign in (("bar1", 1.0), ("platform", -1.0), ("bar2", -1.0)):
@@ -242,7 +253,12 @@ class Twin:
         for i in range(d.ncon):
             c = d.contact[i]
             mujoco.mj_contactForce(m, d, i, wrench)
-            out.append(Contact(bodies=(self._name(c.geom1), self._name(c.geom2)),
-                               position_m=tuple(float(v) for v in c.pos), force_n=float(wrench[0]),
-                               depth_m=max(0.0, -float(c.dist))))
+            out.append(
+                Contact(
+                    bodies=(self._name(c.geom1), self._name(c.geom2)),
+                    position_m=tuple(float(v) for v in c.pos),
+                    force_n=float(wrench[0]),
+                    depth_m=max(0.0, -float(c.dist)),
+                )
+            )
         return out

@@ -7,6 +7,7 @@ joint (`hybrid_arm.model.mjcf.linkage_angle`). Each joint's zero is the joint co
 `ArmKinematics` (MuJoCo's `ref` poses are taken out). Capsules become cylinders; the floor
 plane is left out. Inertials are MuJoCo's (computed from the shapes and masses).
 """
+
 from __future__ import annotations
 
 import math
@@ -58,7 +59,7 @@ def _geometry(parent: ET.Element, model, g: int) -> bool:
         ET.SubElement(geometry, "box", size=_f(2 * size))
     elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
         ET.SubElement(geometry, "sphere", radius=repr(float(size[0])))
-    else:    # capsule or cylinder: radius, half length along the geom's z
+    else:  # capsule or cylinder: radius, half length along the geom's z
         length = 2 * size[1] + (2 * size[0] if kind == mujoco.mjtGeom.mjGEOM_CAPSULE else 0)
         ET.SubElement(geometry, "cylinder", radius=repr(float(size[0])), length=repr(float(length)))
     return True
@@ -71,8 +72,16 @@ def _link(robot: ET.Element, model, body: int, name: str) -> None:
         _origin(inertial, model.body_ipos[body], _mat(model.body_iquat[body]))
         ET.SubElement(inertial, "mass", value=repr(float(model.body_mass[body])))
         ixx, iyy, izz = model.body_inertia[body]
-        ET.SubElement(inertial, "inertia", ixx=repr(float(ixx)), iyy=repr(float(iyy)),
-                      izz=repr(float(izz)), ixy="0", ixz="0", iyz="0")
+        ET.SubElement(
+            inertial,
+            "inertia",
+            ixx=repr(float(ixx)),
+            iyy=repr(float(iyy)),
+            izz=repr(float(izz)),
+            ixy="0",
+            ixz="0",
+            iyz="0",
+        )
     for g in range(model.ngeom):
         if model.geom_bodyid[g] != body:
             continue
@@ -104,12 +113,23 @@ def _joint(robot: ET.Element, model, body: int, parent: str, arm: ArmModel, dyn:
         ET.SubElement(joint, "axis", xyz=_f(axis))
         if jname in JOINT_NAMES:
             lim = arm.joints[jname]
-            ET.SubElement(joint, "limit", lower=repr(lim.min_position),
-                          upper=repr(lim.max_position), velocity=repr(lim.max_velocity),
-                          effort=repr(dyn.axes[jname].peak_effort))
-        else:    # a passive joint of the linkage: free within a half turn
-            ET.SubElement(joint, "limit", lower=repr(-math.pi / 2), upper=repr(math.pi / 2),
-                          velocity="10", effort="0")
+            ET.SubElement(
+                joint,
+                "limit",
+                lower=repr(lim.min_position),
+                upper=repr(lim.max_position),
+                velocity=repr(lim.max_velocity),
+                effort=repr(dyn.axes[jname].peak_effort),
+            )
+        else:  # a passive joint of the linkage: free within a half turn
+            ET.SubElement(
+                joint,
+                "limit",
+                lower=repr(-math.pi / 2),
+                upper=repr(math.pi / 2),
+                velocity="10",
+                effort="0",
+            )
     ET.SubElement(joint, "parent", link=parent)
     ET.SubElement(joint, "child", link=name)
 
@@ -117,10 +137,14 @@ def _joint(robot: ET.Element, model, body: int, parent: str, arm: ArmModel, dyn:
 def build_urdf(model, arm: ArmModel, dyn: Dynamics) -> str:
     """URDF text of the compiled MuJoCo `model` of the arm (`compile_model(build_mjcf(...))`)."""
     robot = ET.Element("robot", name="hybrid_arm")
-    robot.append(ET.Comment(" Generated from the MuJoCo model (hybrid_arm/model). The linkage "
-                            "loop bar2 -> carriage2 is not expressible in URDF: the passive "
-                            "joints bar1, platform, bar2 take their angles from the joint "
-                            "states. "))
+    robot.append(
+        ET.Comment(
+            " Generated from the MuJoCo model (hybrid_arm/model). The linkage "
+            "loop bar2 -> carriage2 is not expressible in URDF: the passive "
+            "joints bar1, platform, bar2 take their angles from the joint "
+            "states. "
+        )
+    )
     _link(robot, model, 0, "world")
     for body in range(1, model.nbody):
         parent = model.body_parentid[body]

@@ -1,5 +1,6 @@
 """The world file's obstacles (issue 16's `config/world.toml`, `hybrid_arm.collision.world`) as
 the twin's fixed shapes: boxes, cylinders and half-spaces (MuJoCo planes, solid behind them)."""
+
 from __future__ import annotations
 
 import os

@@ -5,6 +5,7 @@ payloads unchanged unless `--restamp`), recorded AliveEvents back as liveliness 
 (`ReplayOptions(rate=math.inf)`: as fast as possible). The timing and filtering are
 hybrid_arm.tools.replay (no I/O).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -12,16 +13,24 @@ import math
 import os
 import queue
 import threading
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import zenoh
 
 from common.mcaplog import is_complete, read_log
 from common.messages import ENCODING
 from hybrid_arm.tools.mcap_batch import read_ordered
-from hybrid_arm.tools.replay import ALIVE_SCHEMA, OptionError, ReplayOptions, ReplayPlan, ReplayStats, glob_match, run
+from hybrid_arm.tools.replay import (
+    ALIVE_SCHEMA,
+    OptionError,
+    ReplayOptions,
+    ReplayPlan,
+    ReplayStats,
+    glob_match,
+    run,
+)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -39,7 +48,7 @@ class LogInfo:
     end_ns: int
     messages: int
     complete: bool
-    topics: dict[str, str] = field(default_factory=dict)     # topic -> schema name
+    topics: dict[str, str] = field(default_factory=dict)  # topic -> schema name
 
     @property
     def alive_topics(self) -> list[str]:
@@ -65,17 +74,20 @@ def inspect_log(path: str | os.PathLike) -> LogInfo:
     info = None
     if complete:
         from mcap.reader import make_reader
+
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
         stats = summary.statistics if summary is not None else None
         if stats is not None:
             counts = stats.channel_message_counts or {}
-            info = LogInfo(path, stats.message_start_time, stats.message_end_time, stats.message_count, True)
+            info = LogInfo(
+                path, stats.message_start_time, stats.message_end_time, stats.message_count, True
+            )
             for cid, ch in summary.channels.items():
                 if counts.get(cid, 1):
                     schema = summary.schemas.get(ch.schema_id)
                     info.topics[ch.topic] = schema.name if schema else ""
-    if info is None:            # no summary (a killed writer) or no statistics: one scan
+    if info is None:  # no summary (a killed writer) or no statistics: one scan
         start, end, n, topics = None, None, 0, {}
         try:
             for msg in read_log(path):
@@ -83,7 +95,7 @@ def inspect_log(path: str | os.PathLike) -> LogInfo:
                 start = msg.log_time_ns if start is None else min(start, msg.log_time_ns)
                 end = msg.log_time_ns if end is None else max(end, msg.log_time_ns)
                 topics.setdefault(msg.topic, msg.schema_name)
-        except Exception as exc:        # the mcap reader raises several types on a damaged file
+        except Exception as exc:  # the mcap reader raises several types on a damaged file
             raise LogFileError(path, f"cannot be read ({type(exc).__name__}: {exc})") from None
         info = LogInfo(path, start or 0, end or 0, n, complete, topics)
     if info.messages == 0:
@@ -105,11 +117,15 @@ class ZenohSink:
         if pub is None:
             # BLOCK: a replay delivers every recorded message rather than dropping under load
             pub = self.publishers[key] = self.session.declare_publisher(
-                key, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express)
+                key,
+                encoding=ENCODING,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=self.express,
+            )
         return pub
 
     def put(self, key: str, payload: bytes) -> None:
-        pub = self.publishers.get(key)          # declared up front by replay_file: one look-up
+        pub = self.publishers.get(key)  # declared up front by replay_file: one look-up
         (pub if pub is not None else self.publisher(key)).put(payload)
 
     def alive(self, key: str) -> None:
@@ -129,12 +145,14 @@ class ZenohSink:
         self.publishers.clear()
 
 
-PREFETCH_BATCH = 256        # messages handed over at a time
-PREFETCH_DEPTH = 8          # batches read ahead (~2 000 messages: a small heap keeps GC pauses short)
+PREFETCH_BATCH = 256  # messages handed over at a time
+PREFETCH_DEPTH = 8  # batches read ahead (~2 000 messages: a small heap keeps GC pauses short)
 _END = object()
 
 
-def prefetched(messages: Iterable, batch: int = PREFETCH_BATCH, depth: int = PREFETCH_DEPTH) -> Iterator:
+def prefetched(
+    messages: Iterable, batch: int = PREFETCH_BATCH, depth: int = PREFETCH_DEPTH
+) -> Iterator:
     """`messages`, read ahead by a thread: the MCAP reader parses a whole chunk at once (a
     tenth of a second and more for a 1 MB chunk of small messages), which would otherwise
     stall the paced loop; with the thread it costs the loop a GIL switch interval or so."""
@@ -162,7 +180,7 @@ def prefetched(messages: Iterable, batch: int = PREFETCH_BATCH, depth: int = PRE
             if chunk and not send(chunk):
                 return
             send(_END)
-        except BaseException as exc:          # handed to the consumer, raised there
+        except BaseException as exc:  # handed to the consumer, raised there
             send(exc)
 
     thread = threading.Thread(target=read, name="replay-reader", daemon=True)
@@ -188,8 +206,10 @@ def plan_for(info: LogInfo, options: ReplayOptions) -> tuple[ReplayPlan, list[st
     topics = [t for t in info.topics if plan.wanted(t)]
     if not topics:
         shown = ", ".join(sorted(info.topics)[:8]) + (", ..." if len(info.topics) > 8 else "")
-        raise OptionError("--topics", f"no key of {info.path} matches {' or '.join(options.topics)} "
-                                      f"(its keys: {shown})")
+        raise OptionError(
+            "--topics",
+            f"no key of {info.path} matches {' or '.join(options.topics)} (its keys: {shown})",
+        )
     return plan, topics
 
 
@@ -197,8 +217,14 @@ def command_keys(info: LogInfo, options: ReplayOptions) -> list[str]:
     """The recorded `.../cmd/...` keys (what moves or enables hardware) this replay would
     publish on as they are, not remapped: a live stack on the network would act on them."""
     plan = ReplayPlan(options, info.start_ns, info.end_ns)
-    return sorted(t for t, s in info.topics.items() if s != ALIVE_SCHEMA and plan.wanted(t)
-                  and plan.remap(t) == t and glob_match("**/cmd/**", t))
+    return sorted(
+        t
+        for t, s in info.topics.items()
+        if s != ALIVE_SCHEMA
+        and plan.wanted(t)
+        and plan.remap(t) == t
+        and glob_match("**/cmd/**", t)
+    )
 
 
 def recorded(info: LogInfo, topics: list[str] | None) -> Iterator:
@@ -210,20 +236,31 @@ def recorded(info: LogInfo, topics: list[str] | None) -> Iterator:
     return itertools.chain.from_iterable(read_ordered(info.path, topics))
 
 
-def replay_file(session: zenoh.Session, path: str | os.PathLike, options: ReplayOptions,
-                on_progress=None, stats: ReplayStats | None = None, info: LogInfo | None = None) -> ReplayStats:
+def replay_file(
+    session: zenoh.Session,
+    path: str | os.PathLike,
+    options: ReplayOptions,
+    on_progress=None,
+    stats: ReplayStats | None = None,
+    info: LogInfo | None = None,
+) -> ReplayStats:
     """Replay `path` on `session` (blocking). rate=math.inf: as fast as possible, no pacing."""
     info = info or inspect_log(path)
     plan, topics = plan_for(info, options)
     sink = ZenohSink(session, express=not math.isinf(options.rate))
     try:
-        for topic, schema in info.topics.items():       # declared up front: the first put is not late
+        for topic, schema in info.topics.items():  # declared up front: the first put is not late
             if schema != ALIVE_SCHEMA and plan.wanted(topic):
                 sink.publisher(plan.remap(topic))
+
         def messages():
             log = recorded(info, topics)
-            return log if math.isinf(options.rate) else prefetched(log)   # rate max: no thread in between
+            return (
+                log if math.isinf(options.rate) else prefetched(log)
+            )  # rate max: no thread in between
 
-        return run(plan, messages, sink, ordered=info.complete, on_progress=on_progress, stats=stats)
+        return run(
+            plan, messages, sink, ordered=info.complete, on_progress=on_progress, stats=stats
+        )
     finally:
         sink.close()

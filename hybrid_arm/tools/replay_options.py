@@ -7,12 +7,13 @@ with `@`). A `--topics` glob is taken in Zenoh's canonical form (`KeyExpr.autoca
 `**/**` -> `**`, `**/*` -> `*/**`, `$*$*` -> `$*`); a recorded key is kept when a glob
 `includes` it.
 """
+
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import zenoh
 
@@ -86,7 +87,7 @@ class TopicFilter:
     def _matches(self, key: str) -> bool:
         try:
             concrete = zenoh.KeyExpr(key)
-        except zenoh.ZError:            # a recorded topic that is no key expression: nothing to put it on
+        except zenoh.ZError:  # a recorded topic that is no key expression: nothing to put it on
             return False
         return any(glob.includes(concrete) for glob in self._exprs)
 
@@ -117,7 +118,7 @@ class Remapper:
             out = key
             for old, new in self.pairs:
                 if key == old or key.startswith(old + "/"):
-                    out = new + key[len(old):]
+                    out = new + key[len(old) :]
                     break
             self._cache[key] = out
         return out
@@ -151,11 +152,11 @@ def parse_seconds(option: str, text: str | float | None) -> float | None:
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    rate: float = 1.0                                   # x real time; math.inf: as fast as possible
-    start_s: float = 0.0                                # window, seconds from the log's start
-    end_s: float | None = None                          # inclusive; None: the log's end
-    topics: tuple[str, ...] = ()                        # canonical globs on the recorded keys; () keeps all
-    remaps: tuple[tuple[str, str], ...] = ()            # (OLD, NEW) key prefixes
+    rate: float = 1.0  # x real time; math.inf: as fast as possible
+    start_s: float = 0.0  # window, seconds from the log's start
+    end_s: float | None = None  # inclusive; None: the log's end
+    topics: tuple[str, ...] = ()  # canonical globs on the recorded keys; () keeps all
+    remaps: tuple[tuple[str, str], ...] = ()  # (OLD, NEW) key prefixes
     loop: bool = False
     restamp: bool = False
 
@@ -163,17 +164,29 @@ class ReplayOptions:
         if not (self.rate > 0):
             raise OptionError("--rate", f"must be > 0, got {self.rate!r}")
         if not (math.isfinite(self.start_s) and self.start_s >= 0):
-            raise OptionError("--start", f"must be a finite number of seconds >= 0, got {self.start_s!r}")
+            raise OptionError(
+                "--start", f"must be a finite number of seconds >= 0, got {self.start_s!r}"
+            )
         if self.end_s is not None:
             if not (math.isfinite(self.end_s) and self.end_s >= 0):
-                raise OptionError("--end", f"must be a finite number of seconds >= 0, got {self.end_s!r}")
+                raise OptionError(
+                    "--end", f"must be a finite number of seconds >= 0, got {self.end_s!r}"
+                )
             if self.end_s <= self.start_s:
-                raise OptionError("--end", f"must be after --start ({self.end_s:g} s <= {self.start_s:g} s)")
+                raise OptionError(
+                    "--end", f"must be after --start ({self.end_s:g} s <= {self.start_s:g} s)"
+                )
 
 
-def make_options(rate: str | float = "1", start: str | float | None = None, end: str | float | None = None,
-                 topics: Iterable[str] | None = None, remaps: Iterable[str] | None = None,
-                 loop: bool = False, restamp: bool = False) -> ReplayOptions:
+def make_options(
+    rate: str | float = "1",
+    start: str | float | None = None,
+    end: str | float | None = None,
+    topics: Iterable[str] | None = None,
+    remaps: Iterable[str] | None = None,
+    loop: bool = False,
+    restamp: bool = False,
+) -> ReplayOptions:
     """ReplayOptions from command-line strings; an OptionError names the bad option."""
     globs = tuple(str(key_expr("--topics", g.strip(), wildcards=True)) for g in (topics or ()))
     pairs = tuple(parse_remap(r) for r in (remaps or ()))
@@ -182,5 +195,12 @@ def make_options(rate: str | float = "1", start: str | float | None = None, end:
         if olds.count(old) > 1:
             raise OptionError("--remap", f"{old!r} is remapped twice")
     start_s = parse_seconds("--start", start)
-    return ReplayOptions(rate=parse_rate(rate), start_s=0.0 if start_s is None else start_s,
-                         end_s=parse_seconds("--end", end), topics=globs, remaps=pairs, loop=loop, restamp=restamp)
+    return ReplayOptions(
+        rate=parse_rate(rate),
+        start_s=0.0 if start_s is None else start_s,
+        end_s=parse_seconds("--end", end),
+        topics=globs,
+        remaps=pairs,
+        loop=loop,
+        restamp=restamp,
+    )

@@ -10,6 +10,7 @@ advances the twin to cycle k - 1, with every drive's command for k - 1 already i
 the transport delay `AxisPhysics` models with its queue). Not modelled here: backlash and
 friction ripple (MuJoCo's joint friction is Coulomb and viscous only).
 """
+
 from __future__ import annotations
 
 import math
@@ -56,7 +57,7 @@ class SharedTwin:
             if twin.time_s + dt / 2 >= time_s:
                 return
             while twin.time_s + dt / 2 < time_s:
-                q, v = twin.joint_state()        # plain floats: the loops are scalar Python
+                q, v = twin.joint_state()  # plain floats: the loops are scalar Python
                 for index, axis in axes:
                     forces[index] = axis.control(q[index], v[index], dt)
                 twin.command(forces / self.gear)
@@ -135,8 +136,9 @@ class TwinAxis:
         return (self.load - p.home_switch) * p.switch_direction >= 0
 
     # ------------------------------------------------------------ stepping
-    def step(self, mode: Drive, target: float = 0.0, velocity_offset: float = 0.0,
-             cycles: int = 1) -> None:
+    def step(
+        self, mode: Drive, target: float = 0.0, velocity_offset: float = 0.0, cycles: int = 1
+    ) -> None:
         """This cycle's command (applied from the twin's next cycle on), then the twin advanced to
         one cycle before this drive's time."""
         period = self.cycle_s * cycles
@@ -168,7 +170,7 @@ class TwinAxis:
             self.effort = 0.0
             return 0.0
         self._i += 1
-        stale = self._i > self._n          # no newer command yet: hold the target, no feed-forward
+        stale = self._i > self._n  # no newer command yet: hold the target, no feed-forward
         share = 1.0 if stale else self._i / self._n
         a_ff = 0.0 if stale else self._a_ff
         if mode == Drive.POSITION:
@@ -204,8 +206,10 @@ def attach_twin(drives, arm_model_path: str | None = None, dynamics=None) -> Sha
 
     arm = load_arm_model(arm_model_path)
     dyn = dynamics or load_dynamics(arm, arm_model_path)
-    joints = [drives.drives[n].physics.load if n in drives.drives else HOME_JOINTS[k]
-              for k, n in enumerate(JOINT_NAMES)]
+    joints = [
+        drives.drives[n].physics.load if n in drives.drives else HOME_JOINTS[k]
+        for k, n in enumerate(JOINT_NAMES)
+    ]
     first = next(iter(drives.drives.values()))
     shared = SharedTwin(Twin(arm, dyn, joints=joints), first.cycle_s)
     for name, drive in drives.drives.items():
