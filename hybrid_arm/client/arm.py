@@ -9,68 +9,120 @@ Every argument is checked here, with the services' own message classes and field
 anything is sent. Refusals raise the contract's error as an exception (errors.py); nothing ever
 waits past its timeout.
 """
+
 from __future__ import annotations
 
 import os
 import threading
 import time
 from collections import deque
-from typing import Any, Callable, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import zenoh
 
 from common.errors import MessageError
 from common.keys import Keys
-from common.messages import (CONTRACT_VERSION, ENCODING, BaseOdom, FKReply, Fault, IKRequest, JointState,
-                             ModeReply, ModeRequest, ModeState, MotionCancel, MotionCancelReply, MotionGoal,
-                             MotionGoalReply, MotionStatus, ServiceInfo, TeleopJog, ToolState)
+from common.messages import (
+    CONTRACT_VERSION,
+    ENCODING,
+    BaseOdom,
+    Fault,
+    FKReply,
+    IKRequest,
+    JointState,
+    MotionStatus,
+    ServiceInfo,
+    TeleopJog,
+    ToolState,
+)
 from common.session import DEFAULT_CONNECT, session_config
 from hybrid_arm.client import errors
 from hybrid_arm.client.batch import ik_batch_request, ik_batch_results
 from hybrid_arm.client.goal import Goal
+from hybrid_arm.client.modes import HOMING_TIMEOUT_S, Modes
+from hybrid_arm.client.motion import Motions
 from hybrid_arm.client.query import DEFAULT_TIMEOUT_S, query
 from hybrid_arm.client.streams import Stream
 from hybrid_arm.client.types import IKResult, Jogger, Joints, Pose, _argument, _floats
 
-HOMING_TIMEOUT_S = 180.0
 __all__ = ["Arm", "DEFAULT_TIMEOUT_S", "HOMING_TIMEOUT_S", "query"]
 
 
-class Arm:
-    """A connection to one arm's stack (keys under `root`). Thread-safe; close it (or use `with`)."""
+class Arm(Modes, Motions):
+    """A connection to one arm's stack (keys under `root`).
 
-    def __init__(self, session: zenoh.Session, root: str = "arm", timeout_s: float = DEFAULT_TIMEOUT_S,
-                 owns_session: bool = False):
+    Thread-safe; close it (or use `with`). The mode requests are in modes.py, the motion goals
+    in motion.py.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        root: str = "arm",
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        owns_session: bool = False,
+    ):
         self.session, self.keys, self.timeout_s = session, Keys(root), timeout_s
         self._owns_session = owns_session
         self._closed = False
         self._lock = threading.Lock()
-        self._latest: dict[str, tuple[bytes, float]] = {}        # key -> (payload, monotonic received)
+        self._latest: dict[str, tuple[bytes, float]] = {}  # key -> (payload, monotonic received)
         self._changed = threading.Condition()
         self._goals: dict[str, Goal] = {}
-        self._early: deque[MotionStatus] = deque(maxlen=256)     # statuses that came before their reply
+        self._early: deque[MotionStatus] = deque(
+            maxlen=256
+        )  # statuses that came before their reply
         self.alive: set[str] = set()
-        self._subs = [session.declare_subscriber(key, self._keep(key)) for key in
-                      (self.keys.state_joints, self.keys.state_tool, self.keys.mode)]
+        self._subs = [
+            session.declare_subscriber(key, self._keep(key))
+            for key in (self.keys.state_joints, self.keys.state_tool, self.keys.mode)
+        ]
         self._subs.append(session.declare_subscriber(self.keys.motion_status, self._on_status))
-        self._subs.append(session.liveliness().declare_subscriber(self.keys.alive("*"), self._on_alive, history=True))
+        self._subs.append(
+            session.liveliness().declare_subscriber(
+                self.keys.alive("*"), self._on_alive, history=True
+            )
+        )
 
     # ---------------------------------------------------------------- life
     @classmethod
-    def connect(cls, endpoint: str | None = None, *, config: str | os.PathLike | None = None, root: str = "arm",
-                timeout_s: float = DEFAULT_TIMEOUT_S, check_version: bool = True) -> "Arm":
+    def connect(
+        cls,
+        endpoint: str | None = None,
+        *,
+        config: str | os.PathLike | None = None,
+        root: str = "arm",
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        check_version: bool = True,
+    ) -> Arm:
         """Open a client session to the router at `endpoint` (default tcp/127.0.0.1:7447) or as a
         Zenoh config file says, and check that the stack speaks this client's contract."""
         connect = [endpoint] if endpoint else (None if config else [DEFAULT_CONNECT])
         conf = session_config(connect, mode="client", config_file=str(config) if config else None)
-        return cls.open(conf, root=root, timeout_s=timeout_s, check_version=check_version,
-                        where=endpoint or str(config))
+        return cls.open(
+            conf,
+            root=root,
+            timeout_s=timeout_s,
+            check_version=check_version,
+            where=endpoint or str(config),
+        )
 
     @classmethod
-    def open(cls, conf: zenoh.Config, *, root: str = "arm", timeout_s: float = DEFAULT_TIMEOUT_S,
-             check_version: bool = True, where: str = "the configured endpoints") -> "Arm":
-        """`connect` with a whole zenoh.Config (e.g. from common.session.session_config_from_args)."""
+    def open(
+        cls,
+        conf: zenoh.Config,
+        *,
+        root: str = "arm",
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        check_version: bool = True,
+        where: str = "the configured endpoints",
+    ) -> Arm:
+        """`connect` with a whole zenoh.Config.
+
+        E.g. one from common.session.session_config_from_args.
+        """
         try:
             session = zenoh.open(conf)
         except zenoh.ZError as exc:
@@ -87,19 +139,26 @@ class Arm:
     def check_version(self) -> list[ServiceInfo]:
         infos = self.info()
         if not infos:
-            raise errors.Unavailable(f"no service answered {self.keys.info} within {self.timeout_s:g} s")
+            raise errors.Unavailable(
+                f"no service answered {self.keys.info} within {self.timeout_s:g} s"
+            )
         wrong = [i for i in infos if i.contract != CONTRACT_VERSION]
         if wrong:
             raise errors.IncompatibleStack(
-                f"this client speaks contract {CONTRACT_VERSION}; " + ", ".join(
-                    f"{i.service} {i.version} speaks {i.contract}" for i in wrong))
+                f"this client speaks contract {CONTRACT_VERSION}; "
+                + ", ".join(f"{i.service} {i.version} speaks {i.contract}" for i in wrong)
+            )
         return infos
 
     def info(self) -> list[ServiceInfo]:
         """One ServiceInfo per running service."""
         self._check_open()
-        replies = self.session.get(self.keys.info, target=zenoh.QueryTarget.ALL, timeout=self.timeout_s,
-                                   consolidation=zenoh.ConsolidationMode.NONE)   # one reply per service, same key
+        replies = self.session.get(
+            self.keys.info,
+            target=zenoh.QueryTarget.ALL,
+            timeout=self.timeout_s,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )  # one reply per service, same key
         out = []
         for reply in replies:
             if reply.ok is not None:
@@ -121,7 +180,7 @@ class Arm:
         if self._owns_session:
             self.session.close()
 
-    def __enter__(self) -> "Arm":
+    def __enter__(self) -> Arm:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -139,27 +198,57 @@ class Arm:
     # ---------------------------------------------------------------- queries
     def _query(self, key: str, request: Any, timeout_s: float | None = None) -> Any:
         self._check_open()
-        try:       # no router: the get finds no queryable and ends at once, so no check before it
-            return query(self.session, key, request, self.timeout_s if timeout_s is None else timeout_s)
+        try:  # no router: the get finds no queryable and ends at once, so no check before it
+            return query(
+                self.session, key, request, self.timeout_s if timeout_s is None else timeout_s
+            )
         except errors.Unavailable:
             if not self.connected:
-                raise errors.Disconnected(f"no router: {key} cannot be reached (the session keeps trying)") from None
+                raise errors.Disconnected(
+                    f"no router: {key} cannot be reached (the session keeps trying)"
+                ) from None
             raise
 
-    def ik(self, position: Sequence[float], orientation: Sequence[float] | None = None, *, pitch: float | None = None,
-           roll: float | None = None, seed: Sequence[float] | None = None, max_solutions: int | None = None,
-           step: float | None = None) -> IKResult:
+    def ik(
+        self,
+        position: Sequence[float],
+        orientation: Sequence[float] | None = None,
+        *,
+        pitch: float | None = None,
+        roll: float | None = None,
+        seed: Sequence[float] | None = None,
+        max_solutions: int | None = None,
+        step: float | None = None,
+    ) -> IKResult:
         """Every IK solution of one pose (full `orientation`, or the paper's `pitch` [+ `roll`])."""
-        request = _argument(lambda: IKRequest(
-            position=_floats(position, "position", (3,)).tolist(),
-            orientation=None if orientation is None else _floats(orientation, "orientation", (4,)).tolist(),
-            pitch=pitch, roll=roll, step=step, max_solutions=max_solutions,
-            seed=None if seed is None else _floats(seed, "seed", (6,)).tolist()))
+        request = _argument(
+            lambda: IKRequest(
+                position=_floats(position, "position", (3,)).tolist(),
+                orientation=None
+                if orientation is None
+                else _floats(orientation, "orientation", (4,)).tolist(),
+                pitch=pitch,
+                roll=roll,
+                step=step,
+                max_solutions=max_solutions,
+                seed=None if seed is None else _floats(seed, "seed", (6,)).tolist(),
+            )
+        )
         reply = self._query(self.keys.ik, request.to_dict())
-        return IKResult(np.asarray(reply["solutions"], dtype=float).reshape(-1, 6), str(reply.get("reason", "")))
+        return IKResult(
+            np.asarray(reply["solutions"], dtype=float).reshape(-1, 6), str(reply.get("reason", ""))
+        )
 
-    def ik_batch(self, positions, orientations=None, *, pitch=None, roll=None, max_solutions: int | None = None,
-                 step: float | None = None) -> list[IKResult]:
+    def ik_batch(
+        self,
+        positions,
+        orientations=None,
+        *,
+        pitch=None,
+        roll=None,
+        max_solutions: int | None = None,
+        step: float | None = None,
+    ) -> list[IKResult]:
         """IK of many poses in one request: `positions` (n, 3) with `orientations` (n, 4), or with
         `pitch` (a number or n numbers; `roll` likewise)."""
         request = ik_batch_request(positions, orientations, pitch, roll, max_solutions, step)
@@ -172,127 +261,30 @@ class Arm:
         if q.ndim == 1:
             r = FKReply.from_dict(reply)
             return Pose(np.array(r.position), np.array(r.orientation), r.within_limits)
-        return [Pose(np.array(p), np.array(o), bool(w)) for p, o, w in
-                zip(reply["position"], reply["orientation"], reply["within_limits"])]
-
-    # ---------------------------------------------------------------- modes
-    def request_mode(self, request: str, timeout_s: float | None = None) -> str:
-        """Any mode request by name; the mode the supervisor answers (HOMING for `home`: see home())."""
-        return self._mode_request(_argument(lambda: ModeRequest(request=request)).request, timeout_s)
-
-    def _mode_request(self, request: str, timeout_s: float | None) -> str:
-        reply = self._query(self.keys.mode_request, ModeRequest(request=request).to_dict(),
-                            timeout_s if timeout_s is not None else max(self.timeout_s, 10.0))
-        return ModeReply.from_dict(reply).mode
-
-    def enable(self, timeout_s: float | None = None) -> str: return self._mode_request("enable", timeout_s)
-    def disable(self, timeout_s: float | None = None) -> str: return self._mode_request("disable", timeout_s)
-    def home(self, timeout_s: float = HOMING_TIMEOUT_S) -> str:
-        """Home every axis; blocks until the supervisor leaves HOMING. Raises NotReady naming the
-        reason when homing ends in another mode than READY (a fault)."""
-        deadline = time.monotonic() + timeout_s
-        mode = self._mode_request("home", timeout_s)
-        while mode == "HOMING":
-            state = self._next_mode(deadline)
-            mode = state.mode
-        if mode != "READY":
-            raise errors.NotReady(f"homing ended in {mode}: {self.mode.reason}")
-        return mode
-    def teleop(self, timeout_s: float | None = None) -> str: return self._mode_request("teleop", timeout_s)
-    def ready(self, timeout_s: float | None = None) -> str: return self._mode_request("ready", timeout_s)
-    def reset(self, timeout_s: float | None = None) -> str: return self._mode_request("reset", timeout_s)
-    def estop(self, timeout_s: float | None = None) -> str: return self._mode_request("estop", timeout_s)
-    def release(self, timeout_s: float | None = None) -> str: return self._mode_request("release", timeout_s)
-
-    def _next_mode(self, deadline: float) -> ModeState:
-        """The next arm/mode published after this call (each is published on change)."""
-        with self._changed:
-            before = self._latest.get(self.keys.mode)
-            while self._latest.get(self.keys.mode) is before:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError("no change of arm/mode in time")
-                self._changed.wait(left)
-            return ModeState.from_bytes(self._latest[self.keys.mode][0])
-
-    def wait_mode(self, predicate: Callable[[ModeState], bool], timeout_s: float | None = None) -> ModeState:
-        """The first arm/mode (the latest, or one to come) for which `predicate` holds."""
-        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
-        state = self.mode
-        while not predicate(state):
-            state = self._next_mode(deadline)
-        return state
+        return [
+            Pose(np.array(p), np.array(o), bool(w))
+            for p, o, w in zip(reply["position"], reply["orientation"], reply["within_limits"])
+        ]
 
     def sim(self, name: str, axis: str, **fields) -> dict:
         """A simulated drive's fault injection (`armctl up --sim` only; docs/motor_bridge.md):
         `sim("emcy", axis="joint3", code=0x2310)`, `sim("heartbeat", axis=..., lost=True)`, ..."""
         return self._query(self.keys.sim(name), {"axis": axis, **fields})
 
-    @property
-    def mode(self) -> ModeState:
-        """The supervisor's latest arm/mode (published on change and at 1 Hz)."""
-        return ModeState.from_bytes(self._wait_latest(self.keys.mode, self.timeout_s)[0])
-
-    # ---------------------------------------------------------------- motion
-    def _goal(self, fields: dict, asynchronous: bool, timeout_s: float | None) -> Goal:
-        request = _argument(lambda: MotionGoal(**fields))
-        reply = MotionGoalReply.from_dict(self._query(self.keys.motion_goal, request.to_dict()))
-        if not reply.accepted:
-            raise errors.GoalRefused(reply.reason, reply.message)
-        goal = Goal(reply.goal_id, request.type, reply.duration, self.cancel)
-        with self._changed:
-            self._goals[goal.goal_id] = goal
-            early = [s for s in self._early if s.goal_id == goal.goal_id]
-        for status in early:
-            goal._feed(status)
-        if not asynchronous:
-            goal.wait(timeout_s)
-        return goal
-
-    def submit(self, goal: dict, *, asynchronous: bool = True, timeout_s: float | None = None) -> Goal:
-        """Any goal as the contract's map (`{"type": ..., ...}`), e.g. one a CLI built."""
-        return self._goal(dict(goal), asynchronous, timeout_s)
-
-    def move_joint(self, joints, *, speed_scale: float = 1.0, asynchronous: bool = False,
-                   timeout_s: float | None = None) -> Goal:
-        return self._goal({"type": "joint", "joints": _floats(joints, "joints", (6,)).tolist(),
-                           "speed_scale": speed_scale}, asynchronous, timeout_s)
-
-    def move_linear(self, position, orientation=None, *, speed_scale: float = 1.0, asynchronous: bool = False,
-                    timeout_s: float | None = None) -> Goal:
-        fields = {"type": "linear", "position": _floats(position, "position", (3,)).tolist(), "speed_scale": speed_scale}
-        if orientation is not None:
-            fields["orientation"] = _floats(orientation, "orientation", (4,)).tolist()
-        return self._goal(fields, asynchronous, timeout_s)
-
-    def reorient(self, orientation, *, speed_scale: float = 1.0, asynchronous: bool = False,
-                 timeout_s: float | None = None) -> Goal:
-        return self._goal({"type": "reorient", "orientation": _floats(orientation, "orientation", (4,)).tolist(),
-                           "speed_scale": speed_scale}, asynchronous, timeout_s)
-
-    def duck(self, under_height: float, travel: float, *, speed_scale: float = 1.0, asynchronous: bool = False,
-             timeout_s: float | None = None) -> Goal:
-        return self._goal({"type": "duck", "under_height": under_height, "travel": travel,
-                           "speed_scale": speed_scale}, asynchronous, timeout_s)
-
-    def hold_pose(self, *, speed_scale: float = 1.0) -> Goal:
-        """Open-ended: returns at once; cancel the goal (or `stop()`) to end it."""
-        return self._goal({"type": "hold_pose", "speed_scale": speed_scale}, True, None)
-
-    def stop(self, *, asynchronous: bool = False, timeout_s: float | None = None) -> Goal:
-        return self._goal({"type": "stop"}, asynchronous, timeout_s)
-
-    def cancel(self, goal_id: str | None = None) -> MotionCancelReply:
-        request = _argument(lambda: MotionCancel(goal_id=goal_id))
-        return MotionCancelReply.from_dict(self._query(self.keys.motion_cancel, request.to_dict()))
-
     # ---------------------------------------------------------------- state
     def joints(self, timeout_s: float | None = None) -> Joints:
         """The latest arm/state/joints (waits for the first up to the timeout)."""
         payload, received = self._wait_latest(self.keys.state_joints, timeout_s)
         s = JointState.from_bytes(payload)
-        return Joints(np.array(s.position), np.array(s.velocity), np.array(s.effort), s.drive_state, s.stamp_ns,
-                      time.monotonic() - received, s.fault)
+        return Joints(
+            np.array(s.position),
+            np.array(s.velocity),
+            np.array(s.effort),
+            s.drive_state,
+            s.stamp_ns,
+            time.monotonic() - received,
+            s.fault,
+        )
 
     def tool(self, timeout_s: float | None = None) -> Pose:
         payload, _ = self._wait_latest(self.keys.state_tool, timeout_s)
@@ -311,7 +303,9 @@ class Arm:
     def _stream(self, key: str, decode, maxsize: int) -> Stream:
         self._check_open()
         stream = Stream(decode, maxsize)
-        sub = self.session.declare_subscriber(key, lambda sample: stream._push(sample.payload.to_bytes()))
+        sub = self.session.declare_subscriber(
+            key, lambda sample: stream._push(sample.payload.to_bytes())
+        )
         stream._undeclare = sub.undeclare
         return stream
 
@@ -319,8 +313,13 @@ class Arm:
     def jog(self, velocity, frame: str = "joint") -> None:
         """One teleop jog (TELEOP mode); silence past the deadman stops it. See `jogging()`."""
         self._check_open()
-        msg = _argument(lambda: TeleopJog(stamp_ns=time.time_ns(), frame=frame,
-                                          velocity=_floats(velocity, "velocity", (6,)).tolist()))
+        msg = _argument(
+            lambda: TeleopJog(
+                stamp_ns=time.time_ns(),
+                frame=frame,
+                velocity=_floats(velocity, "velocity", (6,)).tolist(),
+            )
+        )
         self.session.put(self.keys.teleop_jog, msg.to_bytes(), encoding=ENCODING)
 
     def jogging(self, frame: str = "joint") -> Jogger:
@@ -331,7 +330,9 @@ class Arm:
     def base_odom(self, x: float, vx: float, stamp_ns: int | None = None) -> None:
         """Publish the mobile base's displacement and speed along the rail (for hold_pose)."""
         self._check_open()
-        msg = _argument(lambda: BaseOdom(stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns, x=x, vx=vx))
+        msg = _argument(
+            lambda: BaseOdom(stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns, x=x, vx=vx)
+        )
         self.session.put(self.keys.base_odom, msg.to_bytes(), encoding=ENCODING)
 
     # ---------------------------------------------------------------- receiving
@@ -340,6 +341,7 @@ class Arm:
             with self._changed:
                 self._latest[key] = (sample.payload.to_bytes(), time.monotonic())
                 self._changed.notify_all()
+
         return on_sample
 
     def _wait_latest(self, key: str, timeout_s: float | None) -> tuple[bytes, float]:
@@ -355,21 +357,6 @@ class Arm:
                     raise errors.Unavailable(f"nothing published on {key} within {timeout_s:g} s")
                 self._changed.wait(left)
             return self._latest[key]
-
-    def _on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = MotionStatus.from_bytes(sample.payload.to_bytes())
-        except MessageError:
-            return
-        with self._changed:
-            goal = self._goals.get(status.goal_id)
-            if goal is None:
-                self._early.append(status)
-        if goal is not None:
-            goal._feed(status)
-            if goal.done:
-                with self._changed:
-                    self._goals.pop(goal.goal_id, None)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
