@@ -1,9 +1,10 @@
 """`armctl can monitor` (heartbeats with NMT state names, EMCYs decoded, live) and
 `armctl can record FILE` (every frame into a python-can log file). Both only listen.
 
-The decoding of frames into events is `BusWatch`, pure (frames in, events out, no I/O), so the
-CLI and its tests share it; the commands around it open the bus and print.
+The decoding of frames into events is `BusWatch` (armctl/can_watch.py), pure (frames in, events
+out, no I/O), so the CLI and its tests share it; the commands around it open the bus and print.
 """
+
 from __future__ import annotations
 
 import json
@@ -13,150 +14,47 @@ import sys
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
 
 from armctl.can_bus import bus_args, open_bus
-from armctl.can_codec import NMT_COMMANDS, UsageError, decode_emcy, nmt_state_name, parse_nodes
+from armctl.can_codec import UsageError, parse_nodes
+from armctl.can_watch import BusWatch, event_text
 
 RECORD_SUFFIXES = (".asc", ".blf", ".log")
-SILENT_PERIODS = 3          # a heartbeat this many periods late is reported lost ...
-SILENT_MIN_S = 0.3          # ... and never sooner than this (a loaded host, a slow first period)
 REFRESH_S = 0.25
 
 
 def add_monitor_parsers(csub, flags) -> None:
-    mon = csub.add_parser("monitor", parents=[flags], help="heartbeats (NMT states) and EMCYs, live")
-    mon.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    mon = csub.add_parser(
+        "monitor", parents=[flags], help="heartbeats (NMT states) and EMCYs, live"
+    )
+    mon.add_argument(
+        "--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)"
+    )
     mon.add_argument("--nodes", default="1-127", help="only these node ids, e.g. 1-6 (default all)")
-    rec = csub.add_parser("record", parents=[flags], help="the bus into a python-can log file (.asc, .blf, .log)")
-    rec.add_argument("file", metavar="FILE", help="by extension: .asc (Vector ASCII), .blf (Vector binary), "
-                                                   ".log (SocketCAN candump)")
-    rec.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    rec = csub.add_parser(
+        "record", parents=[flags], help="the bus into a python-can log file (.asc, .blf, .log)"
+    )
+    rec.add_argument(
+        "file",
+        metavar="FILE",
+        help="by extension: .asc (Vector ASCII), .blf (Vector binary), .log (SocketCAN candump)",
+    )
+    rec.add_argument(
+        "--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)"
+    )
     rec.add_argument("--count", type=int, metavar="N", help="stop after N frames")
-
-
-@dataclass
-class NodeSeen:
-    node: int
-    state: str | None = None
-    heartbeats: int = 0
-    first_s: float = 0.0
-    last_s: float = 0.0
-    emcys: int = 0
-    last_emcy: dict | None = None
-    lost: bool = False
-
-    @property
-    def period_s(self) -> float | None:
-        return (self.last_s - self.first_s) / (self.heartbeats - 1) if self.heartbeats > 1 else None
-
-
-@dataclass
-class BusWatch:
-    """Heartbeat, EMCY and NMT frames of the watched nodes, as events (dicts)."""
-
-    nodes: frozenset[int]
-    warning_codes: frozenset[int] = frozenset()      # the bridge's EMCY warnings (no stop)
-    seen: dict[int, NodeSeen] = field(default_factory=dict)
-    frames: int = 0
-    sync: int = 0
-    error_frames: int = 0
-
-    def frame(self, msg: can.Message, t_s: float) -> list[dict]:
-        self.frames += 1
-        if msg.is_error_frame:
-            self.error_frames += 1
-            return [{"event": "error_frame", "t_s": t_s, "id": msg.arbitration_id, "data": bytes(msg.data).hex()}]
-        if msg.is_extended_id or msg.is_remote_frame:
-            return []
-        cob, base, nid = msg.arbitration_id, msg.arbitration_id & 0x780, msg.arbitration_id & 0x7F
-        if cob == 0x080:
-            self.sync += 1
-            return []
-        if cob == 0 and len(msg.data) >= 2:
-            target = msg.data[1]
-            return [{"event": "nmt", "t_s": t_s, "command": NMT_COMMANDS.get(msg.data[0], f"0x{msg.data[0]:02X}"),
-                     "node": target or "all"}]
-        if nid not in self.nodes:
-            return []
-        if base == 0x700 and len(msg.data) >= 1:
-            return self._heartbeat(nid, msg.data[0], t_s)
-        if base == 0x080:
-            emcy = decode_emcy(nid, bytes(msg.data))
-            emcy["class"] = ("reset" if emcy["code"] == 0 else
-                             "warning" if emcy["code"] in self.warning_codes else "error")
-            node = self._node(nid)
-            node.emcys, node.last_emcy = node.emcys + 1, emcy
-            return [{"event": "emcy", "t_s": t_s, **emcy}]
-        return []
-
-    def _node(self, nid: int) -> NodeSeen:
-        return self.seen.setdefault(nid, NodeSeen(nid))
-
-    def _heartbeat(self, nid: int, byte: int, t_s: float) -> list[dict]:
-        node = self._node(nid)
-        state = nmt_state_name(byte)
-        events = []
-        if byte == 0:
-            events.append({"event": "bootup", "t_s": t_s, "node": nid})
-            node.heartbeats = 0         # a rebooted node's period starts again
-        elif node.state != state or node.lost or node.heartbeats == 0:
-            events.append({"event": "heartbeat", "t_s": t_s, "node": nid, "state": state, "previous": node.state})
-        if node.heartbeats == 0:
-            node.first_s = t_s
-        node.state, node.last_s, node.lost = state, t_s, False
-        node.heartbeats += 1
-        return events
-
-    def silence(self, t_s: float) -> list[dict]:
-        """Nodes whose heartbeats stopped: one event each until they come back."""
-        events = []
-        for node in self.seen.values():
-            period = node.period_s
-            if node.lost or period is None:
-                continue
-            if t_s - node.last_s > max(SILENT_PERIODS * period, SILENT_MIN_S):
-                node.lost = True
-                events.append({"event": "heartbeat_lost", "t_s": t_s, "node": node.node,
-                               "silent_s": round(t_s - node.last_s, 3), "last_state": node.state})
-        return events
-
-    def summary(self, duration_s: float) -> dict:
-        nodes = [{"node": n.node, "state": "LOST" if n.lost else n.state, "heartbeats": n.heartbeats,
-                  "period_ms": None if n.period_s is None else round(n.period_s * 1000, 1), "emcys": n.emcys,
-                  "last_emcy": n.last_emcy} for n in sorted(self.seen.values(), key=lambda n: n.node)]
-        return {"event": "summary", "duration_s": round(duration_s, 3), "frames": self.frames,
-                "sync_hz": round(self.sync / duration_s, 1) if duration_s > 0 else 0.0,
-                "error_frames": self.error_frames, "nodes": nodes}
-
-
-def event_text(e: dict) -> str:
-    t = f"{e['t_s']:8.3f} s"
-    kind = e["event"]
-    if kind == "heartbeat":
-        was = f" (was {e['previous']})" if e["previous"] else ""
-        return f"{t}  node {e['node']:3d}  {e['state']}{was}"
-    if kind == "bootup":
-        return f"{t}  node {e['node']:3d}  BOOT-UP (the node (re)started: defaults, PRE-OPERATIONAL next)"
-    if kind == "heartbeat_lost":
-        return f"{t}  node {e['node']:3d}  heartbeat LOST ({e['silent_s']:.2f} s silent, last {e['last_state']})"
-    if kind == "emcy":
-        bits = ", ".join(e["register_bits"]) or "none"
-        return (f"{t}  node {e['node']:3d}  EMCY {e['class']} 0x{e['code']:04X} {e['text']}; error register 0x"
-                f"{e['error_register']:02X} ({bits}); manufacturer [{e['manufacturer']}]")
-    if kind == "nmt":
-        return f"{t}  NMT master: {e['command']} -> node {e['node']}"
-    return f"{t}  error frame 0x{e['id']:X} [{e['data']}]"
 
 
 @contextmanager
 def stop_on_signals():
     """SIGINT/SIGTERM set the event instead of raising: the file or summary is still written."""
     stop = threading.Event()
-    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {
+        sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         yield stop
     finally:
@@ -188,8 +86,12 @@ def run_monitor(args) -> int:
     started = time.monotonic()
     notifier = can.Notifier(bus, [listener], timeout=0.1)
     show = _Display(args.json)
-    print(f"monitoring {where.interface}/{where.channel}" + (f" for {duration:g} s" if duration else " (Ctrl-C stops)"),
-          file=sys.stderr, flush=True)
+    print(
+        f"monitoring {where.interface}/{where.channel}"
+        + (f" for {duration:g} s" if duration else " (Ctrl-C stops)"),
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         with stop_on_signals() as stop:
             while not stop.is_set():
@@ -212,9 +114,16 @@ def run_monitor(args) -> int:
 def emcy_warning_codes(args) -> frozenset[int]:
     """cycle.emcy_warning_codes of bridge.toml: the EMCYs the bridge reports without stopping."""
     from common.config import load_overlaid_toml
-    cycle = load_overlaid_toml("services.motor_bridge", "bridge.toml", args.bridge_config).get("cycle", {})
+
+    cycle = load_overlaid_toml("services.motor_bridge", "bridge.toml", args.bridge_config).get(
+        "cycle", {}
+    )
     codes = cycle.get("emcy_warning_codes", [])
-    return frozenset(c for c in codes if isinstance(c, int)) if isinstance(codes, list) else frozenset()
+    return (
+        frozenset(c for c in codes if isinstance(c, int))
+        if isinstance(codes, list)
+        else frozenset()
+    )
 
 
 class _Display:
@@ -223,12 +132,14 @@ class _Display:
     def __init__(self, as_json: bool):
         self.as_json = as_json
         self.live = None
-        self._drawn = 0.0             # a busy bus brings thousands of frames/s: redraw 4 times/s
+        self._drawn = 0.0  # a busy bus brings thousands of frames/s: redraw 4 times/s
         if not as_json:
             from armctl.can_cmd import console
+
             self.console = console()
             if self.console.is_terminal:
                 from rich.live import Live
+
                 self.live = Live(console=self.console, refresh_per_second=4, transient=True)
                 self.live.start()
 
@@ -251,21 +162,30 @@ class _Display:
             print(json.dumps(summary), flush=True)
             return
         self.console.print(_table(summary["nodes"]))
-        self.console.print(f"{summary['frames']} frames in {summary['duration_s']:.1f} s, SYNC "
-                           f"{summary['sync_hz']:g} Hz, {summary['error_frames']} error frames", markup=False)
+        self.console.print(
+            f"{summary['frames']} frames in {summary['duration_s']:.1f} s, SYNC "
+            f"{summary['sync_hz']:g} Hz, {summary['error_frames']} error frames",
+            markup=False,
+        )
 
 
 def _table(nodes: list[dict]):
     from rich.markup import escape
     from rich.table import Table
+
     table = Table(title="nodes heard")
     for col in ("node", "NMT state", "heartbeats", "period [ms]", "EMCYs", "last EMCY"):
         table.add_column(escape(col), no_wrap=True)
     for n in nodes:
         emcy = n["last_emcy"]
-        table.add_row(str(n["node"]), n["state"] or "-", str(n["heartbeats"]),
-                      "-" if n["period_ms"] is None else f"{n['period_ms']:g}", str(n["emcys"]),
-                      f"0x{emcy['code']:04X} {emcy['text']}" if emcy else "-")
+        table.add_row(
+            str(n["node"]),
+            n["state"] or "-",
+            str(n["heartbeats"]),
+            "-" if n["period_ms"] is None else f"{n['period_ms']:g}",
+            str(n["emcys"]),
+            f"0x{emcy['code']:04X} {emcy['text']}" if emcy else "-",
+        )
     return table
 
 
@@ -284,7 +204,10 @@ class _Counter(can.Listener):
 def record_path(text: str) -> Path:
     path = Path(text)
     if path.suffix.lower() not in RECORD_SUFFIXES:
-        raise UsageError("FILE", f"expected a name ending in {', '.join(RECORD_SUFFIXES)} (the format), got {text!r}")
+        raise UsageError(
+            "FILE",
+            f"expected a name ending in {', '.join(RECORD_SUFFIXES)} (the format), got {text!r}",
+        )
     if not path.parent.is_dir():
         raise UsageError("FILE", f"directory {str(path.parent)!r} does not exist")
     return path
@@ -314,7 +237,8 @@ def run_record(args) -> int:
                     break
                 counter.done.wait(min(REFRESH_S, left) if left is not None else REFRESH_S)
     finally:
-        notifier.stop()        # stops its listeners too: the writer closes (BLF writes its last container)
+        # Stops its listeners too: the writer closes (BLF writes its last container).
+        notifier.stop()
         bus.shutdown()
     elapsed = time.monotonic() - started
     report = {"file": str(path), "frames": counter.count, "duration_s": round(elapsed, 3)}
