@@ -5,6 +5,7 @@ client library's Goal (hybrid_arm.client), as any program would.
 Human units: mm and degrees in, mm and degrees out; `--json` prints the SI reply and the
 final status.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,19 +25,27 @@ def add_parser(sub) -> None:
     def goal_parser(name: str, help_text: str):
         p = kinds.add_parser(name, help=help_text)
         add_session_args(p)
-        p.add_argument("--speed-scale", type=float, default=1.0, metavar="S", help="0 < S <= 1 (default 1)")
+        p.add_argument(
+            "--speed-scale", type=float, default=1.0, metavar="S", help="0 < S <= 1 (default 1)"
+        )
         p.add_argument("--no-wait", action="store_true", help="return once the goal is accepted")
-        p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="for replies (default 5 s)")
+        p.add_argument(
+            "--timeout", type=float, default=5.0, metavar="S", help="for replies (default 5 s)"
+        )
         p.add_argument("--json", action="store_true")
         return p
 
     def orientation_args(p, required: bool):
         how = p.add_mutually_exclusive_group(required=required)
         how.add_argument("--quat", type=float, nargs=4, metavar=("X", "Y", "Z", "W"))
-        how.add_argument("--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="fixed-axis, deg")
+        how.add_argument(
+            "--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="fixed-axis, deg"
+        )
 
     p = goal_parser("joint", "synchronized S-curve in joint space")
-    p.add_argument("joints", type=float, nargs=6, metavar="Q", help="slider1 slider2 [mm] joint1..joint4 [deg]")
+    p.add_argument(
+        "joints", type=float, nargs=6, metavar="Q", help="slider1 slider2 [mm] joint1..joint4 [deg]"
+    )
     p = goal_parser("linear", "straight line of the end point in frame A")
     for axis in "xyz":
         p.add_argument(f"{axis}_mm", type=float)
@@ -46,12 +55,18 @@ def add_parser(sub) -> None:
     p = goal_parser("duck", "split down under a height, travel along the rail, rise back")
     p.add_argument("under_height_mm", type=float)
     p.add_argument("travel_mm", type=float)
-    p = goal_parser("hold", "keep the end pose fixed in the world while the base moves (arm/base/odom)")
-    p.add_argument("--duration", type=float, metavar="S", help="cancel after S seconds (default: until Ctrl-C)")
+    p = goal_parser(
+        "hold", "keep the end pose fixed in the world while the base moves (arm/base/odom)"
+    )
+    p.add_argument(
+        "--duration", type=float, metavar="S", help="cancel after S seconds (default: until Ctrl-C)"
+    )
     goal_parser("stop", "jerk-limited stop")
     move.set_defaults(run=run_move)
 
-    cancel = sub.add_parser("cancel", help="cancel the active goal (or GOAL_ID): a jerk-limited stop")
+    cancel = sub.add_parser(
+        "cancel", help="cancel the active goal (or GOAL_ID): a jerk-limited stop"
+    )
     add_session_args(cancel)
     cancel.add_argument("goal_id", nargs="?")
     cancel.add_argument("--timeout", type=float, default=5.0, metavar="S")
@@ -87,49 +102,83 @@ def goal_request(args) -> dict:
 
 def _describe(state) -> str:
     from common.config import JOINT_NAMES
-    return ", ".join(f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
-                     for i, (n, v) in enumerate(zip(JOINT_NAMES, state.position)))
+
+    return ", ".join(
+        f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
+        for i, (n, v) in enumerate(zip(JOINT_NAMES, state.position))
+    )
 
 
 def run_move(args: argparse.Namespace) -> int:
     from armctl.connect import open_arm
-    from hybrid_arm.client import ArgumentError, ArmClientError, GoalRefused, RequestError, Unavailable
+    from hybrid_arm.client import ArmClientError
+
     goal = goal_request(args)
     with open_arm(args, timeout_s=args.timeout) as arm:
-        try:
-            handle = arm.submit(goal)
-        except Unavailable:
-            print(f"armctl: nothing answered on {arm.keys.motion_goal}; is the trajectory service running?", file=sys.stderr)
-            return 2
-        except GoalRefused as exc:
-            print(f"armctl: goal refused: {exc.reason}: {exc.message}", file=sys.stderr)
-            return 1
-        except (RequestError, ArgumentError) as exc:
-            code = getattr(exc, "code", "bad_request")
-            print(f"armctl: goal not taken: {code}: {exc.message}", file=sys.stderr)
-            return 1
+        handle = _submit(arm, goal)
         if not args.json:
-            print(f"goal {handle.goal_id} accepted ({goal['type']}"
-                  + (f", {handle.duration:.2f} s" if handle.duration is not None else ", open-ended") + ")")
+            print(
+                f"goal {handle.goal_id} accepted ({goal['type']}"
+                + (f", {handle.duration:.2f} s" if handle.duration is not None else ", open-ended")
+                + ")"
+            )
         if args.no_wait:
             return 0
         final = _follow(handle, args)
         if final is None and handle.lost:
-            print(f"armctl: the trajectory service went away during goal {handle.goal_id} "
-                  f"({arm.keys.alive('trajectory')} ended); the motor bridge holds or stops the arm", file=sys.stderr)
+            print(
+                f"armctl: the trajectory service went away during goal {handle.goal_id} "
+                f"({arm.keys.alive('trajectory')} ended); the motor bridge holds or stops the arm",
+                file=sys.stderr,
+            )
             return 3
         try:
             state = arm.joints(args.timeout)
         except ArmClientError:
             state = None
+    return _print_outcome(args, goal, handle, final, state)
+
+
+def _submit(arm, goal: dict):
+    """The goal's handle once accepted; CommandError when nothing answered (exit 2) or the goal
+    was refused or not taken (exit 1)."""
+    from armctl.command import CommandError
+    from hybrid_arm.client import ArgumentError, GoalRefused, RequestError, Unavailable
+
+    try:
+        return arm.submit(goal)
+    except Unavailable:
+        raise CommandError(
+            f"nothing answered on {arm.keys.motion_goal}; is the trajectory service running?"
+        ) from None
+    except GoalRefused as exc:
+        raise CommandError(f"goal refused: {exc.reason}: {exc.message}", 1) from None
+    except (RequestError, ArgumentError) as exc:
+        code = getattr(exc, "code", "bad_request")
+        raise CommandError(f"goal not taken: {code}: {exc.message}", 1) from None
+
+
+def _print_outcome(args, goal: dict, handle, final, state) -> int:
+    """The goal's end (and where the joints are now); exit 0 when it succeeded (a hold: when it
+    was cancelled), else 1."""
     if args.json:
         reply = {"goal_id": handle.goal_id, "duration": handle.duration}
         print(json.dumps({"goal": reply, "status": final.to_dict() if final else None}))
     else:
-        print(f"{final.state if final else 'no final status'}"
-              + (f": {final.reason}" if final and final.reason else "")
-              + (f"; now {_describe(state)}" if state else ""))
-    return 0 if final is not None and (final.state == "succeeded" or (goal["type"] == "hold_pose" and final.state == "cancelled")) else 1
+        print(
+            f"{final.state if final else 'no final status'}"
+            + (f": {final.reason}" if final and final.reason else "")
+            + (f"; now {_describe(state)}" if state else "")
+        )
+    return (
+        0
+        if final is not None
+        and (
+            final.state == "succeeded"
+            or (goal["type"] == "hold_pose" and final.state == "cancelled")
+        )
+        else 1
+    )
 
 
 def _follow(handle, args):
@@ -137,7 +186,10 @@ def _follow(handle, args):
     Ctrl-C: its final MotionStatus, or None when the trajectory service went away
     (`handle.lost`) or nothing ended it."""
     from hybrid_arm.client import ArmClientError, GoalLost
-    timeout = handle.duration + 10.0 if handle.duration is not None else getattr(args, "duration", None)
+
+    timeout = (
+        handle.duration + 10.0 if handle.duration is not None else getattr(args, "duration", None)
+    )
     try:
         return handle.wait(timeout)
     except GoalLost:
@@ -157,9 +209,22 @@ def _follow(handle, args):
 
 def run_cancel(args: argparse.Namespace) -> int:
     from armctl.connect import call
+
     request = {} if args.goal_id is None else {"goal_id": args.goal_id}
-    reply = call(args, lambda keys: keys.motion_cancel, request, args.timeout, service="trajectory service",
-                 missing_exit=1)
-    print(f"goal {reply['goal_id'] or '(none)'}: {reply['state']}"
-          + (f", stopping in {reply.get('stop_duration', 0):.2f} s" if reply["state"] == "cancelled" else ""))
+    reply = call(
+        args,
+        lambda keys: keys.motion_cancel,
+        request,
+        args.timeout,
+        service="trajectory service",
+        missing_exit=1,
+    )
+    print(
+        f"goal {reply['goal_id'] or '(none)'}: {reply['state']}"
+        + (
+            f", stopping in {reply.get('stop_duration', 0):.2f} s"
+            if reply["state"] == "cancelled"
+            else ""
+        )
+    )
     return 0
