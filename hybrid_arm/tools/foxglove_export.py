@@ -19,6 +19,7 @@ Rates: joint states, setpoints and tool poses come at 500 Hz; transforms, JointS
 poses are thinned to `transform_rate_hz` (50) of log time, which is what a 3D view can show.
 The export keeps every joint state in /joints, so plots of a log lose nothing.
 """
+
 from __future__ import annotations
 
 import logging
@@ -27,12 +28,16 @@ from collections import Counter
 from pathlib import Path
 
 import foxglove
-from foxglove.channels import (FrameTransformsChannel, JointStatesChannel, LogChannel, PoseInFrameChannel,
-                               SceneUpdateChannel)
+from foxglove.channels import (
+    FrameTransformsChannel,
+    JointStatesChannel,
+    LogChannel,
+    PoseInFrameChannel,
+    SceneUpdateChannel,
+)
 from foxglove.messages import JointState as FoxgloveJoint
 from foxglove.messages import JointStates, Log, LogLevel, Pose, PoseInFrame, Quaternion, Vector3
 
-from hybrid_arm.tools import foxglove_scene as scene
 from common import messages as msgs
 from common.config import JOINT_NAMES, load_arm_model
 from common.errors import ArmError
@@ -40,6 +45,7 @@ from common.keys import Keys
 from common.mcaplog import ReadResult, read_log, read_schemas
 from common.schemas import json_schema
 from hybrid_arm.kinematics.core import ArmKinematics
+from hybrid_arm.tools import foxglove_scene as scene
 
 log = logging.getLogger("armctl.foxglove")
 
@@ -47,14 +53,28 @@ TOPIC_TF, TOPIC_SCENE = "/tf", "/scene"
 TOPIC_TF_CMD, TOPIC_SCENE_CMD = "/tf_cmd", "/scene_cmd"
 TOPIC_JOINT_STATES, TOPIC_JOINTS, TOPIC_TOOL = "/joint_states", "/joints", "/tool_pose"
 TOPIC_MODE, TOPIC_FAULTS = "/mode", "/faults"
-TOPICS = (TOPIC_TF, TOPIC_SCENE, TOPIC_TF_CMD, TOPIC_SCENE_CMD, TOPIC_JOINT_STATES, TOPIC_JOINTS, TOPIC_TOOL,
-          TOPIC_MODE, TOPIC_FAULTS)
+TOPICS = (
+    TOPIC_TF,
+    TOPIC_SCENE,
+    TOPIC_TF_CMD,
+    TOPIC_SCENE_CMD,
+    TOPIC_JOINT_STATES,
+    TOPIC_JOINTS,
+    TOPIC_TOOL,
+    TOPIC_MODE,
+    TOPIC_FAULTS,
+)
 
 TRANSFORM_RATE_HZ = 50.0
-SCENE_PERIOD_NS = 1_000_000_000       # the scene again every second: late joiners and seeks see the arm
-GHOST_TIMEOUT_NS = 500_000_000        # no setpoint for this long (the trajectory is idle): no ghost
+SCENE_PERIOD_NS = 1_000_000_000  # the scene again every second: late joiners and seeks see the arm
+GHOST_TIMEOUT_NS = 500_000_000  # no setpoint for this long (the trajectory is idle): no ghost
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-FAULT_LEVELS = {"info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error, "fatal": LogLevel.Fatal}
+FAULT_LEVELS = {
+    "info": LogLevel.Info,
+    "warning": LogLevel.Warning,
+    "error": LogLevel.Error,
+    "fatal": LogLevel.Fatal,
+}
 
 
 class ExportError(ArmError):
@@ -68,7 +88,9 @@ class Throttle:
         self.period_ns, self.last = period_ns, None
 
     def due(self, t_ns: int) -> bool:
-        if self.last is None or t_ns - self.last >= self.period_ns or t_ns < self.last:   # < : clock went back
+        if (
+            self.last is None or t_ns - self.last >= self.period_ns or t_ns < self.last
+        ):  # < : clock went back
             self.last = t_ns
             return True
         return False
@@ -78,7 +100,12 @@ class ArmChannels:
     """The channels above on `context`, fed decoded messages and the time (ns) they count at
     (log time: arrival live, the recorder's log time in an export). Counts what it logged."""
 
-    def __init__(self, context: foxglove.Context, kin: ArmKinematics, transform_rate_hz: float = TRANSFORM_RATE_HZ):
+    def __init__(
+        self,
+        context: foxglove.Context,
+        kin: ArmKinematics,
+        transform_rate_hz: float = TRANSFORM_RATE_HZ,
+    ):
         period = int(1e9 / transform_rate_hz) if transform_rate_hz > 0 else 0
         self.kin = kin
         self.tf = FrameTransformsChannel(TOPIC_TF, context=context)
@@ -86,14 +113,21 @@ class ArmChannels:
         self.tf_cmd = FrameTransformsChannel(TOPIC_TF_CMD, context=context)
         self.scene_cmd = SceneUpdateChannel(TOPIC_SCENE_CMD, context=context)
         self.joint_states = JointStatesChannel(TOPIC_JOINT_STATES, context=context)
-        self.joints = foxglove.Channel(TOPIC_JOINTS, schema={**json_schema(msgs.JointState), "title": "arm.JointState"},
-                                       context=context)
+        self.joints = foxglove.Channel(
+            TOPIC_JOINTS,
+            schema={**json_schema(msgs.JointState), "title": "arm.JointState"},
+            context=context,
+        )
         self.tool = PoseInFrameChannel(TOPIC_TOOL, context=context)
         self.mode = LogChannel(TOPIC_MODE, context=context)
         self.faults = LogChannel(TOPIC_FAULTS, context=context)
         self.counts: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
-        self._tf_due, self._cmd_due, self._tool_due = Throttle(period), Throttle(period), Throttle(period)
+        self._tf_due, self._cmd_due, self._tool_due = (
+            Throttle(period),
+            Throttle(period),
+            Throttle(period),
+        )
         self._scene_due = Throttle(SCENE_PERIOD_NS)
         self._bodies = [scene.rail_body(kin.model)] + scene.arm_bodies(kin.model)
         self._ghost = scene.arm_bodies(kin.model, scene.GHOST_PREFIX, ghost=True)
@@ -118,10 +152,16 @@ class ArmChannels:
             log.debug("joint state not drawn: %s", exc)
             return
         self._log(self.tf, TOPIC_TF, scene.frame_transforms(links, js.stamp_ns), t_ns)
-        joints = [FoxgloveJoint(name=n, position=p, velocity=v, effort=e)
-                  for n, p, v, e in zip(JOINT_NAMES, js.position, js.velocity, js.effort)]
-        self._log(self.joint_states, TOPIC_JOINT_STATES, JointStates(timestamp=scene.timestamp(js.stamp_ns),
-                                                                     joints=joints), t_ns)
+        joints = [
+            FoxgloveJoint(name=n, position=p, velocity=v, effort=e)
+            for n, p, v, e in zip(JOINT_NAMES, js.position, js.velocity, js.effort)
+        ]
+        self._log(
+            self.joint_states,
+            TOPIC_JOINT_STATES,
+            JointStates(timestamp=scene.timestamp(js.stamp_ns), joints=joints),
+            t_ns,
+        )
         self.tick(t_ns)
 
     def command(self, cmd: msgs.JointCommand, t_ns: int) -> None:
@@ -142,26 +182,51 @@ class ArmChannels:
     def tool_state(self, ts: msgs.ToolState, t_ns: int) -> None:
         if self._tool_due.due(t_ns):
             (x, y, z), (qx, qy, qz, qw) = ts.position, ts.orientation
-            pose = Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
-            self._log(self.tool, TOPIC_TOOL, PoseInFrame(timestamp=scene.timestamp(ts.stamp_ns),
-                                                         frame_id=scene.FRAME_A, pose=pose), t_ns)
+            pose = Pose(
+                position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)
+            )
+            self._log(
+                self.tool,
+                TOPIC_TOOL,
+                PoseInFrame(
+                    timestamp=scene.timestamp(ts.stamp_ns), frame_id=scene.FRAME_A, pose=pose
+                ),
+                t_ns,
+            )
 
     def mode_state(self, ms: msgs.ModeState, t_ns: int) -> None:
         """Logged when the mode (or its reason) changes; the 1 Hz repeats only refresh the label."""
         if self._mode == (ms.mode, ms.reason):
             return
         self._mode = (ms.mode, ms.reason)
-        text = f"{ms.mode}" + (f": {ms.reason}" if ms.reason else "") + \
-            (f" (missing: {', '.join(ms.missing)})" if ms.missing else "")
+        text = (
+            f"{ms.mode}"
+            + (f": {ms.reason}" if ms.reason else "")
+            + (f" (missing: {', '.join(ms.missing)})" if ms.missing else "")
+        )
         level = LogLevel.Error if ms.mode in scene.ALARM_MODES else LogLevel.Info
-        self._log(self.mode, TOPIC_MODE, Log(timestamp=scene.timestamp(ms.stamp_ns), level=level, message=text,
-                                             name="supervisor"), t_ns)
+        self._log(
+            self.mode,
+            TOPIC_MODE,
+            Log(
+                timestamp=scene.timestamp(ms.stamp_ns), level=level, message=text, name="supervisor"
+            ),
+            t_ns,
+        )
         self._scene_wanted = True
 
     def fault(self, f: msgs.Fault, t_ns: int) -> None:
-        self._log(self.faults, TOPIC_FAULTS, Log(timestamp=scene.timestamp(f.stamp_ns),
-                                                 level=FAULT_LEVELS.get(f.severity, LogLevel.Unknown),
-                                                 message=f"{f.code}: {f.message}", name=f.source), t_ns)
+        self._log(
+            self.faults,
+            TOPIC_FAULTS,
+            Log(
+                timestamp=scene.timestamp(f.stamp_ns),
+                level=FAULT_LEVELS.get(f.severity, LogLevel.Unknown),
+                message=f"{f.code}: {f.message}",
+                name=f.source,
+            ),
+            t_ns,
+        )
 
     def request_scene(self) -> None:
         """Send the scene at the next tick (a client just subscribed)."""
@@ -172,11 +237,19 @@ class ArmChannels:
         if self._scene_due.due(t_ns) or self._scene_wanted:
             self._scene_wanted = False
             self._scene_due.last = t_ns
-            bodies = self._bodies + ([scene.mode_body(self.kin.model, *self._mode)] if self._mode else [])
+            bodies = self._bodies + (
+                [scene.mode_body(self.kin.model, *self._mode)] if self._mode else []
+            )
             self._log(self.scene, TOPIC_SCENE, scene.scene_update(bodies, t_ns), t_ns)
             if self._ghost_shown:
-                self._log(self.scene_cmd, TOPIC_SCENE_CMD, scene.scene_update(self._ghost, t_ns), t_ns)
-        if self._ghost_shown and self._last_cmd_ns is not None and t_ns - self._last_cmd_ns > GHOST_TIMEOUT_NS:
+                self._log(
+                    self.scene_cmd, TOPIC_SCENE_CMD, scene.scene_update(self._ghost, t_ns), t_ns
+                )
+        if (
+            self._ghost_shown
+            and self._last_cmd_ns is not None
+            and t_ns - self._last_cmd_ns > GHOST_TIMEOUT_NS
+        ):
             self._ghost_shown = False
             self._log(self.scene_cmd, TOPIC_SCENE_CMD, scene.scene_clear(t_ns), t_ns)
 
@@ -195,40 +268,41 @@ INPUTS = {
 def _recorded_topics(src: Path) -> list[str]:
     """The log's topics: from the summary when the file has one, else a scan of its records."""
     from mcap.reader import make_reader
+
     try:
         with open(src, "rb") as f:
             summary = make_reader(f).get_summary()
         if summary is not None:
             return [c.topic for c in summary.channels.values()]
-    except Exception as exc:       # a killed writer's file, or not an MCAP at all
+    except Exception as exc:  # a killed writer's file, or not an MCAP at all
         log.debug("%s: no summary (%s); scanning", src, exc)
     return list(read_schemas(src))
 
 
 def _root_of(src: Path, topics: list[str], root: str | None) -> str:
     suffix = "/" + "state/joints"
-    roots = sorted({t[:-len(suffix)] for t in topics if t.endswith(suffix)})
+    roots = sorted({t[: -len(suffix)] for t in topics if t.endswith(suffix)})
     if root is not None:
         root = Keys(root).root
         if root not in roots:
-            raise ExportError(f"{src}: no joint states under {root}/ (found: {', '.join(roots) or 'none'})")
+            raise ExportError(
+                f"{src}: no joint states under {root}/ (found: {', '.join(roots) or 'none'})"
+            )
         return root
     if not roots:
-        raise ExportError(f"{src}: no joint states (<root>/state/joints) in the log: nothing to draw")
+        raise ExportError(
+            f"{src}: no joint states (<root>/state/joints) in the log: nothing to draw"
+        )
     if len(roots) > 1:
-        raise ExportError(f"{src}: joint states of several arms ({', '.join(roots)}); export one root at a time")
+        raise ExportError(
+            f"{src}: joint states of several arms ({', '.join(roots)}); export one root at a time"
+        )
     return roots[0]
 
 
-def export_log(src: str, dst: str, root: str | None = None, transform_rate_hz: float = TRANSFORM_RATE_HZ) -> dict:
-    """Write `dst`, an MCAP with Foxglove's schemas (see the module doc), from the recorded log `src`.
-
-    The root is the one arm whose joint states the log holds (or `root`). `dst` is written
-    under a temporary name and renamed at the end, so a failed export leaves no partial file;
-    an existing `dst` is replaced. Returns a summary: per output topic the messages written,
-    what was skipped, whether the source was complete. Raises ExportError for a log it cannot
-    export (missing, not MCAP, no joint states, several arms).
-    """
+def _checked_paths(src: str, dst: str) -> tuple[Path, Path]:
+    """Both paths; ExportError unless `src` is an MCAP file and `dst` another file in a
+    directory."""
     src_p, dst_p = Path(src), Path(dst)
     if not src_p.is_file():
         raise ExportError(f"{src}: no such log file")
@@ -239,6 +313,21 @@ def export_log(src: str, dst: str, root: str | None = None, transform_rate_hz: f
             raise ExportError(f"{src}: not an MCAP file")
     if not dst_p.parent.is_dir():
         raise ExportError(f"{dst}: directory {dst_p.parent} does not exist")
+    return src_p, dst_p
+
+
+def export_log(
+    src: str, dst: str, root: str | None = None, transform_rate_hz: float = TRANSFORM_RATE_HZ
+) -> dict:
+    """Write `dst`, an MCAP with Foxglove's schemas (module doc), from the recorded log `src`.
+
+    The root is the one arm whose joint states the log holds (or `root`). `dst` is written
+    under a temporary name and renamed at the end, so a failed export leaves no partial file;
+    an existing `dst` is replaced. Returns a summary: per output topic the messages written,
+    what was skipped, whether the source was complete. Raises ExportError for a log it cannot
+    export (missing, not MCAP, no joint states, several arms).
+    """
+    src_p, dst_p = _checked_paths(src, dst)
     root = _root_of(src_p, _recorded_topics(src_p), root)
     handlers = {f"{root}/{key}": value for key, value in INPUTS.items()}
     kin = ArmKinematics(load_arm_model())
@@ -252,7 +341,7 @@ def export_log(src: str, dst: str, root: str | None = None, transform_rate_hz: f
             cls, feed = handlers[m.topic]
             try:
                 message = cls.from_bytes(m.data)
-            except Exception as exc:      # MessageError, or anything a damaged payload provokes
+            except Exception as exc:  # MessageError, or anything a damaged payload provokes
                 bad[m.topic] += 1
                 log.debug("%s: bad payload skipped: %s", m.topic, exc)
                 continue
@@ -260,7 +349,9 @@ def export_log(src: str, dst: str, root: str | None = None, transform_rate_hz: f
             last_ns = m.log_time_ns
             feed(channels, message, m.log_time_ns)
         if channels.counts[TOPIC_JOINTS] == 0:
-            raise ExportError(f"{src}: no readable joint states under {root}/state/joints: nothing to draw")
+            raise ExportError(
+                f"{src}: no readable joint states under {root}/state/joints: nothing to draw"
+            )
         writer.close()
         os.replace(tmp, dst_p)
     except BaseException:
@@ -269,7 +360,14 @@ def export_log(src: str, dst: str, root: str | None = None, transform_rate_hz: f
         raise
     if bad:
         log.warning("%s: %d messages that did not decode were skipped", src, sum(bad.values()))
-    return {"source": str(src_p), "output": str(dst_p), "root": root, "source_complete": result.complete,
-            "messages": {t: channels.counts[t] for t in TOPICS if channels.counts[t]},
-            "skipped": {**{f"bad payload {t}": n for t, n in bad.items()}, **channels.skipped},
-            "transform_rate_hz": transform_rate_hz, "start_ns": first_ns, "end_ns": last_ns}
+    return {
+        "source": str(src_p),
+        "output": str(dst_p),
+        "root": root,
+        "source_complete": result.complete,
+        "messages": {t: channels.counts[t] for t in TOPICS if channels.counts[t]},
+        "skipped": {**{f"bad payload {t}": n for t, n in bad.items()}, **channels.skipped},
+        "transform_rate_hz": transform_rate_hz,
+        "start_ns": first_ns,
+        "end_ns": last_ns,
+    }
