@@ -6,9 +6,8 @@ request cost the service its lease). Queries come through FIFO channels and a di
 thread puts each in one of two lanes, each
 a bounded queue and a worker thread: the quick lane takes small payloads and requests whose
 cost (`budget.py`, known before any work) is small, the bulk lane the rest, so a small request
-is not stuck behind a maximal one. A full lane answers `busy` at once. arm/state/joints comes
-through a one-slot ring channel (no GIL on Zenoh's side) that a thread of its own reads at the
-tool rate.
+is not stuck behind a maximal one. A full lane answers `busy` at once. arm/state/tool is
+published by a child process (tool.py), so the 500 Hz joint states never reach this one.
 """
 from __future__ import annotations
 
@@ -16,23 +15,20 @@ import gc
 import logging
 import queue
 import threading
-import time
 from contextlib import ExitStack
 from typing import Callable
 
 import zenoh
 
 from common.errors import MessageError
-from common.inputs import DropCounter
-from common.messages import ENCODING
-from common.service import ServiceContext, answer, own, reply_error
+from common.service import ServiceContext, answer, reply_error
 from services.kinematics.budget import RequestCaps
 from services.kinematics.handlers import KinematicsHandlers
+from services.kinematics.tool import TOOL_RATE_HZ, ToolProcess, child_argv
 
 log = logging.getLogger("kinematics")
 NAME = "kinematics"
 
-TOOL_RATE_HZ = 100.0     # arm/state/tool at most this often: the bridge's 500 Hz FK cost a third of a core
 QUICK_PAYLOAD_BYTES = 4096        # a request this small is costed in the quick lane
 QUICK_QUEUE, BULK_QUEUE = 64, 4   # queries waiting per lane; more are answered busy
 DISPATCH_QUEUE = 256              # queries Zenoh holds for a dispatcher (routing them takes microseconds)
@@ -124,16 +120,30 @@ class _Queries:
                 return
             size = len(query.payload) if query.payload is not None else 0
             lane = self.quick if size <= QUICK_PAYLOAD_BYTES else self.bulk
-            if not lane.offer((kind, query, None)):
+            job = None
+            if kind == "ik" and lane is self.quick and self.quick.queue.empty():
+                job = self._parsed(query)
+                if job is not None and job.reply is not None:
+                    _finish(query, lambda _, reply=job.reply: reply)
+                    continue
+            if not lane.offer((kind, query, job)):
                 _busy(query, lane.name)
 
+    def _parsed(self, query: zenoh.Query):
+        """A small arm/ik parsed and costed on the dispatcher while the quick lane has nothing
+        waiting; one full pose is solved while parsing (~0.1 ms) and answered here, a thread
+        hop less than through a lane (in the loaded stack, a hop cost 1.3 ms at the median).
+        None when it is bad (the lane answers, naming the field)."""
+        try:
+            return self.handlers.ik_job(query.payload.to_bytes() if query.payload is not None else b"")
+        except MessageError:
+            return None
+
     def _quick(self, item) -> None:
-        kind, query, _ = item
+        kind, query, job = item
         if kind == "ik":
-            try:
-                job = self.handlers.ik_job(query.payload.to_bytes() if query.payload is not None else b"")
-            except MessageError:
-                job = None              # answered below, naming the field
+            if job is None:
+                job = self._parsed(query)
             if job is not None and job.reply is None and job.cost.candidates > self.handlers.caps.quick_candidates:
                 if not self.bulk.offer((kind, query, job)):
                     _busy(query, "bulk")
@@ -154,52 +164,6 @@ class _Queries:
         self.bulk.stop()
 
 
-class _ToolPublisher:
-    """arm/state/tool from arm/state/joints, at most `rate_hz`: the newest state when due (so
-    it is never stale by more than one bridge cycle). Bad states are dropped and counted."""
-
-    def __init__(self, session: zenoh.Session, keys, handlers: KinematicsHandlers, rate_hz: float,
-                 drops: DropCounter):
-        self.handlers, self.drops, self.key = handlers, drops, keys.state_joints
-        self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.001
-        self.every = rate_hz <= 0
-        self.publisher = session.declare_publisher(keys.state_tool, encoding=ENCODING)
-        self.sub = session.declare_subscriber(keys.state_joints, zenoh.handlers.RingChannel(64 if self.every else 1))
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="kinematics-tool", daemon=True)
-
-    def on_ready(self) -> None:
-        self._thread.start()
-
-    def _run(self) -> None:
-        next_due = next_flush = time.monotonic()
-        while not self._stop.wait(max(next_due - time.monotonic(), 0.0)):
-            now = time.monotonic()
-            next_due = max(next_due + self.period_s, now)
-            if now >= next_flush:          # the summary of drops since the last warning
-                next_flush = now + 1.0
-                self.drops.flush()
-            newest = None
-            while (sample := self.sub.try_recv()) is not None:
-                if self.every:
-                    self._publish(sample)
-                newest = sample
-            if newest is not None and not self.every:
-                self._publish(newest)
-
-    def _publish(self, sample: zenoh.Sample) -> None:
-        tool = self.drops.decode(self.key, self.handlers.tool_state, sample.payload.to_bytes())
-        if tool is not None:
-            self.publisher.put(tool, encoding=ENCODING)
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(STOP_TIMEOUT_S)
-        self.sub.undeclare()          # only once the thread is out of try_recv
-        self.publisher.undeclare()
-
-
 class KinematicsService:
     """The service (common/service.py): the handlers built from the model and the flags, then
     the two queryables and the tool publisher."""
@@ -212,14 +176,13 @@ class KinematicsService:
         caps = RequestCaps(max_candidates=getattr(args, "max_candidates", RequestCaps.max_candidates),
                            max_solutions=getattr(args, "max_solutions", RequestCaps.max_solutions))
         self.handlers = KinematicsHandlers(ctx.model, caps)
-        self.tool_rate_hz = getattr(args, "tool_rate", TOOL_RATE_HZ)
+        self.tool = ToolProcess(child_argv(args))
         self._stack = ExitStack()
 
     def declare(self, session: zenoh.Session, keys) -> None:
-        fault_pub = own(self._stack, session.declare_publisher(keys.fault, encoding=ENCODING))
-        drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
-        self.tool = _ToolPublisher(session, keys, self.handlers, self.tool_rate_hz, drops)
-        self._stack.callback(self.tool.stop)
+        # Its own process and session (tool.py): started now, so that the token means it is on.
+        self.tool.start()
+        self._stack.callback(self.tool.close)
         self.queries = _Queries(self.handlers)
         self._stack.callback(self.queries.stop)
         # The queryables stay declared until the session closes (undeclaring one while its
@@ -228,7 +191,6 @@ class KinematicsService:
         self.queries.declare(session, keys.fk, "fk")
 
     def on_ready(self) -> None:
-        self.tool.on_ready()
         self.queries.on_ready()
 
     def close(self) -> None:

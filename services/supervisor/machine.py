@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.messages import DRIVE_STATES, GOAL_MODES, MODES, OPERATION_ENABLED, REQUESTS
+from common.messages import GOAL_MODES, MODES, OPERATION_ENABLED, REQUESTS
 
 # Actions the service carries out, in the order given.
 ENABLE, DISABLE, HOME, QUICK_STOP, FAULT_RESET, CANCEL_GOAL = (
