@@ -119,13 +119,16 @@ class ToolProcess:
         """Start the child and wait until it publishes (it says "ready" on its stdout), so the
         service's token still means that arm/state/tool is on; ArmError when it does not come up."""
         self.proc = self._spawn()
-        ready = threading.Event()
-        threading.Thread(target=lambda: ready.set() if self.proc.stdout.readline() == b"ready\n" else None,
-                         daemon=True).start()
-        if not ready.wait(timeout_s):
-            code = self.proc.poll()
+        said, first = threading.Event(), []
+
+        def read_first_line() -> None:
+            first.append(self.proc.stdout.readline())      # b"" when it exits first
+            said.set()
+        threading.Thread(target=read_first_line, daemon=True).start()
+        if not said.wait(timeout_s) or first[0] != b"ready\n":
             self.close()
-            raise ArmError(f"the tool publisher did not start within {timeout_s:g} s (exit code {code})")
+            raise ArmError(f"the tool publisher did not start within {timeout_s:g} s "
+                           f"(exit code {self.proc.returncode})")
         self._thread.start()
 
     def _spawn(self) -> subprocess.Popen:
@@ -152,7 +155,8 @@ class ToolProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        self._thread.join(STOP_TIMEOUT_S)
+        if self._thread.is_alive():
+            self._thread.join(STOP_TIMEOUT_S)
 
 
 # ---------------------------------------------------------------------------- the child
