@@ -32,16 +32,9 @@ OPERATION_ENABLED = "OPERATION ENABLED"
 DRIVE_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
                 OPERATION_ENABLED, "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
 GOAL_ID_MAX_LEN = 128      # goal ids are ours (short); a longer one cannot name a goal
-ERROR_CODES = (
-    "bad_request",
-    "too_large",
-    "not_ready",
-    "invalid_transition",
-    "busy",
-    "internal",
-    "collision",  # a goal whose path meets the world or the arm itself (issue 16)
-    "no_path",  # a reach goal with no collision-free route
-)
+_REQUEST_ERRORS = ("bad_request", "too_large", "not_ready", "invalid_transition", "busy", "internal")
+_WORLD_ERRORS = ("collision", "no_path")  # goals checked against the world (issue 16)
+ERROR_CODES = _REQUEST_ERRORS + _WORLD_ERRORS
 
 
 def unpack(payload: bytes) -> Any:
