@@ -10,6 +10,7 @@ only, so a state message the client lost is no long period); a cycle belongs to 
 the flood's first put to FLOOD_TAIL_S after its last. Also the bridge's own `arm/bridge/stats`.
 Targets: period p99 during floods within 1.2x of the quiet one, max under two periods.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,12 +44,18 @@ def malformed(q: list[float]) -> list[bytes]:
     now = time.time_ns()
     past_limit = list(q)
     past_limit[2] = 3.1
-    return [b"\xc1" * 40,
-            msgpack.packb({"stamp_ns": now, "seq": "x", "position": q, "velocity": [0.0] * 6}),
-            JointCommand(stamp_ns=now, seq=1, position=q, velocity=[0.0] * 6).to_bytes()[:-7],
-            JointCommand(stamp_ns=now + 3600 * 10**9, seq=2**40, position=q, velocity=[0.0] * 6).to_bytes(),
-            JointCommand(stamp_ns=now + 50_000_000, seq=2**40, position=past_limit, velocity=[0.0] * 6).to_bytes(),
-            msgpack.packb(5)]
+    return [
+        b"\xc1" * 40,
+        msgpack.packb({"stamp_ns": now, "seq": "x", "position": q, "velocity": [0.0] * 6}),
+        JointCommand(stamp_ns=now, seq=1, position=q, velocity=[0.0] * 6).to_bytes()[:-7],
+        JointCommand(
+            stamp_ns=now + 3600 * 10**9, seq=2**40, position=q, velocity=[0.0] * 6
+        ).to_bytes(),
+        JointCommand(
+            stamp_ns=now + 50_000_000, seq=2**40, position=past_limit, velocity=[0.0] * 6
+        ).to_bytes(),
+        msgpack.packb(5),
+    ]
 
 
 class Recorder:
@@ -58,8 +65,10 @@ class Recorder:
         self.cycles: list[tuple[int, int]] = []
         self.stats: list[dict] = []
         self.position: list[float] | None = None
-        self.subs = [session.declare_subscriber(KEYS.state_joints, self._on_state),
-                     session.declare_subscriber(KEYS.bridge_stats, self._on_stats)]
+        self.subs = [
+            session.declare_subscriber(KEYS.state_joints, self._on_state),
+            session.declare_subscriber(KEYS.bridge_stats, self._on_stats),
+        ]
 
     def _on_stats(self, sample) -> None:
         self.stats.append(unpack(sample.payload.to_bytes()))
@@ -75,11 +84,19 @@ class Recorder:
 
 
 def _stream(session: zenoh.Session, q: list[float], stop: threading.Event) -> None:
-    pub, seq, next_t = session.declare_publisher(KEYS.cmd_joints, encoding=ENCODING), 0, time.monotonic()
+    pub, seq, next_t = (
+        session.declare_publisher(KEYS.cmd_joints, encoding=ENCODING),
+        0,
+        time.monotonic(),
+    )
     while not stop.is_set():
         seq += 1
-        pub.put(JointCommand(stamp_ns=time.time_ns() + int(LEAD_S * 1e9), seq=seq, position=q,
-                             velocity=[0.0] * 6).to_bytes(), encoding=ENCODING)
+        pub.put(
+            JointCommand(
+                stamp_ns=time.time_ns() + int(LEAD_S * 1e9), seq=seq, position=q, velocity=[0.0] * 6
+            ).to_bytes(),
+            encoding=ENCODING,
+        )
         next_t += 1 / STREAM_HZ
         stop.wait(max(0.0, next_t - time.monotonic()))
     pub.undeclare()
@@ -108,7 +125,9 @@ def _floods(session: zenoh.Session, rec: Recorder, rounds: int) -> list[tuple[in
     return out
 
 
-def _periods(cycles: list[tuple[int, int]], floods: list[tuple[int, int, float]]) -> tuple[np.ndarray, np.ndarray]:
+def _periods(
+    cycles: list[tuple[int, int]], floods: list[tuple[int, int, float]]
+) -> tuple[np.ndarray, np.ndarray]:
     """(quiet, flood) cycle periods in us, from consecutive cycles' stamps."""
     a = np.array(sorted(set(cycles)), dtype=np.int64)
     keep = np.diff(a[:, 0]) == 1
@@ -126,20 +145,30 @@ def _stat_max(stats: list[dict], key: str) -> float:
 
 def run(rounds: int = 6) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with tempfile.TemporaryDirectory(prefix="bench-flood-") as tmp, \
-            zenoh.open(session_config(listen=[endpoint], mode="router")), \
-            zenoh.open(session_config(connect=[endpoint], mode="client")) as session:
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-flood-") as tmp,
+        zenoh.open(session_config(listen=[endpoint], mode="router")),
+        zenoh.open(session_config(connect=[endpoint], mode="client")) as session,
+    ):
         logfile = Path(tmp) / "bridge.log"
         with open(logfile, "w") as out:
-            proc = subprocess.Popen([sys.executable, "-m", "services.motor_bridge", "--sim", "--connect", endpoint],
-                                    cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "services.motor_bridge", "--sim", "--connect", endpoint],
+                cwd=ROOT,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
         stop = threading.Event()
         try:
-            _wait_alive(session, {"motor_bridge": proc}, {"motor_bridge": KEYS.alive("motor_bridge")})
+            _wait_alive(
+                session, {"motor_bridge": proc}, {"motor_bridge": KEYS.alive("motor_bridge")}
+            )
             rec = Recorder(session)
             _query(session, KEYS.cmd("enable"))
             time.sleep(0.5)
-            threading.Thread(target=_stream, args=(session, list(rec.position), stop), daemon=True).start()
+            threading.Thread(
+                target=_stream, args=(session, list(rec.position), stop), daemon=True
+            ).start()
             time.sleep(1.0)
             rec.stats.clear()
             floods = _floods(session, rec, rounds)
@@ -151,22 +180,39 @@ def run(rounds: int = 6) -> dict:
             _stop("motor_bridge", proc, logfile)
     quiet, flood = _periods(rec.cycles, floods)
     last = rec.stats[-1] if rec.stats else {}
-    out = {"rounds": float(rounds), "flood_n": float(FLOOD_N),
-           "flood_s_median": float(np.median([f[2] for f in floods])),
-           "quiet_cycles": float(len(quiet)), "flood_cycles": float(len(flood)),
-           "quiet_p50_us": float(np.median(quiet)), "quiet_p99_us": float(np.percentile(quiet, 99)),
-           "quiet_max_us": float(quiet.max()), "flood_p50_us": float(np.median(flood)),
-           "flood_p99_us": float(np.percentile(flood, 99)), "flood_max_us": float(flood.max()),
-           "stats_max_us": float(max((s["period_max_us"] for s in rec.stats), default=float("nan"))),
-           "dropped": float(last.get("dropped_setpoints", float("nan"))),
-           "intake_max_us": _stat_max(rec.stats, "setpoint_intake_cpu_max_us"),
-           "per_cycle_max": _stat_max(rec.stats, "setpoints_per_cycle_max"),
-           "log_lines_dropped": float(sum("dropped" in line or "bad setpoint" in line for line in lines)),
-           "faults_in_log": float(sum(" fault " in line for line in lines))}
+    out = {
+        "rounds": float(rounds),
+        "flood_n": float(FLOOD_N),
+        "flood_s_median": float(np.median([f[2] for f in floods])),
+        "quiet_cycles": float(len(quiet)),
+        "flood_cycles": float(len(flood)),
+        "quiet_p50_us": float(np.median(quiet)),
+        "quiet_p99_us": float(np.percentile(quiet, 99)),
+        "quiet_max_us": float(quiet.max()),
+        "flood_p50_us": float(np.median(flood)),
+        "flood_p99_us": float(np.percentile(flood, 99)),
+        "flood_max_us": float(flood.max()),
+        "stats_max_us": float(max((s["period_max_us"] for s in rec.stats), default=float("nan"))),
+        "dropped": float(last.get("dropped_setpoints", float("nan"))),
+        "intake_max_us": _stat_max(rec.stats, "setpoint_intake_cpu_max_us"),
+        "per_cycle_max": _stat_max(rec.stats, "setpoints_per_cycle_max"),
+        "log_lines_dropped": float(
+            sum("dropped" in line or "bad setpoint" in line for line in lines)
+        ),
+        "faults_in_log": float(sum(" fault " in line for line in lines)),
+    }
     out["p99_ratio"] = out["flood_p99_us"] / out["quiet_p99_us"]
-    log.info("bridge flood: quiet p99 %.0f us max %.0f us; flood p99 %.0f us max %.0f us (ratio %.2f); "
-             "%.0f dropped, %.0f log lines", out["quiet_p99_us"], out["quiet_max_us"], out["flood_p99_us"],
-             out["flood_max_us"], out["p99_ratio"], out["dropped"], out["log_lines_dropped"])
+    log.info(
+        "bridge flood: quiet p99 %.0f us max %.0f us; flood p99 %.0f us max %.0f us (ratio %.2f); "
+        "%.0f dropped, %.0f log lines",
+        out["quiet_p99_us"],
+        out["quiet_max_us"],
+        out["flood_p99_us"],
+        out["flood_max_us"],
+        out["p99_ratio"],
+        out["dropped"],
+        out["log_lines_dropped"],
+    )
     return out
 
 
@@ -176,23 +222,51 @@ def _ms(us: float) -> str:
 
 def rows(r: dict) -> list[tuple[str, ...]]:
     return [
-        ("cycle period, no flood [baseline]", _ms(r["quiet_p50_us"]), _ms(r["quiet_p99_us"]),
-         f"max {_ms(r['quiet_max_us'])}; {r['quiet_cycles']:,.0f} cycles", "", ""),
-        (f"cycle period during {r['rounds']:.0f} floods of {r['flood_n']:,.0f} malformed setpoints",
-         _ms(r["flood_p50_us"]), _ms(r["flood_p99_us"]),
-         f"p99 / baseline **{r['p99_ratio']:.2f}**; {r['flood_cycles']:,.0f} cycles; a flood took "
-         f"{r['flood_s_median'] * 1e3:.0f} ms to send", f"p99 <= {TARGET_P99_RATIO:g}x baseline",
-         met(r["p99_ratio"] <= TARGET_P99_RATIO)),
-        ("max cycle period during the floods", _ms(r["flood_max_us"]), "",
-         f"the bridge's own stats: max {_ms(r['stats_max_us'])} over the whole run",
-         f"< {TARGET_MAX_PERIODS:g} periods ({_ms(TARGET_MAX_PERIODS * PERIOD_US)})",
-         met(r["flood_max_us"] < TARGET_MAX_PERIODS * PERIOD_US)),
-        ("inbox intake per cycle, worst CPU time (the bridge's stats)", _ms(r["intake_max_us"]), "",
-         f"at most {r['per_cycle_max']:.0f} setpoints in one cycle", "", ""),
-        ("setpoints dropped (counted), log lines about them", f"{r['dropped']:,.0f}", "",
-         f"{r['log_lines_dropped']:.0f} log lines; faults logged {r['faults_in_log']:.0f} (Zenoh's ring of 512 "
-         f"drops the rest of each flood before the bridge sees it)", "a line a second, no fault",
-         met(r["faults_in_log"] == 0)),
+        (
+            "cycle period, no flood [baseline]",
+            _ms(r["quiet_p50_us"]),
+            _ms(r["quiet_p99_us"]),
+            f"max {_ms(r['quiet_max_us'])}; {r['quiet_cycles']:,.0f} cycles",
+            "",
+            "",
+        ),
+        (
+            f"cycle period during {r['rounds']:.0f} floods of {r['flood_n']:,.0f} malformed "
+            "setpoints",
+            _ms(r["flood_p50_us"]),
+            _ms(r["flood_p99_us"]),
+            f"p99 / baseline **{r['p99_ratio']:.2f}**; {r['flood_cycles']:,.0f} cycles; a flood "
+            "took "
+            f"{r['flood_s_median'] * 1e3:.0f} ms to send",
+            f"p99 <= {TARGET_P99_RATIO:g}x baseline",
+            met(r["p99_ratio"] <= TARGET_P99_RATIO),
+        ),
+        (
+            "max cycle period during the floods",
+            _ms(r["flood_max_us"]),
+            "",
+            f"the bridge's own stats: max {_ms(r['stats_max_us'])} over the whole run",
+            f"< {TARGET_MAX_PERIODS:g} periods ({_ms(TARGET_MAX_PERIODS * PERIOD_US)})",
+            met(r["flood_max_us"] < TARGET_MAX_PERIODS * PERIOD_US),
+        ),
+        (
+            "inbox intake per cycle, worst CPU time (the bridge's stats)",
+            _ms(r["intake_max_us"]),
+            "",
+            f"at most {r['per_cycle_max']:.0f} setpoints in one cycle",
+            "",
+            "",
+        ),
+        (
+            "setpoints dropped (counted), log lines about them",
+            f"{r['dropped']:,.0f}",
+            "",
+            f"{r['log_lines_dropped']:.0f} log lines; faults logged {r['faults_in_log']:.0f} "
+            "(Zenoh's ring of 512 "
+            f"drops the rest of each flood before the bridge sees it)",
+            "a line a second, no fault",
+            met(r["faults_in_log"] == 0),
+        ),
     ]
 
 

@@ -1,10 +1,12 @@
-"""One emulated CiA 402 servo drive: the state machine, CSP/CSV/homing, monitoring and faults.
+"""One emulated CiA 402 servo drive: CSP/CSV/homing, monitoring, the actual values.
 
 The CANopen side (NMT, SDO, PDOs as the master mapped them, EMCY, the drive's own clock) is
-`CanopenSlave`; this class is what happens at every step: latch the RPDO values, run the
-controlword through `cia402.next_state` (plus the quick-stop option codes of 0x605A), drive an
-`AxisPhysics` for the step, and refresh the actual values the TPDOs carry, in user units.
+`CanopenSlave`; the state machine, quick stop, faults and fault injection are
+`DriveStateMachine` (drive_states.py); this class is what happens at every step: latch the RPDO
+values, run the controlword through the state machine, drive an `AxisPhysics` for the step, and
+refresh the actual values the TPDOs carry, in user units.
 """
+
 from __future__ import annotations
 
 import logging
@@ -13,44 +15,43 @@ import time
 from canopen.sdo import SdoAbortedError
 
 from services.motor_bridge.protocol import cia402
-from services.motor_bridge.protocol.cia402 import (FAULT, FAULT_REACTION_ACTIVE, OPERATION_ENABLED, QUICK_STOP_ACTIVE,
-                                          SWITCH_ON_DISABLED, SWITCHED_ON, Mode)
+from services.motor_bridge.protocol.cia402 import (
+    FAULT,
+    FAULT_REACTION_ACTIVE,
+    OPERATION_ENABLED,
+    QUICK_STOP_ACTIVE,
+    SWITCH_ON_DISABLED,
+    Mode,
+)
 from services.motor_bridge.sim import units
-from services.motor_bridge.sim.dictionary import (ABORT_CONNECTION, ERROR_HISTORY, PROFILE_DECELERATION,
-                                                  QUICK_STOP_DECELERATION, REBOOT_REQUEST, REBOOT_SIGNATURE,
-                                                  drive_object_dictionary)
+from services.motor_bridge.sim.comm_objects import ERROR_HISTORY, REBOOT_REQUEST, REBOOT_SIGNATURE
+from services.motor_bridge.sim.dictionary import (
+    ABORT_CONNECTION,
+    PROFILE_DECELERATION,
+    QUICK_STOP_DECELERATION,
+    drive_object_dictionary,
+)
+from services.motor_bridge.sim.drive_states import (
+    ABORT_OPTIONS,
+    CW,
+    DISPLAY,
+    EMCY_FOLLOWING_ERROR,
+    MODE,
+    POWERED,
+    QS_OPTION,
+    QUICK_STOP_OPTIONS,
+    STAY_IN_QUICK_STOP,
+    TARGET_POS,
+    TARGET_VEL,
+    VEL_OFFSET,
+    DriveStateMachine,
+)
 from services.motor_bridge.sim.homing import Homing
 from services.motor_bridge.sim.pdo import ABORT_VALUE_RANGE
 from services.motor_bridge.sim.physics import AxisPhysics, Drive
-from services.motor_bridge.sim.slave import CanopenSlave
 from services.motor_bridge.sim.variant import STANDARD, DriveVariant, factor_group
 
 log = logging.getLogger("motor_bridge.sim.drive")
-
-EMCY_FOLLOWING_ERROR = 0x8611
-EMCY_BUS_OFF_RECOVERED = 0x8140
-EMCY_COMMUNICATION = 0x8100       # CiA 301: communication error (SYNC stopped, NMT stopped)
-TARGET_VELOCITY_WINDOW = 1000     # increments/s: statusword bit 10 in QUICK STOP ACTIVE, homing
-POWERED = (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE)
-STAY_IN_QUICK_STOP = range(5, 9)  # 0x605A 5-8: stop, then stay in QUICK STOP ACTIVE
-ABORT_OPTIONS = frozenset(range(0, 4))
-QUICK_STOP_OPTIONS = frozenset(range(0, 9))
-
-CW, MODE, TARGET_POS, TARGET_VEL, VEL_OFFSET = ((i, 0) for i in (
-    cia402.CONTROLWORD, cia402.MODES_OF_OPERATION, cia402.TARGET_POSITION, cia402.TARGET_VELOCITY,
-    cia402.VELOCITY_OFFSET))
-QS_OPTION, DISPLAY = (cia402.QUICK_STOP_OPTION, 0), (cia402.MODES_DISPLAY, 0)
-
-
-def error_register_for(code: int) -> int:
-    """0x1001 bits: 0 generic, 1 current, 2 voltage, 3 temperature, 4 communication, 5 profile."""
-    bits = 0x01
-    bits |= {0x2: 0x02, 0x3: 0x04, 0x4: 0x08}.get(code >> 12, 0)
-    if code & 0xFF00 in (0x8100, 0x8200):
-        bits |= 0x10
-    if code & 0xFF00 in (0x8600, 0x8400):
-        bits |= 0x20
-    return bits
 
 
 def _clamp(value: float, bits: int) -> int:
@@ -58,21 +59,33 @@ def _clamp(value: float, bits: int) -> int:
     return max(-limit, min(limit - 1, round(value)))
 
 
-class SimDrive(CanopenSlave):
+class SimDrive(DriveStateMachine):
     """A simulated servo drive. `attach(network)`, then `start()` sends the boot-up message."""
 
-    def __init__(self, node_id: int, physics: AxisPhysics, *, cycle_s: float, rated_effort: float,
-                 name: str = "", variant: DriveVariant = STANDARD):
+    def __init__(
+        self,
+        node_id: int,
+        physics: AxisPhysics,
+        *,
+        cycle_s: float,
+        rated_effort: float,
+        name: str = "",
+        variant: DriveVariant = STANDARD,
+    ):
         self.variant = variant
-        self.counts_per_unit = physics.params.counts_per_unit      # increments per m or rad
+        self.counts_per_unit = physics.params.counts_per_unit  # increments per m or rad
         factors = factor_group(variant, name, self.counts_per_unit)
         od = drive_object_dictionary(node_id, variant, factors=factors, cycle_s=cycle_s)
-        allowed = {MODE: frozenset(int(m) for m in Mode), (cia402.HOMING_METHOD, 0): frozenset(variant.homing_methods),
-                   QS_OPTION: QUICK_STOP_OPTIONS, (ABORT_CONNECTION, 0): ABORT_OPTIONS}
+        allowed = {
+            MODE: frozenset(int(m) for m in Mode),
+            (cia402.HOMING_METHOD, 0): frozenset(variant.homing_methods),
+            QS_OPTION: QUICK_STOP_OPTIONS,
+            (ABORT_CONNECTION, 0): ABORT_OPTIONS,
+        }
         super().__init__(node_id, od, allowed, name, cycle_s)
         self.physics = physics
-        self.per_mille = 1000.0 / rated_effort      # effort (N or N m) -> 0x6077
-        self.dc_link = True                         # main power present (statusword bit 4)
+        self.per_mille = 1000.0 / rated_effort  # effort (N or N m) -> 0x6077
+        self.dc_link = True  # main power present (statusword bit 4)
         self.error_code = 0
         self._following_error = self._following_error_pending = self._frozen = False
         self._reboot_due: float | None = None
@@ -89,31 +102,6 @@ class SimDrive(CanopenSlave):
         self._position = 0
         self._update_actuals()
 
-    # ------------------------------------------------------------ communication loss
-    def _sync_lost(self) -> None:
-        if self.state == OPERATION_ENABLED:
-            log.info("%s: no SYNC for %.0f ms: communication lost, quick stop", self.name, self.sync_watchdog_s * 1e3)
-            self._enter_quick_stop()                # the sim's SYNC watchdog always quick-stops
-            self.send_emcy(EMCY_COMMUNICATION, error_register_for(EMCY_COMMUNICATION))
-            self._update_actuals()
-
-    def _communication_lost(self, code: int, what: str) -> None:
-        """0x6007: 0 nothing, 1 fault, 2 disable voltage, 3 quick stop; while OPERATION ENABLED."""
-        option = self.values[(ABORT_CONNECTION, 0)]
-        acting = self.state == OPERATION_ENABLED and option != 0
-        if acting:
-            log.info("%s: %s lost: abort connection option %d", self.name, what, option)
-        if acting and option == 1:
-            self._fault(code or EMCY_COMMUNICATION)
-            return
-        if code:                                    # reported, not latched: the drive is not faulted
-            self.send_emcy(code, error_register_for(code))
-        if acting and option == 2:
-            self.state = SWITCH_ON_DISABLED
-        elif acting and option == 3:
-            self._enter_quick_stop()
-        self._update_actuals()
-
     # ------------------------------------------------------------ PDOs and SDO writes
     def _apply_rpdo(self, decoded: dict) -> None:
         self._store(decoded)
@@ -124,7 +112,7 @@ class SimDrive(CanopenSlave):
     def _store(self, decoded: dict) -> None:
         mode = decoded.get(MODE)
         if mode is not None and mode not in self.objects.allowed[MODE]:
-            del decoded[MODE]                      # an unsupported mode from a PDO is ignored
+            del decoded[MODE]  # an unsupported mode from a PDO is ignored
         changed = mode is not None and mode != self.values[MODE]
         self.values.update(decoded)
         if changed:
@@ -132,7 +120,7 @@ class SimDrive(CanopenSlave):
 
     def _check_object(self, index: int, subindex: int, value: int) -> None:
         if index == ERROR_HISTORY and subindex == 0 and value != 0:
-            raise SdoAbortedError(ABORT_VALUE_RANGE)       # only 0 (clear the history) may be written
+            raise SdoAbortedError(ABORT_VALUE_RANGE)  # only 0 (clear the history) may be written
         if index in units.FACTOR_OBJECTS and value == 0:
             raise SdoAbortedError(units.ABORT_VALUE_TOO_LOW)
         if index == REBOOT_REQUEST and value != REBOOT_SIGNATURE:
@@ -150,21 +138,29 @@ class SimDrive(CanopenSlave):
         elif index == ERROR_HISTORY:
             units.clear_history(self.values)
         elif index == REBOOT_REQUEST:
-            self._reboot_due = time.monotonic()        # after the SDO answer, from the drive's clock
+            self._reboot_due = time.monotonic()  # after the SDO answer, from the drive's clock
             self.clock.poke()
         self._update_actuals()
 
     def _factors_written(self) -> None:
-        old, self.user_per_unit = self.user_per_unit, units.user_per_unit(self.values, self.counts_per_unit)
+        old, self.user_per_unit = (
+            self.user_per_unit,
+            units.user_per_unit(self.values, self.counts_per_unit),
+        )
         self._offset = round(self._offset * self.user_per_unit / old)
-        self.values[(units.SI_UNIT_POSITION, 0)], self.values[(units.SI_UNIT_VELOCITY, 0)] = units.si_codes(
-            self.values, self.objects.defaults)
+        self.values[(units.SI_UNIT_POSITION, 0)], self.values[(units.SI_UNIT_VELOCITY, 0)] = (
+            units.si_codes(self.values, self.objects.defaults)
+        )
         self._set_decelerations()
 
     def _set_decelerations(self) -> None:
-        """Quick stop (0x6085) and slow-down (0x6084) ramps in m/s^2 or rad/s^2; 0 is the drive's own."""
+        """Quick stop (0x6085) and slow-down (0x6084) ramps in m/s^2 or rad/s^2; 0 is the
+        drive's own."""
         own = self.physics.params.quick_stop_decel
-        quick, slow = self.values[(QUICK_STOP_DECELERATION, 0)], self.values[(PROFILE_DECELERATION, 0)]
+        quick, slow = (
+            self.values[(QUICK_STOP_DECELERATION, 0)],
+            self.values[(PROFILE_DECELERATION, 0)],
+        )
         self._quick_decel = quick / self.user_per_unit if quick else own
         self._slow_decel = slow / self.user_per_unit if slow else own / 2
         self._limit_decel = self.physics.params.max_force / self.physics.params.inertia
@@ -172,7 +168,7 @@ class SimDrive(CanopenSlave):
     def _mode_written(self) -> None:
         lag = self.variant.mode_switch_lag_s
         if lag:
-            self._mode_due = time.monotonic() + lag       # 0x6061 follows when the drive is done
+            self._mode_due = time.monotonic() + lag  # 0x6061 follows when the drive is done
             self.clock.poke()
         else:
             self._switch_mode()
@@ -196,82 +192,22 @@ class SimDrive(CanopenSlave):
     def _moving(self) -> bool:
         return self.state in POWERED or not self.physics.idle
 
-    # ------------------------------------------------------------ the 402 state machine
-    def _apply_controlword(self, cw: int) -> None:
-        prev, self._cw_prev = self._cw_prev, cw
-        old = self.state
-        new = cia402.next_state(old, cw, prev)
-        option = self.values[QS_OPTION]
-        if old == QUICK_STOP_ACTIVE and option in STAY_IN_QUICK_STOP and cia402.command_of(cw) is \
-                cia402.Command.ENABLE_OPERATION:
-            new = OPERATION_ENABLED                # transition 16
-        if new == SWITCHED_ON and old != SWITCHED_ON and not self.dc_link:
-            new = old                              # transition 3 needs the DC link
-        if old == FAULT and new != FAULT:
-            self._clear_fault()
-        if new == QUICK_STOP_ACTIVE and old != new:
-            self._enter_quick_stop()
-        else:
-            self.state = new
-        if new != old:
-            self.clock.poke()
-        if self.values[DISPLAY] == Mode.HOMING:
-            self._homing_control(cw, prev, old)
-
-    def _homing_control(self, cw: int, prev: int, old: str) -> None:
-        start, new = cw & cia402.CW_HOMING_START, self.state
-        if new == OPERATION_ENABLED and start and not (prev & cia402.CW_HOMING_START and old == new):
-            v, upu = self.values, self.user_per_unit
-            self.homing.start(v[(cia402.HOMING_METHOD, 0)], v[(cia402.HOMING_SPEEDS, 1)] / upu,
-                              v[(cia402.HOMING_SPEEDS, 2)] / upu, v[(cia402.HOMING_ACCELERATION, 0)] / upu,
-                              velocity=0.0)
-        elif self.homing.active and (not start or cw & 0x100 or new != OPERATION_ENABLED):
-            self.homing.interrupt()                # start bit dropped, halt, or left OPERATION ENABLED
-
-    def _enter_quick_stop(self) -> None:
-        """Quick stop per 0x605A: 0 disable at once; 1/5 slow-down ramp, 2/6 quick-stop ramp,
-        3/7 current limit, 4/8 voltage limit (here: the current limit too); 5-8 stay there."""
-        option = self.values[QS_OPTION]
-        if option == 0:
-            self.state = SWITCH_ON_DISABLED
-            return
-        self.state = QUICK_STOP_ACTIVE
-        self.physics.quick_stop_decel = {1: self._slow_decel, 2: self._quick_decel}.get(
-            (option - 1) % 4 + 1, self._limit_decel)
-        self.homing.interrupt()
-
-    def _fault(self, code: int) -> None:
-        self.error_code, self.error_register = code, error_register_for(code)
-        self._following_error |= code == EMCY_FOLLOWING_ERROR
-        units.push_history(self.values, code)
-        if self.state not in (FAULT, FAULT_REACTION_ACTIVE):
-            powered = self.state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE)
-            self.state = FAULT_REACTION_ACTIVE if powered else FAULT
-            self.physics.quick_stop_decel = self._quick_decel      # fault reaction: quick-stop ramp
-            self.homing.interrupt()
-            log.info("%s: fault 0x%04X", self.name, code)
-        self.send_emcy(code)
-        self._update_actuals()
-
-    def _clear_fault(self) -> None:
-        had_error = self.error_code != 0
-        self.error_code = self.error_register = 0
-        self._following_error = self._following_error_pending = False
-        if had_error:
-            self.send_emcy(0)                      # EMCY "error reset"
-
     # ------------------------------------------------------------ one step
     def _command(self) -> tuple[Drive, float, float]:
         state, v, upu = self.state, self.values, self.user_per_unit
         if state == OPERATION_ENABLED:
-            mode = v[DISPLAY]                      # the mode the drive is in, not the one asked for
+            mode = v[DISPLAY]  # the mode the drive is in, not the one asked for
             if mode == Mode.CSP:
                 return Drive.POSITION, (v[TARGET_POS] - self._offset) / upu, v[VEL_OFFSET] / upu
             if mode == Mode.CSV:
                 return Drive.VELOCITY, (v[TARGET_VEL] + v[VEL_OFFSET]) / upu, 0.0
-            velocity, home_now = self.homing.step(self.physics.home_switch_active, self.physics.stopped)
+            velocity, home_now = self.homing.step(
+                self.physics.home_switch_active, self.physics.stopped
+            )
             if home_now:
-                self._offset = v[(cia402.HOME_OFFSET, 0)] - round(self.physics.encoder_counts * upu / self.counts_per_unit)
+                self._offset = v[(cia402.HOME_OFFSET, 0)] - round(
+                    self.physics.encoder_counts * upu / self.counts_per_unit
+                )
                 log.info("%s: homed (method %d)", self.name, self.homing.method)
             return Drive.VELOCITY, velocity, 0.0
         if state in (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE):
@@ -279,7 +215,7 @@ class SimDrive(CanopenSlave):
         return Drive.OFF, 0.0, 0.0
 
     def _cycle(self, latched: dict | None) -> None:
-        if latched is not None:                    # OPERATIONAL at a SYNC: RPDO values and controlword
+        if latched is not None:  # OPERATIONAL at a SYNC: RPDO values and controlword
             if latched:
                 self._store(latched)
             self._apply_controlword(self.values[CW])
@@ -289,14 +225,22 @@ class SimDrive(CanopenSlave):
             self._following_error_pending = False
             self._fault(EMCY_FOLLOWING_ERROR)
         p = self.physics
-        if not p.idle or self.state in POWERED:   # at rest and unpowered: nothing to integrate
+        if not p.idle or self.state in POWERED:  # at rest and unpowered: nothing to integrate
             p.step(*self._command(), cycles=self.sync_cycles)
-        if p.braking_done and self.state == QUICK_STOP_ACTIVE and self.values[QS_OPTION] not in STAY_IN_QUICK_STOP:
-            self.state = SWITCH_ON_DISABLED        # options 1-4: stop, then disable
+        if (
+            p.braking_done
+            and self.state == QUICK_STOP_ACTIVE
+            and self.values[QS_OPTION] not in STAY_IN_QUICK_STOP
+        ):
+            self.state = SWITCH_ON_DISABLED  # options 1-4: stop, then disable
         elif self.state == FAULT_REACTION_ACTIVE and p.braking_done:
             self.state = FAULT
         self._update_actuals()
-        if self.state == OPERATION_ENABLED and p.mode == Drive.POSITION and self.values[DISPLAY] == Mode.CSP:
+        if (
+            self.state == OPERATION_ENABLED
+            and p.mode == Drive.POSITION
+            and self.values[DISPLAY] == Mode.CSP
+        ):
             demand = p.demand * self.user_per_unit + self._offset
             if abs(demand - self._position) > self.values[(cia402.FOLLOWING_ERROR_WINDOW, 0)]:
                 self._fault(EMCY_FOLLOWING_ERROR)
@@ -304,11 +248,16 @@ class SimDrive(CanopenSlave):
     def _update_actuals(self) -> None:
         p, v, upu = self.physics, self.values, self.user_per_unit
         if not self._frozen:
-            self._position = _clamp(p.encoder_counts * upu / self.counts_per_unit + self._offset, 32)
+            self._position = _clamp(
+                p.encoder_counts * upu / self.counts_per_unit + self._offset, 32
+            )
         v[(cia402.POSITION_ACTUAL, 0)] = self._position
         v[(cia402.VELOCITY_ACTUAL, 0)] = 0 if self._frozen else _clamp(p.velocity * upu, 32)
         v[(cia402.TORQUE_ACTUAL, 0)] = _clamp(p.effort * self.per_mille, 16)
-        v[(cia402.ERROR_CODE, 0)], v[(cia402.ERROR_REGISTER, 0)] = self.error_code, self.error_register
+        v[(cia402.ERROR_CODE, 0)], v[(cia402.ERROR_REGISTER, 0)] = (
+            self.error_code,
+            self.error_register,
+        )
         v[(cia402.STATUSWORD, 0)] = self._statusword()
 
     def _statusword(self) -> int:
@@ -318,47 +267,13 @@ class SimDrive(CanopenSlave):
             if mode == Mode.HOMING:
                 extra |= self.homing.status_bits(p.stopped)
             else:
-                extra |= cia402.SW_MODE_12         # CSP/CSV: the drive follows the target; bit 10 reserved
+                extra |= cia402.SW_MODE_12  # CSP/CSV: the drive follows the target; bit 10 reserved
         elif state == QUICK_STOP_ACTIVE and p.braking_done:
             extra |= cia402.SW_TARGET_REACHED
         if self._following_error and mode == Mode.CSP:
             extra |= cia402.SW_MODE_13
         word = cia402.statusword_for(state, extra) & ~cia402.SW_VOLTAGE_ENABLED
         return word | (cia402.SW_VOLTAGE_ENABLED if self.dc_link else 0)
-
-    # ------------------------------------------------------------ fault injection
-    def inject_emcy(self, code: int) -> None:
-        """A drive error with this CiA error code: fault reaction, FAULT, EMCY."""
-        with self._lock:
-            self._fault(code)
-
-    def inject_following_error(self) -> None:
-        """Trip the following-error monitor (0x8611) at the next cycle in OPERATION ENABLED."""
-        with self._lock:
-            self._following_error_pending = True
-
-    def freeze_encoder(self, frozen: bool = True) -> None:
-        """0x6064 stops updating (0x606C reads 0); the motor keeps obeying the drive's loop."""
-        with self._lock:
-            self._frozen = frozen
-            self._update_actuals()
-
-    def set_dc_link(self, up: bool) -> None:
-        """Main power on or off: statusword bit 4; without it the drive does not switch on, and
-        losing it while powered is a fault (0x3220 DC link under-voltage)."""
-        with self._lock:
-            self.dc_link = up
-            if not up and self.state in (SWITCHED_ON, OPERATION_ENABLED, QUICK_STOP_ACTIVE):
-                self._fault(0x3220)
-            self._update_actuals()
-
-    def bus_off(self, fault: bool = True) -> None:
-        """Silent until `recover()`. With `fault` the drive reacts as to a lost bus: fault
-        0x8140, whose EMCY goes out on recovery."""
-        with self._lock:
-            super().bus_off()
-            if fault:
-                self._fault(EMCY_BUS_OFF_RECOVERED)
 
     # ------------------------------------------------------------ for tests and the sim API
     @property

@@ -27,7 +27,7 @@ from services.motor_bridge.sim.clock import (
     EventTpdos,
     HeartbeatConsumer,
 )
-from services.motor_bridge.sim.dictionary import (
+from services.motor_bridge.sim.comm_objects import (
     CONSUMER_HEARTBEAT,
     CONSUMER_HEARTBEAT_ENTRIES,
     EMCY_COB_ID_OBJECT,

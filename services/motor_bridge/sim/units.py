@@ -8,9 +8,8 @@ the same; only the scale of every position, velocity and acceleration object cha
 
 from __future__ import annotations
 
+from services.motor_bridge.sim.comm_objects import ERROR_HISTORY, ERROR_HISTORY_DEPTH
 from services.motor_bridge.sim.dictionary import (
-    ERROR_HISTORY,
-    ERROR_HISTORY_DEPTH,
     FEED_CONSTANT,
     GEAR_RATIO,
     POSITION_ENCODER_RESOLUTION,
