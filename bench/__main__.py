@@ -43,6 +43,7 @@ BENCHMARKS = {
         "17. Bridge cycle under two CPU hogs, its own work without the drives' (issue 18)"
     ),
     "collision": "18. Collision checks against python-fcl (issue 16)",
+    "kinematics_stack": "19. arm/ik in the full stack against an echo, interleaved (issue 18)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {
