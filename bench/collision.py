@@ -68,6 +68,7 @@ class FclScene:
 
     def __init__(self, checker: ArmChecker, obstacles, q0):
         import fcl
+
         from hybrid_arm.kinematics.rotations import quat_to_matrix
 
         self.fcl, self.checker = fcl, checker

@@ -1,9 +1,10 @@
-"""python -m bench.echo --connect tcp/127.0.0.1:PORT: the transport baseline for the Zenoh benchmarks.
+"""python -m bench.echo --connect tcp/127.0.0.1:PORT: the Zenoh benchmarks' transport baseline.
 
 A client-mode session with one queryable on `bench/echo` that replies with the query's payload,
 the same way the kinematics service replies (payload to bytes, reply with the msgpack
 encoding), and a liveliness token `bench/alive/echo` declared once it is ready.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,9 @@ def _echo(query: zenoh.Query) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench.echo", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.echo", description=__doc__.splitlines()[0]
+    )
     add_session_args(parser)
     args = parser.parse_args()
     setup_logging("WARNING")

@@ -5,6 +5,7 @@ service could use are timed round-robin (machine noise hits all alike): `default
 (gc.freeze() after start-up), `threshold` (gen-0 threshold 50k) and `off`. Prints the median
 ms of each as JSON.
 """
+
 from __future__ import annotations
 
 import gc
@@ -42,7 +43,7 @@ def main(path: str) -> None:
     with open(path, "rb") as f:
         payload = f.read()
     defaults = gc.get_threshold()
-    handlers.ik(payload)    # warm-up
+    handlers.ik(payload)  # warm-up
     times: dict[str, list[float]] = {mode: [] for mode in MODES}
     for _ in range(REPEATS):
         for mode in MODES:

@@ -4,6 +4,7 @@ A router session in this process listening on tcp/127.0.0.1:<free port>, the kin
 and the echo queryable as subprocesses connected to it in client mode, and a client-mode
 session for the benchmark. Readiness is their liveliness tokens, then one good reply each.
 """
+
 from __future__ import annotations
 
 import logging
@@ -13,10 +14,10 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import zenoh
 
@@ -35,8 +36,8 @@ KEYS = Keys()
 @dataclass
 class Stack:
     endpoint: str
-    session: zenoh.Session          # client mode, connected to the router
-    pids: dict[str, int]            # of the subprocesses: kinematics, echo
+    session: zenoh.Session  # client mode, connected to the router
+    pids: dict[str, int]  # of the subprocesses: kinematics, echo
 
     def querier(self, key: str, timeout_s: float = 30.0) -> zenoh.Querier:
         return self.session.declare_querier(key, timeout=timeout_s)
@@ -57,19 +58,30 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _wait_alive(session: zenoh.Session, procs: dict[str, subprocess.Popen], tokens: dict[str, str]) -> None:
+def _wait_alive(
+    session: zenoh.Session, procs: dict[str, subprocess.Popen], tokens: dict[str, str]
+) -> None:
     events = {name: threading.Event() for name in tokens}
-    subs = [session.liveliness().declare_subscriber(
-                key, lambda s, e=events[name]: e.set() if s.kind == zenoh.SampleKind.PUT else None, history=True)
-            for name, key in tokens.items()]
+    subs = [
+        session.liveliness().declare_subscriber(
+            key,
+            lambda s, e=events[name]: e.set() if s.kind == zenoh.SampleKind.PUT else None,
+            history=True,
+        )
+        for name, key in tokens.items()
+    ]
     deadline = time.monotonic() + READY_TIMEOUT_S
     try:
         for name, event in events.items():
-            while not event.wait(0.2):   # wakes only to notice a subprocess that died
+            while not event.wait(0.2):  # wakes only to notice a subprocess that died
                 if procs[name].poll() is not None:
-                    raise RuntimeError(f"{name} exited with {procs[name].returncode} before it was ready")
+                    raise RuntimeError(
+                        f"{name} exited with {procs[name].returncode} before it was ready"
+                    )
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"no liveliness token {tokens[name]} within {READY_TIMEOUT_S:g} s")
+                    raise TimeoutError(
+                        f"no liveliness token {tokens[name]} within {READY_TIMEOUT_S:g} s"
+                    )
             log.info("%s is alive", name)
     finally:
         for sub in subs:
@@ -86,15 +98,26 @@ def _stop(name: str, proc: subprocess.Popen, logfile: Path) -> None:
             proc.kill()
             proc.wait()
     if proc.returncode not in (0, -15):
-        log.warning("%s exited with %s; its log:\n%s", name, proc.returncode, logfile.read_text()[-2000:])
+        log.warning(
+            "%s exited with %s; its log:\n%s", name, proc.returncode, logfile.read_text()[-2000:]
+        )
 
 
 @contextmanager
 def running_stack() -> Iterator[Stack]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    commands = {"kinematics": [sys.executable, "-m", "services.kinematics", "--connect", endpoint,
-                               "--log-level", "WARNING"],
-                "echo": [sys.executable, "-m", "bench.echo", "--connect", endpoint]}
+    commands = {
+        "kinematics": [
+            sys.executable,
+            "-m",
+            "services.kinematics",
+            "--connect",
+            endpoint,
+            "--log-level",
+            "WARNING",
+        ],
+        "echo": [sys.executable, "-m", "bench.echo", "--connect", endpoint],
+    }
     tokens = {"kinematics": KEYS.alive("kinematics"), "echo": ECHO_ALIVE}
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp, ExitStack() as stack:
         router = stack.enter_context(zenoh.open(session_config(listen=[endpoint], mode="router")))
@@ -109,10 +132,11 @@ def running_stack() -> Iterator[Stack]:
         _wait_alive(session, procs, tokens)
         ready = Stack(endpoint, session, {name: proc.pid for name, proc in procs.items()})
         # first good replies: the service answers a real request, the echo its payload
-        reply = unpack(call(ready.querier(KEYS.ik), pack({"position": [0.3, 0.2, 0.4], "pitch": 0.0})))
+        reply = unpack(
+            call(ready.querier(KEYS.ik), pack({"position": [0.3, 0.2, 0.4], "pitch": 0.0}))
+        )
         if not reply.get("solutions"):
             raise RuntimeError(f"arm/ik gave no solutions for a reachable target: {reply!r}")
         if call(ready.querier(ECHO_KEY), b"ping") != b"ping":
             raise RuntimeError("echo did not echo")
         yield ready
-

@@ -12,6 +12,7 @@ On `armctl up --sim`, with the drives enabled (READY):
   a cut cable or a frozen host) and time to the supervisor's FAULT; against the lease
   configured in common/session.py and Zenoh's default 10 s.
 """
+
 from __future__ import annotations
 
 import logging
@@ -47,13 +48,17 @@ class Modes:
 
     def _on(self, sample):
         with self.cond:
-            self.seen.append((time.perf_counter_ns(), ModeState.from_bytes(sample.payload.to_bytes())))
+            self.seen.append(
+                (time.perf_counter_ns(), ModeState.from_bytes(sample.payload.to_bytes()))
+            )
             self.cond.notify_all()
 
     def wait(self, predicate, since: int, timeout_s: float) -> int | None:
         """perf_counter_ns of the first mode after `since` matching predicate."""
+
         def first():
             return next((t for t, m in self.seen if t >= since and predicate(m)), None)
+
         with self.cond:
             self.cond.wait_for(lambda: first() is not None, timeout_s)
             return first()
@@ -103,7 +108,9 @@ def standstill(rec: Recorder, timeout_s: float = 3.0) -> tuple:
 
 def echo_round_trips(session, ep: str) -> list[int]:
     with zenoh.open(session_config(connect=[ep], mode="client")) as server:
-        q = server.declare_queryable("bench/echo", lambda query_: query_.reply(query_.key_expr, b"x"))
+        q = server.declare_queryable(
+            "bench/echo", lambda query_: query_.reply(query_.key_expr, b"x")
+        )
         out = []
         try:
             for _ in range(ECHOES):
@@ -116,10 +123,22 @@ def echo_round_trips(session, ep: str) -> list[int]:
 
 
 def run() -> dict:
-    os.environ["ARM_UP_RESTART_LIMIT"] = str(10 * (KILLS + MOVING_KILLS + FREEZES))   # armctl up gives up at 5
+    os.environ["ARM_UP_RESTART_LIMIT"] = str(
+        10 * (KILLS + MOVING_KILLS + FREEZES)
+    )  # armctl up gives up at 5
     kin = kinematics()
-    out: dict = {"notes": [], "stop_ms": [], "fault_ms": [], "moving_stop_ms": [], "travel_mm": [], "freeze_ms": []}
-    with sim_stack() as (ep, lines), zenoh.open(session_config(connect=[ep], mode="client")) as session:
+    out: dict = {
+        "notes": [],
+        "stop_ms": [],
+        "fault_ms": [],
+        "moving_stop_ms": [],
+        "travel_mm": [],
+        "freeze_ms": [],
+    }
+    with (
+        sim_stack() as (ep, lines),
+        zenoh.open(session_config(connect=[ep], mode="client")) as session,
+    ):
         up_pid = armctl_up_pid(ep)
         rec, modes = Recorder(session), Modes(session)
         try:
@@ -141,9 +160,16 @@ def run() -> dict:
                 task = bar.add_task("kills mid-move", total=MOVING_KILLS)
                 for k in range(MOVING_KILLS):
                     q0 = JointState.from_bytes(rec.states[-1][1]).position
-                    target = np.array(q0) + (1 if k % 2 == 0 else -1) * np.array([0.2, 0.2, 0.3, -0.2, 0.2, 0.0])
-                    query(session, KEYS.motion_goal, {"type": "joint", "joints": target.tolist(), "speed_scale": 0.3}, 10)
-                    time.sleep(0.6)                    # into the move: about half way at this speed
+                    target = np.array(q0) + (1 if k % 2 == 0 else -1) * np.array(
+                        [0.2, 0.2, 0.3, -0.2, 0.2, 0.0]
+                    )
+                    query(
+                        session,
+                        KEYS.motion_goal,
+                        {"type": "joint", "joints": target.tolist(), "speed_scale": 0.3},
+                        10,
+                    )
+                    time.sleep(0.6)  # into the move: about half way at this speed
                     since = time.perf_counter_ns()
                     at_kill = JointState.from_bytes(rec.states[-1][1]).position
                     os.kill(child_pid(up_pid, "services.kinematics"), signal.SIGKILL)
@@ -151,8 +177,14 @@ def run() -> dict:
                     if stopped is not None:
                         out["moving_stop_ms"].append((stopped - since) / 1e6)
                     at_rest = standstill(rec)
-                    out["travel_mm"].append(float(np.linalg.norm(kin.fk(np.array(at_rest))[0][0] -
-                                                                 kin.fk(np.array(at_kill))[0][0]) * 1000))
+                    out["travel_mm"].append(
+                        float(
+                            np.linalg.norm(
+                                kin.fk(np.array(at_rest))[0][0] - kin.fk(np.array(at_kill))[0][0]
+                            )
+                            * 1000
+                        )
+                    )
                     recover(session, rec, out["notes"], wait_services=True)
                     bar.advance(task)
                 task = bar.add_task("frozen links", total=FREEZES)
@@ -160,7 +192,9 @@ def run() -> dict:
                     pid = child_pid(up_pid, "services.kinematics")
                     since = time.perf_counter_ns()
                     os.kill(pid, signal.SIGSTOP)
-                    fault = modes.wait(lambda m: m.mode == "FAULT" and "kinematics" in m.reason, since, 15.0)
+                    fault = modes.wait(
+                        lambda m: m.mode == "FAULT" and "kinematics" in m.reason, since, 15.0
+                    )
                     os.kill(pid, signal.SIGKILL)
                     os.kill(pid, signal.SIGCONT)
                     if fault is not None:
@@ -186,18 +220,41 @@ def _stat(values, unit: str = "ms") -> tuple[str, str]:
 
 def rows(r: dict) -> list[tuple[str, ...]]:
     echo = np.asarray(r.get("echo_ns") or [0], float) / 1e6
-    echo_note = f"echo query p50 {np.median(echo):.2f} / p99 {np.percentile(echo, 99):.2f} ms; bridge cycle 2 ms"
+    echo_note = (
+        f"echo query p50 {np.median(echo):.2f} / p99 {np.percentile(echo, 99):.2f} ms; "
+        "bridge cycle 2 ms"
+    )
     stop_med = np.median(r["stop_ms"]) if r["stop_ms"] else float("nan")
     out = [
-        ("kill -> drives quick-stopped (at rest)", *_stat(r["stop_ms"]),
-         f"{echo_note}; ratio to echo p50 {stop_med / max(np.median(echo), 1e-9):.1f}x",
-         f"<= {TARGET_STOP_MS:g} ms", "met" if r["stop_ms"] and max(r["stop_ms"]) <= TARGET_STOP_MS else "not met"),
+        (
+            "kill -> drives quick-stopped (at rest)",
+            *_stat(r["stop_ms"]),
+            f"{echo_note}; ratio to echo p50 {stop_med / max(np.median(echo), 1e-9):.1f}x",
+            f"<= {TARGET_STOP_MS:g} ms",
+            "met" if r["stop_ms"] and max(r["stop_ms"]) <= TARGET_STOP_MS else "not met",
+        ),
         ("kill -> FAULT on arm/mode", *_stat(r["fault_ms"]), "", "", ""),
-        ("kill -> drives quick-stopped (mid-move)", *_stat(r["moving_stop_ms"]), "speed_scale 0.3", "", ""),
-        ("end-point travel after the kill (mid-move)", *_stat(r["travel_mm"], "mm"), "to standstill", "", ""),
-        ("frozen link (SIGSTOP) -> FAULT", *_stat(r["freeze_ms"]),
-         f"lease {r['lease_ms']} ms; Zenoh's default {ZENOH_DEFAULT_LEASE_MS} ms",
-         f"<= {TARGET_LINK_MS:g} ms", "met" if r["freeze_ms"] and max(r["freeze_ms"]) <= TARGET_LINK_MS else "not met"),
+        (
+            "kill -> drives quick-stopped (mid-move)",
+            *_stat(r["moving_stop_ms"]),
+            "speed_scale 0.3",
+            "",
+            "",
+        ),
+        (
+            "end-point travel after the kill (mid-move)",
+            *_stat(r["travel_mm"], "mm"),
+            "to standstill",
+            "",
+            "",
+        ),
+        (
+            "frozen link (SIGSTOP) -> FAULT",
+            *_stat(r["freeze_ms"]),
+            f"lease {r['lease_ms']} ms; Zenoh's default {ZENOH_DEFAULT_LEASE_MS} ms",
+            f"<= {TARGET_LINK_MS:g} ms",
+            "met" if r["freeze_ms"] and max(r["freeze_ms"]) <= TARGET_LINK_MS else "not met",
+        ),
     ]
     if r.get("gave_up"):
         out.append(("gave up", r["gave_up"], "", "", "", ""))

@@ -7,6 +7,7 @@ payload through `KinematicsHandlers.ik` stage by stage (unpack, per-pose validat
 reply building, pack; the garbage collector off), under cProfile, and in fresh processes with
 the garbage collector set up four ways (bench.gc_probe).
 """
+
 from __future__ import annotations
 
 import gc
@@ -20,14 +21,23 @@ from pathlib import Path
 
 import numpy as np
 
-from bench._util import cli, fmt, full_poses, kinematics, met, profile_entries, profile_top, progress
+from bench._util import (
+    cli,
+    fmt,
+    full_poses,
+    kinematics,
+    met,
+    profile_entries,
+    profile_top,
+    progress,
+)
 from bench.echo import ECHO_KEY
 from bench.stack import KEYS, ROOT, call, cpu_seconds, running_stack
 from common.config import load_arm_model
 from common.messages import pack, unpack
-from services.kinematics.ik_requests import parse_poses
-from services.kinematics.handlers import KinematicsHandlers, _replies
 from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from services.kinematics.handlers import KinematicsHandlers, _replies
+from services.kinematics.ik_requests import parse_poses
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +51,12 @@ PROFILE_TITLE = "cProfile of `KinematicsHandlers.ik` on the 10k-pose payload (ms
 def _batch_request(n: int) -> dict:
     kin = kinematics()
     _, p, r = full_poses(kin, n, seed=11)
-    return {"poses": [{"position": a, "orientation": b} for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())]}
+    return {
+        "poses": [
+            {"position": a, "orientation": b}
+            for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())
+        ]
+    }
 
 
 def _median_ms(fns: dict, repeats: int = 9) -> dict[str, float]:
@@ -73,15 +88,17 @@ def stages(handlers: KinematicsHandlers, request: dict) -> dict:
     pos, rot, steps = batch.position, quat_to_matrix(batch.orientation), batch.step
     result = handlers.kin.ik_pose(pos, rot, step=steps)
     replies = {"results": _replies(result)}
-    out = _median_ms({
-        "handler_total": lambda: handlers.ik(payload),
-        "unpack": lambda: unpack(payload),
-        "validate": lambda: parse_poses(poses, handlers.model),
-        "solve_gather": lambda: quat_to_matrix(batch.orientation),
-        "solve_ik_pose": lambda: handlers.kin.ik_pose(pos, rot, step=steps),
-        "solve_replies": lambda: _replies(result),
-        "pack_reply": lambda: pack(replies),
-    })
+    out = _median_ms(
+        {
+            "handler_total": lambda: handlers.ik(payload),
+            "unpack": lambda: unpack(payload),
+            "validate": lambda: parse_poses(poses, handlers.model),
+            "solve_gather": lambda: quat_to_matrix(batch.orientation),
+            "solve_ik_pose": lambda: handlers.kin.ik_pose(pos, rot, step=steps),
+            "solve_replies": lambda: _replies(result),
+            "pack_reply": lambda: pack(replies),
+        }
+    )
     out.update(request_bytes=float(len(payload)), reply_bytes=float(len(pack(replies))))
     return out
 
@@ -91,22 +108,27 @@ def gc_modes(payload: bytes) -> dict[str, float]:
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
         path = Path(tmp) / "payload.msgpack"
         path.write_bytes(payload)
-        proc = subprocess.run([sys.executable, "-m", "bench.gc_probe", str(path)], cwd=ROOT,
-                              capture_output=True, text=True, check=True)
+        proc = subprocess.run(
+            [sys.executable, "-m", "bench.gc_probe", str(path)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
     return {f"gc_{mode}_ms": ms for mode, ms in json.loads(proc.stdout).items()}
 
 
 def run() -> dict:
     request = _batch_request(N_BATCH)
     handlers = KinematicsHandlers(load_arm_model())
-    echo_payload = handlers.ik(pack(request))     # the reply's bytes, for the echo baseline
+    echo_payload = handlers.ik(pack(request))  # the reply's bytes, for the echo baseline
     out: dict[str, float] = {}
     with running_stack() as stack, progress() as bar:
         ik, echo = stack.querier(KEYS.ik), stack.querier(ECHO_KEY)
         laps = {"e2e": [], "pack": [], "query": [], "unpack": [], "echo": []}
         service_cpu = []
         task = bar.add_task("10k batches: arm/ik vs echo", total=REPEATS + 1)
-        for rep in range(REPEATS + 1):          # the first round is a warm-up
+        for rep in range(REPEATS + 1):  # the first round is a warm-up
             t0 = time.perf_counter_ns()
             payload = pack(request)
             cpu0 = cpu_seconds(stack.pids["kinematics"])
@@ -118,17 +140,27 @@ def run() -> dict:
             t3 = time.perf_counter_ns()
             call(echo, echo_payload)
             t4 = time.perf_counter_ns()
-            if len(reply["results"]) != N_BATCH or any(not r["solutions"] for r in reply["results"]):
+            if len(reply["results"]) != N_BATCH or any(
+                not r["solutions"] for r in reply["results"]
+            ):
                 raise RuntimeError("a batch reply is missing solutions")
             if rep:
-                for key, dt in (("e2e", t3 - t0), ("pack", t1 - t0), ("query", t2 - t1), ("unpack", t3 - t2),
-                                ("echo", t4 - t3)):
+                for key, dt in (
+                    ("e2e", t3 - t0),
+                    ("pack", t1 - t0),
+                    ("query", t2 - t1),
+                    ("unpack", t3 - t2),
+                    ("echo", t4 - t3),
+                ):
                     laps[key].append(dt / 1e6)
             del reply, raw
             bar.advance(task)
     out["service_cpu_ms"] = float(np.median(service_cpu[1:])) * 1e3
     for key, ms in laps.items():
-        out[f"{key}_ms_p50"], out[f"{key}_ms_p99"] = float(np.median(ms)), float(np.percentile(ms, 99))
+        out[f"{key}_ms_p50"], out[f"{key}_ms_p99"] = (
+            float(np.median(ms)),
+            float(np.percentile(ms, 99)),
+        )
     out["poses_per_s"] = N_BATCH / out["e2e_ms_p50"] * 1e3
     out["poses_per_s_p99"] = N_BATCH / out["e2e_ms_p99"] * 1e3
     out["ratio_echo"] = out["e2e_ms_p50"] / out["echo_ms_p50"]
@@ -138,10 +170,14 @@ def run() -> dict:
     out["handler_poses_per_s"] = N_BATCH / out["handler_total_ms"] * 1e3
     top = profile_top(lambda: handlers.ik(payload), PROFILE_TOP)
     out.update(profile_entries(top))
-    print(f"[zenoh_batch] {out['poses_per_s']:,.0f} poses/s end to end ({out['e2e_ms_p50']:.0f} ms per 10k, "
-          f"query {out['query_ms_p50']:.0f} ms, echo of the reply bytes {out['echo_ms_p50']:.1f} ms); "
-          f"handler alone {out['handler_total_ms']:.0f} ms "
-          f"of which validation {out['validate_ms']:.0f} ms, ik_pose {out['solve_ik_pose_ms']:.0f} ms")
+    print(
+        f"[zenoh_batch] {out['poses_per_s']:,.0f} poses/s end to end ({out['e2e_ms_p50']:.0f} ms "
+        "per 10k, "
+        f"query {out['query_ms_p50']:.0f} ms, echo of the reply bytes {out['echo_ms_p50']:.1f} "
+        "ms); "
+        f"handler alone {out['handler_total_ms']:.0f} ms "
+        f"of which validation {out['validate_ms']:.0f} ms, ik_pose {out['solve_ik_pose_ms']:.0f} ms"
+    )
     print("[zenoh_batch] cProfile of KinematicsHandlers.ik on the 10k payload, top by own time:")
     for name, own, cum, calls in top:
         print(f"    {own:7.1f} ms own {cum:7.1f} ms cum {calls:7d} calls  {name}")
@@ -154,35 +190,140 @@ def rows(r: dict) -> list[tuple[str, ...]]:
     share = lambda k: f"{100 * r[k] / r['e2e_ms_p50']:.0f}% of end to end"
     beyond = r["service_cpu_ms"] - r["handler_total_ms"]
     return [
-        ("echo of the reply bytes, round trip [baseline]", ms("echo_ms_p50"), p99("echo_ms_p50"),
-         f"{r['reply_bytes'] / 1e6:.2f} MB each way", "", ""),
-        ("arm/ik 10k full poses, end to end", ms("e2e_ms_p50"), p99("e2e_ms_p50"), f"{fmt(r['ratio_echo'])}x echo", "", ""),
-        ("arm/ik 10k full poses: poses/s", fmt(r["poses_per_s"]), fmt(r["poses_per_s_p99"]),
-         f"handler alone (GC off) {fmt(r['handler_poses_per_s'])}/s, ik_pose alone {fmt(r['ik_pose_poses_per_s'])}/s",
-         f">= {TARGET_POSES_PER_S:,}/s", met(r["poses_per_s"] >= TARGET_POSES_PER_S)),
-        ("  client: pack request", ms("pack_ms_p50"), p99("pack_ms_p50"), share("pack_ms_p50"), "", ""),
-        ("  query: send, service, reply", ms("query_ms_p50"), p99("query_ms_p50"), share("query_ms_p50"), "", ""),
-        ("    kinematics service CPU time during the query", ms("service_cpu_ms"), "",
-         f"{100 * r['service_cpu_ms'] / r['query_ms_p50']:.0f}% of the query (/proc, 10 ms ticks)", "", ""),
-        ("  client: unpack reply", ms("unpack_ms_p50"), p99("unpack_ms_p50"), share("unpack_ms_p50"), "", ""),
-        ("service side, in process, GC off: KinematicsHandlers.ik", ms("handler_total_ms"), "",
-         f"{100 * r['handler_total_ms'] / r['service_cpu_ms']:.0f}% of the service's CPU time; "
-         f"{r['request_bytes'] / 1e6:.2f} MB in, {r['reply_bytes'] / 1e6:.2f} MB out", "", ""),
+        (
+            "echo of the reply bytes, round trip [baseline]",
+            ms("echo_ms_p50"),
+            p99("echo_ms_p50"),
+            f"{r['reply_bytes'] / 1e6:.2f} MB each way",
+            "",
+            "",
+        ),
+        (
+            "arm/ik 10k full poses, end to end",
+            ms("e2e_ms_p50"),
+            p99("e2e_ms_p50"),
+            f"{fmt(r['ratio_echo'])}x echo",
+            "",
+            "",
+        ),
+        (
+            "arm/ik 10k full poses: poses/s",
+            fmt(r["poses_per_s"]),
+            fmt(r["poses_per_s_p99"]),
+            f"handler alone (GC off) {fmt(r['handler_poses_per_s'])}/s, ik_pose alone "
+            f"{fmt(r['ik_pose_poses_per_s'])}/s",
+            f">= {TARGET_POSES_PER_S:,}/s",
+            met(r["poses_per_s"] >= TARGET_POSES_PER_S),
+        ),
+        (
+            "  client: pack request",
+            ms("pack_ms_p50"),
+            p99("pack_ms_p50"),
+            share("pack_ms_p50"),
+            "",
+            "",
+        ),
+        (
+            "  query: send, service, reply",
+            ms("query_ms_p50"),
+            p99("query_ms_p50"),
+            share("query_ms_p50"),
+            "",
+            "",
+        ),
+        (
+            "    kinematics service CPU time during the query",
+            ms("service_cpu_ms"),
+            "",
+            f"{100 * r['service_cpu_ms'] / r['query_ms_p50']:.0f}% of the query (/proc, 10 ms "
+            "ticks)",
+            "",
+            "",
+        ),
+        (
+            "  client: unpack reply",
+            ms("unpack_ms_p50"),
+            p99("unpack_ms_p50"),
+            share("unpack_ms_p50"),
+            "",
+            "",
+        ),
+        (
+            "service side, in process, GC off: KinematicsHandlers.ik",
+            ms("handler_total_ms"),
+            "",
+            f"{100 * r['handler_total_ms'] / r['service_cpu_ms']:.0f}% of the service's CPU time; "
+            f"{r['request_bytes'] / 1e6:.2f} MB in, {r['reply_bytes'] / 1e6:.2f} MB out",
+            "",
+            "",
+        ),
         ("  unpack payload", ms("unpack_ms"), "", share("unpack_ms"), "", ""),
-        ("  parse_poses: structure per pose, ranges vectorized", ms("validate_ms"), "", share("validate_ms"), "", ""),
+        (
+            "  parse_poses: structure per pose, ranges vectorized",
+            ms("validate_ms"),
+            "",
+            share("validate_ms"),
+            "",
+            "",
+        ),
         ("  solve: quat_to_matrix", ms("solve_gather_ms"), "", share("solve_gather_ms"), "", ""),
-        ("  solve: ArmKinematics.ik_pose", ms("solve_ik_pose_ms"), "", share("solve_ik_pose_ms"), "", ""),
-        ("  solve: `_replies` (tolist, a dict per pose)", ms("solve_replies_ms"), "", share("solve_replies_ms"), "", ""),
+        (
+            "  solve: ArmKinematics.ik_pose",
+            ms("solve_ik_pose_ms"),
+            "",
+            share("solve_ik_pose_ms"),
+            "",
+            "",
+        ),
+        (
+            "  solve: `_replies` (tolist, a dict per pose)",
+            ms("solve_replies_ms"),
+            "",
+            share("solve_replies_ms"),
+            "",
+            "",
+        ),
         ("  pack reply", ms("pack_reply_ms"), "", share("pack_reply_ms"), "", ""),
-        ("  service CPU time beyond that: GC, Zenoh, payload copies", fmt(beyond) + " ms", "",
-         f"{100 * beyond / r['e2e_ms_p50']:.0f}% of end to end (CPU time has 10 ms ticks)", "", ""),
-        ("KinematicsHandlers.ik in a fresh process, GC as is", ms("gc_default_ms"), "", "python's default thresholds",
-         "", ""),
-        ("  ... with gc.freeze() after start-up", ms("gc_freeze_ms"), "",
-         f"{fmt(r['gc_default_ms'] - r['gc_freeze_ms'])} ms saved", "", ""),
-        ("  ... with gc.set_threshold(50_000, 20, 20)", ms("gc_threshold_ms"), "",
-         f"{fmt(r['gc_default_ms'] - r['gc_threshold_ms'])} ms saved", "", ""),
-        ("  ... with the GC off", ms("gc_off_ms"), "", f"{fmt(r['gc_default_ms'] - r['gc_off_ms'])} ms saved", "", ""),
+        (
+            "  service CPU time beyond that: GC, Zenoh, payload copies",
+            fmt(beyond) + " ms",
+            "",
+            f"{100 * beyond / r['e2e_ms_p50']:.0f}% of end to end (CPU time has 10 ms ticks)",
+            "",
+            "",
+        ),
+        (
+            "KinematicsHandlers.ik in a fresh process, GC as is",
+            ms("gc_default_ms"),
+            "",
+            "python's default thresholds",
+            "",
+            "",
+        ),
+        (
+            "  ... with gc.freeze() after start-up",
+            ms("gc_freeze_ms"),
+            "",
+            f"{fmt(r['gc_default_ms'] - r['gc_freeze_ms'])} ms saved",
+            "",
+            "",
+        ),
+        (
+            "  ... with gc.set_threshold(50_000, 20, 20)",
+            ms("gc_threshold_ms"),
+            "",
+            f"{fmt(r['gc_default_ms'] - r['gc_threshold_ms'])} ms saved",
+            "",
+            "",
+        ),
+        (
+            "  ... with the GC off",
+            ms("gc_off_ms"),
+            "",
+            f"{fmt(r['gc_default_ms'] - r['gc_off_ms'])} ms saved",
+            "",
+            "",
+        ),
     ]
 
 

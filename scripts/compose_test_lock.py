@@ -5,6 +5,7 @@ they need, in the environment this runs in, leaving out what only the plotting c
 (IMAGE_LEAVES_OUT and what only they pull in):
     .venv/bin/python scripts/compose_test_lock.py > deploy/requirements.txt
 """
+
 from __future__ import annotations
 
 import importlib.metadata as md

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common.config import load_arm_model
 from common.errors import ConfigError
@@ -124,7 +125,7 @@ def test_distances_to_a_world_match_fcl_body_by_body(q):
         alone = CHECKER.obstacle_distances(q, (ob,))[0, :, 0]
         assert np.array_equal(alone, got[:, j]) and arrays.ids[j] == ob.id
     for k, r in enumerate(CHECKER.radii):
-        for j, ob in enumerate(OBSTACLES[:2] + OBSTACLES[3:]):
+        for ob in OBSTACLES[:2] + OBSTACLES[3:]:
             col = OBSTACLES.index(ob)
             if got[k, col] < 1e-3:
                 continue

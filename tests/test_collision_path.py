@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common.config import load_arm_model
 from hybrid_arm.collision.checker import ArmChecker, check_path, default_resolution, densify

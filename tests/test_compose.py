@@ -5,6 +5,7 @@ armctl/stack.py, and its commands and health checks are run as local processes a
 router (`tcp/router:7447` and the published port become that router's loopback endpoint).
 `make test-compose` (tests/compose/compose_up.py) runs the file on a real engine.
 """
+
 from __future__ import annotations
 
 import re
@@ -18,7 +19,7 @@ from armctl.stack import STACK, stack_services
 from tests.conftest import REPO, Lines, endpoint, free_port, start_module, stop_process, wait_alive
 
 COMPOSE_ROUTER = "tcp/router:7447"
-HOST_ROUTER = "tcp/127.0.0.1:7447"        # the bridge on the host's network reaches the published port
+HOST_ROUTER = "tcp/127.0.0.1:7447"  # the bridge on the host's network reaches the published port
 OVERRIDES = ("access.yml", "realtime.yml")
 
 
@@ -53,11 +54,23 @@ def test_compose_runs_the_stack_services_with_the_same_commands_as_armctl_up():
             if name == "router":
                 continue
             connect = HOST_ROUTER if service.get("network_mode") == "host" else COMPOSE_ROUTER
-            assert command(service, env) == specs[name].command(connect, "arm", sim, python="python",
-                                                                out_dir="/logs" if specs[name].out_flag else None), name
+            assert command(service, env) == specs[name].command(
+                connect,
+                "arm",
+                sim,
+                python="python",
+                out_dir="/logs" if specs[name].out_flag else None,
+            ), name
             assert "profiles" not in service and service["restart"] == "on-failure:5", name
-            assert defaults(service["healthcheck"]["test"])[:7] == ["CMD", "nice", "-n", "10", "armctl", "health",
-                                                                     specs[name].name]
+            assert defaults(service["healthcheck"]["test"])[:7] == [
+                "CMD",
+                "nice",
+                "-n",
+                "10",
+                "armctl",
+                "health",
+                specs[name].name,
+            ]
     assert set(services) == {"router"} | set(specs)
     assert set(STACK) < set(stack_services(record=True))
 
@@ -90,11 +103,22 @@ def test_the_hardware_bridge_gets_can0_and_the_configs_come_from_env_and_a_mount
     assert bridge["network_mode"] == "host" and "cap_add" not in bridge
     for service in compose["services"].values():
         assert any(v.endswith(":/etc/hybrid-arm:ro") for v in service["volumes"])
-        assert {"ARM_MODEL_CONFIG", "BRIDGE_CONFIG", "TRAJECTORY_CONFIG", "SUPERVISOR_CONFIG",
-                "RECORDER_CONFIG", "ARM_ZENOH_CONFIG"} <= set(service["environment"])
-    assert "logs:/logs" in compose["services"]["recorder"]["volumes"] and "logs" in compose["volumes"]
-    env = dict(line.split("=", 1) for line in (REPO / ".env").read_text().splitlines()
-               if line and not line.startswith("#"))
+        assert {
+            "ARM_MODEL_CONFIG",
+            "BRIDGE_CONFIG",
+            "TRAJECTORY_CONFIG",
+            "SUPERVISOR_CONFIG",
+            "RECORDER_CONFIG",
+            "ARM_ZENOH_CONFIG",
+        } <= set(service["environment"])
+    assert (
+        "logs:/logs" in compose["services"]["recorder"]["volumes"] and "logs" in compose["volumes"]
+    )
+    env = dict(
+        line.split("=", 1)
+        for line in (REPO / ".env").read_text().splitlines()
+        if line and not line.startswith("#")
+    )
     assert env == {"COMPOSE_PROJECT_NAME": "hybrid-arm", "ARM_BRIDGE_ARGS": ""}
 
 
@@ -110,10 +134,16 @@ def test_the_overrides_name_only_services_of_the_stack():
         assert set(override["services"]) <= services, name
     access = load("deploy/compose/access.yml")["services"]
     assert command(access["router"])[-2:] == ["--config", "/etc/hybrid-arm/zenoh/router.json5"]
-    assert all(defaults(s["environment"]["ARM_ZENOH_CONFIG"]) == "/etc/hybrid-arm/zenoh/client-service.json5"
-               for s in access.values())
+    assert all(
+        defaults(s["environment"]["ARM_ZENOH_CONFIG"])
+        == "/etc/hybrid-arm/zenoh/client-service.json5"
+        for s in access.values()
+    )
     realtime = load("deploy/compose/realtime.yml")["services"]
-    assert realtime["motor_bridge"]["ulimits"]["rtprio"] >= 20 and realtime["trajectory"]["ulimits"]["rtprio"] >= 10
+    assert (
+        realtime["motor_bridge"]["ulimits"]["rtprio"] >= 20
+        and realtime["trajectory"]["ulimits"]["rtprio"] >= 10
+    )
 
 
 def test_every_image_builds_from_the_project_dockerfile():
@@ -121,12 +151,20 @@ def test_every_image_builds_from_the_project_dockerfile():
     assert all(s["build"] == "." for s in services.values())
     text = (REPO / "Dockerfile").read_text()
     assert text.count("FROM python:3.11-slim") == 2 and "USER arm" in text
-    assert "install -d -o arm -g arm /logs" in text, "the logs volume must be created writable by arm"
+    assert "install -d -o arm -g arm /logs" in text, (
+        "the logs volume must be created writable by arm"
+    )
     # Every package pyproject.toml installs is in the build context and copied (a new one was not).
     packages = re.search(r"include = \[(.*)\]", (REPO / "pyproject.toml").read_text()).group(1)
     for name in re.findall(r'"(\w+)\*"', packages):
-        assert f"COPY {name} ./{name}" in text and f"!{name}/" in (REPO / ".dockerignore").read_text(), name
-    ignored = [line for line in (REPO / ".dockerignore").read_text().splitlines() if line and line[0] != "#"]
+        assert (
+            f"COPY {name} ./{name}" in text and f"!{name}/" in (REPO / ".dockerignore").read_text()
+        ), name
+    ignored = [
+        line
+        for line in (REPO / ".dockerignore").read_text().splitlines()
+        if line and line[0] != "#"
+    ]
     assert ignored[0] == "*" and "!.venv" not in ignored and "!.git" not in ignored
 
 
@@ -134,15 +172,25 @@ def test_the_image_pins_are_the_tested_versions():
     """deploy/requirements.txt: every runtime dependency of pyproject.toml but matplotlib and
     foxglove-sdk (workstation-only, see the next test), pinned to the version installed here."""
     import importlib.metadata as md
-    pins = dict(line.split("==") for line in (REPO / "deploy/requirements.txt").read_text().splitlines()
-                if line and not line.startswith("#"))
+
+    pins = dict(
+        line.split("==")
+        for line in (REPO / "deploy/requirements.txt").read_text().splitlines()
+        if line and not line.startswith("#")
+    )
     norm = lambda n: re.sub(r"[-_.]+", "-", n).lower()
     pins = {norm(k): v for k, v in pins.items()}
-    needed = {norm(re.split(r"[<>=!~ ;\[]", r)[0]) for r in md.requires("hybrid-arm") if "extra ==" not in r}
+    needed = {
+        norm(re.split(r"[<>=!~ ;\[]", r)[0])
+        for r in md.requires("hybrid-arm")
+        if "extra ==" not in r
+    }
     assert needed - IMAGE_LEAVES_OUT <= set(pins), needed - set(pins)
     assert not IMAGE_LEAVES_OUT & set(pins)
     for name, version in pins.items():
-        assert md.version(name) == version, f"{name}: pinned {version}, installed {md.version(name)}"
+        assert md.version(name) == version, (
+            f"{name}: pinned {version}, installed {md.version(name)}"
+        )
 
 
 IMAGE_LEAVES_OUT = {"matplotlib", "foxglove-sdk"}
@@ -168,13 +216,23 @@ except SystemExit as end:
 
 
 def test_what_the_containers_run_imports_without_the_packages_the_image_leaves_out():
-    modules = ["services.motor_bridge.service", "services.kinematics.service",
-               "services.trajectory.service", "services.supervisor.service",
-               "services.recorder.service", "armctl.cli"]
+    modules = [
+        "services.motor_bridge.service",
+        "services.kinematics.service",
+        "services.trajectory.service",
+        "services.supervisor.service",
+        "services.recorder.service",
+        "armctl.cli",
+    ]
     for name in modules:
         assert (REPO / (name.replace(".", "/") + ".py")).exists(), name
-    out = subprocess.run([sys.executable, "-c", BLOCKED_IMPORT_PROBE, *modules], cwd=REPO,
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", BLOCKED_IMPORT_PROBE, *modules],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
 
 
@@ -182,7 +240,9 @@ def local(command: list[str], ep: str, tmp_path) -> list[str]:
     """A compose command as a local process: this Python, the local router, a temporary /logs."""
     out = []
     for part in defaults(command):
-        part = {COMPOSE_ROUTER: ep, HOST_ROUTER: ep, "/logs": str(tmp_path / "logs")}.get(part, part)
+        part = {COMPOSE_ROUTER: ep, HOST_ROUTER: ep, "/logs": str(tmp_path / "logs")}.get(
+            part, part
+        )
         out.append(part)
     if out[0] == "python":
         out[0] = sys.executable
@@ -191,7 +251,9 @@ def local(command: list[str], ep: str, tmp_path) -> list[str]:
     return out
 
 
-def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_check(router, client, tmp_path):
+def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_check(
+    router, client, tmp_path
+):
     """The sim profile's services on the session router (the router's own command is run too,
     on a free port); each health check run as compose would, against the live services."""
     services = load()["services"]
@@ -200,7 +262,11 @@ def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_che
         router_ep = endpoint(free_port())
         cmd = local(services["router"]["command"], router_ep, tmp_path)
         cmd[cmd.index("--listen") + 1] = router_ep
-        procs.append(subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        procs.append(
+            subprocess.Popen(
+                cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+            )
+        )
         Lines(procs[-1]).wait_for("router on", 30)
         health = local(services["router"]["healthcheck"]["test"][4:], router_ep, tmp_path)
         health[health.index("--connect") + 1] = router_ep
@@ -209,18 +275,38 @@ def test_every_compose_command_runs_here_becomes_alive_and_passes_its_health_che
         names = [n for n in services if n != "router"]
         started = {}
         for name in names:
-            module_args = local(command(services[name], {"ARM_BRIDGE_ARGS": "--sim"}), router, tmp_path)[2:]
-            started[name] = start_module(module_args[0], router, *module_args[3:], log_path=tmp_path / f"{name}.log")
+            module_args = local(
+                command(services[name], {"ARM_BRIDGE_ARGS": "--sim"}), router, tmp_path
+            )[2:]
+            started[name] = start_module(
+                module_args[0], router, *module_args[3:], log_path=tmp_path / f"{name}.log"
+            )
             procs.append(started[name])
         for name in names:
             wait_alive(client, f"arm/alive/{name}", proc=started[name])
         for name in names:
-            check = local(services[name]["healthcheck"]["test"][4:], router, tmp_path)     # after nice
+            check = local(services[name]["healthcheck"]["test"][4:], router, tmp_path)  # after nice
             result = subprocess.run(check, cwd=REPO, capture_output=True, text=True, timeout=60)
             assert result.returncode == 0, f"{name}: {result.stdout}{result.stderr}"
-        missing = subprocess.run(local(["armctl", "health", "no_such_service", "--connect", COMPOSE_ROUTER,
-                                        "--timeout", "0.5"], router, tmp_path), cwd=REPO, capture_output=True,
-                                 text=True, timeout=60)
+        missing = subprocess.run(
+            local(
+                [
+                    "armctl",
+                    "health",
+                    "no_such_service",
+                    "--connect",
+                    COMPOSE_ROUTER,
+                    "--timeout",
+                    "0.5",
+                ],
+                router,
+                tmp_path,
+            ),
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert missing.returncode == 1 and "NOT alive" in missing.stderr
     finally:
         for proc in reversed(procs):

@@ -7,7 +7,8 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from common.errors import ConfigError, MessageError, TooLargeError
 from hybrid_arm.collision.messages import (
@@ -169,7 +170,7 @@ def test_the_example_world_file_loads():
         (
             '[[obstacles]]\nid = "a"\nshape = "halfspace"\npoint = [0, 0, 0]\nnormal = [0, 0, 1]\n'
             '[[obstacles]]\nid = "a"\nshape = "halfspace"\npoint = [0, 0, 1]\n'
-            'normal = [0, 0, -1]\n',
+            "normal = [0, 0, -1]\n",
             "obstacles[1].id",
         ),
         ('[[obstacles]]\nid = "a"\nshape = "cone"\n', "obstacles[0].shape"),

@@ -66,7 +66,7 @@ class ObstacleArrays:
     halfspace: tuple  # (index, point, normal)
 
     @classmethod
-    def of(cls, obstacles: tuple[Obstacle, ...]) -> "ObstacleArrays":
+    def of(cls, obstacles: tuple[Obstacle, ...]) -> ObstacleArrays:
         """Coordinates first, as `distance` takes them: centres (3, M), rotations (3, 3, M)."""
 
         def pick(kind):

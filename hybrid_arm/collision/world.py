@@ -42,7 +42,7 @@ class World:
     def get(self, obstacle_id: str) -> Obstacle | None:
         return next((o for o in self.obstacles if o.id == obstacle_id), None)
 
-    def put(self, obstacle: Obstacle) -> "World":
+    def put(self, obstacle: Obstacle) -> World:
         """Add the obstacle, or replace the one with its id (keeping its place)."""
         if self.get(obstacle.id) is not None:
             kept = tuple(obstacle if o.id == obstacle.id else o for o in self.obstacles)
@@ -54,17 +54,17 @@ class World:
             kept = self.obstacles + (obstacle,)
         return World(kept, self.version + 1)
 
-    def remove(self, obstacle_id: str) -> "World":
+    def remove(self, obstacle_id: str) -> World:
         if self.get(obstacle_id) is None:
             known = ", ".join(self.ids()) or "none"
             message = f"no obstacle {obstacle_id!r:.80} in the world (ids: {known:.300})"
             raise MessageError("id", message)
         return World(tuple(o for o in self.obstacles if o.id != obstacle_id), self.version + 1)
 
-    def replace(self, obstacles: tuple[Obstacle, ...]) -> "World":
+    def replace(self, obstacles: tuple[Obstacle, ...]) -> World:
         return World(obstacles_from_list(obstacles), self.version + 1)
 
-    def apply(self, request: WorldRequest) -> "World":
+    def apply(self, request: WorldRequest) -> World:
         """The world after a request (itself for get)."""
         if request.op == "put":
             return self.put(request.obstacle)

@@ -78,7 +78,7 @@ class WorldService:
         self._stack = ExitStack()
 
     @classmethod
-    def build(cls, ctx: ServiceContext) -> "WorldService":
+    def build(cls, ctx: ServiceContext) -> WorldService:
         world = load_world_file(ctx.args.world) if ctx.args.world else World()
         log.info("world version %d: %s", world.version, ", ".join(world.ids()) or "no obstacles")
         return cls(world, ctx.args.state_period)

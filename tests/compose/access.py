@@ -1,4 +1,5 @@
 """An ARM_CONFIG_DIR for deploy/compose/access.yml, as docs/deployment.md sets one up."""
+
 from __future__ import annotations
 
 import os
@@ -10,7 +11,7 @@ from tests.conftest import REPO
 
 ZENOH = REPO / "deploy" / "zenoh"
 ROLES = {"service": "arm-service", "operator": "arm-operator", "viewer": "arm-viewer"}
-CONTAINER_UID = 1000          # the image's user `arm`: it must read what is mounted for it
+CONTAINER_UID = 1000  # the image's user `arm`: it must read what is mounted for it
 
 
 def _client(role: str, password: str) -> str:
@@ -36,9 +37,14 @@ def access_config(tmp: Path) -> tuple[Path, dict[str, str]]:
     router = (ZENOH / "router.json5").read_text()
     assert re.search(r'dictionary_file: "/etc/hybrid-arm/zenoh/users.txt"', router)
     _private(config / "zenoh" / "router.json5", router, uid)
-    _private(config / "zenoh" / "users.txt",
-             "".join(f"{ROLES[r]}:{p}\n" for r, p in passwords.items()), uid)
-    _private(config / "zenoh" / "client-service.json5", _client("service", passwords["service"]), uid)
+    _private(
+        config / "zenoh" / "users.txt",
+        "".join(f"{ROLES[r]}:{p}\n" for r, p in passwords.items()),
+        uid,
+    )
+    _private(
+        config / "zenoh" / "client-service.json5", _client("service", passwords["service"]), uid
+    )
     for d in (config, config / "zenoh"):
         d.chmod(0o755)
         if uid is not None:

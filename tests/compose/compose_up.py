@@ -1,4 +1,4 @@
-"""`docker compose up` for real: `make test-compose` (not part of `make test`: it needs a Docker engine).
+"""`docker compose up` for real: `make test-compose` (not in `make test`: it needs a Docker engine).
 
 Brings up an engine when none runs (tests/compose/engine.py), builds the base image (made with
 debootstrap when no registry is reachable, scripts/compose_test_base.sh) and the project image,
@@ -9,6 +9,7 @@ orderly stop (exit codes 0, no spurious faults in the logs); then the access rul
 deploy/compose/access.yml: a viewer asks arm/ik and cannot move the arm. Each step prints how long
 it took. No engine is a failure that says why, not a skip.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,13 +25,13 @@ from common.keys import Keys
 from common.mcaplog import summarize
 from common.messages import unpack
 from common.session import session_config
-from tests.compose.engine import Engine, NoEngine, get_engine
 from tests.compose.access import access_config
+from tests.compose.engine import Engine, NoEngine, get_engine
 from tests.conftest import REPO, armctl_stack, endpoint, free_port, run_armctl
 from tests.test_trajectory_service import A, human, pose_joints
 
 pytestmark = pytest.mark.timeout(1500)
-PROJECT = "hybrid-arm-test"          # not the user's `hybrid-arm`: its own containers and volume
+PROJECT = "hybrid-arm-test"  # not the user's `hybrid-arm`: its own containers and volume
 SERVICES = ["router", "recorder", "motor_bridge", "kinematics", "trajectory", "supervisor"]
 HEALTHY_TIMEOUT_S = 180.0
 SPEED = "0.3"
@@ -40,7 +41,7 @@ SPEED = "0.3"
 # supervisor's token going away as a warning, as under `armctl up`: docs/deployment.md.)
 SPURIOUS = ("Traceback", " ERROR ", " CRITICAL ", "went away; quick stop", "not taken", "failed")
 TIMES: dict[str, float] = {}
-TIMES_STATS: dict[str, dict] = {}     # the bridge's arm/bridge/stats, compose vs armctl up
+TIMES_STATS: dict[str, dict] = {}  # the bridge's arm/bridge/stats, compose vs armctl up
 
 
 class Step:
@@ -55,15 +56,33 @@ class Step:
 
     def __exit__(self, *exc):
         TIMES[self.name] = time.monotonic() - self.t0
-        print(f"[compose] {self.name}: {TIMES[self.name]:.1f} s{' (failed)' if exc[0] else ''}", flush=True)
+        print(
+            f"[compose] {self.name}: {TIMES[self.name]:.1f} s{' (failed)' if exc[0] else ''}",
+            flush=True,
+        )
 
 
-def sh(engine: Engine, cmd: list[str], timeout: float = 600, check: bool = True, env: dict | None = None,
-       cwd=REPO) -> subprocess.CompletedProcess:
-    done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          env={**engine.env, **(env or {})})
+def sh(
+    engine: Engine,
+    cmd: list[str],
+    timeout: float = 600,
+    check: bool = True,
+    env: dict | None = None,
+    cwd=REPO,
+) -> subprocess.CompletedProcess:
+    done = subprocess.run(
+        cmd,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**engine.env, **(env or {})},
+    )
     if check and done.returncode != 0:
-        raise AssertionError(f"{' '.join(cmd)} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+        raise AssertionError(
+            f"{' '.join(cmd)} exited "
+            f"{done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+        )
     return done
 
 
@@ -81,14 +100,31 @@ def engine(tmp_path_factory):
 @pytest.fixture(scope="module")
 def image(engine):
     with Step("base image"):
-        sh(engine, ["bash", "scripts/compose_test_base.sh"], timeout=1200, env={"DOCKER": engine.docker})
+        sh(
+            engine,
+            ["bash", "scripts/compose_test_base.sh"],
+            timeout=1200,
+            env={"DOCKER": engine.docker},
+        )
     with Step("project image"):
         # The build stage tagged too: the pruning below keeps it, and with it the pip layer's cache.
-        for target, tag in ((["--target", "build"], "hybrid-arm-build:latest"), ([], "hybrid-arm:latest")):
-            sh(engine, [engine.docker, "build", "--network", "host", *target, "-t", tag, "."], timeout=1200)
+        for target, tag in (
+            (["--target", "build"], "hybrid-arm-build:latest"),
+            ([], "hybrid-arm:latest"),
+        ):
+            sh(
+                engine,
+                [engine.docker, "build", "--network", "host", *target, "-t", tag, "."],
+                timeout=1200,
+            )
     # Earlier builds' images, untagged now (each a few hundred MB in the engine's cache).
-    sh(engine, [engine.docker, "image", "prune", "--force", "--filter", "label=org.hybrid-arm.image"])
-    size = sh(engine, [engine.docker, "image", "inspect", "-f", "{{.Size}}", "hybrid-arm:latest"]).stdout
+    sh(
+        engine,
+        [engine.docker, "image", "prune", "--force", "--filter", "label=org.hybrid-arm.image"],
+    )
+    size = sh(
+        engine, [engine.docker, "image", "inspect", "-f", "{{.Size}}", "hybrid-arm:latest"]
+    ).stdout
     print(f"[compose] image hybrid-arm:latest: {int(size) / 1e6:.0f} MB", flush=True)
     return "hybrid-arm:latest"
 
@@ -104,24 +140,35 @@ class Stack:
         if config_dir is not None:
             self.env["ARM_CONFIG_DIR"] = str(config_dir)
 
-    def run(self, *args: str, timeout: float = 300, check: bool = True) -> subprocess.CompletedProcess:
+    def run(
+        self, *args: str, timeout: float = 300, check: bool = True
+    ) -> subprocess.CompletedProcess:
         return sh(self.engine, [*self.cmd, *args], timeout=timeout, check=check, env=self.env)
 
     def container(self, service: str) -> str:
         return self.run("ps", "-q", service).stdout.strip()
 
     def inspect(self, service: str, fmt: str) -> str:
-        return sh(self.engine, [self.engine.docker, "inspect", "-f", fmt, self.container(service)]).stdout.strip()
+        return sh(
+            self.engine, [self.engine.docker, "inspect", "-f", fmt, self.container(service)]
+        ).stdout.strip()
 
     def wait_healthy(self) -> None:
         deadline = time.monotonic() + HEALTHY_TIMEOUT_S
         while True:
-            states = {s: self.inspect(s, "{{.State.Status}}/{{.State.Health.Status}}") for s in SERVICES}
+            states = {
+                s: self.inspect(s, "{{.State.Status}}/{{.State.Health.Status}}") for s in SERVICES
+            }
             if all(v == "running/healthy" for v in states.values()):
                 return
-            if time.monotonic() > deadline or any(not v.startswith("running") for v in states.values()):
-                raise AssertionError(f"not all healthy: {states}\n{self.run('logs', '--no-color', check=False).stdout[-4000:]}")
-            time.sleep(0.5)     # the engine's health states have no event a CLI can wait on
+            if time.monotonic() > deadline or any(
+                not v.startswith("running") for v in states.values()
+            ):
+                raise AssertionError(
+                    "not all healthy: "
+                    f"{states}\n{self.run('logs', '--no-color', check=False).stdout[-4000:]}"
+                )
+            time.sleep(0.5)  # the engine's health states have no event a CLI can wait on
 
     def logs(self) -> str:
         return self.run("logs", "--no-color", "--timestamps").stdout
@@ -137,17 +184,23 @@ def bridge_stats(ep: str, seconds: float = 6.0) -> dict:
     enough = threading.Event()
     conf = session_config(connect=[ep], mode="client")
     with zenoh.open(conf) as session:
+
         def on_stats(sample):
             got.append(unpack(sample.payload.to_bytes()))
             if len(got) >= int(seconds):
                 enough.set()
+
         sub = session.declare_subscriber(Keys("arm").bridge_stats, on_stats)
         enough.wait(seconds + 5)
         sub.undeclare()
     assert len(got) >= 3, f"only {len(got)} arm/bridge/stats in {seconds + 5} s"
     rates = sorted(float(s["rate_hz"]) for s in got[1:])
     p99 = sorted(float(s["period_p99_us"]) for s in got[1:])
-    return {"rate_hz": rates[len(rates) // 2], "period_p99_us": p99[len(p99) // 2], "samples": len(got) - 1}
+    return {
+        "rate_hz": rates[len(rates) // 2],
+        "period_p99_us": p99[len(p99) // 2],
+        "samples": len(got) - 1,
+    }
 
 
 def armctl(stack: Stack, *args: str, config: str | None = None, timeout: float = 120):
@@ -162,7 +215,10 @@ def reset_a_start_up_fault(stack: Stack, config: str | None = None) -> None:
     mode = armctl(stack, "mode", config=config)
     assert mode.returncode == 0, mode.stdout + mode.stderr
     if mode.stdout.startswith("mode FAULT"):
-        print(f"[compose] NOTE: the stack faulted while starting ({mode.stdout.strip()}); mode reset", flush=True)
+        print(
+            f"[compose] NOTE: the stack faulted while starting ({mode.stdout.strip()}); mode reset",
+            flush=True,
+        )
         reset = armctl(stack, "mode", "reset", config=config)
         assert reset.returncode == 0, reset.stdout + reset.stderr
 
@@ -170,7 +226,7 @@ def reset_a_start_up_fault(stack: Stack, config: str | None = None) -> None:
 @pytest.fixture(scope="module")
 def stack(engine, image):
     s = Stack(engine, ["docker-compose.yml"])
-    s.down()       # what an earlier, killed run left
+    s.down()  # what an earlier, killed run left
     with Step("up"):
         s.run("up", "-d", "--no-build")
     with Step("up to all healthy"):
@@ -186,17 +242,24 @@ def test_kinematics_answers_through_the_published_port(stack):
         assert ik.returncode == 0, ik.stdout + ik.stderr
         assert json.loads(ik.stdout)["solutions"], ik.stdout
         fk = armctl(stack, "fk", "256", "542", "-91.16", "109.21", "-37.36", "170.9", "--json")
-        assert fk.returncode == 0 and len(json.loads(fk.stdout)["position"]) == 3, fk.stdout + fk.stderr
+        assert fk.returncode == 0 and len(json.loads(fk.stdout)["position"]) == 3, (
+            fk.stdout + fk.stderr
+        )
 
 
 def test_enable_home_and_move_the_simulated_arm(stack):
     reset_a_start_up_fault(stack)
-    for name, args, timeout in (("mode enable", ("mode", "enable"), 120), ("mode home", ("mode", "home"), 240),
-                                ("move joint", ("move", "joint", *human(pose_joints(A)), "--speed-scale", SPEED), 120),
-                                ("move linear", ("move", "linear", "580", "200", "400", "--speed-scale", SPEED), 120)):
+    for name, args, timeout in (
+        ("mode enable", ("mode", "enable"), 120),
+        ("mode home", ("mode", "home"), 240),
+        ("move joint", ("move", "joint", *human(pose_joints(A)), "--speed-scale", SPEED), 120),
+        ("move linear", ("move", "linear", "580", "200", "400", "--speed-scale", SPEED), 120),
+    ):
         with Step(name):
             out = armctl(stack, *args, timeout=timeout)
-        assert out.returncode == 0, f"{name}: {out.stdout}{out.stderr}; now {armctl(stack, 'mode').stdout}"
+        assert out.returncode == 0, (
+            f"{name}: {out.stdout}{out.stderr}; now {armctl(stack, 'mode').stdout}"
+        )
         if name.startswith("move"):
             assert "succeeded" in out.stdout, out.stdout
     with Step("bridge stats in the container"):
@@ -205,25 +268,27 @@ def test_enable_home_and_move_the_simulated_arm(stack):
     assert disable.returncode == 0, disable.stdout + disable.stderr
 
 
-
 def test_stop_is_orderly_and_the_recording_is_complete(stack):
     volume = f"{PROJECT}_logs"
     with Step("stop"):
-        stack.run("stop")           # each service its stop_grace_period
+        stack.run("stop")  # each service its stop_grace_period
     codes = {s: stack.inspect(s, "{{.State.ExitCode}}/{{.RestartCount}}") for s in SERVICES}
     logs = stack.logs()
     assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{logs[-4000:]}"
     spurious = [line for line in logs.splitlines() if any(word in line for word in SPURIOUS)]
     assert not spurious, "\n".join(spurious[:20])
     assert "SCHED_FIFO refused" in logs, "the refused real-time priority is not reported"
-    mount = sh(stack.engine, [stack.engine.docker, "volume", "inspect", "-f", "{{.Mountpoint}}", volume]).stdout.strip()
+    mount = sh(
+        stack.engine, [stack.engine.docker, "volume", "inspect", "-f", "{{.Mountpoint}}", volume]
+    ).stdout.strip()
     files = sorted(p for p in os.scandir(mount) if p.name.endswith(".mcap"))
     assert files, f"no recording on the volume {volume}: {os.listdir(mount)}\n{logs[-3000:]}"
     with Step("read the recording"):
         summary = summarize(files[-1].path)
     assert summary.complete, f"{files[-1].name} is not complete: {summary.stopped_at}"
-    assert summary.channels["arm/state/joints"].count > 500 and "arm/motion/status" in summary.channels, \
-        sorted(summary.channels)
+    assert (
+        summary.channels["arm/state/joints"].count > 500 and "arm/motion/status" in summary.channels
+    ), sorted(summary.channels)
     with Step("down"):
         stack.down()
     assert not stack.run("ps", "-q").stdout.strip()
@@ -245,22 +310,46 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
         with Step("up with access rules, to all healthy"):
             s.run("up", "-d", "--no-build")
             s.wait_healthy()
-        ik = armctl(s, "ik", "300", "200", "400", "--pitch", "0", "--json", config=clients["viewer"])
+        ik = armctl(
+            s, "ik", "300", "200", "400", "--pitch", "0", "--json", config=clients["viewer"]
+        )
         assert ik.returncode == 0 and json.loads(ik.stdout)["solutions"], ik.stdout + ik.stderr
         refused = armctl(s, "mode", "enable", config=clients["viewer"], timeout=60)
         assert refused.returncode != 0, refused.stdout
-        moved = armctl(s, "move", "joint", "420", "820", "10", "-10", "20", "5", config=clients["viewer"], timeout=60)
+        moved = armctl(
+            s,
+            "move",
+            "joint",
+            "420",
+            "820",
+            "10",
+            "-10",
+            "20",
+            "5",
+            config=clients["viewer"],
+            timeout=60,
+        )
         assert moved.returncode != 0, moved.stdout
         anonymous = armctl(s, "ik", "300", "200", "400", "--pitch", "0", timeout=60)
         assert anonymous.returncode != 0, "a client without credentials was let in"
         # The rules, not a broken stack: the operator may do what the viewer may not.
         reset_a_start_up_fault(s, clients["operator"])
         allowed = armctl(s, "mode", "enable", config=clients["operator"])
-        assert allowed.returncode == 0, allowed.stdout + allowed.stderr + armctl(s, "mode", config=clients["operator"]).stdout
+        assert allowed.returncode == 0, (
+            allowed.stdout + allowed.stderr + armctl(s, "mode", config=clients["operator"]).stdout
+        )
         s.run("stop")
-        codes = {name: s.inspect(name, "{{.State.ExitCode}}/{{.RestartCount}}") for name in SERVICES}
-        assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
+        codes = {
+            name: s.inspect(name, "{{.State.ExitCode}}/{{.RestartCount}}") for name in SERVICES
+        }
+        assert all(c == "0/0" for c in codes.values()), (
+            f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
+        )
     finally:
         s.down()
-    print("[compose] times: " + ", ".join(f"{k} {v:.1f} s" for k, v in TIMES.items())
-          + "; load average %.1f %.1f %.1f" % os.getloadavg(), flush=True)
+    print(
+        "[compose] times: "
+        + ", ".join(f"{k} {v:.1f} s" for k, v in TIMES.items())
+        + "; load average {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()),
+        flush=True,
+    )

@@ -6,6 +6,7 @@ network and the host through published ports, never anything off the machine. It
 under ~/.cache (outside the repository), so images and build layers survive a fresh clone; it is
 stopped by the pid it was started with, and only if it was started here.
 """
+
 from __future__ import annotations
 
 import logging
@@ -22,9 +23,13 @@ from armctl.up import SERVICE_NICE
 log = logging.getLogger(__name__)
 
 CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hybrid-arm-docker"
-RUN_DIR = Path("/run/hybrid-arm-docker")        # short: the engine's sockets live under it
+RUN_DIR = Path("/run/hybrid-arm-docker")  # short: the engine's sockets live under it
 SOCKET = RUN_DIR / "docker.sock"
-PACKAGES = {"dockerd": "docker.io", "docker-compose": "docker-compose", "debootstrap": "debootstrap"}
+PACKAGES = {
+    "dockerd": "docker.io",
+    "docker-compose": "docker-compose",
+    "debootstrap": "debootstrap",
+}
 START_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 30.0
 
@@ -33,7 +38,9 @@ class NoEngine(RuntimeError):
     """No Docker engine can be had here; the message says why."""
 
 
-def _run(cmd: list[str], env: dict | None = None, timeout: float = 60) -> subprocess.CompletedProcess:
+def _run(
+    cmd: list[str], env: dict | None = None, timeout: float = 60
+) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
 
 
@@ -45,12 +52,14 @@ def _answers(docker: str, env: dict) -> bool:
 
 
 def install_packages() -> None:
-    """Debian's docker.io, docker-compose (v1.29, what docs/deployment.md installs) and debootstrap."""
+    """Debian's docker.io, docker-compose (v1.29, docs/deployment.md's) and debootstrap."""
     missing = sorted({pkg for tool, pkg in PACKAGES.items() if shutil.which(tool) is None})
     if not missing:
         return
     if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        raise NoEngine(f"missing {', '.join(missing)} and cannot install them (needs root and apt-get)")
+        raise NoEngine(
+            f"missing {', '.join(missing)} and cannot install them (needs root and apt-get)"
+        )
     log.info("installing %s", " ".join(missing))
     env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
     for cmd in (["apt-get", "update", "-q"], ["apt-get", "install", "-y", "-q", *missing]):
@@ -61,10 +70,10 @@ def install_packages() -> None:
 
 @dataclass
 class Engine:
-    docker: str                       # the docker CLI
-    compose: list[str]                # `docker compose` (v2) or `docker-compose` (v1)
+    docker: str  # the docker CLI
+    compose: list[str]  # `docker compose` (v2) or `docker-compose` (v1)
     env: dict = field(default_factory=dict)
-    proc: subprocess.Popen | None = None       # set when started here: stop() ends only this
+    proc: subprocess.Popen | None = None  # set when started here: stop() ends only this
 
     def stop(self) -> None:
         if self.proc is None or self.proc.poll() is not None:
@@ -76,7 +85,7 @@ class Engine:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(STOP_TIMEOUT_S)
-        _weigh_containers(1024)         # the kernel's default, as before the engine was started
+        _weigh_containers(1024)  # the kernel's default, as before the engine was started
 
 
 def _compose_cli(docker: str, env: dict) -> list[str]:
@@ -102,7 +111,7 @@ NICE_MINUS_10_WEIGHT = 9548
 STACK_PROCESSES = 6
 
 
-CONTAINERS_CGROUP = Path("/sys/fs/cgroup/cpu/docker")      # cgroup v1, dockerd's cgroupfs driver
+CONTAINERS_CGROUP = Path("/sys/fs/cgroup/cpu/docker")  # cgroup v1, dockerd's cgroupfs driver
 
 
 def _weigh_containers(shares: int) -> None:
@@ -118,14 +127,28 @@ def _start_dockerd(env: dict, log_path: Path) -> subprocess.Popen:
         raise NoEngine("no Docker engine answers, and starting one needs root")
     RUN_DIR.mkdir(parents=True, exist_ok=True)
     (CACHE / "data").mkdir(parents=True, exist_ok=True)
-    cmd = ["dockerd", "--iptables=false", "--ip6tables=false", "--ip-forward=false", "--bridge=none",
-           "--storage-driver=overlay2", f"--data-root={CACHE / 'data'}", f"--exec-root={RUN_DIR / 'exec'}",
-           f"--pidfile={RUN_DIR / 'dockerd.pid'}", f"--host=unix://{SOCKET}"]
+    cmd = [
+        "dockerd",
+        "--iptables=false",
+        "--ip6tables=false",
+        "--ip-forward=false",
+        "--bridge=none",
+        "--storage-driver=overlay2",
+        f"--data-root={CACHE / 'data'}",
+        f"--exec-root={RUN_DIR / 'exec'}",
+        f"--pidfile={RUN_DIR / 'dockerd.pid'}",
+        f"--host=unix://{SOCKET}",
+    ]
     log.info("starting %s", " ".join(cmd))
     out = open(log_path, "ab")
     try:
-        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
-                                preexec_fn=_service_priority)
+        return subprocess.Popen(
+            cmd,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=_service_priority,
+        )
     finally:
         out.close()
 
@@ -138,8 +161,10 @@ def _wait_until_it_answers(proc: subprocess.Popen, docker: str, env: dict, log_p
             raise NoEngine(f"dockerd exited with {proc.returncode}: " + " | ".join(tail))
         if time.monotonic() > deadline:
             proc.terminate()
-            raise NoEngine(f"dockerd did not answer within {START_TIMEOUT_S:.0f} s (log {log_path})")
-        time.sleep(0.5)        # polling the engine's API: it has no readiness event to wait on
+            raise NoEngine(
+                f"dockerd did not answer within {START_TIMEOUT_S:.0f} s (log {log_path})"
+            )
+        time.sleep(0.5)  # polling the engine's API: it has no readiness event to wait on
 
 
 def get_engine(log_path: Path) -> Engine:
@@ -150,8 +175,12 @@ def get_engine(log_path: Path) -> Engine:
     if docker is None:
         raise NoEngine("no docker CLI after installing docker.io")
     env = dict(os.environ)
-    for host in ([env["DOCKER_HOST"]] if env.get("DOCKER_HOST") else [None, f"unix://{SOCKET}"]):
-        trial = dict(env, DOCKER_HOST=host) if host else {k: v for k, v in env.items() if k != "DOCKER_HOST"}
+    for host in [env["DOCKER_HOST"]] if env.get("DOCKER_HOST") else [None, f"unix://{SOCKET}"]:
+        trial = (
+            dict(env, DOCKER_HOST=host)
+            if host
+            else {k: v for k, v in env.items() if k != "DOCKER_HOST"}
+        )
         if _answers(docker, trial):
             log.info("using the Docker engine at %s", host or "the default socket")
             return Engine(docker, _compose_cli(docker, trial), trial)

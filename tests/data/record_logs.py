@@ -7,6 +7,7 @@ paper's linear move A->B with a cancel in the middle, a move back, an emergency 
 motion, release, reset and enable again. The replay tests (tests/test_replay_regression.py)
 feed this log's inputs to the trajectory's and the supervisor's pure cores.
 """
+
 from __future__ import annotations
 
 import logging
@@ -34,9 +35,11 @@ log = logging.getLogger("record_logs")
 class Follow:
     def __init__(self, session):
         self.cond, self.statuses, self.mode, self.finished = threading.Condition(), [], None, []
-        self.subs = [session.declare_subscriber(KEYS.motion_status, self._status),
-                     session.declare_subscriber(KEYS.mode, self._mode),
-                     session.declare_subscriber(KEYS.log_supervisor, self._supervisor)]
+        self.subs = [
+            session.declare_subscriber(KEYS.motion_status, self._status),
+            session.declare_subscriber(KEYS.mode, self._mode),
+            session.declare_subscriber(KEYS.log_supervisor, self._supervisor),
+        ]
 
     def _supervisor(self, s):
         with self.cond:
@@ -61,18 +64,23 @@ class Follow:
                 raise TimeoutError(f"timed out waiting for {what}")
 
     def progress(self, goal_id, at_least):
-        self.wait(lambda: any(s.goal_id == goal_id and s.progress >= at_least for s in self.statuses),
-                  what=f"{goal_id} at {at_least:.0%}")
+        self.wait(
+            lambda: any(s.goal_id == goal_id and s.progress >= at_least for s in self.statuses),
+            what=f"{goal_id} at {at_least:.0%}",
+        )
 
     def end(self, goal_id):
         ends = ("succeeded", "aborted", "cancelled")
-        self.wait(lambda: any(s.goal_id == goal_id and s.state in ends for s in self.statuses), what=f"end of {goal_id}")
+        self.wait(
+            lambda: any(s.goal_id == goal_id and s.state in ends for s in self.statuses),
+            what=f"end of {goal_id}",
+        )
 
 
 def scenario(session) -> None:
     follow = Follow(session)
-    mode = lambda request: query(session, KEYS.mode_request, {"request": request}, 15.0)["mode"]   # noqa: E731
-    goal = lambda request: query(session, KEYS.motion_goal, request, 10.0)["goal_id"]             # noqa: E731
+    mode = lambda request: query(session, KEYS.mode_request, {"request": request}, 15.0)["mode"]  # noqa: E731
+    goal = lambda request: query(session, KEYS.motion_goal, request, 10.0)["goal_id"]  # noqa: E731
     assert mode("enable") == "READY"
     follow.end(goal({"type": "joint", "joints": pose_joints(A).tolist(), "speed_scale": 0.5}))
     line = goal({"type": "linear", "position": B.tolist(), "speed_scale": 0.3})
@@ -93,8 +101,13 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     ep = endpoint(free_port())
     with tempfile.TemporaryDirectory() as tmp:
-        proc = subprocess.Popen([*ARMCTL, "up", "--sim", "--listen", ep, "--record", tmp], cwd=REPO,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(
+            [*ARMCTL, "up", "--sim", "--listen", ep, "--record", tmp],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         lines = Lines(proc)
         try:
             lines.wait_for("stack up", 60)
