@@ -161,9 +161,16 @@ def _stream(loop: ControlLoop, q0: np.ndarray, stop: threading.Event) -> None:
         stop.wait(max(0.0, next_t - time.monotonic()))
 
 
-def measure(config, seconds: float, probe: _Probe | None = None) -> tuple[_Probe, float, float]:
-    """Enable, stream, record `seconds` of cycles: (probe, process CPU seconds, wall seconds)."""
+def measure(
+    config, seconds: float, probe: _Probe | None = None, physics: str = "axes"
+) -> tuple[_Probe, float, float]:
+    """Enable, stream, record `seconds` of cycles: (probe, process CPU seconds, wall seconds).
+    `physics` "twin": the drives on the MuJoCo twin (as the bridge's `--physics twin`)."""
     sims, hw, stop = SimDrives(config), CanHardware(config), threading.Event()
+    if physics == "twin":
+        from services.motor_bridge.sim.twin import attach_twin
+
+        attach_twin(sims)
     probe = probe or _Probe()
     sims.start()
     try:

@@ -21,7 +21,7 @@ import logging
 
 import zenoh
 
-from common.errors import MessageError
+from common.errors import ConfigError, MessageError
 from common.inputs import DropCounter
 from common.messages import (
     ENCODING,
@@ -63,6 +63,14 @@ def add_arguments(parser) -> None:
         "--bridge-config",
         metavar="FILE.toml",
         help="overrides of services/motor_bridge/bridge.toml",
+    )
+    from services.motor_bridge.sim.physics import DEFAULT_PHYSICS, PHYSICS_KINDS
+
+    parser.add_argument(
+        "--physics",
+        choices=PHYSICS_KINDS,
+        default=DEFAULT_PHYSICS,
+        help="with --sim: the drives' physics, independent axes or the MuJoCo twin of the arm",
     )
     parser.add_argument("--interface", help="python-can interface (overrides the config)")
     parser.add_argument("--channel", help="python-can channel (overrides the config)")
@@ -232,6 +240,8 @@ def declare_commands(session, keys, loop: ControlLoop, model) -> list:
 def start(ctx: ServiceContext) -> list:
     args, session, keys = ctx.args, ctx.session, ctx.keys
     config = effective_config(args, load_bridge_config(args.bridge_config))
+    if args.physics == "twin" and not args.sim:
+        raise ConfigError("--physics", "twin needs --sim: it is the simulated drives' physics")
     handles: list = []
     if args.sim:
         from services.motor_bridge.sim import inline_bus
@@ -241,6 +251,10 @@ def start(ctx: ServiceContext) -> list:
         sims = SimDrives(
             config, realtime=True, bridge_config_path=args.bridge_config
         )  # [sim.axes.X.drive] too
+        if args.physics == "twin":
+            from services.motor_bridge.sim.twin import attach_twin
+
+            attach_twin(sims, args.arm_config)  # before start: the drives step it from then on
         sims.start()
         handles.append(sims)
     hardware = CanHardware(config, can_log=args.can_log)
