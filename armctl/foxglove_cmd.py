@@ -138,9 +138,8 @@ def run_foxglove(args: argparse.Namespace) -> int:
         raise ArmError(f"--port: expected 0..65535, got {args.port}")
     kin = ArmKinematics(load_arm_model())
     context, listener = foxglove.Context(), SceneOnSubscribe()
-    server = _start_server(
-        args, context, listener
-    )  # first: a taken port fails before any Zenoh wait
+    # The server first: a taken port fails before any Zenoh wait.
+    server = _start_server(args, context, listener)
     try:
         with session_for(args) as session:
             # The loop is the throttle (newest sample per tick), so the channels take every call.
@@ -169,9 +168,8 @@ def _serve(args, server, feed: LiveFeed, channels: ArmChannels) -> int:
     )
     print(f"showing {feed_keys(feed)}; Ctrl-C stops", flush=True)
     stop = threading.Event()
-    previous = signal.signal(
-        signal.SIGTERM, lambda *_: stop.set()
-    )  # a supervisor's stop is as clean as Ctrl-C
+    # A supervisor's stop is as clean as Ctrl-C.
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     period = 1.0 / args.rate
     try:
         while not stop.wait(period):

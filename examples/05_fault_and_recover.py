@@ -13,9 +13,8 @@ def main(connect: str, root: str) -> None:
     with Arm.connect(connect, root=root) as arm:
         arm.enable()
         with arm.faults() as faults:
-            arm.sim(
-                "emcy", axis="joint3", code=0x2310
-            )  # "continuous over-current" in the simulator
+            # 0x2310 is "continuous over-current" in the simulator.
+            arm.sim("emcy", axis="joint3", code=0x2310)
             fault = next(f for f in faults if f.severity in ("error", "fatal"))
         print(f"fault from {fault.source}: {fault.code}: {fault.message}")
         print("mode:", arm.wait_mode(lambda m: m.mode == "FAULT", timeout_s=5.0).mode)

@@ -182,9 +182,8 @@ def test_sdo_write_then_read_round_trips_through_the_drive(channel, sims):
             json.loads(done.stdout)["reads_back"]
             == (-12345).to_bytes(4, "little", signed=True).hex()
         )
-        assert (
-            int.from_bytes(local(drive, 0x607C, 0), "little", signed=True) == -12345
-        )  # the drive has it
+        # the drive has it
+        assert int.from_bytes(local(drive, 0x607C, 0), "little", signed=True) == -12345
         done = armctl_can_here(channel, "sdo", "read", "5", "0x607C:0", "--type", "i32", "--json")
         assert done.returncode == 0, done.stderr
         assert json.loads(done.stdout)["value"] == -12345
@@ -256,6 +255,7 @@ def test_bad_input_from_the_shell_has_no_traceback(channel):
 def test_a_bus_that_cannot_be_opened_is_one_line_exit_2(capsys):
     from armctl.cli import build_parser, main
 
+    # a port nothing listens on
     argv = [
         "can",
         "scan",
@@ -263,7 +263,7 @@ def test_a_bus_that_cannot_be_opened_is_one_line_exit_2(capsys):
         "remote",
         "--channel",
         f"127.0.0.1:{free_port()}",
-    ]  # nothing listens
+    ]
     assert main(build_parser().parse_args(argv)) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "cannot open the CAN bus remote/" in err, err
@@ -402,10 +402,11 @@ def test_check_reports_ok_on_the_simulated_drives_and_only_reads(channel, sims):
 
 def test_check_names_the_blockers_of_a_misconfigured_bridge(channel, sims, tmp_path):
     cfg = tmp_path / "bridge.toml"
+    # joint4's identity is not this drive's
     cfg.write_text(
         "[axes.joint1]\nnode_id = 42\n"  # nothing answers there
         "[axes.joint4.identity]\nvendor_id = 0x5E1\nproduct_code = 0x402\n"
-    )  # not this drive's
+    )
     done = armctl_can_here(
         channel, "check", "--bridge-config", str(cfg), "--json", "--timeout", "200"
     )
@@ -528,9 +529,8 @@ def test_monitor_core_reports_a_silent_node_once_and_its_reboot():
     assert [e["event"] for e in watch.frame(hb(0x00), 1.0)] == ["bootup"]
     (back,) = watch.frame(hb(0x7F), 1.05)
     assert back["state"] == "PRE-OPERATIONAL"
-    assert (
-        watch.frame(can.Message(arbitration_id=0x705, data=[5], is_extended_id=False), 1.1) == []
-    )  # not watched
+    # not watched
+    assert watch.frame(can.Message(arbitration_id=0x705, data=[5], is_extended_id=False), 1.1) == []
     (nmt,) = watch.frame(can.Message(arbitration_id=0, data=[0x01, 0], is_extended_id=False), 1.2)
     assert nmt["command"] == "start" and nmt["node"] == "all"
     warned = BusWatch(frozenset({4}), warning_codes=frozenset({0x8120}))

@@ -123,9 +123,8 @@ def test_enable_home_move_and_stream(arm):
         target = arm.ik(A, pitch=0.0, seed=arm.joints().position).solutions[0]
         goal = arm.move_joint(target, speed_scale=0.5)
         assert goal.succeeded and goal.done and goal.status.progress == 1.0
-        np.testing.assert_allclose(
-            arm.joints().position, target, atol=5e-3
-        )  # settled, as the service judges
+        # settled, as the service judges
+        np.testing.assert_allclose(arm.joints().position, target, atol=5e-3)
         for _ in range(50):
             fast.get(timeout=5.0)
         assert slow.dropped >= 40 and slow.received >= 50  # bounded, counted
@@ -147,20 +146,17 @@ def _first(stream, predicate, timeout_s: float):
 
 def test_reorient_duck_stop_cancel_and_the_jogger(arm):
     """After the moves above: the rest of the motion calls, and teleop with the deadman refresh."""
-    arm.wait_mode(
-        lambda m: m.mode == "READY", 5.0
-    )  # the supervisor follows a goal's end a moment later
+    # the supervisor follows a goal's end a moment later
+    arm.wait_mode(lambda m: m.mode == "READY", 5.0)
     start = arm.tool()
     tilted = arm.fk(arm.joints().position + np.array([0, 0, 0, 0, 0.15, 0])).orientation
     turn = arm.reorient(tilted, speed_scale=0.5)
     assert turn.succeeded
-    np.testing.assert_allclose(
-        arm.tool().position, start.position, atol=3e-3
-    )  # the end point stays
+    # the end point stays
+    np.testing.assert_allclose(arm.tool().position, start.position, atol=3e-3)
     family = arm.ik(A, pitch=0.0).solutions
-    arm.move_joint(
-        family[np.argsort(family[:, 0])[len(family) // 2]], speed_scale=0.5
-    )  # rail to spare
+    # rail to spare
+    arm.move_joint(family[np.argsort(family[:, 0])[len(family) // 2]], speed_scale=0.5)
     duck = arm.duck(0.30, -0.02, speed_scale=0.5, asynchronous=True)
     seen = []
     duck.on_status(seen.append)
@@ -172,9 +168,8 @@ def test_reorient_duck_stop_cancel_and_the_jogger(arm):
     before = arm.joints().position[5]
     with arm.stream_joints(maxsize=10) as states:
         with arm.jogging("joint") as jog:
-            jog.velocity = np.array(
-                [0, 0, 0, 0, 0, 0.3]
-            )  # joint4 at 0.3 rad/s, refreshed every 50 ms
+            # joint4 at 0.3 rad/s, refreshed every 50 ms
+            jog.velocity = np.array([0, 0, 0, 0, 0, 0.3])
             moved = _first(states, lambda q: q.position[5] - before > 0.1, 5.0)
         assert moved, "the jog did not last past the 0.25 s deadman"  # 0.1 rad takes 0.33 s
         assert _first(states, lambda q: abs(q.velocity[5]) < 0.01, 3.0), (

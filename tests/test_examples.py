@@ -27,12 +27,12 @@ STACK_LINES: list = []
 
 def _stack_faults() -> str:
     """The stack's warnings and errors so far, for a failure message."""
-    return "".join(line for line in STACK_LINES[0].all if " WARNING " in line or " ERROR " in line)[
-        -3000:
-    ]
+    lines = (line for line in STACK_LINES[0].all if " WARNING " in line or " ERROR " in line)
+    return "".join(lines)[-3000:]
 
 
 def run(example: str, ep: str, *extra: str) -> str:
+    # this tree, installed or not
     done = subprocess.run(
         [sys.executable, str(EXAMPLES / example), "--connect", ep, *extra],
         cwd=REPO,
@@ -40,7 +40,7 @@ def run(example: str, ep: str, *extra: str) -> str:
         text=True,
         timeout=180,
         env=dict(os.environ, PYTHONPATH=str(REPO)),
-    )  # this tree, installed or not
+    )
     assert done.returncode == 0, done.stdout + done.stderr + "\nthe stack said:\n" + _stack_faults()
     return done.stdout
 

@@ -70,9 +70,8 @@ def test_composed_link_transforms_are_the_kinematics_fk(q):
     position, rotation = KIN.fk(q)
     np.testing.assert_allclose(world[scene.TOOL][:3, 3], position[0], atol=1e-9)
     np.testing.assert_allclose(world[scene.TOOL][:3, :3], rotation[0], atol=1e-9)
-    for frame, expected in zip(
-        (scene.PLATFORM, *scene.SERIAL), KIN.frames(q)
-    ):  # DH frames {0}..{4}
+    # DH frames {0}..{4}
+    for frame, expected in zip((scene.PLATFORM, *scene.SERIAL), KIN.frames(q)):
         np.testing.assert_allclose(world[frame], expected[0], atol=1e-9)
     for link in links:
         assert abs(np.linalg.norm(link.rotation) - 1.0) < 1e-12
@@ -86,9 +85,8 @@ def test_bodies_sit_where_the_mechanism_is(q):
     for name, slider in zip(scene.CARRIAGES, q[:2]):
         box = bodies[name].shapes[0]
         centre = world_point(world, bodies[name].frame, box.position)
-        np.testing.assert_allclose(
-            centre, [slider, 0.0, MODEL.h_m / 2], atol=1e-12
-        )  # at slider1/2 along x
+        # at slider1/2 along x
+        np.testing.assert_allclose(centre, [slider, 0.0, MODEL.h_m / 2], atol=1e-12)
     # Each linkage bar runs from its carriage's pivot to its upper gear axis (e2 apart, e1 below C).
     c = world[scene.PLATFORM][:3, 3]
     for name, slider, side in zip(scene.LINKAGES, q[:2], (-1, 1)):
@@ -213,9 +211,8 @@ def write_log(path, with_joints: bool = True, close: bool = True) -> LogWriter:
             mode = "OFF" if k == 0 else "READY"
             _write(w, "arm/mode", ModeState(stamp_ns=t, mode=mode, since_ns=t), t + 3000)
         if k == 100:
-            _write(
-                w, "arm/mode", ModeState(stamp_ns=t, mode="OFF", since_ns=T0), t + 3000
-            )  # a repeat: no new line
+            # a repeat: no new line
+            _write(w, "arm/mode", ModeState(stamp_ns=t, mode="OFF", since_ns=T0), t + 3000)
         if k in (200, 400):
             _write(
                 w,
@@ -275,9 +272,8 @@ def test_export_writes_foxglove_schemas(tmp_path):
     ghost = [_fields(m.data) for m in messages["/scene_cmd"]]
     assert 2 in ghost[0] and 1 not in ghost[0]
     assert 1 in ghost[-1] and 2 not in ghost[-1] and len(ghost) >= 2
-    entities = {
-        _fields(e)[3][0].decode() for e in _fields(messages["/scene"][0].data)[2]
-    }  # SceneEntity.id
+    # SceneEntity.id
+    entities = {_fields(e)[3][0].decode() for e in _fields(messages["/scene"][0].data)[2]}
     assert entities >= {"rail", *scene.CARRIAGES, *scene.LINKAGES, scene.PLATFORM, *scene.SERIAL}
     assert summary["messages"] == counts and summary["root"] == "arm" and summary["source_complete"]
     # The first transforms are those of the first joint state, stamped with the log's times.

@@ -37,9 +37,8 @@ def planned(t_s: float) -> tuple[np.ndarray, np.ndarray]:
 class Written:
     root: str
     metadata: dict
-    messages: list = field(
-        default_factory=list
-    )  # (topic, log_time_ns, publish_time_ns, data, sequence)
+    # (topic, log_time_ns, publish_time_ns, data, sequence)
+    messages: list = field(default_factory=list)
     offsets: list = field(default_factory=list)  # bytes written at each flush
 
     def counts(self, upto: int | None = None) -> dict[str, int]:

@@ -55,11 +55,12 @@ JOINTS_PERIOD_NS = 10 * MS  # 100 Hz for 2 s: offsets 0.00 .. 1.99 s
 JOINTS_N = 200
 MODE_PERIOD_NS = 100 * MS  # 10 Hz: offsets 0.0 .. 1.9 s
 MODE_N = 20
+# ms, name, alive
 ALIVE_EVENTS = (
     (0, "trajectory", True),
     (250, "kinematics", True),
     (1500, "trajectory", False),
-)  # ms, name, alive
+)
 LOG_SPAN_S = (JOINTS_N - 1) * JOINTS_PERIOD_NS / 1e9
 
 # Tolerances of the timing checks. This is a shared 2-core machine (the test process, the
@@ -141,9 +142,8 @@ def test_a_bad_glob_is_one_line_naming_the_option_and_a_good_one_is_canonical(te
         options = make_options(topics=[text])
     except OptionError as exc:
         assert exc.option == "--topics" and repr(text) in str(exc)
-        assert ".rs:" not in str(exc) and "\n" not in str(
-            exc
-        )  # Zenoh's why, not where in its source
+        # Zenoh's why, not where in its source
+        assert ".rs:" not in str(exc) and "\n" not in str(exc)
         return
     assert options.topics == (str(zenoh.KeyExpr.autocanonize(text)),)
     assert (
@@ -365,15 +365,15 @@ def test_loop_passes_are_periodic_and_tokens_follow_the_window_start():
     )
     assert stats.passes == 3 and stats.published == 3 * 11
     firsts = sink.times[::11]
+    # period = 1 s window / rate 10
     assert [round(t - firsts[0], 9) for t in firsts] == [
         0.0,
         0.1,
         0.2,
-    ]  # period = 1 s window / rate 10
+    ]
     assert sink.tokens == {"arm/alive/trajectory", "arm/alive/kinematics"}
     # trajectory (alive from 0 s) stays declared across passes; kinematics (alive from 0.25 s) goes
-    # at each
-    # new pass's start and comes back at 0.25 s
+    # at each new pass's start and comes back at 0.25 s
     assert stats.liveliness == 2 + 2 * 2
     assert stats.replayed_s == pytest.approx(3.0)
 
@@ -439,9 +439,8 @@ def test_a_replay_reads_the_session_log_in_the_order_and_with_the_filter_it_had(
     for topics in (None, ["arm/state/joints", "arm/alive/trajectory"]):
         assert _fields(recorded(info, topics)) == _fields(read_log(session_log, topics=topics))
     killed = inspect_log(write_log(tmp_path / "killed.mcap", "arm", close=False))
-    assert _fields(recorded(killed, None)) == _fields(
-        read_log(killed.path)
-    )  # file order, as before
+    # file order, as before
+    assert _fields(recorded(killed, None)) == _fields(read_log(killed.path))
 
 
 def test_a_killed_writers_file_is_inspected_and_scheduled(tmp_path):

@@ -244,9 +244,10 @@ def test_mtls_clients_of_our_ca_talk_through_the_router(pki, mtls_router):
         with_session_defaults(client_config(lab, lab, "alice"), mtls_router.endpoint)
     )
     try:
+        # bob's key is RSA
         bob = open_session(
             with_session_defaults(client_config(lab, lab, "bob"), mtls_router.endpoint)
-        )  # RSA
+        )
         try:
             routers = list(alice.info.routers_zid())
             assert len(routers) == 1 and list(bob.info.routers_zid()) == routers

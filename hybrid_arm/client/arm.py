@@ -71,9 +71,8 @@ class Arm(Modes, Motions):
         self._latest: dict[str, tuple[bytes, float]] = {}  # key -> (payload, monotonic received)
         self._changed = threading.Condition()
         self._goals: dict[str, Goal] = {}
-        self._early: deque[MotionStatus] = deque(
-            maxlen=256
-        )  # statuses that came before their reply
+        # Statuses that came before their goal's reply.
+        self._early: deque[MotionStatus] = deque(maxlen=256)
         self.alive: set[str] = set()
         self._subs = [
             session.declare_subscriber(key, self._keep(key))
@@ -153,12 +152,13 @@ class Arm(Modes, Motions):
     def info(self) -> list[ServiceInfo]:
         """One ServiceInfo per running service."""
         self._check_open()
+        # One reply per service, all on the same key.
         replies = self.session.get(
             self.keys.info,
             target=zenoh.QueryTarget.ALL,
             timeout=self.timeout_s,
             consolidation=zenoh.ConsolidationMode.NONE,
-        )  # one reply per service, same key
+        )
         out = []
         for reply in replies:
             if reply.ok is not None:

@@ -248,9 +248,8 @@ def arm_bodies(model: ArmModel, prefix: str = "", ghost: bool = False) -> list[B
     # link_transforms).
     link1 = cylinder_between((0, 0, 0), (m.d2_m, 0, 0), LINK_DIAMETER, color("link"))
     link2 = cylinder_between((0, 0, 0), (m.d3_m, 0, 0), LINK_DIAMETER, color("link"))
-    wrist = cylinder_between(
-        (0, 0, -m.d4_m), (0, 0, 0), LINK_DIAMETER, color("link")
-    )  # along the roll axis to P
+    # The wrist runs along the roll axis to P.
+    wrist = cylinder_between((0, 0, -m.d4_m), (0, 0, 0), LINK_DIAMETER, color("link"))
     cone = Shape(
         "cylinder",
         (0.0, 0.0, TOOL_CONE[1] / 2),

@@ -255,9 +255,8 @@ def replay_file(
 
         def messages():
             log = recorded(info, topics)
-            return (
-                log if math.isinf(options.rate) else prefetched(log)
-            )  # rate max: no thread in between
+            # At rate max no thread in between.
+            return log if math.isinf(options.rate) else prefetched(log)
 
         return run(
             plan, messages, sink, ordered=info.complete, on_progress=on_progress, stats=stats

@@ -129,9 +129,8 @@ class Pacer:
 
     def _pass(self, items: Iterator[Due], pass_t0: float, k: int) -> bool:
         """One pass's items; False when `should_stop` said so."""
-        wall0 = self.clock.wall_ns() + round(
-            (pass_t0 - self.clock.monotonic()) * 1e9
-        )  # wall time at t0
+        # The wall time at t0.
+        wall0 = self.clock.wall_ns() + round((pass_t0 - self.clock.monotonic()) * 1e9)
         self._offset = 0.0
         should_stop, on_progress, stats = self.should_stop, self.on_progress, self.stats
         put = self.sink.put
