@@ -19,6 +19,7 @@ Numbers, median and p99:
   (everything checked before the first setpoint, the old path) against `start_goal` then `tick`
   (the first setpoint after the cheap checks), per phase.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,13 +62,13 @@ from hybrid_arm.testing.stack import (
 
 ROOT = "bench/latency/arm"
 ECHO_KEY = "bench/latency/echo"
-PUT_ECHO_KEY = "bench/latency/put_echo"      # puts the payload on PUT_ECHO_KEY/out, then replies
+PUT_ECHO_KEY = "bench/latency/put_echo"  # puts the payload on PUT_ECHO_KEY/out, then replies
 ECHO_PER_GOAL = 5
 Q_A = np.array([0.3, 0.6, 0.3, -0.5, 1.2, 0.1])
 Q_B = Q_A + [0, 0, 0.2, 0, 0, 0]
-IDLE_S = 0.25                # no setpoint for this long: the stream's tail is over, the arm at rest
+IDLE_S = 0.25  # no setpoint for this long: the stream's tail is over, the arm at rest
 REPLY_TIMEOUT_S = 10.0
-ANSWER_WAIT_S = 3.0          # no reply by then: the query was not routed (counted, sent again)
+ANSWER_WAIT_S = 3.0  # no reply by then: the query was not routed (counted, sent again)
 CONFIG = "[supervisor]\nrequired = false\ncheck_source = false\n"
 
 
@@ -80,31 +81,47 @@ def run_arm(ep: str) -> None:
 
     def follow(sample: zenoh.Sample) -> None:
         q[0] = list(JointCommand.from_bytes(sample.payload.to_bytes()).position)
-    sub = session.declare_subscriber(keys.cmd_joints, follow)      # kept: a dropped one may go
+
+    sub = session.declare_subscriber(keys.cmd_joints, follow)  # kept: a dropped one may go
     pub = session.declare_publisher(keys.state_joints, encoding=ENCODING)
     cycle = 0
     while True:
-        pub.put(JointState(stamp_ns=time.time_ns(), cycle=cycle, position=q[0], velocity=[0.0] * 6,
-                           effort=[0.0] * 6, drive_state=[OPERATION_ENABLED] * 6).to_bytes())
+        pub.put(
+            JointState(
+                stamp_ns=time.time_ns(),
+                cycle=cycle,
+                position=q[0],
+                velocity=[0.0] * 6,
+                effort=[0.0] * 6,
+                drive_state=[OPERATION_ENABLED] * 6,
+            ).to_bytes()
+        )
         cycle += 1
-        time.sleep(0.01)          # a 100 Hz source, not a synchronization
+        time.sleep(0.01)  # a 100 Hz source, not a synchronization
         assert sub is not None
 
 
 def run_echo(ep: str) -> None:
     session = zenoh.open(session_config(connect=[ep], mode="client"))
-    out = session.declare_publisher(f"{PUT_ECHO_KEY}/out", encoding=ENCODING, express=True,
-                                    priority=zenoh.Priority.REAL_TIME)       # as arm/cmd/joints
+    out = session.declare_publisher(
+        f"{PUT_ECHO_KEY}/out", encoding=ENCODING, express=True, priority=zenoh.Priority.REAL_TIME
+    )  # as arm/cmd/joints
 
     def on_query(query: zenoh.Query) -> None:
-        query.reply(query.key_expr, query.payload.to_bytes() if query.payload else b"", encoding=ENCODING)
+        query.reply(
+            query.key_expr, query.payload.to_bytes() if query.payload else b"", encoding=ENCODING
+        )
 
     def on_put_query(query: zenoh.Query) -> None:
         out.put(query.payload.to_bytes() if query.payload else b"")
         on_query(query)
-    handles = [out, session.declare_queryable(ECHO_KEY, on_query),
-               session.declare_queryable(PUT_ECHO_KEY, on_put_query),
-               session.liveliness().declare_token(f"{ECHO_KEY}/alive")]       # kept alive until killed
+
+    handles = [
+        out,
+        session.declare_queryable(ECHO_KEY, on_query),
+        session.declare_queryable(PUT_ECHO_KEY, on_put_query),
+        session.liveliness().declare_token(f"{ECHO_KEY}/alive"),
+    ]  # kept alive until killed
     threading.Event().wait()
     del handles
 
@@ -118,14 +135,16 @@ class Client:
     def __init__(self, session: zenoh.Session):
         self.session, self.keys = session, Keys(ROOT)
         self.cond = threading.Condition()
-        self.setpoints: list[tuple[int, int]] = []        # (perf_counter_ns at arrival, seq)
+        self.setpoints: list[tuple[int, int]] = []  # (perf_counter_ns at arrival, seq)
         self.spans_us: list[float] = []
-        self.not_ready = 0                                 # goals sent again: the arm's state was late
-        self.unanswered = 0                                # queries that got no reply at all
+        self.not_ready = 0  # goals sent again: the arm's state was late
+        self.unanswered = 0  # queries that got no reply at all
         self.put_echoes: list[int] = []
-        self.subs = [session.declare_subscriber(self.keys.cmd_joints, self._on_setpoint),
-                     session.declare_subscriber(f"{PUT_ECHO_KEY}/out", self._on_put_echo),
-                     session.declare_subscriber(f"{ROOT}/trajectory/stats", self._on_stats)]
+        self.subs = [
+            session.declare_subscriber(self.keys.cmd_joints, self._on_setpoint),
+            session.declare_subscriber(f"{PUT_ECHO_KEY}/out", self._on_put_echo),
+            session.declare_subscriber(f"{ROOT}/trajectory/stats", self._on_stats),
+        ]
 
     def _on_setpoint(self, sample: zenoh.Sample) -> None:
         arrived = time.perf_counter_ns()
@@ -173,6 +192,7 @@ class Client:
             with self.cond:
                 box.append((arrived, reply))
                 self.cond.notify_all()
+
         sent = time.perf_counter_ns()
         self.session.get(key, on_reply, payload=pack(request), timeout=REPLY_TIMEOUT_S)
         self.wait(lambda: box, ANSWER_WAIT_S, f"reply on {key}")
@@ -185,7 +205,7 @@ class Client:
     def echo_ns(self, request: dict) -> int:
         try:
             sent, _, arrived = self.ask(ECHO_KEY, request)
-        except TimeoutError:          # no reply at all (seen rarely under load): counted, asked again
+        except TimeoutError:  # no reply at all (seen rarely under load): counted, asked again
             self.unanswered += 1
             return self.echo_ns(request)
         return arrived - sent
@@ -209,15 +229,17 @@ class Client:
         try:
             t0, reply, _ = self.ask(self.keys.motion_goal, request)
         except NotReady:
-            self.not_ready += 1       # the scripted arm starved past state_timeout_s: again
+            self.not_ready += 1  # the scripted arm starved past state_timeout_s: again
             time.sleep(0.02)
             return self.goal_ns(request)
-        except TimeoutError:          # no reply at all: not routed (a session's link went and came
-            self.unanswered += 1      # back under load, its lease is short): sent again
+        except TimeoutError:  # no reply at all: not routed (a session's link went and came
+            self.unanswered += 1  # back under load, its lease is short): sent again
             return self.goal_ns(request)
         if not reply.get("goal_id"):
             raise RuntimeError(f"goal refused: {reply}")
-        self.wait(lambda: any(seq > last_seq for _, seq in self.setpoints[n:]), 5.0, "first setpoint")
+        self.wait(
+            lambda: any(seq > last_seq for _, seq in self.setpoints[n:]), 5.0, "first setpoint"
+        )
         with self.cond:
             first = next(t for t, seq in self.setpoints[n:] if seq > last_seq)
         return first - t0, reply
@@ -227,21 +249,36 @@ def pct(x) -> dict:
     a = np.asarray(x, float)
     if not len(a):
         return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "n": 0}
-    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": len(a)}
+    return {
+        "p50": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": len(a),
+    }
 
 
 def end_to_end(n_joint: int, n_linear: int) -> dict:
     ep = endpoint(free_port())
     work = Path(tempfile.mkdtemp(prefix="goal-latency-"))
     (work / "trajectory.toml").write_text(CONFIG)
-    raise_priority()          # as `armctl up` runs the stack; every process started here inherits it
+    raise_priority()  # as `armctl up` runs the stack; every process started here inherits it
     me = [sys.executable, "-m", "bench.goal_latency", "--endpoint", ep, "--role"]
     procs = [_start([sys.executable, "-m", "armctl", "router", "-l", ep], work / "router.log")]
     try:
         wait_for_port(ep, 10.0)
-        procs += [start_module("services.trajectory", ep, "--root", ROOT, "--trajectory-config",
-                               str(work / "trajectory.toml"), log_path=work / "trajectory.log"),
-                  _start([*me, "arm"], work / "arm.log"), _start([*me, "echo"], work / "echo.log")]
+        procs += [
+            start_module(
+                "services.trajectory",
+                ep,
+                "--root",
+                ROOT,
+                "--trajectory-config",
+                str(work / "trajectory.toml"),
+                log_path=work / "trajectory.log",
+            ),
+            _start([*me, "arm"], work / "arm.log"),
+            _start([*me, "echo"], work / "echo.log"),
+        ]
         session = zenoh.open(session_config(connect=[ep], mode="client"))
         try:
             wait_alive(session, Keys(ROOT).alive("trajectory"), proc=procs[1])
@@ -265,7 +302,7 @@ def wait_for_port(ep: str, timeout_s: float) -> None:
         except OSError:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no router on {ep} within {timeout_s} s") from None
-            time.sleep(0.05)     # a refused connect returns at once: pace the retries
+            time.sleep(0.05)  # a refused connect returns at once: pace the retries
 
 
 def _start(cmd: list[str], log: Path) -> subprocess.Popen:
@@ -290,14 +327,19 @@ def _measure(client: Client, n_joint: int, n_linear: int) -> dict:
         took, _ = client.goal_ns(request)
         (joint if k < n_joint else linear).append(took)
     n_spans = n_joint + n_linear
-    try:                      # the stats come at 1 Hz
-        client.wait(lambda: len(client.spans_us) >= n_spans + 1, 3.0, "the service's spans in its stats")
+    try:  # the stats come at 1 Hz
+        client.wait(
+            lambda: len(client.spans_us) >= n_spans + 1, 3.0, "the service's spans in its stats"
+        )
     except TimeoutError:
         console.print(f"only {len(client.spans_us)} spans from the service for {n_spans + 1} goals")
-    spans = np.array(client.spans_us[1:n_spans + 1])        # the warm-up's first
-    out = {"echo_ms": pct(np.array(echo) / 1e6), "put_echo_ms": pct(np.array(put_echo) / 1e6),
-           "joint_e2e_ms": pct(np.array(joint) / 1e6),
-           "joint_in_process_ms": pct(spans[:n_joint] / 1e3)}
+    spans = np.array(client.spans_us[1 : n_spans + 1])  # the warm-up's first
+    out = {
+        "echo_ms": pct(np.array(echo) / 1e6),
+        "put_echo_ms": pct(np.array(put_echo) / 1e6),
+        "joint_e2e_ms": pct(np.array(joint) / 1e6),
+        "joint_in_process_ms": pct(spans[:n_joint] / 1e3),
+    }
     if n_linear:
         out["linear_e2e_ms"] = pct(np.array(linear) / 1e6)
         out["linear_in_process_ms"] = pct(spans[n_joint:] / 1e3)
@@ -312,8 +354,11 @@ def _measure(client: Client, n_joint: int, n_linear: int) -> dict:
 def _warm_up(client: Client) -> None:
     """Each query answered once (a queryable may be routed a moment after its session's token
     is seen: asked again until it is), the goal's once the service has a joint state too."""
-    for ask in (lambda: client.echo_ns({}), lambda: client.put_echo_ns({}),
-                lambda: client.goal_ns({"type": "joint", "joints": Q_A.tolist()})):
+    for ask in (
+        lambda: client.echo_ns({}),
+        lambda: client.put_echo_ns({}),
+        lambda: client.goal_ns({"type": "joint", "joints": Q_A.tolist()}),
+    ):
         deadline = time.monotonic() + 10.0
         while True:
             try:
@@ -336,8 +381,19 @@ def executor_phases(n: int) -> dict:
     kin = ArmKinematics(load_arm_model())
     config = dataclasses.replace(load_trajectory_config(), supervisor_required=False)
     payloads = [MotionGoal(type="joint", joints=q.tolist()).to_bytes() for q in (Q_B, Q_A)]
-    rows: dict[str, list[int]] = {k: [] for k in ("decode", "submit", "start_goal", "tick_encode",
-                                                  "old_first", "new_first", "late_check", "ruckig")}
+    rows: dict[str, list[int]] = {
+        k: []
+        for k in (
+            "decode",
+            "submit",
+            "start_goal",
+            "tick_encode",
+            "old_first",
+            "new_first",
+            "late_check",
+            "ruckig",
+        )
+    }
     for k in range(2 * n):
         old = k % 2 == 0
         ex = Executor(kin, config)
@@ -367,8 +423,14 @@ def executor_phases(n: int) -> dict:
 
 
 def _state(q, now: int) -> JointState:
-    return JointState(stamp_ns=now, cycle=0, position=list(q), velocity=[0.0] * 6, effort=[0.0] * 6,
-                      drive_state=[OPERATION_ENABLED] * 6)
+    return JointState(
+        stamp_ns=now,
+        cycle=0,
+        position=list(q),
+        velocity=[0.0] * 6,
+        effort=[0.0] * 6,
+        drive_state=[OPERATION_ENABLED] * 6,
+    )
 
 
 def run(n_joint: int = 60, n_linear: int = 10, n_phases: int = 200) -> dict:
@@ -380,9 +442,13 @@ def run(n_joint: int = 60, n_linear: int = 10, n_phases: int = 200) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(prog="python -m bench.goal_latency", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.goal_latency", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--goals", type=int, default=60, help="joint goals (default 60)")
-    parser.add_argument("--linear", type=int, default=10, help="linear goals after them (default 10)")
+    parser.add_argument(
+        "--linear", type=int, default=10, help="linear goals after them (default 10)"
+    )
     parser.add_argument("--json", metavar="FILE", help="write the numbers to FILE")
     parser.add_argument("--role", choices=("arm", "echo"), help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)

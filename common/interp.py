@@ -5,6 +5,7 @@ by the bridge's setpoint buffer (between two time-stamped setpoints). Both know 
 velocities at the ends of an interval; the cubic through them is unique, reproduces the ends
 and their slopes exactly (the weights are exactly 0 and 1 there) and any cubic exactly.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,15 +16,23 @@ def hermite(p0, v0, p1, v1, interval_s: float, s):
     (position, velocity) at s. Positions and velocities are scalars or arrays (per joint);
     velocities are per second, so the tangents are them times the interval."""
     s2, s3 = s * s, s * s * s
-    position = ((2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * interval_s * v0
-                + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * interval_s * v1)
-    velocity = ((6 * s2 - 6 * s) * (p0 - p1) / interval_s + (3 * s2 - 4 * s + 1) * v0
-                + (3 * s2 - 2 * s) * v1)
+    position = (
+        (2 * s3 - 3 * s2 + 1) * p0
+        + (s3 - 2 * s2 + s) * interval_s * v0
+        + (3 * s2 - 2 * s3) * p1
+        + (s3 - s2) * interval_s * v1
+    )
+    velocity = (
+        (6 * s2 - 6 * s) * (p0 - p1) / interval_s
+        + (3 * s2 - 4 * s + 1) * v0
+        + (3 * s2 - 2 * s) * v1
+    )
     return position, velocity
 
 
-def hermite_uniform(period_s: float, positions: np.ndarray, velocities: np.ndarray,
-                    t: float) -> tuple[np.ndarray, np.ndarray]:
+def hermite_uniform(
+    period_s: float, positions: np.ndarray, velocities: np.ndarray, t: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(position, velocity) at t >= 0 s in a table sampled every `period_s` from t = 0
     (`positions`, `velocities`: (N, joints), N >= 2); past the last interval the last cubic
     goes on (the caller ends its motion there)."""

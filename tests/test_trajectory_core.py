@@ -9,6 +9,7 @@ hold_pose, gating and teleop.
 
 Tests named "Regression:" pin defects these properties found (and that were fixed).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -30,12 +31,12 @@ from services.trajectory.profiles import Limits
 
 MODEL = load_arm_model()
 KIN = ArmKinematics(MODEL)
-CONFIG = dataclasses.replace(load_trajectory_config(), supervisor_required=False)   # most cases: no supervisor
+CONFIG = dataclasses.replace(load_trajectory_config(), supervisor_required=False)  # most cases
 LIMITS = Limits.of_model(MODEL)
 LOWER, UPPER = KIN.lower, KIN.upper
 
-T0_NS = 1_700_000_000_000_000_000      # the simulated epoch
-DT_NS = 2_000_000                      # the 500 Hz period, exactly
+T0_NS = 1_700_000_000_000_000_000  # the simulated epoch
+DT_NS = 2_000_000  # the 500 Hz period, exactly
 DT = DT_NS / 1e9
 ENABLED = "OPERATION ENABLED"
 
@@ -46,13 +47,13 @@ REL_TOL = 1e-6
 #: of values each off by this much is off by up to 2^n times this, divided by dt^n, which is
 #: the absolute slack on the n-th derivative (1e-10 on the velocity, 1e-4 on the jerk).
 POS_ROUND = 1e-13
-END_TOL = 1e-9          # the last setpoint equals the target (m or rad)
+END_TOL = 1e-9  # the last setpoint equals the target (m or rad)
 #: ... when the profile starts in motion (a preemption): ruckig then meets the target
 #: position only to its own precision (seen: 2e-9 rad), not to the last bits.
 MOVING_END_TOL = 1e-7
-PATH_TOL = 1e-6         # m: Cartesian setpoints on their segment, reorient keeps the end point
-ROT_TOL = 1e-6          # rad: orientation at the end of a reorient / along a linear path
-VEL_TOL = 1e-9          # m/s or rad/s: "at rest", "at the commanded jog velocity"
+PATH_TOL = 1e-6  # m: Cartesian setpoints on their segment, reorient keeps the end point
+ROT_TOL = 1e-6  # rad: orientation at the end of a reorient / along a linear path
+VEL_TOL = 1e-9  # m/s or rad/s: "at rest", "at the commanded jog velocity"
 
 #: A regular, well-inside pose: slider 0.3 / 0.6, joint1 0.3, joint3 1.2 rad.
 Q_MID = np.array([0.3, 0.6, 0.3, -0.5, 1.2, 0.1])
@@ -63,8 +64,14 @@ CARTESIAN_REFUSALS = {"unreachable", "joint_limits", "carriage_constraints", "si
 # ---------------------------------------------------------------------------- the simulation
 def joint_state(q, now_ns: int, drive: str | list[str] = ENABLED) -> JointState:
     drives = [drive] * 6 if isinstance(drive, str) else list(drive)
-    return JointState(stamp_ns=now_ns, cycle=0, position=list(q), velocity=[0.0] * 6, effort=[0.0] * 6,
-                      drive_state=drives)
+    return JointState(
+        stamp_ns=now_ns,
+        cycle=0,
+        position=list(q),
+        velocity=[0.0] * 6,
+        effort=[0.0] * 6,
+        drive_state=drives,
+    )
 
 
 def mode(name: str, now_ns: int) -> ModeState:
@@ -131,24 +138,30 @@ def at_rest_before(q0, positions: np.ndarray) -> np.ndarray:
     return np.vstack([np.tile(q0, (3, 1)), positions])
 
 
-def assert_within_limits(positions: np.ndarray, limits: Limits, orders=(1, 2, 3), what: str = "") -> None:
+def assert_within_limits(
+    positions: np.ndarray, limits: Limits, orders=(1, 2, 3), what: str = ""
+) -> None:
     """Finite differences at the 2 ms period within the limits, with REL_TOL and the
     POS_ROUND term."""
     for n, lim in zip((1, 2, 3), (limits.velocity, limits.acceleration, limits.jerk)):
         if n not in orders or len(positions) <= n:
             continue
-        d = np.abs(np.diff(positions, n=n, axis=0)) / DT ** n
-        allowed = lim * (1 + REL_TOL) + 2 ** n * POS_ROUND / DT ** n
+        d = np.abs(np.diff(positions, n=n, axis=0)) / DT**n
+        allowed = lim * (1 + REL_TOL) + 2**n * POS_ROUND / DT**n
         bad = d > allowed
         if bad.any():
             k, j = np.argwhere(bad)[0]
-            raise AssertionError(f"{what}: finite-difference {ORDER_NAMES[n]} of {JOINT_NAMES[j]} at row {k} is "
-                                 f"{d[k, j]:.9g}, limit {lim[j]:.9g} (worst {np.max(d / lim):.9g} x the limit)")
+            raise AssertionError(
+                f"{what}: finite-difference {ORDER_NAMES[n]} of {JOINT_NAMES[j]} at row {k} is "
+                f"{d[k, j]:.9g}, limit {lim[j]:.9g} (worst {np.max(d / lim):.9g} x the limit)"
+            )
 
 
 def assert_velocity_field_within(velocities: np.ndarray, limits: Limits, what: str = "") -> None:
     ratio = np.abs(velocities) / limits.velocity
-    assert ratio.max(initial=0.0) <= 1 + REL_TOL, f"{what}: a setpoint velocity is {ratio.max():.9g} x the limit"
+    assert ratio.max(initial=0.0) <= 1 + REL_TOL, (
+        f"{what}: a setpoint velocity is {ratio.max():.9g} x the limit"
+    )
 
 
 def submit_or_reject(sim, **goal):
@@ -185,7 +198,11 @@ def _joint_floats(lo, hi):
 
 
 #: Joint vectors drawn within the limits, kept when the carriage constraints hold.
-valid_joints = st.tuples(*(_joint_floats(lo, hi) for lo, hi in zip(LOWER, UPPER))).map(np.array).filter(constraints_ok)
+valid_joints = (
+    st.tuples(*(_joint_floats(lo, hi) for lo, hi in zip(LOWER, UPPER)))
+    .map(np.array)
+    .filter(constraints_ok)
+)
 regular_joints = valid_joints.filter(regular)
 #: How far a joint target may lie from its start (m, rad): bounds the trajectories' length.
 MAX_STEP = np.array([0.2, 0.2, 1.0, 1.0, 1.0, 1.0])
@@ -244,13 +261,15 @@ def test_the_limit_check_catches_an_excess():
     """The checker is not vacuous: a full-speed stream fails against limits 5 % lower, and a
     one-cycle position step fails the acceleration check."""
     target = Q_MID.copy()
-    target[2] += 2.5               # long enough for joint1 to reach its velocity limit
+    target[2] += 2.5  # long enough for joint1 to reach its velocity limit
     sim, _ = run_joint_goal(Q_MID, target, 1.0)
     stream = at_rest_before(Q_MID, sim.positions())
     assert_within_limits(stream, LIMITS, what="full speed")
-    for order, lower in ((1, Limits(LIMITS.velocity * 0.95, LIMITS.acceleration, LIMITS.jerk)),
-                         (2, Limits(LIMITS.velocity, LIMITS.acceleration * 0.95, LIMITS.jerk)),
-                         (3, Limits(LIMITS.velocity, LIMITS.acceleration, LIMITS.jerk * 0.95))):
+    for order, lower in (
+        (1, Limits(LIMITS.velocity * 0.95, LIMITS.acceleration, LIMITS.jerk)),
+        (2, Limits(LIMITS.velocity, LIMITS.acceleration * 0.95, LIMITS.jerk)),
+        (3, Limits(LIMITS.velocity, LIMITS.acceleration, LIMITS.jerk * 0.95)),
+    ):
         with pytest.raises(AssertionError, match=ORDER_NAMES[order]):
             assert_within_limits(stream, lower, orders=(order,))
     stepped = stream.copy()
@@ -262,7 +281,10 @@ def test_the_limit_check_catches_an_excess():
 def test_joint_goal_speed_scale_stretches_time():
     """The same joint goal at half speed takes twice as long (v x s, a x s^2, j x s^3)."""
     target = Q_MID + np.array([0.1, 0.1, 0.5, -0.3, 0.4, 1.0])
-    durations = [Sim(Q_MID).submit(type="joint", joints=list(target), speed_scale=s).duration for s in (1.0, 0.5)]
+    durations = [
+        Sim(Q_MID).submit(type="joint", joints=list(target), speed_scale=s).duration
+        for s in (1.0, 0.5)
+    ]
     assert durations[1] == pytest.approx(2 * durations[0], rel=1e-6)
 
 
@@ -293,12 +315,16 @@ def test_joint_goal_outside_limits_is_refused():
 # ---------------------------------------------------------------------------- 2. linear goals
 def check_cartesian_stream(sim, start, speed_scale, what):
     assert sim.ex.motion is None, f"{what} did not end"
-    assert_within_limits(at_rest_before(start, sim.positions()), LIMITS.scaled(speed_scale), what=what)
+    assert_within_limits(
+        at_rest_before(start, sim.positions()), LIMITS.scaled(speed_scale), what=what
+    )
     assert_velocity_field_within(sim.velocities(), LIMITS.scaled(speed_scale), what)
 
 
 @settings(max_examples=30)
-@given(start=regular_joints, offset=offset_within(0.15, minimum=1e-3), speed_scale=st.floats(0.5, 1.0))
+@given(
+    start=regular_joints, offset=offset_within(0.15, minimum=1e-3), speed_scale=st.floats(0.5, 1.0)
+)
 def test_linear_goal_stays_on_the_segment_within_joint_limits(start, offset, speed_scale):
     p0, r0 = fk(start)
     target = p0[0] + offset
@@ -315,7 +341,9 @@ def test_linear_goal_stays_on_the_segment_within_joint_limits(start, offset, spe
     p, r = fk(sim.positions())
     dist = segment_distance(p, p0[0], target)
     assert dist.max() <= PATH_TOL, f"a setpoint is {dist.max():.3g} m off the segment"
-    assert rotation_angle(r, r0[0]).max() <= ROT_TOL, "the orientation turned on a linear path without one"
+    assert rotation_angle(r, r0[0]).max() <= ROT_TOL, (
+        "the orientation turned on a linear path without one"
+    )
     assert np.linalg.norm(p[-1] - target) <= PATH_TOL
     assert sim.final(reply.goal_id).state == "succeeded"
 
@@ -353,7 +381,10 @@ def test_linear_goal_from_a_to_b_of_the_paper():
     sim.run(int((reply.duration + 1.0) / DT))
     check_cartesian_stream(sim, q, 1.0, "A to B")
     p, r = fk(sim.positions())
-    assert segment_distance(p, np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])).max() <= PATH_TOL
+    assert (
+        segment_distance(p, np.array([0.30, 0.20, 0.40]), np.array([0.58, 0.20, 0.40])).max()
+        <= PATH_TOL
+    )
     assert np.linalg.norm(p[-1] - [0.58, 0.20, 0.40]) <= PATH_TOL
     assert np.all(np.diff(p[:, 0]) >= -PATH_TOL), "the end point went backwards along the line"
     assert sim.final(reply.goal_id).state == "succeeded"
@@ -378,7 +409,9 @@ def test_linear_goal_out_of_the_workspace_is_refused():
 # ---------------------------------------------------------------------------- 3. reorient
 def run_reorient(start, target_rot, speed_scale=1.0):
     sim = Sim(start)
-    reply = sim.submit(type="reorient", orientation=list(matrix_to_quat(target_rot)), speed_scale=speed_scale)
+    reply = sim.submit(
+        type="reorient", orientation=list(matrix_to_quat(target_rot)), speed_scale=speed_scale
+    )
     if reply.accepted:
         sim.run(int((reply.duration + 1.0) / DT))
     return sim, reply
@@ -394,8 +427,12 @@ def check_reorient(sim, reply, start, target_rot, speed_scale=1.0):
 
 
 @settings(max_examples=30)
-@given(start=regular_joints, axis=st.tuples(*[st.floats(-1, 1)] * 3), angle=st.floats(0.05, 0.6),
-       speed_scale=st.floats(0.5, 1.0))
+@given(
+    start=regular_joints,
+    axis=st.tuples(*[st.floats(-1, 1)] * 3),
+    angle=st.floats(0.05, 0.6),
+    speed_scale=st.floats(0.5, 1.0),
+)
 def test_reorient_keeps_the_end_point_and_reaches_the_orientation(start, axis, angle, speed_scale):
     assume(np.linalg.norm(axis) > 0.1)
     r0 = fk(start)[1][0]
@@ -435,8 +472,12 @@ def assert_continuous(positions, velocities, what):
 
 
 @settings(max_examples=45)
-@given(data=st.data(), kind=st.sampled_from(["joint", "linear", "cancel"]), fraction=st.floats(0.0, 0.98),
-       scales=st.tuples(st.floats(0.5, 1.0), st.floats(0.5, 1.0)))
+@given(
+    data=st.data(),
+    kind=st.sampled_from(["joint", "linear", "cancel"]),
+    fraction=st.floats(0.0, 0.98),
+    scales=st.tuples(st.floats(0.5, 1.0), st.floats(0.5, 1.0)),
+)
 def test_preempting_or_cancelling_a_joint_goal_is_continuous(data, kind, fraction, scales):
     target_a = data.draw(target_near(Q_MID), label="target_a")
     assume(np.abs(target_a - Q_MID).max() > 0.05)
@@ -453,14 +494,16 @@ def test_preempting_or_cancelling_a_joint_goal_is_continuous(data, kind, fractio
         target_b = data.draw(target_near(sim.q), label="target_b")
         second = submit_or_reject(sim, type="joint", joints=list(target_b), speed_scale=scales[1])
         event("joint accepted" if second.accepted else "joint refused")
-        if not second.accepted:          # from a moving state the way to B can overshoot a limit
+        if not second.accepted:  # from a moving state the way to B can overshoot a limit
             assert second.reason in ("carriage_constraints", "joint_limits"), second
             assert sim.ex.goal.goal_id == first.goal_id and sim.ex.goal.state == "active"
     elif kind == "linear":
         goal_point = fk(Q_MID)[0][0] + data.draw(offset_within(0.08, minimum=0.005), label="offset")
-        second = submit_or_reject(sim, type="linear", position=list(goal_point), speed_scale=scales[1])
+        second = submit_or_reject(
+            sim, type="linear", position=list(goal_point), speed_scale=scales[1]
+        )
         event("linear accepted" if second.accepted else "linear refused")
-        if not second.accepted:          # a refused goal changes nothing that is moving
+        if not second.accepted:  # a refused goal changes nothing that is moving
             assert second.reason in CARTESIAN_REFUSALS
             assert sim.ex.goal.goal_id == first.goal_id and sim.ex.goal.state == "active"
     else:
@@ -469,7 +512,9 @@ def test_preempting_or_cancelling_a_joint_goal_is_continuous(data, kind, fractio
         assert (reply.stop_duration > 0) == bool(moving)
     sim.run(20_000)
     assert sim.ex.motion is None
-    assert_continuous(at_rest_before(Q_MID, sim.positions()), sim.velocities(), f"{kind} after {n} ticks")
+    assert_continuous(
+        at_rest_before(Q_MID, sim.positions()), sim.velocities(), f"{kind} after {n} ticks"
+    )
     end = sim.positions()[-1]
     assert np.all(np.abs(sim.velocities()[-1]) <= VEL_TOL), "the stream did not end at rest"
     if second is None or second.accepted:
@@ -485,7 +530,7 @@ def test_preempting_or_cancelling_a_joint_goal_is_continuous(data, kind, fractio
         assert sim.final(first.goal_id).state == "succeeded"
         np.testing.assert_allclose(end, target_a, atol=END_TOL, rtol=0)
     else:
-        tail = sim.positions()[-int(CONFIG.tail_s / DT):]
+        tail = sim.positions()[-int(CONFIG.tail_s / DT) :]
         assert np.abs(tail - end).max() == 0.0, "a cancelled goal did not come to rest and hold"
 
 
@@ -515,7 +560,9 @@ def test_a_goal_cancelled_before_its_first_setpoint_never_moves():
     assert sim.ex.cancel(MotionCancel(goal_id=reply.goal_id), sim.now).state == "cancelled"
     sim.run(2000)
     moved = np.abs(sim.positions() - Q_MID).max(initial=0.0)
-    assert moved <= END_TOL, f"a goal cancelled before it started moved the arm by {moved:.3f} (to its target)"
+    assert moved <= END_TOL, (
+        f"a goal cancelled before it started moved the arm by {moved:.3f} (to its target)"
+    )
 
 
 def test_cancel_without_a_goal_is_idle_and_unknown_ids_are_errors():
@@ -552,7 +599,9 @@ def test_duck_passes_under_the_height_and_comes_back(joint3, below):
     travelling = q[(t >= split_end) & (t <= travel_end)]
     assert len(travelling) > 10
     tops = np.array([planner.highest_point(x) for x in travelling])
-    assert tops.max() < under, f"the highest point is {tops.max():.4f} m in the travel, not under {under:.4f}"
+    assert tops.max() < under, (
+        f"the highest point is {tops.max():.4f} m in the travel, not under {under:.4f}"
+    )
     assert tops.max() <= under - CONFIG.duck_clearance_m + 1e-9
     spacing = travelling[:, 1] - travelling[:, 0]
     assert np.ptp(spacing) <= END_TOL, "the split changed during the travel"
@@ -568,24 +617,30 @@ def test_duck_refusals():
     sim = Sim(Q_DUCK)
     too_low = sim.submit(type="duck", under_height=0.1, travel=0.2)
     assert not too_low.accepted and too_low.reason == "unreachable", too_low
-    off_rail = sim.submit(type="duck", under_height=sim.ex.planner.highest_point(Q_DUCK) - 0.05, travel=0.8)
+    off_rail = sim.submit(
+        type="duck", under_height=sim.ex.planner.highest_point(Q_DUCK) - 0.05, travel=0.8
+    )
     assert not off_rail.accepted and off_rail.reason == "joint_limits", off_rail
     assert "slider2" in off_rail.message
     assert sim.ex.motion is None
 
 
 # ---------------------------------------------------------------------------- 6. hold_pose
-BASE_SPEED = 0.2        # m/s along +x
+BASE_SPEED = 0.2  # m/s along +x
 HOLD_TRANSIENT_S = 0.5  # after this the end point is world-fixed ...
-HOLD_TOL_M = 0.003      # ... within this
+HOLD_TOL_M = 0.003  # ... within this
 
 
 def odometry(every: int = 1, until_tick: int | None = None):
     """A before_tick hook: the base at BASE_SPEED from the epoch, published every `every` ticks."""
+
     def feed(sim, i):
         if i % every == 0 and (until_tick is None or i < until_tick):
             elapsed = (sim.now - T0_NS) / 1e9
-            sim.ex.on_odom(BaseOdom(stamp_ns=sim.now, x=BASE_SPEED * elapsed, vx=BASE_SPEED), sim.now)
+            sim.ex.on_odom(
+                BaseOdom(stamp_ns=sim.now, x=BASE_SPEED * elapsed, vx=BASE_SPEED), sim.now
+            )
+
     return feed
 
 
@@ -613,8 +668,8 @@ def test_hold_pose_keeps_the_end_point_world_fixed(every):
     sim, reply, feed = start_hold(np.array([0.6, 0.9, 0.3, -0.5, 1.2, 0.1]), every)
     sim.run(int(1.5 / DT), feed)
     x = world_x(sim)
-    settled = x[int(HOLD_TRANSIENT_S / DT):]
-    off = np.abs(settled - x[0]).max()          # the pose held: where the first setpoint applies
+    settled = x[int(HOLD_TRANSIENT_S / DT) :]
+    off = np.abs(settled - x[0]).max()  # the pose held: where the first setpoint applies
     assert off <= HOLD_TOL_M, f"the end point drifts {off * 1000:.1f} mm after {HOLD_TRANSIENT_S} s"
 
 
@@ -635,13 +690,18 @@ def test_hold_pose_aborts_at_the_rail_before_the_margin(every):
     assert final.state == "aborted" and final.reason == "rail_limit", final
     q = sim.positions()
     margin = CONFIG.rail_margin_m
-    assert q[:, :2].min() >= LOWER[0] + margin - 1e-9, "a carriage came within rail_margin_m of its limit"
+    assert q[:, :2].min() >= LOWER[0] + margin - 1e-9, (
+        "a carriage came within rail_margin_m of its limit"
+    )
     assert q[:, :2].max() <= UPPER[0] - margin + 1e-9
     assert np.all(np.abs(sim.velocities()[-1]) <= VEL_TOL)
     assert_within_limits(at_rest_before(q[0], q), LIMITS, what="hold_pose and its stop")
     # hold_time_left_s: on the progress statuses, the time to the rail margin at the base's speed
-    active = [s for s in sim.statuses if s.goal_id == reply.goal_id and s.state == "active"
-              and s.hold_time_left_s is not None]
+    active = [
+        s
+        for s in sim.statuses
+        if s.goal_id == reply.goal_id and s.state == "active" and s.hold_time_left_s is not None
+    ]
     assert len(active) >= 5, "no hold_time_left_s on the hold_pose statuses"
     by_stamp = {sp.stamp_ns - sim.ex.lead_ns: np.array(sp.position) for sp in sim.setpoints}
     for s in active:
@@ -660,7 +720,9 @@ def test_after_an_aborted_hold_the_rest_point_is_streamed_for_the_tail():
     assert sim.final(reply.goal_id).reason == "rail_limit"
     q = sim.positions()
     held = int(np.sum(np.all(q == q[-1], axis=1)))
-    assert held >= int(CONFIG.tail_s / DT), f"the final point was streamed {held} times, not for tail_s"
+    assert held >= int(CONFIG.tail_s / DT), (
+        f"the final point was streamed {held} times, not for tail_s"
+    )
 
 
 def test_hold_pose_aborts_when_odometry_stops():
@@ -673,7 +735,9 @@ def test_hold_pose_aborts_when_odometry_stops():
     last_odom_s = 199 * DT
     assert CONFIG.odom_timeout_s - 0.05 <= aborted_s - last_odom_s <= CONFIG.odom_timeout_s + 0.05
     assert np.all(np.abs(sim.velocities()[-1]) <= VEL_TOL)
-    assert_within_limits(at_rest_before(sim.positions()[0], sim.positions()), LIMITS, what="odometry lost")
+    assert_within_limits(
+        at_rest_before(sim.positions()[0], sim.positions()), LIMITS, what="odometry lost"
+    )
 
 
 def test_hold_pose_without_odometry_is_refused():
@@ -776,17 +840,22 @@ def test_stop_goal_while_moving_brakes_and_succeeds():
 
 
 # ---------------------------------------------------------------------------- 8. teleop jog
-JOG = np.array([0.1, 0.1, 0.5, -0.5, 1.0, 2.0])      # from Q_MID: 0.6 s of it stays well inside
+JOG = np.array([0.1, 0.1, 0.5, -0.5, 1.0, 2.0])  # from Q_MID: 0.6 s of it stays well inside
 
 
 def jogging(velocity, every=1, until_tick=None, frame="joint"):
     """A before_tick hook sending a jog every `every` ticks until `until_tick`; records
     on_jog's answers in sim.jog_accepted and the last send in sim.last_jog_ns."""
+
     def feed(sim, i):
         if i % every == 0 and (until_tick is None or i < until_tick):
-            sim.jog_accepted.append(sim.ex.on_jog(TeleopJog(stamp_ns=sim.now, frame=frame, velocity=list(velocity)),
-                                                  sim.now))
+            sim.jog_accepted.append(
+                sim.ex.on_jog(
+                    TeleopJog(stamp_ns=sim.now, frame=frame, velocity=list(velocity)), sim.now
+                )
+            )
             sim.last_jog_ns = sim.now
+
     return feed
 
 
@@ -811,18 +880,24 @@ def test_jog_follows_the_velocity_then_the_deadman_stops_it():
     assert sim.ex.motion is None and sim.step() is None, "the jog never went idle"
     sent, v = sent_at(sim), sim.velocities()
     reached = np.flatnonzero(np.all(np.abs(v - JOG) <= VEL_TOL, axis=1))
-    assert len(reached) and (sent[reached[0]] - T0_NS) / 1e9 < 0.3, "the jog velocity was not reached"
+    assert len(reached) and (sent[reached[0]] - T0_NS) / 1e9 < 0.3, (
+        "the jog velocity was not reached"
+    )
     deadline = sim.last_jog_ns + int(CONFIG.deadman_timeout_s * 1e9)
     live = (sent >= sent[reached[0]]) & (sent < deadline)
-    assert np.all(np.abs(v[live] - JOG) <= VEL_TOL), "the jog velocity was not held while the jog was live"
+    assert np.all(np.abs(v[live] - JOG) <= VEL_TOL), (
+        "the jog velocity was not held while the jog was live"
+    )
     assert np.all(np.abs(v[sent == deadline + DT_NS] - JOG) > 0), "no stop once the deadman expired"
     assert np.all(np.abs(v[-1]) <= VEL_TOL)
     assert (sent[-1] - deadline) / 1e9 < 0.5, "the stop after the deadman took too long"
     assert_velocity_field_within(v, LIMITS, "jog")
-    field = np.vstack([np.zeros((2, 6)), v])          # the velocity's own derivatives, from rest
+    field = np.vstack([np.zeros((2, 6)), v])  # the velocity's own derivatives, from rest
     for n, lim in ((1, LIMITS.acceleration), (2, LIMITS.jerk)):
-        d = np.abs(np.diff(field, n=n, axis=0)) / DT ** n
-        assert (d / lim).max() <= 1 + REL_TOL + 1e-9, f"the jog velocity's {ORDER_NAMES[n + 1]} exceeds its limit"
+        d = np.abs(np.diff(field, n=n, axis=0)) / DT**n
+        assert (d / lim).max() <= 1 + REL_TOL + 1e-9, (
+            f"the jog velocity's {ORDER_NAMES[n + 1]} exceeds its limit"
+        )
 
 
 def test_jog_position_advances_at_constant_velocity():
@@ -832,18 +907,28 @@ def test_jog_position_advances_at_constant_velocity():
     sim = jog_sim(Q_MID)
     sim.run(int(1.0 / DT), jogging(JOG, every=10, until_tick=int(0.6 / DT)))
     q, v = sim.positions(), sim.velocities()
-    moved = np.diff(q, axis=0) / DT                    # over each cycle
+    moved = np.diff(q, axis=0) / DT  # over each cycle
     mean_v = (v[1:] + v[:-1]) / 2
-    steady = np.all(np.abs(v[1:] - JOG) <= VEL_TOL, axis=1) & np.all(np.abs(v[:-1] - JOG) <= VEL_TOL, axis=1)
+    steady = np.all(np.abs(v[1:] - JOG) <= VEL_TOL, axis=1) & np.all(
+        np.abs(v[:-1] - JOG) <= VEL_TOL, axis=1
+    )
     assert steady.sum() > 50
     off = np.abs(moved[steady] - mean_v[steady]).max()
-    assert off <= 1e-6, f"at the jog velocity the position moves {off:.3g} (m or rad)/s slower than the setpoints say"
+    assert off <= 1e-6, (
+        f"at the jog velocity the position moves {off:.3g} (m or rad)/s slower than the setpoints "
+        "say"
+    )
     assert_within_limits(at_rest_before(Q_MID, q), LIMITS, what="jog")
 
 
-@settings(max_examples=30, phases=[Phase.explicit, Phase.reuse, Phase.generate])   # no shrinking: ~0.1 s an example
-@given(joint=st.integers(0, 5), sign=st.sampled_from([-1.0, 1.0]), fraction=st.floats(0.2, 1.0),
-       distance=st.floats(0.0, 1.0))
+# no shrinking: ~0.1 s an example
+@settings(max_examples=30, phases=[Phase.explicit, Phase.reuse, Phase.generate])
+@given(
+    joint=st.integers(0, 5),
+    sign=st.sampled_from([-1.0, 1.0]),
+    fraction=st.floats(0.2, 1.0),
+    distance=st.floats(0.0, 1.0),
+)
 def test_jog_toward_a_limit_stops_before_it(joint, sign, fraction, distance):
     """Jogging one joint (a slider: both carriages together) at a fraction of its maximum
     speed toward its limit from up to 0.15 m / 0.5 rad away, jogs kept coming: it stops
@@ -853,7 +938,11 @@ def test_jog_toward_a_limit_stops_before_it(joint, sign, fraction, distance):
     if joint < 2:
         span = distance * 0.15
         spacing = q0[1] - q0[0]
-        q0[:2] = (UPPER[0] - span - spacing, UPPER[0] - span) if sign > 0 else (LOWER[0] + span, LOWER[0] + span + spacing)
+        q0[:2] = (
+            (UPPER[0] - span - spacing, UPPER[0] - span)
+            if sign > 0
+            else (LOWER[0] + span, LOWER[0] + span + spacing)
+        )
         velocity[:2] = sign * fraction * LIMITS.velocity[0]
     else:
         q0[joint] = UPPER[joint] - 0.5 * distance if sign > 0 else LOWER[joint] + 0.5 * distance
@@ -866,7 +955,9 @@ def test_jog_toward_a_limit_stops_before_it(joint, sign, fraction, distance):
     assert np.all(q >= LOWER - 1e-9) and np.all(q <= UPPER + 1e-9), "a jog passed a joint limit"
     assert KIN.within_limits(q).all(), "a jog broke a carriage constraint"
     assert sim.ex.motion is not None, "the jog ended while it was still live"
-    assert np.all(np.abs(sim.velocities()[-50:]) <= VEL_TOL), "not at rest at the limit while still jogging"
+    assert np.all(np.abs(sim.velocities()[-50:]) <= VEL_TOL), (
+        "not at rest at the limit while still jogging"
+    )
     assert_within_limits(at_rest_before(q0, q), LIMITS, what="jog to a limit")
 
 
@@ -902,7 +993,7 @@ def test_a_jog_in_teleop_is_taken_when_supervised():
     assert all(sim.jog_accepted), "a jog in TELEOP was ignored"
     assert len(sim.setpoints) == 200
     assert sim.velocities()[-1][2] == pytest.approx(0.5, abs=VEL_TOL)
-    sim.ex.on_mode(mode("READY", sim.now), sim.now)      # out of TELEOP: the jog stream stops
+    sim.ex.on_mode(mode("READY", sim.now), sim.now)  # out of TELEOP: the jog stream stops
     assert sim.step() is None and sim.ex.motion is None
 
 

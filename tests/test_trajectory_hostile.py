@@ -1,6 +1,7 @@
 """Issue 19, the trajectory core's items, in simulated time (the Sim of test_trajectory_core):
 carriage spacing under jogs, recovery from inside a carriage constraint, bounded planning,
 stamps from the future, absurd jog velocities and the speed_scale floor."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,8 +15,23 @@ from hypothesis import strategies as st
 from common.errors import MessageError, TooLargeError
 from common.messages import BaseOdom, MotionCancel, MotionGoal, TeleopJog
 from services.trajectory.executor import Executor
-from tests.test_trajectory_core import (CONFIG, DT, DT_NS, KIN, MODEL, Q_MID, UPPER, VEL_TOL, Sim, assert_continuous,
-                                        at_rest_before, fk, jog_sim, jogging, odometry)
+from tests.test_trajectory_core import (
+    CONFIG,
+    DT,
+    DT_NS,
+    KIN,
+    MODEL,
+    Q_MID,
+    UPPER,
+    VEL_TOL,
+    Sim,
+    assert_continuous,
+    at_rest_before,
+    fk,
+    jog_sim,
+    jogging,
+    odometry,
+)
 
 MIN_SPACING = MODEL.min_carriage_spacing_m
 #: A regular pose with the carriages 400 mm apart: room for slider1 to reach full speed
@@ -27,7 +43,8 @@ def spacings(sim) -> np.ndarray:
     return q[:, 1] - q[:, 0]
 
 
-# ---------------------------------------------------------------------------- 1. one carriage brakes
+# ---------------------------------------------------------------------------- 1. one carriage
+# brakes
 @pytest.mark.parametrize("speed", [0.5, 1.0, 1.5])
 def test_a_jog_of_slider1_alone_toward_slider2_stops_at_the_minimum_spacing(speed):
     """Regression (issue 19.1): only slider1 moves, so only slider1 brakes; the spacing's stop
@@ -40,8 +57,13 @@ def test_a_jog_of_slider1_alone_toward_slider2_stops_at_the_minimum_spacing(spee
     assert np.all(np.abs(np.array([sp.velocity for sp in sim.setpoints[-20:]])) <= VEL_TOL)
 
 
-@settings(max_examples=6, phases=[Phase.explicit, Phase.reuse, Phase.generate])      # ~0.3 s an example
-@given(v1=st.floats(-1.5, 1.5), v2=st.floats(-1.5, 1.5), spacing=st.floats(0.11, 0.6), joint1=st.floats(-3.0, 3.0))
+@settings(max_examples=6, phases=[Phase.explicit, Phase.reuse, Phase.generate])  # ~0.3 s an example
+@given(
+    v1=st.floats(-1.5, 1.5),
+    v2=st.floats(-1.5, 1.5),
+    spacing=st.floats(0.11, 0.6),
+    joint1=st.floats(-3.0, 3.0),
+)
 def test_no_carriage_jog_closes_the_carriages_below_the_minimum(v1, v2, spacing, joint1):
     """Any two carriage velocities (with a serial joint moving too, which the synchronized
     stop waits for), from any spacing: the commanded spacing never goes below the minimum
@@ -51,7 +73,9 @@ def test_no_carriage_jog_closes_the_carriages_below_the_minimum(v1, v2, spacing,
     sim = jog_sim(q0)
     sim.run(int(0.6 / DT), jogging([v1, v2, joint1, 0, 0, 0], every=10))
     s = spacings(sim)
-    assert len(s) == 0 or s.min() >= MIN_SPACING - 5e-5, f"the carriages came {s.min() * 1000:.2f} mm apart"
+    assert len(s) == 0 or s.min() >= MIN_SPACING - 5e-5, (
+        f"the carriages came {s.min() * 1000:.2f} mm apart"
+    )
 
 
 def test_a_jog_of_both_carriages_toward_each_other_stops_at_the_minimum_spacing():
@@ -77,7 +101,7 @@ def test_a_joint_goal_that_widens_a_violated_gap_is_accepted_and_one_that_narrow
     refused = sim.submit(type="joint", joints=list(narrower))
     assert not refused.goal_id and refused.reason == "carriage_constraints", refused
     wider = q0.copy()
-    wider[0] -= 0.05                 # 122.5 mm: out of the violation
+    wider[0] -= 0.05  # 122.5 mm: out of the violation
     reply = sim.submit(type="joint", joints=list(wider), speed_scale=0.5)
     assert reply.goal_id, reply
     sim.run(int(3.0 / DT))
@@ -91,24 +115,25 @@ def test_a_partial_recovery_that_only_widens_is_accepted():
     q0 = squeezed()
     sim = Sim(q0)
     wider = q0.copy()
-    wider[1] += 0.01                 # still inside the constraint, but wider
+    wider[1] += 0.01  # still inside the constraint, but wider
     assert sim.submit(type="joint", joints=list(wider)).goal_id
 
 
 def test_a_jog_out_of_a_violated_gap_moves_and_a_jog_further_in_does_not():
     q0 = squeezed()
     sim = jog_sim(q0)
-    sim.run(100, jogging([0, 0.1, 0, 0, 0, 0], every=5))          # slider2 away from slider1
+    sim.run(100, jogging([0, 0.1, 0, 0, 0, 0], every=5))  # slider2 away from slider1
     assert all(sim.jog_accepted) and sim.setpoints, "the recovering jog was not taken"
     assert spacings(sim)[-1] > q0[1] - q0[0] + 0.005, "the recovering jog did not widen the gap"
     sim = jog_sim(q0)
-    sim.run(100, jogging([0.1, 0, 0, 0, 0, 0], every=5))          # slider1 toward slider2
+    sim.run(100, jogging([0.1, 0, 0, 0, 0, 0], every=5))  # slider1 toward slider2
     s = spacings(sim)
     assert len(s) == 0 or s.min() >= q0[1] - q0[0] - 1e-9, "a jog squeezed a violated gap further"
 
 
 def test_a_jog_back_from_beyond_a_joint_limit_is_taken():
-    """A quick stop can coast past a joint limit: jogging back inside moves, further out does not."""
+    """A quick stop can coast past a joint limit: jogging back inside moves, further out does
+    not."""
     q0 = Q_MID.copy()
     q0[2] = UPPER[2] + 0.01
     sim = jog_sim(q0)
@@ -140,7 +165,7 @@ def test_a_slow_long_goal_is_too_large_before_any_sampling():
 
 
 def test_the_sample_cap_is_the_configured_one():
-    config = dataclasses.replace(CONFIG, planning_sample_cap=100)     # 0.2 s of motion
+    config = dataclasses.replace(CONFIG, planning_sample_cap=100)  # 0.2 s of motion
     sim = Sim(Q_MID, config)
     with pytest.raises(TooLargeError):
         sim.submit(type="joint", joints=list(Q_MID + [0, 0, 1.0, 0, 0, 0]))
@@ -161,7 +186,8 @@ def test_the_speed_scale_floor_plans_a_short_goal():
     assert sim.submit(type="joint", joints=list(near), speed_scale=1e-3).goal_id
 
 
-# ---------------------------------------------------------------------------- 6. odometry from the future
+# ---------------------------------------------------------------------------- 6. odometry from the
+# future
 def test_odometry_from_the_future_is_dropped_and_the_hold_stops_when_odometry_ends():
     """Regression (issue 19.6): one odom stamped 60 s ahead, then silence, drove the hold blind
     (145 mm of carriage travel in 3 s): the sample is dropped and counted, the hold aborts
@@ -180,17 +206,22 @@ def test_odometry_from_the_future_is_dropped_and_the_hold_stops_when_odometry_en
     sim.run(int(3.0 / DT))
     final = sim.final(reply.goal_id)
     assert final.state == "aborted" and final.reason == "odometry_lost"
-    last_good_ns = sim.now - sim.ticks * DT_NS + 49 * DT_NS       # tick 49 fed the last one
-    assert final.stamp_ns <= last_good_ns + (CONFIG.odom_timeout_s + CONFIG.lead_s) * 1e9 + 2 * DT_NS
+    last_good_ns = sim.now - sim.ticks * DT_NS + 49 * DT_NS  # tick 49 fed the last one
+    assert (
+        final.stamp_ns <= last_good_ns + (CONFIG.odom_timeout_s + CONFIG.lead_s) * 1e9 + 2 * DT_NS
+    )
     # what the base did while odometry was fresh (0.2 m/s for odom_timeout_s + lead), then a stop
     travel = np.abs(np.array(sim.setpoints[-1].position[:2]) - q_at[:2]).max()
-    assert travel < 0.2 * (CONFIG.odom_timeout_s + CONFIG.lead_s) + 0.02, f"the hold drove {travel * 1000:.0f} mm"
+    assert travel < 0.2 * (CONFIG.odom_timeout_s + CONFIG.lead_s) + 0.02, (
+        f"the hold drove {travel * 1000:.0f} mm"
+    )
 
 
 def test_an_odom_stamped_after_the_setpoint_it_extrapolates_to_is_stale():
     ex = Executor(KIN, CONFIG)
     now = 1_700_000_000_000_000_000
-    ex.inputs.odom, ex.inputs.odom_ns = BaseOdom(stamp_ns=now + 10**9, x=0.0, vx=0.1), now      # slipped in
+    # slipped in: stamped a second after it arrived
+    ex.inputs.odom, ex.inputs.odom_ns = BaseOdom(stamp_ns=now + 10**9, x=0.0, vx=0.1), now
     assert ex.inputs.odom_at(now) is None
 
 
@@ -207,7 +238,9 @@ def test_a_jog_stamped_in_the_future_is_dropped_and_counted():
     """Regression (issue 19.12): a jog stamped ahead of the receiver's clock was taken."""
     sim = jog_sim(Q_MID)
     for ahead_s in (1.0, 3600.0):
-        jog = TeleopJog(stamp_ns=sim.now + int(ahead_s * 1e9), frame="joint", velocity=[0, 0, 0, 0, 0, 0.5])
+        jog = TeleopJog(
+            stamp_ns=sim.now + int(ahead_s * 1e9), frame="joint", velocity=[0, 0, 0, 0, 0, 0.5]
+        )
         assert sim.ex.on_jog(jog, sim.now) is False
     assert sim.step() is None and sim.ex.motion is None
     assert sim.ex.drops.snapshot() == {"arm/teleop/jog": 2}
@@ -216,16 +249,27 @@ def test_a_jog_stamped_in_the_future_is_dropped_and_counted():
 def test_a_jog_within_the_clock_window_is_taken():
     sim = jog_sim(Q_MID)
     ahead = int(CONFIG.clock_lead_s * 0.5e9)
-    assert sim.ex.on_jog(TeleopJog(stamp_ns=sim.now + ahead, frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]), sim.now)
+    assert sim.ex.on_jog(
+        TeleopJog(stamp_ns=sim.now + ahead, frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]), sim.now
+    )
 
 
-@pytest.mark.parametrize("frame, velocity", [
-    ("joint", [0, 0, 0, 0, 0, 1e308]), ("joint", [0, 0, 3.5, 0, 0, 0]), ("joint", [-1.6, 0, 0, 0, 0, 0]),
-    ("tool", [1e308, 0, 0, 0, 0, 0]), ("tool", [0, 0, 0, 0, 0, 50.0])])
+@pytest.mark.parametrize(
+    "frame, velocity",
+    [
+        ("joint", [0, 0, 0, 0, 0, 1e308]),
+        ("joint", [0, 0, 3.5, 0, 0, 0]),
+        ("joint", [-1.6, 0, 0, 0, 0, 0]),
+        ("tool", [1e308, 0, 0, 0, 0, 0]),
+        ("tool", [0, 0, 0, 0, 0, 50.0]),
+    ],
+)
 def test_a_jog_beyond_the_limits_is_refused_not_scaled_to_full_speed(frame, velocity):
     """Regression (issue 19.12): velocities of 1e308 were scaled down to full speed."""
     sim = jog_sim(Q_MID)
-    assert sim.ex.on_jog(TeleopJog(stamp_ns=sim.now, frame=frame, velocity=velocity), sim.now) is False
+    assert (
+        sim.ex.on_jog(TeleopJog(stamp_ns=sim.now, frame=frame, velocity=velocity), sim.now) is False
+    )
     assert sim.step() is None and sim.ex.motion is None
     assert sim.ex.drops.snapshot() == {"arm/teleop/jog": 1}
 
@@ -235,16 +279,23 @@ def test_the_deadman_runs_on_the_receivers_clock():
     from its stamp (a stamp slightly ahead does not stretch the deadman)."""
     sim = jog_sim(Q_MID)
     ahead = int(CONFIG.clock_lead_s * 0.9e9)
-    assert sim.ex.on_jog(TeleopJog(stamp_ns=sim.now + ahead, frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]), sim.now)
+    assert sim.ex.on_jog(
+        TeleopJog(stamp_ns=sim.now + ahead, frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]), sim.now
+    )
     arrived = sim.now
     sim.run(int(2.0 / DT))
     sent = np.array([sp.stamp_ns for sp in sim.setpoints]) - sim.ex.lead_ns
     v = np.array([sp.velocity[2] for sp in sim.setpoints])
     braking = sent[np.flatnonzero(v < 0.5 - VEL_TOL)]
-    assert len(braking) and braking[braking > arrived + DT_NS * 100][0] <= arrived + CONFIG.deadman_timeout_s * 1e9 + 2 * DT_NS
+    assert (
+        len(braking)
+        and braking[braking > arrived + DT_NS * 100][0]
+        <= arrived + CONFIG.deadman_timeout_s * 1e9 + 2 * DT_NS
+    )
 
 
-# ---------------------------------------------------------------------------- 3. planned off the lock
+# ---------------------------------------------------------------------------- 3. planned off the
+# lock
 HANDOVER_NS = 300_000_000
 
 
@@ -285,7 +336,11 @@ def test_a_goal_planned_while_the_arm_moves_takes_over_at_the_handover_continuou
     before = [sp for sp in sim.setpoints[n:] if sp.stamp_ns <= handover]
     reference = Sim(Q_MID)
     reference.submit(type="joint", joints=list(target_a))
-    ref = {sp.stamp_ns: sp.position for sp in (reference.step() for _ in range(int(first.duration / DT) + 5)) if sp}
+    ref = {
+        sp.stamp_ns: sp.position
+        for sp in (reference.step() for _ in range(int(first.duration / DT) + 5))
+        if sp
+    }
     assert before and all(np.allclose(sp.position, ref[sp.stamp_ns], atol=1e-12) for sp in before)
 
 
@@ -294,19 +349,27 @@ def test_a_plan_committed_after_its_handover_is_stale():
     sim.submit(type="joint", joints=list(Q_MID + [0, 0, 0.8, 0, 0, 0]))
     for _ in range(50):
         sim.step()
-    ticket = sim.ex.prepare(MotionGoal(type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03])),
-                            sim.now, 20_000_000, sim.ex.cancels)
+    ticket = sim.ex.prepare(
+        MotionGoal(type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03])),
+        sim.now,
+        20_000_000,
+        sim.ex.cancels,
+    )
     planned = sim.ex.plan_ticket(ticket)
-    for _ in range(20):                     # 40 ms: past the 20 ms handover
+    for _ in range(20):  # 40 ms: past the 20 ms handover
         sim.step()
     assert sim.ex.commit(ticket, planned, sim.now) is None
 
 
 def test_a_cancel_while_a_goal_is_planned_voids_it():
     sim = Sim(Q_MID)
-    cancels = sim.ex.cancels                # when the goal arrived
-    ticket = sim.ex.prepare(MotionGoal(type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03])),
-                            sim.now, HANDOVER_NS, cancels)
+    cancels = sim.ex.cancels  # when the goal arrived
+    ticket = sim.ex.prepare(
+        MotionGoal(type="linear", position=list(fk(Q_MID)[0][0] + [0, 0, -0.03])),
+        sim.now,
+        HANDOVER_NS,
+        cancels,
+    )
     planned = sim.ex.plan_ticket(ticket)
     sim.ex.cancel(MotionCancel(), sim.now)
     reply = sim.ex.commit(ticket, planned, sim.now)

@@ -1,6 +1,7 @@
 """Issue 19, the trajectory service's items over Zenoh: the service as its own process on a
 real router under its own root, with a scripted arm (joint states that follow the setpoints)
 and a scripted supervisor (a signed arm/mode, an arm/mode/request queryable)."""
+
 from __future__ import annotations
 
 import os
@@ -18,8 +19,18 @@ from armctl.client import query
 from common.config import load_arm_model
 from common.errors import RemoteError
 from common.keys import Keys
-from common.messages import (CONTRACT_VERSION, ENCODING, Fault, JointCommand, JointState, ModeState, ServiceInfo,
-                             TeleopJog, pack, unpack)
+from common.messages import (
+    CONTRACT_VERSION,
+    ENCODING,
+    Fault,
+    JointCommand,
+    JointState,
+    ModeState,
+    ServiceInfo,
+    TeleopJog,
+    pack,
+    unpack,
+)
 from common.session import session_config
 from hybrid_arm.kinematics.core import ArmKinematics
 from tests.conftest import REPO, start_module, stop_process, wait_alive
@@ -38,7 +49,7 @@ class ScriptedArm:
         self.q = Q_MID.copy()
         self.mode = "READY"
         self.cond = threading.Condition()
-        self.setpoints: list[tuple[float, JointCommand]] = []      # (arrival, monotonic), setpoint
+        self.setpoints: list[tuple[float, JointCommand]] = []  # (arrival, monotonic), setpoint
         self.faults: list[Fault] = []
         self.stats: list[dict] = []
         self.lost = threading.Event()
@@ -46,7 +57,8 @@ class ScriptedArm:
         self.state_pub = session.declare_publisher(keys.state_joints, encoding=ENCODING)
         self.mode_pub = session.declare_publisher(keys.mode, encoding=ENCODING)
         self.handles = [
-            self.state_pub, self.mode_pub,
+            self.state_pub,
+            self.mode_pub,
             session.declare_queryable(keys.info, self._on_info),
             session.declare_subscriber(keys.cmd_joints, self._on_setpoint),
             session.declare_subscriber(keys.fault, self._on_fault),
@@ -58,8 +70,13 @@ class ScriptedArm:
         self._thread.start()
 
     def _on_info(self, query):
-        query.reply(query.key_expr, ServiceInfo(service="supervisor", version="test", contract=CONTRACT_VERSION,
-                                                arm_model="test").to_bytes(), encoding=ENCODING)
+        query.reply(
+            query.key_expr,
+            ServiceInfo(
+                service="supervisor", version="test", contract=CONTRACT_VERSION, arm_model="test"
+            ).to_bytes(),
+            encoding=ENCODING,
+        )
 
     def _on_setpoint(self, sample):
         sp = JointCommand.from_bytes(sample.payload.to_bytes())
@@ -85,16 +102,26 @@ class ScriptedArm:
     def publish_mode(self):
         self._sn += 1
         now = time.time_ns()
-        self.mode_pub.put(ModeState(stamp_ns=now, mode=self.mode, since_ns=now).to_bytes(),
-                          source_info=zenoh.SourceInfo(self.mode_pub.id, self._sn))
+        self.mode_pub.put(
+            ModeState(stamp_ns=now, mode=self.mode, since_ns=now).to_bytes(),
+            source_info=zenoh.SourceInfo(self.mode_pub.id, self._sn),
+        )
 
     def _run(self):
         i = 0
         while not self._stop.wait(0.01):
             with self.cond:
                 q = self.q.tolist()
-            self.state_pub.put(JointState(stamp_ns=time.time_ns(), cycle=i, position=q, velocity=[0.0] * 6,
-                                          effort=[0.0] * 6, drive_state=[ENABLED] * 6).to_bytes())
+            self.state_pub.put(
+                JointState(
+                    stamp_ns=time.time_ns(),
+                    cycle=i,
+                    position=q,
+                    velocity=[0.0] * 6,
+                    effort=[0.0] * 6,
+                    drive_state=[ENABLED] * 6,
+                ).to_bytes()
+            )
             if i % 5 == 0:
                 self.publish_mode()
             i += 1
@@ -119,7 +146,9 @@ def start_trajectory(router, root: str, tmp_path, name: str = "trajectory"):
     cfg = tmp_path / f"{name}.toml"
     cfg.write_text("[supervisor]\nrequired = true\n")
     log = tmp_path / f"{name}.log"
-    proc = start_module("services.trajectory", router, "--root", root, "--trajectory-config", str(cfg), log_path=log)
+    proc = start_module(
+        "services.trajectory", router, "--root", root, "--trajectory-config", str(cfg), log_path=log
+    )
     return proc, log
 
 
@@ -155,7 +184,9 @@ def goal_when_ready(session, keys, request, timeout_s=5.0):
 
 def stop_motion(session, keys, arm):
     query(session, keys.motion_cancel, {}, 5.0)
-    arm.wait(lambda: arm.setpoints and not any(arm.setpoints[-1][1].velocity), 10, "the arm at rest")
+    arm.wait(
+        lambda: arm.setpoints and not any(arm.setpoints[-1][1].velocity), 10, "the arm at rest"
+    )
 
 
 # ---------------------------------------------------------------------------- 3. planning
@@ -164,15 +195,19 @@ def test_a_long_plan_while_moving_does_not_stall_the_stream(hostile, client):
     setpoint went out while it was planned. Now the stream runs on through the planning."""
     keys, arm, proc, _ = hostile
     arm.set_mode("READY")
-    far = Q_MID + [0, 0, 0, 0, 0, 1.0]          # joint4 only: the end point stays where it is
-    first = goal_when_ready(client, keys, {"type": "joint", "joints": far.tolist(), "speed_scale": 0.2})
+    far = Q_MID + [0, 0, 0, 0, 0, 1.0]  # joint4 only: the end point stays where it is
+    first = goal_when_ready(
+        client, keys, {"type": "joint", "joints": far.tolist(), "speed_scale": 0.2}
+    )
     assert first["goal_id"], first
     n = len(arm.setpoints)
     arm.wait(lambda: len(arm.setpoints) > n + 50, 5, "setpoints of the first goal")
     point = KIN.fk(Q_MID)[0][0] + [0.05, 0.0, 0.0]
     sent = time.monotonic()
     # ~32,000 cycles to check (65 s of motion): a few tenths of a second of IK
-    reply = goal(client, keys, {"type": "linear", "position": point.tolist(), "speed_scale": 0.005}, 30.0)
+    reply = goal(
+        client, keys, {"type": "linear", "position": point.tolist(), "speed_scale": 0.005}, 30.0
+    )
     answered = time.monotonic()
     assert reply["goal_id"], reply
     with arm.cond:
@@ -180,7 +215,9 @@ def test_a_long_plan_while_moving_does_not_stall_the_stream(hostile, client):
     gaps = np.diff([sent, *times, answered])
     took = answered - sent
     assert took > 0.1, f"the plan took {took:.3f} s: too short to show anything"
-    assert gaps.max() < 0.5 * took, f"no setpoint for {gaps.max() * 1e3:.0f} ms of a {took * 1e3:.0f} ms plan"
+    assert gaps.max() < 0.5 * took, (
+        f"no setpoint for {gaps.max() * 1e3:.0f} ms of a {took * 1e3:.0f} ms plan"
+    )
     assert not arm.lost.is_set(), "the service lost its session"
     stop_motion(client, keys, arm)
 
@@ -191,7 +228,9 @@ def test_a_goal_beyond_the_sample_cap_is_too_large_at_once(hostile, client):
     point = KIN.fk(arm.q)[0][0] + [0.0, 0.0, -0.05]
     sent = time.monotonic()
     with pytest.raises(RemoteError) as err:
-        goal_when_ready(client, keys, {"type": "linear", "position": point.tolist(), "speed_scale": 0.001})
+        goal_when_ready(
+            client, keys, {"type": "linear", "position": point.tolist(), "speed_scale": 0.001}
+        )
     assert err.value.code == "too_large" and "speed_scale" in err.value.message
     assert time.monotonic() - sent < 2.0
     for scale in (1e-5, 1e-12):
@@ -200,8 +239,11 @@ def test_a_goal_beyond_the_sample_cap_is_too_large_at_once(hostile, client):
         assert err.value.code == "bad_request" and "speed_scale" in err.value.message
 
 
-# ---------------------------------------------------------------------------- issue 18.1: late checks
-def test_a_joint_goal_that_fails_its_late_check_is_refused_as_before_and_streams_nothing_unsafe(hostile, client):
+# ---------------------------------------------------------------------------- issue 18.1: late
+# checks
+def test_a_joint_goal_that_fails_its_late_check_is_refused_as_before_and_streams_nothing_unsafe(
+    hostile, client
+):
     """A joint goal from rest streams its first setpoint (its start) before the carriage check
     along its path; a target 30 mm inside the minimum spacing fails that check afterwards: the
     reply is the refusal it always was and no setpoint on the way there went out."""
@@ -210,7 +252,7 @@ def test_a_joint_goal_that_fails_its_late_check_is_refused_as_before_and_streams
     if arm.setpoints:
         stop_motion(client, keys, arm)
     with arm.cond:
-        start = arm.q.copy()          # the arm follows the setpoints: it stands where they ended
+        start = arm.q.copy()  # the arm follows the setpoints: it stands where they ended
     target = start.copy()
     target[1] = target[0] + KIN.model.min_carriage_spacing_m - 0.03
     n = len(arm.setpoints)
@@ -240,15 +282,21 @@ def test_a_strangers_mode_is_not_taken(hostile, client, router):
         pub = stranger.declare_publisher(keys.mode, encoding=ENCODING)
         jog_pub = stranger.declare_publisher(keys.teleop_jog, encoding=ENCODING)
         n, q5 = len(arm.setpoints), arm.q[5]
-        moved = lambda: any(abs(sp.position[5] - q5) > 1e-9 for _, sp in arm.setpoints[n:])     # noqa: E731
+        moved = lambda: any(abs(sp.position[5] - q5) > 1e-9 for _, sp in arm.setpoints[n:])  # noqa: E731
         for i in range(40):
             now = time.time_ns()
             teleop = ModeState(stamp_ns=now, mode="TELEOP", since_ns=now).to_bytes()
-            pub.put(teleop)                                                     # unsigned
-            pub.put(teleop, source_info=zenoh.SourceInfo(pub.id, i + 1))        # signed: its own session
-            jog_pub.put(TeleopJog(stamp_ns=now, frame="joint", velocity=[0, 0, 0, 0, 0, 0.5]).to_bytes())
-            time.sleep(0.02)    # a stranger's pace (20 ms), not a synchronization
-        arm.wait(lambda: any(s["dropped"].get(keys.mode, 0) >= 40 for s in arm.stats), 5, "the mode drops counted")
+            pub.put(teleop)  # unsigned
+            pub.put(teleop, source_info=zenoh.SourceInfo(pub.id, i + 1))  # signed: its own session
+            jog_pub.put(
+                TeleopJog(stamp_ns=now, frame="joint", velocity=[0, 0, 0, 0, 0, 0.5]).to_bytes()
+            )
+            time.sleep(0.02)  # a stranger's pace (20 ms), not a synchronization
+        arm.wait(
+            lambda: any(s["dropped"].get(keys.mode, 0) >= 40 for s in arm.stats),
+            5,
+            "the mode drops counted",
+        )
         assert not moved(), "a stranger's TELEOP let a jog move joint4"
         assert any(f.code == "dropped_inputs" and keys.mode in f.message for f in arm.faults)
         # the supervisor's own TELEOP: the same jogs move the arm
@@ -256,7 +304,9 @@ def test_a_strangers_mode_is_not_taken(hostile, client, router):
         deadline = time.monotonic() + 5.0
         while not moved() and time.monotonic() < deadline:
             now = time.time_ns()
-            jog_pub.put(TeleopJog(stamp_ns=now, frame="joint", velocity=[0, 0, 0, 0, 0, 0.5]).to_bytes())
+            jog_pub.put(
+                TeleopJog(stamp_ns=now, frame="joint", velocity=[0, 0, 0, 0, 0, 0.5]).to_bytes()
+            )
             time.sleep(0.02)
         assert moved(), "the supervisor's TELEOP did not let jogs through"
         arm.wait(lambda: not any(arm.setpoints[-1][1].velocity), 10, "the deadman's stop")
@@ -275,19 +325,46 @@ def test_stamps_outside_the_window_and_garbage_are_dropped_counted_and_reported(
         n, q2 = len(arm.setpoints), arm.q[2]
         now = time.time_ns()
         for ahead_s in (1.0, 60.0, 3600.0):
-            pub.put(TeleopJog(stamp_ns=now + int(ahead_s * 1e9), frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]).to_bytes())
+            pub.put(
+                TeleopJog(
+                    stamp_ns=now + int(ahead_s * 1e9), frame="joint", velocity=[0, 0, 0.5, 0, 0, 0]
+                ).to_bytes()
+            )
         pub.put(TeleopJog(stamp_ns=now, frame="joint", velocity=[0, 0, 1e308, 0, 0, 0]).to_bytes())
         odom.put(pack({"stamp_ns": now + 60 * 10**9, "x": 0.0, "vx": 0.2}))
-        for garbage in (b"", b"\xff\xfe", b"\x93\x01\x02", pack([1, 2, 3]), pack({"stamp_ns": "x"}), b"{}" * 1000):
+        for garbage in (
+            b"",
+            b"\xff\xfe",
+            b"\x93\x01\x02",
+            pack([1, 2, 3]),
+            pack({"stamp_ns": "x"}),
+            b"{}" * 1000,
+        ):
             pub.put(garbage)
             odom.put(garbage)
             arm.mode_pub.put(garbage, source_info=zenoh.SourceInfo(arm.mode_pub.id, 10**6))
-        arm.wait(lambda: any(s["dropped"].get(keys.teleop_jog, 0) >= 10 and s["dropped"].get(keys.base_odom, 0) >= 7
-                             for s in arm.stats), 5, "the drops counted in arm/trajectory/stats")
-        assert all(abs(sp.position[2] - q2) < 1e-9 for _, sp in arm.setpoints[n:]), "a dropped jog moved joint1"
-        arm.wait(lambda: any(f.code == "dropped_inputs" and keys.teleop_jog in f.message for f in arm.faults)
-                 and any(f.code == "dropped_inputs" and keys.base_odom in f.message for f in arm.faults),
-                 5, "dropped_inputs warnings on arm/fault")
+        arm.wait(
+            lambda: any(
+                s["dropped"].get(keys.teleop_jog, 0) >= 10
+                and s["dropped"].get(keys.base_odom, 0) >= 7
+                for s in arm.stats
+            ),
+            5,
+            "the drops counted in arm/trajectory/stats",
+        )
+        assert all(abs(sp.position[2] - q2) < 1e-9 for _, sp in arm.setpoints[n:]), (
+            "a dropped jog moved joint1"
+        )
+        arm.wait(
+            lambda: (
+                any(f.code == "dropped_inputs" and keys.teleop_jog in f.message for f in arm.faults)
+                and any(
+                    f.code == "dropped_inputs" and keys.base_odom in f.message for f in arm.faults
+                )
+            ),
+            5,
+            "dropped_inputs warnings on arm/fault",
+        )
         assert all(f.severity == "warning" for f in arm.faults if f.code == "dropped_inputs")
         assert proc.poll() is None
     finally:
@@ -295,7 +372,9 @@ def test_stamps_outside_the_window_and_garbage_are_dropped_counted_and_reported(
         odom.undeclare()
         arm.set_mode("READY")
     q = arm.q.copy()
-    reply = goal_when_ready(client, keys, {"type": "joint", "joints": (q + [0, 0, 0.05, 0, 0, 0]).tolist()})
+    reply = goal_when_ready(
+        client, keys, {"type": "joint", "joints": (q + [0, 0, 0.05, 0, 0, 0]).tolist()}
+    )
     assert reply["goal_id"], "a good goal after the garbage was not taken"
     arm.wait(lambda: abs(arm.q[2] - (q[2] + 0.05)) < 1e-6, 10, "the good goal's end")
 
@@ -310,10 +389,30 @@ def test_armctl_move_notices_at_once_that_the_trajectory_died(router, client, tm
     try:
         wait_alive(client, keys.alive("trajectory"), proc=proc)
         target = Q_MID + [0, 0, 1.0, 0, 0, 0]
-        human = [f"{v * 1000:.4f}" for v in target[:2]] + [f"{np.degrees(v):.5f}" for v in target[2:]]
-        move = subprocess.Popen([sys.executable, "-m", "armctl", "move", "joint", *human, "--speed-scale", "0.05",
-                                 "--root", keys.root, "-e", router], cwd=REPO, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        human = [f"{v * 1000:.4f}" for v in target[:2]] + [
+            f"{np.degrees(v):.5f}" for v in target[2:]
+        ]
+        move = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "armctl",
+                "move",
+                "joint",
+                *human,
+                "--speed-scale",
+                "0.05",
+                "--root",
+                keys.root,
+                "-e",
+                router,
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
         line = move.stdout.readline()
         assert "accepted" in line, line + move.stderr.read()
         proc.send_signal(signal.SIGKILL)

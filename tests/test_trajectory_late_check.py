@@ -2,6 +2,7 @@
 its path (Executor.start_goal, then finish_goal); in simulated time, against `submit`, which
 checks everything first. The late check refuses what submit refuses, with the same reply, and
 a goal it refuses never streams a setpoint other than its start, where the arm already is."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,7 +37,12 @@ def submitted(q0, **goal):
 
 
 def same_reply(a, b) -> bool:
-    return (a.accepted, a.duration, a.reason, a.message) == (b.accepted, b.duration, b.reason, b.message)
+    return (a.accepted, a.duration, a.reason, a.message) == (
+        b.accepted,
+        b.duration,
+        b.reason,
+        b.message,
+    )
 
 
 def test_a_goal_whose_path_fails_the_late_check_streams_only_its_start_and_is_refused_as_before():
@@ -52,9 +58,9 @@ def test_a_goal_whose_path_fails_the_late_check_streams_only_its_start_and_is_re
     result, reply, first = started(sim, **goal)
     assert isinstance(result, Provisional), "the goal was checked whole before its first setpoint"
     assert same_reply(reply, before)
-    np.testing.assert_array_equal(first.position, q0)          # the start, where the arm is
+    np.testing.assert_array_equal(first.position, q0)  # the start, where the arm is
     assert not any(first.velocity)
-    for _ in range(500):                                         # 1 s more: nothing else streams
+    for _ in range(500):  # 1 s more: nothing else streams
         assert sim.step() is None
     assert len(sim.setpoints) == 1 and sim.statuses == [] and sim.ex.motion is None
 
@@ -110,7 +116,9 @@ def test_started_goals_are_answered_and_streamed_as_submitted_ones(offsets, spee
     sim.run(3000)
     assert [sp.stamp_ns for sp in sim.setpoints] == [sp.stamp_ns for sp in ref.setpoints]
     np.testing.assert_array_equal(sim.positions(), ref.positions())
-    assert [(s.state, s.reason) for s in sim.statuses] == [(s.state, s.reason) for s in ref.statuses]
+    assert [(s.state, s.reason) for s in sim.statuses] == [
+        (s.state, s.reason) for s in ref.statuses
+    ]
 
 
 def test_a_goal_while_another_is_active_is_checked_whole_first():

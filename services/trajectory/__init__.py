@@ -1,1 +1,2 @@
-"""trajectory service: arrives with its own issue (see README's roadmap)."""
+"""The trajectory service: goals and teleop jogs in, jerk-limited setpoints on arm/cmd/joints
+out (docs/trajectory.md). The pure core is `executor.py`; the Zenoh side is `service.py`."""

@@ -1,6 +1,7 @@
 """The trajectory service's configuration (`trajectory.toml`), loaded like the arm model:
 packaged defaults overlaid with `--trajectory-config FILE`. Problems are ConfigErrors naming
 the dotted field."""
+
 from __future__ import annotations
 
 import os
@@ -54,12 +55,20 @@ class TrajectoryConfig:
 _positive = config_positive
 _at_least_zero = number(0.0, error=ConfigError)
 _flag = flag(error=ConfigError)
-_CARTESIAN = ("max_speed_m_s", "max_acceleration_m_s2", "max_jerk_m_s3", "max_angular_speed_rad_s",
-              "max_angular_acceleration_rad_s2", "max_angular_jerk_rad_s3")
+_CARTESIAN = (
+    "max_speed_m_s",
+    "max_acceleration_m_s2",
+    "max_jerk_m_s3",
+    "max_angular_speed_rad_s",
+    "max_angular_acceleration_rad_s2",
+    "max_angular_jerk_rad_s3",
+)
 # field of TrajectoryConfig -> (dotted path in the file, check)
 _LAYOUT = {
-    "rate_hz": ("stream.rate_hz", _positive), "lead_s": ("stream.lead_s", _positive),
-    "tail_s": ("stream.tail_s", _at_least_zero), "state_timeout_s": ("stream.state_timeout_s", _positive),
+    "rate_hz": ("stream.rate_hz", _positive),
+    "lead_s": ("stream.lead_s", _positive),
+    "tail_s": ("stream.tail_s", _at_least_zero),
+    "state_timeout_s": ("stream.state_timeout_s", _positive),
     "resume_tolerance_m": ("stream.resume_tolerance_m", _at_least_zero),
     "realtime_priority": ("stream.realtime_priority", integer(0, 99, error=ConfigError)),
     "supervisor_required": ("supervisor.required", _flag),
@@ -82,9 +91,13 @@ _LAYOUT = {
 
 
 def trajectory_config_from_dict(data: dict) -> TrajectoryConfig:
-    config = TrajectoryConfig(**{name: config_value(data, path, check) for name, (path, check) in _LAYOUT.items()})
+    config = TrajectoryConfig(
+        **{name: config_value(data, path, check) for name, (path, check) in _LAYOUT.items()}
+    )
     if config.lead_s < 2 * config.period_s:
-        raise ConfigError("stream.lead_s", f"must be at least two periods ({2 * config.period_s:g} s)")
+        raise ConfigError(
+            "stream.lead_s", f"must be at least two periods ({2 * config.period_s:g} s)"
+        )
     for name in ("min_sin_joint3", "min_cos_joint1"):
         if getattr(config, name) >= 1:
             raise ConfigError(f"checks.{name}", "must be below 1")
@@ -92,5 +105,7 @@ def trajectory_config_from_dict(data: dict) -> TrajectoryConfig:
 
 
 def load_trajectory_config(path: str | os.PathLike | None = None) -> TrajectoryConfig:
-    data = load_overlaid_toml("services.trajectory", "trajectory.toml", path or os.environ.get(ENV_VAR))
+    data = load_overlaid_toml(
+        "services.trajectory", "trajectory.toml", path or os.environ.get(ENV_VAR)
+    )
     return trajectory_config_from_dict(data)

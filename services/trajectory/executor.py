@@ -10,6 +10,7 @@ there (the bridge holds a stream that ended at rest).
 `tick(now)` takes one immutable `Inputs` snapshot (inputs.py) and samples the motion with it;
 the goals, their history and statuses are the `GoalBook`'s (goals.py).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -22,21 +23,35 @@ from common.config import JOINT_NAMES, PRISMATIC
 from common.errors import MessageError, NotReadyError
 from common.inputs import DropCounter
 from common.keys import Keys
-from common.messages import (GOAL_MODES, OPERATION_ENABLED, BaseOdom, JointCommand, JointState, ModeState,
-                             MotionCancel, MotionCancelReply, MotionGoal, MotionGoalReply, MotionStatus, TeleopJog)
+from common.messages import (
+    GOAL_MODES,
+    OPERATION_ENABLED,
+    BaseOdom,
+    JointCommand,
+    JointState,
+    ModeState,
+    MotionCancel,
+    MotionCancelReply,
+    MotionGoal,
+    MotionGoalReply,
+    MotionStatus,
+    TeleopJog,
+)
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.goals import Goal, GoalBook, new_goal_id
 from services.trajectory.handover import HandoverMixin
-from services.trajectory.inputs import TELEOP, InputStore, Inputs
+from services.trajectory.inputs import TELEOP, Inputs, InputStore
+from services.trajectory.late_check import LateCheckMixin
+from services.trajectory.late_check import Provisional as Provisional  # imported from here
 from services.trajectory.motions import JointMotion, Motion, SequenceMotion
 from services.trajectory.online import HoldPoseMotion, JogMotion
-from services.trajectory.planner import JOINT_GOAL, Planner, Refused
+from services.trajectory.planner import Planner, Refused
 from services.trajectory.profiles import Limits, State
 
 log = logging.getLogger("trajectory")
-STATUS_PERIOD_NS = 100_000_000      # progress of the active goal, 10 Hz
-SETTLE_TIME_S = 0.1                 # settled: within tolerance, and moving less than that per 0.1 s
+STATUS_PERIOD_NS = 100_000_000  # progress of the active goal, 10 Hz
+SETTLE_TIME_S = 0.1  # settled: within tolerance, and moving less than that per 0.1 s
 
 
 @dataclass
@@ -45,24 +60,17 @@ class Commanded:
     state: State
 
 
-@dataclass(frozen=True)
-class Provisional:
-    """A joint goal from rest that streams before its late check (`Executor.start_goal`)."""
-
-    goal: MotionGoal
-    motion: JointMotion
-    start: State
-    t0_ns: int
-    now_ns: int
-    previous: tuple[Motion | None, int, int | None]     # motion, its t0, tail: what a refusal restores
-
-
-class Executor(HandoverMixin):
+class Executor(LateCheckMixin, HandoverMixin):
     """`drops` counts the inputs dropped before they were acted on (stamps outside the window
     around this host's clock, jogs beyond the limits), per key of `keys`."""
 
-    def __init__(self, kin: ArmKinematics, config: TrajectoryConfig, drops: DropCounter | None = None,
-                 keys: Keys = Keys()):
+    def __init__(
+        self,
+        kin: ArmKinematics,
+        config: TrajectoryConfig,
+        drops: DropCounter | None = None,
+        keys: Keys = Keys(),
+    ):
         self.kin, self.config = kin, config
         self.drops = drops if drops is not None else DropCounter("trajectory")
         self.planner = Planner(kin, config)
@@ -70,15 +78,19 @@ class Executor(HandoverMixin):
         self.inputs = InputStore(config, self.limits, self.drops, keys)
         self.goals = GoalBook()
         self.lead_ns = self.inputs.lead_ns
-        self.generation = 0              # bumped whenever the motion changes (handover.py)
-        self.cancels = 0                 # cancels and stop goals so far (they void goals sent before)
+        self.generation = 0  # bumped whenever the motion changes (handover.py)
+        self.cancels = 0  # cancels and stop goals so far (they void goals sent before)
         self.motion: Motion | None = None
         self.motion_t0_ns = 0
         self.last: Commanded | None = None
         self.tail_until_ns: int | None = None
         self._seq = itertools.count(1)
-        self._tol = np.array([config.settle_tolerance_m if n in PRISMATIC else config.settle_tolerance_rad
-                              for n in JOINT_NAMES])
+        self._tol = np.array(
+            [
+                config.settle_tolerance_m if n in PRISMATIC else config.settle_tolerance_rad
+                for n in JOINT_NAMES
+            ]
+        )
 
     @property
     def motion(self) -> Motion | None:
@@ -123,7 +135,7 @@ class Executor(HandoverMixin):
             return False
         if not isinstance(self.motion, JogMotion):
             try:
-                self._check_drives(now_ns)        # the mode was checked above
+                self._check_drives(now_ns)  # the mode was checked above
             except NotReadyError:
                 return False
             start, t0 = self._start_state(now_ns)
@@ -136,9 +148,13 @@ class Executor(HandoverMixin):
         if self.config.supervisor_required:
             mode = self.inputs.mode_at(now_ns)
             if mode is None:
-                raise NotReadyError("mode", "no arm/mode from the supervisor (supervisor.required is true)")
+                raise NotReadyError(
+                    "mode", "no arm/mode from the supervisor (supervisor.required is true)"
+                )
             if mode not in GOAL_MODES:
-                raise NotReadyError("mode", f"the mode is {mode}; goals need {', '.join(GOAL_MODES)}")
+                raise NotReadyError(
+                    "mode", f"the mode is {mode}; goals need {', '.join(GOAL_MODES)}"
+                )
         self._check_drives(now_ns)
 
     def _check_drives(self, now_ns: int) -> None:
@@ -154,10 +170,12 @@ class Executor(HandoverMixin):
         if self.motion is not None and self.last is not None:
             return self.last.state, self.last.stamp_ns
         js = self.inputs.joint_state
-        assert js is not None              # the gates (_check_drives) came first
+        assert js is not None  # the gates (_check_drives) came first
         measured = np.array(js.position)
         start = measured
-        if self.last is not None and np.all(np.abs(self.last.state.position - measured) <= self.config.resume_tolerance_m):
+        if self.last is not None and np.all(
+            np.abs(self.last.state.position - measured) <= self.config.resume_tolerance_m
+        ):
             start = self.last.state.position
         return State.at_rest(start), now_ns + self.lead_ns
 
@@ -173,64 +191,27 @@ class Executor(HandoverMixin):
             motion = self._plan(goal, start)
         except Refused as exc:
             log.info("refused a %s goal: %s", goal.type, exc)
-            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
+            return MotionGoalReply(
+                goal_id="", duration=None, reason=exc.reason, message=exc.message
+            )
         return self._accept(goal.type, motion, t0, now_ns)
-
-    def start_goal(self, goal: MotionGoal, now_ns: int) -> MotionGoalReply | Provisional:
-        """`submit`, except for a joint goal from rest with no goal active: its motion begins
-        after the cheap checks (the first tick then streams its start, where the arm is) and
-        `finish_goal` does the sampled one. Every goal is refused as `submit` refuses it."""
-        if goal.type != "joint" or self.goals.active is not None:
-            return self.submit(goal, now_ns)
-        self._check_ready(now_ns)
-        start, t0 = self._start_state(now_ns)
-        if np.any(start.velocity) or np.any(start.acceleration):
-            return self.submit(goal, now_ns)
-        try:
-            target = self.planner.joint_target(goal.joints)
-            limits = self.limits.scaled(goal.speed_scale)
-            profile = self.planner.joint_profile(start, target, limits, JOINT_GOAL)
-        except Refused as exc:
-            log.info("refused a %s goal: %s", goal.type, exc)
-            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
-        first = profile.at((now_ns + self.lead_ns - t0) / 1e9)   # what the first tick streams: the
-        try:                                                      # start, or a period in (after a tail)
-            self.planner.check_joints(first.position[None], start.position, JOINT_GOAL)
-        except Refused:
-            return self.submit(goal, now_ns)            # checked whole first, as before
-        if not profile.duration > 0:                    # nothing to stream ahead of the check
-            return self.submit(goal, now_ns)
-        started = Provisional(goal, JointMotion(profile), start, t0, now_ns,
-                              (self.motion, self.motion_t0_ns, self.tail_until_ns))
-        self._begin(started.motion, t0)
-        return started
-
-    def finish_goal(self, started: Provisional) -> MotionGoalReply:
-        """The late check of a started goal: accepted as at its start, or refused with what
-        `submit` would have said; the arm, still at its start (only the first setpoint went
-        out), then stays there (the motion before it is put back)."""
-        if self.motion is not started.motion:
-            raise NotReadyError("arm/state/joints", "the stream stopped before the goal was checked")
-        try:
-            self.planner.check_carriages_along(started.motion.profile, started.start.position, JOINT_GOAL)
-        except Refused as exc:
-            log.info("refused a %s goal: %s", started.goal.type, exc)
-            self.motion, self.motion_t0_ns, self.tail_until_ns = started.previous
-            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
-        return self._accept(started.goal.type, started.motion, started.t0_ns, started.now_ns)
 
     def _plan(self, goal: MotionGoal, start: State) -> Motion:
         p = self.planner
         moving = bool(np.any(start.velocity) or np.any(start.acceleration))
         if goal.type == "joint":
             scaled = self.limits.scaled(goal.speed_scale)
-            if not moving or (np.all(np.abs(start.velocity) <= scaled.velocity)
-                              and np.all(np.abs(start.acceleration) <= scaled.acceleration)):
+            if not moving or (
+                np.all(np.abs(start.velocity) <= scaled.velocity)
+                and np.all(np.abs(start.acceleration) <= scaled.acceleration)
+            ):
                 return p.joint(start, goal.joints, goal.speed_scale)
             # Moving faster than the new goal's limits allow: stop with the full ones first
             # (ruckig would otherwise brake within the smaller limits, far past everything).
             stop = p.stop(start)
-            return SequenceMotion([stop, p.joint(State.at_rest(stop.end_position), goal.joints, goal.speed_scale)])
+            return SequenceMotion(
+                [stop, p.joint(State.at_rest(stop.end_position), goal.joints, goal.speed_scale)]
+            )
         brake: JointMotion | None = p.stop(start) if moving else None
         rest = start.position if brake is None else brake.end_position
         motion = self._rest_plan(goal, rest)
@@ -244,11 +225,16 @@ class Executor(HandoverMixin):
         if goal.type == "reorient":
             return p.reorient(rest, goal.orientation, goal.speed_scale)
         if goal.type == "duck":
-            assert goal.under_height is not None and goal.travel is not None      # MotionGoal checks
+            assert goal.under_height is not None and goal.travel is not None  # MotionGoal checks
             return p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
-        if self.inputs.odom_at(self.inputs.joint_state_ns + self.lead_ns) is None:      # hold_pose
-            raise Refused("no_odometry", f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s")
-        return HoldPoseMotion(State.at_rest(rest), self.limits, self.kin.lower, self.kin.upper, self.config)
+        if self.inputs.odom_at(self.inputs.joint_state_ns + self.lead_ns) is None:  # hold_pose
+            raise Refused(
+                "no_odometry",
+                f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s",
+            )
+        return HoldPoseMotion(
+            State.at_rest(rest), self.limits, self.kin.lower, self.kin.upper, self.config
+        )
 
     def _stop_goal(self, now_ns: int) -> MotionGoalReply:
         self.cancels += 1
@@ -268,18 +254,21 @@ class Executor(HandoverMixin):
 
     def cancel(self, request: MotionCancel, now_ns: int) -> MotionCancelReply:
         if request.goal_id is None:
-            self.cancels += 1           # "cancel the active goal": also one still being planned
+            self.cancels += 1  # "cancel the active goal": also one still being planned
         active = self.goals.to_cancel(request.goal_id)
         if isinstance(active, MotionCancelReply):
             return active
         stop = self.planner.stop(self.last.state) if self.last is not None else None
         self._finish(active, "cancelled", "cancelled", now_ns)
         if stop is None:
-            self.motion = None            # cancelled before its first setpoint: nothing moved
+            self.motion = None  # cancelled before its first setpoint: nothing moved
         elif self.motion is not None and self.last is not None:
             self._begin(stop, self.last.stamp_ns)
-        return MotionCancelReply(goal_id=active.goal_id, state="cancelled",
-                                 stop_duration=stop.duration or 0.0 if stop is not None else 0.0)
+        return MotionCancelReply(
+            goal_id=active.goal_id,
+            state="cancelled",
+            stop_duration=stop.duration or 0.0 if stop is not None else 0.0,
+        )
 
     # ------------------------------------------------------------------ the stream
     def tick(self, now_ns: int) -> JointCommand | None:
@@ -298,20 +287,27 @@ class Executor(HandoverMixin):
         if sample.abort_reason:
             if self.goals.active is not None:
                 self._finish(self.goals.active, "aborted", sample.abort_reason, now_ns)
-            self._begin(self.planner.stop(self.last.state if self.last is not None else state),
-                        self.last.stamp_ns if self.last is not None else t_set)
+            self._begin(
+                self.planner.stop(self.last.state if self.last is not None else state),
+                self.last.stamp_ns if self.last is not None else t_set,
+            )
             t = (t_set - self.motion_t0_ns) / 1e9
             state = self.motion.sample(t, inputs).setpoint
         finished = self.motion.finished(t)
         if finished and self.motion.end_position is not None:
-            state = State.at_rest(self.motion.end_position)      # held exactly, not ruckig's rounding
+            state = State.at_rest(self.motion.end_position)  # held exactly, not ruckig's rounding
         self.last = Commanded(t_set, state)
+        goal = self.goals.active
         if finished:
             self._settle(inputs)
-        elif (goal := self.goals.active) is not None and now_ns - goal.last_status_ns >= STATUS_PERIOD_NS:
+        elif goal is not None and now_ns - goal.last_status_ns >= STATUS_PERIOD_NS:
             self.goals.status(goal, now_ns, self.motion.progress(t), self._time_left())
-        return JointCommand(stamp_ns=t_set, seq=next(self._seq), position=state.position.tolist(),
-                            velocity=state.velocity.tolist())
+        return JointCommand(
+            stamp_ns=t_set,
+            seq=next(self._seq),
+            position=state.position.tolist(),
+            velocity=state.velocity.tolist(),
+        )
 
     def _monitor(self, inputs: Inputs) -> bool:
         """Stop streaming (True) when the arm can no longer follow: drives off, no state, a
@@ -341,7 +337,7 @@ class Executor(HandoverMixin):
                 goal.ended_ns = now_ns
             end = self.motion.end_position if self.motion is not None else None
             js = inputs.joint_state
-            assert js is not None                  # _monitor stopped the stream without one
+            assert js is not None  # _monitor stopped the stream without one
             error = np.abs(np.array(js.position) - end) if end is not None else np.zeros(6)
             # at rest too: an axis passing through its target while it overshoots is not settled
             still = np.all(np.abs(np.array(js.velocity)) <= self._tol / SETTLE_TIME_S)
@@ -349,13 +345,18 @@ class Executor(HandoverMixin):
                 self._finish(goal, "succeeded", "", now_ns)
             elif now_ns - goal.ended_ns > self.config.settle_timeout_s * 1e9:
                 j = int(np.argmax(error / self._tol))
-                self._finish(goal, "aborted", f"not_settled: {JOINT_NAMES[j]} is {error[j]:.4g} off its target", now_ns)
+                self._finish(
+                    goal,
+                    "aborted",
+                    f"not_settled: {JOINT_NAMES[j]} is {error[j]:.4g} off its target",
+                    now_ns,
+                )
             else:
                 return
         if self.tail_until_ns is None:
             self.tail_until_ns = now_ns + int(self.config.tail_s * 1e9)
         elif now_ns >= self.tail_until_ns:
-            self.motion, self.tail_until_ns = None, None       # idle; the bridge holds the last point
+            self.motion, self.tail_until_ns = None, None  # idle; the bridge holds the last point
 
     # ------------------------------------------------------------------ helpers
     def _begin(self, motion: Motion, t0_ns: int) -> None:

@@ -2,6 +2,7 @@
 to publish on arm/motion/status. Pure: the executor passes the time and, with every status,
 the motion's progress and hold time left.
 """
+
 from __future__ import annotations
 
 import uuid
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 from common.errors import MessageError
 from common.messages import MotionCancelReply, MotionStatus
 
-HISTORY = 100                       # finished goals remembered for cancel replies
+HISTORY = 100  # finished goals remembered for cancel replies
 
 
 @dataclass
@@ -20,7 +21,7 @@ class Goal:
     type: str
     state: str = "active"
     reason: str = ""
-    ended_ns: int | None = None          # when the commanded motion ended (settling from then)
+    ended_ns: int | None = None  # when the commanded motion ended (settling from then)
     last_status_ns: int = 0
 
 
@@ -30,7 +31,7 @@ def new_goal_id() -> str:
 
 class GoalBook:
     def __init__(self) -> None:
-        self.goal: Goal | None = None              # the newest accepted goal, active or not
+        self.goal: Goal | None = None  # the newest accepted goal, active or not
         self.history: OrderedDict[str, str] = OrderedDict()
         self.statuses: list[MotionStatus] = []
 
@@ -47,8 +48,15 @@ class GoalBook:
             self.finish(self.active, "cancelled", reason, now_ns, progress, time_left_s)
         self.goal = goal
 
-    def finish(self, goal: Goal, state: str, reason: str, now_ns: int, progress: float,
-               time_left_s: float | None) -> None:
+    def finish(
+        self,
+        goal: Goal,
+        state: str,
+        reason: str,
+        now_ns: int,
+        progress: float,
+        time_left_s: float | None,
+    ) -> None:
         goal.state, goal.reason = state, reason
         self.history[goal.goal_id] = state
         while len(self.history) > HISTORY:
@@ -57,9 +65,17 @@ class GoalBook:
 
     def status(self, goal: Goal, now_ns: int, progress: float, time_left_s: float | None) -> None:
         goal.last_status_ns = now_ns
-        self.statuses.append(MotionStatus(
-            stamp_ns=now_ns, goal_id=goal.goal_id, type=goal.type, state=goal.state,
-            progress=progress, reason=goal.reason, hold_time_left_s=time_left_s))
+        self.statuses.append(
+            MotionStatus(
+                stamp_ns=now_ns,
+                goal_id=goal.goal_id,
+                type=goal.type,
+                state=goal.state,
+                progress=progress,
+                reason=goal.reason,
+                hold_time_left_s=time_left_s,
+            )
+        )
 
     def to_cancel(self, goal_id: str | None) -> Goal | MotionCancelReply:
         """The active goal a cancel of `goal_id` (None: whichever is active) stops, or the reply
@@ -71,8 +87,9 @@ class GoalBook:
             return active
         if goal_id in self.history:
             return MotionCancelReply(goal_id=goal_id, state=self.history[goal_id])
-        raise MessageError("goal_id",
-                           f"no goal {goal_id!r} (neither active nor among the last {HISTORY})")
+        raise MessageError(
+            "goal_id", f"no goal {goal_id!r} (neither active nor among the last {HISTORY})"
+        )
 
     def drain(self) -> list[MotionStatus]:
         out, self.statuses = self.statuses, []

@@ -12,6 +12,7 @@ What a goal starts from:
 Cheap goal types (joint, hold_pose, stop: vectorized checks, no IK) are planned whole at the
 commit, under the lock, from the state then.
 """
+
 from __future__ import annotations
 
 import logging
@@ -36,16 +37,16 @@ EXPENSIVE = ("linear", "reorient", "duck")
 @dataclass
 class Ticket:
     goal: MotionGoal
-    generation: int              # the executor's motion generation at the prepare
-    cancels: int                 # cancels seen when the goal arrived: a later one voids it
-    start: State | None = None   # what the plan starts from (None: a cheap goal, planned at commit)
-    handover_ns: int | None = None   # an offline motion: the setpoint time the plan takes over
+    generation: int  # the executor's motion generation at the prepare
+    cancels: int  # cancels seen when the goal arrived: a later one voids it
+    start: State | None = None  # what the plan starts from (None: a cheap goal, planned at commit)
+    handover_ns: int | None = None  # an offline motion: the setpoint time the plan takes over
     online: bool = False
 
 
 @dataclass
 class Planned:
-    stop: JointMotion | None     # from a moving start: the stop before the rest part
+    stop: JointMotion | None  # from a moving start: the stop before the rest part
     part: Motion | None
     refused: MotionGoalReply | None = None
 
@@ -53,7 +54,7 @@ class Planned:
 class HandoverMixin:
     """Executor methods for planning off the stream's owner; see the module's doc."""
 
-    if TYPE_CHECKING:        # what the Executor provides
+    if TYPE_CHECKING:  # what the Executor provides
         generation: int
         cancels: int
         motion_t0_ns: int
@@ -68,7 +69,9 @@ class HandoverMixin:
         def _start_state(self, now_ns: int) -> tuple[State, int]: ...
         def _rest_plan(self, goal: MotionGoal, rest: np.ndarray) -> Motion: ...
         def submit(self, goal: MotionGoal, now_ns: int) -> MotionGoalReply: ...
-        def _accept(self, goal_type: str, motion: Motion, t0_ns: int, now_ns: int) -> MotionGoalReply: ...
+        def _accept(
+            self, goal_type: str, motion: Motion, t0_ns: int, now_ns: int
+        ) -> MotionGoalReply: ...
 
     def prepare(self, goal: MotionGoal, now_ns: int, handover_ns: int, cancels: int) -> Ticket:
         if goal.type not in EXPENSIVE:
@@ -94,14 +97,21 @@ class HandoverMixin:
             return Planned(stop, self._rest_plan(goal, rest))
         except Refused as exc:
             log.info("refused a %s goal: %s", goal.type, exc)
-            return Planned(None, None, MotionGoalReply(goal_id="", duration=None, reason=exc.reason,
-                                                       message=exc.message))
+            return Planned(
+                None,
+                None,
+                MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message),
+            )
 
     def commit(self, ticket: Ticket, planned: Planned, now_ns: int) -> MotionGoalReply | None:
         """Take the planned goal now; None when the ticket is stale (prepare again)."""
         if ticket.cancels != self.cancels:
-            return MotionGoalReply(goal_id="", duration=None, reason="cancelled",
-                                   message="a cancel or a stop came after this goal, before it was planned")
+            return MotionGoalReply(
+                goal_id="",
+                duration=None,
+                reason="cancelled",
+                message="a cancel or a stop came after this goal, before it was planned",
+            )
         if ticket.start is None:
             return self.submit(ticket.goal, now_ns)
         if planned.refused is not None:
@@ -110,10 +120,10 @@ class HandoverMixin:
             return None
         self._check_ready(now_ns)
         kind, part = ticket.goal.type, planned.part
-        assert part is not None                 # planned (not refused) from a start
-        if ticket.handover_ns is None and not ticket.online:          # from rest
+        assert part is not None  # planned (not refused) from a start
+        if ticket.handover_ns is None and not ticket.online:  # from rest
             return self._accept(kind, part, now_ns + self.lead_ns, now_ns)
-        assert self.motion is not None          # the same generation as at the prepare: moving
+        assert self.motion is not None  # the same generation as at the prepare: moving
         if not ticket.online:
             assert ticket.handover_ns is not None
             if self.last is None or self.last.stamp_ns >= ticket.handover_ns:
@@ -125,7 +135,11 @@ class HandoverMixin:
         assert self.last is not None
         target = ticket.start.position if planned.stop is None else planned.stop.end_position
         try:
-            approach = self.planner.checked_joint_motion(self.last.state, target, self.limits, "the way to its start")
+            approach = self.planner.checked_joint_motion(
+                self.last.state, target, self.limits, "the way to its start"
+            )
         except Refused as exc:
-            return MotionGoalReply(goal_id="", duration=None, reason=exc.reason, message=exc.message)
+            return MotionGoalReply(
+                goal_id="", duration=None, reason=exc.reason, message=exc.message
+            )
         return self._accept(kind, SequenceMotion([approach, part]), self.last.stamp_ns, now_ns)

@@ -6,6 +6,7 @@ A motion never asks for an input: `Executor.tick` builds one `Inputs` for the se
 and passes it to `Motion.sample(t, inputs)`, as ruckig's `update(input, output)` is given its
 input.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -29,10 +30,10 @@ class Inputs:
     now_ns: int
     setpoint_ns: int
     joint_state: JointState | None
-    joint_state_ns: int                     # when it arrived
-    mode: str | None                        # the supervisor's mode now; None when stale or never
-    odom: tuple[float, float] | None        # the base's (x, vx) at setpoint_ns; None when stale
-    jog: tuple[str, np.ndarray] | None      # (frame, velocity) of the live jog; None: deadman, mode
+    joint_state_ns: int  # when it arrived
+    mode: str | None  # the supervisor's mode now; None when stale or never
+    odom: tuple[float, float] | None  # the base's (x, vx) at setpoint_ns; None when stale
+    jog: tuple[str, np.ndarray] | None  # (frame, velocity) of the live jog; None: deadman, mode
 
 
 class InputStore:
@@ -72,15 +73,16 @@ class InputStore:
     def jog_acceptable(self, jog: TeleopJog, now_ns: int) -> bool:
         """False (dropped and counted) for a jog stamped outside the window or beyond the limits."""
         c = self.config
-        problem = (stamp_problem(jog.stamp_ns, now_ns, c.deadman_timeout_s, c.clock_lead_s)
-                   or jog_problem(jog.frame, np.array(jog.velocity), self.limits, c))
+        problem = stamp_problem(
+            jog.stamp_ns, now_ns, c.deadman_timeout_s, c.clock_lead_s
+        ) or jog_problem(jog.frame, np.array(jog.velocity), self.limits, c)
         if problem:
             self.drops.drop(self.keys.teleop_jog, problem)
             return False
         return True
 
     def on_jog(self, jog: TeleopJog, now_ns: int) -> None:
-        self.jog, self.jog_ns = jog, now_ns       # the deadman runs from its arrival
+        self.jog, self.jog_ns = jog, now_ns  # the deadman runs from its arrival
 
     # ------------------------------------------------------------------ freshness
     def mode_at(self, now_ns: int) -> str | None:
@@ -103,7 +105,7 @@ class InputStore:
         age = (setpoint_ns - odom.stamp_ns) / 1e9
         if age < 0 or age - c.lead_s > c.odom_timeout_s:
             return None
-        return odom.x + odom.vx * age, odom.vx       # extrapolated to the setpoint's time
+        return odom.x + odom.vx * age, odom.vx  # extrapolated to the setpoint's time
 
     def jog_at(self, setpoint_ns: int) -> tuple[str, np.ndarray] | None:
         """The newest jog for a setpoint, or None once the deadman has expired (from its
@@ -117,5 +119,12 @@ class InputStore:
         return jog.frame, np.array(jog.velocity)
 
     def snapshot(self, now_ns: int, setpoint_ns: int) -> Inputs:
-        return Inputs(now_ns, setpoint_ns, self.joint_state, self.joint_state_ns,
-                      self.mode_at(now_ns), self.odom_at(setpoint_ns), self.jog_at(setpoint_ns))
+        return Inputs(
+            now_ns,
+            setpoint_ns,
+            self.joint_state,
+            self.joint_state_ns,
+            self.mode_at(now_ns),
+            self.odom_at(setpoint_ns),
+            self.jog_at(setpoint_ns),
+        )

@@ -15,6 +15,7 @@ ones are dropped from then on. Source info is asserted by the sender: this stops
 or misconfigured publisher, not a host that forges it (that is the ACL's job,
 docs/deployment.md).
 """
+
 from __future__ import annotations
 
 import logging
@@ -27,10 +28,10 @@ from common.keys import Keys
 from common.messages import ModeState, ServiceInfo
 
 log = logging.getLogger("trajectory")
-PROBE_TIMEOUT_S = 2.0           # replies are taken as they come: only a silent service costs this
-PROBE_MIN_INTERVAL_S = 1.0      # after finding the supervisor, at most one probe a second
-RETRY_INTERVAL_S = 0.25         # while it is not found (a loaded machine's reply came late)
-SUPERVISOR = "supervisor"       # its service name in arm/info
+PROBE_TIMEOUT_S = 2.0  # replies are taken as they come: only a silent service costs this
+PROBE_MIN_INTERVAL_S = 1.0  # after finding the supervisor, at most one probe a second
+RETRY_INTERVAL_S = 0.25  # while it is not found (a loaded machine's reply came late)
+SUPERVISOR = "supervisor"  # its service name in arm/info
 
 
 def sample_zid(sample: zenoh.Sample) -> str | None:
@@ -42,14 +43,21 @@ class ModeSource:
     def __init__(self, session: zenoh.Session, keys: Keys, check: bool = True):
         self.session, self.keys, self.check = session, keys, check
         self.supervisor_zid: str | None = None
-        self.signed = False               # the supervisor's arm/mode has carried source info
-        self.ambiguous = False            # more than one session answers arm/mode/request
+        self.signed = False  # the supervisor's arm/mode has carried source info
+        self.ambiguous = False  # more than one session answers arm/mode/request
         self._warned_unsigned = False
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="trajectory-mode-source", daemon=True)
-        self._alive = session.liveliness().declare_subscriber(keys.alive("supervisor"), self._on_alive,
-                                                              history=True) if check else None
+        self._thread = threading.Thread(
+            target=self._run, name="trajectory-mode-source", daemon=True
+        )
+        self._alive = (
+            session.liveliness().declare_subscriber(
+                keys.alive("supervisor"), self._on_alive, history=True
+            )
+            if check
+            else None
+        )
 
     def subscription(self, handle):
         """(message type, handler, accept) for TrajectoryService.subscriber."""
@@ -67,10 +75,12 @@ class ModeSource:
                 return "no source info (the supervisor's arm/mode carries it)"
             if not self._warned_unsigned:
                 self._warned_unsigned = True
-                log.warning("arm/mode carries no source info: the supervisor's cannot be told from anyone's")
+                log.warning(
+                    "arm/mode carries no source info: the supervisor's cannot be told from anyone's"
+                )
             return None
         if zid != supervisor:
-            self._wake.set()              # maybe a new supervisor: ask again
+            self._wake.set()  # maybe a new supervisor: ask again
             return f"from session {zid}, not the supervisor's ({supervisor or 'unknown'})"
         self.signed = True
         return None
@@ -105,8 +115,12 @@ class ModeSource:
         """Ask arm/info who the supervisor is; sets (and returns) its session's id."""
         repliers = set()
         try:
-            for reply in self.session.get(self.keys.info, target=zenoh.QueryTarget.ALL, timeout=PROBE_TIMEOUT_S,
-                                          consolidation=zenoh.ConsolidationMode.NONE):
+            for reply in self.session.get(
+                self.keys.info,
+                target=zenoh.QueryTarget.ALL,
+                timeout=PROBE_TIMEOUT_S,
+                consolidation=zenoh.ConsolidationMode.NONE,
+            ):
                 if reply.ok is None or reply.replier_id is None:
                     continue
                 try:
@@ -120,8 +134,13 @@ class ModeSource:
             return self.supervisor_zid
         found = next(iter(repliers)) if len(repliers) == 1 else None
         if len(repliers) > 1:
-            log.warning("%d sessions say they are the supervisor on %s (%s): arm/mode is taken from none of them",
-                        len(repliers), self.keys.info, ", ".join(sorted(repliers)))
+            log.warning(
+                "%d sessions say they are the supervisor on %s (%s): arm/mode is taken from none "
+                "of them",
+                len(repliers),
+                self.keys.info,
+                ", ".join(sorted(repliers)),
+            )
         if found != self.supervisor_zid:
             log.info("the supervisor's session: %s", found or "none")
         self.supervisor_zid, self.ambiguous = found, len(repliers) > 1

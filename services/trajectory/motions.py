@@ -8,10 +8,11 @@ stopped). Nothing is asked back of the executor. Offline motions (`JointMotion`,
 accepted, and ignore the inputs; online ones (`HoldPoseMotion`, `JogMotion` in online.py)
 react to them every cycle and have no duration.
 """
+
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,13 +28,13 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class Sample:
     setpoint: State
-    abort_reason: str | None = None       # set: the motion gives up (the goal is aborted)
+    abort_reason: str | None = None  # set: the motion gives up (the goal is aborted)
 
 
 class Motion:
     duration: float | None = None
 
-    def sample(self, t: float, inputs: "Inputs") -> Sample:
+    def sample(self, t: float, inputs: Inputs) -> Sample:
         return Sample(self.state_at(t))
 
     def state_at(self, t: float) -> State:
@@ -85,7 +86,7 @@ class SequenceMotion(Motion):
     def _index(self, t: float) -> int:
         return max(int(np.searchsorted(self.starts, t, side="right")) - 1, 0)
 
-    def sample(self, t: float, inputs: "Inputs") -> Sample:
+    def sample(self, t: float, inputs: Inputs) -> Sample:
         i = self._index(t)
         return self.parts[i].sample(t - self.starts[i], inputs)
 
@@ -93,7 +94,7 @@ class SequenceMotion(Motion):
         i = self._index(t)
         return self.parts[i].state_at(t - self.starts[i])
 
-    def time_left_s(self) -> float | None:          # an online last part may hold
+    def time_left_s(self) -> float | None:  # an online last part may hold
         return self.parts[-1].time_left_s()
 
     @property
@@ -108,7 +109,7 @@ class Window(Motion):
     def __init__(self, motion: Motion, offset: float, duration: float):
         self.motion, self.offset, self.duration = motion, offset, duration
 
-    def sample(self, t: float, inputs: "Inputs") -> Sample:
+    def sample(self, t: float, inputs: Inputs) -> Sample:
         return self.motion.sample(self.offset + t, inputs)
 
     def state_at(self, t: float) -> State:
@@ -129,13 +130,13 @@ class CartesianPath:
         if sin_t > 1e-9:
             self.axis = axis / (2 * sin_t)
         elif cos_t > 0:
-            self.axis = np.array([0.0, 0.0, 1.0])            # no rotation at all
-        else:                                                  # a half turn: axis from R + I
+            self.axis = np.array([0.0, 0.0, 1.0])  # no rotation at all
+        else:  # a half turn: axis from R + I
             sym = (rel + np.eye(3)) / 2
             col = int(np.argmax(np.diag(sym)))
             self.axis = sym[:, col] / np.linalg.norm(sym[:, col])
         self.length = float(np.linalg.norm(self.p1 - self.p0))
-        self.omega_axis = self.r0 @ self.axis                  # the world-frame rotation axis
+        self.omega_axis = self.r0 @ self.axis  # the world-frame rotation axis
 
     def poses(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3) and rotations (N, 3, 3) at path parameters u (N,)."""
@@ -144,7 +145,9 @@ class CartesianPath:
         a = u * self.angle
         k = self.axis
         kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-        exp = (np.eye(3) + np.multiply.outer(np.sin(a), kx) + np.multiply.outer(1 - np.cos(a), kx @ kx))
+        exp = (
+            np.eye(3) + np.multiply.outer(np.sin(a), kx) + np.multiply.outer(1 - np.cos(a), kx @ kx)
+        )
         return pos, self.r0 @ exp
 
     def twist(self, u_dot: float) -> np.ndarray:
@@ -161,8 +164,15 @@ class CartesianMotion(Motion):
     stream costs microseconds a cycle instead of an IK (~2 ms on a slow machine, more than the
     2 ms period). Without a table each sample runs the IK itself."""
 
-    def __init__(self, kin: ArmKinematics, path: CartesianPath, u_profile: Profile, branch: int,
-                 end_joints: np.ndarray, table: tuple[float, np.ndarray, np.ndarray] | None = None):
+    def __init__(
+        self,
+        kin: ArmKinematics,
+        path: CartesianPath,
+        u_profile: Profile,
+        branch: int,
+        end_joints: np.ndarray,
+        table: tuple[float, np.ndarray, np.ndarray] | None = None,
+    ):
         self.kin, self.path, self.u_profile, self.branch = kin, path, u_profile, branch
         self.duration: float = u_profile.duration
         self._end = np.asarray(end_joints, float)
@@ -188,7 +198,7 @@ class CartesianMotion(Motion):
         dt = min(t, 1e-3)
         return State(q, qd, (qd - self.joints_at(t - dt)[1]) / dt)
 
-    def sample(self, t: float, inputs: "Inputs") -> Sample:
+    def sample(self, t: float, inputs: Inputs) -> Sample:
         q, qd = self.joints_at(t)
         # The acceleration only seeds a preempting profile: a difference of velocities will do.
         if self._last is not None and t > self._last[0]:

@@ -3,6 +3,7 @@ mobile base moves, and teleop jogging. Pure: each sample gets the tick's `Inputs
 odometry and the live jog, resolved for the setpoint's time from arm/base/odom and
 arm/teleop/jog) and reports a give-up in its `Sample`, never through the executor.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -21,8 +22,13 @@ if TYPE_CHECKING:
     from services.trajectory.inputs import Inputs
 
 
-def can_stop_within(state: State, limits: Limits, lower: np.ndarray, upper: np.ndarray,
-                    origin: np.ndarray | None = None) -> bool:
+def can_stop_within(
+    state: State,
+    limits: Limits,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    origin: np.ndarray | None = None,
+) -> bool:
     """Whether a jerk-limited stop begun at `state` stays inside [lower, upper] all the way
     (ruckig's exact position extrema of that stop). An axis already past a bound at `origin`
     (default: the state's own position; a quick stop can coast past a limit) may stay there
@@ -56,9 +62,15 @@ def jog_problem(frame: str, v: np.ndarray, limits: Limits, config: TrajectoryCon
         over = np.flatnonzero(np.abs(v) > limits.velocity * (1 + 1e-9))
         if len(over):
             j = int(over[0])
-            return f"velocity[{j}]: {short(float(v[j]))} beyond {JOINT_NAMES[j]}'s limit {limits.velocity[j]:g}"
+            return (
+                f"velocity[{j}]: {short(float(v[j]))} beyond {JOINT_NAMES[j]}'s limit"
+                f" {limits.velocity[j]:g}"
+            )
         return None
-    for part, name, limit in ((v[:3], "linear", config.max_speed_m_s), (v[3:], "angular", config.max_angular_speed_rad_s)):
+    for part, name, limit in (
+        (v[:3], "linear", config.max_speed_m_s),
+        (v[3:], "angular", config.max_angular_speed_rad_s),
+    ):
         speed = float(np.linalg.norm(part)) if np.all(np.abs(part) < 1e150) else float("inf")
         if speed > limit * (1 + 1e-9):
             return f"velocity: {name} speed {short(speed)} beyond the tool's limit {limit:g}"
@@ -73,30 +85,37 @@ class _Online(Motion):
         self.t_last = 0.0
 
     def state_at(self, t: float) -> State:
-        return self.last              # not known ahead: the newest state
+        return self.last  # not known ahead: the newest state
 
 
 class HoldPoseMotion(_Online):
     """Both carriages move opposite to the base, so the whole arm above them, and with it the
     end pose, stays put in the world: the pose the arm has when the hold's first setpoint
     applies (a lead after the request; from rest the base moves on meanwhile, and a catch-up
-    to the request's pose would be a burst at full carriage speed). Aborts with `rail_limit` while it can still stop before a
-    carriage reaches its limit, and with `odometry_lost` when odometry goes stale."""
+    to the request's pose would be a burst at full carriage speed). Aborts with `rail_limit`
+    while it can still stop before a carriage reaches its limit, and with `odometry_lost` when
+    odometry goes stale."""
 
-    def __init__(self, start: State, limits: Limits, lower: np.ndarray, upper: np.ndarray,
-                 config: TrajectoryConfig):
+    def __init__(
+        self,
+        start: State,
+        limits: Limits,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        config: TrajectoryConfig,
+    ):
         super().__init__(start)
         self.config = config
         self.limits = Limits(limits.velocity[:2], limits.acceleration[:2], limits.jerk[:2])
         self.lower, self.upper = lower[:2] + config.rail_margin_m, upper[:2] - config.rail_margin_m
         self.x0: float | None = None
         self._time_left_s: float | None = None
-        self._gave_up: str | None = None         # once given up, it stays given up
+        self._gave_up: str | None = None  # once given up, it stays given up
 
     def time_left_s(self) -> float | None:
         return self._time_left_s
 
-    def sample(self, t: float, inputs: "Inputs") -> Sample:
+    def sample(self, t: float, inputs: Inputs) -> Sample:
         if self._gave_up is None:
             self._gave_up = self._advance(t, inputs.odom)
         return Sample(self.last, self._gave_up)
@@ -111,8 +130,14 @@ class HoldPoseMotion(_Online):
         if not self._room_to_stop(step, vx):
             return "rail_limit"
         last = self.last
-        position, velocity, acceleration = (a.copy() for a in (last.position, last.velocity, last.acceleration))
-        position[:2], velocity[:2], acceleration[:2] = step.position, step.velocity, step.acceleration
+        position, velocity, acceleration = (
+            a.copy() for a in (last.position, last.velocity, last.acceleration)
+        )
+        position[:2], velocity[:2], acceleration[:2] = (
+            step.position,
+            step.velocity,
+            step.acceleration,
+        )
         velocity[2:] = acceleration[2:] = 0.0
         self.last, self.t_last = State(position, velocity, acceleration), t
         return None
@@ -125,8 +150,10 @@ class HoldPoseMotion(_Online):
         now = State(last.position[:2], last.velocity[:2], last.acceleration[:2])
         if dt <= 0:
             return now
-        target_then = target - target_velocity * dt              # where it was at the last sample
-        relative = State(now.position - target_then, now.velocity - target_velocity, now.acceleration)
+        target_then = target - target_velocity * dt  # where it was at the last sample
+        relative = State(
+            now.position - target_then, now.velocity - target_velocity, now.acceleration
+        )
         room = np.maximum(self.limits.velocity - abs(target_velocity), 1e-3)
         limits = Limits(room, self.limits.acceleration, self.limits.jerk)
         step = profiles.to_position(relative, np.zeros(2), limits).at(dt)
@@ -134,9 +161,12 @@ class HoldPoseMotion(_Online):
 
     def _room_to_stop(self, step: State, vx: float) -> bool:
         """Time left at the base's speed, and whether a stop begun next cycle still ends inside."""
-        heading = step.position - self.lower if vx > 0 else self.upper - step.position   # carriages go -vx
+        # the carriages go -vx
+        heading = step.position - self.lower if vx > 0 else self.upper - step.position
         self._time_left_s = float(max(np.min(heading), 0.0) / abs(vx)) if abs(vx) > 1e-9 else None
-        ahead = State(step.position + step.velocity * self.config.period_s, step.velocity, step.acceleration)
+        ahead = State(
+            step.position + step.velocity * self.config.period_s, step.velocity, step.acceleration
+        )
         return can_stop_within(ahead, self.limits, self.lower, self.upper)
 
 
@@ -145,7 +175,7 @@ class JogMotion(_Online):
     (jerk-limited) before a joint limit or a carriage constraint, and when the deadman
     expires; finished once at rest without a live jog."""
 
-    DAMPING = 0.01    # damped least squares near singular poses, in the Jacobian's units
+    DAMPING = 0.01  # damped least squares near singular poses, in the Jacobian's units
 
     def __init__(self, kin: ArmKinematics, start: State, limits: Limits, config: TrajectoryConfig):
         super().__init__(start)
@@ -163,7 +193,7 @@ class JogMotion(_Online):
             rot = self.kin.fk(q)[1][0]
             twist = np.concatenate([rot @ velocity[:3], rot @ velocity[3:]])
             jac = self.kin.jacobian(q)[0]
-            qd = jac.T @ np.linalg.solve(jac @ jac.T + self.DAMPING ** 2 * np.eye(6), twist)
+            qd = jac.T @ np.linalg.solve(jac @ jac.T + self.DAMPING**2 * np.eye(6), twist)
         over = np.max(np.abs(qd) / self.limits.velocity)
         return qd / over if over > 1 else qd
 
@@ -179,15 +209,18 @@ class JogMotion(_Online):
             q = stop_positions(profiles.to_velocity(nxt, np.zeros(6), self.limits))
         else:
             q = nxt.position[None]
-        if np.any(q.min(axis=0) < np.minimum(self.kin.lower, origin)) or \
-                np.any(q.max(axis=0) > np.maximum(self.kin.upper, origin)):
+        if np.any(q.min(axis=0) < np.minimum(self.kin.lower, origin)) or np.any(
+            q.max(axis=0) > np.maximum(self.kin.upper, origin)
+        ):
             return True
         m = self.kin.model
         here = origin[1] - origin[0]
         spacing = q[:, 1] - q[:, 0]
-        return spacing.min() < min(m.min_carriage_spacing_m, here) or spacing.max() > max(m.max_carriage_spacing_m, here)
+        return spacing.min() < min(m.min_carriage_spacing_m, here) or spacing.max() > max(
+            m.max_carriage_spacing_m, here
+        )
 
-    def sample(self, t: float, inputs: "Inputs") -> Sample:
+    def sample(self, t: float, inputs: Inputs) -> Sample:
         jog = inputs.jog
         target = np.zeros(6) if jog is None else self._target_velocity(*jog)
         dt = t - self.t_last

@@ -6,6 +6,7 @@ code (`unreachable`, `joint_limits`, `carriage_constraints`, `singularity`, `no_
 whose check would sample more cycles than `planning.sample_cap` raises TooLargeError
 (`too_large`, naming speed_scale) before the sampling starts.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,14 +19,20 @@ from hybrid_arm.kinematics.core import EDGE_TOL, ArmKinematics
 from hybrid_arm.kinematics.rotations import quat_to_matrix
 from services.trajectory import profiles
 from services.trajectory.config import TrajectoryConfig
-from services.trajectory.motions import CartesianMotion, CartesianPath, JointMotion, Motion, SequenceMotion
+from services.trajectory.motions import (
+    CartesianMotion,
+    CartesianPath,
+    JointMotion,
+    Motion,
+    SequenceMotion,
+)
 from services.trajectory.profiles import Limits, State
 
 #: A Cartesian path is retimed until its finite-difference joint derivatives are this far
 #: inside the limits, so the check's sampling cannot hide a small excess.
 RETIME_MARGIN = 1.02
 MAX_RETIMES = 4
-JOINT_GOAL = "joint goal"          # how a joint goal's refusals name it
+JOINT_GOAL = "joint goal"  # how a joint goal's refusals name it
 
 
 class Refused(Exception):
@@ -45,12 +52,16 @@ class Planner:
         self.limits = Limits.of_model(kin.model)
         self.dt = config.period_s
         c = config
-        self.path_limits = Limits(np.array([c.max_speed_m_s, c.max_angular_speed_rad_s]),
-                                  np.array([c.max_acceleration_m_s2, c.max_angular_acceleration_rad_s2]),
-                                  np.array([c.max_jerk_m_s3, c.max_angular_jerk_rad_s3]))
+        self.path_limits = Limits(
+            np.array([c.max_speed_m_s, c.max_angular_speed_rad_s]),
+            np.array([c.max_acceleration_m_s2, c.max_angular_acceleration_rad_s2]),
+            np.array([c.max_jerk_m_s3, c.max_angular_jerk_rad_s3]),
+        )
 
     # ------------------------------------------------------------------ checks
-    def check_joints(self, q: np.ndarray, start: np.ndarray, what: str, carriages: bool = True) -> None:
+    def check_joints(
+        self, q: np.ndarray, start: np.ndarray, what: str, carriages: bool = True
+    ) -> None:
         """Joint limits and carriage constraints at every row of q (N, 6). A start already
         past a limit or inside a carriage constraint (a quick stop can coast there) may stay
         there or move back, never further: the bounds widen to the start's own values."""
@@ -60,8 +71,11 @@ class Planner:
         bad = (q < lower) | (q > upper)
         if bad.any():
             k, j = np.argwhere(bad)[0]
-            raise Refused("joint_limits", f"{what}: {JOINT_NAMES[j]} would reach {_fmt(j, q[k, j])}, "
-                          f"outside [{_fmt(j, self.kin.lower[j])}, {_fmt(j, self.kin.upper[j])}]")
+            raise Refused(
+                "joint_limits",
+                f"{what}: {JOINT_NAMES[j]} would reach {_fmt(j, q[k, j])}, "
+                f"outside [{_fmt(j, self.kin.lower[j])}, {_fmt(j, self.kin.upper[j])}]",
+            )
         if not carriages:
             return
         spacing = q[:, 1] - q[:, 0]
@@ -71,9 +85,12 @@ class Planner:
         bad = (spacing < lo) | (spacing > hi)
         if bad.any():
             k = int(np.argmax(bad))
-            raise Refused("carriage_constraints", f"{what}: the carriages would be {spacing[k] * 1000:.1f} mm apart, "
-                          f"outside [{self.model.min_carriage_spacing_m * 1000:.1f}, "
-                          f"{self.model.max_carriage_spacing_m * 1000:.1f}] mm, {here * 1000:.1f} mm now")
+            raise Refused(
+                "carriage_constraints",
+                f"{what}: the carriages would be {spacing[k] * 1000:.1f} mm apart, "
+                f"outside [{self.model.min_carriage_spacing_m * 1000:.1f}, "
+                f"{self.model.max_carriage_spacing_m * 1000:.1f}] mm, {here * 1000:.1f} mm now",
+            )
 
     def check_samples(self, duration_s: float, what: str) -> None:
         """Refuse, before any sampling, a check of more cycles than the configured cap: the
@@ -81,15 +98,22 @@ class Planner:
         samples = duration_s / self.dt
         cap = self.config.planning_sample_cap
         if not samples <= cap:
-            raise TooLargeError("speed_scale", f"{what} would last {duration_s:.4g} s, {samples:.4g} cycles to check; "
-                                f"at most {cap} ({cap * self.dt:g} s): a larger speed_scale or a shorter move")
+            raise TooLargeError(
+                "speed_scale",
+                f"{what} would last {duration_s:.4g} s, {samples:.4g} cycles to check; "
+                f"at most {cap} ({cap * self.dt:g} s): a larger speed_scale or a shorter move",
+            )
 
-    def checked_joint_motion(self, start: State, target: np.ndarray, limits: Limits, what: str) -> JointMotion:
+    def checked_joint_motion(
+        self, start: State, target: np.ndarray, limits: Limits, what: str
+    ) -> JointMotion:
         profile = self.joint_profile(start, target, limits, what)
         self.check_carriages_along(profile, start.position, what)
         return JointMotion(profile)
 
-    def joint_profile(self, start: State, target: np.ndarray, limits: Limits, what: str) -> profiles.Profile:
+    def joint_profile(
+        self, start: State, target: np.ndarray, limits: Limits, what: str
+    ) -> profiles.Profile:
         """The S-curve with its cheap checks: ruckig's exact extrema within the joint limits,
         the sample cap. A stream may start on it before `check_carriages_along` (the late,
         sampled check) only from rest, where its first setpoint is the start."""
@@ -98,19 +122,23 @@ class Planner:
         except profiles.ProfileError as exc:
             raise Refused("unreachable", f"{what}: {exc}") from None
         low, high = profile.extrema()
-        self.check_joints(np.stack([low, high]), start.position, what, carriages=False)   # rows mix times
+        # rows mix times: no carriage spacing check on them
+        self.check_joints(np.stack([low, high]), start.position, what, carriages=False)
         self.check_samples(profile.duration, what)
         return profile
 
-    def check_carriages_along(self, profile: profiles.Profile, start: np.ndarray, what: str) -> None:
+    def check_carriages_along(
+        self, profile: profiles.Profile, start: np.ndarray, what: str
+    ) -> None:
         """The carriage constraints (and the joint limits) at every cycle of the profile."""
         times = np.arange(0.0, profile.duration + self.dt, self.dt)
         self.check_joints(profile.positions(times), start, what)
 
     # ------------------------------------------------------------------ goal types
     def joint(self, start: State, target, speed_scale: float) -> Motion:
-        return self.checked_joint_motion(start, self.joint_target(target), self.limits.scaled(speed_scale),
-                                         JOINT_GOAL)
+        return self.checked_joint_motion(
+            start, self.joint_target(target), self.limits.scaled(speed_scale), JOINT_GOAL
+        )
 
     def joint_target(self, target) -> np.ndarray:
         target = np.asarray(target, float)
@@ -123,7 +151,9 @@ class Planner:
             return JointMotion(profiles.to_position(start, start.position, self.limits))
         return JointMotion(profiles.to_velocity(start, np.zeros(6), self.limits))
 
-    def linear(self, start_q: np.ndarray, position, quaternion, speed_scale: float) -> CartesianMotion:
+    def linear(
+        self, start_q: np.ndarray, position, quaternion, speed_scale: float
+    ) -> CartesianMotion:
         p0, r0 = self.kin.fk(start_q)
         r1 = r0[0] if quaternion is None else quat_to_matrix(np.asarray(quaternion, float))
         path = CartesianPath(p0[0], r0[0], position, r1)
@@ -134,16 +164,28 @@ class Planner:
         path = CartesianPath(p0[0], r0[0], p0[0], quat_to_matrix(np.asarray(quaternion, float)))
         return self._cartesian(start_q, path, speed_scale, "reorientation")
 
-    def _cartesian(self, start_q: np.ndarray, path: CartesianPath, speed_scale: float, what: str) -> CartesianMotion:
+    def _cartesian(
+        self, start_q: np.ndarray, path: CartesianPath, speed_scale: float, what: str
+    ) -> CartesianMotion:
         if path.length < 1e-9 and path.angle < 1e-9:
-            return CartesianMotion(self.kin, path, profiles.to_position(State.at_rest([0.0]), np.zeros(1),
-                                                                         Limits(*(np.ones(1),) * 3)), 0, start_q)
+            return CartesianMotion(
+                self.kin,
+                path,
+                profiles.to_position(State.at_rest([0.0]), np.zeros(1), Limits(*(np.ones(1),) * 3)),
+                0,
+                start_q,
+            )
         self._check_target(path, start_q, what)
         # One path axis u in [0, 1]: the tighter of the linear and the angular limits.
         extent = np.array([path.length, path.angle])
         use = extent > 1e-12
         lim = self.path_limits.scaled(speed_scale)
-        u_limits = Limits(*(np.array([np.min(x[use] / extent[use])]) for x in (lim.velocity, lim.acceleration, lim.jerk)))
+        u_limits = Limits(
+            *(
+                np.array([np.min(x[use] / extent[use])])
+                for x in (lim.velocity, lim.acceleration, lim.jerk)
+            )
+        )
         joint_limits = self.limits.scaled(speed_scale)
         for _ in range(MAX_RETIMES):
             try:
@@ -154,12 +196,23 @@ class Planner:
             q, branch = self._follow(path, u_profile, start_q, what)
             ratio = self._derivative_ratio(q, joint_limits)
             if ratio <= 1.0:
-                return CartesianMotion(self.kin, path, u_profile, branch, q[-1],
-                                       table=(self.dt, q, self._joint_velocities(path, u_profile, q)))
-            r = ratio * RETIME_MARGIN           # slow down in time: v / r, a / r^2, j / r^3
-            u_limits = Limits(u_limits.velocity / r, u_limits.acceleration / r ** 2, u_limits.jerk / r ** 3)
-        raise Refused("singularity", f"{what}: the joints cannot follow it within their limits "
-                      f"(a singularity close to the path)")
+                return CartesianMotion(
+                    self.kin,
+                    path,
+                    u_profile,
+                    branch,
+                    q[-1],
+                    table=(self.dt, q, self._joint_velocities(path, u_profile, q)),
+                )
+            r = ratio * RETIME_MARGIN  # slow down in time: v / r, a / r^2, j / r^3
+            u_limits = Limits(
+                u_limits.velocity / r, u_limits.acceleration / r**2, u_limits.jerk / r**3
+            )
+        raise Refused(
+            "singularity",
+            f"{what}: the joints cannot follow it within their limits "
+            f"(a singularity close to the path)",
+        )
 
     def _check_target(self, path: CartesianPath, start_q, what: str) -> None:
         pos, rot = path.poses(np.array([1.0]))
@@ -167,7 +220,9 @@ class Planner:
         if not valid[0].any():
             result = self.kin.ik_pose(pos, rot)
             reason = str(result.reasons[0]) or "unreachable"
-            raise Refused(reason, f"{what}: the target pose has no solution ({reason.replace('_', ' ')})")
+            raise Refused(
+                reason, f"{what}: the target pose has no solution ({reason.replace('_', ' ')})"
+            )
 
     def _follow(self, path: CartesianPath, u_profile, start_q, what: str) -> tuple[np.ndarray, int]:
         """IK at every cycle of the path on the branch the arm is on; refuse on a limit,
@@ -180,25 +235,40 @@ class Planner:
         branch = int(np.argmin(np.linalg.norm(joints[0] - start_q, axis=1)))
         q = joints[:, branch]
         if np.isnan(q[0]).any() or np.linalg.norm(q[0] - start_q) > 1e-6:
-            raise Refused("singularity", f"{what}: the arm's current pose is on no regular IK branch "
-                          f"(joint3 at {_fmt(4, start_q[4])}: the approach axis is vertical)")
+            raise Refused(
+                "singularity",
+                f"{what}: the arm's current pose is on no regular IK branch "
+                f"(joint3 at {_fmt(4, start_q[4])}: the approach axis is vertical)",
+            )
         s3, c1 = np.abs(np.sin(q[:, 4])), np.abs(np.cos(q[:, 2]))
         if (s3 < c.min_sin_joint3).any() or (c1 < c.min_cos_joint1).any():
             k = int(np.argmax((s3 < c.min_sin_joint3) | (c1 < c.min_cos_joint1)))
-            which = "wrist (approach axis vertical)" if s3[k] < c.min_sin_joint3 else "elbow (arm stretched across y)"
-            raise Refused("singularity", f"{what}: passes a {which} singularity at "
-                          f"{np.round(pos[k] * 1000, 1).tolist()} mm")
+            which = (
+                "wrist (approach axis vertical)"
+                if s3[k] < c.min_sin_joint3
+                else "elbow (arm stretched across y)"
+            )
+            raise Refused(
+                "singularity",
+                f"{what}: passes a {which} singularity at {np.round(pos[k] * 1000, 1).tolist()} mm",
+            )
         if not valid[:, branch].all():
-            self.check_joints(q, start_q, what)      # names the limit or the constraint
-            raise Refused("unreachable", f"{what}: leaves the workspace at "
-                          f"{np.round(pos[int(np.argmin(valid[:, branch]))] * 1000, 1).tolist()} mm")
+            self.check_joints(q, start_q, what)  # names the limit or the constraint
+            raise Refused(
+                "unreachable",
+                f"{what}: leaves the workspace at "
+                f"{np.round(pos[int(np.argmin(valid[:, branch]))] * 1000, 1).tolist()} mm",
+            )
         self.check_joints(q, start_q, what)
         step = np.abs(np.diff(q, axis=0)).max(axis=0)
         jump = step > 4 * self.limits.velocity * self.dt
         if jump.any():
             j = int(np.argmax(jump))
-            raise Refused("joint_limits", f"{what}: {JOINT_NAMES[j]} would have to jump "
-                          f"{_fmt(j, step[j])} in one cycle (its range ends there)")
+            raise Refused(
+                "joint_limits",
+                f"{what}: {JOINT_NAMES[j]} would have to jump "
+                f"{_fmt(j, step[j])} in one cycle (its range ends there)",
+            )
         return q, branch
 
     def _joint_velocities(self, path: CartesianPath, u_profile, q: np.ndarray) -> np.ndarray:
@@ -217,7 +287,7 @@ class Planner:
         for order, lim in ((1, limits.velocity), (2, limits.acceleration), (3, limits.jerk)):
             if len(q) <= order:
                 break
-            d = np.abs(np.diff(q, n=order, axis=0)).max(axis=0) / dt ** order
+            d = np.abs(np.diff(q, n=order, axis=0)).max(axis=0) / dt**order
             ratio = max(ratio, float(np.max(d / lim)) ** (1.0 / order))
         return ratio
 
@@ -228,22 +298,36 @@ class Planner:
         c = self.kin.platform(q[..., 0:1], q[..., 1:2])
         return float(max(c[0, 2], c[0, 2] - self.model.d4_m * math.cos(q[4])))
 
-    def duck(self, start_q: np.ndarray, under_height: float, travel: float, speed_scale: float) -> Motion:
+    def duck(
+        self, start_q: np.ndarray, under_height: float, travel: float, speed_scale: float
+    ) -> Motion:
         m, c = self.model, self.config
         q0 = np.asarray(start_q, float)
         top = self.highest_point(q0)
         cz = float(self.kin.platform(q0[0:1], q0[1:2])[0, 2])
         target_top = under_height - c.duck_clearance_m
-        lift = (target_top - (top - cz)) - m.h_m - m.e1_m          # C_z - h - e1 needed
+        lift = (target_top - (top - cz)) - m.h_m - m.e1_m  # C_z - h - e1 needed
         spacing0 = q0[1] - q0[0]
         if top <= target_top:
             spacing = spacing0
-        elif lift <= 0 or lift < math.sqrt(max(m.d1_m ** 2 - ((m.max_carriage_spacing_m - m.e2_m) / 2) ** 2, 0)):
-            lowest = top - cz + m.h_m + m.e1_m + math.sqrt(m.d1_m ** 2 - ((m.max_carriage_spacing_m - m.e2_m) / 2) ** 2)
-            raise Refused("unreachable", f"duck: the highest point can come down to {lowest * 1000:.1f} mm, "
-                          f"not under {under_height * 1000:.1f} mm (with {c.duck_clearance_m * 1000:.0f} mm clearance)")
+        elif lift <= 0 or lift < math.sqrt(
+            max(m.d1_m**2 - ((m.max_carriage_spacing_m - m.e2_m) / 2) ** 2, 0)
+        ):
+            lowest = (
+                top
+                - cz
+                + m.h_m
+                + m.e1_m
+                + math.sqrt(m.d1_m**2 - ((m.max_carriage_spacing_m - m.e2_m) / 2) ** 2)
+            )
+            raise Refused(
+                "unreachable",
+                f"duck: the highest point can come down to {lowest * 1000:.1f} mm, "
+                f"not under {under_height * 1000:.1f} mm (with {c.duck_clearance_m * 1000:.0f} mm "
+                "clearance)",
+            )
         else:
-            spacing = m.e2_m + 2 * math.sqrt(m.d1_m ** 2 - lift ** 2)
+            spacing = m.e2_m + 2 * math.sqrt(m.d1_m**2 - lift**2)
         mid = (q0[0] + q0[1]) / 2
         low = q0.copy()
         low[0], low[1] = mid - spacing / 2, mid + spacing / 2
@@ -253,7 +337,11 @@ class Planner:
         back[:2] += travel
         limits = self.limits.scaled(speed_scale)
         parts, state = [], State.at_rest(q0)
-        for target, what in ((low, "duck: the split"), (moved, "duck: the travel"), (back, "duck: rising back")):
+        for target, what in (
+            (low, "duck: the split"),
+            (moved, "duck: the travel"),
+            (back, "duck: rising back"),
+        ):
             self.check_joints(target[None], q0, what)
             part = self.checked_joint_motion(state, target, limits, what)
             parts.append(part)

@@ -3,12 +3,21 @@
 Only the community features are used: current and target states with limits, never
 intermediate waypoints (those are computed by a cloud service).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
+from ruckig import (
+    ControlInterface,
+    InputParameter,
+    Result,
+    Ruckig,
+    RuckigError,
+    Synchronization,
+    Trajectory,
+)
 
 from common.config import JOINT_NAMES, ArmModel
 
@@ -22,15 +31,18 @@ class Limits:
     jerk: np.ndarray
 
     @classmethod
-    def of_model(cls, model: ArmModel) -> "Limits":
+    def of_model(cls, model: ArmModel) -> Limits:
         j = [model.joints[n] for n in JOINT_NAMES]
-        return cls(np.array([x.max_velocity for x in j]), np.array([x.max_acceleration for x in j]),
-                   np.array([x.max_jerk for x in j]))
+        return cls(
+            np.array([x.max_velocity for x in j]),
+            np.array([x.max_acceleration for x in j]),
+            np.array([x.max_jerk for x in j]),
+        )
 
-    def scaled(self, speed_scale: float) -> "Limits":
+    def scaled(self, speed_scale: float) -> Limits:
         """The same motion played back speed_scale times slower: v x s, a x s^2, j x s^3."""
         s = float(speed_scale)
-        return Limits(self.velocity * s, self.acceleration * s * s, self.jerk * s ** 3)
+        return Limits(self.velocity * s, self.acceleration * s * s, self.jerk * s**3)
 
 
 @dataclass(frozen=True)
@@ -42,7 +54,7 @@ class State:
     acceleration: np.ndarray
 
     @classmethod
-    def at_rest(cls, position) -> "State":
+    def at_rest(cls, position) -> State:
         p = np.array(position, dtype=float)
         return cls(p, np.zeros_like(p), np.zeros_like(p))
 
@@ -80,7 +92,7 @@ class Profile:
         out = np.empty((len(t), self.dofs))
         for d, prof in enumerate(self._trajectory.profiles[0]):
             pieces = _pieces(prof) if self._vectorizable else None
-            if pieces is None:                    # an unusual profile shape: sample it one by one
+            if pieces is None:  # an unusual profile shape: sample it one by one
                 at = self._trajectory.at_time
                 return np.array([at(x)[derivative] for x in t.tolist()])
             starts, jerk, acc, vel, pos = pieces
@@ -111,7 +123,11 @@ def _pieces(prof):
     rows = []
     brake = prof.brake
     if brake.duration > 0:
-        rows += [(brake.t[k], brake.j[k], brake.a[k], brake.v[k], brake.p[k]) for k in range(2) if brake.t[k] > 0]
+        rows += [
+            (brake.t[k], brake.j[k], brake.a[k], brake.v[k], brake.p[k])
+            for k in range(2)
+            if brake.t[k] > 0
+        ]
     rows += [(prof.t[k], prof.j[k], prof.a[k], prof.v[k], prof.p[k]) for k in range(7)]
     rows.append((np.inf, 0.0, prof.af, prof.vf, prof.pf))
     arr = np.array(rows, dtype=float)
@@ -128,7 +144,7 @@ def _input(start: State, limits: Limits) -> InputParameter:
     inp.max_velocity = limits.velocity.tolist()
     inp.max_acceleration = limits.acceleration.tolist()
     inp.max_jerk = limits.jerk.tolist()
-    inp.synchronization = Synchronization.Phase   # straight in joint space whenever possible
+    inp.synchronization = Synchronization.Phase  # straight in joint space whenever possible
     return inp
 
 
@@ -144,7 +160,8 @@ def _calculate(inp: InputParameter, dofs: int) -> Profile:
         inp.max_jerk = [j * nudge for j in jerk]
         try:
             result = Ruckig(dofs).calculate(inp, trajectory)
-        except (RuckigError, ValueError) as exc:      # ValueError: a result code pybind does not know (-101)
+        except (RuckigError, ValueError) as exc:
+            # ValueError: a result code pybind does not know (-101)
             result, error = None, (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             continue
         break
@@ -153,7 +170,9 @@ def _calculate(inp: InputParameter, dofs: int) -> Profile:
     if result not in (Result.Working, Result.Finished):
         raise ProfileError(f"ruckig: {result.name}")
     # Velocity-interface profiles do not carry their positions piecewise: sampled one by one.
-    return Profile(trajectory, dofs, vectorizable=inp.control_interface == ControlInterface.Position)
+    return Profile(
+        trajectory, dofs, vectorizable=inp.control_interface == ControlInterface.Position
+    )
 
 
 def to_position(start: State, target: np.ndarray, limits: Limits) -> Profile:

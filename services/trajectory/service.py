@@ -9,14 +9,14 @@ one-slot mailbox, which the owner decodes only when it uses it. Goals whose chec
 (linear, reorient, duck: IK at every cycle) are planned by a worker thread, off the owner:
 their prepare and commit run on the owner (`common.actor.call`), the plan between (handover.py).
 Cancels and stop goals void goals sent before them that are still being planned."""
+
 from __future__ import annotations
 
 import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
-from typing import Callable
+from functools import partial
 
 import zenoh
 
@@ -24,11 +24,26 @@ from common.actor import Inbox, call
 from common.errors import MessageError
 from common.inputs import DropCounter
 from common.keys import Keys
-from common.messages import (ENCODING, BaseOdom, JointState, MotionCancel, MotionGoal, TeleopJog, TrajectoryLog,
-                             pack)
+from common.messages import (
+    ENCODING,
+    BaseOdom,
+    JointState,
+    MotionCancel,
+    MotionGoal,
+    TeleopJog,
+    TrajectoryLog,
+    pack,
+)
 from common.service import ServiceContext, answer
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
+from services.trajectory.events import (
+    CancelArrived,
+    GoalArrived,
+    InputArrived,
+    LatestPayload,
+    Publishers,
+)
 from services.trajectory.executor import Executor, Provisional
 from services.trajectory.handover import EXPENSIVE
 from services.trajectory.mode_source import ModeSource
@@ -36,11 +51,11 @@ from services.trajectory.stream import StreamOwner
 
 log = logging.getLogger("trajectory")
 NAME = "trajectory"
-MAX_QUEUED_GOALS = 8          # goals waiting for the planner; more are answered busy
-PLAN_ATTEMPTS = 3             # a plan made stale by the stream is prepared again, further ahead
+MAX_QUEUED_GOALS = 8  # goals waiting for the planner; more are answered busy
+PLAN_ATTEMPTS = 3  # a plan made stale by the stream is prepared again, further ahead
 STATS_PERIOD_S = 1.0
-INBOX_SIZE = 1024             # events waiting for the owner; more are dropped (inputs) or busy (queries)
-OWNER_TIMEOUT_S = 5.0         # the planner's wait for the owner to run its prepare or commit
+INBOX_SIZE = 1024  # events waiting for the owner; more are dropped (inputs) or busy (queries)
+OWNER_TIMEOUT_S = 5.0  # the planner's wait for the owner to run its prepare or commit
 
 
 class BusyError(MessageError):
@@ -48,56 +63,11 @@ class BusyError(MessageError):
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--trajectory-config", metavar="FILE.toml",
-                        help="overrides of services/trajectory/trajectory.toml (or $TRAJECTORY_CONFIG)")
-
-
-# ---------------------------------------------------------------------- events for the owner
-@dataclass(frozen=True)
-class InputArrived:
-    handle: Callable[[object, int], object]      # the executor's on_mode, on_odom or on_jog
-    message: object
-    at_ns: int
-
-
-@dataclass(frozen=True)
-class GoalArrived:
-    query: zenoh.Query
-    goal: MotionGoal
-    arrived_ns: int              # perf_counter_ns in the callback: the first setpoint's latency from it
-
-
-@dataclass(frozen=True)
-class CancelArrived:
-    query: zenoh.Query
-
-
-class LatestPayload:
-    """The newest payload and its arrival time: put by a Zenoh callback (one reference
-    assignment, no lock), taken by the owner once, when it needs it."""
-
-    def __init__(self) -> None:
-        self._latest: tuple[bytes, int] | None = None
-        self._taken: tuple[bytes, int] | None = None
-
-    def put(self, payload: bytes, at_ns: int) -> None:
-        self._latest = (payload, at_ns)
-
-    def take(self) -> tuple[bytes, int] | None:
-        """The newest one if it was not taken yet, else None."""
-        latest = self._latest
-        if latest is None or latest is self._taken:
-            return None
-        self._taken = latest
-        return latest
-
-
-@dataclass(frozen=True)
-class Publishers:
-    cmd: object
-    status: object
-    log: object = None           # arm/log/trajectory: what a replay of this service needs
-    stats: object = None
+    parser.add_argument(
+        "--trajectory-config",
+        metavar="FILE.toml",
+        help="overrides of services/trajectory/trajectory.toml (or $TRAJECTORY_CONFIG)",
+    )
 
 
 class TrajectoryService:
@@ -109,12 +79,17 @@ class TrajectoryService:
         config = executor.config
         self.inbox: Inbox = Inbox(INBOX_SIZE)
         self.joint_states = LatestPayload()
-        self.owner = StreamOwner(config.period_s, self.inbox, self.cycle, self.handle, config.realtime_priority)
+        self.owner = StreamOwner(
+            config.period_s, self.inbox, self.cycle, self.handle, config.realtime_priority
+        )
         self.plans: queue.Queue = queue.Queue(MAX_QUEUED_GOALS)
-        self._worker = threading.Thread(target=self._plan_goals, name="trajectory-planner", daemon=True)
+        self._worker = threading.Thread(
+            target=self._plan_goals, name="trajectory-planner", daemon=True
+        )
         self._next_stats = time.monotonic() + STATS_PERIOD_S
         self.planned = 0
-        self.first_setpoint_ns: list[int] = []    # goal callback -> its first setpoint's put, since the stats
+        # goal callback -> its first setpoint's put, since the last stats
+        self.first_setpoint_ns: list[int] = []
 
     def on_ready(self) -> None:
         self._worker.start()
@@ -145,6 +120,7 @@ class TrajectoryService:
                 return
             if not self.inbox.post(InputArrived(handle, message, time.time_ns())):
                 drops.drop(key, f"the stream's inbox is full ({INBOX_SIZE} events)")
+
         return on_sample
 
     def on_goal_query(self, query: zenoh.Query) -> None:
@@ -156,7 +132,7 @@ class TrajectoryService:
         except MessageError:
             goal = None
         if goal is None:
-            answer(query, MotionGoal.from_bytes)      # raises: the error, naming the field
+            answer(query, MotionGoal.from_bytes)  # raises: the error, naming the field
         elif not self.inbox.post(GoalArrived(query, goal, arrived_ns)):
             answer(query, self._busy)
 
@@ -170,7 +146,7 @@ class TrajectoryService:
     # ------------------------------------------------------------------ the owner
     def handle(self, event) -> None:
         if isinstance(event, InputArrived):
-            self._take_joint_state()               # a jog may start a motion from the measured joints
+            self._take_joint_state()  # a jog may start a motion from the measured joints
             event.handle(event.message, event.at_ns)
         elif isinstance(event, GoalArrived):
             self._on_goal(event)
@@ -179,7 +155,7 @@ class TrajectoryService:
             event.query.drop()
 
     def cycle(self, now_ns: int) -> None:
-        if self.executor.motion is not None:       # idle: nothing reads the joint state
+        if self.executor.motion is not None:  # idle: nothing reads the joint state
             self._take_joint_state()
         self._flush(self.executor.tick(now_ns))
         if time.monotonic() >= self._next_stats:
@@ -206,22 +182,32 @@ class TrajectoryService:
     def _publish_stats(self, now_ns: int) -> None:
         if self.pubs.stats is not None:
             spans, self.first_setpoint_ns = self.first_setpoint_ns, []
-            self.pubs.stats.put(pack({"stamp_ns": now_ns, "dropped": self.executor.drops.snapshot(),
-                                      "goals_waiting": self.plans.qsize(), "goals_planned": self.planned,
-                                      "first_setpoint_us": [round(ns / 1e3, 1) for ns in spans]}))
+            self.pubs.stats.put(
+                pack(
+                    {
+                        "stamp_ns": now_ns,
+                        "dropped": self.executor.drops.snapshot(),
+                        "goals_waiting": self.plans.qsize(),
+                        "goals_planned": self.planned,
+                        "first_setpoint_us": [round(ns / 1e3, 1) for ns in spans],
+                    }
+                )
+            )
 
     def _log(self, event: str, request: dict, reply: dict, now_ns: int) -> None:
         if self.pubs.log is not None:
-            self.pubs.log.put(TrajectoryLog(stamp_ns=now_ns, event=event, request=request, reply=reply).to_bytes())
+            self.pubs.log.put(
+                TrajectoryLog(stamp_ns=now_ns, event=event, request=request, reply=reply).to_bytes()
+            )
 
     def _on_goal(self, event: GoalArrived) -> None:
         """Stop goals, and cheap goals with none waiting for the planner, now; the rest in turn."""
         query, goal = event.query, event.goal
         if goal.type == "stop" or (goal.type not in EXPENSIVE and self.plans.unfinished_tasks == 0):
             answer(query, lambda payload: self._submit(goal, event.arrived_ns))
-            query.drop()           # the final reply goes now, not when the object is collected
+            query.drop()  # the final reply goes now, not when the object is collected
             return
-        try:       # a cancel after this voids it
+        try:  # a cancel after this voids it
             self.plans.put_nowait((query, goal, self.executor.cancels, event.arrived_ns))
         except queue.Full:
             answer(query, self._busy)
@@ -264,16 +250,19 @@ class TrajectoryService:
             item = self.plans.get()
             if item is None:
                 return
-            query, goal, cancels, arrived_ns = item
-            del item
-            try:
-                answer(query, lambda payload: self._planned_goal(goal, cancels, arrived_ns))
-                query.drop()
-            except Exception as exc:     # a reply that cannot go (the querier left): the next goal still can
-                log.warning("could not answer a %s goal: %s: %s", goal.type, type(exc).__name__, exc)
-            del query
+            self._answer_planned(*item)
+            del item  # the query's last reference: its final reply goes now
             self.planned += 1
             self.plans.task_done()
+
+    def _answer_planned(
+        self, query: zenoh.Query, goal: MotionGoal, cancels: int, arrived_ns: int
+    ) -> None:
+        try:
+            answer(query, lambda payload: self._planned_goal(goal, cancels, arrived_ns))
+            query.drop()
+        except Exception as exc:  # a reply that cannot go (the querier left): the next goal can
+            log.warning("could not answer a %s goal: %s: %s", goal.type, type(exc).__name__, exc)
 
     def _planned_goal(self, goal: MotionGoal, cancels: int, arrived_ns: int) -> bytes:
         """Prepare on the owner, plan here, commit on the owner; prepared again (further
@@ -281,22 +270,29 @@ class TrajectoryService:
         ex = self.executor
         handover_ns = int(ex.config.planning_handover_s * 1e9)
         for _ in range(PLAN_ATTEMPTS):
-            ticket = self._on_owner(lambda: self._prepare(goal, handover_ns, cancels))
+            # partial, not a lambda: the owner runs them with this attempt's values, bound now
+            ticket = self._on_owner(partial(self._prepare, goal, handover_ns, cancels))
             started = time.monotonic()
             planned = ex.plan_ticket(ticket)
             took_ns = int((time.monotonic() - started) * 1e9)
-            reply = self._on_owner(lambda: self._commit(goal, ticket, planned, arrived_ns))
+            reply = self._on_owner(partial(self._commit, goal, ticket, planned, arrived_ns))
             if reply is not None:
                 return reply
             handover_ns = max(2 * handover_ns, 3 * took_ns)
-            log.info("a %s goal's plan went stale (%.0f ms); planning it again", goal.type, took_ns / 1e6)
-        raise BusyError("goal", "the arm's motion kept changing while the goal was planned; send it again")
+            log.info(
+                "a %s goal's plan went stale (%.0f ms); planning it again", goal.type, took_ns / 1e6
+            )
+        raise BusyError(
+            "goal", "the arm's motion kept changing while the goal was planned; send it again"
+        )
 
     def _on_owner(self, fn):
         try:
             return call(self.inbox, fn, OWNER_TIMEOUT_S)
         except TimeoutError:
-            raise BusyError("goal", f"the stream did not take the goal within {OWNER_TIMEOUT_S:g} s") from None
+            raise BusyError(
+                "goal", f"the stream did not take the goal within {OWNER_TIMEOUT_S:g} s"
+            ) from None
 
     def _prepare(self, goal: MotionGoal, handover_ns: int, cancels: int):
         self._take_joint_state()
@@ -309,7 +305,7 @@ class TrajectoryService:
         if reply is None:
             return None
         if reply.accepted:
-            self._first_setpoint(self.executor.tick(now), arrived_ns)     # the first setpoint, now
+            self._first_setpoint(self.executor.tick(now), arrived_ns)  # the first setpoint, now
         self._log("goal", goal.to_dict(), reply.to_dict(), now)
         self._flush(None)
         return reply.to_bytes()
@@ -321,26 +317,44 @@ def start(ctx: ServiceContext) -> list:
     fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
     drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
     executor = Executor(ArmKinematics(ctx.model), config, drops, keys)
-    pubs = Publishers(cmd=session.declare_publisher(keys.cmd_joints, encoding=ENCODING, express=True,
-                                                    priority=zenoh.Priority.REAL_TIME),
-                      status=session.declare_publisher(keys.motion_status, encoding=ENCODING),
-                      log=session.declare_publisher(keys.log_trajectory, encoding=ENCODING),
-                      stats=session.declare_publisher(stats_key(keys), encoding=ENCODING))
+    pubs = Publishers(
+        cmd=session.declare_publisher(
+            keys.cmd_joints, encoding=ENCODING, express=True, priority=zenoh.Priority.REAL_TIME
+        ),
+        status=session.declare_publisher(keys.motion_status, encoding=ENCODING),
+        log=session.declare_publisher(keys.log_trajectory, encoding=ENCODING),
+        stats=session.declare_publisher(stats_key(keys), encoding=ENCODING),
+    )
     service = TrajectoryService(executor, pubs)
     source = ModeSource(session, keys, config.supervisor_check_source)
     if config.supervisor_check_source:
-        source.probe()       # before the mode subscription: the supervisor's first arm/mode is not lost
-    log.info("streaming at %g Hz, %g ms ahead; supervisor %s", config.rate_hz, config.lead_s * 1e3,
-             "required" if config.supervisor_required else "not required (supervisor.required = false)")
+        source.probe()  # before the mode subscription: the supervisor's first arm/mode is not lost
+    log.info(
+        "streaming at %g Hz, %g ms ahead; supervisor %s",
+        config.rate_hz,
+        config.lead_s * 1e3,
+        "required" if config.supervisor_required else "not required (supervisor.required = false)",
+    )
     sub = service.subscriber
     # Closed in reverse: the queryables and subscriptions first, then the planner (its last
     # commit still served by the owner), then the owner, then the publishers.
     return [
-        fault_pub, pubs.cmd, pubs.status, pubs.log, pubs.stats, service.owner, service, source,
+        fault_pub,
+        pubs.cmd,
+        pubs.status,
+        pubs.log,
+        pubs.stats,
+        service.owner,
+        service,
+        source,
         session.declare_subscriber(keys.state_joints, service.on_joint_state),
-        session.declare_subscriber(keys.mode, sub(keys.mode, *source.subscription(executor.on_mode))),
+        session.declare_subscriber(
+            keys.mode, sub(keys.mode, *source.subscription(executor.on_mode))
+        ),
         session.declare_subscriber(keys.base_odom, sub(keys.base_odom, BaseOdom, executor.on_odom)),
-        session.declare_subscriber(keys.teleop_jog, sub(keys.teleop_jog, TeleopJog, executor.on_jog)),
+        session.declare_subscriber(
+            keys.teleop_jog, sub(keys.teleop_jog, TeleopJog, executor.on_jog)
+        ),
         session.declare_queryable(keys.motion_goal, service.on_goal_query),
         session.declare_queryable(keys.motion_cancel, service.on_cancel_query),
     ]

@@ -3,6 +3,7 @@ absolute schedule (a late cycle does not delay the next ones) and, between ticks
 events the Zenoh callbacks and the planner thread post to its `Inbox` (common/actor.py) as
 they come: it waits with `take(timeout_s=time to the next tick)`, so a goal is handled at once,
 not at the next tick. `Call` events are run here too (the planner's prepare and commit)."""
+
 from __future__ import annotations
 
 import logging
@@ -14,12 +15,18 @@ from common.actor import Call, Inbox, run_call
 from common.realtime import request_fifo
 
 log = logging.getLogger("trajectory")
-RESYNC_PERIODS = 10          # this far behind (a paused process): the schedule restarts from now
+RESYNC_PERIODS = 10  # this far behind (a paused process): the schedule restarts from now
 
 
 class StreamOwner:
-    def __init__(self, period_s: float, inbox: Inbox, cycle: Callable[[int], None],
-                 handle: Callable[[object], None], realtime_priority: int = 0):
+    def __init__(
+        self,
+        period_s: float,
+        inbox: Inbox,
+        cycle: Callable[[int], None],
+        handle: Callable[[object], None],
+        realtime_priority: int = 0,
+    ):
         self.period_s, self.inbox, self.cycle, self.handle = period_s, inbox, cycle, handle
         self.realtime_priority = realtime_priority
         self._stopping = False
@@ -64,5 +71,5 @@ class StreamOwner:
     def _guarded(fn: Callable, arg) -> None:
         try:
             fn(arg)
-        except Exception:      # one bad cycle or event must not end the stream; it is logged
+        except Exception:  # one bad cycle or event must not end the stream; it is logged
             log.exception("stream owner: %s failed", getattr(fn, "__name__", fn))
