@@ -4,6 +4,7 @@ The recorder names an MCAP channel's schema after the message type and stores th
 (encoding `jsonschema`); the messages themselves stay msgpack. A key with no known type is
 recorded under the schema `unknown` (any msgpack value).
 """
+
 from __future__ import annotations
 
 from dataclasses import MISSING, fields
@@ -27,8 +28,9 @@ MESSAGE_BY_KEY: dict[str, type[m.Message]] = {
     "log/trajectory": m.TrajectoryLog,
     "log/supervisor": m.SupervisorLog,
 }
-MESSAGE_TYPES: dict[str, type[m.Message]] = {cls.__name__: cls for cls in
-                                             (*MESSAGE_BY_KEY.values(), m.AliveEvent)}
+MESSAGE_TYPES: dict[str, type[m.Message]] = {
+    cls.__name__: cls for cls in (*MESSAGE_BY_KEY.values(), m.AliveEvent)
+}
 
 
 def json_schema(cls: type[m.Message]) -> dict:
@@ -44,7 +46,7 @@ def json_schema(cls: type[m.Message]) -> dict:
 
 def message_type(key: str, root: str) -> str:
     """The schema name for a key under `root`: a message type, `AliveEvent` or `unknown`."""
-    suffix = key[len(root) + 1:] if key.startswith(root + "/") else None
+    suffix = key[len(root) + 1 :] if key.startswith(root + "/") else None
     if suffix is None:
         return UNKNOWN
     if suffix.startswith("alive/"):

@@ -1,8 +1,9 @@
 """Zenoh sessions with Zenoh's own flag conventions, multicast scouting always off.
 
-    parser = argparse.ArgumentParser(); add_session_args(parser)
-    with zenoh.open(session_config_from_args(parser.parse_args())) as session: ...
+parser = argparse.ArgumentParser(); add_session_args(parser)
+with zenoh.open(session_config_from_args(parser.parse_args())) as session: ...
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,18 +38,47 @@ ZENOH_DEFAULT_RX_MAX = 1 << 30
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
     """--connect/--listen (repeatable), --mode, --config, --root: the flags every tool shares."""
     g = parser.add_argument_group("zenoh")
-    g.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (default {DEFAULT_CONNECT} unless --listen is given)")
-    g.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
-    g.add_argument("-m", "--mode", choices=MODES, default=default_mode, help=f"session mode (default {default_mode})")
-    g.add_argument("-c", "--config", metavar="FILE.json5", default=os.environ.get(CONFIG_ENV_VAR) or None,
-                   help=f"a Zenoh configuration file (flags override it; default ${CONFIG_ENV_VAR}), e.g. a "
-                        "client's credentials or TLS files")
-    g.add_argument("--root", default=DEFAULT_ROOT, help="root of every key expression (default %(default)s)")
+    g.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, repeatable (default {DEFAULT_CONNECT} unless --listen is "
+        "given)",
+    )
+    g.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable",
+    )
+    g.add_argument(
+        "-m",
+        "--mode",
+        choices=MODES,
+        default=default_mode,
+        help=f"session mode (default {default_mode})",
+    )
+    g.add_argument(
+        "-c",
+        "--config",
+        metavar="FILE.json5",
+        default=os.environ.get(CONFIG_ENV_VAR) or None,
+        help=f"a Zenoh configuration file (flags override it; default ${CONFIG_ENV_VAR}), e.g. a "
+        "client's credentials or TLS files",
+    )
+    g.add_argument(
+        "--root", default=DEFAULT_ROOT, help="root of every key expression (default %(default)s)"
+    )
 
 
-def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
-                   mode: str = "client", config_file: str | None = None) -> zenoh.Config:
+def session_config(
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    mode: str = "client",
+    config_file: str | None = None,
+) -> zenoh.Config:
     """A zenoh.Config from explicit endpoints; multicast scouting is forced off."""
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -57,11 +87,13 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    if json.loads(conf.get_json("transport/link/tx/queue/size/real_time")) == 2:   # Zenoh's default
+    if json.loads(conf.get_json("transport/link/tx/queue/size/real_time")) == 2:  # Zenoh's default
         conf.insert_json5("transport/link/tx/queue/size/real_time", str(REAL_TIME_QUEUE_BATCHES))
     if json.loads(conf.get_json("transport/link/rx/max_message_size")) == ZENOH_DEFAULT_RX_MAX:
         conf.insert_json5("transport/link/rx/max_message_size", str(RX_MAX_MESSAGE_BYTES))
-    if json.loads(conf.get_json("transport/link/tx/lease")) == ZENOH_DEFAULT_LEASE_MS:   # a file's own value wins
+    if (
+        json.loads(conf.get_json("transport/link/tx/lease")) == ZENOH_DEFAULT_LEASE_MS
+    ):  # a file's own value wins
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     return conf
@@ -72,12 +104,19 @@ def _config_connects(config_file: str | None) -> bool:
     if not config_file:
         return False
     endpoints = json.loads(zenoh.Config.from_file(config_file).get_json("connect/endpoints"))
-    return bool(endpoints if isinstance(endpoints, list) else any(endpoints.values()))   # list, or per mode
+    return bool(
+        endpoints if isinstance(endpoints, list) else any(endpoints.values())
+    )  # list, or per mode
 
 
 def session_config_from_args(args: argparse.Namespace) -> zenoh.Config:
     connect = args.connect
-    if not connect and not args.listen and args.mode != "router" and not _config_connects(args.config):
+    if (
+        not connect
+        and not args.listen
+        and args.mode != "router"
+        and not _config_connects(args.config)
+    ):
         connect = [DEFAULT_CONNECT]
     return session_config(connect, args.listen, args.mode, args.config)
 

@@ -1,4 +1,5 @@
 """docs/protocol.md is generated from the message classes: stale is a failure."""
+
 from common import protocol_doc
 from common.messages import ERROR_CODES
 from common.schemas import MESSAGE_BY_KEY

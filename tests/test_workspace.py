@@ -1,4 +1,5 @@
 """Monte Carlo workspace: metrics on known solids, the three arms' samplers, `armctl workspace`."""
+
 import json
 import math
 
@@ -34,20 +35,24 @@ def uniform_box(n: int, upper, rng: np.random.Generator, lower=(0.0, 0.0, 0.0)) 
 
 def test_voxel_volume_of_a_ball_approaches_its_volume_as_the_voxel_shrinks():
     r = 0.1
-    true = 4 / 3 * math.pi * r ** 3
-    points = uniform_ball(400_000, r, np.random.default_rng(1))   # ~12 samples per r/20 voxel
+    true = 4 / 3 * math.pi * r**3
+    points = uniform_ball(400_000, r, np.random.default_rng(1))  # ~12 samples per r/20 voxel
     coarse = ws.voxel_volume(points, r / 10) / true - 1
     fine = ws.voxel_volume(points, r / 20) / true - 1
-    assert abs(fine) < 0.08            # boundary voxels count whole: about +2 voxel/r at most
+    assert abs(fine) < 0.08  # boundary voxels count whole: about +2 voxel/r at most
     assert abs(fine) < abs(coarse)
 
 
 def test_voxel_volume_leaves_the_gap_between_two_cubes_empty():
     rng = np.random.default_rng(2)
-    edge = 0.125                       # binary-exact, so the cubes sit exactly on voxel faces
-    cubes = np.concatenate([uniform_box(20_000, (0.5, 0.5, 0.5), rng),
-                            uniform_box(20_000, (1.5, 0.5, 0.5), rng, lower=(1.0, 0.0, 0.0))])
-    assert ws.voxel_volume(cubes, edge) == pytest.approx(2 * 0.5 ** 3)   # a convex hull: 1.5 * 0.25
+    edge = 0.125  # binary-exact, so the cubes sit exactly on voxel faces
+    cubes = np.concatenate(
+        [
+            uniform_box(20_000, (0.5, 0.5, 0.5), rng),
+            uniform_box(20_000, (1.5, 0.5, 0.5), rng, lower=(1.0, 0.0, 0.0)),
+        ]
+    )
+    assert ws.voxel_volume(cubes, edge) == pytest.approx(2 * 0.5**3)  # a convex hull: 1.5 * 0.25
 
 
 def test_cross_section_is_the_largest_vertical_slice_in_either_direction():
@@ -66,7 +71,9 @@ def test_horizontal_radius_is_from_the_z_axis_or_perpendicular_to_the_rail():
 
 def test_metrics_report_the_envelope_and_the_sample_count():
     rng = np.random.default_rng(4)
-    m = ws.workspace_metrics(uniform_box(10_000, (0.4, 0.3, 0.2), rng, lower=(-0.1, 0.0, 0.1)), 0.05)
+    m = ws.workspace_metrics(
+        uniform_box(10_000, (0.4, 0.3, 0.2), rng, lower=(-0.1, 0.0, 0.1)), 0.05
+    )
     assert m.n_points == 10_000
     np.testing.assert_allclose(m.lower_m, (-0.1, 0.0, 0.1), atol=2e-3)
     np.testing.assert_allclose(m.upper_m, (0.4, 0.3, 0.2), atol=2e-3)
@@ -105,7 +112,9 @@ def test_hybrid_radius_perpendicular_to_the_rail_reaches_the_serial_links(kin, m
 def test_ur3_zero_pose_matches_its_dh_parameters_by_hand():
     # All joints zero: the arm lies straight out along -x, with d4 and d6 offsetting along -y.
     d1, a2, a3, d4, d5, d6 = 0.1519, -0.24365, -0.21325, 0.11235, 0.08535, 0.0819
-    np.testing.assert_allclose(ws.ur3_flange_positions(np.zeros(6))[0], [a2 + a3, -(d4 + d6), d1 - d5], atol=1e-12)
+    np.testing.assert_allclose(
+        ws.ur3_flange_positions(np.zeros(6))[0], [a2 + a3, -(d4 + d6), d1 - d5], atol=1e-12
+    )
 
 
 def test_ur3_sampled_radius_approaches_its_reach_from_below():
@@ -114,7 +123,7 @@ def test_ur3_sampled_radius_approaches_its_reach_from_below():
     a, d4, d5, d6 = 0.24365 + 0.21325, 0.11235, 0.08535, 0.0819
     beta = np.linspace(0, math.pi, 100_001)
     reach = np.hypot(a + np.hypot(d5, d6 * np.sin(beta)), d4 + d6 * np.cos(beta)).max()
-    assert reach < a + d4 + d5 + d6                               # sum of the link lengths
+    assert reach < a + d4 + d5 + d6  # sum of the link lengths
     points = np.concatenate(list(ws.ur3_point_chunks(100_000, np.random.default_rng(8))))
     assert reach - 0.01 <= ws.max_horizontal_radius(points) <= reach + 1e-9
 
@@ -125,19 +134,21 @@ def test_irb360_points_fill_its_published_cylinder():
     m = ws.workspace_metrics(points, 0.02)
     assert m.max_horizontal_radius_m == pytest.approx(radius, abs=2e-3)
     assert m.lower_m[2] >= -ws.IRB360_800_HEIGHT_M and m.upper_m[2] <= 0.0
-    assert m.volume_m3 == pytest.approx(math.pi * radius ** 2 * ws.IRB360_800_HEIGHT_M, rel=0.08)
+    assert m.volume_m3 == pytest.approx(math.pi * radius**2 * ws.IRB360_800_HEIGHT_M, rel=0.08)
 
 
 # ---------------------------------------------------------------------- armctl workspace
 
 
 def workspace_args(tmp_path, *extra):
-    return build_parser().parse_args(["workspace", "--samples", "20000", "--out", str(tmp_path), *extra])
+    return build_parser().parse_args(
+        ["workspace", "--samples", "20000", "--out", str(tmp_path), *extra]
+    )
 
 
 def table_row(text: str, label: str) -> list[str]:
     line = next(ln for ln in text.splitlines() if ln.strip().startswith(label))
-    return line.strip()[len(label):].split()
+    return line.strip()[len(label) :].split()
 
 
 def test_cli_prints_table_ii_beside_the_measured_values_and_writes_the_views(tmp_path, capsys):
@@ -164,7 +175,7 @@ def test_cli_json_has_the_si_metrics_matching_the_table(tmp_path, capsys):
     assert 0 < ours["volume_m3_half_samples"] <= ours["volume_m3"]
     assert ours["lower_m"][0] < ours["upper_m"][0]
 
-    run_workspace(workspace_args(tmp_path))                        # same seed, as a table
+    run_workspace(workspace_args(tmp_path))  # same seed, as a table
     shown = table_row(capsys.readouterr().out, "Radius [mm]")[0]
     assert shown == f"{ours['max_horizontal_radius_m'] * 1000:.0f}"
 
@@ -172,5 +183,5 @@ def test_cli_json_has_the_si_metrics_matching_the_table(tmp_path, capsys):
 @pytest.mark.parametrize("flag, value", [("--samples", "0"), ("--voxel", "0")])
 def test_cli_refuses_empty_runs(tmp_path, flag, value):
     with pytest.raises(ArmError, match=flag):
-        run_workspace(workspace_args(tmp_path, flag, value))      # the last --samples wins
+        run_workspace(workspace_args(tmp_path, flag, value))  # the last --samples wins
     assert not list(tmp_path.iterdir())
