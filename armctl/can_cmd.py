@@ -207,10 +207,9 @@ def _print_scan(report: dict) -> None:
     bus = report["bus"]
     if not report["nodes"]:
         out.print(
-            f"no node answered on {bus['interface']}/{bus['channel']} ({report['probed']} probed "
-            "in "
-            f"{report['scan_s']:.2f} s): check wiring, termination (120 ohm at both ends), bit "
-            "rate, power"
+            f"no node answered on {bus['interface']}/{bus['channel']} ({report['probed']} probed"
+            f" in {report['scan_s']:.2f} s): check wiring, termination (120 ohm at both ends),"
+            " bit rate, power"
         )
         return
     table = Table(
@@ -257,8 +256,7 @@ def run_sdo(args) -> int:
         except canopen.SdoCommunicationError as exc:
             print(
                 f"armctl can sdo {args.sdo_command}: {where}: no valid answer within "
-                f"{args.timeout:g} ms "
-                f"({exc})",
+                f"{args.timeout:g} ms ({exc})",
                 file=sys.stderr,
             )
             return 1

@@ -164,12 +164,12 @@ def _init(args: argparse.Namespace) -> int:
         )
     print("next:")
     print(
-        f"  armctl certs issue router --out {out} --host 127.0.0.1 --host ROBOT_HOSTNAME   # the "
-        "router's"
+        f"  armctl certs issue router --out {out} --host 127.0.0.1 --host ROBOT_HOSTNAME"
+        "   # the router's"
     )
     print(
-        f"  armctl certs issue CLIENT_NAME --out {out} --client                           # one "
-        "per client (mTLS)"
+        f"  armctl certs issue CLIENT_NAME --out {out} --client"
+        "                           # one per client (mTLS)"
     )
     return 0
 
@@ -213,8 +213,8 @@ def _issue(args: argparse.Namespace) -> int:
     cert, key = written.cert.resolve(), written.key.resolve()
     if server:
         print(
-            "\nZenoh configuration of the router (armctl router --listen tls/0.0.0.0:7447 --config "
-            "FILE.json5;"
+            "\nZenoh configuration of the router"
+            " (armctl router --listen tls/0.0.0.0:7447 --config FILE.json5;"
         )
         print(
             "deploy/zenoh/router-tls.json5 is a template; enable_mtls: false for server-only TLS):"
@@ -223,8 +223,8 @@ def _issue(args: argparse.Namespace) -> int:
     if args.client:
         host = "ROUTER_HOST"
         print(
-            f"\nZenoh configuration of a client (armctl ... --connect tls/{host}:{DEFAULT_PORT} "
-            "--config FILE.json5;"
+            "\nZenoh configuration of a client"
+            f" (armctl ... --connect tls/{host}:{DEFAULT_PORT} --config FILE.json5;"
         )
         print("deploy/zenoh/client-tls.json5 is a template):")
         print(client_snippet(ca_pem, cert, key, host))

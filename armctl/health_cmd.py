@@ -81,9 +81,8 @@ def run_health(args: argparse.Namespace) -> int:
             beat_key = beat[0](keys)
             if not _wait_heartbeat(session, beat_key, beat[1], deadline - time.monotonic()):
                 print(
-                    f"{args.service} alive but NOT working: no {beat_key} within {args.timeout:g} "
-                    "s "
-                    f"(stats are published only by a writer that writes)",
+                    f"{args.service} alive but NOT working: no {beat_key} within"
+                    f" {args.timeout:g} s (stats are published only by a writer that writes)",
                     file=sys.stderr,
                 )
                 return 1

@@ -144,8 +144,8 @@ def run_info(args: argparse.Namespace) -> int:
         return 0
     out = Console(width=None if sys.stdout.isatty() else 120)  # pipes get the whole table
     out.print(
-        f"[bold]{escape(str(path))}[/bold]  {report['bytes']:,} bytes, {report['messages']:,} "
-        "messages"
+        f"[bold]{escape(str(path))}[/bold]  {report['bytes']:,} bytes,"
+        f" {report['messages']:,} messages"
     )
     if summary.complete:
         out.print("complete: yes (indexed, summary and footer present)")

@@ -142,9 +142,8 @@ def run_replay(args: argparse.Namespace) -> int:
     if commands:
         print(
             f"armctl replay: warning: replaying {', '.join(commands)}: a motor bridge on this "
-            "network acts "
-            "on these (setpoints, drive commands); --remap or --topics keeps them off the live "
-            "keys",
+            "network acts on these (setpoints, drive commands); --remap or --topics keeps them "
+            "off the live keys",
             file=sys.stderr,
         )
     stats = ReplayStats()

@@ -1,4 +1,4 @@
-"""Replay a recorded log into a test service: the log's joint states go out under another root
+r"""Replay a recorded log into a test service: the log's joint states go out under another root
 (`replay/arm`, so nothing of the live arm hears them) and a small "service" here measures the
 carriages' peak speed from them, as it would from the live arm.
 
