@@ -13,6 +13,7 @@ A service whose owner is a periodic loop (the trajectory's 500 Hz stream) needs 
 loop owns an `Inbox`, waits with `take(timeout_s=time_to_next_tick)` so a posted event is
 handled at once, and runs the `Call`s it takes with `run_call`.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -20,8 +21,9 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Generic, TypeVar
+from typing import Generic, TypeVar
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +43,7 @@ class Inbox(Generic[E]):
         if maxsize < 1:
             raise ValueError(f"maxsize: expected at least 1, got {maxsize}")
         self.maxsize = maxsize
-        self.dropped = 0                 # events refused because the inbox was full
+        self.dropped = 0  # events refused because the inbox was full
         self._events: deque = deque()
         self._cond = threading.Condition()
         self._woken = False
@@ -95,6 +97,7 @@ class Inbox(Generic[E]):
 @dataclass(frozen=True)
 class Call(Generic[T]):
     """An event that wants an answer: the owner runs `fn` and sets `reply`."""
+
     fn: Callable[[], T]
     reply: concurrent.futures.Future
 
@@ -106,7 +109,7 @@ def run_call(event: Call) -> None:
         return
     try:
         event.reply.set_result(event.fn())
-    except BaseException as exc:        # the caller re-raises it; the owner goes on
+    except BaseException as exc:  # the caller re-raises it; the owner goes on
         event.reply.set_exception(exc)
 
 
@@ -122,7 +125,7 @@ def call(inbox: Inbox, fn: Callable[[], T], timeout_s: float) -> T:
     except concurrent.futures.TimeoutError:
         if future.cancel():
             raise TimeoutError(f"no answer within {timeout_s:g} s") from None
-        return future.result()           # it started just now: its answer is moments away
+        return future.result()  # it started just now: its answer is moments away
 
 
 def _cancel_pending(events: list) -> None:
@@ -138,9 +141,16 @@ class Actor(Generic[E]):
     (events do not postpone it; `defer_idle()` from the owner does). `on_start()`, when given,
     runs on the owner thread before the first event (events posted meanwhile wait)."""
 
-    def __init__(self, name: str, handle: Callable[[E], None], *, maxsize: int = 1024,
-                 on_idle: Callable[[], None] | None = None, idle_s: float | None = None,
-                 on_start: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        handle: Callable[[E], None],
+        *,
+        maxsize: int = 1024,
+        on_idle: Callable[[], None] | None = None,
+        idle_s: float | None = None,
+        on_start: Callable[[], None] | None = None,
+    ) -> None:
         if (on_idle is None) != (idle_s is None):
             raise ValueError("on_idle and idle_s go together")
         if idle_s is not None and idle_s <= 0.0:
@@ -189,12 +199,13 @@ class Actor(Generic[E]):
         if self.on_start is not None:
             try:
                 self.on_start()
-            except Exception:          # a bug must not stop the owner
+            except Exception:  # a bug must not stop the owner
                 log.exception("%s: on_start", self.name)
         self.defer_idle()
         while not self._closing:
-            event = self.inbox.take(max(0.0, self._next_idle - time.monotonic())
-                                    if self.idle_s is not None else None)
+            event = self.inbox.take(
+                max(0.0, self._next_idle - time.monotonic()) if self.idle_s is not None else None
+            )
             if self._closing:
                 break
             if event is not None:
@@ -203,7 +214,7 @@ class Actor(Generic[E]):
                 self.defer_idle()
                 try:
                     self.on_idle()
-                except Exception:      # a bug must not stop the owner
+                except Exception:  # a bug must not stop the owner
                     log.exception("%s: on_idle", self.name)
         _cancel_pending(self.inbox.drain())
 
@@ -213,5 +224,5 @@ class Actor(Generic[E]):
             return
         try:
             self.handle(event)
-        except Exception:              # a bug must not stop the owner
+        except Exception:  # a bug must not stop the owner
             log.exception("%s: handling %s", self.name, type(event).__name__)

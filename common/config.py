@@ -4,6 +4,7 @@
 file named by `path` or by the environment variable `ARM_MODEL_CONFIG`, so a file need only
 hold what it changes. Every problem is a `ConfigError` naming the dotted field.
 """
+
 from __future__ import annotations
 
 import math
@@ -70,8 +71,10 @@ class ArmModel:
 
     def limits_array(self) -> tuple[list[float], list[float]]:
         """(lower, upper) position limits in joint order."""
-        return ([self.joints[n].min_position for n in JOINT_NAMES],
-                [self.joints[n].max_position for n in JOINT_NAMES])
+        return (
+            [self.joints[n].min_position for n in JOINT_NAMES],
+            [self.joints[n].max_position for n in JOINT_NAMES],
+        )
 
     def as_dict(self) -> dict:
         """A plain dict of the model, for recording alongside logs."""
@@ -99,7 +102,9 @@ def _joint(name: str, data: dict) -> JointLimits:
     )
     if limits.min_position >= limits.max_position:
         raise ConfigError(f"{where}.min_position_{pos}", "must be below max_position")
-    if not prismatic and (limits.min_position < -math.pi - 1e-12 or limits.max_position > math.pi + 1e-12):
+    if not prismatic and (
+        limits.min_position < -math.pi - 1e-12 or limits.max_position > math.pi + 1e-12
+    ):
         raise ConfigError(f"{where}", "revolute limits must lie within [-pi, pi]")
     return limits
 
@@ -109,15 +114,21 @@ _GEOMETRY = ("d1_m", "d2_m", "d3_m", "d4_m", "rail_length_m", "h_m", "e1_m", "e2
 
 def arm_model_from_dict(data: dict) -> ArmModel:
     """Build and validate an ArmModel from the TOML structure."""
-    geometry = {k: _number(data, f"geometry.{k}", positive=k.startswith("d") or k == "rail_length_m")
-                for k in _GEOMETRY}
-    carriage = dict(carriage_width_m=_number(data, "carriage.width_m", positive=True),
-                    carriage_min_gap_m=_number(data, "carriage.min_gap_m"),
-                    min_link_angle_rad=_number(data, "carriage.min_link_angle_rad"))
+    geometry = {
+        k: _number(data, f"geometry.{k}", positive=k.startswith("d") or k == "rail_length_m")
+        for k in _GEOMETRY
+    }
+    carriage = dict(
+        carriage_width_m=_number(data, "carriage.width_m", positive=True),
+        carriage_min_gap_m=_number(data, "carriage.min_gap_m"),
+        min_link_angle_rad=_number(data, "carriage.min_link_angle_rad"),
+    )
     joints_table = config_value(data, "joints", table)
     for name in joints_table:
         if name not in JOINT_NAMES:
-            raise ConfigError(f"joints.{name}", f"unknown joint; expected one of {', '.join(JOINT_NAMES)}")
+            raise ConfigError(
+                f"joints.{name}", f"unknown joint; expected one of {', '.join(JOINT_NAMES)}"
+            )
     joints = {name: _joint(name, data) for name in JOINT_NAMES}
     model = ArmModel(
         **geometry,
@@ -137,15 +148,20 @@ def _check_consistency(m: ArmModel) -> None:
     if m.carriage_min_gap_m < 0:
         raise ConfigError("carriage.min_gap_m", "must be >= 0")
     if m.min_carriage_spacing_m < m.e2_m:
-        raise ConfigError("carriage.width_m", "width + min_gap must be at least e2_m (links would cross)")
+        raise ConfigError(
+            "carriage.width_m", "width + min_gap must be at least e2_m (links would cross)"
+        )
     if m.min_carriage_spacing_m >= m.max_carriage_spacing_m:
         raise ConfigError("carriage.width_m", "carriages leave no room for the split")
     half = m.carriage_width_m / 2
     for name in PRISMATIC:
         j = m.joints[name]
         if j.min_position < half - 1e-12 or j.max_position > m.rail_length_m - half + 1e-12:
-            raise ConfigError(f"joints.{name}", f"carriage centre range must lie within "
-                              f"[{half:g}, {m.rail_length_m - half:g}] m (rail minus half a carriage)")
+            raise ConfigError(
+                f"joints.{name}",
+                f"carriage centre range must lie within "
+                f"[{half:g}, {m.rail_length_m - half:g}] m (rail minus half a carriage)",
+            )
     if m.default_step_m < m.min_step_m:
         raise ConfigError("ik.default_step_m", "must be >= ik.min_step_m")
 
@@ -153,7 +169,11 @@ def _check_consistency(m: ArmModel) -> None:
 def _merged(base: dict, over: dict) -> dict:
     out = dict(base)
     for key, value in over.items():
-        out[key] = _merged(base[key], value) if isinstance(value, dict) and isinstance(base.get(key), dict) else value
+        out[key] = (
+            _merged(base[key], value)
+            if isinstance(value, dict) and isinstance(base.get(key), dict)
+            else value
+        )
     return out
 
 
@@ -172,4 +192,6 @@ def load_overlaid_toml(package: str, name: str, path: str | os.PathLike | None) 
 
 def load_arm_model(path: str | os.PathLike | None = None) -> ArmModel:
     """The packaged defaults, overlaid with `path` or $ARM_MODEL_CONFIG when given."""
-    return arm_model_from_dict(load_overlaid_toml("common", "arm_model.toml", path or os.environ.get(ENV_VAR)))
+    return arm_model_from_dict(
+        load_overlaid_toml("common", "arm_model.toml", path or os.environ.get(ENV_VAR))
+    )

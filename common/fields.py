@@ -3,16 +3,18 @@ error naming the field (a message's path inside a batch, e.g. `poses[3].position
 file's dotted path, e.g. `timing.mode_period_s`). The error class is a parameter: MessageError
 (the default: messages) or ConfigError (config files, read with `config_value`). Each carries
 the JSON Schema of what it accepts as `.schema` (the recorder's MCAP schemas come from these)."""
+
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from common.errors import ArmError, ConfigError, MessageError
 
 MISSING = object()
 Validator = Callable[[str, Any], Any]
-ErrorClass = type[ArmError]     # constructed as error(field, message)
+ErrorClass = type[ArmError]  # constructed as error(field, message)
 
 
 def _type_name(value: Any) -> str:
@@ -25,9 +27,14 @@ def _short(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
-def number(lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-           error: ErrorClass = MessageError) -> Validator:
+def number(
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    error: ErrorClass = MessageError,
+) -> Validator:
     """A finite real number (int or float, not bool) within [lo, hi] (or (lo, hi] if lo_open)."""
+
     def check(name: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise error(name, f"expected a number, got {_type_name(value)}")
@@ -39,17 +46,24 @@ def number(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
         if hi is not None and value > hi:
             raise error(name, f"expected <= {hi:g}, got {value:g}")
         return value
-    check.schema = {"type": "number", **({} if lo is None else {"exclusiveMinimum" if lo_open else "minimum": lo}),
-                    **({} if hi is None else {"maximum": hi})}
+
+    check.schema = {
+        "type": "number",
+        **({} if lo is None else {"exclusiveMinimum" if lo_open else "minimum": lo}),
+        **({} if hi is None else {"maximum": hi}),
+    }
     return check
 
 
-INT64_MAX = 2**63 - 1     # stamps, sequence numbers and counters are signed 64-bit on the wire
+INT64_MAX = 2**63 - 1  # stamps, sequence numbers and counters are signed 64-bit on the wire
 
 
-def integer(lo: int | None = None, hi: int | None = INT64_MAX, error: ErrorClass = MessageError) -> Validator:
+def integer(
+    lo: int | None = None, hi: int | None = INT64_MAX, error: ErrorClass = MessageError
+) -> Validator:
     """An int (not bool) within [lo, hi]; by default at most INT64_MAX, so every stamp, seq and
     count fits the 64-bit fields of an MCAP record or a numpy array."""
+
     def check(name: str, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise error(name, f"expected an integer, got {_type_name(value)}")
@@ -58,17 +72,23 @@ def integer(lo: int | None = None, hi: int | None = INT64_MAX, error: ErrorClass
         if hi is not None and value > hi:
             raise error(name, f"expected an integer <= {hi}, got {_short(value)}")
         return value
-    check.schema = {"type": "integer", **({} if lo is None else {"minimum": lo}),
-                    **({} if hi is None else {"maximum": hi})}
+
+    check.schema = {
+        "type": "integer",
+        **({} if lo is None else {"minimum": lo}),
+        **({} if hi is None else {"maximum": hi}),
+    }
     return check
 
 
 def flag(error: ErrorClass = MessageError) -> Validator:
     """true or false (not 0 or 1)."""
+
     def check(name: str, value: Any) -> bool:
         if not isinstance(value, bool):
             raise error(name, f"expected true or false, got {_type_name(value)}")
         return value
+
     check.schema = {"type": "boolean"}
     return check
 
@@ -76,8 +96,11 @@ def flag(error: ErrorClass = MessageError) -> Validator:
 boolean = flag()
 
 
-def text(choices: tuple[str, ...] | None = None, max_len: int | None = None,
-         error: ErrorClass = MessageError) -> Validator:
+def text(
+    choices: tuple[str, ...] | None = None,
+    max_len: int | None = None,
+    error: ErrorClass = MessageError,
+) -> Validator:
     def check(name: str, value: Any) -> str:
         if not isinstance(value, str):
             raise error(name, f"expected a string, got {_type_name(value)}")
@@ -86,13 +109,18 @@ def text(choices: tuple[str, ...] | None = None, max_len: int | None = None,
         if choices is not None and value not in choices:
             raise error(name, f"expected one of {', '.join(choices)}, got {_short(value)}")
         return value
-    check.schema = {"type": "string", **({} if choices is None else {"enum": list(choices)}),
-                    **({} if max_len is None else {"maxLength": max_len})}
+
+    check.schema = {
+        "type": "string",
+        **({} if choices is None else {"enum": list(choices)}),
+        **({} if max_len is None else {"maxLength": max_len}),
+    }
     return check
 
 
 def vector(length: int, error: ErrorClass = MessageError) -> Validator:
     """A list of exactly `length` finite numbers, returned as a tuple of floats."""
+
     def check(name: str, value: Any) -> tuple[float, ...]:
         if not isinstance(value, (list, tuple)):
             raise error(name, f"expected a list of {length} numbers, got {_type_name(value)}")
@@ -106,13 +134,23 @@ def vector(length: int, error: ErrorClass = MessageError) -> Validator:
                 raise error(f"{name}[{i}]", f"expected a finite number, got {item}")
             out.append(float(item))
         return tuple(out)
-    check.schema = {"type": "array", "items": {"type": "number"}, "minItems": length, "maxItems": length}
+
+    check.schema = {
+        "type": "array",
+        "items": {"type": "number"},
+        "minItems": length,
+        "maxItems": length,
+    }
     return check
 
 
-def text_list(length: int | None = None, choices: tuple[str, ...] | None = None,
-              error: ErrorClass = MessageError) -> Validator:
+def text_list(
+    length: int | None = None,
+    choices: tuple[str, ...] | None = None,
+    error: ErrorClass = MessageError,
+) -> Validator:
     """A list of strings, of `length` when given, each one of `choices` when given."""
+
     def check(name: str, value: Any) -> tuple[str, ...]:
         if not isinstance(value, (list, tuple)) or (length is not None and len(value) != length):
             raise error(name, f"expected a list of {length or 'any number of'} strings")
@@ -120,18 +158,26 @@ def text_list(length: int | None = None, choices: tuple[str, ...] | None = None,
             if not isinstance(item, str):
                 raise error(f"{name}[{i}]", f"expected a string, got {_type_name(item)}")
             if choices is not None and item not in choices:
-                raise error(f"{name}[{i}]", f"expected one of {', '.join(choices)}, got {_short(item)}")
+                raise error(
+                    f"{name}[{i}]", f"expected one of {', '.join(choices)}, got {_short(item)}"
+                )
         return tuple(value)
+
     items_schema = {"type": "string", **({} if choices is None else {"enum": list(choices)})}
-    check.schema = {"type": "array", "items": items_schema,
-                    **({} if length is None else {"minItems": length, "maxItems": length})}
+    check.schema = {
+        "type": "array",
+        "items": items_schema,
+        **({} if length is None else {"minItems": length, "maxItems": length}),
+    }
     return check
 
 
 def optional(validator: Validator) -> Validator:
     """None is accepted and kept as None."""
+
     def check(name: str, value: Any) -> Any:
         return None if value is None else validator(name, value)
+
     check.schema = {"anyOf": [getattr(validator, "schema", {}), {"type": "null"}]}
     return check
 
@@ -139,6 +185,7 @@ def optional(validator: Validator) -> Validator:
 def items(name: str, value: Any, max_len: int | None = None) -> list:
     """A non-empty list, optionally bounded (the bound is the contract's too_large)."""
     from common.errors import TooLargeError
+
     if not isinstance(value, (list, tuple)):
         raise MessageError(name, f"expected a list, got {_type_name(value)}")
     if not value:

@@ -8,20 +8,22 @@ Every drop is counted per key; an operator sees a misbehaving host through a rat
 `dropped_inputs` warning on `arm/fault` naming the key, and a log line per period, not one
 per sample.
 """
+
 from __future__ import annotations
 
 import logging
 import threading
 import time
-from typing import Callable, TypeVar
+from collections.abc import Callable
+from typing import TypeVar
 
 from common.errors import MessageError
-from common.fields import _short as short     # one rule for quoting bad values
+from common.fields import _short as short  # one rule for quoting bad values
 from common.messages import Fault, now_ns
 
 log = logging.getLogger(__name__)
 
-DROP_REPORT_PERIOD_S = 1.0      # at most one dropped_inputs warning per key per period
+DROP_REPORT_PERIOD_S = 1.0  # at most one dropped_inputs warning per key per period
 T = TypeVar("T")
 
 
@@ -46,11 +48,16 @@ class DropCounter:
     """Counts dropped inputs per key; logs and publishes a `dropped_inputs` warning at most once
     per period per key (the first drop at once, then a summary of the rest). Thread-safe."""
 
-    def __init__(self, source: str, publish: Callable[[Fault], None] | None = None,
-                 period_s: float = DROP_REPORT_PERIOD_S, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        source: str,
+        publish: Callable[[Fault], None] | None = None,
+        period_s: float = DROP_REPORT_PERIOD_S,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.source, self.publish, self.period_s, self.clock = source, publish, period_s, clock
         self.totals: dict[str, int] = {}
-        self._pending: dict[str, tuple[int, str]] = {}      # key -> (count since report, last reason)
+        self._pending: dict[str, tuple[int, str]] = {}  # key -> (count since report, last reason)
         self._reported: dict[str, float] = {}
         self._lock = threading.Lock()
 
@@ -63,8 +70,13 @@ class DropCounter:
         if due:
             self._report(key)
 
-    def decode(self, key: str, decode: Callable[[bytes], T], payload: bytes,
-               window_s: tuple[float, float] | None = None) -> T | None:
+    def decode(
+        self,
+        key: str,
+        decode: Callable[[bytes], T],
+        payload: bytes,
+        window_s: tuple[float, float] | None = None,
+    ) -> T | None:
         """`decode(payload)` (e.g. `JointState.from_bytes`: validated in full); with window_s =
         (max_age_s, max_lead_s) its `stamp_ns` must also lie inside the window on this clock.
         None, dropped and counted under `key` (reported rate-limited), when it fails either."""
@@ -83,7 +95,11 @@ class DropCounter:
     def flush(self) -> None:
         """Report every key whose period has passed (call now and then, e.g. with the stats)."""
         with self._lock:
-            due = [k for k in self._pending if self.clock() - self._reported.get(k, float("-inf")) >= self.period_s]
+            due = [
+                k
+                for k in self._pending
+                if self.clock() - self._reported.get(k, float("-inf")) >= self.period_s
+            ]
         for key in due:
             self._report(key)
 
@@ -102,11 +118,20 @@ class DropCounter:
                 return
             self._reported[key] = self.clock()
             total = self.totals[key]
-        message = f"{key}: {count} input(s) dropped ({total} since start); last: {short(reason, 200)}"
+        message = (
+            f"{key}: {count} input(s) dropped ({total} since start); last: {short(reason, 200)}"
+        )
         log.warning("%s", message)
         if self.publish is not None:
             try:
-                self.publish(Fault(stamp_ns=now_ns(), source=self.source, code="dropped_inputs",
-                                   message=message, severity="warning"))
-            except Exception:       # reporting must never take down the input path
+                self.publish(
+                    Fault(
+                        stamp_ns=now_ns(),
+                        source=self.source,
+                        code="dropped_inputs",
+                        message=message,
+                        severity="warning",
+                    )
+                )
+            except Exception:  # reporting must never take down the input path
                 log.exception("could not publish a dropped_inputs warning")

@@ -1,4 +1,5 @@
 """Key expressions of the contract under a configurable root (default `arm`)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -15,54 +16,97 @@ class Keys:
     def __post_init__(self) -> None:
         root = self.root.strip("/")
         if not root or any(c in root for c in "*$?#") or "//" in root:
-            raise ValueError(f"root: {self.root!r} is not a plain key expression like 'arm' or 'robot7/arm'")
+            raise ValueError(
+                f"root: {self.root!r} is not a plain key expression like 'arm' or 'robot7/arm'"
+            )
         object.__setattr__(self, "root", root)
 
     def _k(self, suffix: str) -> str:
         return f"{self.root}/{suffix}"
 
     @property
-    def ik(self) -> str: return self._k("ik")
+    def ik(self) -> str:
+        return self._k("ik")
+
     @property
-    def fk(self) -> str: return self._k("fk")
+    def fk(self) -> str:
+        return self._k("fk")
+
     @property
-    def state_joints(self) -> str: return self._k("state/joints")
+    def state_joints(self) -> str:
+        return self._k("state/joints")
+
     @property
-    def state_tool(self) -> str: return self._k("state/tool")
+    def state_tool(self) -> str:
+        return self._k("state/tool")
+
     @property
-    def state_all(self) -> str: return self._k("state/**")
+    def state_all(self) -> str:
+        return self._k("state/**")
+
     @property
-    def cmd_joints(self) -> str: return self._k("cmd/joints")
+    def cmd_joints(self) -> str:
+        return self._k("cmd/joints")
+
     @property
-    def cmd_all(self) -> str: return self._k("cmd/**")
+    def cmd_all(self) -> str:
+        return self._k("cmd/**")
+
     @property
-    def motion_goal(self) -> str: return self._k("motion/goal")
+    def motion_goal(self) -> str:
+        return self._k("motion/goal")
+
     @property
-    def motion_cancel(self) -> str: return self._k("motion/cancel")
+    def motion_cancel(self) -> str:
+        return self._k("motion/cancel")
+
     @property
-    def motion_status(self) -> str: return self._k("motion/status")
+    def motion_status(self) -> str:
+        return self._k("motion/status")
+
     @property
-    def mode(self) -> str: return self._k("mode")
+    def mode(self) -> str:
+        return self._k("mode")
+
     @property
-    def mode_request(self) -> str: return self._k("mode/request")
+    def mode_request(self) -> str:
+        return self._k("mode/request")
+
     @property
-    def base_odom(self) -> str: return self._k("base/odom")
+    def base_odom(self) -> str:
+        return self._k("base/odom")
+
     @property
-    def teleop_jog(self) -> str: return self._k("teleop/jog")
+    def teleop_jog(self) -> str:
+        return self._k("teleop/jog")
+
     @property
-    def fault(self) -> str: return self._k("fault")
+    def fault(self) -> str:
+        return self._k("fault")
+
     @property
-    def info(self) -> str: return self._k("info")
+    def info(self) -> str:
+        return self._k("info")
+
     @property
-    def bridge_stats(self) -> str: return self._k("bridge/stats")
+    def bridge_stats(self) -> str:
+        return self._k("bridge/stats")
+
     @property
-    def recorder_stats(self) -> str: return self._k("recorder/stats")
+    def recorder_stats(self) -> str:
+        return self._k("recorder/stats")
+
     @property
-    def log_trajectory(self) -> str: return self._k("log/trajectory")
+    def log_trajectory(self) -> str:
+        return self._k("log/trajectory")
+
     @property
-    def log_supervisor(self) -> str: return self._k("log/supervisor")
+    def log_supervisor(self) -> str:
+        return self._k("log/supervisor")
+
     @property
-    def everything(self) -> str: return self._k("**")
+    def everything(self) -> str:
+        return self._k("**")
 
     def cmd(self, name: str) -> str:
         """Drive commands: `arm/cmd/enable`, `disable`, `quick_stop`, `fault_reset`."""

@@ -3,9 +3,11 @@
 The supervisor's drive commands, armctl and the client library (hybrid_arm/client) all ask
 through `query`; they differ only in the exceptions they raise, given as parameters.
 """
+
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -15,9 +17,15 @@ from common.messages import ENCODING, pack, unpack
 DEFAULT_TIMEOUT_S = 5.0
 
 
-def query(session: zenoh.Session, key: str, request: Any, timeout_s: float = DEFAULT_TIMEOUT_S, *,
-          refused: Callable[[str, str], Exception] = RemoteError,
-          unavailable: Callable[[str], Exception] = ServiceUnavailable) -> Any:
+def query(
+    session: zenoh.Session,
+    key: str,
+    request: Any,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    *,
+    refused: Callable[[str, str], Exception] = RemoteError,
+    unavailable: Callable[[str], Exception] = ServiceUnavailable,
+) -> Any:
     """One request (msgpack of `request`, or bytes as they are) to the queryable on `key`; its
     decoded reply. An error reply raises `refused(code, message)` (a reply that is not an
     ErrorReply map: code "internal"), no reply within `timeout_s` raises `unavailable(text)`; a

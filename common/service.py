@@ -8,6 +8,7 @@ start only then). On SIGINT/SIGTERM the token goes first, then `close()` (an Exi
 everything in reverse order, also after a start that failed half way). Each
 `services/<name>/__main__.py` is one call of `main`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,20 +20,21 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass
-from typing import Callable, Iterable, Protocol, TypeVar
+from typing import Protocol, TypeVar
 
 import zenoh
 
 from common.config import ArmModel, load_arm_model
 from common.errors import ArmError, ConfigError, MessageError
-from common.messages import CONTRACT_VERSION, ENCODING, ErrorReply, ServiceInfo
 from common.keys import Keys
+from common.messages import CONTRACT_VERSION, ENCODING, ErrorReply, ServiceInfo
 from common.session import add_session_args, session_config_from_args
 
 log = logging.getLogger(__name__)
-MAX_ERROR_MESSAGE = 1000     # characters of an error reply's message, at most
+MAX_ERROR_MESSAGE = 1000  # characters of an error reply's message, at most
 CUT = "... (cut)"
 
 
@@ -70,8 +72,8 @@ def own(stack: ExitStack, entity: E) -> E:
 
 def error_reply(code: str, message: str) -> bytes:
     """The payload of a reply_err: ErrorReply, its message cut to MAX_ERROR_MESSAGE characters."""
-    if len(message) > MAX_ERROR_MESSAGE:    # whatever a handler quoted, the reply stays small
-        message = message[:MAX_ERROR_MESSAGE - len(CUT)] + CUT
+    if len(message) > MAX_ERROR_MESSAGE:  # whatever a handler quoted, the reply stays small
+        message = message[: MAX_ERROR_MESSAGE - len(CUT)] + CUT
     return ErrorReply(error=code, message=message).to_bytes()
 
 
@@ -94,7 +96,7 @@ def answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
         return
     except MessageError as exc:
         code, message = exc.code, str(exc)
-    except Exception as exc:   # a bug must not kill the service; the client still gets an answer
+    except Exception as exc:  # a bug must not kill the service; the client still gets an answer
         log.exception("internal error on %s", query.key_expr)
         code, message = "internal", f"{type(exc).__name__}: {exc}"
     reply_error(query, code, message)
@@ -116,25 +118,38 @@ def model_fingerprint(model: ArmModel) -> str:
 
 def declare_info(ctx: ServiceContext):
     """arm/info: this service's name, the stack's version, the contract's version, the model."""
-    reply = ServiceInfo(service=ctx.name, version=stack_version(), contract=CONTRACT_VERSION,
-                        arm_model=model_fingerprint(ctx.model)).to_bytes()
+    reply = ServiceInfo(
+        service=ctx.name,
+        version=stack_version(),
+        contract=CONTRACT_VERSION,
+        arm_model=model_fingerprint(ctx.model),
+    ).to_bytes()
 
     def on_query(query: zenoh.Query) -> None:
         query.reply(query.key_expr, reply, encoding=ENCODING)
+
     return ctx.session.declare_queryable(ctx.keys.info, on_query)
 
 
 def service_parser(name: str, description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
     add_session_args(parser)
-    parser.add_argument("--arm-config", metavar="FILE.toml", help="arm model (default: packaged, or $ARM_MODEL_CONFIG)")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument(
+        "--arm-config",
+        metavar="FILE.toml",
+        help="arm model (default: packaged, or $ARM_MODEL_CONFIG)",
+    )
+    parser.add_argument(
+        "--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR")
+    )
     return parser
 
 
 def setup_logging(level: str = "INFO") -> None:
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("canopen").setLevel(max(logging.WARNING, logging.getLevelName(level)))   # per-SDO chatter
+    logging.getLogger("canopen").setLevel(
+        max(logging.WARNING, logging.getLevelName(level))
+    )  # per-SDO chatter
 
 
 def wait_for_stop_signal() -> None:
@@ -142,7 +157,7 @@ def wait_for_stop_signal() -> None:
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not stop.wait(0.5):   # wakes to let Python run signal handlers promptly
+        while not stop.wait(0.5):  # wakes to let Python run signal handlers promptly
             pass
     finally:
         for s, handler in previous.items():
@@ -171,7 +186,7 @@ class StartedHandles:
 
     def close(self) -> None:
         for handle in reversed(self.handles):
-            for method in ("undeclare", "close", "stop"):     # zenoh entities, loops, simulators
+            for method in ("undeclare", "close", "stop"):  # zenoh entities, loops, simulators
                 if hasattr(handle, method):
                     getattr(handle, method)()
                     break
@@ -180,11 +195,20 @@ class StartedHandles:
 def _open(name: str, args: argparse.Namespace):
     """(model, keys, session), or None after logging why not."""
     try:
-        return load_arm_model(args.arm_config), Keys(args.root), zenoh.open(session_config_from_args(args))
+        return (
+            load_arm_model(args.arm_config),
+            Keys(args.root),
+            zenoh.open(session_config_from_args(args)),
+        )
     except (ConfigError, ValueError) as exc:
         log.error("%s: bad configuration: %s", name, exc)
     except zenoh.ZError as exc:
-        log.error("%s: cannot open a Zenoh session (%s): %s", name, ", ".join(args.connect or ["default"]), exc)
+        log.error(
+            "%s: cannot open a Zenoh session (%s): %s",
+            name,
+            ", ".join(args.connect or ["default"]),
+            exc,
+        )
     return None
 
 
@@ -224,18 +248,22 @@ def _serve(ctx: ServiceContext, make: MakeFn) -> int:
             log.error("%s: cannot start: %s", name, exc)
             return 3
         own(stack, declare_info(ctx))
-        gc.freeze()   # start-up objects live for good; keep them out of every later collection
+        gc.freeze()  # start-up objects live for good; keep them out of every later collection
         own(stack, session.liveliness().declare_token(keys.alive(name)))
-        service.on_ready()            # declarations done: threads that publish may start now
+        service.on_ready()  # declarations done: threads that publish may start now
         log.info("%s ready (root %s)", name, keys.root)
         wait_for_stop_signal()
         log.info("%s stopping", name)
     return 0
 
 
-def main(name: str, description: str, make: MakeFn,
-         add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
-         exit_code: Callable[[], int] | None = None) -> None:
+def main(
+    name: str,
+    description: str,
+    make: MakeFn,
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+    exit_code: Callable[[], int] | None = None,
+) -> None:
     """`python -m services.<name>`: parse the common flags and the service's own, run it, exit
     with its code (or `exit_code()` after a clean stop, e.g. the recorder's failed writer)."""
     parser = service_parser(name, description)

@@ -1,4 +1,5 @@
 """common/actor.py: the single-owner inbox and its thread (pure, no network)."""
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -33,7 +34,7 @@ def test_a_full_inbox_refuses_and_counts():
     assert not inbox.post(Tick(2))
     assert not inbox.post(Tick(3))
     assert inbox.dropped == 2
-    assert inbox.drain() == [Tick(0), Tick(1)]      # the refused ones were never queued
+    assert inbox.drain() == [Tick(0), Tick(1)]  # the refused ones were never queued
     assert inbox.post(Tick(4))
 
 
@@ -47,12 +48,12 @@ def test_wakeup_ends_a_blocked_take_at_once():
     got = []
     taker = threading.Thread(target=lambda: got.append(inbox.take(timeout_s=60.0)))
     taker.start()
-    inbox.wakeup()          # before or after take() blocks: either way it returns None
+    inbox.wakeup()  # before or after take() blocks: either way it returns None
     taker.join(WAIT_S)
     assert not taker.is_alive()
     assert got == [None]
     inbox.post(Tick(1))
-    assert inbox.take(0) == Tick(1)      # the wakeup is spent; events flow as before
+    assert inbox.take(0) == Tick(1)  # the wakeup is spent; events flow as before
 
 
 def test_actor_handles_events_in_order_on_its_own_thread():
@@ -82,7 +83,7 @@ def test_a_call_is_answered_from_the_owner_thread():
     try:
         assert actor.call(lambda: threading.current_thread().name, timeout_s=WAIT_S) == "test-owner"
         assert call(actor.inbox, lambda: 6 * 7, timeout_s=WAIT_S) == 42
-        with pytest.raises(ZeroDivisionError):        # the caller gets the owner's exception
+        with pytest.raises(ZeroDivisionError):  # the caller gets the owner's exception
             actor.call(lambda: 1 / 0, timeout_s=WAIT_S)
         assert actor.call(lambda: "still running", timeout_s=WAIT_S) == "still running"
     finally:
@@ -94,7 +95,7 @@ def test_a_call_that_times_out_is_never_run():
     actor = Actor("test-owner", lambda event: release.wait(WAIT_S))
     actor.start()
     try:
-        actor.post(Tick(0))                              # keeps the owner busy
+        actor.post(Tick(0))  # keeps the owner busy
         with pytest.raises(TimeoutError):
             actor.call(lambda: ran.append("late"), timeout_s=0.05)
         release.set()
@@ -115,7 +116,7 @@ def test_a_full_actor_refuses_posts_and_calls_and_counts():
     actor.start()
     try:
         actor.post(Tick(0))
-        assert entered.wait(WAIT_S)                      # the owner holds Tick(0); inbox empty
+        assert entered.wait(WAIT_S)  # the owner holds Tick(0); inbox empty
         assert actor.post(Tick(1)) and actor.post(Tick(2))
         assert not actor.post(Tick(3))
         with pytest.raises(InboxFull):
@@ -205,7 +206,7 @@ def test_on_start_runs_first_on_the_owner_thread():
     gate = threading.Event()
 
     def on_start() -> None:
-        gate.wait(WAIT_S)               # events posted meanwhile wait for it
+        gate.wait(WAIT_S)  # events posted meanwhile wait for it
         order.append(("start", threading.current_thread().name))
 
     def handle(event: Tick) -> None:

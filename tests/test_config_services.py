@@ -1,5 +1,6 @@
 """The supervisor's and the recorder's config files, and the shared validators of
 common/fields.py used with ConfigError: every problem names the dotted field."""
+
 from __future__ import annotations
 
 import pytest
@@ -18,18 +19,21 @@ def test_the_packaged_files_load_with_every_value():
     assert rec.output_dir == "logs" and rec.flush_period_s == 0.05 and rec.report_period_s == 1.0
 
 
-@pytest.mark.parametrize("text, field", [
-    ("[timing]\nmode_period_s = 0\n", "timing.mode_period_s"),
-    ("[timing]\ncommand_timeout_s = 'soon'\n", "timing.command_timeout_s"),
-    ("[timing]\nhoming_timeout_s = true\n", "timing.homing_timeout_s"),
-    ("[inputs]\nmax_age_s = -1.0\n", "inputs.max_age_s"),
-    ("[inputs]\nmax_lead_s = nan\n", "inputs.max_lead_s"),
-    ("[services]\nrequired = 'trajectory'\n", "services.required"),
-    ("[services]\nrequired = ['trajectory', 3]\n", "services.required[1]"),
-    ("[services]\nrequired = ['trajectory', 'a/b']\n", "services.required[1]"),
-    ("[services]\nrequired = ['supervisor']\n", "services.required"),
-    ("timing = 3\n", "timing"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("[timing]\nmode_period_s = 0\n", "timing.mode_period_s"),
+        ("[timing]\ncommand_timeout_s = 'soon'\n", "timing.command_timeout_s"),
+        ("[timing]\nhoming_timeout_s = true\n", "timing.homing_timeout_s"),
+        ("[inputs]\nmax_age_s = -1.0\n", "inputs.max_age_s"),
+        ("[inputs]\nmax_lead_s = nan\n", "inputs.max_lead_s"),
+        ("[services]\nrequired = 'trajectory'\n", "services.required"),
+        ("[services]\nrequired = ['trajectory', 3]\n", "services.required[1]"),
+        ("[services]\nrequired = ['trajectory', 'a/b']\n", "services.required[1]"),
+        ("[services]\nrequired = ['supervisor']\n", "services.required"),
+        ("timing = 3\n", "timing"),
+    ],
+)
 def test_supervisor_config_errors_name_the_field(tmp_path, text, field):
     path = tmp_path / "supervisor.toml"
     path.write_text(text)
@@ -38,14 +42,17 @@ def test_supervisor_config_errors_name_the_field(tmp_path, text, field):
     assert err.value.field == field
 
 
-@pytest.mark.parametrize("text, field", [
-    ("[output]\ndir = ''\n", "output.dir"),
-    ("[output]\ndir = 5\n", "output.dir"),
-    ("[flush]\nperiod_s = 0\n", "flush.period_s"),
-    ("[rotate]\nmax_size_mb = -5\n", "rotate.max_size_mb"),
-    ("[rotate]\nmax_duration_s = inf\n", "rotate.max_duration_s"),
-    ("[report]\nperiod_s = [1]\n", "report.period_s"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("[output]\ndir = ''\n", "output.dir"),
+        ("[output]\ndir = 5\n", "output.dir"),
+        ("[flush]\nperiod_s = 0\n", "flush.period_s"),
+        ("[rotate]\nmax_size_mb = -5\n", "rotate.max_size_mb"),
+        ("[rotate]\nmax_duration_s = inf\n", "rotate.max_duration_s"),
+        ("[report]\nperiod_s = [1]\n", "report.period_s"),
+    ],
+)
 def test_recorder_config_errors_name_the_field(tmp_path, text, field):
     path = tmp_path / "recorder.toml"
     path.write_text(text)

@@ -1,5 +1,6 @@
 """The tool publisher's child process (services/kinematics/tool.py): its command line follows
 the service's flags, and a child that does not come up is a clear start-up error."""
+
 import argparse
 import sys
 
@@ -10,8 +11,16 @@ from services.kinematics.tool import ToolProcess, child_argv
 
 
 def args(**change) -> argparse.Namespace:
-    base = dict(connect=["tcp/127.0.0.1:7447"], listen=None, mode="client", config=None, root="robot7/arm",
-                arm_config=None, tool_rate=50.0, log_level="WARNING")
+    base = dict(
+        connect=["tcp/127.0.0.1:7447"],
+        listen=None,
+        mode="client",
+        config=None,
+        root="robot7/arm",
+        arm_config=None,
+        tool_rate=50.0,
+        log_level="WARNING",
+    )
     return argparse.Namespace(**{**base, **change})
 
 
@@ -19,8 +28,15 @@ def test_the_child_gets_the_service_s_session_root_model_and_rate():
     argv = child_argv(args(config="client.json5", arm_config="arm.toml"))
     assert argv[1:3] == ["-m", "services.kinematics.tool"]
     flags = " ".join(argv[3:])
-    for part in ("--root robot7/arm", "--mode client", "--tool-rate 50.0", "--connect tcp/127.0.0.1:7447",
-                 "--config client.json5", "--arm-config arm.toml", "--log-level WARNING"):
+    for part in (
+        "--root robot7/arm",
+        "--mode client",
+        "--tool-rate 50.0",
+        "--connect tcp/127.0.0.1:7447",
+        "--config client.json5",
+        "--arm-config arm.toml",
+        "--log-level WARNING",
+    ):
         assert part in flags
 
 

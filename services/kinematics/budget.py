@@ -7,6 +7,7 @@ candidates of every pose from the grid alone; a request over any cap below is re
 `too_large` naming what to change. The caps hold for every client, the read-only viewer role
 included (docs/kinematics.md, "Work per request").
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,36 +32,47 @@ class RequestCaps:
     #: solved at a time: bounds the memory of a request and the length of each numpy call
     #: (the GIL is held through one), so other threads get in between.
     chunk_candidates: int = 100_000
-    #: requests up to this many candidates are answered in the quick lane, the rest in the bulk lane.
+    #: requests up to this many candidates are answered in the quick lane, the rest in the bulk.
     quick_candidates: int = 50_000
 
 
 @dataclass(frozen=True)
 class Cost:
     candidates: int
-    solutions: int          # at most, before solving
-    reply_bytes: int        # at most, before solving
+    solutions: int  # at most, before solving
+    reply_bytes: int  # at most, before solving
 
 
 def cost_of(candidates: np.ndarray, max_solutions: np.ndarray | None) -> Cost:
     """The cost of poses with these candidate counts (N,) and caps (N,) (None: uncapped)."""
     sols = candidates if max_solutions is None else np.minimum(candidates, max_solutions)
     n_sols = int(sols.sum())
-    return Cost(int(candidates.sum()), n_sols, n_sols * SOLUTION_BYTES + len(candidates) * POSE_REPLY_BYTES)
+    return Cost(
+        int(candidates.sum()), n_sols, n_sols * SOLUTION_BYTES + len(candidates) * POSE_REPLY_BYTES
+    )
 
 
 def check(cost: Cost, caps: RequestCaps, field: str) -> None:
     """Raise TooLargeError naming `field` when `cost` is over a cap."""
     hint = "fewer poses, a coarser step, or max_solutions"
     if cost.candidates > caps.max_candidates:
-        raise TooLargeError(field, f"needs {cost.candidates:,} IK candidates, more than the {caps.max_candidates:,} "
-                                   f"a request may take: use {hint}")
+        raise TooLargeError(
+            field,
+            f"needs {cost.candidates:,} IK candidates, more than the {caps.max_candidates:,} "
+            f"a request may take: use {hint}",
+        )
     if cost.solutions > caps.max_solutions:
-        raise TooLargeError(field, f"may return {cost.solutions:,} solutions, more than the {caps.max_solutions:,} "
-                                   f"a reply may hold: use {hint}")
+        raise TooLargeError(
+            field,
+            f"may return {cost.solutions:,} solutions, more than the {caps.max_solutions:,} "
+            f"a reply may hold: use {hint}",
+        )
     if cost.reply_bytes > caps.max_reply_bytes:
-        raise TooLargeError(field, f"may need a reply of {cost.reply_bytes:,} bytes, more than "
-                                   f"{caps.max_reply_bytes:,}: use {hint}")
+        raise TooLargeError(
+            field,
+            f"may need a reply of {cost.reply_bytes:,} bytes, more than "
+            f"{caps.max_reply_bytes:,}: use {hint}",
+        )
 
 
 def chunks(candidates: np.ndarray, per_chunk: int) -> list[tuple[int, int]]:
@@ -68,6 +80,8 @@ def chunks(candidates: np.ndarray, per_chunk: int) -> list[tuple[int, int]]:
     pose's worth over it)."""
     before = np.cumsum(candidates) - candidates
     ids = before // max(per_chunk, 1)
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.zeros(0, dtype=int)
+    starts = (
+        np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.zeros(0, dtype=int)
+    )
     stops = np.r_[starts[1:], len(ids)]
     return list(zip(starts.tolist(), stops.tolist()))

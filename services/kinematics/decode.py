@@ -9,6 +9,7 @@ msgpack) is left to `unpack` and the usual validation, which name the problem. O
 an array longer than the batch maximum is refused `too_large` as soon as its header is read,
 before its items (and whatever follows) are decoded.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -38,14 +39,16 @@ def _walk(payload: bytes, key: str, max_len: int):
             if name == key and not isinstance(name, bool):
                 n = unpacker.read_array_header()
                 if n > max_len:
-                    raise TooLargeError(key, f"{n} items exceed the maximum of {max_len}")   # as fields.items
+                    raise TooLargeError(
+                        key, f"{n} items exceed the maximum of {max_len}"
+                    )  # as fields.items
                 out[name] = [unpacker.unpack() for _ in range(n)]
             else:
                 out[name] = unpacker.unpack()
-        if unpacker.tell() != len(payload):      # trailing bytes: unpack names them
+        if unpacker.tell() != len(payload):  # trailing bytes: unpack names them
             return _FALLBACK
         return out
     except TooLargeError:
         raise
-    except Exception:        # not a map, not an array, bad msgpack: the usual path names it
+    except Exception:  # not a map, not an array, bad msgpack: the usual path names it
         return _FALLBACK

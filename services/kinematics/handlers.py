@@ -3,6 +3,7 @@
 Bytes in, bytes out, no network: the queryables in `service.py` only move payloads. Every
 bad request raises MessageError (or TooLargeError) naming the field.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -14,16 +15,15 @@ from common.config import ArmModel
 from common.errors import MessageError
 from common.fields import items, vector
 from common.messages import FKReply, IKReply, JointState, ToolState, batch_items, unpack
+from hybrid_arm.kinematics.core import ArmKinematics, IKResult
+from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from hybrid_arm.kinematics.single import solve_full_pose
 from services.kinematics import binary
 from services.kinematics.budget import Cost, RequestCaps, check, chunks, cost_of
-from hybrid_arm.kinematics.core import ArmKinematics, IKResult
 from services.kinematics.decode import unpack_batch
 from services.kinematics.ik_requests import PoseBatch, parse_poses, validated_request
-from hybrid_arm.kinematics.single import solve_full_pose
-from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
 
-
-#: Payloads larger than this are decoded a pose at a time (decode.py): one unpackb call holds the GIL.
+#: Payloads larger than this are decoded a pose at a time (decode.py): one unpackb holds the GIL.
 STREAM_DECODE_BYTES = 64 * 1024
 
 
@@ -34,17 +34,20 @@ class IKJob:
 
     reply: bytes | None = None
     batch: PoseBatch | None = None
-    candidates: np.ndarray | None = None     # (N,) per pose
+    candidates: np.ndarray | None = None  # (N,) per pose
     cost: Cost | None = None
     single: bool = False
-    binary: bool = False       # arrays as bytes in and out (binary.py)
+    binary: bool = False  # arrays as bytes in and out (binary.py)
 
 
 class KinematicsHandlers:
     def __init__(self, model: ArmModel, caps: RequestCaps = RequestCaps()):
         self.model, self.caps = model, caps
         self.kin = ArmKinematics(model)
-        self._limits = (self.kin.lower.tolist(), self.kin.upper.tolist())   # for the scalar single-pose path
+        self._limits = (
+            self.kin.lower.tolist(),
+            self.kin.upper.tolist(),
+        )  # for the scalar single-pose path
 
     # ------------------------------------------------------------------ arm/ik
     def ik(self, payload: bytes) -> bytes:
@@ -58,16 +61,26 @@ class KinematicsHandlers:
         poses = batch_items(data, "poses", self.model.max_batch)
         if poses is None:
             req = validated_request(data, "", self.model)
-            if req.orientation is not None:       # one full pose: plain floats beat numpy here
-                answer = solve_full_pose(self.model, *self._limits, req.position, req.orientation,
-                                         req.seed, req.max_solutions)
+            if req.orientation is not None:  # one full pose: plain floats beat numpy here
+                answer = solve_full_pose(
+                    self.model,
+                    *self._limits,
+                    req.position,
+                    req.orientation,
+                    req.seed,
+                    req.max_solutions,
+                )
                 if answer is not None:
                     return IKJob(reply=IKReply.pack_trusted(solutions=answer[0], reason=answer[1]))
             return self._costed(parse_poses([data], self.model, lambda i: ""), "step", single=True)
         return self._costed(parse_poses(poses, self.model), "poses")
 
-    def _costed(self, batch: PoseBatch, field: str, single: bool = False, binary: bool = False) -> IKJob:
-        candidates = self.kin.candidate_counts(batch.position, batch.full, batch.orientation, batch.pitch, batch.step)
+    def _costed(
+        self, batch: PoseBatch, field: str, single: bool = False, binary: bool = False
+    ) -> IKJob:
+        candidates = self.kin.candidate_counts(
+            batch.position, batch.full, batch.orientation, batch.pitch, batch.step
+        )
         cost = cost_of(candidates, batch.max_solutions)
         check(cost, self.caps, field)
         return IKJob(batch=batch, candidates=candidates, cost=cost, single=single, binary=binary)
@@ -78,7 +91,7 @@ class KinematicsHandlers:
             return job.reply
         if job.single:
             return IKReply.pack_trusted(**self.solve(job.batch)[0])
-        if job.binary:         # one mode for every pose: one solver call a chunk
+        if job.binary:  # one mode for every pose: one solver call a chunk
             reply = binary.BinaryReply()
             solver = self._solve_full if job.batch.full[0] else self._solve_paper
             for start, stop in chunks(job.candidates, self.caps.chunk_candidates):
@@ -87,7 +100,11 @@ class KinematicsHandlers:
         # Packed a chunk at a time: the reply is held as bytes, not as lists of Python floats
         # (~5x the memory).
         packer = msgpack.Packer(use_bin_type=True)
-        parts = [packer.pack_map_header(1), packer.pack("results"), packer.pack_array_header(len(job.batch))]
+        parts = [
+            packer.pack_map_header(1),
+            packer.pack("results"),
+            packer.pack_array_header(len(job.batch)),
+        ]
         for start, stop in chunks(job.candidates, self.caps.chunk_candidates):
             parts.extend(packer.pack(reply) for reply in self.solve(job.batch.take(start, stop)))
         return b"".join(parts)
@@ -95,8 +112,10 @@ class KinematicsHandlers:
     def solve(self, batch: PoseBatch) -> list[dict]:
         """Replies for validated poses, full poses and the paper's mode together, in input order."""
         out: list[dict | None] = [None] * len(batch)
-        for idx, solver in ((np.flatnonzero(batch.full), self._solve_full),
-                            (np.flatnonzero(~batch.full), self._solve_paper)):
+        for idx, solver in (
+            (np.flatnonzero(batch.full), self._solve_full),
+            (np.flatnonzero(~batch.full), self._solve_paper),
+        ):
             if len(idx) == len(batch):
                 return _replies(solver(batch, slice(None)))
             if len(idx):
@@ -106,18 +125,31 @@ class KinematicsHandlers:
 
     @staticmethod
     def _extras(b: PoseBatch, idx):
-        return (None if b.seed is None else b.seed[idx],
-                None if b.max_solutions is None else b.max_solutions[idx])
+        return (
+            None if b.seed is None else b.seed[idx],
+            None if b.max_solutions is None else b.max_solutions[idx],
+        )
 
     def _solve_full(self, b: PoseBatch, idx) -> IKResult:
         seed, cap = self._extras(b, idx)
-        return self.kin.ik_pose(b.position[idx], quat_to_matrix(b.orientation[idx]),
-                                seed=seed, max_solutions=cap, step=b.step[idx])
+        return self.kin.ik_pose(
+            b.position[idx],
+            quat_to_matrix(b.orientation[idx]),
+            seed=seed,
+            max_solutions=cap,
+            step=b.step[idx],
+        )
 
     def _solve_paper(self, b: PoseBatch, idx) -> IKResult:
         seed, cap = self._extras(b, idx)
-        return self.kin.ik_pitch(b.position[idx], b.pitch[idx], b.roll[idx], step=b.step[idx],
-                                 seed=seed, max_solutions=cap)
+        return self.kin.ik_pitch(
+            b.position[idx],
+            b.pitch[idx],
+            b.roll[idx],
+            step=b.step[idx],
+            seed=seed,
+            max_solutions=cap,
+        )
 
     def _decode(self, payload: bytes, key: str):
         if len(payload) <= STREAM_DECODE_BYTES:
@@ -132,22 +164,33 @@ class KinematicsHandlers:
         if "joints" not in data:
             raise MessageError("joints", "missing (required)")
         raw = data["joints"]
-        batch = isinstance(raw, (list, tuple)) and len(raw) > 0 and isinstance(raw[0], (list, tuple))
+        batch = (
+            isinstance(raw, (list, tuple)) and len(raw) > 0 and isinstance(raw[0], (list, tuple))
+        )
         rows = items("joints", raw, self.model.max_batch) if batch else [raw]
-        joints = np.array([_joint_row(f"joints[{i}]" if batch else "joints", r) for i, r in enumerate(rows)])
+        joints = np.array(
+            [_joint_row(f"joints[{i}]" if batch else "joints", r) for i, r in enumerate(rows)]
+        )
         closes = self.kin.linkage_closes(joints)
         if not closes.all():
             bad = int(np.flatnonzero(~closes)[0])
-            raise MessageError(f"joints[{bad}]" if batch else "joints",
-                               f"slider2 - slider1 must be within e2 +- 2 d1 "
-                               f"[{self.model.e2_m - 2 * self.model.d1_m:g}, {self.model.e2_m + 2 * self.model.d1_m:g}] m "
-                               "for the linkage to close")
+            raise MessageError(
+                f"joints[{bad}]" if batch else "joints",
+                f"slider2 - slider1 must be within e2 +- 2 d1 "
+                f"[{self.model.e2_m - 2 * self.model.d1_m:g}, "
+                f"{self.model.e2_m + 2 * self.model.d1_m:g}] m "
+                "for the linkage to close",
+            )
         pos, rot = self.kin.fk(joints)
         quat = matrix_to_quat(rot)
         ok = self.kin.within_limits(joints)
-        if batch:       # FKReply's fields, each a list over the batch
-            return FKReply.pack_trusted(position=pos.tolist(), orientation=quat.tolist(), within_limits=ok.tolist())
-        return FKReply.pack_trusted(position=pos[0].tolist(), orientation=quat[0].tolist(), within_limits=bool(ok[0]))
+        if batch:  # FKReply's fields, each a list over the batch
+            return FKReply.pack_trusted(
+                position=pos.tolist(), orientation=quat.tolist(), within_limits=ok.tolist()
+            )
+        return FKReply.pack_trusted(
+            position=pos[0].tolist(), orientation=quat[0].tolist(), within_limits=bool(ok[0])
+        )
 
     # ------------------------------------------------------------------ arm/state/tool
     def tool_state(self, payload: bytes) -> bytes:
@@ -157,8 +200,11 @@ class KinematicsHandlers:
         if not self.kin.linkage_closes(joints)[0]:
             raise MessageError("position", "sliders put the linkage out of reach")
         pos, rot = self.kin.fk(joints)
-        return ToolState(stamp_ns=state.stamp_ns, position=tuple(pos[0].tolist()),
-                         orientation=tuple(matrix_to_quat(rot)[0].tolist())).to_bytes()
+        return ToolState(
+            stamp_ns=state.stamp_ns,
+            position=tuple(pos[0].tolist()),
+            orientation=tuple(matrix_to_quat(rot)[0].tolist()),
+        ).to_bytes()
 
 
 def _joint_row(name: str, row) -> tuple[float, ...]:
@@ -170,4 +216,7 @@ def _replies(result: IKResult) -> list[dict]:
     rows = result.joints.tolist()
     bounds = result.bounds().tolist()
     reasons = result.reasons.tolist()
-    return [{"solutions": rows[bounds[i]:bounds[i + 1]], "reason": reasons[i]} for i in range(len(reasons))]
+    return [
+        {"solutions": rows[bounds[i] : bounds[i + 1]], "reason": reasons[i]}
+        for i in range(len(reasons))
+    ]

@@ -6,6 +6,7 @@ checked for the whole batch at once with numpy. Anything the cheap path does not
 the first pose that fails a vectorized check, goes through `IKRequest.from_dict`, which
 raises the MessageError naming the field. The fast path never accepts what `IKRequest` refuses.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,7 +24,7 @@ _NAN6 = (math.nan,) * 6
 
 def _is_number(v) -> bool:
     t = type(v)
-    return t is float or t is int          # bool is not int here, as in IKRequest
+    return t is float or t is int  # bool is not int here, as in IKRequest
 
 
 def _is_vector(v, n: int) -> bool:
@@ -34,24 +35,31 @@ def _is_vector(v, n: int) -> bool:
 class PoseBatch:
     """Validated poses as arrays, in request order."""
 
-    position: np.ndarray      # (N, 3)
-    full: np.ndarray          # (N,) bool: orientation given (else pitch)
-    orientation: np.ndarray   # (N, 4), NaN where pitch is given
-    pitch: np.ndarray         # (N,), NaN where orientation is given
-    roll: np.ndarray          # (N,)
-    step: np.ndarray          # (N,) m
-    seed: np.ndarray | None   # (N, 6), NaN rows for no seed; None when no pose has one
-    max_solutions: np.ndarray | None   # (N,) int64, NO_CAP for none
+    position: np.ndarray  # (N, 3)
+    full: np.ndarray  # (N,) bool: orientation given (else pitch)
+    orientation: np.ndarray  # (N, 4), NaN where pitch is given
+    pitch: np.ndarray  # (N,), NaN where orientation is given
+    roll: np.ndarray  # (N,)
+    step: np.ndarray  # (N,) m
+    seed: np.ndarray | None  # (N, 6), NaN rows for no seed; None when no pose has one
+    max_solutions: np.ndarray | None  # (N,) int64, NO_CAP for none
 
     def __len__(self) -> int:
         return len(self.position)
 
-    def take(self, start: int, stop: int) -> "PoseBatch":
+    def take(self, start: int, stop: int) -> PoseBatch:
         """Poses [start, stop), as views."""
         sl = slice(start, stop)
-        return PoseBatch(self.position[sl], self.full[sl], self.orientation[sl], self.pitch[sl], self.roll[sl],
-                         self.step[sl], None if self.seed is None else self.seed[sl],
-                         None if self.max_solutions is None else self.max_solutions[sl])
+        return PoseBatch(
+            self.position[sl],
+            self.full[sl],
+            self.orientation[sl],
+            self.pitch[sl],
+            self.roll[sl],
+            self.step[sl],
+            None if self.seed is None else self.seed[sl],
+            None if self.max_solutions is None else self.max_solutions[sl],
+        )
 
 
 def validated_request(data, prefix: str, model: ArmModel) -> IKRequest:
@@ -69,7 +77,7 @@ def parse_poses(poses: list, model: ArmModel, prefix_of=lambda i: f"poses[{i}]."
     default_step = model.default_step_m
     for i, d in enumerate(poses):
         if not _looks_valid(d):
-            r = validated_request(d, prefix_of(i), model)   # raises, or d was valid after all
+            r = validated_request(d, prefix_of(i), model)  # raises, or d was valid after all
             d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in r.to_dict().items()}
         position.append(d["position"])
         o = d.get("orientation")
@@ -97,7 +105,9 @@ def parse_poses(poses: list, model: ArmModel, prefix_of=lambda i: f"poses[{i}]."
     bad = _first_out_of_range(batch, model, np.array(has_seed))
     if bad is not None:
         validated_request(poses[bad], prefix_of(bad), model)
-        raise MessageError(prefix_of(bad).rstrip("."), "invalid pose")   # not reached: the line above names it
+        raise MessageError(
+            prefix_of(bad).rstrip("."), "invalid pose"
+        )  # not reached: the line above names it
     return batch
 
 
@@ -119,7 +129,7 @@ def _looks_valid(d) -> bool:
     if s is not None and not _is_vector(s, 6):
         return False
     c = d.get("max_solutions")
-    return c is None or (type(c) is int and 1 <= c <= NO_CAP)     # beyond int64: IKRequest names it
+    return c is None or (type(c) is int and 1 <= c <= NO_CAP)  # beyond int64: IKRequest names it
 
 
 def _first_out_of_range(b: PoseBatch, model: ArmModel, has_seed: np.ndarray) -> int | None:

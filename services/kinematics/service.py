@@ -9,14 +9,15 @@ cost (`budget.py`, known before any work) is small, the bulk lane the rest, so a
 is not stuck behind a maximal one. A full lane answers `busy` at once. arm/state/tool is
 published by a child process (tool.py), so the 500 Hz joint states never reach this one.
 """
+
 from __future__ import annotations
 
 import gc
 import logging
 import queue
 import threading
+from collections.abc import Callable
 from contextlib import ExitStack
-from typing import Callable
 
 import zenoh
 
@@ -29,20 +30,35 @@ from services.kinematics.tool import TOOL_RATE_HZ, ToolProcess, child_argv
 log = logging.getLogger("kinematics")
 NAME = "kinematics"
 
-QUICK_PAYLOAD_BYTES = 4096        # a request this small is costed in the quick lane
-QUICK_QUEUE, BULK_QUEUE = 64, 4   # queries waiting per lane; more are answered busy
-DISPATCH_QUEUE = 256              # queries Zenoh holds for a dispatcher (routing them takes microseconds)
+QUICK_PAYLOAD_BYTES = 4096  # a request this small is costed in the quick lane
+QUICK_QUEUE, BULK_QUEUE = 64, 4  # queries waiting per lane; more are answered busy
+DISPATCH_QUEUE = 256  # queries Zenoh holds for a dispatcher (routing them takes microseconds)
 STOP_TIMEOUT_S = 5.0
 
 
 def add_arguments(parser) -> None:
     caps = RequestCaps()
-    parser.add_argument("--tool-rate", type=float, default=TOOL_RATE_HZ, metavar="HZ",
-                        help=f"most arm/state/tool per second (default {TOOL_RATE_HZ:g}; 0: every joint state)")
-    parser.add_argument("--max-candidates", type=int, default=caps.max_candidates, metavar="N",
-                        help=f"IK candidates per arm/ik request (default {caps.max_candidates:,}); more: too_large")
-    parser.add_argument("--max-solutions", type=int, default=caps.max_solutions, metavar="N",
-                        help=f"solutions per arm/ik reply (default {caps.max_solutions:,}); more: too_large")
+    parser.add_argument(
+        "--tool-rate",
+        type=float,
+        default=TOOL_RATE_HZ,
+        metavar="HZ",
+        help=f"most arm/state/tool per second (default {TOOL_RATE_HZ:g}; 0: every joint state)",
+    )
+    parser.add_argument(
+        "--max-candidates",
+        type=int,
+        default=caps.max_candidates,
+        metavar="N",
+        help=f"IK candidates per arm/ik request (default {caps.max_candidates:,}); more: too_large",
+    )
+    parser.add_argument(
+        "--max-solutions",
+        type=int,
+        default=caps.max_solutions,
+        metavar="N",
+        help=f"solutions per arm/ik reply (default {caps.max_solutions:,}); more: too_large",
+    )
 
 
 class _Lane:
@@ -65,7 +81,7 @@ class _Lane:
         while (item := self.queue.get()) is not None:
             try:
                 self.work(item)
-            except Exception:        # answer() never raises; this is a bug, not a reason to stop
+            except Exception:  # answer() never raises; this is a bug, not a reason to stop
                 log.exception("%s lane", self.name)
 
     def stop(self) -> None:
@@ -86,7 +102,7 @@ def _finish(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
     # congested link waited past Zenoh's 5 s block limit, which closes the transport: the
     # service lost its session (and the supervisor would fault the arm) instead of one reply.
     answer(query, handle)
-    query.drop()         # the final reply goes now, not when the object is collected
+    query.drop()  # the final reply goes now, not when the object is collected
 
 
 class _Queries:
@@ -103,8 +119,9 @@ class _Queries:
 
     def declare(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Queryable:
         queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(DISPATCH_QUEUE))
-        thread = threading.Thread(target=self._dispatch, args=(queryable, kind), name=f"kinematics-{kind}",
-                                  daemon=True)
+        thread = threading.Thread(
+            target=self._dispatch, args=(queryable, kind), name=f"kinematics-{kind}", daemon=True
+        )
         self._dispatchers.append(thread)
         return queryable
 
@@ -115,8 +132,8 @@ class _Queries:
     def _dispatch(self, queryable: zenoh.Queryable, kind: str) -> None:
         while True:
             try:
-                query = queryable.recv()          # waits without the GIL
-            except zenoh.ZError:                  # the session closed: the service is stopping
+                query = queryable.recv()  # waits without the GIL
+            except zenoh.ZError:  # the session closed: the service is stopping
                 return
             size = len(query.payload) if query.payload is not None else 0
             lane = self.quick if size <= QUICK_PAYLOAD_BYTES else self.bulk
@@ -135,7 +152,9 @@ class _Queries:
         hop less than through a lane (in the loaded stack, a hop cost 1.3 ms at the median).
         None when it is bad (the lane answers, naming the field)."""
         try:
-            return self.handlers.ik_job(query.payload.to_bytes() if query.payload is not None else b"")
+            return self.handlers.ik_job(
+                query.payload.to_bytes() if query.payload is not None else b""
+            )
         except MessageError:
             return None
 
@@ -144,7 +163,11 @@ class _Queries:
         if kind == "ik":
             if job is None:
                 job = self._parsed(query)
-            if job is not None and job.reply is None and job.cost.candidates > self.handlers.caps.quick_candidates:
+            if (
+                job is not None
+                and job.reply is None
+                and job.cost.candidates > self.handlers.caps.quick_candidates
+            ):
                 if not self.bulk.offer((kind, query, job)):
                     _busy(query, "bulk")
                 return
@@ -173,8 +196,10 @@ class KinematicsService:
         # less often saves ~10% of its time.
         gc.set_threshold(50_000, 20, 20)
         args = ctx.args
-        caps = RequestCaps(max_candidates=getattr(args, "max_candidates", RequestCaps.max_candidates),
-                           max_solutions=getattr(args, "max_solutions", RequestCaps.max_solutions))
+        caps = RequestCaps(
+            max_candidates=getattr(args, "max_candidates", RequestCaps.max_candidates),
+            max_solutions=getattr(args, "max_solutions", RequestCaps.max_solutions),
+        )
         self.handlers = KinematicsHandlers(ctx.model, caps)
         self.tool = ToolProcess(child_argv(args))
         self._stack = ExitStack()

@@ -10,6 +10,7 @@ on its own. Bad joint states are dropped, counted and reported (`dropped_inputs`
 
     python -m services.kinematics.tool --connect ENDPOINT [--tool-rate HZ]   (started for you)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,11 +35,13 @@ from common.session import local_endpoint, session_config_from_args
 from services.kinematics.handlers import KinematicsHandlers
 
 log = logging.getLogger("kinematics.tool")
-SOURCE = "kinematics"             # its faults are the kinematics service's
-TOOL_RATE_HZ = 100.0              # arm/state/tool at most this often: the bridge's 500 Hz FK cost a third of a core
+SOURCE = "kinematics"  # its faults are the kinematics service's
+TOOL_RATE_HZ = (
+    100.0  # arm/state/tool at most this often: the bridge's 500 Hz FK cost a third of a core
+)
 STOP_TIMEOUT_S = 5.0
-READY_TIMEOUT_S = 30.0            # for the child's first "ready"
-RESTART_PAUSE_S = 1.0             # between restarts of a child that exited on its own
+READY_TIMEOUT_S = 30.0  # for the child's first "ready"
+RESTART_PAUSE_S = 1.0  # between restarts of a child that exited on its own
 PR_SET_PDEATHSIG = 1
 
 
@@ -46,20 +49,28 @@ class ToolPublisher:
     """arm/state/tool from arm/state/joints, at most `rate_hz`: the newest state when due (so
     it is never stale by more than one bridge cycle). Bad states are dropped and counted."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, handlers: KinematicsHandlers, rate_hz: float,
-                 drops: DropCounter):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        handlers: KinematicsHandlers,
+        rate_hz: float,
+        drops: DropCounter,
+    ):
         self.handlers, self.drops, self.key = handlers, drops, keys.state_joints
         self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.001
         self.every = rate_hz <= 0
         self.publisher = session.declare_publisher(keys.state_tool, encoding=ENCODING)
-        self.sub = session.declare_subscriber(keys.state_joints, zenoh.handlers.RingChannel(64 if self.every else 1))
+        self.sub = session.declare_subscriber(
+            keys.state_joints, zenoh.handlers.RingChannel(64 if self.every else 1)
+        )
 
     def run(self, stop: threading.Event) -> None:
         next_due = next_flush = time.monotonic()
         while not stop.wait(max(next_due - time.monotonic(), 0.0)):
             now = time.monotonic()
             next_due = max(next_due + self.period_s, now)
-            if now >= next_flush:          # the summary of drops since the last warning
+            if now >= next_flush:  # the summary of drops since the last warning
                 next_flush = now + 1.0
                 self.drops.flush()
             newest = None
@@ -85,9 +96,19 @@ def child_argv(args: argparse.Namespace) -> list[str]:
     """The child's command line: the parent's session, root, model and rate (a parent that only
     listens is connected to on its listen endpoints; a router's child is a client)."""
     connect = args.connect or [local_endpoint(e) for e in (args.listen or [])]
-    argv = [sys.executable, "-m", "services.kinematics.tool", "--root", args.root,
-            "--mode", "client" if args.mode == "router" else args.mode,
-            "--tool-rate", str(getattr(args, "tool_rate", TOOL_RATE_HZ)), "--log-level", args.log_level]
+    argv = [
+        sys.executable,
+        "-m",
+        "services.kinematics.tool",
+        "--root",
+        args.root,
+        "--mode",
+        "client" if args.mode == "router" else args.mode,
+        "--tool-rate",
+        str(getattr(args, "tool_rate", TOOL_RATE_HZ)),
+        "--log-level",
+        args.log_level,
+    ]
     for endpoint in connect:
         argv += ["--connect", endpoint]
     if args.config:
@@ -122,13 +143,16 @@ class ToolProcess:
         said, first = threading.Event(), []
 
         def read_first_line() -> None:
-            first.append(self.proc.stdout.readline())      # b"" when it exits first
+            first.append(self.proc.stdout.readline())  # b"" when it exits first
             said.set()
+
         threading.Thread(target=read_first_line, daemon=True).start()
         if not said.wait(timeout_s) or first[0] != b"ready\n":
             self.close()
-            raise ArmError(f"the tool publisher did not start within {timeout_s:g} s "
-                           f"(exit code {self.proc.returncode})")
+            raise ArmError(
+                f"the tool publisher did not start within {timeout_s:g} s "
+                f"(exit code {self.proc.returncode})"
+            )
         self._thread.start()
 
     def _spawn(self) -> subprocess.Popen:
@@ -169,20 +193,22 @@ def _serve(args: argparse.Namespace, stop: threading.Event) -> None:
         parent = os.getppid()
         watcher = threading.Thread(target=lambda: _watch_parent(parent, stop), daemon=True)
         watcher.start()
-        print("ready", flush=True)          # the parent waits for this line (ToolProcess.start)
+        print("ready", flush=True)  # the parent waits for this line (ToolProcess.start)
         tool.run(stop)
         tool.close()
         fault_pub.undeclare()
 
 
 def _watch_parent(parent: int, stop: threading.Event) -> None:
-    while not stop.wait(0.5):            # where PR_SET_PDEATHSIG is missing
+    while not stop.wait(0.5):  # where PR_SET_PDEATHSIG is missing
         if os.getppid() != parent:
             stop.set()
 
 
 def main() -> int:
-    parser = service_parser("kinematics.tool", "arm/state/tool from arm/state/joints (started by the kinematics)")
+    parser = service_parser(
+        "kinematics.tool", "arm/state/tool from arm/state/joints (started by the kinematics)"
+    )
     parser.add_argument("--tool-rate", type=float, default=TOOL_RATE_HZ, metavar="HZ")
     args = parser.parse_args()
     setup_logging(args.log_level)

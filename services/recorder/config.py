@@ -1,6 +1,7 @@
 """The recorder's configuration (`recorder.toml`): packaged defaults overlaid with
 `--recorder-config FILE` or $RECORDER_CONFIG. Problems are ConfigErrors naming the field.
 Every value comes from the file (the packaged one holds them all)."""
+
 from __future__ import annotations
 
 import os
@@ -22,8 +23,12 @@ class RecorderConfig:
     report_period_s: float
 
 
-_POSITIVE = {"flush_period_s": "flush.period_s", "rotate_max_size_mb": "rotate.max_size_mb",
-             "rotate_max_duration_s": "rotate.max_duration_s", "report_period_s": "report.period_s"}
+_POSITIVE = {
+    "flush_period_s": "flush.period_s",
+    "rotate_max_size_mb": "rotate.max_size_mb",
+    "rotate_max_duration_s": "rotate.max_duration_s",
+    "report_period_s": "report.period_s",
+}
 _path = text(error=ConfigError)
 
 

@@ -6,6 +6,7 @@ A forward gap larger than its publisher could have sent since the previous messa
 with another count, or a bad counter), not losses: a jump to 2^32 is not four billion
 missing messages.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -20,9 +21,9 @@ SLACK_S = 1.0
 @dataclass
 class ChannelCount:
     received: int = 0
-    dropped: int = 0          # missing sequence numbers
-    restarts: int = 0         # the counter went backwards (or repeated)
-    jumps: int = 0            # the counter leapt further than its publisher could have sent
+    dropped: int = 0  # missing sequence numbers
+    restarts: int = 0  # the counter went backwards (or repeated)
+    jumps: int = 0  # the counter leapt further than its publisher could have sent
     last: int | None = None
     last_ns: int | None = None
 
@@ -36,15 +37,19 @@ def plausible_missing(elapsed_ns: int) -> float:
 class MessageCounter:
     channels: dict[str, ChannelCount] = field(default_factory=dict)
 
-    def observe(self, topic: str, sequence: int | None = None, received_ns: int | None = None) -> int:
-        """Count one message received at `received_ns`; returns how many were missing just before it."""
+    def observe(
+        self, topic: str, sequence: int | None = None, received_ns: int | None = None
+    ) -> int:
+        """Count one message received at `received_ns`; how many were missing just before it."""
         ch = self.channels.setdefault(topic, ChannelCount())
         ch.received += 1
         missing = 0
         if sequence is not None:
             if ch.last is not None and sequence > ch.last:
                 gap = sequence - ch.last - 1
-                elapsed = 0 if received_ns is None or ch.last_ns is None else received_ns - ch.last_ns
+                elapsed = (
+                    0 if received_ns is None or ch.last_ns is None else received_ns - ch.last_ns
+                )
                 if gap <= plausible_missing(elapsed):
                     missing = gap
                 else:

@@ -1,13 +1,14 @@
 """The recorder's files: one MCAP at a time, named by root and start time, rotated by size and
 duration. Each file is complete on its own: its own channels, schemas and metadata."""
+
 from __future__ import annotations
 
 import datetime as dt
 import logging
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from common.mcaplog import LogWriter
 from common.schemas import message_type, schema_for
@@ -16,8 +17,14 @@ log = logging.getLogger("recorder.files")
 
 
 class RotatingLog:
-    def __init__(self, directory: str | Path, root: str, metadata: Callable[[int], dict[str, dict[str, str]]],
-                 max_size_bytes: float, max_duration_s: float):
+    def __init__(
+        self,
+        directory: str | Path,
+        root: str,
+        metadata: Callable[[int], dict[str, dict[str, str]]],
+        max_size_bytes: float,
+        max_duration_s: float,
+    ):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         # An existing directory may still refuse files (a volume owned by root, a read-only
@@ -41,7 +48,14 @@ class RotatingLog:
         log.info("recording to %s", path)
         self.part += 1
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None, sequence: int = 0) -> None:
+    def write(
+        self,
+        topic: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int | None,
+        sequence: int = 0,
+    ) -> None:
         if self.writer is None:
             self._open()
         schema = self._schemas.get(topic)
@@ -55,8 +69,10 @@ class RotatingLog:
         if self.writer is None:
             return
         self.writer.flush()
-        if (self.writer.bytes_written >= self.max_size_bytes
-                or time.monotonic() - self._opened >= self.max_duration_s):
+        if (
+            self.writer.bytes_written >= self.max_size_bytes
+            or time.monotonic() - self._opened >= self.max_duration_s
+        ):
             self.close()
 
     @property

@@ -16,6 +16,7 @@ that fails for any reason is fatal: a `recorder_failed` fault on `arm/fault`, th
 token dropped (the process stops itself with SIGTERM), and a non-zero exit (`WRITER_FAILED`),
 so `armctl up` or compose restart it and `armctl health recorder` says so.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,7 +34,8 @@ from pathlib import Path
 
 import zenoh
 
-from common.config import ENV_VAR as ARM_MODEL_ENV, load_overlaid_toml
+from common.config import ENV_VAR as ARM_MODEL_ENV
+from common.config import load_overlaid_toml
 from common.errors import ConfigError
 from common.messages import ENCODING, AliveEvent, Fault, RecorderStats, unpack
 from common.service import ServiceContext
@@ -42,7 +44,7 @@ from services.recorder.counter import SEQUENCE_FIELD, MessageCounter
 from services.recorder.files import RotatingLog
 
 NAME = "recorder"
-INBOX_CAPACITY = 200_000          # samples; over a minute of the full stack, were the writer to stall
+INBOX_CAPACITY = 200_000  # samples; over a minute of the full stack, were the writer to stall
 INT64_MAX = 2**63 - 1
 #: Set when the writer failed: the process then exits non-zero (services/recorder/__main__.py).
 WRITER_FAILED = threading.Event()
@@ -51,8 +53,16 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", metavar="DIR", help="directory for the MCAP files (default: recorder.toml output.dir)")
-    parser.add_argument("--recorder-config", metavar="FILE.toml", help="overrides of recorder.toml (or $RECORDER_CONFIG)")
+    parser.add_argument(
+        "--out",
+        metavar="DIR",
+        help="directory for the MCAP files (default: recorder.toml output.dir)",
+    )
+    parser.add_argument(
+        "--recorder-config",
+        metavar="FILE.toml",
+        help="overrides of recorder.toml (or $RECORDER_CONFIG)",
+    )
 
 
 def arrival_ns(sample: zenoh.Sample) -> int:
@@ -68,9 +78,14 @@ def software_version() -> dict[str, str]:
         out["version"] = package_metadata.version("hybrid-arm")
     except package_metadata.PackageNotFoundError:
         out["version"] = "unknown"
-    try:         # a source checkout also says which commit (a container image may not have git)
-        out["commit"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                       text=True, timeout=5, check=True).stdout.strip()
+    try:  # a source checkout also says which commit (a container image may not have git)
+        out["commit"] = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         pass
     return out
@@ -78,11 +93,22 @@ def software_version() -> dict[str, str]:
 
 def file_metadata(root: str, arm_config: str | None, started_ns: int):
     """Metadata records of every file: the recorder's (root, host, software) and the arm model."""
-    model = load_overlaid_toml("common", "arm_model.toml", arm_config or os.environ.get(ARM_MODEL_ENV))
-    base = {"root": root, "host": socket.gethostname(), "started_ns": str(started_ns), **software_version()}
+    model = load_overlaid_toml(
+        "common", "arm_model.toml", arm_config or os.environ.get(ARM_MODEL_ENV)
+    )
+    base = {
+        "root": root,
+        "host": socket.gethostname(),
+        "started_ns": str(started_ns),
+        **software_version(),
+    }
 
     def for_part(part: int) -> dict[str, dict[str, str]]:
-        return {"recorder": {**base, "part": str(part)}, "arm_model": {"config_json": json.dumps(model)}}
+        return {
+            "recorder": {**base, "part": str(part)},
+            "arm_model": {"config_json": json.dumps(model)},
+        }
+
     return for_part
 
 
@@ -91,10 +117,15 @@ class Recorder:
 
     def __init__(self, ctx: ServiceContext, config: RecorderConfig, out_dir: str):
         self.keys, self.config = ctx.keys, config
-        self.files = RotatingLog(out_dir, ctx.keys.root, file_metadata(ctx.keys.root, ctx.args.arm_config, time.time_ns()),
-                                 config.rotate_max_size_mb * 1e6, config.rotate_max_duration_s)
+        self.files = RotatingLog(
+            out_dir,
+            ctx.keys.root,
+            file_metadata(ctx.keys.root, ctx.args.arm_config, time.time_ns()),
+            config.rotate_max_size_mb * 1e6,
+            config.rotate_max_duration_s,
+        )
         self.counter = MessageCounter()
-        self.alive_events: deque[tuple[str, bytes, int]] = deque()     # (key, payload, receive time)
+        self.alive_events: deque[tuple[str, bytes, int]] = deque()  # (key, payload, receive time)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._suffix_at = len(ctx.keys.root) + 1
@@ -102,22 +133,28 @@ class Recorder:
         self._declared = False
 
     @classmethod
-    def build(cls, ctx: ServiceContext) -> "Recorder":
+    def build(cls, ctx: ServiceContext) -> Recorder:
         config = load_recorder_config(ctx.args.recorder_config)
         out_dir = ctx.args.out or config.output_dir
         try:
             return cls(ctx, config, out_dir)
         except OSError as exc:
-            raise ConfigError("--out", f"cannot write MCAP files into {out_dir!r}: {exc.strerror or exc}") from None
+            raise ConfigError(
+                "--out", f"cannot write MCAP files into {out_dir!r}: {exc.strerror or exc}"
+            ) from None
 
     def declare(self, session: zenoh.Session, keys) -> None:
         self.stats_pub = session.declare_publisher(keys.recorder_stats, encoding=ENCODING)
         self.fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
-        self.sub = session.declare_subscriber(keys.everything, zenoh.handlers.FifoChannel(INBOX_CAPACITY))
-        self.alive_sub = session.liveliness().declare_subscriber(keys.alive("*"), self._on_alive, history=True)
+        self.sub = session.declare_subscriber(
+            keys.everything, zenoh.handlers.FifoChannel(INBOX_CAPACITY)
+        )
+        self.alive_sub = session.liveliness().declare_subscriber(
+            keys.alive("*"), self._on_alive, history=True
+        )
         self._declared = True
 
-    def _on_alive(self, sample: zenoh.Sample) -> None:       # rare: a callback that only queues
+    def _on_alive(self, sample: zenoh.Sample) -> None:  # rare: a callback that only queues
         now, key = time.time_ns(), str(sample.key_expr)
         event = AliveEvent(stamp_ns=now, key=key, alive=sample.kind == zenoh.SampleKind.PUT)
         self.alive_events.append((key, event.to_bytes(), now))
@@ -130,11 +167,11 @@ class Recorder:
         stamp, sequence = None, None
         try:
             data = unpack(payload)
-        except Exception:       # not msgpack: recorded as it came
+        except Exception:  # not msgpack: recorded as it came
             data = None
         if isinstance(data, dict):
             stamp = _count(data.get("stamp_ns"))
-            seq_field = SEQUENCE_FIELD.get(key[self._suffix_at:])
+            seq_field = SEQUENCE_FIELD.get(key[self._suffix_at :])
             if seq_field is not None:
                 sequence = _count(data.get(seq_field))
         self.counter.observe(key, sequence, received_ns)
@@ -150,7 +187,7 @@ class Recorder:
     def _run(self) -> None:
         try:
             self._loop()
-        except BaseException as exc:       # whatever it is, the recorder is no longer recording
+        except BaseException as exc:  # whatever it is, the recorder is no longer recording
             self._fail(exc)
 
     def _fail(self, exc: BaseException, stop: bool = True) -> None:
@@ -158,12 +195,19 @@ class Recorder:
         message = f"the writer stopped: {type(exc).__name__}: {exc}"
         log.error("%s", message, exc_info=exc)
         try:
-            self.fault_pub.put(Fault(stamp_ns=time.time_ns(), source=NAME, code="recorder_failed",
-                                     message=message[:1000], severity="warning").to_bytes())
+            self.fault_pub.put(
+                Fault(
+                    stamp_ns=time.time_ns(),
+                    source=NAME,
+                    code="recorder_failed",
+                    message=message[:1000],
+                    severity="warning",
+                ).to_bytes()
+            )
         except Exception:
             log.exception("could not publish the recorder_failed fault")
         if stop:
-            os.kill(os.getpid(), signal.SIGTERM)    # the runner drops the token and closes in order
+            os.kill(os.getpid(), signal.SIGTERM)  # the runner drops the token and closes in order
 
     def _loop(self) -> None:
         next_flush = next_report = time.monotonic()
@@ -176,24 +220,39 @@ class Recorder:
             if now >= next_report:
                 next_report = now + self.config.report_period_s
                 self._report()
-            self._stop.wait(min(0.01, self.config.flush_period_s / 4))   # pacing: batches of ~10 ms
+            self._stop.wait(min(0.01, self.config.flush_period_s / 4))  # pacing: batches of ~10 ms
 
     def _report(self) -> None:
         c = self.counter
-        self.stats_pub.put(RecorderStats(stamp_ns=time.time_ns(), path=self.files.current_path, messages=c.received,
-                                         bytes=self.files.bytes_written, dropped=c.dropped,
-                                         jumps=c.jumps).to_bytes())
+        self.stats_pub.put(
+            RecorderStats(
+                stamp_ns=time.time_ns(),
+                path=self.files.current_path,
+                messages=c.received,
+                bytes=self.files.bytes_written,
+                dropped=c.dropped,
+                jumps=c.jumps,
+            ).to_bytes()
+        )
         if c.dropped > self._reported_drops:
             worst = ", ".join(f"{t} {ch.dropped}" for t, ch in c.channels.items() if ch.dropped)
-            message = f"{c.dropped - self._reported_drops} messages missing since the last report (totals: {worst})"
+            missing = c.dropped - self._reported_drops
+            message = f"{missing} messages missing since the last report (totals: {worst})"
             log.warning("drops: %s", message)
-            self.fault_pub.put(Fault(stamp_ns=time.time_ns(), source=NAME, code="recorder_drops", message=message,
-                                     severity="warning").to_bytes())
+            self.fault_pub.put(
+                Fault(
+                    stamp_ns=time.time_ns(),
+                    source=NAME,
+                    code="recorder_drops",
+                    message=message,
+                    severity="warning",
+                ).to_bytes()
+            )
             self._reported_drops = c.dropped
 
     def close(self) -> None:
         """SIGTERM: stop, write what was queued, finish the file (indexes, summary)."""
-        if not self._declared:           # the start failed before everything was declared
+        if not self._declared:  # the start failed before everything was declared
             self.files.close()
             return
         self.alive_sub.undeclare()
@@ -204,15 +263,21 @@ class Recorder:
             if not WRITER_FAILED.is_set():
                 self._drain()
             self.files.close()
-        except Exception as exc:        # a failed writer's file stays as its complete chunks left it
+        except Exception as exc:  # a failed writer's file stays as its complete chunks left it
             if not WRITER_FAILED.is_set():
-                self._fail(exc, stop=False)     # stopping already
-            log.error("could not finish %s: %s: %s", self.files.current_path, type(exc).__name__, exc)
+                self._fail(exc, stop=False)  # stopping already
+            log.error(
+                "could not finish %s: %s: %s", self.files.current_path, type(exc).__name__, exc
+            )
         self.sub.undeclare()
         self.stats_pub.undeclare()
         self.fault_pub.undeclare()
-        log.info("recorded %d messages (%d missing) into %s", self.counter.received, self.counter.dropped,
-                 ", ".join(str(p) for p in self.files.paths) or "no file")
+        log.info(
+            "recorded %d messages (%d missing) into %s",
+            self.counter.received,
+            self.counter.dropped,
+            ", ".join(str(p) for p in self.files.paths) or "no file",
+        )
 
 
 def _count(value) -> int | None:

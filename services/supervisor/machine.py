@@ -6,6 +6,7 @@ starting or ending a goal, the drives dropping out) are handled by the `on_*` me
 it. The service carries out the actions (drive commands over `arm/cmd/**`) and reports back
 with `finish`; the machine never talks to anything.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -14,15 +15,21 @@ from common.messages import GOAL_MODES, MODES, OPERATION_ENABLED, REQUESTS
 
 # Actions the service carries out, in the order given.
 ENABLE, DISABLE, HOME, QUICK_STOP, FAULT_RESET, CANCEL_GOAL = (
-    "enable", "disable", "home", "quick_stop", "fault_reset", "cancel_goal")
+    "enable",
+    "disable",
+    "home",
+    "quick_stop",
+    "fault_reset",
+    "cancel_goal",
+)
 ACTIONS = (ENABLE, DISABLE, HOME, QUICK_STOP, FAULT_RESET, CANCEL_GOAL)
 
 
 @dataclass(frozen=True)
 class Transition:
     actions: tuple[str, ...]
-    target: str                  # the mode once every action succeeded
-    during: str | None = None    # the mode while the actions run (HOMING), else unchanged
+    target: str  # the mode once every action succeeded
+    during: str | None = None  # the mode while the actions run (HOMING), else unchanged
 
 
 def _t(target: str, *actions: str, during: str | None = None) -> Transition:
@@ -37,8 +44,13 @@ _STOP_AND_DISABLE = _t("OFF", QUICK_STOP, CANCEL_GOAL, DISABLE)
 TRANSITIONS: dict[str, dict[str, Transition]] = {
     "OFF": {"enable": _t("READY", ENABLE), "disable": _t("OFF", DISABLE), "estop": _ESTOP},
     "HOMING": {"disable": _STOP_AND_DISABLE, "estop": _ESTOP},
-    "READY": {"disable": _t("OFF", DISABLE), "home": _t("READY", HOME, during="HOMING"),
-              "teleop": _t("TELEOP"), "ready": _t("READY"), "estop": _ESTOP},
+    "READY": {
+        "disable": _t("OFF", DISABLE),
+        "home": _t("READY", HOME, during="HOMING"),
+        "teleop": _t("TELEOP"),
+        "ready": _t("READY"),
+        "estop": _ESTOP,
+    },
     "MOVING": {"ready": _t("READY", CANCEL_GOAL), "disable": _STOP_AND_DISABLE, "estop": _ESTOP},
     "TELEOP": {"ready": _t("READY"), "disable": _STOP_AND_DISABLE, "estop": _ESTOP},
     "HOLD_POSE": {"ready": _t("READY", CANCEL_GOAL), "disable": _STOP_AND_DISABLE, "estop": _ESTOP},
@@ -51,8 +63,8 @@ assert set(TRANSITIONS) == set(MODES) and all(set(t) <= set(REQUESTS) for t in T
 #: Modes in which the drives are meant to be OPERATION ENABLED.
 ENABLED_MODES = ("READY", "MOVING", "TELEOP", "HOLD_POSE", "HOMING")
 #: Modes that a goal of the trajectory service shows as.
-GOAL_MODE = {"hold_pose": "HOLD_POSE"}      # any other goal type: MOVING
-SERVICE_LOST = "service_lost: "      # the reason's prefix when a required service's token went
+GOAL_MODE = {"hold_pose": "HOLD_POSE"}  # any other goal type: MOVING
+SERVICE_LOST = "service_lost: "  # the reason's prefix when a required service's token went
 #: Characters of another service's text (a fault's message, the bridge's latched code) that a
 #: reason quotes: arm/mode goes out every second and into every log.
 QUOTE_CHARS = 300
@@ -86,6 +98,7 @@ class InvalidTransition(Exception):
 @dataclass(frozen=True)
 class Change:
     """What happened to the mode; `actions` are for the service to carry out now."""
+
     mode: str
     reason: str
     actions: tuple[str, ...] = ()
@@ -94,8 +107,9 @@ class Change:
 @dataclass(frozen=True)
 class Pending:
     """A request whose actions the service is running; hand it back to `finish`."""
+
     request: str
-    origin: str                  # the mode it was asked in
+    origin: str  # the mode it was asked in
     transition: Transition
 
     @property
@@ -108,10 +122,10 @@ class ModeMachine:
     mode: str = "OFF"
     since_ns: int = 0
     reason: str = "start-up"
-    missing: set[str] = field(default_factory=set)     # required services not alive now
-    goal_id: str = ""                                   # the goal that MOVING or HOLD_POSE shows
-    cancelled_goal: str = ""                            # its late "active" statuses are ignored
-    busy: Pending | None = None                         # the request whose actions are running
+    missing: set[str] = field(default_factory=set)  # required services not alive now
+    goal_id: str = ""  # the goal that MOVING or HOLD_POSE shows
+    cancelled_goal: str = ""  # its late "active" statuses are ignored
+    busy: Pending | None = None  # the request whose actions are running
 
     # ---------------------------------------------------------------- requests
     def allowed(self) -> tuple[str, ...]:
@@ -127,11 +141,20 @@ class ModeMachine:
             raise InvalidTransition(self.mode, request, self.allowed())
         interrupts = request == "estop" or (request == "disable" and self.mode == "HOMING")
         if self.busy is not None and not interrupts:
-            raise InvalidTransition(self.mode, request, ("estop",) + (("disable",) if self.mode == "HOMING" else ()),
-                                    f"{self.mode} is still carrying out {self.busy.request!r}")
+            raise InvalidTransition(
+                self.mode,
+                request,
+                ("estop",) + (("disable",) if self.mode == "HOMING" else ()),
+                f"{self.mode} is still carrying out {self.busy.request!r}",
+            )
         if request in ("enable", "reset") and self.missing:
-            raise InvalidTransition(self.mode, request, self.allowed(), f"{request} needs every required "
-                                    f"service alive; missing: {', '.join(sorted(self.missing))}")
+            raise InvalidTransition(
+                self.mode,
+                request,
+                self.allowed(),
+                f"{request} needs every required "
+                f"service alive; missing: {', '.join(sorted(self.missing))}",
+            )
         pending = Pending(request, self.mode, transition)
         self.busy = pending
         if CANCEL_GOAL in transition.actions and self.goal_id:
@@ -143,7 +166,7 @@ class ModeMachine:
     def finish(self, pending: Pending, error: str, now_ns: int) -> Change | None:
         """The actions of `pending` ended; `error` is empty when all of them succeeded."""
         if self.busy is not pending:
-            return None                          # overtaken by a later request (estop, disable)
+            return None  # overtaken by a later request (estop, disable)
         self.busy = None
         latched = self.mode in ("FAULT", "ESTOP")
         target = pending.transition.target
@@ -153,20 +176,24 @@ class ModeMachine:
             enabled = not error and (ENABLE in pending.actions or HOME in pending.actions)
             return Change(self.mode, self.reason, (QUICK_STOP,)) if enabled else None
         if error:
-            if target == "ESTOP":                # the stop command failed: still ESTOP, say why
+            if target == "ESTOP":  # the stop command failed: still ESTOP, say why
                 return self._set("ESTOP", f"emergency stop; {error}", now_ns)
             if pending.request == "reset":
                 return self._set("FAULT", f"{self.reason}; reset failed: {error}", now_ns)
             if pending.request in ("enable", "home"):
                 return self._fault(f"{pending.request} failed: {error}", now_ns)
             if latched:
-                return None                      # the first cause stays the reason
+                return None  # the first cause stays the reason
             return self._set(self.mode, f"{pending.request} failed: {error}", now_ns)
         if target == self.mode and target == "FAULT":
-            return None                          # disable in FAULT: the cause stays the reason
-        reason = {"READY": "homed" if pending.request == "home" else "drives enabled", "OFF": "drives disabled",
-                  "TELEOP": "jogs accepted", "ESTOP": "emergency stop",
-                  "FAULT": "estop released; reset to clear"}[target]
+            return None  # disable in FAULT: the cause stays the reason
+        reason = {
+            "READY": "homed" if pending.request == "home" else "drives enabled",
+            "OFF": "drives disabled",
+            "TELEOP": "jogs accepted",
+            "ESTOP": "emergency stop",
+            "FAULT": "estop released; reset to clear",
+        }[target]
         if target == "ESTOP" and pending.origin == "ESTOP":
             reason = self.reason
         return self._set(target, reason, now_ns)
@@ -194,15 +221,18 @@ class ModeMachine:
             return None
         return self._set("FAULT", cause, now_ns)
 
-    def on_start(self, drive_states: tuple[str, ...] | None, bridge_fault: str | None,
-                 now_ns: int) -> Change | None:
+    def on_start(
+        self, drive_states: tuple[str, ...] | None, bridge_fault: str | None, now_ns: int
+    ) -> Change | None:
         """The first joint state since start: a latched stop or fault found there is FAULT."""
         why = start_fault(drive_states, bridge_fault)
         if not why or self.mode != "OFF" or self.busy is not None:
             return None
         return self._fault(f"start-up: {why}", now_ns)
 
-    def on_fault(self, source: str, code: str, message: str, severity: str, now_ns: int) -> Change | None:
+    def on_fault(
+        self, source: str, code: str, message: str, severity: str, now_ns: int
+    ) -> Change | None:
         """An arm/fault; warnings are only logged by the service."""
         if severity not in ("error", "fatal"):
             return None
@@ -220,7 +250,7 @@ class ModeMachine:
             if self.mode not in GOAL_MODES or self.busy is not None:
                 return None
             if goal_id == self.cancelled_goal:
-                return None                      # still stopping after ready: READY stays
+                return None  # still stopping after ready: READY stays
             mode = GOAL_MODE.get(goal_type, "MOVING")
             if goal_id == self.goal_id and mode == self.mode:
                 return None
@@ -255,6 +285,7 @@ class ModeMachine:
 @dataclass(frozen=True)
 class ServiceSeen:
     """A required service's liveliness token appeared (alive) or went away."""
+
     name: str
     alive: bool
 
@@ -262,6 +293,7 @@ class ServiceSeen:
 @dataclass(frozen=True)
 class OwnLoss:
     """A token went away with the supervisor's own session (watch.py): `code` names the cause."""
+
     name: str
     code: str
     detail: str
@@ -270,6 +302,7 @@ class OwnLoss:
 @dataclass(frozen=True)
 class FirstState:
     """The bridge's first joint state since the supervisor started."""
+
     drive_states: tuple[str, ...] | None
     bridge_fault: str | None
 
@@ -277,6 +310,7 @@ class FirstState:
 @dataclass(frozen=True)
 class FaultSeen:
     """An arm/fault of another source."""
+
     source: str
     code: str
     message: str
@@ -286,6 +320,7 @@ class FaultSeen:
 @dataclass(frozen=True)
 class DrivesChanged:
     """The drives' "all OPERATION ENABLED" changed."""
+
     all_enabled: bool
     summary: str
 
@@ -293,6 +328,7 @@ class DrivesChanged:
 @dataclass(frozen=True)
 class GoalSeen:
     """A status of the trajectory service's goal."""
+
     goal_id: str
     goal_type: str
     state: str
@@ -301,18 +337,27 @@ class GoalSeen:
 @dataclass(frozen=True)
 class Finished:
     """The actions of a request ended; `error` is empty when all of them succeeded."""
+
     pending: Pending
     error: str
 
 
 MachineEvent = ServiceSeen | OwnLoss | FirstState | FaultSeen | DrivesChanged | GoalSeen | Finished
 #: The events by the names a log replay uses (`apply_event`).
-EVENT_KINDS = {"alive": ServiceSeen, "own_loss": OwnLoss, "start": FirstState, "fault": FaultSeen,
-               "drives": DrivesChanged, "goal": GoalSeen, "finish": Finished}
+EVENT_KINDS = {
+    "alive": ServiceSeen,
+    "own_loss": OwnLoss,
+    "start": FirstState,
+    "fault": FaultSeen,
+    "drives": DrivesChanged,
+    "goal": GoalSeen,
+    "finish": Finished,
+}
 
 
-def apply(m: ModeMachine, event: MachineEvent, now_ns: int, all_enabled: bool | None,
-          drive_summary: str) -> list[tuple[Change | None, str]]:
+def apply(
+    m: ModeMachine, event: MachineEvent, now_ns: int, all_enabled: bool | None, drive_summary: str
+) -> list[tuple[Change | None, str]]:
     """The machine's side of one event: the changes, each with the fault code it publishes
     when it is a new FAULT. The service and the log replay share it."""
     match event:
@@ -337,8 +382,14 @@ def apply(m: ModeMachine, event: MachineEvent, now_ns: int, all_enabled: bool | 
     raise ValueError(f"event: not a supervisor event: {event!r}")
 
 
-def apply_event(m: ModeMachine, kind: str, args: tuple, now_ns: int, all_enabled: bool | None,
-                drive_summary: str) -> list[tuple[Change | None, str]]:
+def apply_event(
+    m: ModeMachine,
+    kind: str,
+    args: tuple,
+    now_ns: int,
+    all_enabled: bool | None,
+    drive_summary: str,
+) -> list[tuple[Change | None, str]]:
     """`apply` with the event given by its kind's name and its fields (a log replay's form)."""
     if kind not in EVENT_KINDS:
         raise ValueError(f"kind: unknown supervisor event {kind!r}")

@@ -3,8 +3,7 @@
 Answers `arm/mode/request`, publishes `arm/mode` on every change and every mode_period_s, and
 `arm/fault` (source "supervisor") when an event moves it to FAULT. Watches the liveliness
 tokens of the required services, every `arm/fault`, the drives' states on `arm/state/joints`
-and the trajectory's `arm/motion/status`. Drives the bridge through `arm/cmd/{enable, disable,
-home, quick_stop, fault_reset}` and cancels goals on `arm/motion/cancel`.
+and the trajectory's `arm/motion/status`. Drives the bridge and cancels goals (actions.py).
 
 Every input is decoded and validated in full, stamps judged on this clock, before anything is
 acted on; drops are counted per key and reported as rate-limited `dropped_inputs` warnings. At
@@ -12,6 +11,7 @@ start it looks at the bridge's first joint state for a latched stop or fault (a 
 not unlatch); token losses caused by its own stall or link are not blamed on the services
 (watch.py). docs/supervisor.md has the rules.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,71 +19,66 @@ import logging
 import threading
 import time
 from contextlib import ExitStack
-from dataclasses import dataclass
 
 import zenoh
 
 from common.actor import Actor
-from common.errors import ArmError, InvalidTransitionError, MessageError, ServiceUnavailable
+from common.errors import InvalidTransitionError, MessageError
 from common.inputs import DropCounter
-from common.messages import (ENCODING, OPERATION_ENABLED, Fault, JointState, ModeReply, ModeRequest, ModeState,
-                             MotionStatus, SupervisorLog, now_ns)
-from common.query import query as ask
+from common.messages import (
+    ENCODING,
+    OPERATION_ENABLED,
+    Fault,
+    JointState,
+    ModeReply,
+    ModeRequest,
+    ModeState,
+    MotionStatus,
+    SupervisorLog,
+    now_ns,
+)
 from common.service import ServiceContext, own, payload_of, reply_error
+from services.supervisor.actions import DriveActions
 from services.supervisor.config import SupervisorConfig, load_supervisor_config
-from services.supervisor.machine import (CANCEL_GOAL, DISABLE, ENABLE, FAULT_RESET, HOME, QUICK_STOP, Change,
-                                         DrivesChanged, FaultSeen, Finished, FirstState, GoalSeen,
-                                         InvalidTransition, MachineEvent, ModeMachine, OwnLoss, Pending,
-                                         SERVICE_LOST, ServiceSeen, apply)
+from services.supervisor.events import (
+    ActionsDone,
+    LinkClosed,
+    PublishFault,
+    RequestArrived,
+    TokenChanged,
+)
+from services.supervisor.machine import (
+    SERVICE_LOST,
+    Change,
+    DrivesChanged,
+    FaultSeen,
+    Finished,
+    FirstState,
+    GoalSeen,
+    InvalidTransition,
+    MachineEvent,
+    ModeMachine,
+    OwnLoss,
+    Pending,
+    ServiceSeen,
+    apply,
+)
 from services.supervisor.watch import LINK_LOST, LinkWatch, StallWatch, own_cause
 
 log = logging.getLogger("supervisor")
 NAME = "supervisor"
-#: Best-effort actions: their failure does not fail the request (no goal, no trajectory).
-BEST_EFFORT = (CANCEL_GOAL,)
 #: Events the inbox holds. Only a flood could fill it (a joint state is posted only when the
 #: drives' summary changes); a request then is answered busy, a warning is lost.
 INBOX_SIZE = 10_000
-RETRY_S = 0.05
+RETRY_S = 0.05  # an ActionsDone waiting for room in a full inbox
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--supervisor-config", metavar="FILE.toml",
-                        help="overrides of services/supervisor/supervisor.toml (or $SUPERVISOR_CONFIG)")
-
-
-# The service's own events, beside the machine's (machine.py).
-@dataclass(frozen=True)
-class RequestArrived:
-    request: str
-    query: zenoh.Query
-
-
-@dataclass(frozen=True)
-class ActionsDone:
-    """A request's actions ended (posted by the thread that ran them); `query` is answered
-    with the outcome unless it was answered already (home: HOMING at once)."""
-    finished: Finished
-    query: zenoh.Query | None
-
-
-@dataclass(frozen=True)
-class TokenChanged:
-    """A required service's token came or went; `at_s` when it was seen (monotonic clock)."""
-    seen: ServiceSeen
-    at_s: float
-
-
-@dataclass(frozen=True)
-class LinkClosed:
-    """The supervisor's own link to a router closed at `at_s` (monotonic clock)."""
-    at_s: float
-
-
-@dataclass(frozen=True)
-class PublishFault:
-    """A dropped_inputs warning from a callback: published by the owner."""
-    fault: Fault
+    parser.add_argument(
+        "--supervisor-config",
+        metavar="FILE.toml",
+        help="overrides of services/supervisor/supervisor.toml (or $SUPERVISOR_CONFIG)",
+    )
 
 
 class Supervisor:
@@ -94,24 +89,31 @@ class Supervisor:
     def __init__(self, config: SupervisorConfig):
         self.config = config
         self.machine = ModeMachine(since_ns=now_ns())
-        self.machine.missing = set(config.required_services)   # until their tokens are seen
+        self.machine.missing = set(config.required_services)  # until their tokens are seen
         self.all_enabled: bool | None = None
         self.drive_summary = ""
-        self.actor: Actor = Actor(NAME, self._handle, maxsize=INBOX_SIZE, on_start=self._start_up,
-                                  on_idle=self._on_idle, idle_s=config.mode_period_s)
+        self.actor: Actor = Actor(
+            NAME,
+            self._handle,
+            maxsize=INBOX_SIZE,
+            on_start=self._start_up,
+            on_idle=self._on_idle,
+            idle_s=config.mode_period_s,
+        )
         # Bad or out-of-window inputs: counted per key, reported (rate-limited) through the actor.
         self.drops = DropCounter(NAME, lambda fault: self.actor.post(PublishFault(fault)))
         self.stall = StallWatch()
         self._window = (config.max_age_s, config.max_lead_s)
         self._first_state: FirstState | None = None
         self._first_seen = threading.Event()
-        self._started = False                        # the start-up check is done
-        self._mode_sn = 0                            # arm/mode's source sequence number
-        self._blamed_at: float | None = None         # when the token that a service_lost blames went
+        self._started = False  # the start-up check is done
+        self._mode_sn = 0  # arm/mode's source sequence number
+        self._blamed_at: float | None = None  # when the token that a service_lost blames went
         self._stack = ExitStack()
+        self.actions: DriveActions | None = None  # in declare: they need the session
 
     @classmethod
-    def build(cls, ctx: ServiceContext) -> "Supervisor":
+    def build(cls, ctx: ServiceContext) -> Supervisor:
         config = load_supervisor_config(ctx.args.supervisor_config)
         log.info("watching %s", ", ".join(config.required_services) or "no services")
         return cls(config)
@@ -121,8 +123,11 @@ class Supervisor:
         """Everything the supervisor declares; the actor (which publishes) starts in on_ready,
         after the service's own liveliness token: events queue up until then."""
         self.session, self.keys = session, keys
-        self.link = LinkWatch(routers=lambda: len(list(session.info.routers_zid())),
-                              on_closed=lambda at_s: self.actor.post(LinkClosed(at_s)))
+        self.actions = DriveActions(session, keys, self.config, lambda: self.machine.mode)
+        self.link = LinkWatch(
+            routers=lambda: len(list(session.info.routers_zid())),
+            on_closed=lambda at_s: self.actor.post(LinkClosed(at_s)),
+        )
         s, stack = session, self._stack
         self.mode_pub = own(stack, s.declare_publisher(keys.mode, encoding=ENCODING))
         self.fault_pub = own(stack, s.declare_publisher(keys.fault, encoding=ENCODING))
@@ -156,16 +161,19 @@ class Supervisor:
             if self._apply(change, event="latched_at_start"):
                 return
         else:
-            log.info("no joint state within %g s: starting in %s (checked when one arrives)",
-                     self.config.first_state_wait_s, self.machine.mode)
+            log.info(
+                "no joint state within %g s: starting in %s (checked when one arrives)",
+                self.config.first_state_wait_s,
+                self.machine.mode,
+            )
         self.publish_mode()
 
     def _on_idle(self) -> None:
         self.publish_mode()
-        self.drops.flush()               # the summary of drops since the last report
+        self.drops.flush()  # the summary of drops since the last report
 
     def _handle(self, event) -> None:
-        if self._dispatch(event):        # published now: the periodic one can wait a period
+        if self._dispatch(event):  # published now: the periodic one can wait a period
             self.actor.defer_idle()
             self.drops.flush()
 
@@ -190,7 +198,9 @@ class Supervisor:
 
     def _machine_event(self, event: MachineEvent) -> bool:
         published = False
-        for change, fault_code in apply(self.machine, event, now_ns(), self.all_enabled, self.drive_summary):
+        for change, fault_code in apply(
+            self.machine, event, now_ns(), self.all_enabled, self.drive_summary
+        ):
             published |= self._apply(change, event=fault_code)
         return published
 
@@ -198,14 +208,18 @@ class Supervisor:
         event: MachineEvent = seen
         if not seen.alive:
             cause = own_cause(self.stall, self.link)
-            if cause is not None:            # not the service's doing: do not blame it
-                log.warning("%s's token went away with the supervisor's own session: %s", seen.name, cause[0])
+            if cause is not None:  # not the service's doing: do not blame it
+                log.warning(
+                    "%s's token went away with the supervisor's own session: %s",
+                    seen.name,
+                    cause[0],
+                )
                 event = OwnLoss(seen.name, *cause)
         faulted = self.machine.mode == "FAULT"
         if not self._machine_event(event):
-            self.publish_mode()          # `missing` changed: say so at once
+            self.publish_mode()  # `missing` changed: say so at once
         if not faulted and event is seen and self.machine.reason.startswith(SERVICE_LOST):
-            self._blamed_at = at_s       # this loss is the FAULT's cause
+            self._blamed_at = at_s  # this loss is the FAULT's cause
         return True
 
     def _link_closed(self, at_s: float) -> bool:
@@ -219,21 +233,35 @@ class Supervisor:
         change = self.machine.on_own_link_closed(": ".join(LINK_LOST), now_ns())
         if change is None:
             return False
-        log.warning("%s was the supervisor's own link: its link closed %.3f s after", lost_reason, at_s - blamed_at)
-        self.fault_pub.put(Fault(stamp_ns=now_ns(), source=NAME, code=LINK_LOST[0], severity="warning",
-                                 message=f"{lost_reason} was the supervisor's own link: {change.reason}").to_bytes(),
-                           encoding=ENCODING)
+        log.warning(
+            "%s was the supervisor's own link: its link closed %.3f s after",
+            lost_reason,
+            at_s - blamed_at,
+        )
+        self.fault_pub.put(
+            Fault(
+                stamp_ns=now_ns(),
+                source=NAME,
+                code=LINK_LOST[0],
+                severity="warning",
+                message=f"{lost_reason} was the supervisor's own link: {change.reason}",
+            ).to_bytes(),
+            encoding=ENCODING,
+        )
         return self._apply(change)
 
     def _finish(self, finished: Finished, query: zenoh.Query | None) -> bool:
         pending, error = finished.pending, finished.error
-        self.log_pub.put(SupervisorLog(stamp_ns=now_ns(), event="finish", request=pending.request,
-                                       error=error).to_bytes())
+        self.log_pub.put(
+            SupervisorLog(
+                stamp_ns=now_ns(), event="finish", request=pending.request, error=error
+            ).to_bytes()
+        )
         published = False
         changes = apply(self.machine, finished, now_ns(), self.all_enabled, self.drive_summary)
         for i, (change, fault_code) in enumerate(changes):
             published |= self._apply(change, event=fault_code)
-            if i == 0 and query is not None:      # answered with the request's own outcome
+            if i == 0 and query is not None:  # answered with the request's own outcome
                 self._reply(query, pending, error)
         return published
 
@@ -242,9 +270,17 @@ class Supervisor:
         mode only from the supervisor (issue 19.14, services/trajectory/mode_source.py)."""
         m = self.machine
         self._mode_sn += 1
-        self.mode_pub.put(ModeState(stamp_ns=now_ns(), mode=m.mode, since_ns=m.since_ns, reason=m.reason,
-                                    missing=tuple(sorted(m.missing))).to_bytes(), encoding=ENCODING,
-                          source_info=zenoh.SourceInfo(self.mode_pub.id, self._mode_sn))
+        self.mode_pub.put(
+            ModeState(
+                stamp_ns=now_ns(),
+                mode=m.mode,
+                since_ns=m.since_ns,
+                reason=m.reason,
+                missing=tuple(sorted(m.missing)),
+            ).to_bytes(),
+            encoding=ENCODING,
+            source_info=zenoh.SourceInfo(self.mode_pub.id, self._mode_sn),
+        )
 
     def _apply(self, change: Change | None, event: str = "") -> bool:
         """Publish a change; start its actions in the background. True when published."""
@@ -252,11 +288,19 @@ class Supervisor:
             return False
         log.info("mode %s: %s", change.mode, change.reason)
         self.publish_mode()
-        if event and change.mode == "FAULT" and change.actions:    # a new fault, not a failed reset
-            self.fault_pub.put(Fault(stamp_ns=now_ns(), source=NAME, code=event, message=change.reason,
-                                     severity="error").to_bytes(), encoding=ENCODING)
+        if event and change.mode == "FAULT" and change.actions:  # a new fault, not a failed reset
+            self.fault_pub.put(
+                Fault(
+                    stamp_ns=now_ns(),
+                    source=NAME,
+                    code=event,
+                    message=change.reason,
+                    severity="error",
+                ).to_bytes(),
+                encoding=ENCODING,
+            )
         if change.actions:
-            threading.Thread(target=self._run_actions, args=(change.actions,), daemon=True).start()
+            threading.Thread(target=self.actions.run, args=(change.actions,), daemon=True).start()
         return True
 
     # ------------------------------------------------------------ mode requests
@@ -268,16 +312,24 @@ class Supervisor:
             error = InvalidTransitionError("request", str(exc).removeprefix("request: "))
             reply_error(query, error.code, str(error))
             return False
-        log.info("request %s in %s: %s", request, pending.origin, ", ".join(pending.actions) or "no action")
+        log.info(
+            "request %s in %s: %s",
+            request,
+            pending.origin,
+            ", ".join(pending.actions) or "no action",
+        )
         self.log_pub.put(SupervisorLog(stamp_ns=now, event="request", request=request).to_bytes())
         during = pending.transition.during
-        if during:          # home: answer HOMING now; the caller follows arm/mode
+        if during:  # home: answer HOMING now; the caller follows arm/mode
             self.publish_mode()
             query.reply(query.key_expr, ModeReply(mode=during).to_bytes(), encoding=ENCODING)
             query = None
 
         def carry_out():
-            self._post_surely(ActionsDone(Finished(pending, self._run_actions(pending.actions)), query))
+            self._post_surely(
+                ActionsDone(Finished(pending, self.actions.run(pending.actions)), query)
+            )
+
         threading.Thread(target=carry_out, daemon=True).start()
         return bool(during)
 
@@ -294,47 +346,6 @@ class Supervisor:
         while not self.actor.post(event):
             log.warning("the inbox is full; %s waits", type(event).__name__)
             time.sleep(RETRY_S)
-
-    # ------------------------------------------------------------ actions on the hardware side
-    def _call(self, action: str) -> None:
-        """One action; raises RemoteError or ServiceUnavailable when it fails."""
-        key, timeout = {
-            ENABLE: (self.keys.cmd("enable"), self.config.command_timeout_s),
-            DISABLE: (self.keys.cmd("disable"), self.config.command_timeout_s),
-            QUICK_STOP: (self.keys.cmd("quick_stop"), self.config.command_timeout_s),
-            FAULT_RESET: (self.keys.cmd("fault_reset"), self.config.command_timeout_s),
-            HOME: (self.keys.cmd("home"), self.config.homing_timeout_s),
-            CANCEL_GOAL: (self.keys.motion_cancel, self.config.command_timeout_s),
-        }[action]
-        ask(self.session, key, {}, timeout)
-
-    def _call_retrying(self, action: str) -> None:
-        """The stop of a FAULT or ESTOP is worth insisting on: "nothing answered" at once (the
-        session reconnecting after a stall or a lost link) is retried until command_timeout_s,
-        while the mode is still the one it stops for (never after a reset, into a new enable)."""
-        deadline = time.monotonic() + self.config.command_timeout_s
-        while True:
-            try:
-                return self._call(action)
-            except ServiceUnavailable:
-                # The mode is read without a lock: a str, replaced whole by the owner.
-                if time.monotonic() + RETRY_S >= deadline or self.machine.mode not in ("FAULT", "ESTOP"):
-                    raise
-                time.sleep(RETRY_S)
-
-    def _run_actions(self, actions: tuple[str, ...]) -> str:
-        """Carry out `actions` in order (in a thread of their own); the first failure of a
-        required one ends them: what failed ("" when none did)."""
-        for action in actions:
-            try:
-                self._call_retrying(action) if action == QUICK_STOP else self._call(action)
-            except ArmError as exc:          # refused, nothing answered, an undecodable reply
-                if action in BEST_EFFORT:
-                    log.info("%s: %s (ignored)", action, exc)
-                    continue
-                log.warning("%s failed: %s", action, exc)
-                return f"{action}: {exc}"
-        return ""
 
     # ------------------------------------------------------------ Zenoh callbacks: post only
     def on_request(self, query: zenoh.Query) -> None:
@@ -355,13 +366,16 @@ class Supervisor:
             self.actor.post(TokenChanged(ServiceSeen(name, alive), time.monotonic()))
 
     def on_fault(self, sample: zenoh.Sample) -> None:
-        fault = self.drops.decode(self.keys.fault, Fault.from_bytes, sample.payload.to_bytes(), self._window)
+        fault = self.drops.decode(
+            self.keys.fault, Fault.from_bytes, sample.payload.to_bytes(), self._window
+        )
         if fault is not None and fault.source != NAME:
             self.actor.post(FaultSeen(fault.source, fault.code, fault.message, fault.severity))
 
     def on_state(self, sample: zenoh.Sample) -> None:
-        state = self.drops.decode(self.keys.state_joints, JointState.from_bytes, sample.payload.to_bytes(),
-                                  self._window)
+        state = self.drops.decode(
+            self.keys.state_joints, JointState.from_bytes, sample.payload.to_bytes(), self._window
+        )
         if state is None:
             return
         states = state.drive_state
@@ -370,13 +384,17 @@ class Supervisor:
             self._first_seen.set()
             self.actor.post(self._first_state)
         all_enabled = all(s == OPERATION_ENABLED for s in states)
-        if all_enabled != self.all_enabled:       # the common case at 500 Hz: nothing changed
+        if all_enabled != self.all_enabled:  # the common case at 500 Hz: nothing changed
             self.all_enabled = all_enabled
             self.drive_summary = ", ".join(sorted(set(states)))
             self.actor.post(DrivesChanged(all_enabled, self.drive_summary))
 
     def on_status(self, sample: zenoh.Sample) -> None:
-        status = self.drops.decode(self.keys.motion_status, MotionStatus.from_bytes, sample.payload.to_bytes(),
-                                   self._window)
+        status = self.drops.decode(
+            self.keys.motion_status,
+            MotionStatus.from_bytes,
+            sample.payload.to_bytes(),
+            self._window,
+        )
         if status is not None:
             self.actor.post(GoalSeen(status.goal_id, status.type, status.state))

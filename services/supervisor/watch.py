@@ -6,12 +6,13 @@ token go away and come back within a few milliseconds (measured: 2 s SIGSTOP, th
 the returns 1-3 ms after SIGCONT). Those losses are its own, not the services'; the service
 asks `own_cause()` before blaming a service (docs/supervisor.md, "Its own stalls").
 """
+
 from __future__ import annotations
 
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import zenoh
 
@@ -33,11 +34,15 @@ class StallWatch:
     """Ticks every TICK_S on the monotonic clock in a thread of its own; a gap longer than
     stall_s is a stall of the whole process (the ticker is the cheapest thread there is)."""
 
-    def __init__(self, stall_s: float = STALL_S, grace_s: float = GRACE_S,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        stall_s: float = STALL_S,
+        grace_s: float = GRACE_S,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.stall_s, self.grace_s, self.clock = stall_s, grace_s, clock
         self.last_tick = clock()
-        self.last_stall = (0.0, float("-inf"))     # (length s, when it ended)
+        self.last_stall = (0.0, float("-inf"))  # (length s, when it ended)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="supervisor-ticker", daemon=True)
 
@@ -76,10 +81,15 @@ class LinkWatch:
     token losses they cause (measured: a router closing, the losses 2 ms before the event), so
     `routers()` (the session's routers now) is asked too; it is already empty then."""
 
-    def __init__(self, grace_s: float = GRACE_S, clock: Callable[[], float] = time.monotonic,
-                 routers: Callable[[], int] | None = None, on_closed: Callable[[float], None] | None = None):
+    def __init__(
+        self,
+        grace_s: float = GRACE_S,
+        clock: Callable[[], float] = time.monotonic,
+        routers: Callable[[], int] | None = None,
+        on_closed: Callable[[float], None] | None = None,
+    ):
         self.grace_s, self.clock, self.count_routers = grace_s, clock, routers
-        self.on_closed = on_closed           # called (from the callback) with the time of a close
+        self.on_closed = on_closed  # called (from the callback) with the time of a close
         self.routers: set[str] = set()
         self.closed_at = float("-inf")
         self.seen_router = False
@@ -105,22 +115,28 @@ class LinkWatch:
     def recent_loss(self) -> bool:
         """Call from the worker, not from a Zenoh callback (it may ask the session)."""
         with self._lock:
-            if not self.seen_router:          # a peer without routers: nothing to lose
+            if not self.seen_router:  # a peer without routers: nothing to lose
                 return False
             if not self.routers or self.clock() - self.closed_at <= self.grace_s:
                 return True
         return self.count_routers is not None and self.count_routers() == 0
 
 
-LINK_LOST = ("link_lost", "the supervisor's own link to the router closed; the services' tokens went with it")
+LINK_LOST = (
+    "link_lost",
+    "the supervisor's own link to the router closed; the services' tokens went with it",
+)
 
 
 def own_cause(stall: StallWatch, link: LinkWatch) -> tuple[str, str] | None:
     """(fault code, detail) when a token loss now is the supervisor's own doing, else None."""
     stalled_s = stall.recent()
     if stalled_s:
-        return ("supervisor_stalled", f"the supervisor did not run for {stalled_s:.2f} s (session lease "
-                f"{LEASE_MS / 1000:g} s) and lost its session; the services' tokens went with it")
+        return (
+            "supervisor_stalled",
+            f"the supervisor did not run for {stalled_s:.2f} s (session lease "
+            f"{LEASE_MS / 1000:g} s) and lost its session; the services' tokens went with it",
+        )
     if link.recent_loss():
         return LINK_LOST
     return None
