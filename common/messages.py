@@ -4,17 +4,30 @@ Construction validates every field (types, lengths, finiteness, ranges) and norm
 to tuples of floats; a failure is a MessageError naming the field. `from_dict` ignores
 unknown keys, as the contract says, and prefixes field names with their place in a batch.
 """
+
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
-import msgpack
-
 from common.errors import MessageError
-from common.fields import boolean, integer, items, mapping, number, optional, text, text_list, vector
+from common.fields import (
+    boolean,
+    integer,
+    items,
+    mapping,
+    number,
+    optional,
+    text,
+    text_list,
+    vector,
+)
+from common.message_base import Message
+from common.message_base import now_ns as now_ns
+from common.message_base import pack as pack
+from common.message_base import spec as _spec
+from common.message_base import unpack as unpack
 
 ENCODING = "application/msgpack"
 #: The contract's version: bumped on any change a client of an older version would misread.
@@ -29,105 +42,27 @@ GOAL_MODES = ("READY", "MOVING", "HOLD_POSE")
 #: The drive state in which a drive follows setpoints (CiA 402's name).
 OPERATION_ENABLED = "OPERATION ENABLED"
 #: The contract's drive_state strings: the state names of CiA 402 (IEC 61800-7-201).
-DRIVE_STATES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON",
-                OPERATION_ENABLED, "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
-GOAL_ID_MAX_LEN = 128      # goal ids are ours (short); a longer one cannot name a goal
-_REQUEST_ERRORS = ("bad_request", "too_large", "not_ready", "invalid_transition", "busy", "internal")
+DRIVE_STATES = (
+    "NOT READY TO SWITCH ON",
+    "SWITCH ON DISABLED",
+    "READY TO SWITCH ON",
+    "SWITCHED ON",
+    OPERATION_ENABLED,
+    "QUICK STOP ACTIVE",
+    "FAULT REACTION ACTIVE",
+    "FAULT",
+)
+GOAL_ID_MAX_LEN = 128  # goal ids are ours (short); a longer one cannot name a goal
+_REQUEST_ERRORS = (
+    "bad_request",
+    "too_large",
+    "not_ready",
+    "invalid_transition",
+    "busy",
+    "internal",
+)
 _WORLD_ERRORS = ("collision", "no_path")  # goals checked against the world (issue 16)
 ERROR_CODES = _REQUEST_ERRORS + _WORLD_ERRORS
-
-
-def unpack(payload: bytes) -> Any:
-    """msgpack bytes -> Python object; anything else is a bad_request on the payload."""
-    try:
-        return msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several unrelated types
-        raise MessageError("payload", f"not valid msgpack ({type(exc).__name__})") from None
-
-
-def pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, use_bin_type=True)
-
-
-def now_ns() -> int:
-    return time.time_ns()
-
-
-def _spec(check, default=MISSING, keep_none=False):
-    if default is MISSING:
-        return field(metadata={"check": check, "keep_none": keep_none})
-    return field(default=default, metadata={"check": check, "keep_none": keep_none})
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, Message):
-        return value.to_dict()
-    return value
-
-
-class Message:
-    """Base of every message: validation on construction, dict and msgpack round trips."""
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            check = f.metadata.get("check")
-            if check is not None:
-                object.__setattr__(self, f.name, check(f.name, getattr(self, f.name)))
-        self.validate()
-
-    def validate(self) -> None:
-        """Rules across fields; subclasses raise MessageError naming the field."""
-
-    @classmethod
-    def from_dict(cls, data: Any, prefix: str = ""):
-        if not isinstance(data, dict):
-            raise MessageError(prefix.rstrip(".") or "payload", f"expected a map, got {type(data).__name__}")
-        kwargs = {}
-        for f in fields(cls):
-            if f.name in data:
-                kwargs[f.name] = data[f.name]
-            elif f.default is MISSING and f.default_factory is MISSING:
-                raise MessageError(prefix + f.name, "missing (required)")
-        try:
-            return cls(**kwargs)
-        except MessageError as exc:
-            if not prefix:
-                raise
-            raise type(exc)(prefix + exc.field, exc.message) from None
-
-    def to_dict(self) -> dict:
-        out = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if value is not None or f.metadata.get("keep_none"):
-                out[f.name] = _plain(value)
-        return out
-
-    def to_bytes(self) -> bytes:
-        return pack(self.to_dict())
-
-    @classmethod
-    def from_bytes(cls, payload: bytes):
-        return cls.from_dict(unpack(payload))
-
-    @classmethod
-    def pack_trusted(cls, **values: Any) -> bytes:
-        """msgpack of values this stack's own code made, of the wire's types (a solver's reply on
-        a hot path, where validation cost 10x the packing): the names are checked against the
-        class (TypeError), the values are not; the receiver validates them, as every input."""
-        if cls not in _NAMES:          # (every field name, the required ones)
-            _NAMES[cls] = (frozenset(f.name for f in fields(cls)),
-                           frozenset(f.name for f in fields(cls) if f.default is MISSING))
-        names, required = _NAMES[cls]
-        if not names.issuperset(values) or not required.issubset(values):
-            raise TypeError(f"{cls.__name__}: fields {sorted(values)}; expected {sorted(names)}, "
-                            f"{sorted(required)} required")
-        return pack(values)
-
-
-_NAMES: dict[type, tuple[frozenset, frozenset]] = {}
 
 
 # ---------------------------------------------------------------------------- kinematics
@@ -152,7 +87,9 @@ class IKRequest(Message):
 
     def validate(self) -> None:
         if (self.orientation is None) == (self.pitch is None):
-            raise MessageError("orientation", "give exactly one of orientation (full pose) and pitch (yaw free)")
+            raise MessageError(
+                "orientation", "give exactly one of orientation (full pose) and pitch (yaw free)"
+            )
         _unit_quaternion("orientation", self.orientation)
         if self.orientation is not None and self.roll is not None:
             raise MessageError("roll", "roll goes with pitch, not with a full orientation")
@@ -254,7 +191,7 @@ class ModeState(Message):
     mode: str = _spec(text(MODES))
     since_ns: int = _spec(integer(0))
     reason: str = _spec(text(), "")
-    missing: tuple = _spec(text_list(), ())     # ours: required services without a liveliness token
+    missing: tuple = _spec(text_list(), ())  # ours: required services without a liveliness token
 
 
 @dataclass(frozen=True)
@@ -268,8 +205,14 @@ class ModeReply(Message):
 
 
 #: The fields each goal type needs (beyond type and speed_scale); others are ignored.
-GOAL_FIELDS = {"joint": ("joints",), "linear": ("position",), "reorient": ("orientation",),
-               "duck": ("under_height", "travel"), "hold_pose": (), "stop": ()}
+GOAL_FIELDS = {
+    "joint": ("joints",),
+    "linear": ("position",),
+    "reorient": ("orientation",),
+    "duck": ("under_height", "travel"),
+    "hold_pose": (),
+    "stop": (),
+}
 
 
 @dataclass(frozen=True)
@@ -328,7 +271,7 @@ class MotionStatus(Message):
     state: str = _spec(text(GOAL_STATES))
     progress: float = _spec(number(0.0, 1.0))
     reason: str = _spec(text(), "")
-    hold_time_left_s: float | None = _spec(optional(number(0.0)), None)   # hold_pose only
+    hold_time_left_s: float | None = _spec(optional(number(0.0)), None)  # hold_pose only
 
 
 @dataclass(frozen=True)
@@ -374,8 +317,8 @@ class RecorderStats(Message):
     path: str = _spec(text())
     messages: int = _spec(integer(0))
     bytes: int = _spec(integer(0))
-    dropped: int = _spec(integer(0))       # gaps in seq / cycle, since the start
-    jumps: int = _spec(integer(0), 0)      # seq / cycle restarts and jumps (not counted as dropped)
+    dropped: int = _spec(integer(0))  # gaps in seq / cycle, since the start
+    jumps: int = _spec(integer(0), 0)  # seq / cycle restarts and jumps (not counted as dropped)
 
 
 @dataclass(frozen=True)
