@@ -32,6 +32,7 @@ from common.messages import (
     unpack,
 )
 from common.session import session_config
+from hybrid_arm.collision.messages import BoxObstacle, WorldState
 from hybrid_arm.kinematics.core import ArmKinematics
 from tests.conftest import REPO, start_module, stop_process, wait_alive
 
@@ -377,6 +378,51 @@ def test_stamps_outside_the_window_and_garbage_are_dropped_counted_and_reported(
     )
     assert reply["goal_id"], "a good goal after the garbage was not taken"
     arm.wait(lambda: abs(arm.q[2] - (q[2] + 0.05)) < 1e-6, 10, "the good goal's end")
+
+
+# ---------------------------------------------------------------------------- issue 16.3: the world
+def goal_once_world_is_taken(client, keys, world_pub, state: WorldState, request, wanted):
+    """The world reaches the service on another path than the query: sent again, with the
+    goal, until the reply shows it was taken (`wanted(reply)`)."""
+    deadline = time.monotonic() + 10.0
+    while True:
+        world_pub.put(state.to_bytes())
+        reply = goal_when_ready(client, keys, request)
+        if wanted(reply) or time.monotonic() > deadline:
+            return reply
+
+
+def test_goals_are_checked_against_the_world_on_arm_world_state(hostile, client):
+    """A crate on arm/world/state where the tool is: a goal from there is refused with
+    `collision` naming the tool's body and the crate; the world without it lets the same goal
+    go. (Before the first world arrives the small joint4 turn is simply taken.) Last of the
+    module's tests on `hostile`: the empty world it leaves stays in force there."""
+    keys, arm, _, _ = hostile
+    arm.set_mode("READY")
+    if arm.setpoints:
+        stop_motion(client, keys, arm)
+    with arm.cond:
+        start = arm.q.copy()
+    p = tuple(float(v) for v in KIN.fk(start)[0][0])
+    box = BoxObstacle(id="crate", shape="box", center=p, size=(0.04, 0.04, 0.04))
+    request = {"type": "joint", "joints": (start + [0, 0, 0, 0, 0, 0.02]).tolist()}
+    world_pub = client.declare_publisher(f"{keys.root}/world/state", encoding=ENCODING)
+    try:
+        now = time.time_ns()
+        crate = WorldState(stamp_ns=now, version=1, obstacles=(box,))
+        reply = goal_once_world_is_taken(
+            client, keys, world_pub, crate, request, lambda r: r["reason"] == "collision"
+        )
+        assert reply["goal_id"] == "" and reply["reason"] == "collision", reply
+        assert "obstacle 'crate'" in reply["message"], reply
+        empty = WorldState(stamp_ns=now, version=2, obstacles=())
+        reply = goal_once_world_is_taken(
+            client, keys, world_pub, empty, request, lambda r: bool(r["goal_id"])
+        )
+        assert reply["goal_id"], reply
+    finally:
+        world_pub.undeclare()
+    stop_motion(client, keys, arm)
 
 
 # ---------------------------------------------------------------------------- 18. armctl move

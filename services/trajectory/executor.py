@@ -37,6 +37,9 @@ from common.messages import (
     MotionStatus,
     TeleopJog,
 )
+from hybrid_arm.collision.checker import ArmChecker
+from hybrid_arm.collision.messages import WorldState
+from hybrid_arm.collision.world import World
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.goals import Goal, GoalBook, new_goal_id
@@ -70,10 +73,11 @@ class Executor(LateCheckMixin, HandoverMixin):
         config: TrajectoryConfig,
         drops: DropCounter | None = None,
         keys: Keys = Keys(),
+        checker: ArmChecker | None = None,
     ):
         self.kin, self.config = kin, config
         self.drops = drops if drops is not None else DropCounter("trajectory")
-        self.planner = Planner(kin, config)
+        self.planner = Planner(kin, config, checker)
         self.limits = Limits.of_model(kin.model)
         self.inputs = InputStore(config, self.limits, self.drops, keys)
         self.goals = GoalBook()
@@ -122,7 +126,15 @@ class Executor(LateCheckMixin, HandoverMixin):
 
     def on_odom(self, odom: BaseOdom, now_ns: int) -> bool:
         """Take odometry; False (dropped and counted) when its stamp is outside the window."""
-        return self.inputs.on_odom(odom, now_ns)
+        taken = self.inputs.on_odom(odom, now_ns)
+        if taken:
+            self.planner.base_x_m = odom.x  # world-frame obstacles, for the goals checked next
+        return taken
+
+    def on_world(self, state: WorldState, now_ns: int) -> None:
+        """arm/world/state: the goals checked from now on are checked against this world (a
+        motion already accepted is not checked again yet)."""
+        self.planner.world = World(tuple(state.obstacles), state.version)
 
     def on_jog(self, jog: TeleopJog, now_ns: int) -> bool:
         """Take a jog; False when it is dropped (stamp outside the window, beyond the limits:

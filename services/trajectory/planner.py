@@ -2,9 +2,15 @@
 
 Every planner either returns a Motion or raises `Refused(reason, message)`: reason is a
 code (`unreachable`, `joint_limits`, `carriage_constraints`, `singularity`, `no_odometry`,
-`rail_limit`), message says what and where, in the units a person reads (mm, deg). A goal
-whose check would sample more cycles than `planning.sample_cap` raises TooLargeError
-(`too_large`, naming speed_scale) before the sampling starts.
+`rail_limit`, `collision`), message says what and where, in the units a person reads (mm,
+deg). A goal whose check would sample more cycles than `planning.sample_cap` raises
+TooLargeError (`too_large`, naming speed_scale) before the sampling starts.
+
+Once a world was received (`world`, from arm/world/state; issue 16), every joint, linear,
+reorient and duck path is also checked at every cycle against its obstacles and the arm
+itself (`hybrid_arm.collision`, margins and sampling bound in docs/world.md): `collision`
+with the body, the obstacle, the time and the clearance. With no world received, nothing is
+checked against one, as before. Stops, hold_pose and jogs are not checked yet.
 """
 
 from __future__ import annotations
@@ -15,6 +21,8 @@ import numpy as np
 
 from common.config import JOINT_NAMES
 from common.errors import TooLargeError
+from hybrid_arm.collision.checker import ArmChecker
+from hybrid_arm.collision.world import World
 from hybrid_arm.kinematics.core import EDGE_TOL, ArmKinematics
 from hybrid_arm.kinematics.rotations import quat_to_matrix
 from services.trajectory import profiles
@@ -46,8 +54,13 @@ def _fmt(i: int, value: float) -> str:
 
 
 class Planner:
-    def __init__(self, kin: ArmKinematics, config: TrajectoryConfig):
+    def __init__(
+        self, kin: ArmKinematics, config: TrajectoryConfig, checker: ArmChecker | None = None
+    ):
         self.kin, self.config = kin, config
+        self._checker = checker  # built when a world first needs it (default geometry)
+        self.world: World | None = None  # None: no world received, paths not checked against one
+        self.base_x_m = 0.0  # the base's newest odometry x: where world-frame obstacles are
         self.model = kin.model
         self.limits = Limits.of_model(kin.model)
         self.dt = config.period_s
@@ -104,6 +117,18 @@ class Planner:
                 f"at most {cap} ({cap * self.dt:g} s): a larger speed_scale or a shorter move",
             )
 
+    def check_world(self, q: np.ndarray, what: str) -> None:
+        """The path sampled at every cycle (rows of q) against the world and the arm itself,
+        once a world was received. The world is read once: a plan uses the world it began with."""
+        world = self.world
+        if world is None:
+            return
+        if self._checker is None:
+            self._checker = ArmChecker(self.model)
+        hit = self._checker.check_path(world, q, self.dt, base_x_m=self.base_x_m)
+        if hit is not None:
+            raise Refused("collision", f"{what}: {hit.message()}")
+
     def checked_joint_motion(
         self, start: State, target: np.ndarray, limits: Limits, what: str
     ) -> JointMotion:
@@ -130,9 +155,12 @@ class Planner:
     def check_carriages_along(
         self, profile: profiles.Profile, start: np.ndarray, what: str
     ) -> None:
-        """The carriage constraints (and the joint limits) at every cycle of the profile."""
+        """The carriage constraints (and the joint limits) at every cycle of the profile, and
+        the world (`check_world`)."""
         times = np.arange(0.0, profile.duration + self.dt, self.dt)
-        self.check_joints(profile.positions(times), start, what)
+        q = profile.positions(times)
+        self.check_joints(q, start, what)
+        self.check_world(q, what)
 
     # ------------------------------------------------------------------ goal types
     def joint(self, start: State, target, speed_scale: float) -> Motion:
@@ -196,6 +224,7 @@ class Planner:
             q, branch = self._follow(path, u_profile, start_q, what)
             ratio = self._derivative_ratio(q, joint_limits)
             if ratio <= 1.0:
+                self.check_world(q, what)
                 return CartesianMotion(
                     self.kin,
                     path,

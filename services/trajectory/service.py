@@ -1,6 +1,7 @@
 """The trajectory service: arm/motion/goal and arm/motion/cancel queryables, setpoints on
 arm/cmd/joints at the bridge's rate, arm/motion/status; inputs arm/state/joints, arm/mode,
-arm/base/odom and arm/teleop/jog. The planning and the stream live in the pure Executor.
+arm/base/odom, arm/teleop/jog and arm/world/state. The planning and the stream live in the
+pure Executor.
 
 One owner (issue 13): the stream's thread (stream.py) owns the executor and every publisher.
 Zenoh callbacks only decode and post events to its inbox; it handles them between ticks, at
@@ -35,6 +36,9 @@ from common.messages import (
     pack,
 )
 from common.service import ServiceContext, answer
+from hybrid_arm.collision.checker import ArmChecker
+from hybrid_arm.collision.messages import WorldState
+from hybrid_arm.collision.world import load_collision_geometry
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import load_trajectory_config
 from services.trajectory.events import (
@@ -316,7 +320,8 @@ def start(ctx: ServiceContext) -> list:
     session, keys = ctx.session, ctx.keys
     fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
     drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
-    executor = Executor(ArmKinematics(ctx.model), config, drops, keys)
+    checker = ArmChecker(ctx.model, load_collision_geometry(ctx.model, ctx.args.arm_config))
+    executor = Executor(ArmKinematics(ctx.model), config, drops, keys, checker)
     pubs = Publishers(
         cmd=session.declare_publisher(
             keys.cmd_joints, encoding=ENCODING, express=True, priority=zenoh.Priority.REAL_TIME
@@ -335,7 +340,7 @@ def start(ctx: ServiceContext) -> list:
         config.lead_s * 1e3,
         "required" if config.supervisor_required else "not required (supervisor.required = false)",
     )
-    sub = service.subscriber
+    sub, world = service.subscriber, world_state_key(keys)
     # Closed in reverse: the queryables and subscriptions first, then the planner (its last
     # commit still served by the owner), then the owner, then the publishers.
     return [
@@ -355,9 +360,15 @@ def start(ctx: ServiceContext) -> list:
         session.declare_subscriber(
             keys.teleop_jog, sub(keys.teleop_jog, TeleopJog, executor.on_jog)
         ),
+        session.declare_subscriber(world, sub(world, WorldState, executor.on_world)),
         session.declare_queryable(keys.motion_goal, service.on_goal_query),
         session.declare_queryable(keys.motion_cancel, service.on_cancel_query),
     ]
+
+
+def world_state_key(keys: Keys) -> str:
+    """`arm/world/state` (the world service's, docs/world.md): goals are checked against it."""
+    return f"{keys.root}/world/state"
 
 
 def stats_key(keys: Keys) -> str:
