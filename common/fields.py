@@ -8,13 +8,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from common.errors import ArmError, ConfigError, MessageError
 
 MISSING = object()
+T = TypeVar("T")
 Validator = Callable[[str, Any], Any]
 ErrorClass = type[ArmError]  # constructed as error(field, message)
+
+
+def _with_schema(check: Callable[[str, Any], T], schema: dict) -> Callable[[str, Any], T]:
+    """The validator, carrying the JSON Schema of what it accepts as `.schema`."""
+    check.schema = schema  # type: ignore[attr-defined]
+    return check
 
 
 def _type_name(value: Any) -> str:
@@ -47,12 +54,14 @@ def number(
             raise error(name, f"expected <= {hi:g}, got {value:g}")
         return value
 
-    check.schema = {
-        "type": "number",
-        **({} if lo is None else {"exclusiveMinimum" if lo_open else "minimum": lo}),
-        **({} if hi is None else {"maximum": hi}),
-    }
-    return check
+    return _with_schema(
+        check,
+        {
+            "type": "number",
+            **({} if lo is None else {"exclusiveMinimum" if lo_open else "minimum": lo}),
+            **({} if hi is None else {"maximum": hi}),
+        },
+    )
 
 
 INT64_MAX = 2**63 - 1  # stamps, sequence numbers and counters are signed 64-bit on the wire
@@ -73,12 +82,14 @@ def integer(
             raise error(name, f"expected an integer <= {hi}, got {_short(value)}")
         return value
 
-    check.schema = {
-        "type": "integer",
-        **({} if lo is None else {"minimum": lo}),
-        **({} if hi is None else {"maximum": hi}),
-    }
-    return check
+    return _with_schema(
+        check,
+        {
+            "type": "integer",
+            **({} if lo is None else {"minimum": lo}),
+            **({} if hi is None else {"maximum": hi}),
+        },
+    )
 
 
 def flag(error: ErrorClass = MessageError) -> Validator:
@@ -89,8 +100,7 @@ def flag(error: ErrorClass = MessageError) -> Validator:
             raise error(name, f"expected true or false, got {_type_name(value)}")
         return value
 
-    check.schema = {"type": "boolean"}
-    return check
+    return _with_schema(check, {"type": "boolean"})
 
 
 boolean = flag()
@@ -110,12 +120,14 @@ def text(
             raise error(name, f"expected one of {', '.join(choices)}, got {_short(value)}")
         return value
 
-    check.schema = {
-        "type": "string",
-        **({} if choices is None else {"enum": list(choices)}),
-        **({} if max_len is None else {"maxLength": max_len}),
-    }
-    return check
+    return _with_schema(
+        check,
+        {
+            "type": "string",
+            **({} if choices is None else {"enum": list(choices)}),
+            **({} if max_len is None else {"maxLength": max_len}),
+        },
+    )
 
 
 def vector(length: int, error: ErrorClass = MessageError) -> Validator:
@@ -135,13 +147,15 @@ def vector(length: int, error: ErrorClass = MessageError) -> Validator:
             out.append(float(item))
         return tuple(out)
 
-    check.schema = {
-        "type": "array",
-        "items": {"type": "number"},
-        "minItems": length,
-        "maxItems": length,
-    }
-    return check
+    return _with_schema(
+        check,
+        {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": length,
+            "maxItems": length,
+        },
+    )
 
 
 def text_list(
@@ -164,12 +178,14 @@ def text_list(
         return tuple(value)
 
     items_schema = {"type": "string", **({} if choices is None else {"enum": list(choices)})}
-    check.schema = {
-        "type": "array",
-        "items": items_schema,
-        **({} if length is None else {"minItems": length, "maxItems": length}),
-    }
-    return check
+    return _with_schema(
+        check,
+        {
+            "type": "array",
+            "items": items_schema,
+            **({} if length is None else {"minItems": length, "maxItems": length}),
+        },
+    )
 
 
 def optional(validator: Validator) -> Validator:
@@ -178,8 +194,7 @@ def optional(validator: Validator) -> Validator:
     def check(name: str, value: Any) -> Any:
         return None if value is None else validator(name, value)
 
-    check.schema = {"anyOf": [getattr(validator, "schema", {}), {"type": "null"}]}
-    return check
+    return _with_schema(check, {"anyOf": [getattr(validator, "schema", {}), {"type": "null"}]})
 
 
 def items(name: str, value: Any, max_len: int | None = None) -> list:
@@ -202,7 +217,7 @@ def mapping(name: str, value: Any) -> dict:
     return value
 
 
-mapping.schema = {"type": "object"}
+mapping.schema = {"type": "object"}  # type: ignore[attr-defined]
 
 
 def config_value(data: dict, path: str, check: Validator, default: Any = MISSING) -> Any:
@@ -229,7 +244,7 @@ def table(name: str, value: Any) -> dict:
     return value
 
 
-table.schema = {"type": "object"}
+table.schema = {"type": "object"}  # type: ignore[attr-defined]
 
 #: Config checks used everywhere: a finite number, one > 0 (seconds, lengths, rates).
 config_number = number(error=ConfigError)
