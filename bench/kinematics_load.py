@@ -9,6 +9,7 @@ take this process's GIL. Measured: the small request's round trip (median, p99, 
 service's RSS (sampled every 20 ms from /proc) and peak (VmHWM), how long a maximal request
 takes, and whether the service's liveliness token ever went.
 """
+
 from __future__ import annotations
 
 import logging
@@ -26,23 +27,30 @@ from bench.stack import KEYS, call, running_stack
 from common.config import load_arm_model
 from common.messages import ENCODING, pack, unpack
 from common.session import session_config
-from services.kinematics.budget import RequestCaps
 from hybrid_arm.kinematics.rotations import matrix_to_quat
+from services.kinematics.budget import RequestCaps
 
 log = logging.getLogger(__name__)
 
 PHASE_S = 6.0
-GAP_S = 0.005            # between small requests: the pace of a client, not a synchronization
+GAP_S = 0.005  # between small requests: the pace of a client, not a synchronization
 RSS_PERIOD_S = 0.02
 A = [0.300, 0.200, 0.400]
-TARGET_P99_MS = 50.0     # a small request under a maximal one: well under the 400 ms lease
+TARGET_P99_MS = 50.0  # a small request under a maximal one: well under the 400 ms lease
 
 
 def _paper_request() -> dict:
     model = load_arm_model()
     kin = kinematics()
-    per_pose = int(kin.candidate_counts(np.array([A]), np.array([False]), np.full((1, 4), np.nan),
-                                        np.array([0.0]), model.min_step_m)[0])
+    per_pose = int(
+        kin.candidate_counts(
+            np.array([A]),
+            np.array([False]),
+            np.full((1, 4), np.nan),
+            np.array([0.0]),
+            model.min_step_m,
+        )[0]
+    )
     caps = RequestCaps()
     n = min(caps.max_candidates, caps.max_solutions) // per_pose
     return {"poses": [{"position": A, "pitch": 0.0, "step": model.min_step_m}] * n}
@@ -51,7 +59,12 @@ def _paper_request() -> dict:
 def _full_request() -> dict:
     model = load_arm_model()
     _, p, r = full_poses(kinematics(), model.max_batch, seed=11)
-    return {"poses": [{"position": a, "orientation": b} for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())]}
+    return {
+        "poses": [
+            {"position": a, "orientation": b}
+            for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())
+        ]
+    }
 
 
 def _load(endpoint: str, payload: bytes, stop, durations, failures, ready) -> None:
@@ -67,7 +80,7 @@ def _load(endpoint: str, payload: bytes, stop, durations, failures, ready) -> No
             except zenoh.ZError as exc:
                 failures.append(f"no reply: {exc} after {time.perf_counter() - t0:.2f} s")
                 continue
-            if reply.ok is None:          # ours (msgpack) or Zenoh's own ("Timeout")
+            if reply.ok is None:  # ours (msgpack) or Zenoh's own ("Timeout")
                 failures.append(repr(reply.err.payload.to_bytes()[:200]))
                 continue
             durations.append(time.perf_counter() - t0)
@@ -114,11 +127,13 @@ def _loaded_phase(stack, querier, small: bytes, big: dict, small_failures: list)
     ctx = mp.get_context("spawn")
     manager = ctx.Manager()
     stop, ready, durations, failures = ctx.Event(), ctx.Event(), manager.list(), manager.list()
-    proc = ctx.Process(target=_load, args=(stack.endpoint, pack(big), stop, durations, failures, ready))
+    proc = ctx.Process(
+        target=_load, args=(stack.endpoint, pack(big), stop, durations, failures, ready)
+    )
     proc.start()
     if not ready.wait(60):
         raise RuntimeError("the load process did not start")
-    while not durations:           # one maximal request done: the load is on
+    while not durations:  # one maximal request done: the load is on
         if not proc.is_alive():
             raise RuntimeError("the load process died")
         time.sleep(0.05)
@@ -140,7 +155,7 @@ def run() -> dict:
     out: dict[str, float] = {}
     with running_stack() as stack:
         pid = stack.pids["kinematics"]
-        lost, gone = threading.Event(), []       # the echo's token too: whose session went?
+        lost, gone = threading.Event(), []  # the echo's token too: whose session went?
         watched = (KEYS.alive("kinematics"), ECHO_ALIVE)
 
         echo_gone = threading.Event()
@@ -161,10 +176,14 @@ def run() -> dict:
             phases["alone"] += _small_phase(querier, small, small_failures["alone"])
             for name, big in bigs.items():
                 rss.phase = name
-                phases[name], durations, failures = _loaded_phase(stack, querier, small, big, small_failures[name])
+                phases[name], durations, failures = _loaded_phase(
+                    stack, querier, small, big, small_failures[name]
+                )
                 out[f"{name}_big_failed"] = len(failures)
                 if failures:
-                    log.warning("%s: %d maximal requests failed, e.g. %s", name, len(failures), failures[0])
+                    log.warning(
+                        "%s: %d maximal requests failed, e.g. %s", name, len(failures), failures[0]
+                    )
                 out[f"{name}_big_s"] = float(np.median(durations))
                 out[f"{name}_big_n"] = len(durations)
                 out[f"{name}_poses"] = len(big["poses"])
@@ -175,7 +194,8 @@ def run() -> dict:
         finally:
             rss.close()
             token.undeclare()
-        # Both tokens at once: this process's own link (its router and client) went, not the service's.
+        # Both tokens at once: this process's own link (its router and client) went, not the
+        # service's.
         out["session_lost"] = float(lost.is_set() and not echo_gone.is_set())
         if gone:
             log.warning("liveliness tokens gone: %s", "; ".join(gone))
@@ -186,47 +206,89 @@ def run() -> dict:
             log.warning("small requests (%s): %d failed, e.g. %s", name, len(failed), failed[0])
     out["load_avg"] = os.getloadavg()[0]
     for name, times in phases.items():
-        out[f"{name}_ms_p50"], out[f"{name}_ms_p99"] = float(np.median(times)), float(np.percentile(times, 99))
+        out[f"{name}_ms_p50"], out[f"{name}_ms_p99"] = (
+            float(np.median(times)),
+            float(np.percentile(times, 99)),
+        )
         out[f"{name}_ms_max"], out[f"{name}_n"] = float(np.max(times)), len(times)
         mem = rss.samples.get(name, [0.0])
         out[f"{name}_rss_p50"], out[f"{name}_rss_max"] = float(np.median(mem)), float(np.max(mem))
-    print(f"[kinematics_load] small arm/ik alone p50 {out['alone_ms_p50']:.2f} ms p99 {out['alone_ms_p99']:.2f} ms; "
-          f"under paper-mode maximal p50 {out['paper_ms_p50']:.2f} p99 {out['paper_ms_p99']:.2f} ms; "
-          f"under 100k full p50 {out['full_ms_p50']:.2f} p99 {out['full_ms_p99']:.2f} ms; "
-          f"peak RSS {out['peak_rss_mb']:.0f} MB; session lost: {bool(out['session_lost'])}")
+    print(
+        f"[kinematics_load] small arm/ik alone p50 {out['alone_ms_p50']:.2f} ms p99 "
+        f"{out['alone_ms_p99']:.2f} ms; "
+        f"under paper-mode maximal p50 {out['paper_ms_p50']:.2f} p99 {out['paper_ms_p99']:.2f} ms; "
+        f"under 100k full p50 {out['full_ms_p50']:.2f} p99 {out['full_ms_p99']:.2f} ms; "
+        f"peak RSS {out['peak_rss_mb']:.0f} MB; session lost: {bool(out['session_lost'])}"
+    )
     return out
 
 
 def rows(r: dict) -> list[tuple[str, ...]]:
     def lat(name, label, note, target=""):
         ok = r[f"{name}_ms_p99"] < TARGET_P99_MS
-        return (label, fmt(r[f"{name}_ms_p50"]) + " ms", fmt(r[f"{name}_ms_p99"]) + " ms",
-                f"max {fmt(r[f'{name}_ms_max'])} ms, {r[f'{name}_n']} answered, {r.get(f'{name}_failed', 0)} failed; "
-                f"{note}; service RSS median "
-                f"{r[f'{name}_rss_p50']:.0f} MB, max {r[f'{name}_rss_max']:.0f} MB",
-                target, met(ok) if target else "")
+        return (
+            label,
+            fmt(r[f"{name}_ms_p50"]) + " ms",
+            fmt(r[f"{name}_ms_p99"]) + " ms",
+            f"max {fmt(r[f'{name}_ms_max'])} ms, {r[f'{name}_n']} answered, "
+            f"{r.get(f'{name}_failed', 0)} failed; "
+            f"{note}; service RSS median "
+            f"{r[f'{name}_rss_p50']:.0f} MB, max {r[f'{name}_rss_max']:.0f} MB",
+            target,
+            met(ok) if target else "",
+        )
 
     def big(name, label):
-        return (f"  {label}", fmt(r[f"{name}_big_s"]) + " s", "",
-                f"{r[f'{name}_poses']:,} poses, {r[f'{name}_bytes'] / 1e3:,.0f} kB request; "
-                f"{r[f'{name}_big_n']} done during the phase, {r.get(f'{name}_big_failed', 0)} failed",
-                "(info)", "")
+        return (
+            f"  {label}",
+            fmt(r[f"{name}_big_s"]) + " s",
+            "",
+            f"{r[f'{name}_poses']:,} poses, {r[f'{name}_bytes'] / 1e3:,.0f} kB request; "
+            f"{r[f'{name}_big_n']} done during the phase, {r.get(f'{name}_big_failed', 0)} failed",
+            "(info)",
+            "",
+        )
 
     return [
-        lat("alone", "small arm/ik (one full pose) alone [baseline]", "before and after the loaded phases"),
-        lat("paper", "small arm/ik while maximal paper-mode requests run",
-            f"{r['paper_ms_p50'] / r['alone_ms_p50']:.1f}x alone p50, {r['paper_ms_p99'] / r['alone_ms_p99']:.1f}x p99",
-            f"p99 < {TARGET_P99_MS:g} ms"),
+        lat(
+            "alone",
+            "small arm/ik (one full pose) alone [baseline]",
+            "before and after the loaded phases",
+        ),
+        lat(
+            "paper",
+            "small arm/ik while maximal paper-mode requests run",
+            f"{r['paper_ms_p50'] / r['alone_ms_p50']:.1f}x alone p50, "
+            f"{r['paper_ms_p99'] / r['alone_ms_p99']:.1f}x p99",
+            f"p99 < {TARGET_P99_MS:g} ms",
+        ),
         big("paper", "a maximal paper-mode request (finest step), back to back"),
-        lat("full", "small arm/ik while 100k-pose full batches run",
-            f"{r['full_ms_p50'] / r['alone_ms_p50']:.1f}x alone p50, {r['full_ms_p99'] / r['alone_ms_p99']:.1f}x p99",
-            f"p99 < {TARGET_P99_MS:g} ms"),
+        lat(
+            "full",
+            "small arm/ik while 100k-pose full batches run",
+            f"{r['full_ms_p50'] / r['alone_ms_p50']:.1f}x alone p50, "
+            f"{r['full_ms_p99'] / r['alone_ms_p99']:.1f}x p99",
+            f"p99 < {TARGET_P99_MS:g} ms",
+        ),
         big("full", "a 100k-pose full-pose batch (ik.max_batch), back to back"),
-        ("service peak RSS (VmHWM)", f"{r['peak_rss_mb']:.0f} MB", "", "the whole run", "(info)", ""),
-        ("service lost its session", "yes" if r["session_lost"] else "no", "",
-         f"its liveliness token, watched throughout; tokens gone: {r.get('tokens_gone') or 'none'}; "
-         f"load average at the end {r.get('load_avg', 0):.1f}",
-         "no", met(not r["session_lost"])),
+        (
+            "service peak RSS (VmHWM)",
+            f"{r['peak_rss_mb']:.0f} MB",
+            "",
+            "the whole run",
+            "(info)",
+            "",
+        ),
+        (
+            "service lost its session",
+            "yes" if r["session_lost"] else "no",
+            "",
+            "its liveliness token, watched throughout; tokens gone: "
+            f"{r.get('tokens_gone') or 'none'}; "
+            f"load average at the end {r.get('load_avg', 0):.1f}",
+            "no",
+            met(not r["session_lost"]),
+        ),
     ]
 
 

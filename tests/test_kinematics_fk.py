@@ -1,4 +1,5 @@
 """FK against hand-worked cases, the Jacobian against finite differences."""
+
 import dataclasses
 import math
 
@@ -40,8 +41,8 @@ def test_all_zero_serial_joints_point_the_roll_axis_down(kin):
 def test_joint3_at_90_deg_points_the_tool_outward_along_the_arm(kin):
     p, r = fk1(kin, [S1, S2, 0, 0, 90 * DEG, 0])
     np.testing.assert_allclose(p, C + [D2 + D3 + D4, 0, 0], atol=1e-12)
-    np.testing.assert_allclose(r[:, 2], [1, 0, 0], atol=1e-12)     # approach
-    np.testing.assert_allclose(r[:, 0], [0, 0, 1], atol=1e-12)     # tool x up at roll 0
+    np.testing.assert_allclose(r[:, 2], [1, 0, 0], atol=1e-12)  # approach
+    np.testing.assert_allclose(r[:, 0], [0, 0, 1], atol=1e-12)  # tool x up at roll 0
 
 
 def test_joint1_and_joint2_turn_counter_clockwise_about_vertical_axes(kin):
@@ -77,13 +78,17 @@ def test_fk_is_vectorized_and_matches_row_by_row(kin):
 
 
 def test_constraints_name_what_the_carriages_allow(kin, model):
-    limits, carriage = kin.constraint_masks(np.array([
-        [0.3, 0.3 + model.min_carriage_spacing_m, 0, 0, 0, 0],          # touching the minimum gap
-        [0.3, 0.3 + model.min_carriage_spacing_m - 1e-3, 0, 0, 0, 0],   # carriages too close
-        [0.3, 0.3 + model.max_carriage_spacing_m + 1e-3, 0, 0, 0, 0],   # linkage too flat
-        [0.5, 0.3, 0, 0, 0, 0],                                         # out of order
-        [0.3, 0.6, 3.1, 0, 0, 0],                                       # joint1 past 170 deg
-    ]))
+    limits, carriage = kin.constraint_masks(
+        np.array(
+            [
+                [0.3, 0.3 + model.min_carriage_spacing_m, 0, 0, 0, 0],  # touching the minimum gap
+                [0.3, 0.3 + model.min_carriage_spacing_m - 1e-3, 0, 0, 0, 0],  # carriages too close
+                [0.3, 0.3 + model.max_carriage_spacing_m + 1e-3, 0, 0, 0, 0],  # linkage too flat
+                [0.5, 0.3, 0, 0, 0, 0],  # out of order
+                [0.3, 0.6, 3.1, 0, 0, 0],  # joint1 past 170 deg
+            ]
+        )
+    )
     assert carriage.tolist() == [True, False, False, False, True]
     assert limits.tolist() == [True, True, True, True, False]
 
@@ -92,7 +97,17 @@ def test_quaternion_round_trip_including_half_turns():
     rng = np.random.default_rng(5)
     q = rng.normal(size=(200, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q = np.vstack([q, [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.7071067811865476, 0.7071067811865476, 0, 0]]])
+    q = np.vstack(
+        [
+            q,
+            [
+                [1, 0, 0, 0],
+                [0, 1, 0, 0],
+                [0, 0, 1, 0],
+                [0.7071067811865476, 0.7071067811865476, 0, 0],
+            ],
+        ]
+    )
     r = quat_to_matrix(q)
     assert np.all(rotation_angle(quat_to_matrix(matrix_to_quat(r)), r) < 1e-12)
 

@@ -1,6 +1,7 @@
 """The kinematics service against costly and hostile requests (issue 19 items 4 and 15): work
 capped before it starts, long work off Zenoh's threads, a small request not stuck behind a
 large one, arm/state/tool flowing meanwhile. A real service process on the loopback router."""
+
 from __future__ import annotations
 
 import threading
@@ -14,13 +15,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from common.config import load_arm_model
-from common.keys import Keys
 from common.errors import MessageError
+from common.keys import Keys
 from common.messages import ENCODING, Fault, unpack
-from services.kinematics.budget import RequestCaps
 from hybrid_arm.kinematics.core import ArmKinematics
-from services.kinematics.decode import unpack_batch
 from hybrid_arm.kinematics.rotations import matrix_to_quat, quat_to_matrix
+from services.kinematics.budget import RequestCaps
+from services.kinematics.decode import unpack_batch
 from tests.conftest import start_module, stop_process, wait_alive
 
 KEYS = Keys("h19kin/arm")
@@ -29,7 +30,7 @@ A = [0.300, 0.200, 0.400]
 FINEST = {"position": A, "pitch": 0.0, "step": MODEL.min_step_m}
 JOINTS = [0.256, 0.542, -1.591, 1.906, -0.652, 2.983]
 _P, _R = ArmKinematics(MODEL).fk(np.array([JOINTS]))
-FULL = {"position": _P[0].tolist(), "orientation": matrix_to_quat(_R)[0].tolist()}      # 4 solutions
+FULL = {"position": _P[0].tolist(), "orientation": matrix_to_quat(_R)[0].tolist()}  # 4 solutions
 #: The issue's own measurement was 1.1 GB for the 500-pose request; an idle service is ~60 MB.
 MAX_PEAK_RSS_MB = 400
 
@@ -53,7 +54,7 @@ def ask(session, key, request, timeout_s=30.0):
         raw = reply.err.payload.to_bytes()
         try:
             return "err", msgpack.unpackb(raw)
-        except ValueError:              # Zenoh's own error (a timeout), not the service's
+        except ValueError:  # Zenoh's own error (a timeout), not the service's
             return "zenoh", raw
     raise AssertionError(f"no reply on {key}")
 
@@ -66,7 +67,9 @@ class TokenWatch:
     def __init__(self, session):
         self.lost = threading.Event()
         self.sub = session.liveliness().declare_subscriber(
-            KEYS.alive("kinematics"), lambda s: self.lost.set() if s.kind == zenoh.SampleKind.DELETE else None)
+            KEYS.alive("kinematics"),
+            lambda s: self.lost.set() if s.kind == zenoh.SampleKind.DELETE else None,
+        )
 
     def close(self) -> bool:
         self.sub.undeclare()
@@ -81,17 +84,32 @@ def peak_rss_mb(proc) -> float:
 def maximal_poses() -> list[dict]:
     """As many finest-step poses in the paper's mode as the default caps allow."""
     caps = RequestCaps()
-    per_pose = int(ArmKinematics(MODEL).candidate_counts(np.array([A]), np.array([False]), np.full((1, 4), np.nan),
-                                                         np.array([0.0]), MODEL.min_step_m)[0])
+    per_pose = int(
+        ArmKinematics(MODEL).candidate_counts(
+            np.array([A]),
+            np.array([False]),
+            np.full((1, 4), np.nan),
+            np.array([0.0]),
+            MODEL.min_step_m,
+        )[0]
+    )
     return [FINEST] * (min(caps.max_candidates, caps.max_solutions) // per_pose)
 
 
-@pytest.mark.parametrize("request_, field", [
-    ({"position": A, "pitch": 0.0, "max_solutions": 2**63}, "max_solutions"),
-    ({"poses": [FULL, {"position": A, "pitch": 0.0, "max_solutions": 2**63}]}, "poses[1].max_solutions"),
-    ({"poses": [{**FULL, "max_solutions": 2**64 - 1}]}, "poses[0].max_solutions"),
-])
-def test_max_solutions_beyond_int64_is_a_bad_request_naming_the_field(service, client, request_, field):
+@pytest.mark.parametrize(
+    "request_, field",
+    [
+        ({"position": A, "pitch": 0.0, "max_solutions": 2**63}, "max_solutions"),
+        (
+            {"poses": [FULL, {"position": A, "pitch": 0.0, "max_solutions": 2**63}]},
+            "poses[1].max_solutions",
+        ),
+        ({"poses": [{**FULL, "max_solutions": 2**64 - 1}]}, "poses[0].max_solutions"),
+    ],
+)
+def test_max_solutions_beyond_int64_is_a_bad_request_naming_the_field(
+    service, client, request_, field
+):
     kind, reply = ask(client, KEYS.ik, request_)
     assert kind == "err" and reply["error"] == "bad_request", reply
     assert reply["message"].startswith(field + ":"), reply["message"]
@@ -105,10 +123,12 @@ def test_500_poses_at_the_finest_step_are_refused_too_large_before_any_work(serv
     took_s = time.monotonic() - started
     assert not watch.close(), "the service lost its session"
     assert kind == "err" and reply["error"] == "too_large", reply
-    assert reply["message"].startswith("poses:") and "candidates" in reply["message"], reply["message"]
+    assert reply["message"].startswith("poses:") and "candidates" in reply["message"], reply[
+        "message"
+    ]
     assert took_s < 2.0, f"{took_s:.2f} s: the work was done before refusing"
     assert peak_rss_mb(proc) < MAX_PEAK_RSS_MB
-    kind, one = ask(client, KEYS.ik, FINEST)          # one pose at the finest step is fine
+    kind, one = ask(client, KEYS.ik, FINEST)  # one pose at the finest step is fine
     assert kind == "ok" and len(one["solutions"]) > 1000
 
 
@@ -117,20 +137,34 @@ def test_a_single_pose_over_the_caps_names_step(service, client):
     kind, reply = ask(client, KEYS.ik, {"poses": [poses] * 1000})
     assert kind == "err" and reply["error"] == "too_large"
     kind, reply = ask(client, KEYS.ik, {**poses, "step": MODEL.min_step_m / 2})
-    assert kind == "err" and reply["error"] == "bad_request" and reply["message"].startswith("step:")
+    assert (
+        kind == "err" and reply["error"] == "bad_request" and reply["message"].startswith("step:")
+    )
 
 
-def test_a_small_request_is_answered_while_a_maximal_one_runs_and_the_tool_pose_keeps_coming(service, client):
+def test_a_small_request_is_answered_while_a_maximal_one_runs_and_the_tool_pose_keeps_coming(
+    service, client
+):
     proc, log = service
     poses = maximal_poses()
     payload = msgpack.packb({"poses": poses})
     tool_times: list[float] = []
-    tool_sub = client.declare_subscriber(KEYS.state_tool, lambda s: tool_times.append(time.monotonic()))
+    tool_sub = client.declare_subscriber(
+        KEYS.state_tool, lambda s: tool_times.append(time.monotonic())
+    )
     stop = threading.Event()
-    state = msgpack.packb({"stamp_ns": time.time_ns(), "cycle": 1, "position": JOINTS, "velocity": [0.0] * 6,
-                           "effort": [0.0] * 6, "drive_state": ["OPERATION ENABLED"] * 6})
+    state = msgpack.packb(
+        {
+            "stamp_ns": time.time_ns(),
+            "cycle": 1,
+            "position": JOINTS,
+            "velocity": [0.0] * 6,
+            "effort": [0.0] * 6,
+            "drive_state": ["OPERATION ENABLED"] * 6,
+        }
+    )
 
-    def publish_states():       # the bridge's stream, at 200 Hz
+    def publish_states():  # the bridge's stream, at 200 Hz
         pub = client.declare_publisher(KEYS.state_joints, encoding=ENCODING)
         while not stop.wait(0.005):
             pub.put(state)
@@ -140,7 +174,7 @@ def test_a_small_request_is_answered_while_a_maximal_one_runs_and_the_tool_pose_
     states.start()
     big_done, big = threading.Event(), {}
 
-    def on_big(reply):          # decoded later: 20 MB of msgpack would hold this client's GIL
+    def on_big(reply):  # decoded later: 20 MB of msgpack would hold this client's GIL
         big["t"] = time.monotonic()
         big["reply"] = reply.ok.payload.to_bytes() if reply.ok is not None else None
         big_done.set()
@@ -163,9 +197,11 @@ def test_a_small_request_is_answered_while_a_maximal_one_runs_and_the_tool_pose_
     assert small_at < big["t"], "the small request waited for the maximal one"
     during = [t for t in tool_times if sent <= t <= big["t"]]
     gaps = np.diff([sent, *during, big["t"]])
-    print(f"maximal request {big['t'] - sent:.2f} s, small reply after {small_at - sent:.3f} s, "
-          f"{len(during)} tool poses, longest gap {gaps.max() * 1000:.0f} ms "
-          f"ending {[*during, big['t']][int(np.argmax(gaps))] - sent:.2f} s after the request")
+    print(
+        f"maximal request {big['t'] - sent:.2f} s, small reply after {small_at - sent:.3f} s, "
+        f"{len(during)} tool poses, longest gap {gaps.max() * 1000:.0f} ms "
+        f"ending {[*during, big['t']][int(np.argmax(gaps))] - sent:.2f} s after the request"
+    )
     assert len(during) >= 2, "no arm/state/tool while the maximal request ran"
     assert gaps.max() < 0.25, f"arm/state/tool stalled {gaps.max() * 1000:.0f} ms"
     assert peak_rss_mb(proc) < MAX_PEAK_RSS_MB
@@ -178,7 +214,11 @@ def test_a_flood_of_maximal_requests_is_answered_busy_not_queued_without_bound(s
 
     def on_reply(reply):
         with lock:
-            replies.append("ok" if reply.ok is not None else msgpack.unpackb(reply.err.payload.to_bytes())["error"])
+            replies.append(
+                "ok"
+                if reply.ok is not None
+                else msgpack.unpackb(reply.err.payload.to_bytes())["error"]
+            )
             if len(replies) == n:
                 done.set()
 
@@ -203,11 +243,15 @@ def test_the_cost_is_counted_exactly_before_the_work():
     kin = _Counting(MODEL)
     rng = np.random.default_rng(7)
     n = 200
-    position = np.column_stack([rng.uniform(-0.2, 1.4, n), rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 0.9, n)])
+    position = np.column_stack(
+        [rng.uniform(-0.2, 1.4, n), rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 0.9, n)]
+    )
     pitch = rng.uniform(-np.pi / 2, np.pi / 2, n)
     pitch[:5] = [np.pi / 2, -np.pi / 2, 0.0, 1e-12, -np.pi / 2 + 1e-12]
     step = rng.choice([MODEL.min_step_m, 1e-3, 7e-3], n)
-    counted = kin.candidate_counts(position, np.zeros(n, bool), np.full((n, 4), np.nan), pitch, step)
+    counted = kin.candidate_counts(
+        position, np.zeros(n, bool), np.full((n, 4), np.nan), pitch, step
+    )
     kin.ik_pitch(position, pitch, 0.0, step=step)
     assert counted.sum() == kin.made and counted.max() > 1000
     # Full poses: four each, and the vertical approach axis (the redundant case) as a family.
@@ -230,8 +274,16 @@ def test_a_bad_joint_state_is_dropped_and_reported_as_dropped_inputs(service, cl
 
     sub = client.declare_subscriber(KEYS.fault, on_fault)
     try:
-        bad = msgpack.packb({"stamp_ns": time.time_ns(), "cycle": 1, "position": JOINTS, "velocity": [0.0] * 6,
-                             "effort": [0.0] * 6, "drive_state": "OPERATION ENABLED"})
+        bad = msgpack.packb(
+            {
+                "stamp_ns": time.time_ns(),
+                "cycle": 1,
+                "position": JOINTS,
+                "velocity": [0.0] * 6,
+                "effort": [0.0] * 6,
+                "drive_state": "OPERATION ENABLED",
+            }
+        )
         for payload in (bad, b"\xc1", msgpack.packb([1, 2, 3])):
             client.put(KEYS.state_joints, payload, encoding=ENCODING)
         assert got.wait(10), "no dropped_inputs warning"
@@ -251,13 +303,19 @@ def test_a_full_batch_of_max_batch_poses_is_answered_whole(service, client):
     q = np.tile(JOINTS, (MODEL.max_batch, 1))
     q[:, 2] += np.linspace(-0.3, 0.3, MODEL.max_batch)
     p, r = kin.fk(q)
-    payload = msgpack.packb({"poses": [{"position": a, "orientation": b, "max_solutions": 1}
-                                       for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())]})
+    payload = msgpack.packb(
+        {
+            "poses": [
+                {"position": a, "orientation": b, "max_solutions": 1}
+                for a, b in zip(p.tolist(), matrix_to_quat(r).tolist())
+            ]
+        }
+    )
     lost = 0
     for _attempt in range(3):
         try:
             kind, reply = ask(client, KEYS.ik, payload, timeout_s=60.0)
-        except AssertionError:         # no reply at all: dropped on the way
+        except AssertionError:  # no reply at all: dropped on the way
             kind, reply = "lost", None
         if kind in ("ok", "err"):
             break
@@ -267,13 +325,23 @@ def test_a_full_batch_of_max_batch_poses_is_answered_whole(service, client):
     assert all(len(res["solutions"]) == 1 for res in reply["results"][:: MODEL.max_batch // 100])
 
 
-_VALUES = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats() | st.text(max_size=4),
-                       lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=3), c, max_size=3),
-                       max_leaves=20)
+_VALUES = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=4),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=3), c, max_size=3),
+    max_leaves=20,
+)
 
 
-@given(st.one_of(st.dictionaries(st.sampled_from(["poses", "x", "joints"]), _VALUES, max_size=3), _VALUES),
-       st.binary(max_size=3))
+@given(
+    st.one_of(
+        st.dictionaries(st.sampled_from(["poses", "x", "joints"]), _VALUES, max_size=3), _VALUES
+    ),
+    st.binary(max_size=3),
+)
 def test_a_batch_decoded_a_pose_at_a_time_equals_unpack(obj, tail):
     payload = msgpack.packb(obj, use_bin_type=True) + tail
 
@@ -284,7 +352,7 @@ def test_a_batch_decoded_a_pose_at_a_time_equals_unpack(obj, tail):
             return exc.code, str(exc)
 
     whole, walked = outcome(unpack), outcome(lambda p: unpack_batch(p, "poses", 2))
-    if walked[0] == "too_large":           # refused at the array's header, whatever follows it
+    if walked[0] == "too_large":  # refused at the array's header, whatever follows it
         assert walked[1].startswith("poses:") and isinstance(obj, dict) and len(obj["poses"]) > 2
     else:
         assert repr(walked) == repr(whole)

@@ -1,4 +1,5 @@
 """IK properties: FK and IK invert each other exactly; the paper's mode; the paper's A and B."""
+
 import math
 
 import numpy as np
@@ -13,9 +14,9 @@ from hybrid_arm.kinematics.rotations import quat_to_matrix, rotation_angle, wrap
 
 MODEL = load_arm_model()
 KIN = ArmKinematics(MODEL)
-POS_TOL = 1e-9     # m, FK(IK(pose)) - pose
-ROT_TOL = 1e-9     # rad
-JOINT_TOL = 1e-6   # m or rad: IK(FK(q)) contains q (rounding near branch merges costs ~1e-8)
+POS_TOL = 1e-9  # m, FK(IK(pose)) - pose
+ROT_TOL = 1e-9  # rad
+JOINT_TOL = 1e-6  # m or rad: IK(FK(q)) contains q (rounding near branch merges costs ~1e-8)
 A = np.array([0.300, 0.200, 0.400])
 B = np.array([0.580, 0.200, 0.400])
 
@@ -25,9 +26,16 @@ def joints(draw, min_abs_sin3=1e-4):
     """Joint vectors within every limit and carriage constraint."""
     lim = MODEL.joints
     spacing = draw(st.floats(MODEL.min_carriage_spacing_m, MODEL.max_carriage_spacing_m))
-    s1 = draw(st.floats(lim["slider1"].min_position, min(lim["slider1"].max_position, lim["slider2"].max_position - spacing)))
-    q = [s1, s1 + spacing] + [draw(st.floats(lim[n].min_position, lim[n].max_position))
-                              for n in ("joint1", "joint2", "joint3", "joint4")]
+    s1 = draw(
+        st.floats(
+            lim["slider1"].min_position,
+            min(lim["slider1"].max_position, lim["slider2"].max_position - spacing),
+        )
+    )
+    q = [s1, s1 + spacing] + [
+        draw(st.floats(lim[n].min_position, lim[n].max_position))
+        for n in ("joint1", "joint2", "joint3", "joint4")
+    ]
     assume(abs(math.sin(q[4])) >= min_abs_sin3)
     return np.array(q)
 
@@ -57,8 +65,14 @@ def test_ik_of_fk_contains_q_and_every_solution_is_exact(q):
     assert 1 <= len(result.joints) <= 4
 
 
-@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 0.1),
-       st.floats(-0.3, 1.5), st.floats(-0.6, 0.6), st.floats(-0.3, 0.8))
+@given(
+    st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+        lambda v: np.linalg.norm(v) > 0.1
+    ),
+    st.floats(-0.3, 1.5),
+    st.floats(-0.6, 0.6),
+    st.floats(-0.3, 0.8),
+)
 def test_every_solution_of_an_arbitrary_pose_is_exact(quat, x, y, z):
     p = np.array([[x, y, z]])
     r = quat_to_matrix(np.array([quat]))
@@ -70,7 +84,9 @@ def test_every_solution_of_an_arbitrary_pose_is_exact(quat, x, y, z):
 def test_batches_are_vectorized_and_keep_the_order():
     rng = np.random.default_rng(11)
     q = rng.uniform(KIN.lower, KIN.upper, (4000, 6))
-    q[:, 1] = q[:, 0] + rng.uniform(MODEL.min_carriage_spacing_m, MODEL.max_carriage_spacing_m, len(q))
+    q[:, 1] = q[:, 0] + rng.uniform(
+        MODEL.min_carriage_spacing_m, MODEL.max_carriage_spacing_m, len(q)
+    )
     q = q[KIN.within_limits(q)]
     p, r = KIN.fk(q)
     result = KIN.ik_pose(p, r)
@@ -78,11 +94,11 @@ def test_batches_are_vectorized_and_keep_the_order():
     assert_exact(result, p, r)
     bounds = result.bounds()
     for i in range(0, len(q), 97):
-        assert joint_distance(result.joints[bounds[i]:bounds[i + 1]], q[i]).min() <= JOINT_TOL
+        assert joint_distance(result.joints[bounds[i] : bounds[i + 1]], q[i]).min() <= JOINT_TOL
 
 
 def test_seed_sorts_nearest_first_and_max_solutions_caps(model):
-    q = np.array([0.256, 0.542, -1.591, 1.906, -0.652, 2.983])   # a pose with all four solutions
+    q = np.array([0.256, 0.542, -1.591, 1.906, -0.652, 2.983])  # a pose with all four solutions
     p, r = KIN.fk(q[None])
     everything = KIN.ik_pose(p, r)
     assert len(everything.joints) == 4
@@ -113,7 +129,7 @@ def test_joint4_alone_never_moves_the_end_point(q, roll):
 
 
 def test_vertical_approach_returns_the_redundant_family():
-    q = np.array([0.300, 0.700, 0.3, 0.9, 0.0, 0.2])   # theta3 = 0: roll axis straight down
+    q = np.array([0.300, 0.700, 0.3, 0.9, 0.0, 0.2])  # theta3 = 0: roll axis straight down
     p, r = KIN.fk(q[None])
     result = KIN.ik_pose(p, r)
     assert len(result.joints) > 10
@@ -132,7 +148,9 @@ def test_paper_mode_at_a_and_b_gives_exact_families(pitch, roll):
     np.testing.assert_allclose(np.arcsin(np.clip(approach[:, 2], -1, 1)), pitch, atol=1e-7)
     assert np.all(KIN.within_limits(result.joints))
     # slider1 runs on the 1 mm grid
-    np.testing.assert_allclose(result.joints[:, 0] / 1e-3, np.round(result.joints[:, 0] / 1e-3), atol=1e-6)
+    np.testing.assert_allclose(
+        result.joints[:, 0] / 1e-3, np.round(result.joints[:, 0] / 1e-3), atol=1e-6
+    )
 
 
 def test_paper_points_a_and_b_are_reachable_with_the_default_model():
@@ -140,7 +158,7 @@ def test_paper_points_a_and_b_are_reachable_with_the_default_model():
         result = KIN.ik_pitch(np.array([A, B]), pitch)
         assert list(result.reasons) == ["", ""]
         counts = np.bincount(result.pose_index, minlength=2)
-        assert np.all(counts > 50)          # a whole family along slider1
+        assert np.all(counts > 50)  # a whole family along slider1
         # both elbow branches appear for each point
         for i in range(2):
             theta2 = result.for_pose(i)[:, 3]
@@ -157,7 +175,9 @@ def test_paper_mode_step_and_ordering_by_seed():
     coarse = KIN.ik_pitch(A[None], 0.0, step=0.01)
     fine = KIN.ik_pitch(A[None], 0.0, step=0.001)
     assert 5 < len(coarse.joints) < len(fine.joints) / 5
-    np.testing.assert_allclose(coarse.joints[:, 0] / 0.01, np.round(coarse.joints[:, 0] / 0.01), atol=1e-6)
+    np.testing.assert_allclose(
+        coarse.joints[:, 0] / 0.01, np.round(coarse.joints[:, 0] / 0.01), atol=1e-6
+    )
     seed = fine.joints[len(fine.joints) // 2]
     seeded = KIN.ik_pitch(A[None], 0.0, seed=seed[None], max_solutions=np.array([3]))
     assert len(seeded.joints) == 3

@@ -1,4 +1,5 @@
 """The kinematics service against a real router on loopback: good queries, batches, bad input."""
+
 import math
 import threading
 
@@ -42,7 +43,9 @@ def assert_good_answer_still_comes(client):
 
 def test_full_pose_query_returns_every_exact_solution(client, kin):
     p, r = kin.fk(np.array([Q]))
-    reply = query(client, KEYS.ik, {"position": p[0].tolist(), "orientation": matrix_to_quat(r)[0].tolist()})
+    reply = query(
+        client, KEYS.ik, {"position": p[0].tolist(), "orientation": matrix_to_quat(r)[0].tolist()}
+    )
     sols = np.array(reply["solutions"])
     assert reply["reason"] == "" and len(sols) == 4
     p2, r2 = kin.fk(sols)
@@ -54,7 +57,11 @@ def test_paper_mode_query_with_seed_sorts_nearest_first(client, kin):
     family = query(client, KEYS.ik, {"position": A, "pitch": 0.0, "roll": 0.1})
     assert len(family["solutions"]) > 100
     seed = family["solutions"][len(family["solutions"]) // 3]
-    seeded = query(client, KEYS.ik, {"position": A, "pitch": 0.0, "roll": 0.1, "seed": seed, "max_solutions": 5})
+    seeded = query(
+        client,
+        KEYS.ik,
+        {"position": A, "pitch": 0.0, "roll": 0.1, "seed": seed, "max_solutions": 5},
+    )
     assert len(seeded["solutions"]) == 5
     np.testing.assert_allclose(seeded["solutions"][0], seed, atol=1e-12)
     coarse = query(client, KEYS.ik, {"position": A, "pitch": 0.0, "step": 0.01})
@@ -100,22 +107,36 @@ BAD_IK = [
     (msgpack.packb({"position": [0.3, math.nan, 0.4], "pitch": 0}), "bad_request", "position[1]"),
     (msgpack.packb({"position": [0.3, 0.2, math.inf], "pitch": 0}), "bad_request", "position[2]"),
     (msgpack.packb({"position": A, "pitch": "flat"}), "bad_request", "pitch"),
-    (msgpack.packb({"position": A, "pitch": 0, "orientation": [0, 0, 0, 1]}), "bad_request", "orientation"),
+    (
+        msgpack.packb({"position": A, "pitch": 0, "orientation": [0, 0, 0, 1]}),
+        "bad_request",
+        "orientation",
+    ),
     (msgpack.packb({"position": A}), "bad_request", "orientation"),
     (msgpack.packb({"position": A, "orientation": [0, 0, 1]}), "bad_request", "orientation"),
     (msgpack.packb({"position": A, "orientation": [0, 0, 0, 3]}), "bad_request", "orientation"),
     (msgpack.packb({"position": A, "pitch": 0, "seed": [0, 0]}), "bad_request", "seed"),
     (msgpack.packb({"position": A, "pitch": 0, "step": 1e-7}), "bad_request", "step"),
-    (msgpack.packb({"position": A, "pitch": 0, "max_solutions": -1}), "bad_request", "max_solutions"),
+    (
+        msgpack.packb({"position": A, "pitch": 0, "max_solutions": -1}),
+        "bad_request",
+        "max_solutions",
+    ),
     (msgpack.packb({"poses": "all of them"}), "bad_request", "poses"),
     (msgpack.packb({"poses": []}), "bad_request", "poses"),
-    (msgpack.packb({"poses": [GOOD_IK, GOOD_IK, {"position": [1, 2], "pitch": 0}]}), "bad_request", "poses[2].position"),
+    (
+        msgpack.packb({"poses": [GOOD_IK, GOOD_IK, {"position": [1, 2], "pitch": 0}]}),
+        "bad_request",
+        "poses[2].position",
+    ),
     (msgpack.packb({"poses": [GOOD_IK] * 51}), "too_large", "poses"),
 ]
 
 
 @pytest.mark.parametrize("payload, code, field", BAD_IK)
-def test_bad_ik_requests_get_an_error_naming_the_field_and_the_service_lives_on(client, payload, code, field):
+def test_bad_ik_requests_get_an_error_naming_the_field_and_the_service_lives_on(
+    client, payload, code, field
+):
     kind, err = raw_query(client, KEYS.ik, payload)
     assert kind == "err"
     assert err["error"] == code
@@ -128,7 +149,7 @@ BAD_FK = [
     ({"joints": Q[:5]}, "joints"),
     ({"joints": [*Q[:5], math.nan]}, "joints[5]"),
     ({"joints": [Q, Q[:3]]}, "joints[1]"),
-    ({"joints": [0.1, 1.1, 0, 0, 0, 0]}, "joints"),           # linkage cannot close
+    ({"joints": [0.1, 1.1, 0, 0, 0, 0]}, "joints"),  # linkage cannot close
     ({"joints": [Q] * 51}, "joints"),
 ]
 
@@ -152,9 +173,17 @@ def test_tool_state_follows_the_measured_joints(client, kin):
     sub = client.declare_subscriber(KEYS.state_tool, on_tool)
     try:
         # A bad state is dropped, the next good one is answered.
-        client.put(KEYS.state_joints, msgpack.packb({"stamp_ns": 1, "position": [0, 0]}), encoding=ENCODING)
-        state = JointState(stamp_ns=123456789, cycle=7, position=Q, velocity=[0] * 6, effort=[0] * 6,
-                           drive_state=["OPERATION ENABLED"] * 6)
+        client.put(
+            KEYS.state_joints, msgpack.packb({"stamp_ns": 1, "position": [0, 0]}), encoding=ENCODING
+        )
+        state = JointState(
+            stamp_ns=123456789,
+            cycle=7,
+            position=Q,
+            velocity=[0] * 6,
+            effort=[0] * 6,
+            drive_state=["OPERATION ENABLED"] * 6,
+        )
         # The subscription reaches the service through the router asynchronously: put until heard.
         for _ in range(100):
             client.put(KEYS.state_joints, state.to_bytes(), encoding=ENCODING)
@@ -172,8 +201,11 @@ def test_tool_state_follows_the_measured_joints(client, kin):
 
 def test_service_under_another_root_answers_there(router, client, tmp_path):
     from tests.conftest import start_module, stop_process, wait_alive
+
     keys = Keys("robot7/arm")
-    proc = start_module("services.kinematics", router, "--root", "robot7/arm", log_path=tmp_path / "k.log")
+    proc = start_module(
+        "services.kinematics", router, "--root", "robot7/arm", log_path=tmp_path / "k.log"
+    )
     try:
         wait_alive(client, keys.alive("kinematics"), proc=proc)
         assert query(client, keys.ik, GOOD_IK)["reason"] == ""
@@ -184,9 +216,22 @@ def test_service_under_another_root_answers_there(router, client, tmp_path):
 def test_a_bad_arm_model_stops_the_service_with_the_field_named(router, tmp_path):
     import subprocess
     import sys
+
     bad = tmp_path / "arm.toml"
     bad.write_text("[geometry]\nd1_m = 'long'\n")
-    out = subprocess.run([sys.executable, "-m", "services.kinematics", "--connect", router, "--arm-config", str(bad)],
-                         capture_output=True, text=True, timeout=30)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.kinematics",
+            "--connect",
+            router,
+            "--arm-config",
+            str(bad),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 2
     assert "geometry.d1_m" in out.stderr
