@@ -23,7 +23,8 @@ $(BENCH_STAMP): pyproject.toml $(STAMP)
 run: $(STAMP)
 	$(BIN)/armctl up --sim
 
-test: $(STAMP)
+# The lint first (seconds): a tree that is not ruff- and mypy-clean fails before the tests run.
+test: lint
 	$(BIN)/python -m pytest -q -rs
 
 # The pure tests only (marked `unit` by tests/conftest.py: no process, no Zenoh session), with

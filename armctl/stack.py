@@ -20,10 +20,13 @@ class ServiceSpec:
         sim: bool,
         python: str = sys.executable,
         out_dir: str | None = None,
+        physics: str | None = None,
     ) -> list[str]:
         cmd = [python, "-m", self.module, "--connect", connect, "--root", root]
         if sim and self.sim_flag:
             cmd.append("--sim")
+            if physics is not None:  # the simulated drives' physics: axes (default) or twin
+                cmd += ["--physics", physics]
         if out_dir is not None and self.out_flag:
             cmd += ["--out", out_dir]
         return cmd

@@ -110,14 +110,24 @@ class ChildProcesses:
     """The services as child processes of `armctl up`: started in order, a failed one restarted
     while the RestartPolicy allows, all stopped in reverse order."""
 
-    def __init__(self, connect: str, root: str, sim: bool, record_dir: str | None = None):
+    def __init__(
+        self,
+        connect: str,
+        root: str,
+        sim: bool,
+        record_dir: str | None = None,
+        physics: str | None = None,
+    ):
         self.connect, self.root, self.sim, self.record_dir = connect, root, sim, record_dir
+        self.physics = physics
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
 
     def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
         return subprocess.Popen(
-            spec.command(self.connect, self.root, self.sim, out_dir=self.record_dir),
+            spec.command(
+                self.connect, self.root, self.sim, out_dir=self.record_dir, physics=self.physics
+            ),
             env=self.env,
             preexec_fn=_service_preexec,
         )
@@ -198,13 +208,14 @@ def run_up(
     services: tuple[ServiceSpec, ...] | None = None,
     ready: threading.Event | None = None,
     record_dir: str | None = None,
+    physics: str | None = None,
 ) -> int:
     listen = listen or [DEFAULT_LISTEN]
     services = services if services is not None else stack_services(record_dir is not None)
     keys = Keys(root)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    children = ChildProcesses(local_endpoint(listen[0]), keys.root, sim, record_dir)
+    children = ChildProcesses(local_endpoint(listen[0]), keys.root, sim, record_dir, physics)
     _raise_priority()  # before the router's threads start: they inherit it
     try:
         with zenoh.open(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from armctl.command import CommandError
 from common.session import DEFAULT_CONNECT
 
 
@@ -24,10 +25,20 @@ def add_parser(sub) -> None:
     up.add_argument(
         "--record", metavar="DIR", help="also run the recorder, writing MCAP files into DIR"
     )
+    up.add_argument(
+        "--physics",
+        choices=("axes", "twin"),
+        help="with --sim: the simulated drives' physics, per-axis models (default) or the MuJoCo "
+        "twin of the whole arm (docs/twin.md)",
+    )
     up.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from armctl.up import run_up
 
-    return run_up(args.listen, args.root, args.sim, args.config, record_dir=args.record)
+    if args.physics is not None and not args.sim:
+        raise CommandError("--physics: only with --sim (real drives have real physics)")
+    return run_up(
+        args.listen, args.root, args.sim, args.config, record_dir=args.record, physics=args.physics
+    )

@@ -75,6 +75,8 @@ PURE = (
     "services/trajectory/profiles.py",
     "services/trajectory/goals.py",
     "services/trajectory/inputs.py",
+    "services/trajectory/late_check.py",
+    "services/trajectory/handover.py",
 )
 
 

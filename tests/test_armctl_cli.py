@@ -35,6 +35,7 @@ COMMANDS = {
 }
 LINES = [
     ["up", "--sim"],
+    ["up", "--sim", "--physics", "twin"],
     ["router", "-l", "tcp/127.0.0.1:7448"],
     ["ik", "500", "0", "300", "--pitch", "0"],
     ["fk", "0", "0", "0", "0", "0", "0"],
@@ -114,3 +115,28 @@ def test_lazy_imports_the_body_only_when_the_command_runs():
     assert run({"a": 1}) == '{"a": 1}'
     with pytest.raises(ModuleNotFoundError):
         lazy("armctl.no_such_body", "run")(argparse.Namespace())
+
+
+def test_up_gives_the_physics_to_the_simulated_bridge_alone():
+    """`armctl up --sim --physics twin` (the contract's command line): the bridge gets the flag
+    after --sim, no other service gets it, and without --sim it is refused naming the flag."""
+    from armctl.stack import STACK
+
+    by_name = {spec.name: spec for spec in STACK}
+    bridge = by_name["motor_bridge"].command("tcp/127.0.0.1:7447", "arm", True, physics="twin")
+    assert bridge[-3:] == ["--sim", "--physics", "twin"]
+    assert by_name["motor_bridge"].command("tcp/127.0.0.1:7447", "arm", True)[-1] == "--sim"
+    real = by_name["motor_bridge"].command("tcp/127.0.0.1:7447", "arm", False, physics="twin")
+    assert "--physics" not in real and "--sim" not in real
+    for name, spec in by_name.items():
+        if name != "motor_bridge":
+            assert "--physics" not in spec.command(
+                "tcp/127.0.0.1:7447", "arm", True, physics="twin"
+            )
+    parser = cli.build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["up", "--sim", "--physics", "rubber"])
+    args = parser.parse_args(["up", "--physics", "twin"])
+    with pytest.raises(CommandError, match="--physics: only with --sim") as refused:
+        args.run(args)
+    assert refused.value.exit_code == 2
