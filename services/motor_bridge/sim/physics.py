@@ -45,7 +45,42 @@ class AxisParams:
     ripple_period: float = 0.0  # units; 0 = one motor revolution is unknown, no ripple
 
 
-class AxisPhysics:
+class AxisReadings:
+    """What a drive reads off an axis, whatever its physics (the per-axis model below or the
+    MuJoCo twin, sim/twin.py): the encoder, standstill, the power stage's mode. The physics
+    provides `load`, `velocity`, `params`, `standstill`, `ramp` and `_last_mode`."""
+
+    load: float
+    velocity: float
+    params: AxisParams
+    standstill: float
+    ramp: float
+    _last_mode: Drive
+
+    @property
+    def encoder_counts(self) -> int:
+        return round(self.load * self.params.counts_per_unit)
+
+    @property
+    def measured_position(self) -> float:
+        """What the encoder reads, in joint units (quantized to one count)."""
+        return self.encoder_counts / self.params.counts_per_unit
+
+    @property
+    def stopped(self) -> bool:
+        return abs(self.velocity) < self.standstill
+
+    @property
+    def mode(self) -> Drive:
+        """The command the power stage is executing (after the transport delay)."""
+        return self._last_mode
+
+    @property
+    def braking_done(self) -> bool:
+        return self._last_mode == Drive.BRAKE and self.ramp == 0.0 and self.stopped
+
+
+class AxisPhysics(AxisReadings):
     """State of one axis; `step(mode, target, velocity_offset)` advances one cycle."""
 
     def __init__(
@@ -76,29 +111,6 @@ class AxisPhysics:
         self._last_mode = Drive.OFF
         self._last_target = position
         self._queue: deque = deque([(Drive.OFF, 0.0, 0.0)] * p.delay_cycles)
-
-    # ------------------------------------------------------------ measurements
-    @property
-    def encoder_counts(self) -> int:
-        return round(self.load * self.params.counts_per_unit)
-
-    @property
-    def measured_position(self) -> float:
-        """What the encoder reads, in joint units (quantized to one count)."""
-        return self.encoder_counts / self.params.counts_per_unit
-
-    @property
-    def stopped(self) -> bool:
-        return abs(self.velocity) < self.standstill
-
-    @property
-    def mode(self) -> Drive:
-        """The command the power stage is executing (after the transport delay)."""
-        return self._last_mode
-
-    @property
-    def braking_done(self) -> bool:
-        return self._last_mode == Drive.BRAKE and self.ramp == 0.0 and self.stopped
 
     @property
     def idle(self) -> bool:

@@ -21,7 +21,7 @@ import numpy as np
 
 from common.config import JOINT_NAMES
 from hybrid_arm.model.twin import Twin
-from services.motor_bridge.sim.physics import AxisParams, Drive
+from services.motor_bridge.sim.physics import AxisParams, AxisReadings, Drive
 
 
 class SharedTwin:
@@ -69,7 +69,7 @@ class SharedTwin:
             self.twin.set_enabled(powered, axes=(JOINT_NAMES[index],))
 
 
-class TwinAxis:
+class TwinAxis(AxisReadings):
     """`AxisPhysics`'s interface for the drive, on one joint of a `SharedTwin`."""
 
     def __init__(self, name: str, params: AxisParams, cycle_s: float, shared: SharedTwin):
@@ -103,26 +103,6 @@ class TwinAxis:
     @property
     def velocity(self) -> float:
         return float(self.shared.state.velocities[self.index])
-
-    @property
-    def encoder_counts(self) -> int:
-        return round(self.load * self.params.counts_per_unit)
-
-    @property
-    def measured_position(self) -> float:
-        return self.encoder_counts / self.params.counts_per_unit
-
-    @property
-    def stopped(self) -> bool:
-        return abs(self.velocity) < self.standstill
-
-    @property
-    def mode(self) -> Drive:
-        return self._last_mode
-
-    @property
-    def braking_done(self) -> bool:
-        return self._last_mode == Drive.BRAKE and self.ramp == 0.0 and self.stopped
 
     @property
     def idle(self) -> bool:
