@@ -20,7 +20,7 @@ import logging
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Protocol, TypeVar
@@ -60,8 +60,9 @@ class Service(Protocol):
 
 
 MakeFn = Callable[[ServiceContext], Service]
-StartFn = Callable[[ServiceContext], Iterable]
+StartFn = Callable[[ServiceContext, "Parts"], None]
 E = TypeVar("E")
+P = TypeVar("P", bound="Part")
 
 
 def own(stack: ExitStack, entity: E) -> E:
@@ -164,32 +165,50 @@ def wait_for_stop_signal() -> None:
             signal.signal(s, handler)
 
 
-class StartedHandles:
-    """A service written as `start(ctx) -> handles` (the older form, until it is a Service):
-    its handles' `on_ready` when they have one; on close each is undeclared, closed or stopped,
-    last first."""
+class Part(Protocol):
+    """A piece of a service with a thread or a resource of its own: started by `on_ready`,
+    stopped by `close`."""
+
+    def on_ready(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class Parts:
+    """A service written as `start(ctx, parts)`: the start function makes its pieces in order
+    and says what each is (`entity` for a Zenoh publisher/subscriber/queryable, `part` for one
+    with `on_ready`/`close`, `on_close` for anything else); on_ready starts the parts in that
+    order, close undoes everything last first (also after a start that failed half way)."""
 
     def __init__(self, ctx: ServiceContext, start: StartFn):
-        self.ctx, self.start, self.handles = ctx, start, []
+        self.ctx, self.start = ctx, start
+        self._stack = ExitStack()
+        self._ready: list[Callable[[], None]] = []
 
     @classmethod
     def maker(cls, start: StartFn) -> MakeFn:
         return lambda ctx: cls(ctx, start)
 
+    def entity(self, entity: E) -> E:
+        return own(self._stack, entity)
+
+    def part(self, part: P) -> P:
+        self._stack.callback(part.close)
+        self._ready.append(part.on_ready)
+        return part
+
+    def on_close(self, fn: Callable[[], object]) -> None:
+        self._stack.callback(fn)
+
     def declare(self, session: zenoh.Session, keys: Keys) -> None:
-        self.handles = list(self.start(self.ctx))
+        self.start(self.ctx, self)
 
     def on_ready(self) -> None:
-        for handle in self.handles:
-            if hasattr(handle, "on_ready"):
-                handle.on_ready()
+        for start in self._ready:
+            start()
 
     def close(self) -> None:
-        for handle in reversed(self.handles):
-            for method in ("undeclare", "close", "stop"):  # zenoh entities, loops, simulators
-                if hasattr(handle, method):
-                    getattr(handle, method)()
-                    break
+        self._stack.close()
 
 
 def _open(name: str, args: argparse.Namespace):

@@ -8,17 +8,16 @@ import json
 import queue
 import signal
 import subprocess
-import sys
 import threading
 import time
 
 import can
 import pytest
 
+from hybrid_arm.testing.can import start_can_server
 from services.motor_bridge.sim.drives import SimDrives
 from services.motor_bridge.sim.variant import PRESETS, DriveVariant
 from tests.conftest import ARMCTL, REPO, free_port, stop_process
-from tests.test_bridge_remote import wait_for_port
 
 OTHER_DRIVE = DriveVariant(
     vendor_id=0xACE, product_code=0x402402, revision=0x20003, name="ACE Servo 402"
@@ -27,27 +26,7 @@ LINE_TIMEOUT_S = 30.0
 
 
 def can_server():
-    port = free_port()
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "can_remote",
-            "-i",
-            "virtual",
-            "-c",
-            f"bus{port}",
-            "-H",
-            "127.0.0.1",
-            "-p",
-            str(port),
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    wait_for_port(port, server)
-    return server, f"127.0.0.1:{port}"
+    return start_can_server()
 
 
 @pytest.fixture(scope="module")

@@ -2,8 +2,6 @@
 a python-can-remote server on 127.0.0.1: any python-can interface works."""
 
 import logging
-import os
-import socket
 import subprocess
 import sys
 import threading
@@ -14,63 +12,18 @@ import pytest
 
 from armctl.client import query
 from common.keys import Keys
-from tests.conftest import REPO, free_port, start_module, stop_process, wait_alive
+from hybrid_arm.testing.can import drive_priority, start_can_server
+from tests.conftest import REPO, start_module, stop_process, wait_alive
 from tests.test_motor_bridge import Watch, stream_move
 
 KEYS = Keys("remote/arm")
-#: The drives' process and the bus server run as real drives and a real bus do, on compute of
-#: their own: SCHED_FIFO above the machine's other work (below the bridge's cycle thread, 20),
-#: where permitted. On a loaded 2-core machine they were otherwise held off for 50-200 ms:
-#: heartbeats "lost" that a drive's controller never loses.
-DRIVE_PRIORITY = 10
-
-
-def _drive_priority() -> None:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(DRIVE_PRIORITY))
-    except (PermissionError, OSError):
-        pass  # normal scheduling: the tests then depend on the machine's load
-
-
-def wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the CAN server exited with {proc.returncode}")
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)  # polling a port that is not open yet; nothing to wait on
-    raise TimeoutError(f"no CAN server on 127.0.0.1:{port}")
 
 
 @pytest.fixture()
 def remote_stack(router, client, tmp_path):
-    port = free_port()
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "can_remote",
-            "-i",
-            "virtual",
-            "-c",
-            "shared",
-            "-H",
-            "127.0.0.1",
-            "-p",
-            str(port),
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        preexec_fn=_drive_priority,
-    )
+    server, channel = start_can_server("shared", priority=True)
     procs = [server]
     try:
-        wait_for_port(port, server)
-        channel = f"127.0.0.1:{port}"
         procs.append(
             subprocess.Popen(
                 [
@@ -85,7 +38,7 @@ def remote_stack(router, client, tmp_path):
                 cwd=REPO,
                 stdout=open(tmp_path / "sim.log", "wb"),
                 stderr=subprocess.STDOUT,
-                preexec_fn=_drive_priority,
+                preexec_fn=drive_priority,
             )
         )
         cfg = tmp_path / "bridge.toml"
@@ -215,32 +168,11 @@ class BusObserver:
 def remote_bus(tmp_path):
     """A python-can-remote server and the simulated drives in their own process (no SYNC
     watchdog of the simulator's: the drives stop only as the bridge configured them)."""
-    port = free_port()
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "can_remote",
-            "-i",
-            "virtual",
-            "-c",
-            "shared",
-            "-H",
-            "127.0.0.1",
-            "-p",
-            str(port),
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        preexec_fn=_drive_priority,
-    )
+    server, channel = start_can_server("shared", priority=True)
     procs = [server]
     cfg = tmp_path / "bridge.toml"
     cfg.write_text("[cycle]\nrate_hz = 100.0\n")
     try:
-        wait_for_port(port, server)
-        channel = f"127.0.0.1:{port}"
         procs.append(
             subprocess.Popen(
                 [
@@ -257,7 +189,7 @@ def remote_bus(tmp_path):
                 cwd=REPO,
                 stdout=open(tmp_path / "sim.log", "wb"),
                 stderr=subprocess.STDOUT,
-                preexec_fn=_drive_priority,
+                preexec_fn=drive_priority,
             )
         )
         yield channel, cfg, procs

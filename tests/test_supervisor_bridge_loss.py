@@ -15,11 +15,11 @@ from armctl.client import query
 from common.keys import Keys
 from common.messages import JointState, ModeState
 from hybrid_arm.testing import Watcher
+from hybrid_arm.testing.can import drive_priority, start_can_server
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.protocol import cia402, codecs
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
-from tests.conftest import REPO, free_port, start_module, stop_process, wait_alive
-from tests.test_bridge_remote import _drive_priority, wait_for_port
+from tests.conftest import REPO, start_module, stop_process, wait_alive
 from tests.test_trajectory_service import (
     KIN,
     TOOL,
@@ -64,29 +64,8 @@ def request(client, what: str) -> str:
 def split_stack(router, client, tmp_path):
     """CAN server, drives, bridge, trajectory, supervisor (which requires the bridge and the
     trajectory), all under their own root."""
-    port = free_port()
-    procs = {
-        "server": subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "can_remote",
-                "-i",
-                "virtual",
-                "-c",
-                "shared",
-                "-H",
-                "127.0.0.1",
-                "-p",
-                str(port),
-            ],
-            cwd=REPO,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            preexec_fn=_drive_priority,
-        )
-    }
-    channel = f"127.0.0.1:{port}"
+    server, channel = start_can_server("shared", priority=True)
+    procs = {"server": server}
     bridge_cfg = tmp_path / "bridge.toml"
     # The drives watch the bridge's heartbeat (0x1016): over websockets between processes on a
     # loaded machine, 50 ms (5 periods at 100 Hz) is tripped by stalls that are not the bridge's
@@ -113,7 +92,6 @@ def split_stack(router, client, tmp_path):
         )
 
     try:
-        wait_for_port(port, procs["server"])
         procs["drives"] = subprocess.Popen(
             [
                 sys.executable,
@@ -129,7 +107,7 @@ def split_stack(router, client, tmp_path):
             cwd=REPO,
             stdout=open(tmp_path / "drives.log", "wb"),
             stderr=subprocess.STDOUT,
-            preexec_fn=_drive_priority,
+            preexec_fn=drive_priority,
         )
         procs["bridge"] = bridge()
         wait_alive(client, KEYS.alive("motor_bridge"), proc=procs["bridge"])

@@ -33,7 +33,7 @@ from common.messages import (
     now_ns,
     pack,
 )
-from common.service import ServiceContext, answer
+from common.service import Parts, ServiceContext, answer
 from services.motor_bridge.config import BridgeConfig, load_bridge_config
 from services.motor_bridge.core.controller import BridgeController
 from services.motor_bridge.core.follower import SETPOINT_CAPACITY
@@ -237,12 +237,14 @@ def declare_commands(session, keys, loop: ControlLoop, model) -> list:
     return handles
 
 
-def start(ctx: ServiceContext) -> list:
+def start(ctx: ServiceContext, parts: Parts) -> None:
+    """The bridge's pieces in order; common.service.Parts closes them last first (the loop stops
+    before the publishers it uses are undeclared) and starts the loop's cycle in on_ready, once
+    every queryable is declared."""
     args, session, keys = ctx.args, ctx.session, ctx.keys
     config = effective_config(args, load_bridge_config(args.bridge_config))
     if args.physics == "twin" and not args.sim:
         raise ConfigError("--physics", "twin needs --sim: it is the simulated drives' physics")
-    handles: list = []
     if args.sim:
         from services.motor_bridge.sim import inline_bus
         from services.motor_bridge.sim.drives import SimDrives
@@ -256,14 +258,16 @@ def start(ctx: ServiceContext) -> list:
 
             attach_twin(sims, args.arm_config)  # before start: the drives step it from then on
         sims.start()
-        handles.append(sims)
+        parts.on_close(sims.stop)
     hardware = CanHardware(config, can_log=args.can_log)
     counts = hardware.open()  # identities per axis from bridge.toml (any CiA 402 drive by default)
-    handles.append(hardware)
+    parts.on_close(hardware.close)
     controller = BridgeController(config, ctx.model, counts)
     pubs = BridgePublishers(session, keys)
-    setpoint_sub = session.declare_subscriber(
-        keys.cmd_joints, zenoh.handlers.RingChannel(SETPOINT_CAPACITY)
+    for entity in pubs.handles:
+        parts.entity(entity)
+    setpoint_sub = parts.entity(
+        session.declare_subscriber(keys.cmd_joints, zenoh.handlers.RingChannel(SETPOINT_CAPACITY))
     )
 
     def setpoint_inbox():  # raw payloads: the loop checks their size before it decodes them
@@ -282,12 +286,11 @@ def start(ctx: ServiceContext) -> list:
         keys.cmd_joints,
     )
     pubs.loop = loop
-    # Closed in reverse: the loop stops before the publishers it uses are undeclared. The loop's
-    # on_ready starts the cycle once every queryable below is declared.
-    handles += [*pubs.handles, setpoint_sub, loop]
-    handles += declare_commands(session, keys, loop, ctx.model)
+    parts.part(loop)
+    for entity in declare_commands(session, keys, loop, ctx.model):
+        parts.entity(entity)
     if args.sim:
         from services.motor_bridge.sim.sim_control import declare_sim_queryables
 
-        handles += declare_sim_queryables(session, keys, sims)
-    return handles
+        for entity in declare_sim_queryables(session, keys, sims):
+            parts.entity(entity)

@@ -35,7 +35,7 @@ from common.messages import (
     TrajectoryLog,
     pack,
 )
-from common.service import ServiceContext, answer
+from common.service import Parts, ServiceContext, answer
 from hybrid_arm.collision.checker import ArmChecker
 from hybrid_arm.collision.messages import WorldState
 from hybrid_arm.collision.world import load_collision_geometry
@@ -315,20 +315,25 @@ class TrajectoryService:
         return reply.to_bytes()
 
 
-def start(ctx: ServiceContext) -> list:
+def start(ctx: ServiceContext, parts: Parts) -> None:
+    """The service's pieces, in order (common.service.Parts closes them last first: the
+    queryables and subscriptions, then the planner (its last commit still served by the owner),
+    then the owner, then the publishers)."""
     config = load_trajectory_config(ctx.args.trajectory_config)
     session, keys = ctx.session, ctx.keys
-    fault_pub = session.declare_publisher(keys.fault, encoding=ENCODING)
+    fault_pub = parts.entity(session.declare_publisher(keys.fault, encoding=ENCODING))
     drops = DropCounter(NAME, lambda fault: fault_pub.put(fault.to_bytes()))
     checker = ArmChecker(ctx.model, load_collision_geometry(ctx.model, ctx.args.arm_config))
     executor = Executor(ArmKinematics(ctx.model), config, drops, keys, checker)
     pubs = Publishers(
-        cmd=session.declare_publisher(
-            keys.cmd_joints, encoding=ENCODING, express=True, priority=zenoh.Priority.REAL_TIME
+        cmd=parts.entity(
+            session.declare_publisher(
+                keys.cmd_joints, encoding=ENCODING, express=True, priority=zenoh.Priority.REAL_TIME
+            )
         ),
-        status=session.declare_publisher(keys.motion_status, encoding=ENCODING),
-        log=session.declare_publisher(keys.log_trajectory, encoding=ENCODING),
-        stats=session.declare_publisher(stats_key(keys), encoding=ENCODING),
+        status=parts.entity(session.declare_publisher(keys.motion_status, encoding=ENCODING)),
+        log=parts.entity(session.declare_publisher(keys.log_trajectory, encoding=ENCODING)),
+        stats=parts.entity(session.declare_publisher(stats_key(keys), encoding=ENCODING)),
     )
     service = TrajectoryService(executor, pubs)
     source = ModeSource(session, keys, config.supervisor_check_source)
@@ -341,17 +346,9 @@ def start(ctx: ServiceContext) -> list:
         "required" if config.supervisor_required else "not required (supervisor.required = false)",
     )
     sub, world = service.subscriber, world_state_key(keys)
-    # Closed in reverse: the queryables and subscriptions first, then the planner (its last
-    # commit still served by the owner), then the owner, then the publishers.
-    return [
-        fault_pub,
-        pubs.cmd,
-        pubs.status,
-        pubs.log,
-        pubs.stats,
-        service.owner,
-        service,
-        source,
+    for part in (service.owner, service, source):
+        parts.part(part)
+    for entity in (
         session.declare_subscriber(keys.state_joints, service.on_joint_state),
         session.declare_subscriber(
             keys.mode, sub(keys.mode, *source.subscription(executor.on_mode))
@@ -363,7 +360,8 @@ def start(ctx: ServiceContext) -> list:
         session.declare_subscriber(world, sub(world, WorldState, executor.on_world)),
         session.declare_queryable(keys.motion_goal, service.on_goal_query),
         session.declare_queryable(keys.motion_cancel, service.on_cancel_query),
-    ]
+    ):
+        parts.entity(entity)
 
 
 def world_state_key(keys: Keys) -> str:
