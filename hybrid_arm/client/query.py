@@ -1,5 +1,5 @@
-"""The one query of armctl and the client: a request to a queryable, its decoded reply, the
-contract's errors as exceptions."""
+"""The one query of armctl and the client: common.query's request and decoded reply, with the
+contract's errors raised as the client's exceptions (errors.py)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from typing import Any
 
 import zenoh
 
-from common.messages import ENCODING, pack, unpack
+from common import query as common_query
 from hybrid_arm.client import errors
 
-DEFAULT_TIMEOUT_S = 5.0
+DEFAULT_TIMEOUT_S = common_query.DEFAULT_TIMEOUT_S
 
 
 def query(
@@ -18,13 +18,12 @@ def query(
 ) -> Any:
     """One request (msgpack of `request`, or bytes as they are) to the queryable on `key`; its
     decoded reply. Raises the contract's error as an exception (errors.py) and Unavailable when
-    nothing answers. The one query of armctl and the client."""
-    payload = request if isinstance(request, bytes) else pack(request)
-    for reply in session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
-        if reply.ok is not None:
-            return unpack(reply.ok.payload.to_bytes())
-        err = unpack(reply.err.payload.to_bytes())
-        if isinstance(err, dict):
-            raise errors.from_reply(str(err.get("error", "internal")), str(err.get("message", "")))
-        raise errors.Internal(repr(err))
-    raise errors.Unavailable(f"nothing answered on {key} within {timeout_s:g} s")
+    nothing answers."""
+    return common_query.query(
+        session,
+        key,
+        request,
+        timeout_s,
+        refused=errors.from_reply,
+        unavailable=errors.Unavailable,
+    )
