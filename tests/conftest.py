@@ -36,8 +36,14 @@ from hybrid_arm.testing import (  # noqa: F401 (re-exported: the test modules im
     wait_alive,
 )
 
+# 150 examples a property in `make test` (hypothesis's default is 100; 300 cost ~85 s of the
+# 10-minute budget); a property with its own max_examples keeps it. `HYPOTHESIS_PROFILE=deep`
+# searches 1000 when a change touches the math.
 settings.register_profile(
-    "ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    "ci", max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "deep", max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
 # `make test-fast`: quick feedback while editing; `make test` and CI search with "ci".
 settings.register_profile(
