@@ -50,3 +50,34 @@ def test_a_child_that_exits_before_it_is_ready_fails_the_start_at_once():
     with pytest.raises(ArmError, match="exit code 3"):
         tool.start(timeout_s=30.0)
     assert tool.proc.poll() == 3
+
+
+def test_the_child_does_not_outlive_a_killed_service(router, client, tmp_path):
+    """SIGKILL the kinematics service: its tool child ends within seconds (the parent's death
+    signal, or its own watch of the parent with a bounded close); a CI run once found an
+    orphan still publishing minutes later. Waits on the child's pidfd, not on a sleep."""
+    import os
+    import select
+    import signal
+
+    from common.keys import Keys
+    from tests.conftest import start_module, stop_process, wait_alive
+
+    keys = Keys("toolkill/arm")
+    service = start_module(
+        "services.kinematics", router, "--root", keys.root, log_path=tmp_path / "k.log"
+    )
+    try:
+        wait_alive(client, keys.alive("kinematics"), proc=service)
+        children = open(f"/proc/{service.pid}/task/{service.pid}/children").read().split()
+        assert len(children) == 1, children
+        child = int(children[0])
+        assert "services.kinematics.tool" in open(f"/proc/{child}/cmdline").read()
+        pidfd = os.pidfd_open(child)
+        os.kill(service.pid, signal.SIGKILL)
+        service.wait(10)
+        ended, _, _ = select.select([pidfd], [], [], 10.0)  # readable once the child has exited
+        os.close(pidfd)
+        assert ended, f"the tool child {child} outlived its killed service by 10 s"
+    finally:
+        stop_process(service)

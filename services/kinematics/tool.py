@@ -43,6 +43,7 @@ STOP_TIMEOUT_S = 5.0
 READY_TIMEOUT_S = 30.0  # for the child's first "ready"
 RESTART_PAUSE_S = 1.0  # between restarts of a child that exited on its own
 PR_SET_PDEATHSIG = 1
+CLOSE_GRACE_S = 2.0  # a stopping child's orderly close, at most
 
 
 class ToolPublisher:
@@ -203,6 +204,11 @@ def _watch_parent(parent: int, stop: threading.Event) -> None:
     while not stop.wait(0.5):  # where PR_SET_PDEATHSIG is missing
         if os.getppid() != parent:
             stop.set()
+    # Stopping (a signal, or the parent gone): the orderly close gets CLOSE_GRACE_S; a child
+    # whose parent died must not outlive it, and a Zenoh session's close can hang (a CI run
+    # found an orphan minutes later), so then it ends without one.
+    time.sleep(CLOSE_GRACE_S)
+    os._exit(0)
 
 
 def main() -> int:
