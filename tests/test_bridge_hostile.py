@@ -4,6 +4,7 @@ oversized payloads, setpoints past a limit, and the latch of the bridge's own st
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -16,7 +17,7 @@ from armctl.client import query
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, JointCommand
-from tests.conftest import require_realtime_sim, start_module, stop_process, wait_alive
+from tests.conftest import realtime, start_module, stop_process, wait_alive
 from tests.test_motor_bridge import OE, Watch
 
 KEYS = Keys()
@@ -33,22 +34,33 @@ GARBAGE = {
 
 @pytest.fixture(scope="module")
 def bridge(router, client, tmp_path_factory):
-    log = tmp_path_factory.mktemp("bridge") / "bridge.log"
-    proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
-    wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
-    watch = Watch(client)
-    watch.log = log
-    watch.wait(lambda w: w.states > 5, what="joint states")
-    try:
-        require_realtime_sim(client, KEYS)
-    except BaseException:  # SlowerRate or a failure: no bridge left running
-        watch.close()
-        stop_process(proc)
-        raise
-    yield watch
-    watch.close()
-    assert stop_process(proc) == 0, log.read_text()[-3000:]
-    assert "Traceback" not in log.read_text()
+    """The bridge with simulated drives, its own process, at a rate it keeps here (started
+    again at the session's lower rate after a SlowerRate, as test_motor_bridge's): its Watch."""
+
+    @contextlib.contextmanager
+    def start():
+        log = tmp_path_factory.mktemp("bridge") / "bridge.log"
+        proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
+        watch = None
+        try:
+            wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
+            watch = Watch(client)
+            watch.log = log
+            watch.wait(lambda w: w.states > 5, what="joint states")
+        except BaseException:
+            if watch is not None:
+                watch.close()
+            stop_process(proc)
+            raise
+        try:
+            yield client, watch
+        finally:
+            watch.close()
+        assert stop_process(proc) == 0, log.read_text()[-3000:]
+        assert "Traceback" not in log.read_text()
+
+    with realtime(start, KEYS) as (_, watch):
+        yield watch
 
 
 def raw_query(client, key: str, payload: bytes, timeout_s: float = 10.0) -> tuple[bool, dict]:

@@ -418,7 +418,11 @@ def test_velocity_offset_feeds_the_csp_drives_and_costs_bus_load():
 
     with pytest.raises(ConfigError, match="RPDO2"):
         _cycle_config("offset-test", velocity_offset=True)
-    config = _cycle_config("offset-test", velocity_offset=True, rate_hz=400.0)
+    # Under the budget: 400 Hz, or less where the session's bridges run slower (conftest): the
+    # loop and its drives share this process and keep only what the machine gives them.
+    config = _cycle_config(
+        "offset-test", velocity_offset=True, rate_hz=min(400.0, 0.8 * sim_rate_hz())
+    )
     with enabled_loop(config) as (sims, ctl, loop):
         start, v = ctl.measured.copy(), 0.5  # joint1 at 0.5 rad/s
         t0 = time.time_ns() + 20_000_000
@@ -473,7 +477,8 @@ def test_velocity_actual_in_a_second_tpdo_when_the_budget_allows():
 
     with pytest.raises(ConfigError, match="TPDO2"):
         _cycle_config("tpdo2-test", map_velocity_actual=True)
-    config = _cycle_config("tpdo2-test", map_velocity_actual=True, rate_hz=350.0)
+    rate_hz = min(350.0, 0.7 * sim_rate_hz())  # under the budget; lower on a slow machine
+    config = _cycle_config("tpdo2-test", map_velocity_actual=True, rate_hz=rate_hz)
     with enabled_loop(config) as (sims, ctl, loop):
         start, v, dt_ns = ctl.measured.copy(), 0.4, int(1e9 / 350)
         t0 = time.time_ns() + 20_000_000

@@ -203,10 +203,12 @@ class JogMotion(_Online):
         stop checked is the one the stream runs: every axis braking with its own limits, so
         the spacing's stop is neither one carriage's nor twice that. From outside a limit or a
         constraint, a jog may only move back (never further out)."""
-        nxt = profiles.velocity_step(self.last, target, self.limits, max(dt, self.config.period_s))
+        nxt = profiles.velocity_step(
+            self.last, target, self.limits, max(dt, self.config.period_s), independent=True
+        )
         origin = self.last.position
         if np.any(nxt.velocity) or np.any(nxt.acceleration):
-            q = stop_positions(profiles.to_velocity(nxt, np.zeros(6), self.limits))
+            q = stop_positions(profiles.to_velocity(nxt, np.zeros(6), self.limits, True))
         else:
             q = nxt.position[None]
         if np.any(q.min(axis=0) < np.minimum(self.kin.lower, origin)) or np.any(
@@ -227,7 +229,7 @@ class JogMotion(_Online):
         if jog is not None and self._blocked(target, dt):
             target = np.zeros(6)
         if dt > 0:
-            self.last = profiles.velocity_step(self.last, target, self.limits, dt)
+            self.last = profiles.velocity_step(self.last, target, self.limits, dt, True)
             self.t_last = t
         if jog is None and not np.any(np.abs(self.last.velocity) > 1e-9):
             self._done = True

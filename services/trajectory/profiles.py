@@ -184,15 +184,24 @@ def to_position(start: State, target: np.ndarray, limits: Limits) -> Profile:
     return _calculate(inp, len(target))
 
 
-def to_velocity(start: State, velocity: np.ndarray, limits: Limits) -> Profile:
-    """Jerk-limited change to a constant `velocity` (zero: a stop) with zero acceleration."""
+def to_velocity(
+    start: State, velocity: np.ndarray, limits: Limits, independent: bool = False
+) -> Profile:
+    """Jerk-limited change to a constant `velocity` (zero: a stop) with zero acceleration;
+    `independent`: every axis time-optimal on its own (no synchronization), so that the same
+    change recomputed a cycle later follows the same path (a synchronized axis that is not the
+    slowest may take another profile shape each cycle, and the carriages' spacing with it)."""
     inp = _input(start, limits)
     inp.control_interface = ControlInterface.Velocity
+    if independent:
+        inp.synchronization = Synchronization.No
     inp.target_velocity = np.asarray(velocity, dtype=float).tolist()
     inp.target_acceleration = [0.0] * len(velocity)
     return _calculate(inp, len(velocity))
 
 
-def velocity_step(start: State, velocity: np.ndarray, limits: Limits, dt: float) -> State:
+def velocity_step(
+    start: State, velocity: np.ndarray, limits: Limits, dt: float, independent: bool = False
+) -> State:
     """One online step of the velocity interface (teleop): toward `velocity`, after dt."""
-    return to_velocity(start, velocity, limits).at(dt)
+    return to_velocity(start, velocity, limits, independent).at(dt)
