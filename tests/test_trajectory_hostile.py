@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import Phase, given, settings
+from hypothesis import Phase, example, given, settings
 from hypothesis import strategies as st
 
 from common.errors import MessageError, TooLargeError
@@ -58,6 +58,8 @@ def test_a_jog_of_slider1_alone_toward_slider2_stops_at_the_minimum_spacing(spee
 
 
 @settings(max_examples=6, phases=[Phase.explicit, Phase.reuse, Phase.generate])  # ~0.3 s an example
+# Found by CI's search (2026-12-17): a synchronized stop recomputed each cycle closed to 98.5 mm.
+@example(v1=0.0, v2=-0.5116514502231173, spacing=0.27529026084248504, joint1=-1.568701179056621)
 @given(
     v1=st.floats(-1.5, 1.5),
     v2=st.floats(-1.5, 1.5),
