@@ -120,9 +120,11 @@ def child_argv(args: argparse.Namespace) -> list[str]:
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent dies (Linux; elsewhere it polls)."""
+    """In the child before exec: SIGKILL when the parent dies (Linux; elsewhere it polls). Not
+    SIGTERM: a child whose session close deadlocks on the GIL runs no Python signal handler
+    and was found alive minutes after its service; it holds nothing that needs an orderly end."""
     try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
     except (OSError, AttributeError):
         pass
 
