@@ -4,7 +4,6 @@ oversized payloads, setpoints past a limit, and the latch of the bridge's own st
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 
@@ -17,8 +16,8 @@ from armctl.client import query
 from common.errors import RemoteError
 from common.keys import Keys
 from common.messages import ENCODING, JointCommand
-from tests.conftest import realtime, start_module, stop_process, wait_alive
-from tests.test_motor_bridge import OE, Watch
+from tests.conftest import realtime
+from tests.test_motor_bridge import OE, sim_bridge
 
 KEYS = Keys()
 OFF = "SWITCH ON DISABLED"
@@ -34,33 +33,11 @@ GARBAGE = {
 
 @pytest.fixture(scope="module")
 def bridge(router, client, tmp_path_factory):
-    """The bridge with simulated drives, its own process, at a rate it keeps here (started
-    again at the session's lower rate after a SlowerRate, as test_motor_bridge's): its Watch."""
-
-    @contextlib.contextmanager
-    def start():
-        log = tmp_path_factory.mktemp("bridge") / "bridge.log"
-        proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
-        watch = None
-        try:
-            wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
-            watch = Watch(client)
-            watch.log = log
-            watch.wait(lambda w: w.states > 5, what="joint states")
-        except BaseException:
-            if watch is not None:
-                watch.close()
-            stop_process(proc)
-            raise
-        try:
-            yield client, watch
-        finally:
-            watch.close()
-        assert stop_process(proc) == 0, log.read_text()[-3000:]
-        assert "Traceback" not in log.read_text()
-
-    with realtime(start, KEYS) as (_, watch):
+    """test_motor_bridge's simulated bridge, at a rate it keeps here: its Watch; its log shows
+    no traceback at the end."""
+    with realtime(lambda: sim_bridge(router, client, tmp_path_factory), KEYS) as (_, watch):
         yield watch
+    assert "Traceback" not in watch.log.read_text()
 
 
 def raw_query(client, key: str, payload: bytes, timeout_s: float = 10.0) -> tuple[bool, dict]:

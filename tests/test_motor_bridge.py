@@ -64,31 +64,35 @@ class Watch(Watcher):
         return [f["code"] for f in self.faults]
 
 
+@contextlib.contextmanager
+def sim_bridge(router, client, tmp_path_factory):
+    """The bridge with simulated drives as its own process, up and streaming: (client, its
+    Watch, with the bridge's log path as `watch.log`); stopped (exit 0) on leaving. For
+    `realtime`, which starts it again at the session's lower rate on a slow machine."""
+    log = tmp_path_factory.mktemp("bridge") / "bridge.log"
+    proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
+    watch = None
+    try:
+        wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
+        watch = Watch(client)
+        watch.log = log
+        watch.wait(lambda w: w.states > 5, what="joint states")
+    except BaseException:
+        if watch is not None:
+            watch.close()
+        stop_process(proc)
+        raise
+    try:
+        yield client, watch
+    finally:
+        watch.close()
+    assert stop_process(proc) == 0, log.read_text()[-3000:]
+
+
 @pytest.fixture(scope="module")
 def bridge(router, client, tmp_path_factory):
     """The bridge with simulated drives, its own process, at a rate it keeps here: its Watch."""
-
-    @contextlib.contextmanager
-    def start():
-        log = tmp_path_factory.mktemp("bridge") / "bridge.log"
-        proc = start_module("services.motor_bridge", router, "--sim", log_path=log)
-        watch = None
-        try:
-            wait_alive(client, KEYS.alive("motor_bridge"), proc=proc)
-            watch = Watch(client)
-            watch.wait(lambda w: w.states > 5, what="joint states")
-        except BaseException:
-            if watch is not None:
-                watch.close()
-            stop_process(proc)
-            raise
-        try:
-            yield client, watch
-        finally:
-            watch.close()
-        assert stop_process(proc) == 0, log.read_text()[-3000:]
-
-    with realtime(start, KEYS) as (_, watch):
+    with realtime(lambda: sim_bridge(router, client, tmp_path_factory), KEYS) as (_, watch):
         yield watch
 
 
