@@ -105,6 +105,15 @@ class Keys:
         return self._k("log/supervisor")
 
     @property
+    def world(self) -> str:
+        """The world service's queryable: get, put, remove, replace (docs/world.md)."""
+        return self._k("world")
+
+    @property
+    def world_state(self) -> str:
+        return self._k("world/state")
+
+    @property
     def everything(self) -> str:
         return self._k("**")
 

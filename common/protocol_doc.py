@@ -14,6 +14,7 @@ from dataclasses import MISSING, fields
 from pathlib import Path
 
 from common import messages as m
+from common import world_messages as w
 from common.schemas import json_schema
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
@@ -88,6 +89,15 @@ KEYS = [
     ("mode/request", "queryable", "supervisor", "ModeRequest", "ModeReply", "default"),
     ("base/odom", "subscription", "(the mobile base)", "BaseOdom", "", "default"),
     ("teleop/jog", "subscription", "(a remote controller)", "TeleopJog", "", "default"),
+    ("world", "queryable", "world", "WorldRequest (docs/world.md)", "WorldReply", "default"),
+    (
+        "world/state",
+        "publication, on change and at 1 Hz",
+        "world",
+        "WorldState",
+        "",
+        "default",
+    ),
     ("fault", "publication", "every service", "Fault", "", "default"),
     (
         "bridge/stats",
@@ -187,6 +197,12 @@ MESSAGES = [
     m.SupervisorLog,
     m.ServiceInfo,
     m.ErrorReply,
+    w.WorldRequest,
+    w.WorldReply,
+    w.WorldState,
+    w.BoxObstacle,
+    w.CylinderObstacle,
+    w.HalfspaceObstacle,
 ]
 
 

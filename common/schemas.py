@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import MISSING, fields
 
 from common import messages as m
+from common import world_messages as w
 
 UNKNOWN = "unknown"
 
@@ -27,6 +28,7 @@ MESSAGE_BY_KEY: dict[str, type[m.Message]] = {
     "recorder/stats": m.RecorderStats,
     "log/trajectory": m.TrajectoryLog,
     "log/supervisor": m.SupervisorLog,
+    "world/state": w.WorldState,
 }
 MESSAGE_TYPES: dict[str, type[m.Message]] = {
     cls.__name__: cls for cls in (*MESSAGE_BY_KEY.values(), m.AliveEvent)

@@ -22,7 +22,7 @@ from common.actor import Actor
 from common.errors import MessageError
 from common.messages import ENCODING, now_ns
 from common.service import ServiceContext, own, payload_of, reply_error
-from hybrid_arm.collision.messages import WorldRequest, WorldState
+from common.world_messages import WorldRequest, WorldState
 from hybrid_arm.collision.world import World, load_world_file
 
 log = logging.getLogger("world")
@@ -44,14 +44,6 @@ def add_arguments(parser) -> None:
         metavar="S",
         help=f"arm/world/state at least this often (default {STATE_PERIOD_S:g} s)",
     )
-
-
-def world_key(keys) -> str:
-    return f"{keys.root}/world"
-
-
-def world_state_key(keys) -> str:
-    return f"{keys.root}/world/state"
 
 
 @dataclass(frozen=True)
@@ -85,9 +77,9 @@ class WorldService:
 
     def declare(self, session: zenoh.Session, keys) -> None:
         self.state_pub = own(
-            self._stack, session.declare_publisher(world_state_key(keys), encoding=ENCODING)
+            self._stack, session.declare_publisher(keys.world_state, encoding=ENCODING)
         )
-        own(self._stack, session.declare_queryable(world_key(keys), self.on_query))
+        own(self._stack, session.declare_queryable(keys.world, self.on_query))
 
     def on_ready(self) -> None:
         self.actor.start()  # publishes the first state at once
