@@ -429,8 +429,10 @@ def test_velocity_offset_feeds_the_csp_drives_and_costs_bus_load():
     )
     with enabled_loop(config) as (sims, ctl, loop):
         start, v = ctl.measured.copy(), 0.5  # joint1 at 0.5 rad/s
-        t0 = time.time_ns() + 20_000_000
-        for k in range(100):
+        # 100 ms ahead and 1 s long: a loaded machine may stall this thread or the loop for
+        # tens of ms, and a stream whose stamps have all passed is stale, not followed.
+        t0 = time.time_ns() + 100_000_000
+        for k in range(400):
             loop.push_setpoint(
                 t0 + k * 2_500_000,
                 k + 1,
