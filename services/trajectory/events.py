@@ -57,3 +57,4 @@ class Publishers:
     status: object
     log: object = None  # arm/log/trajectory: what a replay of this service needs
     stats: object = None
+    fault: object = None  # arm/fault: warnings (pose_in_collision)

@@ -27,6 +27,7 @@ from common.messages import (
     GOAL_MODES,
     OPERATION_ENABLED,
     BaseOdom,
+    Fault,
     JointCommand,
     JointState,
     ModeState,
@@ -38,8 +39,6 @@ from common.messages import (
     TeleopJog,
 )
 from hybrid_arm.collision.checker import ArmChecker
-from hybrid_arm.collision.messages import WorldState
-from hybrid_arm.collision.world import World
 from hybrid_arm.kinematics.core import ArmKinematics
 from services.trajectory.config import TrajectoryConfig
 from services.trajectory.goals import Goal, GoalBook, new_goal_id
@@ -51,6 +50,8 @@ from services.trajectory.motions import JointMotion, Motion, SequenceMotion
 from services.trajectory.online import HoldPoseMotion, JogMotion
 from services.trajectory.planner import Planner, Refused
 from services.trajectory.profiles import Limits, State
+from services.trajectory.world_check import Recheck
+from services.trajectory.world_motion import WorldMixin
 
 log = logging.getLogger("trajectory")
 STATUS_PERIOD_NS = 100_000_000  # progress of the active goal, 10 Hz
@@ -63,7 +64,7 @@ class Commanded:
     state: State
 
 
-class Executor(LateCheckMixin, HandoverMixin):
+class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
     """`drops` counts the inputs dropped before they were acted on (stamps outside the window
     around this host's clock, jogs beyond the limits), per key of `keys`."""
 
@@ -88,6 +89,8 @@ class Executor(LateCheckMixin, HandoverMixin):
         self.motion_t0_ns = 0
         self.last: Commanded | None = None
         self.tail_until_ns: int | None = None
+        self.faults: list[Fault] = []  # warnings for arm/fault (world_motion.py)
+        self.recheck_pending: Recheck | None = None  # the rest of the motion, for a new world
         self._seq = itertools.count(1)
         self._tol = np.array(
             [
@@ -130,11 +133,6 @@ class Executor(LateCheckMixin, HandoverMixin):
         if taken:
             self.planner.base_x_m = odom.x  # world-frame obstacles, for the goals checked next
         return taken
-
-    def on_world(self, state: WorldState, now_ns: int) -> None:
-        """arm/world/state: the goals checked from now on are checked against this world (a
-        motion already accepted is not checked again yet)."""
-        self.planner.world = World(tuple(state.obstacles), state.version)
 
     def on_jog(self, jog: TeleopJog, now_ns: int) -> bool:
         """Take a jog; False when it is dropped (stamp outside the window, beyond the limits:

@@ -9,6 +9,8 @@ What a goal starts from:
   a commit after the stream passed that time is stale;
 - an online motion (a jog, a hold; not known in advance): the plan starts from where a stop
   begun at the prepare would end; at the commit a checked S-curve brings the arm there.
+A plan checked against a world that a newer arm/world/state replaced before its commit is
+stale too (prepared and planned again, against the newer one).
 Cheap goal types (joint, hold_pose, stop: vectorized checks, no IK) are planned whole at the
 commit, under the lock, from the state then.
 """
@@ -49,6 +51,7 @@ class Planned:
     stop: JointMotion | None  # from a moving start: the stop before the rest part
     part: Motion | None
     refused: MotionGoalReply | None = None
+    world: object = None  # the world it was checked against: a newer one at the commit is stale
 
 
 class HandoverMixin:
@@ -93,8 +96,9 @@ class HandoverMixin:
         moving = bool(np.any(start.velocity) or np.any(start.acceleration))
         stop = self.planner.stop(start) if moving else None
         rest = start.position if stop is None else stop.end_position
+        world = self.planner.world  # read first: a newer one while planning makes it stale
         try:
-            return Planned(stop, self._rest_plan(goal, rest))
+            return Planned(stop, self._rest_plan(goal, rest), world=world)
         except Refused as exc:
             log.info("refused a %s goal: %s", goal.type, exc)
             return Planned(
@@ -116,7 +120,7 @@ class HandoverMixin:
             return self.submit(ticket.goal, now_ns)
         if planned.refused is not None:
             return planned.refused
-        if ticket.generation != self.generation:
+        if ticket.generation != self.generation or planned.world is not self.planner.world:
             return None
         self._check_ready(now_ns)
         kind, part = ticket.goal.type, planned.part

@@ -10,7 +10,8 @@ Once a world was received (`world`, from arm/world/state; issue 16), every joint
 reorient and duck path is also checked at every cycle against its obstacles and the arm
 itself (`hybrid_arm.collision`, margins and sampling bound in docs/world.md): `collision`
 with the body, the obstacle, the time and the clearance. With no world received, nothing is
-checked against one, as before. Stops, hold_pose and jogs are not checked yet.
+checked against one, as before. A path from a start inside a margin (the world put the arm
+there) is taken only when it moves out of it (world_check.py).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from services.trajectory.motions import (
     SequenceMotion,
 )
 from services.trajectory.profiles import Limits, State
+from services.trajectory.world_check import path_problem
 
 #: A Cartesian path is retimed until its finite-difference joint derivatives are this far
 #: inside the limits, so the check's sampling cannot hide a small excess.
@@ -119,15 +121,20 @@ class Planner:
 
     def check_world(self, q: np.ndarray, what: str) -> None:
         """The path sampled at every cycle (rows of q) against the world and the arm itself,
-        once a world was received. The world is read once: a plan uses the world it began with."""
+        once a world was received. The world is read once: a plan uses the world it began with.
+        A path from a start inside a margin is taken only when it moves out (world_check.py)."""
         world = self.world
         if world is None:
             return
+        problem = path_problem(self.checker, world, q, self.dt, self.base_x_m)
+        if problem is not None:
+            raise Refused("collision", f"{what}: {problem.message()}")
+
+    @property
+    def checker(self) -> ArmChecker:
         if self._checker is None:
             self._checker = ArmChecker(self.model)
-        hit = self._checker.check_path(world, q, self.dt, base_x_m=self.base_x_m)
-        if hit is not None:
-            raise Refused("collision", f"{what}: {hit.message()}")
+        return self._checker
 
     def checked_joint_motion(
         self, start: State, target: np.ndarray, limits: Limits, what: str

@@ -51,6 +51,7 @@ from services.trajectory.events import (
 from services.trajectory.executor import Executor, Provisional
 from services.trajectory.handover import EXPENSIVE
 from services.trajectory.mode_source import ModeSource
+from services.trajectory.recheck_thread import Rechecker
 from services.trajectory.stream import StreamOwner
 
 log = logging.getLogger("trajectory")
@@ -90,6 +91,7 @@ class TrajectoryService:
         self._worker = threading.Thread(
             target=self._plan_goals, name="trajectory-planner", daemon=True
         )
+        self.rechecker = Rechecker(executor, self.inbox, self._post_recheck)
         self._next_stats = time.monotonic() + STATS_PERIOD_S
         self.planned = 0
         # goal callback -> its first setpoint's put, since the last stats
@@ -97,10 +99,12 @@ class TrajectoryService:
 
     def on_ready(self) -> None:
         self._worker.start()
+        self.rechecker.start()
 
     def close(self) -> None:
         self.plans.put(None)
         self._worker.join(timeout=5.0)
+        self.rechecker.close()
 
     # ------------------------------------------------------------------ Zenoh callbacks
     def on_joint_state(self, sample: zenoh.Sample) -> None:
@@ -152,6 +156,7 @@ class TrajectoryService:
         if isinstance(event, InputArrived):
             self._take_joint_state()  # a jog may start a motion from the measured joints
             event.handle(event.message, event.at_ns)
+            self._post_recheck()  # a new world: the rest of the motion, off the owner
         elif isinstance(event, GoalArrived):
             self._on_goal(event)
         elif isinstance(event, CancelArrived):
@@ -182,6 +187,14 @@ class TrajectoryService:
             self.pubs.cmd.put(setpoint.to_bytes())
         for status in self.executor.drain_statuses():
             self.pubs.status.put(status.to_bytes())
+        for fault in self.executor.drain_faults():
+            if self.pubs.fault is not None:
+                self.pubs.fault.put(fault.to_bytes())
+
+    def _post_recheck(self) -> None:
+        ticket = self.executor.take_recheck()
+        if ticket is not None:
+            self.rechecker.post(ticket)
 
     def _publish_stats(self, now_ns: int) -> None:
         if self.pubs.stats is not None:
@@ -334,6 +347,7 @@ def start(ctx: ServiceContext, parts: Parts) -> None:
         status=parts.entity(session.declare_publisher(keys.motion_status, encoding=ENCODING)),
         log=parts.entity(session.declare_publisher(keys.log_trajectory, encoding=ENCODING)),
         stats=parts.entity(session.declare_publisher(stats_key(keys), encoding=ENCODING)),
+        fault=fault_pub,
     )
     service = TrajectoryService(executor, pubs)
     source = ModeSource(session, keys, config.supervisor_check_source)
