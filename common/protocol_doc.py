@@ -152,6 +152,8 @@ FIELD_NOTES = {
     "seed": "joints; solutions sorted nearest first",
     "under_height": "m, z in frame A",
     "travel": "m along the rail",
+    "approach": "m, a reach goal's final straight approach along the tool's z axis",
+    "plan": "a reach goal's: solution [6], ducked, clearance (m), duration (s)",
     "x": "m, base displacement along the rail in the world",
     "vx": "m/s",
     "drive_state": "CiA 402 state names",
