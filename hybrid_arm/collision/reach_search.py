@@ -1,0 +1,174 @@
+"""The reach planner's search: rank (solution, route) pairs by an estimated duration and
+certify them in that order; the first whose legs all keep the margins wins. Pure numpy.
+
+Duration model (`leg_duration`): every leg is rest to rest and phase-synchronized, so it lasts
+as long as its slowest joint: d / v + v / a for a joint that reaches its velocity limit, else
+2 sqrt(d / a) (the jerk limit adds a little to both, the same for every route).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hybrid_arm.collision.certify import LegCertifier, LegCheck
+from hybrid_arm.collision.reach_routes import Route, routes
+from hybrid_arm.collision.reach_targets import Approach, Solutions, approach_of
+from hybrid_arm.collision.reach_types import JointLeg, LinearLeg, NoPath, ReachPlan
+from hybrid_arm.kinematics.core import ArmKinematics
+
+MAX_CANDIDATES = 4  # solutions whose routes are tried (the cheapest, spread along the rail)
+BUCKET_M = 0.1  # the family is thinned to one solution per 100 mm of slider1 and branch
+MAX_LEG_CHECKS = 160  # legs certified per plan, at most: a refusal's cost is bounded
+
+
+def leg_duration(qa: np.ndarray, qb: np.ndarray, lim) -> np.ndarray:
+    """(N,) estimated rest-to-rest duration of straight joint legs qa -> qb (N, 6)."""
+    d = np.abs(np.asarray(qb) - np.asarray(qa))
+    v, a = lim.velocity, lim.acceleration
+    cruise = d >= v * v / a
+    t = np.where(cruise, d / v + v / a, 2 * np.sqrt(d / a))
+    return t.max(axis=-1)
+
+
+def pick_candidates(found: Solutions, q0: np.ndarray, lim) -> np.ndarray:
+    """Up to MAX_CANDIDATES solutions: the family thinned (one per bucket of slider1 and IK
+    branch, its cheapest), the cheapest first by the straight leg's estimated duration."""
+    q = found.joints
+    cost = leg_duration(q0[None], q, lim)
+    if found.family and len(q) > MAX_CANDIDATES:
+        key = np.stack(
+            [np.floor(q[:, 0] / BUCKET_M), np.sign(q[:, 4]), np.sign(np.sin(q[:, 3]))], axis=1
+        )
+        order = np.lexsort((cost, *key.T[::-1]))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = (np.diff(key[order], axis=0) != 0).any(axis=1)
+        keep = order[first]
+        q, cost = q[keep], cost[keep]
+    return q[np.argsort(cost, kind="stable")][: MAX_CANDIDATES * 3]
+
+
+class Search:
+    """One plan's state: the certifier, memoized leg verdicts, and the best failure seen."""
+
+    def __init__(self, kin: ArmKinematics, cert: LegCertifier, q0: np.ndarray, lim):
+        self.kin, self.cert, self.q0, self.lim = kin, cert, q0, lim
+        self.memo: dict[bytes, LegCheck] = {}
+        self.checked = 0
+        self.blocked_by: LegCheck | None = None
+
+    def leg(self, qa: np.ndarray, qb: np.ndarray) -> LegCheck:
+        key = qa.tobytes() + qb.tobytes()
+        if key not in self.memo:
+            self.checked += 1
+            self.memo[key] = self.cert.joint_leg(qa, qb)
+        return self.memo[key]
+
+    def route_ok(self, route: Route) -> tuple[bool, float]:
+        """(certified, smallest clearance) of a route's joint legs, cheapest failure first."""
+        clear, q = np.inf, self.q0
+        for waypoint in route.waypoints:
+            check = self.leg(q, waypoint)
+            if not check.ok:
+                if self.blocked_by is None or check.t > 0:
+                    self.blocked_by = check
+                return False, check.clearance_m
+            clear, q = min(clear, check.clearance_m), waypoint
+        return True, clear
+
+    def approach_ok(self, app: Approach) -> LegCheck:
+        if app.pre is app.solution:
+            return self.cert.curve(lambda t: np.repeat(app.solution[None], len(t), 0), 0.0)
+        start, _ = self.kin.fk(app.pre)
+        q_of = app.q_of(self.kin, start[0])
+        total = float(self.cert.sweep(app.pre[None], app.solution[None])[0]) * 1.2
+        return self.cert.curve(q_of, total, extra=lambda qa, qb: 0.1 * self.cert.sweep(qa, qb))
+
+
+def search(kin, cert: LegCertifier, q0, target, found: Solutions, lim) -> ReachPlan | NoPath:
+    """The cheapest certified plan over the picked candidates and their routes."""
+    s = Search(kin, cert, q0, lim)
+    start = s.cert.curve(lambda t: np.repeat(q0[None], len(t), 0), 0.0)
+    if not start.ok:
+        return NoPath(
+            "blocked", f"the current pose is too close: {start.describe()} (move out of it first)"
+        )
+    apps, approach_fail = _approaches(s, pick_candidates(found, q0, lim), target.approach_m)
+    if not apps:
+        return NoPath("approach_collides", approach_fail)
+    pairs = _ranked(kin, q0, apps, lim)
+    for cost, k, route in pairs:
+        if s.checked >= MAX_LEG_CHECKS:
+            break
+        ok, clear = s.route_ok(route)
+        if ok:
+            app, check = apps[k]
+            return _plan(app, route, min(clear, check.clearance_m), cost, len(found.joints), s)
+    return NoPath("blocked", _blocked_message(s, target, len(apps)))
+
+
+def _ranked(kin, q0, apps, lim) -> list[tuple[float, int, Route]]:
+    """Every (estimated duration, candidate, route), cheapest first; the durations of all
+    legs at once (one vectorized pass)."""
+    entries, starts, ends, bounds = [], [], [], [0]
+    for k, (app, _) in enumerate(apps):
+        for route in routes(kin, q0, app.pre):
+            qs = [q0, *route.waypoints, app.solution]
+            starts.extend(qs[:-1])
+            ends.extend(qs[1:])
+            bounds.append(bounds[-1] + len(qs) - 1)
+            entries.append((k, route))
+    cost = np.add.reduceat(leg_duration(np.array(starts), np.array(ends), lim), bounds[:-1])
+    order = np.lexsort((np.array([k for k, _ in entries]), cost))
+    return [(float(cost[i]), entries[i][0], entries[i][1]) for i in order]
+
+
+def _approaches(s: Search, candidates: np.ndarray, approach_m: float):
+    """[(Approach, its LegCheck)] of the candidates whose target pose and approach are clear
+    (at most MAX_CANDIDATES), and the message of the nearest miss when none is."""
+    out, fail = [], "no solution of the target can be approached"
+    first_fail = None
+    for q in candidates:
+        app = approach_of(s.kin, q, approach_m, s.lim)
+        if isinstance(app, str):
+            first_fail = first_fail or app
+            continue
+        check = s.approach_ok(app)
+        if not check.ok:
+            if first_fail is None or not first_fail.startswith("at "):
+                where = np.round(app.position_m * 1000, 1).tolist()
+                first_fail = f"at the target {where} mm: {check.describe()}"
+            continue
+        out.append((app, check))
+        if len(out) >= MAX_CANDIDATES:
+            break
+    if first_fail:
+        fail = f"every solution of the target collides or cannot be approached; {first_fail}"
+    return out, fail
+
+
+def _plan(app: Approach, route: Route, clearance, cost, n_candidates, s: Search) -> ReachPlan:
+    legs: list = [JointLeg(w, p) for w, p in zip(route.waypoints, route.purposes)]
+    if app.linear:
+        legs.append(LinearLeg(app.position_m, app.orientation, app.solution))
+    elif app.pre is not app.solution:
+        legs.append(JointLeg(app.solution, "approach"))
+    return ReachPlan(
+        legs=tuple(legs),
+        solution=app.solution,
+        ducked=route.ducked,
+        clearance_m=float(clearance),
+        route=route.name,
+        estimated_duration_s=float(cost),
+        candidates=n_candidates,
+        legs_checked=s.checked,
+    )
+
+
+def _blocked_message(s: Search, target, n_apps: int) -> str:
+    where = np.round(target.position_m * 1000, 1).tolist()
+    hit = s.blocked_by
+    why = f": {hit.describe()}" if hit is not None else ""
+    return (
+        f"no route from the current pose to any of {n_apps} clear solutions of the target "
+        f"{where} mm ({s.checked} legs checked){why}"
+    )
