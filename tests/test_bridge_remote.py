@@ -2,8 +2,6 @@
 a python-can-remote server on 127.0.0.1: any python-can interface works."""
 
 import logging
-import subprocess
-import sys
 import threading
 import time
 
@@ -12,8 +10,8 @@ import pytest
 
 from armctl.client import query
 from common.keys import Keys
-from hybrid_arm.testing.can import drive_priority, start_can_server
-from tests.conftest import REPO, start_module, stop_process, wait_alive
+from hybrid_arm.testing.can import remote_bridge_args, start_can_server, start_remote_drives
+from tests.conftest import start_module, stop_process, wait_alive
 from tests.test_motor_bridge import Watch, stream_move
 
 KEYS = Keys("remote/arm")
@@ -24,36 +22,13 @@ def remote_stack(router, client, tmp_path):
     server, channel = start_can_server("shared", priority=True)
     procs = [server]
     try:
-        procs.append(
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "services.motor_bridge.sim",
-                    "--interface",
-                    "remote",
-                    "--channel",
-                    channel,
-                ],
-                cwd=REPO,
-                stdout=open(tmp_path / "sim.log", "wb"),
-                stderr=subprocess.STDOUT,
-                preexec_fn=drive_priority,
-            )
-        )
+        procs.append(start_remote_drives(channel, tmp_path / "sim.log"))
         cfg = tmp_path / "bridge.toml"
         cfg.write_text("[cycle]\nrate_hz = 100.0\n")  # websockets between processes: a slower bus
         bridge = start_module(
             "services.motor_bridge",
             router,
-            "--root",
-            "remote/arm",
-            "--interface",
-            "remote",
-            "--channel",
-            channel,
-            "--bridge-config",
-            str(cfg),
+            *remote_bridge_args(KEYS.root, channel, cfg),
             log_path=tmp_path / "bridge.log",
         )
         procs.append(bridge)
@@ -174,23 +149,7 @@ def remote_bus(tmp_path):
     cfg.write_text("[cycle]\nrate_hz = 100.0\n")
     try:
         procs.append(
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "services.motor_bridge.sim",
-                    "--interface",
-                    "remote",
-                    "--channel",
-                    channel,
-                    "--bridge-config",
-                    str(cfg),
-                ],
-                cwd=REPO,
-                stdout=open(tmp_path / "sim.log", "wb"),
-                stderr=subprocess.STDOUT,
-                preexec_fn=drive_priority,
-            )
+            start_remote_drives(channel, tmp_path / "sim.log", "--bridge-config", str(cfg))
         )
         yield channel, cfg, procs
     finally:
@@ -234,14 +193,7 @@ def start_moving(client, remote_bus, router, tmp_path, stop):
     bridge = start_module(
         "services.motor_bridge",
         router,
-        "--root",
-        "remote/arm",
-        "--interface",
-        "remote",
-        "--channel",
-        channel,
-        "--bridge-config",
-        str(cfg),
+        *remote_bridge_args(KEYS.root, channel, cfg),
         log_path=tmp_path / "bridge.log",
     )
     procs.append(bridge)

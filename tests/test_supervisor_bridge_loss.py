@@ -4,9 +4,6 @@ their SYNC watchdog on: when the master's SYNC stops they quick-stop on their ow
 supervisor sees the bridge's token go (FAULT); the arm is read over the bus itself (SDO), as a
 service technician's tool would; a new bridge and `reset`, `enable` bring it back to READY."""
 
-import subprocess
-import sys
-
 import canopen
 import numpy as np
 import pytest
@@ -15,11 +12,11 @@ from armctl.client import query
 from common.keys import Keys
 from common.messages import JointState, ModeState
 from hybrid_arm.testing import Watcher
-from hybrid_arm.testing.can import drive_priority, start_can_server
+from hybrid_arm.testing.can import remote_bridge_args, start_can_server, start_remote_drives
 from services.motor_bridge.config import load_bridge_config
 from services.motor_bridge.protocol import cia402, codecs
 from services.motor_bridge.sim.dictionary import drive_object_dictionary
-from tests.conftest import REPO, start_module, stop_process, wait_alive
+from tests.conftest import start_module, stop_process, wait_alive
 from tests.test_trajectory_service import (
     KIN,
     TOOL,
@@ -80,34 +77,13 @@ def split_stack(router, client, tmp_path):
         return start_module(
             "services.motor_bridge",
             router,
-            "--root",
-            KEYS.root,
-            "--interface",
-            "remote",
-            "--channel",
-            channel,
-            "--bridge-config",
-            str(bridge_cfg),
+            *remote_bridge_args(KEYS.root, channel, bridge_cfg),
             log_path=tmp_path / "bridge.log",
         )
 
     try:
-        procs["drives"] = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "services.motor_bridge.sim",
-                "--interface",
-                "remote",
-                "--channel",
-                channel,
-                "--sync-watchdog-ms",
-                str(SYNC_WATCHDOG_MS),
-            ],
-            cwd=REPO,
-            stdout=open(tmp_path / "drives.log", "wb"),
-            stderr=subprocess.STDOUT,
-            preexec_fn=drive_priority,
+        procs["drives"] = start_remote_drives(
+            channel, tmp_path / "drives.log", "--sync-watchdog-ms", str(SYNC_WATCHDOG_MS)
         )
         procs["bridge"] = bridge()
         wait_alive(client, KEYS.alive("motor_bridge"), proc=procs["bridge"])

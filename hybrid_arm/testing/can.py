@@ -58,3 +58,25 @@ def start_can_server(channel: str | None = None, priority: bool = False):
         server.wait()
         raise
     return server, f"127.0.0.1:{port}"
+
+
+def start_remote_drives(channel: str, log_path, *extra: str) -> subprocess.Popen:
+    """The simulated drives in a process of their own on the python-can-remote bus `channel`
+    (`start_can_server`), at DRIVE_PRIORITY where permitted; their output to `log_path`."""
+    with open(log_path, "wb") as log:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen(
+            [sys.executable, "-m", "services.motor_bridge.sim", "--interface", "remote"]
+            + ["--channel", channel, *extra],
+            cwd=REPO,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=drive_priority,
+        )
+
+
+def remote_bridge_args(root: str, channel: str, bridge_config) -> tuple[str, ...]:
+    """The bridge's arguments on the python-can-remote bus `channel` with a config file."""
+    return ("--root", root, "--interface", "remote", "--channel", channel) + (
+        "--bridge-config",
+        str(bridge_config),
+    )
