@@ -224,3 +224,69 @@ def test_a_carriage_driven_into_the_end_stop_faults_its_drive(request):
         assert node.emcy.emcy_received.wait_for(
             lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S
         )
+
+
+#: A table beside the rail (frame A), its side in joint 1's swing: the payload, 0.3 m from
+#: joint 1's axis, meets it at joint1 = 0.51 rad (config/world.toml's format).
+TABLE_BESIDE_THE_RAIL = """
+[[obstacles]]
+id = "table"
+shape = "box"
+center = [0.85, 0.30, 0.25]
+size = [0.20, 0.20, 0.20]
+"""
+
+
+def test_a_joint_swung_into_a_table_faults_its_drive_and_the_contact_names_the_bodies(
+    request, tmp_path
+):
+    """Contact is a fault: joint1 commanded (CSP, 0.5 rad/s) to swing the payload through a table
+    stops against it while its demand goes on, until its drive trips the following error window
+    (FAULT, EMCY 0x8611); the twin's contacts, merged as arm/sim/contact publishes them, name the
+    payload and the table, with a force, at the table's side (y = 0.20 m)."""
+    import uuid
+
+    from hybrid_arm.model.contact import ContactReporter, merge_contacts
+    from services.motor_bridge.protocol import cia402
+    from services.motor_bridge.sim import SimDrives
+    from services.motor_bridge.sim.twin import attach_twin
+    from tests.test_sim_drive import CONFIG, NODE, WAIT_S, Master, enable
+
+    world = tmp_path / "world.toml"
+    world.write_text(TABLE_BESIDE_THE_RAIL)
+    nid, per_rad = NODE["joint1"], CONFIG.axes["joint1"].counts_per_unit
+    channel = f"twin-table-{uuid.uuid4().hex[:8]}"
+    master = Master(channel, [nid])
+    drives = SimDrives(
+        CONFIG,
+        interface="virtual",
+        channel=channel,
+        names=("slider1", "slider2", "joint1"),
+        own_clock=False,
+        positions={"joint1": 0.40},
+    )
+    shared = attach_twin(drives, world_path=str(world))
+    reporter, published = ContactReporter(), []
+    shared.on_contacts = lambda contacts, t: published.extend(
+        reporter.due(merge_contacts(contacts, 0), t)
+    )
+    request.addfinalizer(master.close)
+    request.addfinalizer(drives.stop)
+    drives.start()
+    assert shared.twin.contacts() == []
+    enable(master, nid, round(0.40 * per_rad))
+    state, target = None, 0.40
+    while state != cia402.FAULT and target < 1.2:
+        target += 0.001  # 0.5 rad/s
+        sw = master.cycle({nid: (0x0F, round(target * per_rad))})[nid][0]
+        state = cia402.state_from_statusword(sw)
+    assert state == cia402.FAULT
+    assert 0.45 < shared.state.positions[2] < 0.56  # stopped at the table, not at the demand
+    assert published and {m.bodies for m in published} == {("obstacle_table", "payload")}
+    assert all(m.force > 0 for m in published)
+    assert published[-1].position[1] == pytest.approx(0.20, abs=0.01)  # the table's side
+    node = master.nodes[nid]
+    with node.emcy.emcy_received:
+        assert node.emcy.emcy_received.wait_for(
+            lambda: [e.code for e in node.emcy.active] == [0x8611], WAIT_S
+        )

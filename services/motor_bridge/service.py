@@ -256,7 +256,10 @@ def start(ctx: ServiceContext, parts: Parts) -> None:
         if args.physics == "twin":
             from services.motor_bridge.sim.twin import attach_twin
 
-            attach_twin(sims, args.arm_config)  # before start: the drives step it from then on
+            twin = attach_twin(sims, args.arm_config)  # before start: the drives step it
+            from services.motor_bridge.sim.contact import ContactPublisher
+
+            parts.entity(ContactPublisher(session, keys, twin))  # arm/sim/contact
         sims.start()
         parts.on_close(sims.stop)
     hardware = CanHardware(config, can_log=args.can_log)

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 
 from common.config import JOINT_NAMES
-from hybrid_arm.model.twin import Twin
+from hybrid_arm.model.twin import Contact, Twin
 from services.motor_bridge.sim.physics import AxisParams, AxisReadings, Drive
 
 
@@ -34,6 +35,11 @@ class SharedTwin:
         self.axes: dict[int, TwinAxis] = {}
         self.gear = np.array([twin.dyn.axes[n].motor_rad_per_unit for n in JOINT_NAMES])
         self.state = twin.state()
+        #: Called once a cycle, with the lock held, with the contacts of the cycle's last step and
+        #: the twin's time, while there are any and once after the last (an empty list): the
+        #: contact publisher (sim/contact.py). It must be quick.
+        self.on_contacts: Callable[[list[Contact], float], None] | None = None
+        self._touching = False
 
     def effective_inertia(self) -> np.ndarray:
         """Each axis's inertia (kg or kg m^2, rotor included) with the other five held, at the
@@ -63,6 +69,13 @@ class SharedTwin:
                 twin.command(forces / self.gear)
                 twin.step()
             self.state = twin.state()
+            self._report_contacts()
+
+    def _report_contacts(self) -> None:
+        touching = self.twin.data.ncon > 0
+        if self.on_contacts is not None and (touching or self._touching):
+            self.on_contacts(self.twin.contacts() if touching else [], self.twin.time_s)
+        self._touching = touching
 
     def set_powered(self, index: int, powered: bool) -> None:
         with self.lock:
@@ -174,24 +187,40 @@ class TwinAxis(AxisReadings):
         return self.effort
 
 
-def attach_twin(drives, arm_model_path: str | None = None, dynamics=None) -> SharedTwin:
+#: The twin's obstacles in a bridge run with `--sim --physics twin`: a world file (the format of
+#: config/world.toml), named by this environment variable; unset, the twin has none.
+WORLD_ENV_VAR = "ARM_SIM_WORLD"
+
+
+def attach_twin(
+    drives, arm_model_path: str | None = None, dynamics=None, world_path: str | None = None
+) -> SharedTwin:
     """Put the simulated drives of `drives` (a `SimDrives`, before `start()`) on one twin: each
     drive's `AxisPhysics` is replaced by a `TwinAxis` with the same parameters, the twin placed
     where the drives stand (home for axes `drives` does not hold; those stay unpowered on the
-    twin). `dynamics` replaces the model's `[dynamics]` (e.g. another payload). No change to the
+    twin). `dynamics` replaces the model's `[dynamics]` (e.g. another payload); `world_path`
+    (default $ARM_SIM_WORLD) adds a world file's obstacles at the base's home. No change to the
     drives themselves: they read their physics through `drive.physics` every cycle."""
+    import os
+
     from common.config import load_arm_model
     from hybrid_arm.model.dynamics import load_dynamics
     from hybrid_arm.model.mjcf import HOME_JOINTS
 
     arm = load_arm_model(arm_model_path)
     dyn = dynamics or load_dynamics(arm, arm_model_path)
+    world_path = world_path or os.environ.get(WORLD_ENV_VAR) or None
+    obstacles: tuple = ()
+    if world_path:
+        from hybrid_arm.model.world import world_obstacles
+
+        obstacles = world_obstacles(world_path)
     joints = [
         drives.drives[n].physics.load if n in drives.drives else HOME_JOINTS[k]
         for k, n in enumerate(JOINT_NAMES)
     ]
     first = next(iter(drives.drives.values()))
-    shared = SharedTwin(Twin(arm, dyn, joints=joints), first.cycle_s)
+    shared = SharedTwin(Twin(arm, dyn, obstacles, joints=joints), first.cycle_s)
     for name, drive in drives.drives.items():
         drive.physics = TwinAxis(name, drive.physics.params, drive.cycle_s, shared)
     return shared
