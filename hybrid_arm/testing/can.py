@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 
-from hybrid_arm.testing.stack import REPO, free_port
+from hybrid_arm.testing.stack import REPO, die_with_parent, free_port
 
 #: The drives' process and the bus server run as real drives and a real bus do, on compute of
 #: their own: SCHED_FIFO above the machine's other work (below the bridge's cycle thread, 20),
@@ -19,7 +19,9 @@ DRIVE_PRIORITY = 10
 
 
 def drive_priority() -> None:
-    """A `preexec_fn`: the child at DRIVE_PRIORITY where permitted, else normal scheduling."""
+    """A `preexec_fn`: the child at DRIVE_PRIORITY where permitted, else normal scheduling;
+    it dies with the test run that started it."""
+    die_with_parent()
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(DRIVE_PRIORITY))
     except (PermissionError, OSError):
@@ -49,7 +51,7 @@ def start_can_server(channel: str | None = None, priority: bool = False):
         cwd=REPO,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        preexec_fn=drive_priority if priority else None,
+        preexec_fn=drive_priority if priority else die_with_parent,
     )
     try:
         wait_for_port(port, server)

@@ -5,9 +5,11 @@ and an orderly stop. No pytest here: the benchmarks use it too."""
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
@@ -27,6 +29,15 @@ ARMCTL = [sys.executable, "-m", "armctl"]
 START_TIMEOUT_S = 30.0  # a single service's liveliness token
 UP_TIMEOUT_S = 60.0  # `armctl up --sim` until it prints "stack up"
 STOP_TIMEOUT_S = 10.0
+
+
+def die_with_parent() -> None:
+    """A `preexec_fn`: the child gets SIGTERM when the test run that started it dies, even by
+    SIGKILL or a CI timeout, so no service outlives it (Linux PR_SET_PDEATHSIG)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # elsewhere the fixtures' orderly stop is all there is
 
 
 class StackError(RuntimeError):
@@ -106,6 +117,7 @@ def start_module(
         stdout=out,
         stderr=subprocess.STDOUT,
         env=dict(os.environ, **(env or {})),
+        preexec_fn=die_with_parent,
     )
 
 
@@ -171,6 +183,7 @@ def armctl_stack(
         stderr=subprocess.STDOUT,
         text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+        preexec_fn=die_with_parent,
     )
     lines = Lines(proc)
     try:
