@@ -1,13 +1,15 @@
 """armctl status: a live terminal view of the arm.
 
-It shows the mode, drives, joints, tool pose, goal, faults and the bridge.
+It shows the mode, drives, joints, tool pose, goal, faults, the bridge and the world (the
+obstacle count and the nearest clearance, computed here: armctl/status_world.py).
 
 Callbacks only keep the newest raw payload and its arrival time; decoding happens when a view is
 rendered, so the 500 Hz joint state costs next to nothing. A payload that does not decode is
 skipped and counted. `--once` waits (up to `--timeout`) for the periodic keys (mode, joints,
 tool, bridge stats), prints one snapshot and exits; `--once --json` prints one object keyed by
 the key expression below the root (`mode`, `state/joints`, ...), SI values as on the wire, null
-for nothing received, plus `age_s` and `bad_payloads`.
+for nothing received, plus `age_s`, `bad_payloads` and `world` (the summary: version, obstacle
+count, nearest clearance; null with no world).
 """
 
 from __future__ import annotations
@@ -22,17 +24,28 @@ import time
 from common.config import JOINT_NAMES
 from common.errors import MessageError
 from common.keys import Keys
-from common.messages import Fault, JointState, ModeState, MotionStatus, ToolState, unpack
+from common.messages import (
+    BaseOdom,
+    Fault,
+    JointState,
+    ModeState,
+    MotionStatus,
+    ToolState,
+    unpack,
+)
 from common.session import add_session_args
+from common.world_messages import WorldState
 
 log = logging.getLogger("armctl.status")
 FAULTS_KEPT = 5
-WAIT_FOR = ("mode", "state/joints", "state/tool", "bridge/stats")  # published periodically
+# Published periodically (the world at 1 Hz, by the world service every stack runs).
+WAIT_FOR = ("mode", "state/joints", "state/tool", "bridge/stats", "world/state")
 
 
 def add_parser(sub) -> None:
     status = sub.add_parser(
-        "status", help="live view: mode, drives, joints, tool pose, goal, faults, bridge stats"
+        "status",
+        help="live view: mode, drives, joints, tool pose, goal, faults, bridge stats, world",
     )
     add_session_args(status)
     status.add_argument(
@@ -109,7 +122,12 @@ class StatusView:
             "motion/status": Slot(MotionStatus.from_bytes),
             "fault": FaultLog(),
             "bridge/stats": Slot(_stats),
+            "world/state": Slot(WorldState.from_bytes),
+            "base/odom": Slot(BaseOdom.from_bytes),
         }
+        from armctl.status_world import NearestClearance  # numpy, only when a view is made
+
+        self.nearest = NearestClearance()
         self.subs = [
             session.declare_subscriber(f"{keys.root}/{name}", slot.on_sample)
             for name, slot in self.slots.items()
@@ -137,12 +155,21 @@ class StatusView:
                 if name == "fault" and value
                 else (value if isinstance(value, dict) or value is None else value.to_dict())
             )
+        summary = self.world_summary()
+        out["world"] = None if summary is None else summary.to_dict()
         out["age_s"] = {n: self.age_s(n) for n in self.slots}
         out["bad_payloads"] = {n: s.bad for n, s in self.slots.items()}
         return out
 
+    def world_summary(self):
+        return self.nearest.summary(
+            self.slots["world/state"].latest(),
+            self.slots["state/joints"].latest(),
+            self.slots["base/odom"].latest(),
+        )
+
     # ------------------------------------------------------------------ rendering
-    def _panel(self, name: str, title: str, body_of):
+    def _panel(self, name: str, title: str, body_of, empty: str = "no data"):
         from rich.panel import Panel
         from rich.text import Text
 
@@ -152,7 +179,7 @@ class StatusView:
             ([f"{age:.1f} s ago"] if age is not None else [])
             + ([f"{bad} bad payloads skipped"] if bad else [])
         )
-        body = Text("no data", style="dim") if value is None else body_of(value)
+        body = Text(empty, style="dim") if value is None else body_of(value)
         return Panel(
             body,
             title=Text(f"{title} ({self.keys.root}/{name})"),
@@ -171,6 +198,12 @@ class StatusView:
             self._panel("motion/status", "goal", _goal_body),
             self._panel("fault", f"last {FAULTS_KEPT} faults", _faults_body),
             self._panel("bridge/stats", "bridge", _stats_body),
+            self._panel(
+                "world/state",
+                "world",
+                lambda _: _world_body(self.world_summary()),
+                empty="none (no arm/world/state: is the world service running?)",
+            ),
         )
 
 
@@ -258,6 +291,13 @@ def _stats_body(d: dict):
     )
 
 
+def _world_body(summary):
+    from rich.text import Text
+
+    alarm = summary.clearance_m is not None and summary.clearance_m < summary.margin_m
+    return Text(summary.text(), style="bold red" if alarm else "")
+
+
 def _once(view: StatusView, keys: Keys, args) -> int:
     deadline = time.monotonic() + args.timeout
     while time.monotonic() < deadline and not view.heard(WAIT_FOR):
@@ -265,7 +305,7 @@ def _once(view: StatusView, keys: Keys, args) -> int:
     if not view.heard():
         print(
             f"armctl: nothing arrived under {keys.root}/ (mode, state, motion, fault, "
-            f"bridge stats) within {args.timeout:g} s; is the stack running?",
+            f"bridge stats, world) within {args.timeout:g} s; is the stack running?",
             file=sys.stderr,
         )
         return 2
