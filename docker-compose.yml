@@ -73,6 +73,20 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "nice", "-n", "10", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:${ARM_PORT:-7447}", "--root", "${ARM_ROOT:-arm}"]
+  world:
+    <<: *arm
+    depends_on:
+      <<: *after-router
+      recorder: {condition: service_started}
+    # The obstacles (docs/world.md). ARM_WORLD: a world file in ARM_CONFIG_DIR, e.g.
+    # /etc/hybrid-arm/world.toml; empty: an empty world (add obstacles with `armctl world`).
+    environment:
+      <<: *env
+      ARM_WORLD: ${ARM_WORLD:-}
+    command: ["python", "-m", "services.world", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "world", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
   kinematics:
     <<: *arm
     depends_on:
@@ -89,6 +103,7 @@ services:
       <<: *after-router
       recorder: {condition: service_started}
       motor_bridge: {condition: service_started}
+      world: {condition: service_started}
     command: ["python", "-m", "services.trajectory", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
     healthcheck:
       <<: *health

@@ -18,9 +18,14 @@ from common.errors import MessageError
 from common.keys import Keys
 from common.messages import RecorderStats
 from common.session import add_session_args
+from common.world_messages import WorldState
 
-#: service -> (the key of its heartbeat, the message it must decode as).
-HEARTBEATS = {"recorder": (lambda keys: keys.recorder_stats, RecorderStats)}
+#: service -> (the key of its heartbeat, the message it must decode as). The world's state comes
+#: from its owner thread (at least every second), so it also says that thread answers.
+HEARTBEATS = {
+    "recorder": (lambda keys: keys.recorder_stats, RecorderStats),
+    "world": (lambda keys: keys.world_state, WorldState),
+}
 
 
 def add_parser(sub) -> None:

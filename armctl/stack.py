@@ -12,6 +12,7 @@ class ServiceSpec:
     module: str
     sim_flag: bool = False  # takes --sim (simulated drives)
     out_flag: bool = False  # takes --out DIR (where it writes)
+    world_flag: bool = False  # takes --world FILE (the obstacles it starts with)
 
     def command(
         self,
@@ -21,6 +22,7 @@ class ServiceSpec:
         python: str = sys.executable,
         out_dir: str | None = None,
         physics: str | None = None,
+        world_file: str | None = None,
     ) -> list[str]:
         cmd = [python, "-m", self.module, "--connect", connect, "--root", root]
         if sim and self.sim_flag:
@@ -29,13 +31,19 @@ class ServiceSpec:
                 cmd += ["--physics", physics]
         if out_dir is not None and self.out_flag:
             cmd += ["--out", out_dir]
+        if world_file is not None and self.world_flag:
+            cmd += ["--world", world_file]
         return cmd
 
 
 # The supervisor comes last: it
 # quick-stops on a required service it sees go away, so the others are up before it watches.
+# The world always runs (no file: an empty world, version 0), so obstacles can be added at run
+# time (`armctl world add`, a perception host) without restarting the stack; it starts before
+# the trajectory, which checks goals against it (docs/world.md).
 STACK: tuple[ServiceSpec, ...] = (
     ServiceSpec("motor_bridge", "services.motor_bridge", sim_flag=True),
+    ServiceSpec("world", "services.world", world_flag=True),
     ServiceSpec("kinematics", "services.kinematics"),
     ServiceSpec("trajectory", "services.trajectory"),
     ServiceSpec("supervisor", "services.supervisor"),

@@ -117,16 +117,22 @@ class ChildProcesses:
         sim: bool,
         record_dir: str | None = None,
         physics: str | None = None,
+        world_file: str | None = None,
     ):
         self.connect, self.root, self.sim, self.record_dir = connect, root, sim, record_dir
-        self.physics = physics
+        self.physics, self.world_file = physics, world_file
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
 
     def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
         return subprocess.Popen(
             spec.command(
-                self.connect, self.root, self.sim, out_dir=self.record_dir, physics=self.physics
+                self.connect,
+                self.root,
+                self.sim,
+                out_dir=self.record_dir,
+                physics=self.physics,
+                world_file=self.world_file,
             ),
             env=self.env,
             preexec_fn=_service_preexec,
@@ -209,13 +215,16 @@ def run_up(
     ready: threading.Event | None = None,
     record_dir: str | None = None,
     physics: str | None = None,
+    world_file: str | None = None,
 ) -> int:
     listen = listen or [DEFAULT_LISTEN]
     services = services if services is not None else stack_services(record_dir is not None)
     keys = Keys(root)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    children = ChildProcesses(local_endpoint(listen[0]), keys.root, sim, record_dir, physics)
+    children = ChildProcesses(
+        local_endpoint(listen[0]), keys.root, sim, record_dir, physics, world_file
+    )
     _raise_priority()  # before the router's threads start: they inherit it
     try:
         with zenoh.open(

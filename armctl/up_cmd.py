@@ -31,6 +31,12 @@ def add_parser(sub) -> None:
         help="with --sim: the simulated drives' physics, per-axis models (default) or the MuJoCo "
         "twin of the whole arm (docs/twin.md)",
     )
+    up.add_argument(
+        "--world",
+        metavar="FILE.toml",
+        help="the obstacles the world service starts with (e.g. config/world.toml; default "
+        "$ARM_WORLD, else an empty world): docs/world.md",
+    )
     up.set_defaults(run=run)
 
 
@@ -40,5 +46,28 @@ def run(args: argparse.Namespace) -> int:
     if args.physics is not None and not args.sim:
         raise CommandError("--physics: only with --sim (real drives have real physics)")
     return run_up(
-        args.listen, args.root, args.sim, args.config, record_dir=args.record, physics=args.physics
+        args.listen,
+        args.root,
+        args.sim,
+        args.config,
+        record_dir=args.record,
+        physics=args.physics,
+        world_file=checked_world_file(args.world),
     )
+
+
+def checked_world_file(path: str | None) -> str | None:
+    """The world file as an absolute path, read and validated before anything starts: a bad
+    one is refused here naming the file and field, not by a world service restarted in a loop."""
+    if path is None:
+        return None
+    import os
+
+    from common.errors import ConfigError
+    from hybrid_arm.collision.world import load_world_file
+
+    try:
+        load_world_file(path)
+    except ConfigError as exc:
+        raise CommandError(f"--world: {exc}") from None
+    return os.path.abspath(path)

@@ -11,7 +11,7 @@ from common.keys import Keys
 from common.query import query
 from hybrid_arm.collision.messages import WorldState
 from hybrid_arm.testing.watcher import Watcher
-from tests.conftest import REPO, start_module, stop_process, wait_alive
+from tests.conftest import REPO, run_armctl, start_module, stop_process, wait_alive
 
 KEYS = Keys()
 WORLD, STATE = f"{KEYS.root}/world", f"{KEYS.root}/world/state"
@@ -182,3 +182,12 @@ def test_armctl_checks_obstacles_and_world_files_before_sending(tmp_path):
         request_of(Namespace(world_action="load", file=str(dup)))
     assert "obstacles[1].id" in str(err.value)
     assert request_of(Namespace(world_action="remove", id="x")) == {"op": "remove", "id": "x"}
+
+
+def test_armctl_health_world_waits_for_its_state(world_service, router):
+    """`armctl health world` (compose's check): the token, and a WorldState from the owner
+    thread; a service that is not there is reported NOT alive."""
+    ok = run_armctl("health", "world", "-e", router)
+    assert ok.returncode == 0 and "world alive" in ok.stdout, ok.stderr
+    missing = run_armctl("health", "world", "-e", router, "--root", "nobody/arm", "--timeout", "1")
+    assert missing.returncode == 1 and "NOT alive" in missing.stderr

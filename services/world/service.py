@@ -12,6 +12,7 @@ valid.
 from __future__ import annotations
 
 import logging
+import os
 from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
@@ -29,13 +30,16 @@ log = logging.getLogger("world")
 NAME = "world"
 STATE_PERIOD_S = 1.0
 INBOX_SIZE = 256
+WORLD_ENV = "ARM_WORLD"  # the world file when --world is not given (compose sets it)
 
 
 def add_arguments(parser) -> None:
     parser.add_argument(
         "--world",
         metavar="FILE.toml",
-        help="obstacles to start with (a world file, e.g. config/world.toml); default none",
+        default=os.environ.get(WORLD_ENV) or None,
+        help="obstacles to start with (a world file, e.g. config/world.toml); default "
+        f"${WORLD_ENV}, else none (an empty world)",
     )
     parser.add_argument(
         "--state-period",
