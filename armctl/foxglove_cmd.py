@@ -26,9 +26,16 @@ from armctl.connect import session_for
 from common.config import load_arm_model
 from common.errors import ArmError
 from common.keys import Keys
-from common.messages import Fault, JointCommand, JointState, ModeState, ToolState
+from common.messages import BaseOdom, Fault, JointCommand, JointState, ModeState, ToolState
+from common.world_messages import WorldState
 from hybrid_arm.kinematics.core import ArmKinematics
-from hybrid_arm.tools.foxglove_export import TOPIC_SCENE, TOPIC_SCENE_CMD, ArmChannels
+from hybrid_arm.tools.foxglove_export import (
+    INPUTS,
+    TOPIC_SCENE,
+    TOPIC_SCENE_CMD,
+    TOPIC_WORLD,
+    ArmChannels,
+)
 
 log = logging.getLogger("armctl.foxglove")
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -61,6 +68,8 @@ class LiveFeed:
             "cmd/joints": (Newest(), JointCommand, ArmChannels.command),
             "state/tool": (Newest(), ToolState, ArmChannels.tool_state),
             "mode": (Newest(), ModeState, ArmChannels.mode_state),
+            "world/state": (Newest(), WorldState, INPUTS["world/state"][1]),
+            "base/odom": (Newest(), BaseOdom, INPUTS["base/odom"][1]),
         }
         self.faults: collections.deque = collections.deque()  # append/popleft are thread-safe
         self.bad = collections.Counter()
@@ -105,7 +114,11 @@ class SceneOnSubscribe(ServerListener):
         self.channels: ArmChannels | None = None
 
     def on_subscribe(self, client, channel) -> None:
-        if self.channels is not None and channel.topic in (TOPIC_SCENE, TOPIC_SCENE_CMD):
+        if self.channels is not None and channel.topic in (
+            TOPIC_SCENE,
+            TOPIC_SCENE_CMD,
+            TOPIC_WORLD,
+        ):
             self.channels.request_scene()
 
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -20,10 +21,12 @@ from mcap.reader import make_reader
 
 from common.config import load_arm_model
 from common.mcaplog import LogWriter
-from common.messages import Fault, JointCommand, JointState, ModeState, ToolState
+from common.messages import BaseOdom, Fault, JointCommand, JointState, ModeState, ToolState
 from common.schemas import message_type, schema_for
+from common.world_messages import BoxObstacle, CylinderObstacle, HalfspaceObstacle, WorldState
 from hybrid_arm.kinematics.core import ArmKinematics
 from hybrid_arm.tools import foxglove_scene as scene
+from hybrid_arm.tools import foxglove_world as fw
 from hybrid_arm.tools.foxglove_export import TOPICS, ExportError, export_log
 from tests.conftest import ARMCTL, REPO, Lines, free_port, stop_process
 
@@ -40,6 +43,7 @@ EXPECTED_SCHEMAS = {
     "/tool_pose": "foxglove.PoseInFrame",
     "/mode": "foxglove.Log",
     "/faults": "foxglove.Log",
+    "/world": "foxglove.SceneUpdate",
 }
 ALL_FRAMES = {scene.FRAME_A, *scene.CARRIAGES, *scene.LINKAGES, scene.PLATFORM, *scene.SERIAL}
 
@@ -258,7 +262,8 @@ def test_export_writes_foxglove_schemas(tmp_path):
     summary = export_log(str(src), str(dst))
     schemas, counts, messages = read_back(dst)
     tf = messages["/tf"]
-    assert {t: s[0] for t, s in schemas.items()} == EXPECTED_SCHEMAS
+    no_world = {t: s for t, s in EXPECTED_SCHEMAS.items() if t != "/world"}  # none in this log
+    assert {t: s[0] for t, s in schemas.items()} == no_world
     assert schemas["/tf"][1:] == ("protobuf", "protobuf")
     assert schemas["/joints"][1:] == ("jsonschema", "json")
     assert counts["/joints"] == STATES  # every joint state kept for plots
@@ -427,3 +432,72 @@ def test_live_server_reports_an_unreachable_router():
     )
     assert r.returncode == 2
     assert "cannot reach a Zenoh router" in r.stderr and "Traceback" not in r.stderr
+
+
+# ---------------------------------------------------------------------------- the world
+BOX = BoxObstacle(
+    id="table",
+    shape="box",
+    center=(1.0, 0.0, 0.5),
+    size=(0.3, 0.8, 0.06),
+    rotation=(0.0, 0.0, math.sin(0.2), math.cos(0.2)),
+    frame="world",
+)
+PIPE = CylinderObstacle(
+    id="pipe", shape="cylinder", center=(0.4, 0.1, 0.75), axis=(0, 1, 1), radius=0.03, length=2.0
+)
+FLOOR = HalfspaceObstacle(id="floor", shape="halfspace", point=(0, 0, -0.1), normal=(0, 1, 1))
+
+
+def test_obstacles_are_drawn_where_and_as_large_as_they_are():
+    box, pipe, floor = (fw.obstacle_body(o) for o in (BOX, PIPE, FLOOR))
+    assert (box.id, box.frame, pipe.frame) == ("obstacle/table", fw.FRAME_WORLD, scene.FRAME_A)
+    cube = box.shapes[0]
+    assert cube.kind == "box" and cube.size == BOX.size and cube.position == BOX.center
+    np.testing.assert_allclose(cube.orientation, BOX.rotation)
+    assert box.shapes[1].kind == "text" and box.shapes[1].text == "table"
+    cylinder = pipe.shapes[0]
+    assert cylinder.size == pytest.approx((0.06, 0.06, 2.0))
+    axis = np.array(PIPE.axis)
+    ends = scene.cylinder_ends(cylinder)
+    np.testing.assert_allclose(ends[0], np.array(PIPE.center) - axis, atol=1e-12)
+    np.testing.assert_allclose(ends[1], np.array(PIPE.center) + axis, atol=1e-12)
+    slab = floor.shapes[0]  # one slab, no label: its top face is the plane, its z the normal
+    assert len(floor.shapes) == 1 and slab.kind == "box"
+    top = scene.homogeneous(slab.position, slab.orientation) @ [0, 0, slab.size[2] / 2, 1]
+    np.testing.assert_allclose(top[:3], FLOOR.point, atol=1e-12)
+    np.testing.assert_allclose(
+        scene.homogeneous(slab.position, slab.orientation)[:3, 2], FLOOR.normal, atol=1e-12
+    )
+    assert min(slab.size[:2]) >= 5.0 and slab.color[3] < 0.5  # large, and see-through
+
+
+def write_world_log(path) -> None:
+    """Joint states, the world service's 1 Hz state (one change: the pipe removed), odometry."""
+    w = write_log(path, close=False)
+    for k, obstacles in enumerate(((BOX, PIPE, FLOOR), (BOX, PIPE, FLOOR), (BOX, FLOOR))):
+        t = T0 + k * 400_000_000
+        state = WorldState(stamp_ns=t, version=1 if k < 2 else 2, obstacles=obstacles)
+        _write(w, "arm/world/state", state, t + 6000)
+        _write(w, "arm/base/odom", BaseOdom(stamp_ns=t, x=0.5 + k, vx=0.0), t + 7000)
+    w.close()
+
+
+def test_export_draws_the_world_and_places_frame_a_by_the_odometry(tmp_path):
+    src, dst = tmp_path / "world.mcap", tmp_path / "world.foxglove.mcap"
+    write_world_log(src)
+    summary = export_log(str(src), str(dst))
+    schemas, counts, messages = read_back(dst)
+    assert schemas["/world"][0] == "foxglove.SceneUpdate" and summary["messages"]["/world"] >= 2
+    updates = [_fields(m.data) for m in messages["/world"]]
+    for update in updates:  # each replaces the whole world: a deletion of all, then entities
+        assert len(update[1]) == 1
+    ids = [{_fields(e)[3][0].decode() for e in update[2]} for update in updates]
+    assert ids[0] == {"obstacle/table", "obstacle/pipe", "obstacle/floor"}
+    assert ids[-1] == {"obstacle/table", "obstacle/floor"}  # the removed pipe is gone
+    frames = {_fields(e)[3][0].decode(): _fields(e)[2][0].decode() for e in updates[0][2]}
+    assert frames == {"obstacle/table": "world", "obstacle/pipe": "A", "obstacle/floor": "A"}
+    bases = [decode_frame_transforms(m.data).get("A") for m in messages["/tf"]]
+    bases = [b for b in bases if b is not None]
+    assert bases and all(parent == "world" for parent, _ in bases)
+    assert bases[-1][1] == [pytest.approx(2.5), 0.0, 0.0]  # the newest odometry's x

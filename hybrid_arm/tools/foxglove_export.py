@@ -14,6 +14,8 @@ in one process never see each other's messages):
     /tool_pose   foxglove.PoseInFrame       arm/state/tool in frame A (the kinematics service's FK)
     /mode        foxglove.Log               one line per mode change
     /faults      foxglove.Log               every fault
+    /world       foxglove.SceneUpdate       the obstacles of arm/world/state (foxglove_world), in
+                                            frames A and world; world -> A (arm/base/odom) on /tf
 
 Rates: joint states, setpoints and tool poses come at 500 Hz; transforms, JointStates and tool
 poses are thinned to `transform_rate_hz` (50) of log time, which is what a 3D view can show.
@@ -44,15 +46,17 @@ from common.errors import ArmError
 from common.keys import Keys
 from common.mcaplog import ReadResult, read_log, read_schemas
 from common.schemas import json_schema
+from common.world_messages import WorldState
 from hybrid_arm.kinematics.core import ArmKinematics
 from hybrid_arm.tools import foxglove_scene as scene
+from hybrid_arm.tools import foxglove_world as world
 
 log = logging.getLogger("armctl.foxglove")
 
 TOPIC_TF, TOPIC_SCENE = "/tf", "/scene"
 TOPIC_TF_CMD, TOPIC_SCENE_CMD = "/tf_cmd", "/scene_cmd"
 TOPIC_JOINT_STATES, TOPIC_JOINTS, TOPIC_TOOL = "/joint_states", "/joints", "/tool_pose"
-TOPIC_MODE, TOPIC_FAULTS = "/mode", "/faults"
+TOPIC_MODE, TOPIC_FAULTS, TOPIC_WORLD = "/mode", "/faults", world.TOPIC_WORLD
 TOPICS = (
     TOPIC_TF,
     TOPIC_SCENE,
@@ -63,6 +67,7 @@ TOPICS = (
     TOPIC_TOOL,
     TOPIC_MODE,
     TOPIC_FAULTS,
+    TOPIC_WORLD,
 )
 
 TRANSFORM_RATE_HZ = 50.0
@@ -121,6 +126,7 @@ class ArmChannels:
         self.tool = PoseInFrameChannel(TOPIC_TOOL, context=context)
         self.mode = LogChannel(TOPIC_MODE, context=context)
         self.faults = LogChannel(TOPIC_FAULTS, context=context)
+        self.world = world.WorldChannel(context, self.tf, self._log, period)
         self.counts: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
         self._tf_due, self._cmd_due, self._tool_due = (
@@ -241,6 +247,7 @@ class ArmChannels:
                 [scene.mode_body(self.kin.model, *self._mode)] if self._mode else []
             )
             self._log(self.scene, TOPIC_SCENE, scene.scene_update(bodies, t_ns), t_ns)
+            self.world.resend(t_ns)
             if self._ghost_shown:
                 self._log(
                     self.scene_cmd, TOPIC_SCENE_CMD, scene.scene_update(self._ghost, t_ns), t_ns
@@ -261,6 +268,8 @@ INPUTS = {
     "state/tool": (msgs.ToolState, ArmChannels.tool_state),
     "mode": (msgs.ModeState, ArmChannels.mode_state),
     "fault": (msgs.Fault, ArmChannels.fault),
+    "world/state": (WorldState, lambda channels, ws, t_ns: channels.world.state(ws, t_ns)),
+    "base/odom": (msgs.BaseOdom, lambda channels, odom, t_ns: channels.world.odom(odom, t_ns)),
 }
 
 
