@@ -1,4 +1,4 @@
-"""armctl move joint|linear|reorient|duck|hold|stop, and armctl cancel: goals through the
+"""armctl move joint|linear|reorient|duck|reach|hold|stop, and armctl cancel: goals through the
 trajectory service (arm/motion/goal), followed on arm/motion/status until they end: the
 client library's Goal (hybrid_arm.client), as any program would.
 
@@ -55,6 +55,11 @@ def add_parser(sub) -> None:
     p = goal_parser("duck", "split down under a height, travel along the rail, rise back")
     p.add_argument("under_height_mm", type=float)
     p.add_argument("travel_mm", type=float)
+    _reach_args(
+        goal_parser(
+            "reach", "to a target pose by a collision-free route the stack picks (ducks if it must)"
+        )
+    )
     p = goal_parser(
         "hold", "keep the end pose fixed in the world while the base moves (arm/base/odom)"
     )
@@ -71,6 +76,19 @@ def add_parser(sub) -> None:
     cancel.add_argument("goal_id", nargs="?")
     cancel.add_argument("--timeout", type=float, default=5.0, metavar="S")
     cancel.set_defaults(run=run_cancel)
+
+
+def _reach_args(p) -> None:
+    for axis in "xyz":
+        p.add_argument(f"{axis}_mm", type=float)
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument("--pitch", type=float, metavar="DEG", help="the paper's form: yaw free")
+    how.add_argument("--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="fixed-axis, deg")
+    how.add_argument("--quat", type=float, nargs=4, metavar=("X", "Y", "Z", "W"))
+    p.add_argument("--roll", type=float, metavar="DEG", help="with --pitch (default: free)")
+    p.add_argument(
+        "--approach", type=float, default=0.0, metavar="MM", help="final straight approach"
+    )
 
 
 def _orientation(args) -> list[float] | None:
@@ -97,16 +115,45 @@ def goal_request(args) -> dict:
         goal["orientation"] = _orientation(args)
     elif kind == "duck":
         goal["under_height"], goal["travel"] = args.under_height_mm / 1000, args.travel_mm / 1000
+    elif kind == "reach":
+        _reach_fields(args, goal)
     return goal
 
 
+def _reach_fields(args, goal: dict) -> None:
+    goal["position"] = [args.x_mm / 1000, args.y_mm / 1000, args.z_mm / 1000]
+    if args.roll is not None and args.pitch is None:
+        raise ArmError("--roll: goes with --pitch (an orientation holds its own roll)")
+    for flag, value, bound in (("--pitch", args.pitch, 90.0), ("--roll", args.roll, 180.0)):
+        if value is not None and not abs(value) <= bound:
+            raise ArmError(f"{flag}: expected -{bound:g} to {bound:g} deg, got {value:g}")
+    if args.pitch is not None:
+        goal["pitch"] = math.radians(args.pitch)
+        if args.roll is not None:
+            goal["roll"] = math.radians(args.roll)
+    else:
+        goal["orientation"] = _orientation(args)
+    if not 0.0 <= args.approach <= 1000.0:
+        raise ArmError(f"--approach: expected 0 to 1000 mm, got {args.approach:g}")
+    goal["approach"] = args.approach / 1000
+
+
 def _describe(state) -> str:
+    """Joints (a JointState's position, or six values) in mm and degrees."""
     from common.config import JOINT_NAMES
 
+    position = getattr(state, "position", state)
     return ", ".join(
         f"{n} {v * 1000:.2f} mm" if i < 2 else f"{n} {math.degrees(v):.3f} deg"
-        for i, (n, v) in enumerate(zip(JOINT_NAMES, state.position))
+        for i, (n, v) in enumerate(zip(JOINT_NAMES, position))
     )
+
+
+def _describe_plan(plan) -> str:
+    """A reach goal's plan for a person: the route, the clearance, the solution."""
+    near = "no obstacle" if plan.clearance is None else f"clearance {plan.clearance * 1000:.1f} mm"
+    route = "ducks under an obstacle (the split)" if plan.ducked else "no duck"
+    return f"plan: {route}, {near}, {plan.duration:.2f} s; to {_describe(plan.solution)}"
 
 
 def run_move(args: argparse.Namespace) -> int:
@@ -122,6 +169,8 @@ def run_move(args: argparse.Namespace) -> int:
                 + (f", {handle.duration:.2f} s" if handle.duration is not None else ", open-ended")
                 + ")"
             )
+            if getattr(handle, "plan", None) is not None:
+                print(_describe_plan(handle.plan))
         if args.no_wait:
             return 0
         final = _follow(handle, args)
@@ -163,6 +212,8 @@ def _print_outcome(args, goal: dict, handle, final, state) -> int:
     was cancelled), else 1."""
     if args.json:
         reply = {"goal_id": handle.goal_id, "duration": handle.duration}
+        if getattr(handle, "plan", None) is not None:
+            reply["plan"] = handle.plan.to_dict()
         print(json.dumps({"goal": reply, "status": final.to_dict() if final else None}))
     else:
         print(

@@ -35,7 +35,7 @@ ENCODING = "application/msgpack"
 CONTRACT_VERSION = 1
 MODES = ("OFF", "HOMING", "READY", "MOVING", "TELEOP", "HOLD_POSE", "FAULT", "ESTOP")
 REQUESTS = ("enable", "disable", "home", "teleop", "ready", "reset", "estop", "release")
-GOAL_TYPES = ("joint", "linear", "reorient", "duck", "hold_pose", "stop")
+GOAL_TYPES = ("joint", "linear", "reorient", "duck", "hold_pose", "stop", "reach")
 GOAL_STATES = ("active", "succeeded", "aborted", "cancelled")
 #: The modes in which the trajectory service takes a goal (and the supervisor shows one).
 GOAL_MODES = ("READY", "MOVING", "HOLD_POSE")
@@ -212,7 +212,10 @@ GOAL_FIELDS = {
     "duck": ("under_height", "travel"),
     "hold_pose": (),
     "stop": (),
+    "reach": ("position",),  # and exactly one of orientation and pitch (MotionGoal.validate)
 }
+#: The longest final straight approach of a reach goal (m).
+MAX_APPROACH_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -228,12 +231,46 @@ class MotionGoal(Message):
     under_height: float | None = _spec(optional(number()), None)
     travel: float | None = _spec(optional(number()), None)
     speed_scale: float = _spec(number(1e-3, 1.0), 1.0)
+    # reach: the paper's pose form (yaw free) and the final straight approach
+    pitch: float | None = _spec(optional(number(-math.pi / 2, math.pi / 2)), None)
+    roll: float | None = _spec(optional(number(-math.pi, math.pi)), None)
+    approach: float | None = _spec(optional(number(0.0, MAX_APPROACH_M)), None)
 
     def validate(self) -> None:
         for name in GOAL_FIELDS[self.type]:
             if getattr(self, name) is None:
                 raise MessageError(name, f"missing (required for a {self.type} goal)")
         _unit_quaternion("orientation", self.orientation)
+        if self.type == "reach":
+            if (self.orientation is None) == (self.pitch is None):
+                raise MessageError(
+                    "orientation",
+                    "give exactly one of orientation (full pose) and pitch (yaw free) for a "
+                    "reach goal",
+                )
+            if self.orientation is not None and self.roll is not None:
+                raise MessageError("roll", "roll goes with pitch, not with a full orientation")
+
+
+@dataclass(frozen=True)
+class ReachPlanInfo(Message):
+    """What a reach goal's planner chose: the joints at the target, whether the route ducked
+    under an obstacle by the split, the smallest clearance to an obstacle along it (m; null in
+    a world with none) and the goal's duration (s)."""
+
+    solution: tuple = _spec(vector(6))
+    ducked: bool = _spec(boolean)
+    duration: float = _spec(number(0.0))
+    clearance: float | None = _spec(optional(number()), None, keep_none=True)  # null: no obstacle
+
+
+def _reach_plan(name: str, value: Any) -> ReachPlanInfo:
+    if isinstance(value, ReachPlanInfo):
+        return value
+    return ReachPlanInfo.from_dict(value, prefix=f"{name}.")
+
+
+_reach_plan.schema = {"type": "object"}  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -245,6 +282,7 @@ class MotionGoalReply(Message):
     duration: float | None = _spec(optional(number(0.0)), None, keep_none=True)
     reason: str = _spec(text(), "")
     message: str = _spec(text(), "")
+    plan: ReachPlanInfo | None = _spec(optional(_reach_plan), None)  # reach goals only
 
     @property
     def accepted(self) -> bool:

@@ -12,7 +12,7 @@ from common.messages import MotionCancelReply, MotionStatus
 from hybrid_arm.client.arm import Arm
 from hybrid_arm.client.goal import Goal
 
-_MOVES = ("move_joint", "move_linear", "reorient", "duck", "stop")
+_MOVES = ("move_joint", "move_linear", "reorient", "duck", "reach", "stop")
 
 
 class AsyncGoal:
@@ -23,6 +23,7 @@ class AsyncGoal:
     status = property(lambda self: self.goal.status)
     done = property(lambda self: self.goal.done)
     duration = property(lambda self: self.goal.duration)
+    plan = property(lambda self: self.goal.plan)
 
     async def wait(self, timeout: float | None = None) -> MotionStatus:
         return await asyncio.to_thread(self.goal.wait, timeout)

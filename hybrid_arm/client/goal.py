@@ -9,7 +9,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 
-from common.messages import MotionCancelReply, MotionStatus
+from common.messages import MotionCancelReply, MotionStatus, ReachPlanInfo
 from hybrid_arm.client.errors import GoalLost
 
 TERMINAL = ("succeeded", "aborted", "cancelled")
@@ -17,7 +17,8 @@ TERMINAL = ("succeeded", "aborted", "cancelled")
 
 class Goal:
     """One accepted goal. `status` is the latest MotionStatus (None before the first),
-    `done` is True once it is terminal; `duration` is the planned duration (None: open-ended)."""
+    `done` is True once it is terminal; `duration` is the planned duration (None: open-ended);
+    `plan` is what a reach goal's planner chose (ReachPlanInfo; None for other goals)."""
 
     def __init__(
         self,
@@ -25,8 +26,10 @@ class Goal:
         goal_type: str,
         duration: float | None,
         cancel: Callable[[str], MotionCancelReply],
+        plan: ReachPlanInfo | None = None,
     ):
         self.goal_id, self.type, self.duration = goal_id, goal_type, duration
+        self.plan = plan
         self._cancel = cancel
         self._changed = threading.Condition()
         self._history: deque[MotionStatus] = deque(maxlen=1000)

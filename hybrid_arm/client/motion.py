@@ -1,4 +1,5 @@
-"""Arm's motion goals: submit, move_joint, move_linear, reorient, duck, hold_pose, stop, cancel.
+"""Arm's motion goals: submit, move_joint, move_linear, reorient, duck, reach, hold_pose, stop,
+cancel.
 
 A part of `Arm` (hybrid_arm/client/arm.py): a goal is sent through its query helper, and the
 arm/motion/status samples it receives are fed to their Goal here.
@@ -41,7 +42,7 @@ class Motions:
         reply = MotionGoalReply.from_dict(self._query(self.keys.motion_goal, request.to_dict()))
         if not reply.accepted:
             raise errors.GoalRefused(reply.reason, reply.message)
-        goal = Goal(reply.goal_id, request.type, reply.duration, self.cancel)
+        goal = Goal(reply.goal_id, request.type, reply.duration, self.cancel, reply.plan)
         with self._changed:
             self._goals[goal.goal_id] = goal
             early = [s for s in self._early if s.goal_id == goal.goal_id]
@@ -130,6 +131,36 @@ class Motions:
             asynchronous,
             timeout_s,
         )
+
+    def reach(
+        self,
+        position,
+        orientation=None,
+        *,
+        pitch: float | None = None,
+        roll: float | None = None,
+        approach: float = 0.0,
+        speed_scale: float = 1.0,
+        asynchronous: bool = False,
+        timeout_s: float | None = None,
+    ) -> Goal:
+        """A target pose (frame A, m): a full `orientation` [x, y, z, w], or the paper's `pitch`
+        (rad, yaw free) [+ `roll`]; `approach` m of final straight approach along the tool's z
+        axis. The stack picks the IK solution and a collision-free route (ducking under
+        obstacles by the split); `Goal.plan` says what it chose. No route: GoalRefused with
+        reason `no_path`."""
+        fields: dict = {
+            "type": "reach",
+            "position": _floats(position, "position", (3,)).tolist(),
+            "approach": approach,
+            "speed_scale": speed_scale,
+        }
+        if orientation is not None:
+            fields["orientation"] = _floats(orientation, "orientation", (4,)).tolist()
+        for name, value in (("pitch", pitch), ("roll", roll)):
+            if value is not None:
+                fields[name] = value
+        return self._goal(fields, asynchronous, timeout_s)
 
     def hold_pose(self, *, speed_scale: float = 1.0) -> Goal:
         """Open-ended: returns at once; cancel the goal (or `stop()`) to end it."""

@@ -50,6 +50,7 @@ from services.trajectory.motions import JointMotion, Motion, SequenceMotion
 from services.trajectory.online import HoldPoseMotion, JogMotion
 from services.trajectory.planner import Planner, Refused
 from services.trajectory.profiles import Limits, State
+from services.trajectory.reach_goal import plan_reach_motion, reach_info
 from services.trajectory.world_check import Recheck
 from services.trajectory.world_motion import WorldMixin
 
@@ -237,6 +238,8 @@ class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
         if goal.type == "duck":
             assert goal.under_height is not None and goal.travel is not None  # MotionGoal checks
             return p.duck(rest, goal.under_height, goal.travel, goal.speed_scale)
+        if goal.type == "reach":
+            return plan_reach_motion(p, rest, goal)
         if self.inputs.odom_at(self.inputs.joint_state_ns + self.lead_ns) is None:  # hold_pose
             raise Refused(
                 "no_odometry",
@@ -260,7 +263,9 @@ class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
         self.goals.replace(goal, now_ns, self._progress(now_ns), self._time_left())
         self._begin(motion, t0_ns)
         self.goals.status(goal, now_ns, 0.0, self._time_left())
-        return MotionGoalReply(goal_id=goal.goal_id, duration=motion.duration)
+        return MotionGoalReply(
+            goal_id=goal.goal_id, duration=motion.duration, plan=reach_info(motion)
+        )
 
     def cancel(self, request: MotionCancel, now_ns: int) -> MotionCancelReply:
         if request.goal_id is None:

@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from services.trajectory.planner import Planner
 
 log = logging.getLogger("trajectory")
-EXPENSIVE = ("linear", "reorient", "duck")
+EXPENSIVE = ("linear", "reorient", "duck", "reach")
 
 
 @dataclass
