@@ -32,6 +32,7 @@ from hybrid_arm.collision.geometry import BODIES, SELF_PAIRS
 COARSE_STEP_M = 0.03  # the first pass: one sample per 30 mm of sweep
 MIN_STEP_M = 2e-4  # an interval this short still not certified is refused (grazing)
 MAX_SAMPLES = 4000  # per leg; more means a leg grazing the margin for its whole length
+SCREEN_POINTS = (0.5, 0.25, 0.75)  # where `screen` looks first
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ class LegCheck:
     t: float = 0.0
     self_collision: bool = False
     samples: int = 0
+    where: np.ndarray | None = None  # the configuration it fails at (a screen's verdict)
 
     def describe(self) -> str:
         what = f"the arm's {self.other}" if self.self_collision else f"obstacle {self.other!r}"
@@ -68,11 +70,7 @@ class LegCertifier:
     def slack(self, q: np.ndarray):
         """(slack (N,), obstacle clearance (N,), self clearance (N,)) at configurations q."""
         self.samples += len(q)
-        d_self = self.checker.self_distances(q).min(axis=1)
-        if self.obs.ids:
-            d_obs = self.checker.obstacle_distances(q, self.obs).min(axis=(1, 2))
-        else:
-            d_obs = np.full(len(q), np.inf)
+        d_obs, d_self = self.checker.clearances(q, self.obs)
         slack = np.minimum(d_obs - self.margin, (d_self - self.self_margin) / 2)
         return slack, d_obs, d_self
 
@@ -86,45 +84,76 @@ class LegCertifier:
         lift = np.sqrt(np.maximum(self.d1**2 - half**2, 1e-12))
         return common + split * np.maximum(1.0, half / lift) + np.abs(dq[:, 2:]) @ self.levers
 
+    def screen(self, starts: np.ndarray, ends: np.ndarray) -> list[LegCheck | None]:
+        """A cheap first look at many straight legs at once (starts, ends (L, 6)): each leg
+        sampled at SCREEN_POINTS in one batch; a sample below a margin is a real collision, so
+        such a leg is refused (LegCheck, not ok, `where` its configuration); None: not refused
+        (yet to certify)."""
+        t = np.asarray(SCREEN_POINTS)
+        q = (starts[:, None] + t[None, :, None] * (ends - starts)[:, None]).reshape(-1, 6)
+        slack, d_obs, _ = self.slack(q)
+        slack, d_obs, q = slack.reshape(len(starts), -1), d_obs.reshape(len(starts), -1), q
+        out: list[LegCheck | None] = []
+        for k in range(len(starts)):
+            bad = np.flatnonzero(slack[k] < 0)
+            if not len(bad):
+                out.append(None)
+                continue
+            j = bad[0]
+            where = q[k * len(t) + j]
+            out.append(LegCheck(False, float(d_obs[k, j]), t=float(t[j]), where=where))
+        return out
+
+    def explain(self, check: LegCheck) -> LegCheck:
+        """A screen's verdict with the body and what it comes near filled in."""
+        if check.body or check.where is None:
+            return check
+        return self._failure(check.where, check.t, check.samples)
+
     # ------------------------------------------------------------------ legs
     def joint_leg(self, qa: np.ndarray, qb: np.ndarray) -> LegCheck:
         """Certify the straight joint line qa -> qb."""
-        qa, qb = np.asarray(qa, float), np.asarray(qb, float)
-        return self.curve(lambda t: qa + t[:, None] * (qb - qa), self.sweep(qa[None], qb[None])[0])
+        return self.joint_legs([(qa, qb)])[0]
+
+    def joint_legs(self, legs) -> list[LegCheck]:
+        """Certify straight joint lines [(qa, qb), ...] together (one batch per pass)."""
+        curves = []
+        for qa, qb in legs:
+            qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+            total = float(self.sweep(qa[None], qb[None])[0])
+            curves.append(_Curve(lambda t, qa=qa, qb=qb: qa + t[:, None] * (qb - qa), total))
+        return self._run(curves)
 
     def curve(self, q_of, total_sweep: float, extra=None) -> LegCheck:
         """Certify q_of(t), t in [0, 1] (q_of maps (N,) -> (N, 6)); `extra(qa, qb)` adds to the
         sweep between samples (a curve's stray from its chords)."""
-        n0 = int(min(max(np.ceil(total_sweep / COARSE_STEP_M), 1), 256))
-        t = np.linspace(0.0, 1.0, n0 + 1)
-        q = q_of(t)
-        slack, d_obs, d_self = self.slack(q)
-        while True:
-            bad = np.flatnonzero(slack < 0)
-            if len(bad):
-                return self._failure(q[bad[0]], t[bad[0]], len(t))
-            sw = self.sweep(q[:-1], q[1:])
-            if extra is not None:
-                sw = sw + extra(q[:-1], q[1:])
-            open_ = slack[:-1] + slack[1:] < sw
-            if not open_.any():
-                return LegCheck(True, float(d_obs.min()), samples=len(t))
-            k = np.flatnonzero(open_)
-            shortest = (t[k + 1] - t[k]).min() * max(total_sweep, 1e-9)
-            if shortest < MIN_STEP_M or len(t) > MAX_SAMPLES:
-                j = k[np.argmin(slack[k])]
-                return self._failure(q[j], t[j], len(t), grazing=True)
-            t_new = (t[k] + t[k + 1]) / 2
-            q_new = q_of(t_new)
-            s_new, o_new, f_new = self.slack(q_new)
-            order = np.argsort(np.concatenate([t, t_new]), kind="stable")
-            t = np.concatenate([t, t_new])[order]
-            q = np.concatenate([q, q_new])[order]
-            slack = np.concatenate([slack, s_new])[order]
-            d_obs = np.concatenate([d_obs, o_new])[order]
-            d_self = np.concatenate([d_self, f_new])[order]
+        return self._run([_Curve(q_of, total_sweep, extra)])[0]
 
-    def _failure(self, q: np.ndarray, t: float, samples: int, grazing=False) -> LegCheck:
+    def curves(self, specs) -> list[LegCheck]:
+        """Certify curves [(q_of, total_sweep, extra), ...] together (see `curve`)."""
+        return self._run([_Curve(*spec) for spec in specs])
+
+    def explain_at(self, q: np.ndarray) -> LegCheck:
+        """The verdict of one configuration: its nearest obstacle or body, and the clearance."""
+        return self._failure(np.asarray(q, float), 0.0, 1)
+
+    def _run(self, curves: list[_Curve]) -> list[LegCheck]:
+        """Advance every curve pass by pass, each pass's new samples in one batch."""
+        pending = [(c, c.first()) for c in curves]
+        while pending:
+            qs = [c.q_of(t) for c, t in pending]
+            slack, d_obs, _ = self.slack(np.concatenate(qs))
+            bounds = np.cumsum([0] + [len(q) for q in qs])
+            nxt = []
+            for k, ((c, t), q) in enumerate(zip(pending, qs)):
+                part = slice(bounds[k], bounds[k + 1])
+                t_new = c.absorb(t, q, slack[part], d_obs[part], self)
+                if t_new is not None:
+                    nxt.append((c, t_new))
+            pending = nxt
+        return [c.result for c in curves]
+
+    def _failure(self, q: np.ndarray, t: float, samples: int) -> LegCheck:
         """The leg's verdict at its worst configuration q: the body and what it comes near."""
         q = q[None]
         d_self = self.checker.self_distances(q)[0]
@@ -140,3 +169,47 @@ class LegCertifier:
                 )
         pair = SELF_PAIRS[p]
         return LegCheck(False, float(d_self[p]), pair[1], pair[0], float(t), True, samples)
+
+
+class _Curve:
+    """One curve's certification state: its samples so far, sorted by t, and its verdict."""
+
+    def __init__(self, q_of, total_sweep: float, extra=None):
+        self.q_of, self.total, self.extra = q_of, total_sweep, extra
+        self.t = np.zeros(0)
+        self.q = np.zeros((0, 6))
+        self.slack = self.d_obs = np.zeros(0)
+        self.result = LegCheck(False, 0.0)
+
+    def first(self) -> np.ndarray:
+        n0 = int(min(max(np.ceil(self.total / COARSE_STEP_M), 1), 256))
+        return np.linspace(0.0, 1.0, n0 + 1)
+
+    def absorb(self, t_new, q_new, s_new, o_new, cert: LegCertifier) -> np.ndarray | None:
+        """Take a pass's samples; the next pass's parameters, or None once decided."""
+        order = np.argsort(np.concatenate([self.t, t_new]), kind="stable")
+        self.t = np.concatenate([self.t, t_new])[order]
+        self.q = np.concatenate([self.q, q_new])[order]
+        self.slack = np.concatenate([self.slack, s_new])[order]
+        self.d_obs = np.concatenate([self.d_obs, o_new])[order]
+        t, q, slack = self.t, self.q, self.slack
+        bad = np.flatnonzero(~(slack >= 0))  # NaN (a curve off its branch) is a failure too
+        if len(bad) and np.isnan(q[bad[0]]).any():
+            self.result = LegCheck(False, float("nan"), "the end point", "its IK branch's end")
+            return None
+        if len(bad):
+            self.result = cert._failure(q[bad[0]], t[bad[0]], len(t))
+            return None
+        sweep = cert.sweep(q[:-1], q[1:])
+        if self.extra is not None:
+            sweep = sweep + self.extra(q[:-1], q[1:])
+        k = np.flatnonzero(slack[:-1] + slack[1:] < sweep)
+        if not len(k):
+            self.result = LegCheck(True, float(self.d_obs.min()), samples=len(t))
+            return None
+        shortest = (t[k + 1] - t[k]).min() * max(self.total, 1e-9)
+        if shortest < MIN_STEP_M or len(t) > MAX_SAMPLES:
+            j = k[np.argmin(slack[k])]
+            self.result = cert._failure(q[j], t[j], len(t))
+            return None
+        return (t[k] + t[k + 1]) / 2

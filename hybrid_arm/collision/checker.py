@@ -126,6 +126,20 @@ class ArmChecker:
             out[start : start + chunk] = self._distances(a, b, obs)
         return out
 
+    def clearances(self, joints: np.ndarray, obstacles) -> tuple[np.ndarray, np.ndarray]:
+        """(smallest obstacle distance (N,), smallest self distance (N,)) at each configuration,
+        the segments computed once for both (a planner's inner loop); inf without obstacles."""
+        obs = as_arrays(obstacles)
+        q = np.atleast_2d(np.asarray(joints, dtype=float))
+        d_obs, d_self = np.full(len(q), np.inf), np.empty(len(q))
+        chunk = max(1, PAIRS_PER_PASS // max(len(BODIES) * len(obs.ids), len(SELF_PAIRS)))
+        for start in range(0, len(q), chunk):
+            a, b = self.arm.segments(q[start : start + chunk])
+            d_self[start : start + chunk] = self.self_distances_of(a, b).min(axis=1)
+            if obs.ids:
+                d_obs[start : start + chunk] = self._distances(a, b, obs).min(axis=(1, 2))
+        return d_obs, d_self
+
     def _distances(self, a, b, obs: ObstacleArrays) -> np.ndarray:
         a = np.ascontiguousarray(np.moveaxis(a, -1, 0))[..., None]  # (3, N, B, 1)
         b = np.ascontiguousarray(np.moveaxis(b, -1, 0))[..., None]
@@ -155,7 +169,10 @@ class ArmChecker:
             return np.concatenate(
                 [self.self_distances(q[k : k + chunk]) for k in range(0, len(q), chunk)]
             )
-        a, b = self.arm.segments(q)
+        return self.self_distances_of(*self.arm.segments(q))
+
+    def self_distances_of(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """self_distances from the capsules' segment ends (N, len(BODIES), 3) (`segments`)."""
         a, b = np.moveaxis(a, -1, 0), np.moveaxis(b, -1, 0)  # (3, N, B)
         rail_a, rail_b, rail_r = self.arm.rail
         first, second = self._pairs[:, 0], self._pairs[:, 1]

@@ -18,6 +18,8 @@ from hybrid_arm.kinematics.core import ArmKinematics
 
 MAX_CANDIDATES = 4  # solutions whose routes are tried (the cheapest, spread along the rail)
 BUCKET_M = 0.1  # the family is thinned to one solution per 100 mm of slider1 and branch
+SCREEN_AFTER = 4  # the cheapest routes are certified at once; the rest screened first, by
+SCREEN_BATCH = 24  # batches of this many routes
 MAX_LEG_CHECKS = 160  # legs certified per plan, at most: a refusal's cost is bounded
 
 
@@ -56,32 +58,59 @@ class Search:
         self.checked = 0
         self.blocked_by: LegCheck | None = None
 
-    def leg(self, qa: np.ndarray, qb: np.ndarray) -> LegCheck:
-        key = qa.tobytes() + qb.tobytes()
-        if key not in self.memo:
-            self.checked += 1
-            self.memo[key] = self.cert.joint_leg(qa, qb)
-        return self.memo[key]
+    def screen(self, batch: list[Route]) -> None:
+        """Refuse at once, in one batch, the legs of these routes that collide at a few points
+        (a real collision, so the refusal is exact), before any is certified."""
+        legs: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        for route in batch:
+            q = self.q0
+            for waypoint in route.waypoints:
+                key = q.tobytes() + waypoint.tobytes()
+                if key not in self.memo:
+                    legs[key] = (q, waypoint)
+                q = waypoint
+        if not legs:
+            return
+        starts = np.array([a for a, _ in legs.values()])
+        ends = np.array([b for _, b in legs.values()])
+        for key, verdict in zip(legs, self.cert.screen(starts, ends)):
+            if verdict is not None:
+                self.memo[key] = verdict
 
     def route_ok(self, route: Route) -> tuple[bool, float]:
-        """(certified, smallest clearance) of a route's joint legs, cheapest failure first."""
-        clear, q = np.inf, self.q0
-        for waypoint in route.waypoints:
-            check = self.leg(q, waypoint)
-            if not check.ok:
-                if self.blocked_by is None or check.t > 0:
-                    self.blocked_by = check
-                return False, check.clearance_m
-            clear, q = min(clear, check.clearance_m), waypoint
-        return True, clear
+        """(certified, smallest clearance) of a route's joint legs: a leg already refused ends
+        it at once; the others are certified together."""
+        qs = [self.q0, *route.waypoints]
+        keys = [a.tobytes() + b.tobytes() for a, b in zip(qs[:-1], qs[1:])]
+        for key in keys:
+            known = self.memo.get(key)
+            if known is not None and not known.ok:
+                return self._refused(known)
+        todo = [k for k, key in enumerate(keys) if key not in self.memo]
+        if todo:
+            self.checked += len(todo)
+            checks = self.cert.joint_legs([(qs[k], qs[k + 1]) for k in todo])
+            for k, check in zip(todo, checks):
+                self.memo[keys[k]] = check
+        for key in keys:
+            if not self.memo[key].ok:
+                return self._refused(self.memo[key])
+        return True, min(self.memo[key].clearance_m for key in keys)
 
-    def approach_ok(self, app: Approach) -> LegCheck:
+    def _refused(self, check: LegCheck) -> tuple[bool, float]:
+        if self.blocked_by is None or check.t > 0:
+            self.blocked_by = check
+        return False, check.clearance_m
+
+    def approach_curve(self, app: Approach):
+        """(q_of, total sweep, extra) of a candidate's approach, for LegCertifier.curves; a
+        linear approach's joints bend between samples: a tenth of the chord's sweep is added."""
         if app.pre is app.solution:
-            return self.cert.curve(lambda t: np.repeat(app.solution[None], len(t), 0), 0.0)
+            return lambda t: np.repeat(app.solution[None], len(t), 0), 0.0, None
         start, _ = self.kin.fk(app.pre)
-        q_of = app.q_of(self.kin, start[0])
         total = float(self.cert.sweep(app.pre[None], app.solution[None])[0]) * 1.2
-        return self.cert.curve(q_of, total, extra=lambda qa, qb: 0.1 * self.cert.sweep(qa, qb))
+        extra = (lambda qa, qb: 0.1 * self.cert.sweep(qa, qb)) if app.linear else None
+        return app.q_of(self.kin, start[0]), total, extra
 
 
 def search(kin, cert: LegCertifier, q0, target, found: Solutions, lim) -> ReachPlan | NoPath:
@@ -96,9 +125,11 @@ def search(kin, cert: LegCertifier, q0, target, found: Solutions, lim) -> ReachP
     if not apps:
         return NoPath("approach_collides", approach_fail)
     pairs = _ranked(kin, q0, apps, lim)
-    for cost, k, route in pairs:
+    for n, (cost, k, route) in enumerate(pairs):
         if s.checked >= MAX_LEG_CHECKS:
             break
+        if n >= SCREEN_AFTER and (n - SCREEN_AFTER) % SCREEN_BATCH == 0:
+            s.screen([r for _, _, r in pairs[n : n + SCREEN_BATCH]])
         ok, clear = s.route_ok(route)
         if ok:
             app, check = apps[k]
@@ -123,27 +154,44 @@ def _ranked(kin, q0, apps, lim) -> list[tuple[float, int, Route]]:
 
 
 def _approaches(s: Search, candidates: np.ndarray, approach_m: float):
-    """[(Approach, its LegCheck)] of the candidates whose target pose and approach are clear
-    (at most MAX_CANDIDATES), and the message of the nearest miss when none is."""
-    out, fail = [], "no solution of the target can be approached"
-    first_fail = None
+    """[(Approach, its LegCheck)] of the cheapest candidates (at most MAX_CANDIDATES) whose
+    target pose and approach are clear, and why the cheapest candidate is not, when none is.
+    The target poses are screened in one batch, the approaches certified MAX_CANDIDATES at once."""
+    fails: list[str] = []
+    apps = []
     for q in candidates:
         app = approach_of(s.kin, q, approach_m, s.lim)
         if isinstance(app, str):
-            first_fail = first_fail or app
-            continue
-        check = s.approach_ok(app)
-        if not check.ok:
-            if first_fail is None or not first_fail.startswith("at "):
-                where = np.round(app.position_m * 1000, 1).tolist()
-                first_fail = f"at the target {where} mm: {check.describe()}"
-            continue
-        out.append((app, check))
+            fails.append(app)
+        else:
+            apps.append(app)
+    clear = []
+    if apps:
+        slack, _, _ = s.cert.slack(np.array([a.solution for a in apps]))
+        for app, sl in zip(apps, slack):
+            if sl >= 0:
+                clear.append(app)
+            elif len(fails) < 2:
+                fails.insert(0, _at_target(s, app, s.cert.explain_at(app.solution)))
+    out = []
+    for k in range(0, len(clear), MAX_CANDIDATES):
+        group = clear[k : k + MAX_CANDIDATES]
+        for app, check in zip(group, s.cert.curves([s.approach_curve(a) for a in group])):
+            if check.ok:
+                out.append((app, check))
+            elif len(fails) < 2:
+                fails.insert(0, _at_target(s, app, check, "its approach: "))
         if len(out) >= MAX_CANDIDATES:
             break
-    if first_fail:
-        fail = f"every solution of the target collides or cannot be approached; {first_fail}"
-    return out, fail
+    why = fails[0] if fails else "no solution of the target can be approached"
+    return out[:MAX_CANDIDATES], (
+        f"every solution of the target collides or cannot be approached; {why}"
+    )
+
+
+def _at_target(s: Search, app: Approach, check: LegCheck, what: str = "") -> str:
+    where = np.round(app.position_m * 1000, 1).tolist()
+    return f"at the target {where} mm: {what}{check.describe()}"
 
 
 def _plan(app: Approach, route: Route, clearance, cost, n_candidates, s: Search) -> ReachPlan:
@@ -166,7 +214,7 @@ def _plan(app: Approach, route: Route, clearance, cost, n_candidates, s: Search)
 
 def _blocked_message(s: Search, target, n_apps: int) -> str:
     where = np.round(target.position_m * 1000, 1).tolist()
-    hit = s.blocked_by
+    hit = None if s.blocked_by is None else s.cert.explain(s.blocked_by)
     why = f": {hit.describe()}" if hit is not None else ""
     return (
         f"no route from the current pose to any of {n_apps} clear solutions of the target "
