@@ -81,3 +81,29 @@ def test_compose_gives_the_world_file_through_arm_world_in_the_config_directory(
     assert "--world" not in command(world)  # the same command as armctl up's without --world
     assert {"router", "recorder"} <= set(world["depends_on"])
     assert "world" in services["trajectory"]["depends_on"]
+
+
+def test_the_world_state_is_recorded_with_its_schema(tmp_path):
+    """The recorder names the channel's schema by common.schemas and stores its JSON Schema."""
+    from common.mcaplog import LogWriter, read_log, read_schemas
+    from common.schemas import json_schema, message_type, schema_for
+    from common.world_messages import WorldState
+    from hybrid_arm.collision.world import load_world_file
+
+    assert message_type("robot7/arm/world/state", "robot7/arm") == "WorldState"
+    world = load_world_file(WORLD_FILE)
+    state = WorldState(stamp_ns=1, version=world.version, obstacles=world.obstacles)
+    path = tmp_path / "world.mcap"
+    writer = LogWriter(path, metadata={"arm": {"root": "arm"}})
+    writer.write("arm/world/state", "WorldState", schema_for("WorldState"), state.to_bytes(), 2, 1)
+    writer.close()
+    recorded = read_schemas(path)["arm/world/state"]
+    assert recorded["schema_name"] == "WorldState"
+    assert recorded["schema"] == json_schema(WorldState) == schema_for("WorldState")
+    schema = recorded["schema"]
+    assert schema["required"] == ["stamp_ns", "version", "obstacles"]
+    items = schema["properties"]["obstacles"]["items"]
+    assert items["required"] == ["id", "shape"]
+    assert items["properties"]["shape"]["enum"] == ["box", "cylinder", "halfspace"]
+    (message,) = list(read_log(path))
+    assert WorldState.from_bytes(message.data) == state
