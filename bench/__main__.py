@@ -45,6 +45,7 @@ BENCHMARKS = {
     "collision": "18. Collision checks against python-fcl (issue 16)",
     "kinematics_stack": "19. arm/ik in the full stack against an echo, interleaved (issue 18)",
     "bridge_twin": "20. The bridge's cycle on the MuJoCo twin against the axes physics (issue 15)",
+    "reach": "21. Reach planning over the greenhouse scenes (issue 16)",
 }
 #: Benchmarks that are cases of a shared module: name -> (module, its arguments).
 CASES = {
