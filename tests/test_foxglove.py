@@ -399,12 +399,29 @@ def test_live_server_advertises_and_streams_transforms(router, client):
                     opcode, subscription, _log_time = struct.unpack_from("<BIQ", frame)
                     assert (opcode, subscription) == (1, 11)  # MessageData on our subscription
                     frames = decode_frame_transforms(frame[13:])
+            world = live_world(client, ws, channels["/world"]["id"], deadline)
         assert frames["carriage1"] == ("A", [pytest.approx(0.25), 0.0, 0.0])
         assert frames["tool"][0] == "link3"
+        assert {_fields(e)[3][0].decode() for e in world[2]} == {"obstacle/table", "obstacle/pipe"}
         proc.send_signal(signal.SIGINT)
         assert proc.wait(WAIT_S) == 0, "".join(lines.all)
     finally:
         stop_process(proc)
+
+
+def live_world(client, ws, channel_id: int, deadline: float) -> dict:
+    """Subscribe to /world, publish arm/world/state until a SceneUpdate arrives: its fields."""
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 12, "channelId": channel_id}]}))
+    state = WorldState(stamp_ns=time.time_ns(), version=3, obstacles=(BOX, PIPE))
+    while time.monotonic() < deadline:
+        client.put("arm/world/state", state.to_bytes())
+        try:
+            frame = ws.recv(timeout=0.2)
+        except TimeoutError:
+            continue
+        if isinstance(frame, bytes) and struct.unpack_from("<BI", frame) == (1, 12):
+            return _fields(frame[13:])
+    raise TimeoutError("no /world message after publishing a world state")
 
 
 def test_live_server_refuses_a_taken_port():
