@@ -14,6 +14,7 @@ Targets (issue 18 item 5): 500 Hz, overruns <= 0.1 %, jitter p99 <= 0.5 ms.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import multiprocessing
@@ -23,6 +24,7 @@ import time
 
 import numpy as np
 
+from armctl.up import SERVICE_NICE
 from bench._util import cli, fmt, met
 from bench.bridge_cycle import (
     BASELINE_S,
@@ -48,6 +50,14 @@ def _hog(seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         pass
+
+
+def _renice(niceness: int) -> int:
+    """This thread (and the threads it starts) at `niceness` where permitted: the niceness
+    it then has."""
+    with contextlib.suppress(PermissionError, OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 def _fifo_permitted(priority: int) -> bool:
@@ -117,11 +127,15 @@ def run(seconds: float = 30.0) -> dict:
         multiprocessing.Process(target=_hog, args=(bare_s + seconds + HOG_MARGIN_S,), daemon=True)
         for _ in range(HOGS)
     ]
-    share = DrivesShare()
+    share, nice_before = DrivesShare(), os.getpriority(os.PRIO_PROCESS, 0)
     share.install()
     try:
         for hog in hogs:
             hog.start()
+        # The bridge at the priority `armctl up` gives its services (nice -10, inherited by the
+        # threads started from here), the hogs at the default: its normal-priority threads
+        # (the setpoint stream, Zenoh's callbacks) hold the GIL the SCHED_FIFO cycle waits for.
+        out["nice"] = float(_renice(SERVICE_NICE))
         # The baseline at the cycle thread's own priority (SCHED_FIFO where permitted), as fair.
         out.update(
             {
@@ -131,6 +145,7 @@ def run(seconds: float = 30.0) -> dict:
         )
         probe, cpu, wall = measure(config, seconds, _Probe(sample=share.take))
     finally:
+        _renice(nice_before)
         share.uninstall()
         for hog in hogs:
             hog.terminate()
@@ -177,7 +192,8 @@ def rows(r: dict) -> list[tuple[str, ...]]:
     fifo = (
         f"SCHED_FIFO {r['priority']:.0f}" if r["fifo"] else "normal scheduling (SCHED_FIFO refused)"
     )
-    under = f"under {r['hogs']:.0f} CPU hogs on {r['cpus']:.0f} cores, {fifo}"
+    nice = f", the process at nice {r['nice']:.0f}" if "nice" in r else ""
+    under = f"under {r['hogs']:.0f} CPU hogs on {r['cpus']:.0f} cores, {fifo}{nice}"
     return [
         (
             f"bare 2 ms timing loop {under} [baseline]",
