@@ -13,6 +13,10 @@
 # Stop order, as `armctl up`'s (reverse of its start order): the supervisor first, then trajectory
 # and kinematics, the motor bridge, the recorder, the router last (the depends_on chain below);
 # each has stop_grace_period (10 s; armctl up: STOP_GRACE_S, 5 s) to close before it is killed.
+# The motor bridge runs on the host's network (can0) and reaches the router at its fixed address on
+# the stack's network, ARM_ROUTER_IP in ARM_SUBNET (change both if that subnet is in use on the
+# robot PC): not through the published port, whose userland proxy (docker-proxy) stalled the
+# bridge's 500 Hz link past its 400 ms lease even on a quiet machine (docs/deployment.md).
 # Real-time priority for the bridge's cycle and the trajectory stream: deploy/compose/realtime.yml.
 # Access rules on the router: deploy/compose/access.yml. Both in docs/deployment.md.
 x-arm: &arm
@@ -47,6 +51,10 @@ services:
     <<: *arm
     command: ["armctl", "router", "--listen", "${ARM_LISTEN:-tcp/0.0.0.0:7447}"]
     ports: ["${ARM_PORT:-7447}:7447"]
+    networks:
+      default: {ipv4_address: "${ARM_ROUTER_IP:-172.30.147.2}"}
+    # Every message passes through the router: twice a container's default CPU weight (1024).
+    cpu_shares: 2048
     healthcheck:
       <<: *health
       test: ["CMD", "nice", "-n", "10", "armctl", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
@@ -66,13 +74,17 @@ services:
       <<: *after-router
       recorder: {condition: service_started}
     # SocketCAN: the host's can0 is only visible with host networking; a raw CAN socket needs no
-    # capability. From the host's network the router is the published port on 127.0.0.1.
+    # capability. From the host's network the router is its address on the stack's network (the
+    # host routes to it directly), not the published port's proxy.
     # A string, so that ARM_BRIDGE_ARGS may add arguments (--sim) or none.
     network_mode: host
-    command: "python -m services.motor_bridge --connect tcp/127.0.0.1:${ARM_PORT:-7447} --root ${ARM_ROOT:-arm} ${ARM_BRIDGE_ARGS:-}"
+    # Each container is its own CPU group, weighed alike (1024) whatever runs in it: under
+    # contention the 500 Hz loop would get a container's share, no more than a health check's.
+    cpu_shares: 4096
+    command: "python -m services.motor_bridge --connect tcp/${ARM_ROUTER_IP:-172.30.147.2}:7447 --root ${ARM_ROOT:-arm} ${ARM_BRIDGE_ARGS:-}"
     healthcheck:
       <<: *health
-      test: ["CMD", "nice", "-n", "10", "armctl", "health", "motor_bridge", "--connect", "tcp/127.0.0.1:${ARM_PORT:-7447}", "--root", "${ARM_ROOT:-arm}"]
+      test: ["CMD", "nice", "-n", "10", "armctl", "health", "motor_bridge", "--connect", "tcp/${ARM_ROUTER_IP:-172.30.147.2}:7447", "--root", "${ARM_ROOT:-arm}"]
   world:
     <<: *arm
     depends_on:
@@ -121,5 +133,9 @@ services:
       <<: *health
       test: ["CMD", "nice", "-n", "10", "armctl", "health", "supervisor", "--connect", "tcp/router:7447", "--root", "${ARM_ROOT:-arm}"]
 
+networks:
+  default:
+    ipam:
+      config: [{subnet: "${ARM_SUBNET:-172.30.147.0/24}"}]
 volumes:
   logs:

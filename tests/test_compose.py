@@ -19,7 +19,8 @@ from armctl.stack import STACK, stack_services
 from tests.conftest import REPO, Lines, endpoint, free_port, start_module, stop_process, wait_alive
 
 COMPOSE_ROUTER = "tcp/router:7447"
-HOST_ROUTER = "tcp/127.0.0.1:7447"  # the bridge on the host's network reaches the published port
+# The bridge on the host's network reaches the router at its fixed address (ARM_ROUTER_IP).
+HOST_ROUTER = "tcp/172.30.147.2:7447"
 OVERRIDES = ("access.yml", "realtime.yml")
 
 
@@ -124,7 +125,7 @@ def test_the_hardware_bridge_gets_can0_and_the_configs_come_from_env_and_a_mount
 
 def test_compose_v1_can_read_it_no_top_level_name():
     """Debian 12's docker-compose 1.29 refuses a top-level `name:` (Compose v2 only)."""
-    assert set(load()) <= {"x-arm", "services", "volumes"}
+    assert set(load()) <= {"x-arm", "services", "networks", "volumes"}
 
 
 def test_the_overrides_name_only_services_of_the_stack():

@@ -16,4 +16,5 @@ services:
   motor_bridge: *login
   kinematics: *login
   trajectory: *login
+  world: *login
   supervisor: *login

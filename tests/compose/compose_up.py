@@ -32,7 +32,9 @@ from tests.test_trajectory_service import A, human, pose_joints
 
 pytestmark = pytest.mark.timeout(1500)
 PROJECT = "hybrid-arm-test"  # not the user's `hybrid-arm`: its own containers and volume
-SERVICES = ["router", "recorder", "motor_bridge", "kinematics", "trajectory", "supervisor"]
+# The stack's network for the test's project: not the user's default (ARM_SUBNET), which a stack of
+# theirs may hold; the bridge (host network) reaches the router at ARM_ROUTER_IP on it.
+TEST_SUBNET, TEST_ROUTER_IP = "172.30.148.0/24", "172.30.148.2"
 HEALTHY_TIMEOUT_S = 180.0
 SPEED = "0.3"
 # Lines that must not be in any container's log after an orderly start, moves, disable and stop:
@@ -136,29 +138,51 @@ class Stack:
         self.engine, self.port = engine, free_port()
         self.ep = endpoint(self.port)
         self.cmd = [*engine.compose, "-p", PROJECT] + [a for f in files for a in ("-f", f)]
-        self.env = {"ARM_PORT": str(self.port), "ARM_BRIDGE_ARGS": "--sim"}
+        self.env = {
+            "ARM_PORT": str(self.port),
+            "ARM_BRIDGE_ARGS": "--sim",
+            "ARM_SUBNET": TEST_SUBNET,
+            "ARM_ROUTER_IP": TEST_ROUTER_IP,
+        }
         if config_dir is not None:
             self.env["ARM_CONFIG_DIR"] = str(config_dir)
+        # Every service of the file (and its overrides), not a list here that a new one outgrows.
+        self.services = self.run("config", "--services").stdout.split()
 
     def run(
         self, *args: str, timeout: float = 300, check: bool = True
     ) -> subprocess.CompletedProcess:
         return sh(self.engine, [*self.cmd, *args], timeout=timeout, check=check, env=self.env)
 
-    def container(self, service: str) -> str:
-        return self.run("ps", "-q", service).stdout.strip()
-
-    def inspect(self, service: str, fmt: str) -> str:
-        return sh(
-            self.engine, [self.engine.docker, "inspect", "-f", fmt, self.container(service)]
-        ).stdout.strip()
+    def states(self, fmt: str) -> dict[str, str]:
+        """`docker inspect -f fmt` of every service's container, in one call of the engine's CLI:
+        compose v1's `ps` is a Python program (~1 s of CPU), which once per service per poll
+        was the test's own load on the stack it watched while it started."""
+        listed = sh(
+            self.engine,
+            [
+                self.engine.docker,
+                "ps",
+                "--all",
+                "--filter",
+                f"label=com.docker.compose.project={PROJECT}",
+                "--format",
+                '{{.ID}} {{.Label "com.docker.compose.service"}}',
+            ],
+        ).stdout.split()
+        ids = dict(zip(listed[1::2], listed[0::2]))
+        missing = set(self.services) - set(ids)
+        assert not missing, f"no container for {sorted(missing)}: {ids}"
+        out = sh(
+            self.engine,
+            [self.engine.docker, "inspect", "-f", fmt, *(ids[s] for s in self.services)],
+        ).stdout.split("\n")
+        return dict(zip(self.services, (line.strip() for line in out)))
 
     def wait_healthy(self) -> None:
         deadline = time.monotonic() + HEALTHY_TIMEOUT_S
         while True:
-            states = {
-                s: self.inspect(s, "{{.State.Status}}/{{.State.Health.Status}}") for s in SERVICES
-            }
+            states = self.states("{{.State.Status}}/{{.State.Health.Status}}")
             if all(v == "running/healthy" for v in states.values()):
                 return
             if time.monotonic() > deadline or any(
@@ -168,7 +192,7 @@ class Stack:
                     "not all healthy: "
                     f"{states}\n{self.run('logs', '--no-color', check=False).stdout[-4000:]}"
                 )
-            time.sleep(0.5)  # the engine's health states have no event a CLI can wait on
+            time.sleep(1.0)  # the engine's health states have no event a CLI can wait on
 
     def logs(self) -> str:
         return self.run("logs", "--no-color", "--timestamps").stdout
@@ -272,7 +296,7 @@ def test_stop_is_orderly_and_the_recording_is_complete(stack):
     volume = f"{PROJECT}_logs"
     with Step("stop"):
         stack.run("stop")  # each service its stop_grace_period
-    codes = {s: stack.inspect(s, "{{.State.ExitCode}}/{{.RestartCount}}") for s in SERVICES}
+    codes = stack.states("{{.State.ExitCode}}/{{.RestartCount}}")
     logs = stack.logs()
     assert all(c == "0/0" for c in codes.values()), f"exit codes/restarts {codes}\n{logs[-4000:]}"
     spurious = [line for line in logs.splitlines() if any(word in line for word in SPURIOUS)]
@@ -339,9 +363,7 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
             allowed.stdout + allowed.stderr + armctl(s, "mode", config=clients["operator"]).stdout
         )
         s.run("stop")
-        codes = {
-            name: s.inspect(name, "{{.State.ExitCode}}/{{.RestartCount}}") for name in SERVICES
-        }
+        codes = s.states("{{.State.ExitCode}}/{{.RestartCount}}")
         assert all(c == "0/0" for c in codes.values()), (
             f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
         )

@@ -103,12 +103,13 @@ def _service_priority() -> None:
     os.setpriority(os.PRIO_PROCESS, 0, SERVICE_NICE)
 
 
-# CFS weight of one task at nice -10 (the kernel's sched_prio_to_weight): the containers' parent
-# cgroup gets that of `armctl up`'s six processes. Left at its 1024, the whole group, all six
-# containers together, weighs as much as ONE nice-0 process against every other process of the
-# machine, so on a loaded machine their Zenoh leases lapsed and the simulated drives fell behind.
-NICE_MINUS_10_WEIGHT = 9548
-STACK_PROCESSES = 6
+# The containers' parent cgroup's CPU weight while the engine started here runs: the kernel's
+# largest (cpu.shares). Left at its 1024, the whole group, all the containers together, weighs as
+# much as ONE nice-0 thread against every other thread of the machine; `armctl up`'s services run
+# in the root group, where each of their threads (a Zenoh session has a dozen) weighs 9548 at
+# nice -10. With other test runs at nice -10 the containers' Zenoh leases lapsed and the simulated
+# drives fell behind at six nice -10 threads' weight (57288) too.
+CONTAINERS_CPU_SHARES = 262144
 
 
 CONTAINERS_CGROUP = Path("/sys/fs/cgroup/cpu/docker")  # cgroup v1, dockerd's cgroupfs driver
@@ -189,5 +190,5 @@ def get_engine(log_path: Path) -> Engine:
     env["DOCKER_HOST"] = f"unix://{SOCKET}"
     proc = _start_dockerd(env, log_path)
     _wait_until_it_answers(proc, docker, env, log_path)
-    _weigh_containers(NICE_MINUS_10_WEIGHT * STACK_PROCESSES)
+    _weigh_containers(CONTAINERS_CPU_SHARES)
     return Engine(docker, _compose_cli(docker, env), env, proc)
