@@ -87,18 +87,20 @@ def _sag_mm(bridge: LockstepBridge, target: np.ndarray) -> dict:
     }
 
 
-def line_run(physics: str, speed: float, payload_kg: float) -> tuple[dict, dict]:
-    """One tracking run: (numbers, series to plot)."""
-    qa = KIN.ik_pose(A, TOOL).joints[0]
+def line_run(
+    physics: str, speed: float, payload_kg: float, a: np.ndarray = A, b: np.ndarray = B
+) -> tuple[dict, dict]:
+    """One straight run from a to b: (numbers, series to plot)."""
+    qa = KIN.ik_pose(a, TOOL).joints[0]
     config = dataclasses.replace(load_trajectory_config(), supervisor_required=False)
     cpu0 = time.process_time()
     with LockstepBridge(physics, payload_kg, dict(zip(JOINT_NAMES, qa.tolist()))) as bridge:
         ex = Executor(KIN, config)
         bridge.enable()
         _hold(bridge, ex, SETTLE_S)
-        sag_a = _sag_mm(bridge, A)
+        sag_a = _sag_mm(bridge, a)
         quat = [float(v) for v in matrix_to_quat(TOOL)]
-        goal = MotionGoal(type="linear", position=B.tolist(), orientation=quat, speed_scale=speed)
+        goal = MotionGoal(type="linear", position=b.tolist(), orientation=quat, speed_scale=speed)
         ex.on_joint_state(bridge.joint_state(), bridge.now_ns)
         reply = ex.submit(goal, bridge.now_ns)
         if not reply.goal_id:
@@ -111,9 +113,9 @@ def line_run(physics: str, speed: float, payload_kg: float) -> tuple[dict, dict]
             if ex.motion is None:
                 break
         _hold(bridge, ex, SETTLE_S)
-        after_goal = _sag_mm(bridge, B)
+        after_goal = _sag_mm(bridge, b)
         _hold(bridge, ex, HOLD_B_S - SETTLE_S)
-        sag_b = _sag_mm(bridge, B)
+        sag_b = _sag_mm(bridge, b)
         faults = [f.code for f in bridge.faults]
         cycles = bridge.cycles
     t, fk, site = trace.arrays()
@@ -128,15 +130,16 @@ def line_run(physics: str, speed: float, payload_kg: float) -> tuple[dict, dict]
         "sag_a": sag_a,
         "sag_b": sag_b,
         "after_goal": after_goal,  # SETTLE_S after the goal ended: the carriages' overshoot
-        "end_error_mm": float(np.linalg.norm(fk[-1] - B) * 1e3),  # as the goal ends
+        "end_error_mm": float(np.linalg.norm(fk[-1] - b) * 1e3),  # as the goal ends
+        "length_m": float(np.linalg.norm(b - a)),
     }
     series = {"t": t}
-    along = (B - A) / np.linalg.norm(B - A)
+    along = (b - a) / np.linalg.norm(b - a)
     for name, p in (("fk", fk), ("site", site)):
-        off = (p - A) - np.outer((p - A) @ along, along)  # off the line, not along it
+        off = (p - a) - np.outer((p - a) @ along, along)  # off the line, not along it
         dev = np.linalg.norm(off, axis=1) * 1e3
         out[f"{name}_rmse_z_mm"] = float(np.sqrt(np.mean(off[:, 2] ** 2)) * 1e3)
-        out[f"{name}_past_b_mm"] = float(max(0.0, ((p - B) @ along).max()) * 1e3)
+        out[f"{name}_past_b_mm"] = float(max(0.0, ((p - b) @ along).max()) * 1e3)
         v = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
         out[f"{name}_rmse_mm"] = float(np.sqrt(np.mean(dev**2)))
         out[f"{name}_p99_mm"] = float(np.percentile(dev, 99))
@@ -167,7 +170,31 @@ def run() -> dict:
         out["runs"].append(numbers)
         series[label] = s
     out["figure"] = _plot(series)
+    out["fastest"] = fastest()
     return out
+
+
+def fastest() -> list[dict]:
+    """The fastest straight move: bench/trajectory's peak-speed case (a linear goal along the
+    rail at full speed from (250, 200, 400) mm to the farthest end the planner takes), 3 kg."""
+    from bench.trajectory.harness import RAIL_START
+    from bench.trajectory.peak_speed import rail_end
+
+    q0 = KIN.ik_pose(RAIL_START, TOOL).joints[0]
+    end, _ = rail_end(KIN, q0, 1.0)
+    runs = []
+    for physics in ("axes", "twin"):
+        numbers, _ = line_run(physics, 1.0, 3.0, RAIL_START, end)
+        log.info(
+            "fastest on %s: %.0f mm in %.2f s, peak %.2f m/s (FK), off the line %.3f mm RMSE",
+            physics,
+            numbers["length_m"] * 1e3,
+            numbers["duration_s"],
+            numbers["fk_peak_speed_m_s"],
+            numbers["fk_rmse_mm"],
+        )
+        runs.append(numbers)
+    return runs
 
 
 def _plot(series: dict) -> str:
