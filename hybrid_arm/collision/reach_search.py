@@ -20,6 +20,8 @@ MAX_CANDIDATES = 4  # solutions whose routes are tried (the cheapest, spread alo
 BUCKET_M = 0.1  # the family is thinned to one solution per 100 mm of slider1 and branch
 SCREEN_AFTER = 4  # the cheapest routes are certified at once; the rest screened first, by
 SCREEN_BATCH = 24  # batches of this many routes
+MAX_FAMILY = 120  # the family's solutions screened at the target, at most (subsampled)
+MAX_APPROACHES = 24  # candidates whose approach is certified, at most
 MAX_LEG_CHECKS = 160  # legs certified per plan, at most: a refusal's cost is bounded
 
 
@@ -33,20 +35,26 @@ def leg_duration(qa: np.ndarray, qb: np.ndarray, lim) -> np.ndarray:
 
 
 def pick_candidates(found: Solutions, q0: np.ndarray, lim) -> np.ndarray:
-    """Up to MAX_CANDIDATES solutions: the family thinned (one per bucket of slider1 and IK
-    branch, its cheapest), the cheapest first by the straight leg's estimated duration."""
+    """The solutions in the order to try them: the family subsampled to at most MAX_FAMILY,
+    then spread out: the cheapest of every bucket (100 mm of slider1, IK branch) first, then the
+    second cheapest of every bucket, and so on; each round cheapest first by the straight
+    move's estimated duration. A full pose's few solutions: cheapest first."""
     q = found.joints
+    if len(q) > MAX_FAMILY:
+        q = q[:: int(np.ceil(len(q) / MAX_FAMILY))]
     cost = leg_duration(q0[None], q, lim)
-    if found.family and len(q) > MAX_CANDIDATES:
-        key = np.stack(
-            [np.floor(q[:, 0] / BUCKET_M), np.sign(q[:, 4]), np.sign(np.sin(q[:, 3]))], axis=1
-        )
-        order = np.lexsort((cost, *key.T[::-1]))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = (np.diff(key[order], axis=0) != 0).any(axis=1)
-        keep = order[first]
-        q, cost = q[keep], cost[keep]
-    return q[np.argsort(cost, kind="stable")][: MAX_CANDIDATES * 3]
+    if not found.family:
+        return q[np.argsort(cost, kind="stable")]
+    key = np.stack(
+        [np.floor(q[:, 0] / BUCKET_M), np.sign(q[:, 4]), np.sign(np.sin(q[:, 3]))], axis=1
+    )
+    order = np.lexsort((cost, *key.T[::-1]))
+    new_bucket = np.ones(len(order), dtype=bool)
+    new_bucket[1:] = (np.diff(key[order], axis=0) != 0).any(axis=1)
+    starts = np.flatnonzero(new_bucket)
+    rank = np.arange(len(order)) - starts[np.cumsum(new_bucket) - 1]
+    final = order[np.lexsort((cost[order], rank))]
+    return q[final]
 
 
 class Search:
@@ -154,36 +162,34 @@ def _ranked(kin, q0, apps, lim) -> list[tuple[float, int, Route]]:
 
 
 def _approaches(s: Search, candidates: np.ndarray, approach_m: float):
-    """[(Approach, its LegCheck)] of the cheapest candidates (at most MAX_CANDIDATES) whose
-    target pose and approach are clear, and why the cheapest candidate is not, when none is.
-    The target poses are screened in one batch, the approaches certified MAX_CANDIDATES at once."""
+    """[(Approach, its LegCheck)] of the first candidates (at most MAX_CANDIDATES) whose target
+    pose and approach are clear, and why the first candidate is not, when none is. The target
+    poses are screened in one batch, then the approaches certified MAX_CANDIDATES at a time
+    (at most MAX_APPROACHES)."""
     fails: list[str] = []
-    apps = []
-    for q in candidates:
-        app = approach_of(s.kin, q, approach_m, s.lim)
-        if isinstance(app, str):
-            fails.append(app)
-        else:
-            apps.append(app)
-    clear = []
-    if apps:
-        slack, _, _ = s.cert.slack(np.array([a.solution for a in apps]))
-        for app, sl in zip(apps, slack):
-            if sl >= 0:
-                clear.append(app)
-            elif len(fails) < 2:
-                fails.insert(0, _at_target(s, app, s.cert.explain_at(app.solution)))
-    out = []
-    for k in range(0, len(clear), MAX_CANDIDATES):
-        group = clear[k : k + MAX_CANDIDATES]
+    slack, _, _ = s.cert.slack(candidates) if len(candidates) else (np.zeros(0), None, None)
+    clear = candidates[slack >= 0]
+    if len(clear) < len(candidates):
+        first_bad = candidates[int(np.argmax(~(slack >= 0)))]
+        where = np.round(s.kin.fk(first_bad)[0][0] * 1000, 1).tolist()
+        fails.append(f"at the target {where} mm: {s.cert.explain_at(first_bad).describe()}")
+    out: list = []
+    for k in range(0, min(len(clear), MAX_APPROACHES), MAX_CANDIDATES):
+        group = []
+        for q in clear[k : k + MAX_CANDIDATES]:
+            app = approach_of(s.kin, q, approach_m, s.lim)
+            if isinstance(app, str):
+                fails.append(app)
+            else:
+                group.append(app)
         for app, check in zip(group, s.cert.curves([s.approach_curve(a) for a in group])):
             if check.ok:
                 out.append((app, check))
-            elif len(fails) < 2:
-                fails.insert(0, _at_target(s, app, check, "its approach: "))
+            else:
+                fails.append(_at_target(s, app, check, "its approach: "))
         if len(out) >= MAX_CANDIDATES:
             break
-    why = fails[0] if fails else "no solution of the target can be approached"
+    why = fails[0] if fails else "no solution of the target can be approached"  # the cheapest's
     return out[:MAX_CANDIDATES], (
         f"every solution of the target collides or cannot be approached; {why}"
     )
