@@ -51,7 +51,7 @@ from services.trajectory.online import HoldPoseMotion, JogMotion
 from services.trajectory.planner import Planner, Refused
 from services.trajectory.profiles import Limits, State
 from services.trajectory.reach_goal import plan_reach_motion, reach_info
-from services.trajectory.world_check import Recheck
+from services.trajectory.world_check import Recheck, WorldGuard
 from services.trajectory.world_motion import WorldMixin
 
 log = logging.getLogger("trajectory")
@@ -80,6 +80,7 @@ class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
         self.kin, self.config = kin, config
         self.drops = drops if drops is not None else DropCounter("trajectory")
         self.planner = Planner(kin, config, checker)
+        self.guard = WorldGuard(self.planner)  # the world check of jogs and holds
         self.limits = Limits.of_model(kin.model)
         self.inputs = InputStore(config, self.limits, self.drops, keys)
         self.goals = GoalBook()
@@ -150,7 +151,7 @@ class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
             except NotReadyError:
                 return False
             start, t0 = self._start_state(now_ns)
-            self._begin(JogMotion(self.kin, start, self.limits, self.config), t0)
+            self._begin(JogMotion(self.kin, start, self.limits, self.config, self.guard), t0)
         self.inputs.on_jog(jog, now_ns)
         return True
 
@@ -245,8 +246,14 @@ class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
                 "no_odometry",
                 f"hold_pose needs arm/base/odom newer than {self.config.odom_timeout_s:g} s",
             )
+        self.refuse_if_inside("hold_pose", rest)  # it keeps the clearance: it cannot move out
         return HoldPoseMotion(
-            State.at_rest(rest), self.limits, self.kin.lower, self.kin.upper, self.config
+            State.at_rest(rest),
+            self.limits,
+            self.kin.lower,
+            self.kin.upper,
+            self.config,
+            self.guard,
         )
 
     def _stop_goal(self, now_ns: int) -> MotionGoalReply:

@@ -20,6 +20,7 @@ from services.trajectory.profiles import Limits, State
 
 if TYPE_CHECKING:
     from services.trajectory.inputs import Inputs
+    from services.trajectory.world_check import WorldGuard
 
 
 def can_stop_within(
@@ -103,9 +104,10 @@ class HoldPoseMotion(_Online):
         lower: np.ndarray,
         upper: np.ndarray,
         config: TrajectoryConfig,
+        guard: WorldGuard | None = None,
     ):
         super().__init__(start)
-        self.config = config
+        self.config, self.guard = config, guard
         self.limits = Limits(limits.velocity[:2], limits.acceleration[:2], limits.jerk[:2])
         self.lower, self.upper = lower[:2] + config.rail_margin_m, upper[:2] - config.rail_margin_m
         self.x0: float | None = None
@@ -129,6 +131,9 @@ class HoldPoseMotion(_Online):
         step = self._track(self.s0 - (x - self.x0), -vx, t - self.t_last)
         if not self._room_to_stop(step, vx):
             return "rail_limit"
+        hit = self._collision(step, x)
+        if hit:
+            return hit
         last = self.last
         position, velocity, acceleration = (
             a.copy() for a in (last.position, last.velocity, last.acceleration)
@@ -159,6 +164,26 @@ class HoldPoseMotion(_Online):
         step = profiles.to_position(relative, np.zeros(2), limits).at(dt)
         return State(target + step.position, target_velocity + step.velocity, step.acceleration)
 
+    def _collision(self, step: State, x: float) -> str | None:
+        """`collision: ...` when the world says stop: a stop begun next cycle would come inside
+        a margin of an obstacle in frame A (it moves with the rail, the arm along it) or of the
+        arm itself, or where the arm goes next is inside the margin of a world-frame obstacle
+        (the hold keeps their clearance; a new world may not; from inside, it holds on)."""
+        guard = self.guard
+        if guard is None or guard.world_of() is None:
+            return None
+        q_next = self.last.position.copy()
+        q_next[:2] = step.position
+        ahead = State(
+            step.position + step.velocity * self.config.period_s, step.velocity, step.acceleration
+        )
+        rows = stop_positions(profiles.to_velocity(ahead, np.zeros(2), self.limits))
+        q = np.tile(q_next, (len(rows), 1))
+        q[:, :2] = rows
+        if guard.blocks(q, self.last.position, "A") or guard.blocks(q_next, q_next, "world", x):
+            return f"collision: hold_pose: {guard.nearest_text(q[-1], x)}"
+        return None
+
     def _room_to_stop(self, step: State, vx: float) -> bool:
         """Time left at the base's speed, and whether a stop begun next cycle still ends inside."""
         # the carriages go -vx
@@ -172,14 +197,21 @@ class HoldPoseMotion(_Online):
 
 class JogMotion(_Online):
     """Teleop: joint or tool-frame velocities through ruckig's velocity interface. Stops
-    (jerk-limited) before a joint limit or a carriage constraint, and when the deadman
-    expires; finished once at rest without a live jog."""
+    (jerk-limited) before a joint limit, a carriage constraint or a margin of the world (the
+    guard's), and when the deadman expires; finished once at rest without a live jog."""
 
     DAMPING = 0.01  # damped least squares near singular poses, in the Jacobian's units
 
-    def __init__(self, kin: ArmKinematics, start: State, limits: Limits, config: TrajectoryConfig):
+    def __init__(
+        self,
+        kin: ArmKinematics,
+        start: State,
+        limits: Limits,
+        config: TrajectoryConfig,
+        guard: WorldGuard | None = None,
+    ):
         super().__init__(start)
-        self.kin, self.limits, self.config = kin, limits, config
+        self.kin, self.limits, self.config, self.guard = kin, limits, config, guard
         self._done = False
 
     def finished(self, t: float) -> bool:
@@ -218,9 +250,11 @@ class JogMotion(_Online):
         m = self.kin.model
         here = origin[1] - origin[0]
         spacing = q[:, 1] - q[:, 0]
-        return spacing.min() < min(m.min_carriage_spacing_m, here) or spacing.max() > max(
+        if spacing.min() < min(m.min_carriage_spacing_m, here) or spacing.max() > max(
             m.max_carriage_spacing_m, here
-        )
+        ):
+            return True
+        return self.guard is not None and self.guard.blocks(q, origin)
 
     def sample(self, t: float, inputs: Inputs) -> Sample:
         jog = inputs.jog

@@ -24,7 +24,7 @@ from hybrid_arm.collision.checker import (
     densify,
 )
 from hybrid_arm.collision.geometry import BODIES, SELF_PAIRS
-from hybrid_arm.collision.world import World
+from hybrid_arm.collision.world import World, shift
 from services.trajectory.motions import (
     CartesianMotion,
     JointMotion,
@@ -179,3 +179,141 @@ def run_recheck(checker: ArmChecker, ticket: Recheck, dt_s: float) -> WorldProbl
         hit.self_collision,
     )
     return WorldProblem(shifted, problem.starts_inside)
+
+
+#: Configurations of a stop that the online checks compute clearances at; the rest are covered
+#: by the sweep bound from the nearest of them (docs/trajectory.md, "Jogs and hold_pose").
+GUARD_PICKS = 3
+
+
+class WorldGuard:
+    """The world check of the online motions (jogs, hold_pose), every cycle: whether a stop's
+    configurations (rows, sampled along it) keep the margins. Clearances are computed at
+    GUARD_PICKS of them; every other row is within the sweep bound (docs/world.md) of its
+    nearest pick, so its clearance is at least the pick's less that bound (twice it between two
+    bodies, both of which move). The planner's newest world (None: nothing to check) and the
+    base's newest x (world-frame obstacles) are the ones used."""
+
+    def __init__(self, planner):
+        self.planner = planner
+        self._cache: tuple[object, float, str, object] | None = None
+        self._refs: dict[str, tuple] = {}  # frames: (world, q, x, obstacle and self excess)
+        self._last: tuple | None = None  # (world, the question, the answer) of the last call
+
+    @property
+    def checker(self) -> ArmChecker:
+        return self.planner.checker
+
+    def world_of(self) -> World | None:
+        return self.planner.world
+
+    def base_x(self) -> float:
+        return self.planner.base_x_m
+
+    def nearest_text(self, q: np.ndarray, base_x_m: float | None = None) -> str:
+        """ "tool is 12.3 mm from obstacle 'crate'": the nearest of one configuration."""
+        world = self.world_of() or World()
+        x = self.base_x() if base_x_m is None else base_x_m
+        e, body, other = excess(self.checker, world, np.atleast_2d(q)[:1], x)
+        return clearance_text(_collision(self.checker, e[0], body[0], other[0], 0, 0.0))
+
+    def _arrays(self, world: World, x: float, frames: str):
+        key = self._cache
+        if key is not None and key[0] is world and key[1] == x and key[2] == frames:
+            return key[3]
+        chosen = tuple(
+            shift(o, -x) if o.frame == "world" else o
+            for o in world.obstacles
+            if frames == "all" or (frames == "A") == (o.frame != "world")
+        )
+        arrays = as_arrays(chosen)
+        self._cache = (world, x, frames, arrays)
+        return arrays
+
+    def excess(
+        self, q: np.ndarray, frames: str = "all", base_x_m: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(obstacle excess, self excess), each (N,): clearance less its margin; inf if none."""
+        world = self.world_of()
+        q = np.atleast_2d(q)
+        if world is None:
+            return np.full(len(q), np.inf), np.full(len(q), np.inf)
+        g, c = self.checker.geometry, self.checker
+        x = self.base_x() if base_x_m is None else base_x_m
+        obs = self._arrays(world, 0.0 if frames == "A" else x, frames)
+        d_obs = (
+            c.obstacle_distances(q, obs).min(axis=(1, 2)) - g.margin_m
+            if obs.ids
+            else np.full(len(q), np.inf)
+        )
+        if frames == "world":
+            return d_obs, np.full(len(q), np.inf)
+        return d_obs, c.self_distances(q).min(axis=1) - g.self_margin_m
+
+    def _sweep(self, dq: np.ndarray) -> np.ndarray:
+        """How far any body can move for joint steps dq (..., 6): the carriages' common motion
+        translates the whole arm along the rail (every point moves that much, not the linkage's
+        lever arm of 2.88 m/m per slider), the rest by the checker's lever arms."""
+        dq = np.asarray(dq, dtype=float)
+        common = (dq[..., 0] + dq[..., 1]) / 2
+        rest = dq.copy()
+        rest[..., 0] -= common
+        rest[..., 1] -= common
+        return np.abs(common) + self.checker.sweep(rest)
+
+    def _clear_by_budget(self, frames: str, x: float, q: np.ndarray, step: float) -> bool:
+        """Whether the last full check's clearance, less how far any body can have come since
+        (the sweep from its configuration, and the base's travel for world-frame obstacles),
+        still keeps both margins: then no distance needs computing this cycle."""
+        ref = self._refs.get(frames)
+        if ref is None or ref[0] is not self.world_of():
+            return False
+        _, q_ref, x_ref, e_obs, e_self = ref
+        bound = float(self._sweep(q - q_ref).max()) + step
+        bound += abs(x - x_ref) if frames != "A" else 0.0
+        return bool(e_obs - bound >= 0 and e_self - 2 * bound >= 0)
+
+    def blocks(
+        self,
+        q: np.ndarray,
+        origin: np.ndarray,
+        frames: str = "all",
+        base_x_m: float | None = None,
+    ) -> bool:
+        """Whether the stop along rows q (from near `origin`, where the arm is) may come inside
+        a margin. From inside one already, it may only move out: the picks' clearance never
+        shrinking below the origin's. `frames`: "all", "A" (obstacles that move with the rail,
+        and the arm itself) or "world" (the world-frame obstacles only)."""
+        world = self.world_of()
+        if world is None:
+            return False
+        x = self.base_x() if base_x_m is None else base_x_m
+        q = np.atleast_2d(q)
+        key = (frames, x, q.tobytes(), np.asarray(origin, dtype=float).tobytes())
+        last = self._last
+        if last is not None and last[0] is world and last[1] == key:
+            return last[2]  # at rest (held at the margin): the same question as last cycle
+        blocked = self._blocks(world, q, origin, frames, x)
+        self._last = (world, key, blocked)
+        return blocked
+
+    def _blocks(self, world, q, origin, frames: str, x: float) -> bool:
+        n = len(q)
+        step = float(self._sweep(np.diff(q, axis=0)).max()) if n > 1 else 0.0
+        if self._clear_by_budget(frames, x, q, step):
+            return False
+        picks = np.unique(np.round(np.linspace(0, n - 1, min(GUARD_PICKS, n))).astype(int))
+        nearest = picks[np.argmin(np.abs(np.arange(n)[:, None] - picks[None, :]), axis=1)]
+        sweep = self._sweep(q - q[nearest]) + step  # each row from its pick, and between
+        bound = np.array([sweep[nearest == p].max() for p in picks])
+        origin = np.asarray(origin, dtype=float)
+        d_obs, d_self = self.excess(np.vstack([origin[None], q[picks]]), frames, x)
+        self._refs[frames] = (world, origin.copy(), x, float(d_obs[0]), float(d_self[0]))
+        here_obs, here_self, d_obs, d_self = d_obs[0], d_self[0], d_obs[1:], d_self[1:]
+        if here_obs >= 0 and here_self >= 0:
+            return bool(np.any(d_obs - bound < 0) or np.any(d_self - 2 * bound < 0))
+        # inside a margin: only further out, never closer than now
+        lowest = np.minimum(d_obs, d_self)
+        return bool(
+            np.any(np.diff(np.concatenate([[min(here_obs, here_self)], lowest])) < -GROW_TOL_M)
+        )

@@ -24,6 +24,7 @@ import numpy as np
 from common.messages import Fault
 from hybrid_arm.collision.messages import WorldState
 from hybrid_arm.collision.world import World
+from services.trajectory.planner import Refused
 from services.trajectory.world_check import (
     Recheck,
     WorldProblem,
@@ -136,6 +137,20 @@ class WorldMixin:
         log.warning("aborted goal %s: %s", goal.goal_id, reason)
         self._finish(goal, "aborted", reason, now_ns)
         self._begin(self.planner.stop(self.last.state), self.last.stamp_ns)
+
+    def refuse_if_inside(self, what: str, q: np.ndarray) -> None:
+        """Refused (`collision`) when the pose is inside a margin of the world: for goals that
+        cannot move out of it (hold_pose keeps the pose)."""
+        world = self.planner.world
+        if world is None:
+            return
+        problem = path_problem(self.planner.checker, world, q[None], 1.0, self.planner.base_x_m)
+        if problem is not None:
+            raise Refused(
+                "collision",
+                f"{what}: the arm is inside the margin ({clearance_text(problem.hit)}) and a "
+                f"{what} does not move out of it",
+            )
 
     def recheck_now(self, now_ns: int) -> None:
         """take, run and apply at once (simulated time, tests)."""
