@@ -29,7 +29,7 @@ class Route:
     name: str  # "straight", "under", "over", "around", "via"
     waypoints: tuple[np.ndarray, ...]  # the last one is the goal
     purposes: tuple[str, ...]
-    ducked: bool
+    ducked: bool = False
 
     def duration(self, q0: np.ndarray, lim, leg_duration) -> float:
         qs = np.vstack([q0, *self.waypoints])
@@ -52,7 +52,9 @@ def _at(kin: ArmKinematics, mid: float, spacing: float, serial: np.ndarray) -> n
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    return float(np.abs(a - b).max()) < 1e-9
+    return (
+        a.tobytes() == b.tobytes() or max(abs(x - y) for x, y in zip(a.tolist(), b.tolist())) < 1e-9
+    )
 
 
 def _purpose(kin: ArmKinematics, qa: np.ndarray, qb: np.ndarray) -> str:

@@ -8,6 +8,9 @@ as long as its slowest joint: d / v + v / a for a joint that reaches its velocit
 
 from __future__ import annotations
 
+import heapq
+import itertools
+
 import numpy as np
 
 from hybrid_arm.collision.certify import LegCertifier, LegCheck
@@ -132,33 +135,42 @@ def search(kin, cert: LegCertifier, q0, target, found: Solutions, lim) -> ReachP
     apps, approach_fail = _approaches(s, pick_candidates(found, q0, lim), target.approach_m)
     if not apps:
         return NoPath("approach_collides", approach_fail)
-    pairs = _ranked(kin, q0, apps, lim)
-    for n, (cost, k, route) in enumerate(pairs):
-        if s.checked >= MAX_LEG_CHECKS:
-            break
-        if n >= SCREEN_AFTER and (n - SCREEN_AFTER) % SCREEN_BATCH == 0:
-            s.screen([r for _, _, r in pairs[n : n + SCREEN_BATCH]])
+    # Best first. A candidate's other routes are made only once its straight route failed:
+    # none is cheaper (every leg's estimate is subadditive), so the order stays exact.
+    heap = _ranked(kin, q0, apps, lim, lambda app: [Route("straight", (app.pre,), ("move",))])
+    heapq.heapify(heap)
+    popped, tiebreak = 0, itertools.count(len(heap))
+    while heap and s.checked < MAX_LEG_CHECKS:
+        if popped >= SCREEN_AFTER and (popped - SCREEN_AFTER) % SCREEN_BATCH == 0:
+            s.screen([entry[3] for entry in heapq.nsmallest(SCREEN_BATCH, heap)])
+        cost, k, _, route = heapq.heappop(heap)
+        popped += 1
         ok, clear = s.route_ok(route)
         if ok:
             app, check = apps[k]
             return _plan(app, route, min(clear, check.clearance_m), cost, len(found.joints), s)
+        if route.name == "straight":
+            more = _ranked(kin, q0, [apps[k]], lim, lambda app: routes(kin, q0, app.pre)[1:])
+            for entry in more:
+                heapq.heappush(heap, (entry[0], k, next(tiebreak), entry[3]))
     return NoPath("blocked", _blocked_message(s, target, len(apps)))
 
 
-def _ranked(kin, q0, apps, lim) -> list[tuple[float, int, Route]]:
-    """Every (estimated duration, candidate, route), cheapest first; the durations of all
-    legs at once (one vectorized pass)."""
+def _ranked(kin, q0, apps, lim, routes_of) -> list[tuple[float, int, int, Route]]:
+    """(estimated duration, candidate, a tie-break, route) of every route of the candidates
+    (`routes_of(app)`); the durations of all their legs at once (one vectorized pass)."""
     entries, starts, ends, bounds = [], [], [], [0]
     for k, (app, _) in enumerate(apps):
-        for route in routes(kin, q0, app.pre):
+        for route in routes_of(app):
             qs = [q0, *route.waypoints, app.solution]
             starts.extend(qs[:-1])
             ends.extend(qs[1:])
             bounds.append(bounds[-1] + len(qs) - 1)
             entries.append((k, route))
+    if not entries:
+        return []
     cost = np.add.reduceat(leg_duration(np.array(starts), np.array(ends), lim), bounds[:-1])
-    order = np.lexsort((np.array([k for k, _ in entries]), cost))
-    return [(float(cost[i]), entries[i][0], entries[i][1]) for i in order]
+    return [(float(c), k, i, route) for i, (c, (k, route)) in enumerate(zip(cost, entries))]
 
 
 def _approaches(s: Search, candidates: np.ndarray, approach_m: float):
