@@ -100,6 +100,10 @@ def test_ik_batch_takes_arrays_and_keeps_the_order(arm):
         (lambda a: a.move_joint([0.3, 0.5, 0, 0, 0, 0], speed_scale=2.0), "speed_scale"),
         (lambda a: a.jog([0.0] * 6, frame="world"), "frame"),
         (lambda a: a.ik_batch([A, B], [[0, 0, 0, 1]]), "orientations"),
+        (lambda a: a.reach(A), "orientation"),
+        (lambda a: a.reach(A, pitch=0.0, approach=-0.01), "approach"),
+        (lambda a: a.reach([0.3, float("nan"), 0.4], pitch=0.0), "position"),
+        (lambda a: a.reach(A, [0, 0, 0, 1], roll=0.1), "roll"),
     ],
 )
 def test_bad_arguments_are_refused_before_sending_with_the_field(arm, call, field):
