@@ -24,13 +24,17 @@ run: $(STAMP)
 	$(BIN)/armctl up --sim
 
 # The lint first (seconds): a tree that is not ruff- and mypy-clean fails before the tests run.
+# Then the pure tests (marked `unit` by tests/conftest.py) on every core (pytest-xdist), and the
+# stack tests one at a time: they run 500 Hz loops and measure the stack, which a second worker
+# would disturb on a 2-core machine.
 test: lint
-	$(BIN)/python -m pytest -q -rs
+	$(BIN)/python -m pytest -q -rs -m unit -n auto
+	$(BIN)/python -m pytest -q -rs -m "not unit"
 
 # The pure tests only (marked `unit` by tests/conftest.py: no process, no Zenoh session), with
 # hypothesis's short "fast" profile: feedback while editing; `make test` runs everything.
 test-fast: $(STAMP)
-	HYPOTHESIS_PROFILE=fast $(BIN)/python -m pytest -q -m "not stack"
+	HYPOTHESIS_PROFILE=fast $(BIN)/python -m pytest -q -m "not stack" -n auto
 
 # ruff (lint and format, [tool.ruff]) over the tree, mypy over the pure cores ([tool.mypy]).
 lint: $(STAMP)

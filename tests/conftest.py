@@ -61,8 +61,10 @@ def pytest_configure(config):
 
 # ------------------------------------------------------------------------------------ markers
 #: What in a test's code, its fixtures' or the test-module helpers they call, makes it `stack`:
-#: it starts processes or opens Zenoh sessions. `slow`: a whole `armctl up` stack or network
-#: namespaces. Everything else is `unit`. Applied here, so a test module needs no marker.
+#: it starts processes, opens Zenoh sessions or runs the bridge's real-time loop or the simulated
+#: drives' clocks in the test's process (timing that a parallel worker would disturb). `slow`: a
+#: whole `armctl up` stack or network namespaces. Everything else is `unit`: pure code, which
+#: `make test` runs on every core (pytest-xdist). Applied here, so a module needs no marker.
 STACK_WORDS = (
     "subprocess",
     "Popen",
@@ -73,6 +75,8 @@ STACK_WORDS = (
     "client_session",
     "router_session",
     "realtime(",
+    "ControlLoop(",
+    "SimDrives(",
 )
 SLOW_WORDS = ("armctl_stack", "two_hosts", "realtime(")
 _NAME = re.compile(r"\b[A-Za-z_]\w*\b")
