@@ -425,6 +425,71 @@ def test_goals_are_checked_against_the_world_on_arm_world_state(hostile, client)
     stop_motion(client, keys, arm)
 
 
+def test_a_world_change_during_a_goal_aborts_it_and_a_pose_inside_is_warned_of(hostile, client):
+    """Issue 16: an obstacle put ahead on arm/world/state while a joint goal streams is found by
+    the re-check off the stream's owner: the goal ends aborted with `collision` and the arm
+    stops short of it; a world with a box on the arm's pose warns on arm/fault (a warning, no
+    fault). After the world test above (its empty world is version 2)."""
+    keys, arm, _, _ = hostile
+    arm.set_mode("READY")
+    if arm.setpoints:
+        stop_motion(client, keys, arm)
+    with arm.cond:
+        start = arm.q.copy()
+    far = start + [0.2, 0.2, 0, 0, 0, 0]
+    statuses: list[dict] = []
+    seen = threading.Condition()
+
+    def on_status(sample):
+        with seen:
+            statuses.append(unpack(sample.payload.to_bytes()))
+            seen.notify_all()
+
+    sub = client.declare_subscriber(keys.motion_status, on_status)
+    world_pub = client.declare_publisher(f"{keys.root}/world/state", encoding=ENCODING)
+    try:
+        reply = goal_when_ready(
+            client, keys, {"type": "joint", "joints": far.tolist(), "speed_scale": 0.3}
+        )
+        assert reply["goal_id"], reply
+        center = tuple(float(v) for v in KIN.fk(start + 0.8 * (far - start))[0][0])
+        ahead = BoxObstacle(id="crate", shape="box", center=center, size=(0.04, 0.04, 0.04))
+        world_pub.put(
+            WorldState(stamp_ns=time.time_ns(), version=10, obstacles=(ahead,)).to_bytes()
+        )
+
+        def ended():
+            return [
+                m for m in statuses if m["goal_id"] == reply["goal_id"] and m["state"] != "active"
+            ]
+
+        with seen:
+            assert seen.wait_for(ended, 10.0), statuses[-3:]
+            final = ended()[-1]
+        assert final["state"] == "aborted" and final["reason"].startswith("collision: "), final
+        assert "obstacle 'crate'" in final["reason"], final
+        arm.wait(lambda: not any(arm.setpoints[-1][1].velocity), 10, "the arm at rest")
+        with arm.cond:
+            stopped = arm.q.copy()
+        assert stopped[0] < start[0] + 0.8 * 0.2  # short of the crate
+        box = BoxObstacle(
+            id="on_it", shape="box", center=tuple(KIN.fk(stopped)[0][0]), size=(0.04,) * 3
+        )
+        world_pub.put(WorldState(stamp_ns=time.time_ns(), version=11, obstacles=(box,)).to_bytes())
+
+        def warned():
+            return [
+                f for f in arm.faults if f.code == "pose_in_collision" and "'on_it'" in f.message
+            ]
+
+        arm.wait(warned, 10, "the pose_in_collision warning")
+        assert warned()[0].severity == "warning", warned()
+        world_pub.put(WorldState(stamp_ns=time.time_ns(), version=12, obstacles=()).to_bytes())
+    finally:
+        world_pub.undeclare()
+        sub.undeclare()
+
+
 # ---------------------------------------------------------------------------- 18. armctl move
 def test_armctl_move_notices_at_once_that_the_trajectory_died(router, client, tmp_path):
     """Regression (issue 19.18): `armctl move` waited the goal's duration + 10 s when the
