@@ -21,7 +21,7 @@ from tests.conftest import REPO, Lines, endpoint, free_port, start_module, stop_
 COMPOSE_ROUTER = "tcp/router:7447"
 # The bridge on the host's network reaches the router at its fixed address (ARM_ROUTER_IP).
 HOST_ROUTER = "tcp/172.30.147.2:7447"
-OVERRIDES = ("access.yml", "realtime.yml")
+OVERRIDES = ("access.yml", "realtime.yml", "realtime-root.yml")
 
 
 def load(name: str = "docker-compose.yml") -> dict:

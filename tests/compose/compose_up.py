@@ -271,6 +271,14 @@ def test_kinematics_answers_through_the_published_port(stack):
         )
 
 
+def test_bridge_stats_in_the_container(stack):
+    """The bridge's rate and period p99 (bench/RESULTS.md), measured before the moves so that a
+    failed move does not lose them."""
+    with Step("bridge stats in the container"):
+        TIMES_STATS["compose"] = bridge_stats(stack.ep)
+    print(f"[compose] bridge stats in the container: {TIMES_STATS['compose']}", flush=True)
+
+
 def test_enable_home_and_move_the_simulated_arm(stack):
     reset_a_start_up_fault(stack)
     for name, args, timeout in (
@@ -286,8 +294,6 @@ def test_enable_home_and_move_the_simulated_arm(stack):
         )
         if name.startswith("move"):
             assert "succeeded" in out.stdout, out.stdout
-    with Step("bridge stats in the container"):
-        TIMES_STATS["compose"] = bridge_stats(stack.ep)
     disable = armctl(stack, "mode", "disable")
     assert disable.returncode == 0, disable.stdout + disable.stderr
 
@@ -364,6 +370,7 @@ def test_with_access_rules_a_viewer_asks_ik_and_cannot_move_the_arm(engine, imag
         )
         s.run("stop")
         codes = s.states("{{.State.ExitCode}}/{{.RestartCount}}")
+        assert "SCHED_FIFO refused" in s.logs(), "the refused real-time priority is not reported"
         assert all(c == "0/0" for c in codes.values()), (
             f"exit codes/restarts {codes}\n{s.logs()[-4000:]}"
         )

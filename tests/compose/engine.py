@@ -113,6 +113,15 @@ CONTAINERS_CPU_SHARES = 262144
 
 
 CONTAINERS_CGROUP = Path("/sys/fs/cgroup/cpu/docker")  # cgroup v1, dockerd's cgroupfs driver
+# Real-time time (microseconds of each 1 s) for the containers' parent group, on a kernel with RT
+# group scheduling: without it no container gets SCHED_FIFO, whatever its capabilities.
+# deploy/compose/realtime-root.yml's cpu_rt_runtime values fit in it.
+CONTAINERS_RT_RUNTIME_US = 600000
+
+
+def rt_group_scheduling() -> bool:
+    """Whether the kernel has RT group scheduling (cgroup v1 cpu.rt_runtime_us)."""
+    return (CONTAINERS_CGROUP.parent / "cpu.rt_runtime_us").exists()
 
 
 def _weigh_containers(shares: int) -> None:
@@ -140,6 +149,8 @@ def _start_dockerd(env: dict, log_path: Path) -> subprocess.Popen:
         f"--pidfile={RUN_DIR / 'dockerd.pid'}",
         f"--host=unix://{SOCKET}",
     ]
+    if rt_group_scheduling():
+        cmd.append(f"--cpu-rt-runtime={CONTAINERS_RT_RUNTIME_US}")
     log.info("starting %s", " ".join(cmd))
     out = open(log_path, "ab")
     try:
