@@ -93,12 +93,14 @@ def run() -> dict:
     model = load_arm_model()
     kin, checker = ArmKinematics(model), ArmChecker(model)
     times, solved_t, refused_t, base, outcomes, duck = [], [], [], [], [], []
+    cpu: list[float] = []
     for name, scene, target in _scene_set():
         runs = []
         for _ in range(REPEATS):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             result = plan_reach(scene.start, target, scene.world, kinematics=kin, checker=checker)
             runs.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         times += runs
         ok = isinstance(result, ReachPlan)
         (solved_t if ok else refused_t).extend(runs)
@@ -114,7 +116,30 @@ def run() -> dict:
                 straight = _ruckig_duration(model, [scene.start, pre, result.solution])
                 duck.append((name, planned, straight))
         log.info("%s: %s (%.1f ms median)", name, got, 1e3 * float(np.median(runs)))
-    return _summary(times, solved_t, refused_t, base, outcomes, duck)
+    out = _summary(times, solved_t, refused_t, base, outcomes, duck)
+    out["checker_us_per_config"] = _checker_calibration(checker, kin)
+    out["cpu_p50_ms"] = 1e3 * float(np.median(cpu))
+    out["cpu_p99_ms"] = 1e3 * float(np.percentile(cpu, 99))
+    return out
+
+
+def _checker_calibration(checker: ArmChecker, kin: ArmKinematics) -> float:
+    """This run's cost of one configuration in `ArmChecker.obstacle_distances` + self distances
+    against the three obstacles of benchmark 18's scene, batches of 200, median us: the same
+    work measured 51 us (40 + 11) on a quiet day, so it tells how loaded the machine is now."""
+    from bench._util import random_joints
+    from bench.collision import SCENE
+    from hybrid_arm.collision.messages import obstacle_from_dict
+
+    obstacles = tuple(obstacle_from_dict(o) for o in SCENE)
+    q = random_joints(kin, 1000, np.random.default_rng(1))
+    per = []
+    for lo in range(0, len(q), 200):
+        t0 = time.process_time()
+        checker.obstacle_distances(q[lo : lo + 200], obstacles)
+        checker.self_distances(q[lo : lo + 200])
+        per.append((time.process_time() - t0) / 200)
+    return 1e6 * float(np.median(per))
 
 
 def _summary(times, solved_t, refused_t, base, outcomes, duck) -> dict:
@@ -157,6 +182,15 @@ def rows(r: dict) -> list[tuple[str, ...]]:
             f"check_path of the plan at 500 Hz {fmt(r['check_p50_ms'])} ms: {ratio:.1f}x",
             "p99 <= 20 ms",
             met(r["p99_ms"] <= 20),
+        ),
+        (
+            "  the same, CPU time of the planning process, ms",
+            fmt(r.get("cpu_p50_ms", float("nan"))),
+            fmt(r.get("cpu_p99_ms", float("nan"))),
+            f"one configuration's clearances cost {fmt(r.get('checker_us_per_config', 0))} us "
+            "CPU in this run (51 us quiet, bench 18); wall time includes waiting for a core",
+            "",
+            "",
         ),
         ("  solved goals, ms", fmt(r["solved_p50_ms"]), fmt(r["solved_p99_ms"]), "", "", ""),
         ("  refused goals, ms", fmt(r["refused_p50_ms"]), fmt(r["refused_p99_ms"]), "", "", ""),
