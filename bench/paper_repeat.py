@@ -31,6 +31,7 @@ from bench.paper_sim import KIN, LockstepBridge, end_point
 from bench.paper_twin import _hold, _step
 from bench.trajectory.harness import TOOL, A, B
 from common.config import JOINT_NAMES
+from common.errors import NotReadyError
 from common.messages import MotionGoal
 from hybrid_arm.kinematics.rotations import matrix_to_quat
 from services.trajectory.config import load_trajectory_config
@@ -84,13 +85,22 @@ def repeat_run(physics: str, speed: float, cycles: int, payload_kg: float = 3.0)
         bridge.enable()
         _hold(bridge, ex, HOLD_S)
         _go(bridge, ex, POSES[-1], speed)  # every visit of P1 comes from P5, as in the cycles
-        for c in range(cycles):
-            for k, pose in enumerate(POSES):
-                _go(bridge, ex, pose, speed)
-                fk[c, k] = end_point(bridge.measured)
-                site[c, k] = bridge.tool_point()
-                carriages[c, k] = bridge.measured[:2]
-        faults = [f.code for f in bridge.faults]
+        done = 0
+        try:
+            for c in range(cycles):
+                for k, pose in enumerate(POSES):
+                    _go(bridge, ex, pose, speed)
+                    fk[c, k] = end_point(bridge.measured)
+                    site[c, k] = bridge.tool_point()
+                    carriages[c, k] = bridge.measured[:2]
+                done = c + 1
+        except NotReadyError as exc:  # a fault stopped the arm: what it was, and the cycles done
+            log.warning("%s s=%g stopped in cycle %d: %s", physics, speed, done + 1, exc)
+        faults = [f"{f.code}: {f.message}" for f in bridge.faults]
+    cycles = done
+    fk, site, carriages = fk[:done], site[:done], carriages[:done]
+    if done < 2:
+        return {"physics": physics, "speed_scale": speed, "cycles": done, "faults": faults}
     rp = {
         "end_fk": [iso_rp(fk[:, k]) for k in range(len(POSES))],
         "end_site": [iso_rp(site[:, k]) for k in range(len(POSES))],
@@ -117,6 +127,16 @@ def run(cycles: int = 10) -> dict:
     for physics in ("axes", "twin"):
         for speed in SPEEDS:
             r = repeat_run(physics, speed, cycles)
+            if "rp_end_fk_worst_mm" not in r:
+                log.warning(
+                    "%s s=%g: stopped after %d cycles: %s",
+                    physics,
+                    speed,
+                    r["cycles"],
+                    r["faults"][:3],
+                )
+                out["runs"].append(r)
+                continue
             log.info(
                 "%s s=%g: RP end %.4f mm (site %.4f), slider1 %.4f, slider2 %.4f; faults %s; "
                 "%.0f s CPU",
