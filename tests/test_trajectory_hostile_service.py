@@ -490,6 +490,28 @@ def test_a_world_change_during_a_goal_aborts_it_and_a_pose_inside_is_warned_of(h
         sub.undeclare()
 
 
+def test_a_reach_goal_over_zenoh_replies_with_its_plan_and_arrives(hostile, client):
+    """Issue 16 item 4: a reach goal is planned off the owner and streamed; its reply carries
+    the plan (the contract's solution, ducked, clearance, duration); no route is `no_path`."""
+    keys, arm, _, _ = hostile
+    arm.set_mode("READY")
+    if arm.setpoints:
+        stop_motion(client, keys, arm)
+    with arm.cond:
+        start = arm.q.copy()
+    target = KIN.fk(start)[0][0] + [0.05, 0.0, 0.0]
+    request = {"type": "reach", "position": target.tolist(), "pitch": 0.3, "approach": 0.02}
+    reply = goal_when_ready(client, keys, request)
+    assert reply["goal_id"], reply
+    plan = reply["plan"]
+    assert set(plan) == {"solution", "ducked", "clearance", "duration"}, plan
+    assert plan["duration"] == reply["duration"] and plan["ducked"] is False
+    arm.wait(lambda: np.allclose(arm.q, plan["solution"], atol=1e-9), 20, "the arm at the solution")
+    np.testing.assert_allclose(KIN.fk(np.array(plan["solution"]))[0][0], target, atol=1e-6)
+    refused = goal(client, keys, {"type": "reach", "position": [0.6, 0.2, 1.4], "pitch": 0.0})
+    assert refused["goal_id"] == "" and refused["reason"] == "no_path", refused
+
+
 # ---------------------------------------------------------------------------- 18. armctl move
 def test_armctl_move_notices_at_once_that_the_trajectory_died(router, client, tmp_path):
     """Regression (issue 19.18): `armctl move` waited the goal's duration + 10 s when the

@@ -68,3 +68,16 @@ def test_a_command_line_argparse_refuses_exits_2(line, capsys):
     with pytest.raises(SystemExit) as exit_:
         parse(*line)
     assert exit_.value.code == 2
+
+
+def test_the_plan_is_printed_in_mm_and_degrees():
+    from armctl.motion_cmd import _describe_plan
+    from common.messages import ReachPlanInfo
+
+    solution = (0.25, 0.5, 0.1, -0.2, math.pi / 2, 0.0)
+    ducked = ReachPlanInfo(solution=solution, ducked=True, clearance=0.0312, duration=3.1)
+    text = _describe_plan(ducked)
+    assert text.startswith("plan: ducks under an obstacle (the split), clearance 31.2 mm, 3.10 s")
+    assert "slider1 250.00 mm" in text and "joint3 90.000 deg" in text
+    free = ReachPlanInfo(solution=solution, ducked=False, clearance=None, duration=1.0)
+    assert "no duck, no obstacle, 1.00 s" in _describe_plan(free)
