@@ -45,6 +45,11 @@ STREAM_LEAD_CYCLES = 10  # setpoints stamped 20 ms ahead
 _channels = iter(range(1_000_000))
 
 
+def end_point(joints) -> np.ndarray:
+    """FK's tool point (3,) of one joint vector (6,)."""
+    return KIN.fk(np.asarray(joints, dtype=float))[0][0]
+
+
 def sim_config():
     """bridge.toml as `--sim` runs it (its margins for drives in the bridge's process), on a
     sim-inline channel of its own, with the heartbeat watches (both ways: the bridge's of the
@@ -161,7 +166,7 @@ class LockstepBridge:
         if self.twin is not None:
             with self.twin.lock:
                 return self.twin.twin.site_position("tool")
-        return KIN.fk(self.measured)[0]
+        return end_point(self.measured)
 
     def close(self) -> None:
         try:
