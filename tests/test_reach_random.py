@@ -76,3 +76,35 @@ def test_a_random_scene_never_gets_a_colliding_plan(scene):
         assert isinstance(result, NoPath) and result.reason in REASONS and result.message
         if result.reason == "blocked" and "current pose" not in result.message:
             assert CHECKER.free(start, obstacles)[0]  # the start itself was clear
+
+
+@st.composite
+def tables(draw):
+    """A table across the rail at a random place and height, a fruit beyond or under it."""
+    x = draw(st.floats(0.65, 0.95))
+    bottom = draw(st.floats(0.40, 0.52))
+    table = obstacle_from_dict(
+        {
+            "id": "table",
+            "shape": "box",
+            "center": [x, 0.0, bottom + 0.03],
+            "size": [draw(st.floats(0.1, 0.4)), draw(st.floats(0.6, 1.2)), 0.06],
+        }
+    )
+    position = np.array(
+        [draw(st.floats(x - 0.1, 1.25)), draw(st.floats(0.1, 0.3)), draw(st.floats(0.25, 0.4))]
+    )
+    target = ReachTarget(position, pitch_rad=0.0, approach_m=draw(st.sampled_from([0.0, 0.05])))
+    return (table,), target
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(tables())
+def test_a_random_table_is_ducked_under_without_a_collision(scene):
+    obstacles, target = scene
+    result = plan(UPRIGHT, target, obstacles)
+    event(f"plan {result.route}" if isinstance(result, ReachPlan) else result.reason)
+    if isinstance(result, ReachPlan):
+        assert_plan_is_clear(UPRIGHT, result, obstacles, target)
+    else:
+        assert result.reason in REASONS and "mm" in result.message
