@@ -68,14 +68,14 @@ def scenes(draw):
 @given(scenes())
 def test_a_random_scene_never_gets_a_colliding_plan(scene):
     obstacles, start, target = scene
+    assume(CHECKER.free(start, obstacles)[0])  # (a start inside a margin: test_reach.py)
     result = plan(start, target, obstacles)
     event(f"plan {result.route}" if isinstance(result, ReachPlan) else result.reason)
     if isinstance(result, ReachPlan):
         assert_plan_is_clear(start, result, obstacles, target)
     else:
         assert isinstance(result, NoPath) and result.reason in REASONS and result.message
-        if result.reason == "blocked" and "current pose" not in result.message:
-            assert CHECKER.free(start, obstacles)[0]  # the start itself was clear
+        assert "current pose is too close" not in result.message
 
 
 @st.composite
