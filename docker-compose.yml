@@ -37,11 +37,13 @@ x-arm: &arm
     # rules, e.g. /etc/hybrid-arm/zenoh/client-service.json5: docs/deployment.md.
     ARM_ZENOH_CONFIG: ${ARM_ZENOH_CONFIG:-}
   healthcheck: &health
-    # Each check is a Python process (`armctl health`, ~0.6 s of CPU): six of them every 10 s
-    # cost a third of a core; a container shows healthy at its first check, 10 s after its start.
+    # Each check is a Python process (`armctl health`, 0.7-0.8 s of CPU on two or three threads,
+    # up to 3 s of wall time on a loaded 2-core PC): seven every 10 s kept one running nearly all
+    # the time, about half a core. Every 30 s (the router's every 10 s: the others wait for it),
+    # a container shows healthy at its first check, 30 s after its start.
     # At nice +10 from the service's priority: a check never takes the CPU from the 500 Hz loop
     # (six at once, at the services' priority, made their tokens lapse on a loaded 2-core PC).
-    interval: 10s
+    interval: 30s
     timeout: 10s
     retries: 3
     start_period: 60s
@@ -57,6 +59,7 @@ services:
     cpu_shares: 2048
     healthcheck:
       <<: *health
+      interval: 10s
       test: ["CMD", "nice", "-n", "10", "armctl", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
   recorder:
     <<: *arm
