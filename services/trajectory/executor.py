@@ -230,8 +230,10 @@ class Executor(LateCheckMixin, HandoverMixin, WorldMixin):
         return motion if brake is None else SequenceMotion([brake, motion])
 
     def _rest_plan(self, goal: MotionGoal, rest: np.ndarray) -> Motion:
-        """A goal other than joint and stop, from rest at `rest`."""
+        """A goal other than stop, from rest at `rest`."""
         p = self.planner
+        if goal.type == "joint":  # planned off the owner from a jog or a hold (handover.py)
+            return p.joint(State.at_rest(rest), goal.joints, goal.speed_scale)
         if goal.type == "linear":
             return p.linear(rest, goal.position, goal.orientation, goal.speed_scale)
         if goal.type == "reorient":

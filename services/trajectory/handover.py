@@ -12,7 +12,10 @@ What a goal starts from:
 A plan checked against a world that a newer arm/world/state replaced before its commit is
 stale too (prepared and planned again, against the newer one).
 Cheap goal types (joint, hold_pose, stop: vectorized checks, no IK) are planned whole at the
-commit, under the lock, from the state then.
+commit, under the lock, from the state then; but a joint goal once a world was received is
+planned here too (`off_owner`): its check against the world and the arm itself takes tens of
+milliseconds, more than the stream's lead allows on the owner. From an offline motion it goes
+on from that motion's state at the handover, continuously, as `submit` plans it.
 """
 
 from __future__ import annotations
@@ -71,13 +74,19 @@ class HandoverMixin:
         def _check_ready(self, now_ns: int) -> None: ...
         def _start_state(self, now_ns: int) -> tuple[State, int]: ...
         def _rest_plan(self, goal: MotionGoal, rest: np.ndarray) -> Motion: ...
+        def _plan(self, goal: MotionGoal, start: State) -> Motion: ...
         def submit(self, goal: MotionGoal, now_ns: int) -> MotionGoalReply: ...
         def _accept(
             self, goal_type: str, motion: Motion, t0_ns: int, now_ns: int
         ) -> MotionGoalReply: ...
 
+    def off_owner(self, goal: MotionGoal) -> bool:
+        """Whether the goal is planned on the planner's thread: the types with IK along the
+        path, and a joint goal once a world was received (its world check is long)."""
+        return goal.type in EXPENSIVE or (goal.type == "joint" and self.planner.world is not None)
+
     def prepare(self, goal: MotionGoal, now_ns: int, handover_ns: int, cancels: int) -> Ticket:
-        if goal.type not in EXPENSIVE:
+        if not self.off_owner(goal):
             return Ticket(goal, self.generation, cancels)
         self._check_ready(now_ns)
         if self.motion is None or self.last is None:
@@ -93,11 +102,13 @@ class HandoverMixin:
         if ticket.start is None:
             return Planned(None, None)
         start, goal = ticket.start, ticket.goal
-        moving = bool(np.any(start.velocity) or np.any(start.acceleration))
-        stop = self.planner.stop(start) if moving else None
-        rest = start.position if stop is None else stop.end_position
         world = self.planner.world  # read first: a newer one while planning makes it stale
         try:
+            if goal.type == "joint" and not ticket.online:  # on from the handover, as submit
+                return Planned(None, self._plan(goal, start), world=world)
+            moving = bool(np.any(start.velocity) or np.any(start.acceleration))
+            stop = self.planner.stop(start) if moving else None
+            rest = start.position if stop is None else stop.end_position
             return Planned(stop, self._rest_plan(goal, rest), world=world)
         except Refused as exc:
             log.info("refused a %s goal: %s", goal.type, exc)

@@ -7,7 +7,8 @@ One owner (issue 13): the stream's thread (stream.py) owns the executor and ever
 Zenoh callbacks only decode and post events to its inbox; it handles them between ticks, at
 once. arm/state/joints (500 Hz) is not posted: the callback leaves the newest payload in a
 one-slot mailbox, which the owner decodes only when it uses it. Goals whose check is long
-(linear, reorient, duck: IK at every cycle) are planned by a worker thread, off the owner:
+(linear, reorient, duck, reach: IK at every cycle; joint goals once a world was received: the
+world check) are planned by a worker thread, off the owner:
 their prepare and commit run on the owner (`common.actor.call`), the plan between (handover.py).
 Cancels and stop goals void goals sent before them that are still being planned."""
 
@@ -49,7 +50,6 @@ from services.trajectory.events import (
     Publishers,
 )
 from services.trajectory.executor import Executor, Provisional
-from services.trajectory.handover import EXPENSIVE
 from services.trajectory.mode_source import ModeSource
 from services.trajectory.recheck_thread import Rechecker
 from services.trajectory.stream import StreamOwner
@@ -220,7 +220,8 @@ class TrajectoryService:
     def _on_goal(self, event: GoalArrived) -> None:
         """Stop goals, and cheap goals with none waiting for the planner, now; the rest in turn."""
         query, goal = event.query, event.goal
-        if goal.type == "stop" or (goal.type not in EXPENSIVE and self.plans.unfinished_tasks == 0):
+        cheap = not self.executor.off_owner(goal)  # joint goals too, once a world came
+        if goal.type == "stop" or (cheap and self.plans.unfinished_tasks == 0):
             answer(query, lambda payload: self._submit(goal, event.arrived_ns))
             query.drop()  # the final reply goes now, not when the object is collected
             return
