@@ -86,6 +86,7 @@ class Engine:
             self.proc.kill()
             self.proc.wait(STOP_TIMEOUT_S)
         _weigh_containers(1024)  # the kernel's default, as before the engine was started
+        _give_back_rt_time()
 
 
 def _compose_cli(docker: str, env: dict) -> list[str]:
@@ -130,6 +131,15 @@ def _weigh_containers(shares: int) -> None:
         return
     CONTAINERS_CGROUP.mkdir(exist_ok=True)
     (CONTAINERS_CGROUP / "cpu.shares").write_text(str(shares))
+
+
+def _give_back_rt_time() -> None:
+    """The containers' group's real-time time back to the root group (dockerd leaves it set)."""
+    if rt_group_scheduling() and (CONTAINERS_CGROUP / "cpu.rt_runtime_us").exists():
+        try:
+            (CONTAINERS_CGROUP / "cpu.rt_runtime_us").write_text("0")
+        except OSError as exc:  # a container's group still holds some
+            log.warning("the containers' real-time time stays reserved: %s", exc)
 
 
 def _start_dockerd(env: dict, log_path: Path) -> subprocess.Popen:
