@@ -103,7 +103,7 @@ def test_a_collision_with_a_table_stops_the_arm_with_a_fault_and_arm_sim_contact
             watch.wait(lambda w: OE not in w.state["drive_state"], what="the arm stopped")
             stopped_at = watch.state["position"][2]
             if stopped_at < 0.45 and contacts.count(contact.key) == 0:
-                _skip_if_starved(watch.faults)
+                _fail_if_starved(watch.faults)
             assert stopped_at < 0.6, watch.state  # held by the table, not at 1.2
             contacts.wait(
                 lambda w: w.count(contact.key) > 0,
@@ -123,12 +123,13 @@ def test_a_collision_with_a_table_stops_the_arm_with_a_fault_and_arm_sim_contact
 STARVED = ("heartbeat_lost", "tpdo_timeout", "0x8130", "dropped_inputs", "stale")
 
 
-def _skip_if_starved(faults: list[dict]) -> None:
+def _fail_if_starved(faults: list[dict]) -> None:
     """The drives run in the bridge's process: on a loaded machine their heartbeats or TPDOs come
-    late and the bridge stops before the arm reaches the table. That stop is not under test."""
+    late and the bridge stops before the arm reaches the table. That stop is not under test, so
+    the failure says so (a failure, not a skip: a slow machine must not pass the test unrun)."""
     errors = [f for f in faults if f["severity"] != "warning"]
     if errors and all(any(s in f["code"] + f["message"] for s in STARVED) for f in errors):
-        pytest.skip(f"MACHINE TOO SLOW: stopped before the table by {errors[0]['message']}")
+        pytest.fail(f"MACHINE TOO SLOW: stopped before the table by {errors[0]['message']}")
 
 
 def test_physics_twin_without_sim_is_refused_naming_the_flag(router, tmp_path):
