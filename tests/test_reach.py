@@ -79,7 +79,10 @@ def assert_plan_is_clear(start, result: ReachPlan, world, target: ReachTarget):
             assert d.min() >= MARGIN - 1e-9, f"{d.min()} at sample {k + int(np.argmin(d))}"
         assert CHECKER.self_distances(part).min() >= SELF_MARGIN - 1e-9
     assert np.allclose(q[-1], result.solution)
-    assert result.clearance_m >= MARGIN and result.clearance_m >= clear - 1e-9
+    # Both are minima over samples (the planner's and these dense ones, not the same points), so
+    # the planner's may sit below the dense one by what a dense step misses near a minimum: a
+    # hypothesis case found 4e-9 m; 1 um is far below anything that matters and still exact.
+    assert result.clearance_m >= MARGIN and result.clearance_m >= clear - 1e-6
     position, rotation = KIN.fk(result.solution)
     assert np.abs(position[0] - target.position_m).max() < 1e-9
     approach = rotation[0][:, 2]

@@ -5,7 +5,7 @@ constraints, and ends at the target; whatever it refuses, it refuses with one of
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import HealthCheck, assume, event, example, given, settings
 from hypothesis import strategies as st
 
 from hybrid_arm.collision.messages import obstacle_from_dict
@@ -100,6 +100,21 @@ def tables(draw):
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(tables())
+@example(  # CI found it: the planner's clearance 4e-9 m below the dense check's (both sampled)
+    (
+        (
+            obstacle_from_dict(
+                {
+                    "id": "table",
+                    "shape": "box",
+                    "center": [0.7869851690570768, 0.0, 0.496796875],
+                    "size": [0.1328125, 1.0, 0.06],
+                }
+            ),
+        ),
+        ReachTarget(np.array([1.109375, 0.109375, 0.2890625]), pitch_rad=0.0, approach_m=0.05),
+    )
+)
 def test_a_random_table_is_ducked_under_without_a_collision(scene):
     obstacles, target = scene
     result = plan(UPRIGHT, target, obstacles)
