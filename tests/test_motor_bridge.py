@@ -415,6 +415,36 @@ def enabled_loop(config):
             hw.close()
 
 
+class _ConstantVelocity:
+    """One joint at a constant velocity, streamed as a trajectory service streams: setpoints
+    kept ~80 ms ahead of the clock while a condition is awaited, so a stalled test thread or
+    loop never lets the whole stream pass (a stream whose stamps have all passed is stale)."""
+
+    PERIOD_NS, LEAD_NS = 2_500_000, 80_000_000
+
+    def __init__(self, loop, start: np.ndarray, joint: int, velocity: float):
+        self.loop, self.start, self.joint, self.velocity = loop, start, joint, velocity
+        self.t0_ns, self.k = time.time_ns() + 20_000_000, 0
+
+    def _push_ahead(self) -> None:
+        while self.t0_ns + self.k * self.PERIOD_NS < time.time_ns() + self.LEAD_NS:
+            position, velocity = self.start.copy(), np.zeros(6)
+            position[self.joint] += self.velocity * self.k * self.PERIOD_NS / 1e9
+            velocity[self.joint] = self.velocity
+            self.loop.push_setpoint(
+                self.t0_ns + self.k * self.PERIOD_NS, self.k + 1, position, velocity
+            )
+            self.k += 1
+
+    def until(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._push_ahead()
+            if self.loop.wait_until(predicate, 0.02):  # a cycle's wait, then top up the stream
+                return True
+        return False
+
+
 def test_velocity_offset_feeds_the_csp_drives_and_costs_bus_load():
     """cycle.velocity_offset maps RPDO2 (0x60B1) on the CSP axes: refused at 500 Hz by the
     budget, accepted at 400 Hz, and the drives receive the command velocity."""
@@ -428,20 +458,11 @@ def test_velocity_offset_feeds_the_csp_drives_and_costs_bus_load():
         "offset-test", velocity_offset=True, rate_hz=min(400.0, 0.8 * sim_rate_hz())
     )
     with enabled_loop(config) as (sims, ctl, loop):
-        start, v = ctl.measured.copy(), 0.5  # joint1 at 0.5 rad/s
-        # 100 ms ahead and 1 s long: a loaded machine may stall this thread or the loop for
-        # tens of ms, and a stream whose stamps have all passed is stale, not followed.
-        t0 = time.time_ns() + 100_000_000
-        for k in range(400):
-            loop.push_setpoint(
-                t0 + k * 2_500_000,
-                k + 1,
-                start + [0, 0, v * k * 0.0025, 0, 0, 0],
-                [0, 0, v, 0, 0, 0],
-            )
-        assert loop.wait_until(lambda c: abs(c.command_velocity[2] - v) < 1e-6, 5)
+        stream = _ConstantVelocity(loop, ctl.measured.copy(), joint=2, velocity=0.5)
+        v = stream.velocity
+        assert stream.until(lambda c: abs(c.command_velocity[2] - v) < 1e-6, 5)
         # The drive latches RPDO2 at the next SYNC, which it handles on its own thread.
-        assert loop.wait_until(lambda c: sims["joint1"].values[(0x60B1, 0)] != 0, 2)
+        assert stream.until(lambda c: sims["joint1"].values[(0x60B1, 0)] != 0, 2)
         offset = sims["joint1"].values[(0x60B1, 0)]
         assert offset == pytest.approx(v * config.axes["joint1"].counts_per_unit, rel=1e-3)
 
