@@ -28,8 +28,8 @@ run: $(STAMP)
 # stack tests one at a time: they run 500 Hz loops and measure the stack, which a second worker
 # would disturb on a 2-core machine.
 test: lint
-	$(BIN)/python -m pytest -q -rs -m unit -n auto
-	$(BIN)/python -m pytest -q -rs -m "not unit"
+	$(BIN)/python -m pytest -q -m unit -n auto
+	$(BIN)/python -m pytest -q -m "not unit"
 
 # The pure tests only (marked `unit` by tests/conftest.py: no process, no Zenoh session), with
 # hypothesis's short "fast" profile: feedback while editing; `make test` runs everything.
